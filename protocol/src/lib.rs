@@ -1,0 +1,32 @@
+//! # farhand-protocol
+//!
+//! The wire layer of Farhand: frames with a CRC32, the message types and their compact
+//! encodings. Pure and sans-IO: no sockets, no clock, no threads; it builds for
+//! `wasm32-unknown-unknown` so the browser client runs the same code as the server.
+//!
+//! ```text
+//!   Message (plain Rust value, serde JSON form for dashboards and logs)
+//!      |  Frame::emit                         ^  Frame::parse
+//!      v                                      |
+//!   [ 24-byte header | payload <= 1200 B | CRC32 ]   <- FrameView::new_checked(&[u8])
+//!        magic version kind channel ack-channel seq timestamp ack ack-bits len
+//! ```
+//!
+//! - [`frame`]: the header layout ([`frame::field`]), [`FrameView`] (checked view over
+//!   untrusted bytes), [`Frame`] (plain representation), [`FrameError`] (every way a frame
+//!   can be wrong).
+//! - [`message`]: [`Message`] and its kinds: hand frames, motion targets, instructions,
+//!   transcripts, gestures, robot state, feedback and session control.
+//! - [`channel`]: the well-known channel ids and their delivery policies.
+//!
+//! The byte-level specification another team can implement from is `docs/PROTOCOL.md`.
+#![warn(missing_docs)]
+
+pub mod channel;
+pub mod frame;
+pub mod message;
+mod wire;
+
+pub use frame::{AckFields, FRAME_OVERHEAD, Frame, FrameError, FrameView, MAX_PAYLOAD, VERSION};
+pub use message::{Kind, Message};
+pub use wire::{LENGTH_QUANTUM_M, Malformed, normalize_quat, truncate_utf8};
