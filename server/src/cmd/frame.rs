@@ -1,0 +1,193 @@
+//! `farhand frame inspect`: decode frames given as hex and print them, or the exact error.
+//!
+//! Input is hex text (whitespace, `0x` prefixes and `:`/`,` separators are ignored), one
+//! frame per line, from a file or standard input. `--encode` does the reverse: it reads
+//! frames as JSON (the serde form of `Frame`), one per line, and prints their hex.
+
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use farhand_protocol::{Frame, FrameError, FrameView};
+use std::io::{Read, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Largest input accepted, in bytes of text.
+const MAX_INPUT: u64 = 16 * 1024 * 1024;
+
+/// `farhand frame ...`
+#[derive(Debug, Subcommand)]
+pub enum FrameCommand {
+    /// Decode frames (hex, one per line) and print each as JSON, or its decode error.
+    Inspect(InspectArgs),
+    /// Encode frames given as JSON (one per line) and print them as hex.
+    Encode(EncodeArgs),
+}
+
+/// Arguments of `frame inspect`.
+#[derive(Debug, Args)]
+pub struct InspectArgs {
+    /// File of hex frames, one per line (default: standard input).
+    pub file: Option<PathBuf>,
+    /// Print compact one-line JSON instead of pretty JSON.
+    #[arg(long)]
+    pub compact: bool,
+}
+
+/// Arguments of `frame encode`.
+#[derive(Debug, Args)]
+pub struct EncodeArgs {
+    /// File of JSON frames, one per line (default: standard input).
+    pub file: Option<PathBuf>,
+}
+
+/// Runs a `frame` subcommand. Exit code 0 when every frame decoded, 1 otherwise.
+pub fn run(cmd: FrameCommand) -> Result<ExitCode> {
+    match cmd {
+        FrameCommand::Inspect(a) => {
+            let text = read_input(a.file.as_deref())?;
+            let mut out = std::io::stdout().lock();
+            let all_ok = inspect(&text, a.compact, &mut out)?;
+            Ok(if all_ok {
+                ExitCode::SUCCESS
+            } else {
+                ExitCode::FAILURE
+            })
+        }
+        FrameCommand::Encode(a) => {
+            let text = read_input(a.file.as_deref())?;
+            let mut out = std::io::stdout().lock();
+            for (n, line) in text.lines().enumerate() {
+                if line.trim().is_empty() {
+                    continue;
+                }
+                let frame: Frame = serde_json::from_str(line)
+                    .with_context(|| format!("line {}: not a frame in JSON form", n + 1))?;
+                writeln!(out, "{}", hex::encode(frame.to_bytes()))?;
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn read_input(file: Option<&std::path::Path>) -> Result<String> {
+    let mut text = String::new();
+    match file {
+        Some(p) => {
+            let f = std::fs::File::open(p).with_context(|| format!("cannot open {}", p.display()))?;
+            f.take(MAX_INPUT)
+                .read_to_string(&mut text)
+                .with_context(|| format!("cannot read {} as text", p.display()))?;
+        }
+        None => {
+            std::io::stdin()
+                .lock()
+                .take(MAX_INPUT)
+                .read_to_string(&mut text)
+                .context("cannot read standard input as text")?;
+        }
+    }
+    Ok(text)
+}
+
+/// Parses one line of hex into bytes.
+pub fn parse_hex(line: &str) -> Result<Vec<u8>, String> {
+    let cleaned: String = line
+        .split(|c: char| c.is_whitespace() || c == ':' || c == ',')
+        .map(|tok| tok.trim_start_matches("0x").trim_start_matches("0X"))
+        .collect();
+    hex::decode(&cleaned).map_err(|e| format!("not hex: {e}"))
+}
+
+/// Decodes every non-empty line of `text` and writes a report; returns whether all decoded.
+pub fn inspect(text: &str, compact: bool, out: &mut impl Write) -> Result<bool> {
+    let mut all_ok = true;
+    let mut lines = 0usize;
+    for (n, line) in text.lines().enumerate() {
+        if line.trim().is_empty() || line.trim_start().starts_with('#') {
+            continue;
+        }
+        lines += 1;
+        let bytes = match parse_hex(line) {
+            Ok(b) => b,
+            Err(e) => {
+                all_ok = false;
+                writeln!(out, "line {}: error: {e}", n + 1)?;
+                continue;
+            }
+        };
+        match Frame::decode(&bytes) {
+            Ok(frame) => {
+                let json = if compact {
+                    serde_json::to_string(&frame)?
+                } else {
+                    serde_json::to_string_pretty(&frame)?
+                };
+                writeln!(
+                    out,
+                    "line {}: ok: {} bytes, channel {} ({}), seq {}, kind {:?}",
+                    n + 1,
+                    bytes.len(),
+                    frame.channel,
+                    farhand_protocol::channel::name(frame.channel),
+                    frame.seq,
+                    frame.message.kind()
+                )?;
+                writeln!(out, "{json}")?;
+            }
+            Err(e) => {
+                all_ok = false;
+                writeln!(out, "line {}: error ({}): {e}", n + 1, e.name())?;
+                if let FrameError::CrcMismatch { .. } = e {
+                    // Show what the corrupt header claims, for debugging only.
+                    writeln!(out, "  (header fields above are untrusted)")?;
+                } else if let Ok(view) = FrameView::new_checked(&bytes) {
+                    writeln!(
+                        out,
+                        "  channel {}, seq {}, kind byte {:#04x}",
+                        view.channel(),
+                        view.seq(),
+                        view.kind_byte()
+                    )?;
+                }
+            }
+        }
+    }
+    if lines == 0 {
+        writeln!(out, "no frames in input")?;
+        all_ok = false;
+    }
+    out.flush()?;
+    Ok(all_ok)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use farhand_protocol::Message;
+
+    #[test]
+    fn inspect_decodes_a_frame_and_names_errors() {
+        let good = Frame::new(1, 9, Message::Heartbeat).to_bytes();
+        let mut bad = good.clone();
+        bad[8] ^= 0x10;
+        let text = format!(
+            "{}\n{}\n{}\nzz\n",
+            hex::encode(&good),
+            hex::encode(&bad),
+            hex::encode(&good[..10])
+        );
+        let mut out = Vec::new();
+        let ok = inspect(&text, true, &mut out).unwrap();
+        let out = String::from_utf8(out).unwrap();
+        assert!(!ok);
+        assert!(out.contains("line 1: ok: 28 bytes, channel 1 (command), seq 9, kind Heartbeat"), "{out}");
+        assert!(out.contains("line 2: error (crc_mismatch)"), "{out}");
+        assert!(out.contains("line 3: error (too_short)"), "{out}");
+        assert!(out.contains("line 4: error: not hex"), "{out}");
+    }
+
+    #[test]
+    fn hex_separators_are_ignored() {
+        assert_eq!(parse_hex("0x46 48:01,ff").unwrap(), vec![0x46, 0x48, 0x01, 0xff]);
+    }
+}
