@@ -314,11 +314,12 @@ impl Frame {
     /// Decodes the message of a checked view.
     pub fn parse(view: &FrameView<'_>) -> Result<Frame, FrameError> {
         let header = view.header()?;
-        let message = Message::decode(header.kind, view.payload())
-            .map_err(|reason| FrameError::MalformedPayload {
+        let message = Message::decode(header.kind, view.payload()).map_err(|reason| {
+            FrameError::MalformedPayload {
                 kind: header.kind,
                 reason,
-            })?;
+            }
+        })?;
         Ok(Frame {
             channel: header.channel,
             seq: header.seq,

@@ -15,7 +15,11 @@ const QUAT_TOL_RAD: f32 = 2.5e-4;
 /// Rotation angle between two unit quaternions (q and -q are the same rotation), computed
 /// in f64 with the numerically stable `2 atan2(|a - b|, |a + b|)`.
 fn quat_angle(a: [f32; 4], b: [f32; 4]) -> f32 {
-    let dot: f64 = a.iter().zip(b).map(|(x, y)| f64::from(*x) * f64::from(y)).sum();
+    let dot: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| f64::from(*x) * f64::from(y))
+        .sum();
     let s = if dot < 0.0 { -1.0 } else { 1.0 };
     let (mut d, mut p) = (0.0f64, 0.0f64);
     for (x, y) in a.iter().zip(b) {
@@ -88,15 +92,17 @@ fn instruction() -> impl Strategy<Value = Instruction> {
         0.0f32..=1.0,
         proptest::collection::vec(vec3(1.0), 0..=MAX_PATH),
     )
-        .prop_map(|(op, dir, val, unit, source, confidence, path)| Instruction {
-            op,
-            dir,
-            val,
-            unit,
-            source,
-            confidence,
-            path,
-        })
+        .prop_map(
+            |(op, dir, val, unit, source, confidence, path)| Instruction {
+                op,
+                dir,
+                val,
+                unit,
+                source,
+                confidence,
+                path,
+            },
+        )
 }
 
 fn flags() -> impl Strategy<Value = StatusFlags> {

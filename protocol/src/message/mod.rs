@@ -10,18 +10,18 @@ mod instruction;
 mod state;
 mod text;
 
-pub use control::{MAX_NACKS, MAX_NAME, MAX_TOKEN};
-pub use instruction::MAX_PATH;
-pub use state::{JOINT_QUANTUM_RAD, MAX_JOINTS};
-pub use text::{MAX_LABEL, MAX_REASON, MAX_TEXT};
 pub use control::{
     ByeReason, CalibrationResult, CalibrationSample, Claim, ClaimResult, Hello, LinkStats, Nack,
     Role, Welcome,
 };
+pub use control::{MAX_NACKS, MAX_NAME, MAX_TOKEN};
 pub use hand::{HAND_JOINTS, Hand, HandFrame, JOINT_NAMES, MotionTarget, Pose};
+pub use instruction::MAX_PATH;
 pub use instruction::{Direction, Instruction, NamedDir, Op, ParseNameError, Source, Unit};
+pub use state::{JOINT_QUANTUM_RAD, MAX_JOINTS};
 pub use state::{RobotState, StatusFlags};
 pub use text::{Feedback, GestureText, SpeechText, TranscriptSource};
+pub use text::{MAX_LABEL, MAX_REASON, MAX_TEXT};
 
 use crate::wire::{Malformed, Reader, Writer};
 

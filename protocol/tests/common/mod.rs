@@ -1,6 +1,7 @@
 //! Sample messages and proptest strategies shared by the protocol's integration tests.
 #![allow(dead_code, unreachable_pub)]
 
+use core::f32::consts::FRAC_1_SQRT_2;
 use farhand_protocol::message::*;
 use farhand_protocol::{Frame, Message};
 use proptest::prelude::*;
@@ -68,7 +69,7 @@ pub fn samples() -> Vec<Message> {
             time_us: 2_000_000,
             pose: Pose {
                 position: [0.45, -0.1, 0.3],
-                orientation: [0.0, 0.7071068, 0.0, 0.7071068],
+                orientation: [0.0, FRAC_1_SQRT_2, 0.0, FRAC_1_SQRT_2],
             },
             gripper: 1.0,
         }),
