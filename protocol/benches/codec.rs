@@ -3,6 +3,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use farhand_protocol::message::{Hand, HandFrame, MotionTarget, Pose};
 use farhand_protocol::{Frame, Message, channel};
+use std::f32::consts::FRAC_1_SQRT_2;
 use std::hint::black_box;
 
 fn frames() -> [(&'static str, Frame); 2] {
@@ -24,7 +25,7 @@ fn frames() -> [(&'static str, Frame); 2] {
         time_us: 123_456_789,
         pose: Pose {
             position: [0.45, -0.1, 0.3],
-            orientation: [0.0, 0.707_106_8, 0.0, 0.707_106_8],
+            orientation: [0.0, FRAC_1_SQRT_2, 0.0, FRAC_1_SQRT_2],
         },
         gripper: 0.5,
     };
