@@ -1,0 +1,322 @@
+//! The arm model: a serial chain of six revolute joints read from a URDF string.
+//!
+//! The URDF is parsed with `urdf-rs` (from a `&str`; this crate never touches files). The chain is
+//! the path from the URDF root link to a named tip link (the tool centre point). Fixed joints before
+//! the first revolute joint fold into [`ArmModel::base_offset`]; fixed joints after the last one
+//! fold into [`ArmModel::tool_offset`]. Joint limits (position, velocity, and — URDF 1.2 —
+//! acceleration) come from each joint's `<limit>` tag; a joint without a finite acceleration limit
+//! gets [`DEFAULT_ACCELERATION`].
+//!
+//! Frames follow ROS REP 103: x forward, y left, z up, metres and radians.
+
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+use std::collections::HashMap;
+
+use crate::error::ModelError;
+
+/// Number of movable joints the model supports (a 6-axis arm).
+pub const DOF: usize = 6;
+
+/// Joint positions, velocities or accelerations of the six axes (radians, rad/s, rad/s²).
+pub type Joints = [f64; DOF];
+
+/// Largest URDF text accepted, in bytes.
+pub const MAX_URDF_BYTES: usize = 1 << 20;
+
+/// Largest number of joints (movable or fixed) accepted in a URDF.
+pub const MAX_URDF_JOINTS: usize = 256;
+
+/// Acceleration limit (rad/s²) used for a joint whose URDF gives none.
+pub const DEFAULT_ACCELERATION: f64 = 10.0;
+
+/// The committed model of the Farhand FH-6 arm (`robot/urdf/farhand_arm.urdf`).
+pub const FARHAND_ARM_URDF: &str = include_str!("../urdf/farhand_arm.urdf");
+
+/// Name of the tool-centre-point link of the committed model (the tip of the held peg).
+pub const FARHAND_TCP_LINK: &str = "tcp";
+
+/// One revolute joint of the chain.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointSpec {
+    /// Joint name from the URDF.
+    pub name: String,
+    /// Name of the link the joint moves.
+    pub child_link: String,
+    /// Pose of the joint frame in its parent link frame, at zero joint position
+    /// (includes the fixed joints between the previous movable joint and this one).
+    pub origin: Isometry3<f64>,
+    /// Rotation axis in the joint frame (unit).
+    pub axis: Unit<Vector3<f64>>,
+    /// Lower position limit (rad).
+    pub lower: f64,
+    /// Upper position limit (rad).
+    pub upper: f64,
+    /// Velocity limit (rad/s), finite and positive.
+    pub max_velocity: f64,
+    /// Acceleration limit (rad/s²), finite and positive.
+    pub max_acceleration: f64,
+}
+
+impl JointSpec {
+    /// Clamp a position into this joint's limits.
+    pub fn clamp(&self, q: f64) -> f64 {
+        q.clamp(self.lower, self.upper)
+    }
+}
+
+/// A 6-axis serial arm: its joints, fixed offsets and the parsed URDF (for renderers).
+#[derive(Debug, Clone)]
+pub struct ArmModel {
+    name: String,
+    base_link: String,
+    tip_link: String,
+    base_offset: Isometry3<f64>,
+    joints: Vec<JointSpec>,
+    tool_offset: Isometry3<f64>,
+    urdf: urdf_rs::Robot,
+}
+
+fn pose_of(p: &urdf_rs::Pose) -> Result<Isometry3<f64>, ModelError> {
+    let [x, y, z] = p.xyz.0;
+    let [r, pi, ya] = p.rpy.0;
+    if ![x, y, z, r, pi, ya].iter().all(|v| v.is_finite()) {
+        return Err(ModelError::Invalid("non-finite origin".into()));
+    }
+    Ok(Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_euler_angles(r, pi, ya),
+    ))
+}
+
+impl ArmModel {
+    /// The committed Farhand FH-6 model with its tool centre point at the peg tip.
+    pub fn farhand_arm() -> Self {
+        // The committed file is parsed by a unit test, so this cannot fail at run time.
+        match Self::from_urdf_str(FARHAND_ARM_URDF, FARHAND_TCP_LINK) {
+            Ok(m) => m,
+            Err(e) => panic!("committed URDF is invalid: {e}"),
+        }
+    }
+
+    /// Parse a URDF string and extract the chain from its root link to `tip_link`.
+    ///
+    /// The chain must contain exactly [`DOF`] revolute (or continuous) joints and any number of
+    /// fixed joints; prismatic, floating and planar joints are rejected.
+    pub fn from_urdf_str(urdf: &str, tip_link: &str) -> Result<Self, ModelError> {
+        if urdf.len() > MAX_URDF_BYTES {
+            return Err(ModelError::TooLarge {
+                bytes: urdf.len(),
+                max: MAX_URDF_BYTES,
+            });
+        }
+        let robot =
+            urdf_rs::read_from_string(urdf).map_err(|e| ModelError::Parse(e.to_string()))?;
+        if robot.joints.len() > MAX_URDF_JOINTS {
+            return Err(ModelError::Invalid(format!(
+                "{} joints, at most {MAX_URDF_JOINTS} accepted",
+                robot.joints.len()
+            )));
+        }
+        // child link -> joint index
+        let mut by_child: HashMap<&str, usize> = HashMap::new();
+        for (i, j) in robot.joints.iter().enumerate() {
+            if by_child.insert(j.child.link.as_str(), i).is_some() {
+                return Err(ModelError::Invalid(format!(
+                    "link `{}` has two parent joints",
+                    j.child.link
+                )));
+            }
+        }
+        if !robot.links.iter().any(|l| l.name == tip_link) {
+            return Err(ModelError::UnknownLink(tip_link.to_owned()));
+        }
+        // walk from tip to root
+        let mut path = Vec::new();
+        let mut link = tip_link;
+        while let Some(&ji) = by_child.get(link) {
+            if path.len() > MAX_URDF_JOINTS {
+                return Err(ModelError::Invalid("joint graph has a cycle".into()));
+            }
+            path.push(ji);
+            link = robot.joints[ji].parent.link.as_str();
+        }
+        let base_link = link.to_owned();
+        path.reverse();
+
+        let mut base_offset = Isometry3::identity();
+        let mut pending = Isometry3::identity();
+        let mut joints = Vec::new();
+        for &ji in &path {
+            let j = &robot.joints[ji];
+            let origin = pose_of(&j.origin)?;
+            match j.joint_type {
+                urdf_rs::JointType::Fixed => {
+                    if joints.is_empty() {
+                        base_offset *= origin;
+                    } else {
+                        pending *= origin;
+                    }
+                }
+                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => {
+                    let [ax, ay, az] = j.axis.xyz.0;
+                    let axis = Vector3::new(ax, ay, az);
+                    if !axis.iter().all(|v| v.is_finite()) || axis.norm() < 1e-9 {
+                        return Err(ModelError::Invalid(format!(
+                            "joint `{}`: zero axis",
+                            j.name
+                        )));
+                    }
+                    let (lower, upper) = if j.joint_type == urdf_rs::JointType::Continuous {
+                        (-2.0 * std::f64::consts::TAU, 2.0 * std::f64::consts::TAU)
+                    } else {
+                        (j.limit.lower, j.limit.upper)
+                    };
+                    if !(lower.is_finite() && upper.is_finite() && lower < upper) {
+                        return Err(ModelError::Invalid(format!(
+                            "joint `{}`: position limits must be finite with lower < upper",
+                            j.name
+                        )));
+                    }
+                    let v = j.limit.velocity;
+                    if !(v.is_finite() && v > 0.0) {
+                        return Err(ModelError::Invalid(format!(
+                            "joint `{}`: velocity limit must be finite and positive",
+                            j.name
+                        )));
+                    }
+                    let a = j.limit.acceleration;
+                    let max_acceleration = if a.is_finite() && a > 0.0 {
+                        a
+                    } else {
+                        DEFAULT_ACCELERATION
+                    };
+                    let joint_origin = if joints.is_empty() {
+                        origin
+                    } else {
+                        pending * origin
+                    };
+                    pending = Isometry3::identity();
+                    joints.push(JointSpec {
+                        name: j.name.clone(),
+                        child_link: j.child.link.clone(),
+                        origin: joint_origin,
+                        axis: Unit::new_normalize(axis),
+                        lower,
+                        upper,
+                        max_velocity: v,
+                        max_acceleration,
+                    });
+                }
+                ref other => {
+                    return Err(ModelError::Invalid(format!(
+                        "joint `{}`: type {other:?} is not supported (revolute, continuous, fixed)",
+                        j.name
+                    )));
+                }
+            }
+        }
+        if joints.len() != DOF {
+            return Err(ModelError::Dof {
+                found: joints.len(),
+                expected: DOF,
+            });
+        }
+        Ok(Self {
+            name: robot.name.clone(),
+            base_link,
+            tip_link: tip_link.to_owned(),
+            base_offset,
+            joints,
+            tool_offset: pending,
+            urdf: robot,
+        })
+    }
+
+    /// Robot name from the URDF.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The root link (the base frame all poses are expressed in).
+    pub fn base_link(&self) -> &str {
+        &self.base_link
+    }
+
+    /// The tool-centre-point link.
+    pub fn tip_link(&self) -> &str {
+        &self.tip_link
+    }
+
+    /// Fixed transform from the base link to the first joint's parent frame.
+    pub fn base_offset(&self) -> &Isometry3<f64> {
+        &self.base_offset
+    }
+
+    /// Fixed transform from the last joint's child link to the tool centre point.
+    pub fn tool_offset(&self) -> &Isometry3<f64> {
+        &self.tool_offset
+    }
+
+    /// The six movable joints, base to tip.
+    pub fn joints(&self) -> &[JointSpec] {
+        &self.joints
+    }
+
+    /// The parsed URDF (links with visual geometry, for renderers).
+    pub fn urdf(&self) -> &urdf_rs::Robot {
+        &self.urdf
+    }
+
+    /// True when every position is finite and inside its joint's limits.
+    pub fn within_limits(&self, q: &Joints) -> bool {
+        q.iter()
+            .zip(&self.joints)
+            .all(|(v, j)| v.is_finite() && *v >= j.lower && *v <= j.upper)
+    }
+
+    /// Clamp positions into the joint limits.
+    pub fn clamp(&self, q: &Joints) -> Joints {
+        let mut out = *q;
+        for (v, j) in out.iter_mut().zip(&self.joints) {
+            *v = j.clamp(*v);
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn committed_model_parses() {
+        let m = ArmModel::from_urdf_str(FARHAND_ARM_URDF, FARHAND_TCP_LINK).unwrap();
+        assert_eq!(m.joints().len(), DOF);
+        assert_eq!(m.base_link(), "base_link");
+        assert_eq!(m.joints()[0].name, "joint_1");
+        assert!((m.joints()[0].max_acceleration - 8.0).abs() < 1e-12);
+        assert!((m.tool_offset().translation.vector.norm() - 0.12).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_urdf_is_an_error() {
+        assert!(matches!(
+            ArmModel::from_urdf_str("<robot", "tcp"),
+            Err(ModelError::Parse(_))
+        ));
+        assert!(matches!(
+            ArmModel::from_urdf_str(FARHAND_ARM_URDF, "nope"),
+            Err(ModelError::UnknownLink(_))
+        ));
+        // a shorter chain is not a 6-axis arm
+        assert!(matches!(
+            ArmModel::from_urdf_str(FARHAND_ARM_URDF, "link_3"),
+            Err(ModelError::Dof { found: 3, .. })
+        ));
+        let huge = "x".repeat(MAX_URDF_BYTES + 1);
+        assert!(matches!(
+            ArmModel::from_urdf_str(&huge, "tcp"),
+            Err(ModelError::TooLarge { .. })
+        ));
+    }
+}

@@ -1,0 +1,983 @@
+//! The simulated arm: fixed-step, time as an argument, limits enforced inside.
+//!
+//! ```text
+//!  command() ---> plan: Linear (move by/along/to, rotate, undo, home phase 1)
+//!                       Joint  (home phase 2) | Follow (push_target stream) | Idle
+//!  step(dt):
+//!    held? (e-stop | pause | dead-man | protective stop) -> brake every joint at stop_deceleration
+//!    else  plan -> Cartesian setpoint (trapezoid on the path, or speed-limited pursuit of the
+//!          interpolated target) -> IK seeded from the last goal -> joint goal
+//!          -> joint limiter: velocity (x speed scale), acceleration, braking envelope before
+//!             position limits -> candidate joints
+//!          -> guard: the joints' stopping point must keep the TCP in the workspace box and out of
+//!             the plates (else a protective stop brakes instead)
+//!    contacts of the tool with the scene at the new pose -> status
+//! ```
+//!
+//! Stopping: `Pause`, `Stop` and a stale operator (`set_operator_fresh(false)`) all take effect on
+//! the next `step`: the plan stops advancing and every joint brakes at `stop_deceleration`
+//! (100 rad/s² by default), so a joint moving at up to `stop_deceleration * dt` (1 rad/s at the
+//! default 100 Hz) stands still after one control period. `Stop` is an emergency stop: it cancels
+//! the plan and follow mode and stays latched — every motion command and `Resume` are refused with
+//! [`SimError::EStopLatched`] — until `Reset`. `Pause` keeps the plan; `Resume` continues it from
+//! where the arm stands. A stale operator holds the arm (flag `deadman_hold`) until it is fresh
+//! again; the timeout that decides freshness belongs to the caller.
+//!
+//! Rejections: a move whose goal (or any target) lies outside the workspace box, or that the arm
+//! cannot reach along the way, is refused with an error before anything moves; it is never clipped.
+
+use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::error::SimError;
+use crate::kinematics::{IkParams, IkSolver, unit};
+use crate::model::{ArmModel, DOF, Joints};
+use crate::scene::{Contact, Scene, ToolGeometry};
+use crate::state::{
+    Activity, GripperCommand, GripperParams, GripperState, Pose, RobotStatus, StatusFlags,
+    Workspace,
+};
+
+/// A command to the arm, SI units, base frame (REP 103: x forward, y left, z up).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Command {
+    /// Move the TCP in a straight line by `delta` (m), keeping its orientation.
+    MoveBy {
+        /// Displacement (m).
+        delta: [f64; 3],
+    },
+    /// Move the TCP `distance` (m) along `direction` (any length, normalised here).
+    MoveAlong {
+        /// Direction.
+        direction: [f64; 3],
+        /// Distance (m); negative moves backwards.
+        distance: f64,
+    },
+    /// Move the TCP in a straight line to an absolute pose.
+    MoveTo {
+        /// Goal pose.
+        pose: Pose,
+    },
+    /// Rotate the tool about `axis` (base frame, through the TCP) by `angle` (rad).
+    Rotate {
+        /// Rotation axis.
+        axis: [f64; 3],
+        /// Angle (rad).
+        angle: f64,
+    },
+    /// Enter follow mode: track the targets given to [`SimArm::push_target`].
+    Follow,
+    /// Leave follow mode and hold the last target.
+    StopFollow,
+    /// Hold motion (plan kept) until `Resume`.
+    Pause,
+    /// Continue after `Pause` (or after a protective stop).
+    Resume,
+    /// Emergency stop, latched until `Reset`.
+    Stop,
+    /// Clear the emergency stop, pause and protective stop.
+    Reset,
+    /// Go to the home configuration (straight line to the home pose, then joint space).
+    Home,
+    /// Move the gripper.
+    Gripper(GripperCommand),
+    /// Multiply the speed scale by the speed step.
+    Faster,
+    /// Divide the speed scale by the speed step.
+    Slower,
+    /// Set the speed scale, in (0, 1].
+    SetSpeed(f64),
+    /// Return to the pose before the last move.
+    Undo,
+}
+
+/// Parameters of the simulated arm (`SimParams -> SimArm::new` checks them).
+#[derive(Debug, Clone)]
+pub struct SimParams {
+    /// Nominal control rate (Hz); `step` accepts any dt up to `max_dt`.
+    pub control_rate_hz: f64,
+    /// Longest accepted step (s).
+    pub max_dt: f64,
+    /// TCP speed limit of straight moves and following at speed scale 1 (m/s).
+    pub max_linear_speed: f64,
+    /// TCP acceleration of straight moves (m/s²).
+    pub max_linear_acceleration: f64,
+    /// Tool rotation speed limit at speed scale 1 (rad/s).
+    pub max_angular_speed: f64,
+    /// Tool rotation acceleration (rad/s²).
+    pub max_angular_acceleration: f64,
+    /// Deceleration of every joint when held or stopped (rad/s²).
+    pub stop_deceleration: f64,
+    /// Workspace box of the TCP.
+    pub workspace: Workspace,
+    /// Starting speed scale.
+    pub default_speed_scale: f64,
+    /// Factor of `Faster` / `Slower`.
+    pub speed_step: f64,
+    /// Smallest speed scale.
+    pub min_speed_scale: f64,
+    /// Home configuration (rad).
+    pub home: Joints,
+    /// IK solver parameters.
+    pub ik: IkParams,
+    /// Largest joint change accepted between consecutive IK goals (rad); a larger one would be a
+    /// configuration flip and is refused as unreachable.
+    pub max_ik_jump: f64,
+    /// Gripper parameters.
+    pub gripper: GripperParams,
+    /// Penetration depth that triggers a protective stop (m).
+    pub contact_tolerance: f64,
+    /// Longest interval used to interpolate between two streamed targets (s).
+    pub max_target_interval: f64,
+    /// Moves remembered for `Undo`.
+    pub undo_depth: usize,
+    /// Tool collision geometry.
+    pub tool: ToolGeometry,
+}
+
+impl Default for SimParams {
+    fn default() -> Self {
+        Self {
+            control_rate_hz: 100.0,
+            max_dt: 0.05,
+            max_linear_speed: 0.5,
+            max_linear_acceleration: 1.0,
+            max_angular_speed: 1.5,
+            max_angular_acceleration: 6.0,
+            stop_deceleration: 100.0,
+            workspace: Workspace::default(),
+            default_speed_scale: 0.5,
+            speed_step: 1.5,
+            min_speed_scale: 0.05,
+            home: [0.0, 0.2, 0.6, 0.0, std::f64::consts::FRAC_PI_2 - 0.8, 0.0],
+            ik: IkParams::default(),
+            max_ik_jump: 0.5,
+            gripper: GripperParams::default(),
+            contact_tolerance: 0.0005,
+            max_target_interval: 0.2,
+            undo_depth: 32,
+            tool: ToolGeometry::default(),
+        }
+    }
+}
+
+impl SimParams {
+    /// Control period (s) at the nominal rate.
+    pub fn control_period(&self) -> f64 {
+        1.0 / self.control_rate_hz
+    }
+
+    fn check(&self, model: &ArmModel) -> Result<IkSolver, SimError> {
+        let bad = |m: String| Err(SimError::InvalidParams(m));
+        for (v, n) in [
+            (self.control_rate_hz, "control_rate_hz"),
+            (self.max_dt, "max_dt"),
+            (self.max_linear_speed, "max_linear_speed"),
+            (self.max_linear_acceleration, "max_linear_acceleration"),
+            (self.max_angular_speed, "max_angular_speed"),
+            (self.max_angular_acceleration, "max_angular_acceleration"),
+            (self.stop_deceleration, "stop_deceleration"),
+            (self.default_speed_scale, "default_speed_scale"),
+            (self.min_speed_scale, "min_speed_scale"),
+            (self.max_ik_jump, "max_ik_jump"),
+            (self.gripper.max_opening, "gripper.max_opening"),
+            (self.gripper.speed, "gripper.speed"),
+            (self.contact_tolerance, "contact_tolerance"),
+            (self.max_target_interval, "max_target_interval"),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("{n} must be finite and positive"));
+            }
+        }
+        if !(self.speed_step.is_finite() && self.speed_step > 1.0) {
+            return bad("speed_step must be > 1".into());
+        }
+        if self.default_speed_scale > 1.0 || self.min_speed_scale > self.default_speed_scale {
+            return bad("need min_speed_scale <= default_speed_scale <= 1".into());
+        }
+        if self.undo_depth > 1024 {
+            return bad("undo_depth must be at most 1024".into());
+        }
+        self.workspace.check()?;
+        if !model.within_limits(&self.home) {
+            return bad("home is outside the joint limits".into());
+        }
+        if !self
+            .workspace
+            .contains(&model.fk(&self.home).translation.vector, 0.0)
+        {
+            return bad("home pose is outside the workspace box".into());
+        }
+        self.ik
+            .clone()
+            .check()
+            .map_err(|e| SimError::InvalidParams(e.to_string()))
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Linear {
+    start: Isometry3<f64>,
+    goal: Isometry3<f64>,
+    s: f64,
+    s_dot: f64,
+    restart: bool,
+    then_joints: Option<Joints>,
+}
+
+#[derive(Debug, Clone)]
+struct Follow {
+    setpoint: Isometry3<f64>,
+    prev: Option<(f64, Isometry3<f64>)>,
+    latest: Option<(f64, Isometry3<f64>)>,
+    resync: bool,
+}
+
+#[derive(Debug, Clone)]
+enum Plan {
+    Idle,
+    Linear(Box<Linear>),
+    Joint(Joints),
+    Follow(Box<Follow>),
+}
+
+/// The simulated arm.
+#[derive(Debug, Clone)]
+pub struct SimArm {
+    model: ArmModel,
+    scene: Scene,
+    p: SimParams,
+    ik: IkSolver,
+    time: f64,
+    q: Joints,
+    v: Joints,
+    q_goal: Joints,
+    q_goal_prev: Joints,
+    tcp: Isometry3<f64>,
+    ee_speed: f64,
+    plan: Plan,
+    estop: bool,
+    paused: bool,
+    fresh: bool,
+    protective: bool,
+    speed_scale: f64,
+    gripper: GripperState,
+    undo: Vec<Isometry3<f64>>,
+    contacts: Vec<Contact>,
+    last_error: Option<SimError>,
+}
+
+/// Largest speed a joint may have `d` (>= 0) before a limit and still stop in time when braking
+/// by `a * dt` per step, exactly, for the step order `v` then `q += v * dt`.
+fn brake_speed(d: f64, a: f64, dt: f64) -> f64 {
+    if d <= 0.0 {
+        return 0.0;
+    }
+    let u = a * dt * dt;
+    let big_d = d / u;
+    let n = ((-1.0 + (1.0 + 8.0 * big_d).sqrt()) / 2.0).floor().max(0.0);
+    let f = ((big_d - n * (n + 1.0) / 2.0) / (n + 1.0)).clamp(0.0, 1.0);
+    (n + f) * a * dt
+}
+
+fn lerp_pose(a: &Isometry3<f64>, b: &Isometry3<f64>, s: f64) -> Isometry3<f64> {
+    let t = a.translation.vector.lerp(&b.translation.vector, s);
+    let r = a
+        .rotation
+        .try_slerp(&b.rotation, s, 1e-9)
+        .unwrap_or(b.rotation);
+    Isometry3::from_parts(Translation3::from(t), r)
+}
+
+fn vec3(a: [f64; 3], what: &str) -> Result<Vector3<f64>, SimError> {
+    if a.iter().all(|v| v.is_finite()) {
+        Ok(Vector3::new(a[0], a[1], a[2]))
+    } else {
+        Err(SimError::InvalidCommand(format!("{what} is not finite")))
+    }
+}
+
+impl SimArm {
+    /// A simulated arm at its home configuration, gripper open, in `scene`.
+    pub fn new(model: ArmModel, scene: Scene, params: SimParams) -> Result<Self, SimError> {
+        let ik = params.check(&model)?;
+        let q = params.home;
+        let tcp = model.fk(&q);
+        let mut arm = Self {
+            gripper: GripperState::open(&params.gripper),
+            speed_scale: params.default_speed_scale,
+            model,
+            scene,
+            ik,
+            time: 0.0,
+            q,
+            v: [0.0; DOF],
+            q_goal: q,
+            q_goal_prev: q,
+            tcp,
+            ee_speed: 0.0,
+            plan: Plan::Idle,
+            estop: false,
+            paused: false,
+            fresh: true,
+            protective: false,
+            undo: Vec::new(),
+            contacts: Vec::new(),
+            last_error: None,
+            p: params,
+        };
+        arm.contacts = arm.scene.contacts(&arm.p.tool, &arm.tcp);
+        Ok(arm)
+    }
+
+    /// The committed FH-6 arm with default parameters in front of the paper's trajectory plate.
+    pub fn farhand_default() -> Self {
+        // Defaults are validated by a unit test.
+        match Self::new(
+            ArmModel::farhand_arm(),
+            Scene::trajectory_plate(),
+            SimParams::default(),
+        ) {
+            Ok(a) => a,
+            Err(e) => panic!("default arm parameters are invalid: {e}"),
+        }
+    }
+
+    /// Arm model.
+    pub fn model(&self) -> &ArmModel {
+        &self.model
+    }
+
+    /// Task scene.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// Parameters.
+    pub fn params(&self) -> &SimParams {
+        &self.p
+    }
+
+    /// Simulation time (s): the sum of the steps taken.
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// Joint positions (rad).
+    pub fn joints(&self) -> Joints {
+        self.q
+    }
+
+    /// Joint velocities (rad/s).
+    pub fn joint_velocities(&self) -> Joints {
+        self.v
+    }
+
+    /// TCP pose, base frame.
+    pub fn tcp_pose(&self) -> Isometry3<f64> {
+        self.tcp
+    }
+
+    /// Tell the arm whether the operator's stream is fresh (dead-man input). While not fresh the
+    /// arm holds and reports `deadman_hold`. Starts fresh.
+    pub fn set_operator_fresh(&mut self, fresh: bool) {
+        self.fresh = fresh;
+    }
+
+    fn held(&self) -> bool {
+        self.estop || self.paused || !self.fresh || self.protective
+    }
+
+    fn following(&self) -> bool {
+        matches!(self.plan, Plan::Follow(_))
+    }
+
+    fn reject(&mut self, e: SimError) -> Result<(), SimError> {
+        self.last_error = Some(e.clone());
+        Err(e)
+    }
+
+    /// Stream a TCP target pose (base frame) in follow mode. Targets are stamped with the current
+    /// simulation time and interpolated over the interval between consecutive targets.
+    pub fn push_target(&mut self, pose: &Pose) -> Result<(), SimError> {
+        if self.estop {
+            return self.reject(SimError::EStopLatched);
+        }
+        let Some(iso) = pose.to_isometry() else {
+            return self.reject(SimError::InvalidCommand("target pose is not finite".into()));
+        };
+        let p = iso.translation.vector;
+        if !self.p.workspace.contains(&p, 0.0) {
+            return self.reject(SimError::OutsideWorkspace {
+                target_m: [p.x, p.y, p.z],
+            });
+        }
+        let now = self.time;
+        let Plan::Follow(f) = &mut self.plan else {
+            return self.reject(SimError::NotFollowing);
+        };
+        f.prev = match f.latest {
+            Some(l) => Some(l),
+            None => Some((now, f.setpoint)),
+        };
+        f.latest = Some((now, iso));
+        Ok(())
+    }
+
+    /// Base pose for relative moves: the goal of the running straight move, else the TCP.
+    fn reference_pose(&self) -> Isometry3<f64> {
+        match &self.plan {
+            Plan::Linear(l) if l.then_joints.is_none() => l.goal,
+            _ => self.tcp,
+        }
+    }
+
+    fn check_motion_allowed(&mut self) -> Result<(), SimError> {
+        if self.estop {
+            return self.reject(SimError::EStopLatched);
+        }
+        if self.paused {
+            return self.reject(SimError::Paused);
+        }
+        Ok(())
+    }
+
+    /// Check that the straight path to `goal` stays in the box and is reachable.
+    fn validate_line(
+        &mut self,
+        start: &Isometry3<f64>,
+        goal: &Isometry3<f64>,
+    ) -> Result<(), SimError> {
+        let g = goal.translation.vector;
+        if !self.p.workspace.contains(&g, 0.0) {
+            return self.reject(SimError::OutsideWorkspace {
+                target_m: [g.x, g.y, g.z],
+            });
+        }
+        let len = (g - start.translation.vector).norm();
+        let ang = start.rotation.angle_to(&goal.rotation);
+        let n = ((len / 0.02).max(ang / 0.1).ceil() as usize).clamp(1, 200);
+        let mut seed = self.q_goal;
+        for i in 1..=n {
+            let pose = lerp_pose(start, goal, i as f64 / n as f64);
+            let pt = pose.translation.vector;
+            match self.ik.solve(&self.model, &pose, &seed) {
+                Ok(s) if max_abs_diff(&s.joints, &seed) <= self.p.max_ik_jump => seed = s.joints,
+                Ok(_) => {
+                    return self.reject(SimError::Unreachable {
+                        target_m: [pt.x, pt.y, pt.z],
+                        reason: "the path needs a change of arm configuration".into(),
+                    });
+                }
+                Err(e) => {
+                    return self.reject(SimError::Unreachable {
+                        target_m: [pt.x, pt.y, pt.z],
+                        reason: e.to_string(),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn start_line(
+        &mut self,
+        goal: Isometry3<f64>,
+        then_joints: Option<Joints>,
+        remember: bool,
+    ) -> Result<(), SimError> {
+        let start = self.reference_pose();
+        let from = self.tcp;
+        self.validate_line(&from, &goal)?;
+        if remember {
+            if self.undo.len() >= self.p.undo_depth {
+                self.undo.remove(0);
+            }
+            if self.p.undo_depth > 0 {
+                self.undo.push(start);
+            }
+        }
+        self.plan = Plan::Linear(Box::new(Linear {
+            start: self.tcp,
+            goal,
+            s: 0.0,
+            s_dot: 0.0,
+            restart: true,
+            then_joints,
+        }));
+        self.protective = false;
+        self.last_error = None;
+        Ok(())
+    }
+
+    /// Execute a command. Rejected commands change nothing and are also kept as `last_error`.
+    pub fn command(&mut self, cmd: Command) -> Result<(), SimError> {
+        match cmd {
+            Command::Stop => {
+                self.estop = true;
+                self.plan = Plan::Idle;
+                Ok(())
+            }
+            Command::Reset => {
+                self.estop = false;
+                self.paused = false;
+                self.protective = false;
+                self.last_error = None;
+                Ok(())
+            }
+            Command::Pause => {
+                self.paused = true;
+                Ok(())
+            }
+            Command::Resume => {
+                if self.estop {
+                    return self.reject(SimError::EStopLatched);
+                }
+                self.paused = false;
+                self.protective = false;
+                Ok(())
+            }
+            Command::Faster | Command::Slower | Command::SetSpeed(_) => {
+                let s = match cmd {
+                    Command::Faster => self.speed_scale * self.p.speed_step,
+                    Command::Slower => self.speed_scale / self.p.speed_step,
+                    Command::SetSpeed(s) if s.is_finite() && s > 0.0 => s,
+                    _ => {
+                        return self.reject(SimError::InvalidCommand(
+                            "speed scale must be finite and positive".into(),
+                        ));
+                    }
+                };
+                self.speed_scale = s.clamp(self.p.min_speed_scale, 1.0);
+                Ok(())
+            }
+            Command::Gripper(g) => {
+                self.check_motion_allowed()?;
+                self.gripper.command(&self.p.gripper, g);
+                Ok(())
+            }
+            Command::Follow => {
+                self.check_motion_allowed()?;
+                if !self.following() {
+                    self.plan = Plan::Follow(Box::new(Follow {
+                        setpoint: self.tcp,
+                        prev: None,
+                        latest: None,
+                        resync: true,
+                    }));
+                }
+                self.protective = false;
+                Ok(())
+            }
+            Command::StopFollow => {
+                if self.following() {
+                    self.plan = Plan::Idle;
+                }
+                Ok(())
+            }
+            Command::MoveBy { delta } => {
+                self.check_motion_allowed()?;
+                let d = vec3(delta, "delta")?;
+                let r = self.reference_pose();
+                self.start_line(
+                    Isometry3::from_parts(Translation3::from(r.translation.vector + d), r.rotation),
+                    None,
+                    true,
+                )
+            }
+            Command::MoveAlong {
+                direction,
+                distance,
+            } => {
+                self.check_motion_allowed()?;
+                let dir = vec3(direction, "direction")?;
+                let Some(u) = unit(dir) else {
+                    return self
+                        .reject(SimError::InvalidCommand("direction has zero length".into()));
+                };
+                if !distance.is_finite() {
+                    return self.reject(SimError::InvalidCommand("distance is not finite".into()));
+                }
+                let r = self.reference_pose();
+                self.start_line(
+                    Isometry3::from_parts(
+                        Translation3::from(r.translation.vector + u * distance),
+                        r.rotation,
+                    ),
+                    None,
+                    true,
+                )
+            }
+            Command::MoveTo { pose } => {
+                self.check_motion_allowed()?;
+                let Some(goal) = pose.to_isometry() else {
+                    return self.reject(SimError::InvalidCommand("pose is not finite".into()));
+                };
+                self.start_line(goal, None, true)
+            }
+            Command::Rotate { axis, angle } => {
+                self.check_motion_allowed()?;
+                let a = vec3(axis, "axis")?;
+                let Some(u) = unit(a) else {
+                    return self.reject(SimError::InvalidCommand("axis has zero length".into()));
+                };
+                if !angle.is_finite() {
+                    return self.reject(SimError::InvalidCommand("angle is not finite".into()));
+                }
+                let r = self.reference_pose();
+                let rot =
+                    UnitQuaternion::from_axis_angle(&Unit::new_unchecked(u), angle) * r.rotation;
+                self.start_line(Isometry3::from_parts(r.translation, rot), None, true)
+            }
+            Command::Home => {
+                self.check_motion_allowed()?;
+                let goal = self.model.fk(&self.p.home);
+                let home = self.p.home;
+                self.start_line(goal, Some(home), true)
+            }
+            Command::Undo => {
+                self.check_motion_allowed()?;
+                let Some(goal) = self.undo.last().copied() else {
+                    return self.reject(SimError::NothingToUndo);
+                };
+                self.start_line(goal, None, false)?;
+                self.undo.pop();
+                Ok(())
+            }
+        }
+    }
+
+    /// Advance the simulation by `dt` seconds (0 < dt <= `max_dt`).
+    pub fn step(&mut self, dt: f64) -> Result<(), SimError> {
+        if !(dt.is_finite() && dt > 0.0 && dt <= self.p.max_dt) {
+            return Err(SimError::InvalidDt {
+                dt_s: dt,
+                max_s: self.p.max_dt,
+            });
+        }
+        self.time += dt;
+        self.gripper.step(&self.p.gripper, dt);
+        let before = self.tcp.translation.vector;
+        if self.held() {
+            self.brake(dt);
+            match &mut self.plan {
+                Plan::Linear(l) => {
+                    l.restart = true;
+                    l.s_dot = 0.0;
+                }
+                Plan::Follow(f) => f.resync = true,
+                _ => {}
+            }
+            self.q_goal = self.q;
+            self.q_goal_prev = self.q;
+        } else {
+            let goal = self.plan_goal(dt);
+            self.q_goal_prev = self.q_goal;
+            self.q_goal = goal;
+            let (qn, vn) = self.limit(dt);
+            if let Some(e) = self.guard(&qn, &vn) {
+                self.protective = true;
+                self.plan = Plan::Idle;
+                self.last_error = Some(e);
+                self.brake(dt);
+                self.q_goal = self.q;
+                self.q_goal_prev = self.q;
+            } else {
+                self.q = qn;
+                self.v = vn;
+                self.tcp = self.model.fk(&self.q);
+                self.finish_plan();
+            }
+        }
+        self.ee_speed = (self.tcp.translation.vector - before).norm() / dt;
+        self.contacts = self.scene.contacts(&self.p.tool, &self.tcp);
+        Ok(())
+    }
+
+    /// Brake every joint at the stop deceleration.
+    fn brake(&mut self, dt: f64) {
+        let m = self.p.stop_deceleration * dt;
+        for i in 0..DOF {
+            let v = self.v[i];
+            self.v[i] = v - v.signum() * v.abs().min(m);
+            let j = &self.model.joints()[i];
+            self.q[i] = j.clamp(self.q[i] + self.v[i] * dt);
+        }
+        self.tcp = self.model.fk(&self.q);
+    }
+
+    /// The joint goal for this step from the plan.
+    fn plan_goal(&mut self, dt: f64) -> Joints {
+        let scale = self.speed_scale;
+        let (vl, vw) = (
+            self.p.max_linear_speed * scale,
+            self.p.max_angular_speed * scale,
+        );
+        let (al, aw) = (
+            self.p.max_linear_acceleration,
+            self.p.max_angular_acceleration,
+        );
+        let tcp = self.tcp;
+        let now = self.time;
+        let max_interval = self.p.max_target_interval;
+        let setpoint = match &mut self.plan {
+            Plan::Idle => return self.q_goal,
+            Plan::Joint(g) => return *g,
+            Plan::Linear(l) => {
+                if l.restart {
+                    l.start = tcp;
+                    l.s = 0.0;
+                    l.s_dot = 0.0;
+                    l.restart = false;
+                }
+                let len = (l.goal.translation.vector - l.start.translation.vector).norm();
+                let ang = l.start.rotation.angle_to(&l.goal.rotation);
+                let (mut vmax, mut amax) = (f64::INFINITY, f64::INFINITY);
+                if len > 1e-9 {
+                    vmax = vmax.min(vl / len);
+                    amax = amax.min(al / len);
+                }
+                if ang > 1e-9 {
+                    vmax = vmax.min(vw / ang);
+                    amax = amax.min(aw / ang);
+                }
+                if !vmax.is_finite() {
+                    l.s = 1.0;
+                } else {
+                    let r = 1.0 - l.s;
+                    let sd = (l.s_dot + amax * dt)
+                        .min(vmax)
+                        .min(brake_speed(r, amax, dt));
+                    l.s_dot = sd;
+                    l.s = if r <= sd * dt { 1.0 } else { l.s + sd * dt };
+                }
+                lerp_pose(&l.start, &l.goal, l.s)
+            }
+            Plan::Follow(f) => {
+                if f.resync {
+                    f.setpoint = tcp;
+                    f.resync = false;
+                }
+                let desired = match (f.prev, f.latest) {
+                    (Some((tp, pp)), Some((tl, pl))) => {
+                        let interval = (tl - tp).clamp(dt, max_interval);
+                        lerp_pose(&pp, &pl, ((now - tl) / interval).clamp(0.0, 1.0))
+                    }
+                    _ => f.setpoint,
+                };
+                let dp = desired.translation.vector - f.setpoint.translation.vector;
+                let n = dp.norm();
+                let step = if n > vl * dt { dp * (vl * dt / n) } else { dp };
+                let ang = f.setpoint.rotation.angle_to(&desired.rotation);
+                let frac = if ang > vw * dt { vw * dt / ang } else { 1.0 };
+                let rot = f
+                    .setpoint
+                    .rotation
+                    .try_slerp(&desired.rotation, frac, 1e-9)
+                    .unwrap_or(desired.rotation);
+                f.setpoint = Isometry3::from_parts(
+                    Translation3::from(f.setpoint.translation.vector + step),
+                    rot,
+                );
+                f.setpoint
+            }
+        };
+        let seed = self.q_goal;
+        let t = setpoint.translation.vector;
+        match self.ik.solve(&self.model, &setpoint, &seed) {
+            Ok(s) if max_abs_diff(&s.joints, &seed) <= self.p.max_ik_jump => s.joints,
+            other => {
+                let reason = match other {
+                    Err(e) => e.to_string(),
+                    Ok(_) => "the path needs a change of arm configuration".into(),
+                };
+                self.last_error = Some(SimError::Unreachable {
+                    target_m: [t.x, t.y, t.z],
+                    reason,
+                });
+                if !self.following() {
+                    self.plan = Plan::Idle;
+                }
+                seed
+            }
+        }
+    }
+
+    /// Joint limiter: velocity (scaled), acceleration, braking before position limits.
+    fn limit(&self, dt: f64) -> (Joints, Joints) {
+        let mut qn = self.q;
+        let mut vn = self.v;
+        for i in 0..DOF {
+            let j = &self.model.joints()[i];
+            let (q, v) = (self.q[i], self.v[i]);
+            let vmax = j.max_velocity * self.speed_scale;
+            let a = j.max_acceleration;
+            let e = self.q_goal[i] - q;
+            let v_ff = ((self.q_goal[i] - self.q_goal_prev[i]) / dt).clamp(-vmax, vmax);
+            let rel = e.signum() * (e.abs() / dt).min(brake_speed(e.abs(), a, dt));
+            let v_des = (v_ff + rel).clamp(-vmax, vmax);
+            let mut v_new = v_des.clamp(v - a * dt, v + a * dt);
+            v_new = v_new.clamp(-j.max_velocity, j.max_velocity);
+            v_new = v_new.clamp(
+                -brake_speed(q - j.lower, a, dt),
+                brake_speed(j.upper - q, a, dt),
+            );
+            vn[i] = v_new;
+            qn[i] = j.clamp(q + v_new * dt);
+        }
+        (qn, vn)
+    }
+
+    /// The stopping point of a candidate state must keep the TCP in the box and out of the plates.
+    fn guard(&self, qn: &Joints, vn: &Joints) -> Option<SimError> {
+        let mut qs = *qn;
+        for i in 0..DOF {
+            let d = vn[i] * vn[i].abs() / (2.0 * self.p.stop_deceleration);
+            qs[i] = self.model.joints()[i].clamp(qs[i] + d);
+        }
+        let tol = self.p.ik.position_tolerance * 10.0;
+        for q in [qn, &qs] {
+            let pose = self.model.fk(q);
+            let p = pose.translation.vector;
+            if !self.p.workspace.contains(&p, tol) {
+                return Some(SimError::OutsideWorkspace {
+                    target_m: [p.x, p.y, p.z],
+                });
+            }
+            let deepest = self
+                .scene
+                .contacts(&self.p.tool, &pose)
+                .into_iter()
+                .max_by(|a, b| a.depth.total_cmp(&b.depth));
+            if let Some(c) = deepest {
+                let now = self.contacts.iter().map(|c| c.depth).fold(0.0, f64::max);
+                if c.depth > self.p.contact_tolerance && c.depth > now + 1e-9 {
+                    return Some(SimError::Collision {
+                        part: c.part.to_string(),
+                        object: c.object.clone(),
+                        depth_mm: c.depth * 1e3,
+                    });
+                }
+            }
+        }
+        None
+    }
+
+    fn finish_plan(&mut self) {
+        let settled =
+            max_abs_diff(&self.q, &self.q_goal) < 1e-9 && self.v.iter().all(|v| v.abs() < 1e-9);
+        match &self.plan {
+            Plan::Linear(l) if l.s >= 1.0 && settled => {
+                self.plan = match l.then_joints {
+                    Some(j) => Plan::Joint(j),
+                    None => Plan::Idle,
+                };
+            }
+            Plan::Joint(g) if settled && max_abs_diff(&self.q, g) < 1e-9 => self.plan = Plan::Idle,
+            _ => {}
+        }
+    }
+
+    /// A snapshot of the arm.
+    pub fn status(&self) -> RobotStatus {
+        let held = self.held();
+        let moving = self.v.iter().any(|v| v.abs() > 1e-9);
+        let t = self.tcp.translation.vector;
+        RobotStatus {
+            time: self.time,
+            joints: self.q,
+            joint_velocities: self.v,
+            ee: Pose::from(&self.tcp),
+            ee_mm: [t.x * 1e3, t.y * 1e3, t.z * 1e3],
+            ee_speed: self.ee_speed,
+            gripper: self.gripper,
+            activity: match self.plan {
+                Plan::Idle => Activity::Idle,
+                Plan::Linear(ref l) if l.then_joints.is_some() => Activity::Homing,
+                Plan::Linear(_) => Activity::Moving,
+                Plan::Joint(_) => Activity::Homing,
+                Plan::Follow(_) => Activity::Following,
+            },
+            flags: StatusFlags {
+                moving,
+                holding: held,
+                collision: !self.contacts.is_empty(),
+                protective_stop: self.protective,
+                estop: self.estop,
+                paused: self.paused,
+                following: self.following(),
+                deadman_hold: !self.fresh,
+            },
+            speed_scale: self.speed_scale,
+            contacts: self.contacts.clone(),
+            last_error: self.last_error.clone(),
+        }
+    }
+
+    /// Whether the arm has nothing left to do (idle plan, standing still).
+    pub fn is_settled(&self) -> bool {
+        matches!(self.plan, Plan::Idle) && self.v.iter().all(|v| v.abs() < 1e-9)
+    }
+}
+
+fn max_abs_diff(a: &Joints, b: &Joints) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid() {
+        let a = SimArm::farhand_default();
+        assert!(a.is_settled());
+        assert!(a.status().contacts.is_empty());
+    }
+
+    #[test]
+    fn brake_speed_never_overshoots() {
+        for &(d, a, dt) in &[
+            (0.1, 8.0, 0.01),
+            (1e-5, 8.0, 0.01),
+            (0.37, 15.0, 0.004),
+            (2.0, 1.0, 0.05),
+        ] {
+            let mut q = 0.0;
+            let mut v: f64 = brake_speed(d, a, dt);
+            loop {
+                q += v * dt;
+                assert!(q <= d + 1e-12, "{d} {a} {dt}: {q}");
+                if v <= 0.0 {
+                    break;
+                }
+                v = (v - a * dt).max(0.0);
+            }
+        }
+    }
+
+    #[test]
+    fn bad_params_and_dt_rejected() {
+        let m = ArmModel::farhand_arm();
+        let p = SimParams {
+            control_rate_hz: 0.0,
+            ..Default::default()
+        };
+        assert!(SimArm::new(m.clone(), Scene::empty(), p).is_err());
+        let p = SimParams {
+            home: [0.0; DOF],
+            ..Default::default()
+        };
+        assert!(
+            SimArm::new(m, Scene::empty(), p).is_err(),
+            "zero pose is outside the box"
+        );
+        let mut a = SimArm::farhand_default();
+        assert!(a.step(0.0).is_err());
+        assert!(a.step(f64::NAN).is_err());
+        assert!(a.step(1.0).is_err());
+    }
+}
