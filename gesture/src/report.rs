@@ -1,0 +1,468 @@
+//! The paper's evaluations as library functions returning serialisable results:
+//! accuracy per feature set and combination on held-out synthetic players (Figs 10-11),
+//! accuracy versus the fraction of the transition seen, and the MediaPipe keypoint evaluation.
+//!
+//! ```text
+//! SynthExperiment ─ players 0..P (train) ─ windows ─ fit ─ model ─┐
+//!                 └ players P..P+Q (held out) ─ trials ───────────┴─> completion accuracy,
+//!                                                                     early-prediction curve
+//! keypoint.csv text ─ parse ─ block split ─ fit (T = 1) ─> MethodReport {"method": "lstm", ...}
+//! ```
+
+use crate::dataset::{WindowParams, trial_features, windows_from_trials};
+use crate::features::FeatureSet;
+use crate::keypoint::{KEYPOINT_CLASSES, keypoint_set, parse_keypoint_csv, split_held_out};
+use crate::lstm::{InputKind, LstmModel, LstmParams, ModelSpec, TrainMetrics, fit};
+use crate::metrics::Confusion;
+use crate::synth::{SynthParams, Trial};
+use crate::{GestureError, Shape};
+use serde::{Deserialize, Serialize};
+
+/// One method's scores, the row format of `farhand eval gesture --json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MethodReport {
+    /// Method name (`lstm`).
+    pub method: String,
+    /// Fraction correct.
+    pub accuracy: f64,
+    /// Macro-averaged F1.
+    pub macro_f1: f64,
+    /// `confusion[true][predicted]`, classes in label order.
+    pub confusion: Vec<Vec<u32>>,
+}
+
+impl MethodReport {
+    /// The row of a confusion matrix.
+    pub fn from_confusion(method: &str, c: &Confusion) -> MethodReport {
+        MethodReport {
+            method: method.to_string(),
+            accuracy: c.accuracy(),
+            macro_f1: c.macro_f1(),
+            confusion: c.counts.clone(),
+        }
+    }
+}
+
+/// A synthetic train / held-out experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SynthExperiment {
+    /// Seed of the players, the throws and the training.
+    pub seed: u64,
+    /// Training players (indices `0..train_players`).
+    pub train_players: u32,
+    /// Held-out players (the next indices).
+    pub test_players: u32,
+    /// Training throws per player, class and speed.
+    pub train_repeats: u32,
+    /// Held-out throws per player, class and speed.
+    pub test_repeats: u32,
+    /// Window length, convention and frame interval (the feature set is chosen per run).
+    pub window: WindowParams,
+    /// LSTM training parameters (its seed is replaced by `seed`).
+    pub lstm: LstmParams,
+}
+
+impl Default for SynthExperiment {
+    fn default() -> Self {
+        SynthExperiment {
+            seed: 0,
+            train_players: 10,
+            test_players: 5,
+            train_repeats: 8,
+            test_repeats: 4,
+            window: WindowParams::default(),
+            lstm: LstmParams::default(),
+        }
+    }
+}
+
+impl SynthExperiment {
+    fn synth(&self, first: u32, players: u32, repeats: u32) -> SynthParams {
+        SynthParams {
+            seed: self.seed,
+            first_player: first,
+            players,
+            repeats,
+            ..SynthParams::default()
+        }
+    }
+
+    /// The training trials.
+    pub fn train_trials(&self) -> Result<Vec<Trial>, GestureError> {
+        self.synth(0, self.train_players, self.train_repeats)
+            .generate()
+    }
+
+    /// The held-out trials (players the training never saw).
+    pub fn test_trials(&self) -> Result<Vec<Trial>, GestureError> {
+        self.synth(self.train_players, self.test_players, self.test_repeats)
+            .generate()
+    }
+
+    /// Trains one model on the training players with `feature_set`.
+    pub fn train(
+        &self,
+        feature_set: FeatureSet,
+    ) -> Result<(LstmModel, TrainMetrics), GestureError> {
+        let window = WindowParams {
+            feature_set,
+            ..self.window
+        };
+        let data = windows_from_trials(&self.train_trials()?, &window)?;
+        let spec = ModelSpec {
+            classes: Shape::ALL.iter().map(|s| s.name().to_string()).collect(),
+            input: InputKind::Hand3d {
+                feature_set,
+                convention: window.convention,
+            },
+            frame_interval: window.frame_interval,
+        };
+        let params = LstmParams {
+            seed: self.seed,
+            ..self.lstm.clone()
+        };
+        fit(&params, &data, &spec)
+    }
+}
+
+/// One bin of the early-prediction curve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CurveBin {
+    /// Upper edge of the bin of "fraction of the transition seen" (bins are `(upto - 0.2, upto]`).
+    pub upto: f32,
+    /// Accuracy of the windows ending in the bin.
+    pub accuracy: f64,
+    /// Windows in the bin.
+    pub windows: usize,
+}
+
+/// Accuracy versus how much of the transition has been seen.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EarlyCurve {
+    /// Five bins of 20 %.
+    pub bins: Vec<CurveBin>,
+    /// Mean over transitions of the earliest fraction from which the prediction is right through
+    /// completion (a transition never right at completion counts as 1).
+    pub mean_first_correct_fraction: f64,
+    /// Transitions wrong at completion.
+    pub never_correct: usize,
+    /// Transitions evaluated.
+    pub transitions: usize,
+    /// Confusion matrix of the windows ending at completion (classes in [`Shape`] order).
+    pub completion: MethodReport,
+}
+
+fn model_window(model: &LstmModel) -> Result<WindowParams, GestureError> {
+    match model.meta().input {
+        InputKind::Hand3d {
+            feature_set,
+            convention,
+        } => Ok(WindowParams {
+            seq_len: model.meta().seq_len,
+            feature_set,
+            convention,
+            frame_interval: model.meta().frame_interval,
+        }),
+        InputKind::Keypoint2d => Err(GestureError::Model("not a 3-D hand model".into())),
+    }
+}
+
+/// Evaluates a 3-D model on trials: completion accuracy and the early-prediction curve.
+pub fn early_curve(model: &LstmModel, trials: &[Trial]) -> Result<EarlyCurve, GestureError> {
+    let wp = model_window(model)?;
+    let t = wp.seq_len;
+    let mut bins = vec![(0usize, 0usize); 5];
+    let mut conf = Confusion::new(Shape::ALL.len());
+    let (mut sum_first, mut never, mut count) = (0.0f64, 0usize, 0usize);
+    let mut window = Vec::new();
+    for trial in trials {
+        let feats = trial_features(trial, &wp)?;
+        let first = trial.transition_start;
+        if first < t {
+            return Err(GestureError::InvalidParam(
+                "trials need at least T frames before the transition".into(),
+            ));
+        }
+        let mut first_right: Option<f32> = None;
+        let mut pred = 0;
+        for end in first..=trial.completion_frame() {
+            window.clear();
+            for f in &feats[end + 1 - t..=end] {
+                window.extend_from_slice(f);
+            }
+            pred = model.predict(&window)?.0;
+            let right = pred == trial.target.index();
+            let frac = trial.progress_at(end);
+            let b = (((frac * 5.0).ceil() as usize).max(1) - 1).min(4);
+            bins[b].0 += usize::from(right);
+            bins[b].1 += 1;
+            if right {
+                first_right.get_or_insert(frac);
+            } else {
+                first_right = None;
+            }
+        }
+        conf.add(trial.target.index(), pred);
+        count += 1;
+        match first_right {
+            Some(f) => sum_first += f64::from(f),
+            None => {
+                never += 1;
+                sum_first += 1.0;
+            }
+        }
+    }
+    Ok(EarlyCurve {
+        bins: bins
+            .iter()
+            .enumerate()
+            .map(|(i, &(r, n))| CurveBin {
+                upto: (i + 1) as f32 * 0.2,
+                accuracy: if n == 0 { 0.0 } else { r as f64 / n as f64 },
+                windows: n,
+            })
+            .collect(),
+        mean_first_correct_fraction: if count == 0 {
+            0.0
+        } else {
+            sum_first / count as f64
+        },
+        never_correct: never,
+        transitions: count,
+        completion: MethodReport::from_confusion("lstm", &conf),
+    })
+}
+
+/// One row of the feature-set comparison (Figs 10-11).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FeatureSetRow {
+    /// Feature set name, e.g. `coordinate+length+angle`.
+    pub feature_set: String,
+    /// Features per frame.
+    pub dim: usize,
+    /// Held-out accuracy at completion of the transition.
+    pub accuracy: f64,
+    /// Held-out macro F1 at completion.
+    pub macro_f1: f64,
+    /// Mean earliest fraction of the transition from which the prediction stays right.
+    pub mean_first_correct_fraction: f64,
+    /// Accuracy on the training windows.
+    pub train_accuracy: f64,
+}
+
+/// The feature-set comparison.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FeatureSetReport {
+    /// The experiment.
+    pub experiment: SynthExperiment,
+    /// Held-out transitions per row.
+    pub test_transitions: usize,
+    /// One row per feature set.
+    pub rows: Vec<FeatureSetRow>,
+}
+
+/// Trains and evaluates one model per feature set (deterministic given the experiment).
+pub fn feature_set_report(
+    experiment: &SynthExperiment,
+    sets: &[FeatureSet],
+) -> Result<FeatureSetReport, GestureError> {
+    if sets.is_empty() || sets.iter().any(FeatureSet::is_empty) {
+        return Err(GestureError::InvalidParam(
+            "need non-empty feature sets".into(),
+        ));
+    }
+    let test = experiment.test_trials()?;
+    let mut rows = Vec::new();
+    for &set in sets {
+        let (model, metrics) = experiment.train(set)?;
+        let curve = early_curve(&model, &test)?;
+        rows.push(FeatureSetRow {
+            feature_set: set.name(),
+            dim: set.dim(),
+            accuracy: curve.completion.accuracy,
+            macro_f1: curve.completion.macro_f1,
+            mean_first_correct_fraction: curve.mean_first_correct_fraction,
+            train_accuracy: metrics.train_accuracy,
+        });
+    }
+    Ok(FeatureSetReport {
+        experiment: experiment.clone(),
+        test_transitions: test.len(),
+        rows,
+    })
+}
+
+/// The MediaPipe keypoint experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KeypointExperiment {
+    /// Seed of the split and the training.
+    pub seed: u64,
+    /// Contiguous blocks per class.
+    pub blocks: usize,
+    /// Blocks held out per class.
+    pub test_blocks: usize,
+    /// LSTM parameters (its seed is replaced by `seed`).
+    pub lstm: LstmParams,
+}
+
+impl Default for KeypointExperiment {
+    fn default() -> Self {
+        KeypointExperiment {
+            seed: 0,
+            blocks: 10,
+            test_blocks: 2,
+            lstm: LstmParams {
+                epochs: 30,
+                ..LstmParams::default()
+            },
+        }
+    }
+}
+
+/// A trained keypoint model with its held-out scores.
+#[derive(Debug, Clone)]
+pub struct KeypointResult {
+    /// The model.
+    pub model: LstmModel,
+    /// Training summary.
+    pub metrics: TrainMetrics,
+    /// Held-out scores.
+    pub report: MethodReport,
+    /// Training rows.
+    pub train_rows: usize,
+    /// Held-out rows.
+    pub test_rows: usize,
+}
+
+/// Parses `keypoint.csv` text, splits it, trains the 2-D model and scores the held-out rows.
+pub fn train_keypoint(
+    csv: &str,
+    experiment: &KeypointExperiment,
+) -> Result<KeypointResult, GestureError> {
+    let rows = parse_keypoint_csv(csv)?;
+    let classes = rows
+        .iter()
+        .map(|r| r.label)
+        .max()
+        .map_or(0, |m| m as usize + 1)
+        .max(2);
+    let (tr, te) = split_held_out(
+        &rows,
+        experiment.blocks,
+        experiment.test_blocks,
+        experiment.seed,
+    )?;
+    let train = keypoint_set(&rows, &tr)?;
+    let test = keypoint_set(&rows, &te)?;
+    let names = (0..classes)
+        .map(|i| {
+            KEYPOINT_CLASSES
+                .get(i)
+                .map_or_else(|| format!("class_{i}"), |s| s.to_string())
+        })
+        .collect();
+    let spec = ModelSpec {
+        classes: names,
+        input: InputKind::Keypoint2d,
+        frame_interval: 0.0,
+    };
+    let params = LstmParams {
+        seed: experiment.seed,
+        ..experiment.lstm.clone()
+    };
+    let (model, metrics) = fit(&params, &train, &spec)?;
+    let conf = model.evaluate(&test)?;
+    Ok(KeypointResult {
+        model,
+        metrics,
+        report: MethodReport::from_confusion("lstm", &conf),
+        train_rows: tr.len(),
+        test_rows: te.len(),
+    })
+}
+
+/// `farhand eval gesture --format mediapipe-keypoint`: the rows this crate contributes.
+pub fn eval_mediapipe_keypoint(
+    csv: &str,
+    experiment: &KeypointExperiment,
+) -> Result<Vec<MethodReport>, GestureError> {
+    Ok(vec![train_keypoint(csv, experiment)?.report])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::keypoint::tests::synthetic_csv;
+
+    fn tiny() -> SynthExperiment {
+        SynthExperiment {
+            seed: 3,
+            train_players: 2,
+            test_players: 1,
+            train_repeats: 1,
+            test_repeats: 1,
+            lstm: LstmParams {
+                hidden: 12,
+                epochs: 4,
+                batch_size: 32,
+                learning_rate: 0.01,
+                ..LstmParams::default()
+            },
+            ..SynthExperiment::default()
+        }
+    }
+
+    #[test]
+    fn feature_report_has_a_row_per_set_and_sane_numbers() {
+        let sets = [FeatureSet::COORD_LENGTH_ANGLE, FeatureSet::from_mask(4)];
+        let r = feature_set_report(&tiny(), &sets).unwrap();
+        assert_eq!(r.rows.len(), 2);
+        assert_eq!(r.test_transitions, 15);
+        for row in &r.rows {
+            assert!((0.0..=1.0).contains(&row.accuracy));
+            assert!((0.0..=1.0).contains(&row.mean_first_correct_fraction));
+        }
+        // even a tiny model beats chance (0.2) on the angle features
+        assert!(r.rows[1].train_accuracy > 0.4, "{:?}", r.rows[1]);
+        assert!(feature_set_report(&tiny(), &[]).is_err());
+    }
+
+    #[test]
+    fn early_curve_bins_cover_every_transition_window() {
+        let exp = tiny();
+        let (model, _) = exp.train(FeatureSet::from_mask(6)).unwrap();
+        let test = exp.test_trials().unwrap();
+        let c = early_curve(&model, &test).unwrap();
+        let windows: usize = c.bins.iter().map(|b| b.windows).sum();
+        let expected: usize = test.iter().map(|t| t.transition_len).sum();
+        assert_eq!(windows, expected);
+        assert_eq!(c.transitions, test.len());
+        assert_eq!(
+            c.completion.confusion.iter().flatten().sum::<u32>() as usize,
+            test.len()
+        );
+    }
+
+    #[test]
+    fn keypoint_eval_on_a_synthetic_csv() {
+        let csv = synthetic_csv(30, 1);
+        let exp = KeypointExperiment {
+            lstm: LstmParams {
+                hidden: 8,
+                epochs: 20,
+                batch_size: 16,
+                learning_rate: 0.02,
+                ..LstmParams::default()
+            },
+            ..KeypointExperiment::default()
+        };
+        let rows = eval_mediapipe_keypoint(&csv, &exp).unwrap();
+        assert_eq!(rows.len(), 1);
+        assert_eq!(rows[0].method, "lstm");
+        assert_eq!(rows[0].confusion.len(), 3);
+        assert!(rows[0].accuracy > 0.9, "{:?}", rows[0]);
+        let json = serde_json::to_value(&rows).unwrap();
+        assert!(json[0].get("macro_f1").is_some());
+        assert!(eval_mediapipe_keypoint("0,1", &exp).is_err());
+    }
+}
