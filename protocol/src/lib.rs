@@ -23,10 +23,18 @@
 #![warn(missing_docs)]
 
 pub mod channel;
+pub mod fit;
 pub mod frame;
 pub mod message;
+pub mod netsim;
+pub mod pair;
+pub mod session;
 mod wire;
 
 pub use frame::{AckFields, FRAME_OVERHEAD, Frame, FrameError, FrameView, MAX_PAYLOAD, VERSION};
 pub use message::{Kind, Message};
+pub use session::{
+    ConfigError, Event, FitConfig, LongGap, Policy, ReliableConfig, SendError, Session,
+    SessionConfig, Stats, Time,
+};
 pub use wire::{LENGTH_QUANTUM_M, Malformed, normalize_quat, truncate_utf8};
