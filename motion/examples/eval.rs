@@ -21,9 +21,16 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     match format {
         "ts" => {
             let dir = Path::new(&path);
-            let name = dir.file_name().and_then(|n| n.to_str()).ok_or("bad folder name")?;
-            let mut train = parse_ts(&std::fs::read_to_string(dir.join(format!("{name}_TRAIN.ts")))?)?;
-            let mut test = parse_ts(&std::fs::read_to_string(dir.join(format!("{name}_TEST.ts")))?)?;
+            let name = dir
+                .file_name()
+                .and_then(|n| n.to_str())
+                .ok_or("bad folder name")?;
+            let mut train = parse_ts(&std::fs::read_to_string(
+                dir.join(format!("{name}_TRAIN.ts")),
+            )?)?;
+            let mut test = parse_ts(&std::fs::read_to_string(
+                dir.join(format!("{name}_TEST.ts")),
+            )?)?;
             train.impute_missing();
             test.impute_missing();
             let params = EvalParams::for_ts(train.dim());
@@ -33,21 +40,104 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         "mediapipe-history" => {
             let text = std::fs::read_to_string(&path)?;
             let labels_path = Path::new(&path).with_file_name("point_history_labels.csv");
-            let names = std::fs::read_to_string(labels_path).map(|t| parse_labels(&t)).unwrap_or_default();
+            let names = std::fs::read_to_string(labels_path)
+                .map(|t| parse_labels(&t))
+                .unwrap_or_default();
             let ds = parse_point_history(&text, &names)?;
-            let (train, test) = ds.stratified_split(0.3, 0)?;
-            let rows = evaluate(&train, &test, &EvalParams::for_point_history())?;
+            let split = args.get(3).map(String::as_str).unwrap_or("blocked");
+            let (train, test) = if split == "random" {
+                ds.stratified_split(0.3, 0)?
+            } else {
+                ds.blocked_split(0.3, 15)?
+            };
+            let mut params = EvalParams::for_point_history();
+            if let Some(n) = args.get(4) {
+                params.classifier.hmm.n_states = n.parse()?;
+            }
+            if args.get(5).map(String::as_str) == Some("joint") {
+                params.classifier.posterior = PosteriorScale::Joint;
+            }
+            if args.get(6).map(String::as_str) == Some("sim") {
+                params.classifier.ss_distance = farhand_motion::hybrid::SsDistance::Simulation;
+            }
+            match std::env::var("FEAT").as_deref() {
+                Ok("raw") => params.classifier.features = Features::Raw,
+                Ok("rel") => params.classifier.features = Features::RelativeWithVelocity,
+                _ => {}
+            }
+            if std::env::var("TOPO").as_deref() == Ok("ergodic") {
+                params.classifier.hmm.topology = Topology::Ergodic;
+            }
+            if std::env::var("NOTURN").is_ok() {
+                params.classifier.turn = false;
+            }
+            if let Ok(f) = std::env::var("FLOOR") {
+                params.classifier.rel_var_floor = f.parse()?;
+            }
+            let rows = evaluate(&train, &test, &params)?;
+            println!("{split} split: train {} test {}", train.len(), test.len());
             println!("{}", serde_json::to_string(&rows)?);
-            let fp = ForecastParams { horizon: 8, origin_stride: 0, gom: GomParams { components: 2, ..GomParams::default() } };
-            println!("{}", serde_json::to_string(&forecast_eval(&train, &test, &fp)?)?);
+            let fp = ForecastParams {
+                horizon: 8,
+                origin_stride: 0,
+                gom: GomParams {
+                    components: 2,
+                    ..GomParams::default()
+                },
+            };
+            println!(
+                "{}",
+                serde_json::to_string(&forecast_eval(&train, &test, &fp)?)?
+            );
         }
         "synth" => {
-            let train = generate(&SynthParams { persons: 8, reps: 3, ..SynthParams::default() }, 1)?;
-            let test = generate(&SynthParams { persons: 4, reps: 3, ..SynthParams::default() }, 2)?;
+            let train = generate(
+                &SynthParams {
+                    persons: 8,
+                    reps: 3,
+                    ..SynthParams::default()
+                },
+                1,
+            )?;
+            let test = generate(
+                &SynthParams {
+                    persons: 4,
+                    reps: 3,
+                    ..SynthParams::default()
+                },
+                2,
+            )?;
             let rows = evaluate(&train, &test, &EvalParams::for_synth())?;
             println!("{}", serde_json::to_string(&rows)?);
             let fr = forecast_eval(&train, &test, &ForecastParams::default())?;
             println!("{}", serde_json::to_string(&fr)?);
+            let rolling = ForecastParams {
+                origin_stride: 5,
+                ..ForecastParams::default()
+            };
+            println!(
+                "{}",
+                serde_json::to_string(&forecast_eval(&train, &test, &rolling)?)?
+            );
+            // Shock sensitivity: swipe_left GOM, palm y of the two initial frames +80 %.
+            let swipes: Vec<_> = (0..train.len())
+                .filter(|&i| train.labels[i] == 0)
+                .map(|i| train.series[i].clone())
+                .collect();
+            let p = ForecastParams::default().gom.fit(&swipes)?.predictor();
+            let x = &test.series[0];
+            let r = shock_response(
+                &p,
+                &x.row(0).iter().copied().collect::<Vec<_>>(),
+                &x.row(1).iter().copied().collect::<Vec<_>>(),
+                1,
+                0.8,
+                30,
+            )?;
+            println!(
+                "shock on dim 1 (+80%): peak {:?} settle_frames {:?}",
+                r.peak, r.settle_frames
+            );
         }
         other => return Err(format!("unknown format {other}").into()),
     }

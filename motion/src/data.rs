@@ -50,18 +50,26 @@ impl Dataset {
     /// Checks labels, class names and that all sequences share one dimension and are finite.
     pub fn check(&self) -> Result<()> {
         if self.series.len() != self.labels.len() {
-            return Err(MotionError::InvalidData("one label per sequence expected".into()));
+            return Err(MotionError::InvalidData(
+                "one label per sequence expected".into(),
+            ));
         }
         let dim = self.dim();
         for (i, (s, &l)) in self.series.iter().zip(&self.labels).enumerate() {
             if s.nrows() == 0 || s.ncols() != dim {
-                return Err(MotionError::InvalidData(format!("sequence {i} is empty or has a different dimension")));
+                return Err(MotionError::InvalidData(format!(
+                    "sequence {i} is empty or has a different dimension"
+                )));
             }
             if s.iter().any(|v| !v.is_finite()) {
-                return Err(MotionError::InvalidData(format!("sequence {i} holds a missing or non-finite value")));
+                return Err(MotionError::InvalidData(format!(
+                    "sequence {i} holds a missing or non-finite value"
+                )));
             }
             if l >= self.class_names.len() {
-                return Err(MotionError::InvalidData(format!("sequence {i} has label {l} without a class name")));
+                return Err(MotionError::InvalidData(format!(
+                    "sequence {i} has label {l} without a class name"
+                )));
             }
         }
         Ok(())
@@ -112,7 +120,9 @@ impl Dataset {
     /// `round(test_fraction · n_class)` sequences in the test set. Returns (train, test).
     pub fn stratified_split(&self, test_fraction: f64, seed: u64) -> Result<(Dataset, Dataset)> {
         if !(test_fraction.is_finite() && (0.0..1.0).contains(&test_fraction)) {
-            return Err(MotionError::InvalidParam("test_fraction must be in [0, 1)".into()));
+            return Err(MotionError::InvalidParam(
+                "test_fraction must be in [0, 1)".into(),
+            ));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let (mut train, mut test) = (Vec::new(), Vec::new());
@@ -133,8 +143,45 @@ impl Dataset {
     }
 }
 
+impl Dataset {
+    /// Deterministic blocked split for data recorded as overlapping sliding windows (such as
+    /// `point_history.csv`, where a row is mostly the previous row shifted by one frame): within
+    /// each class, in file order, the last `round(test_fraction · n_class)` sequences form the
+    /// test set and the `guard` sequences just before them are dropped, so no test window shares
+    /// frames with a training window. A random split of such data puts near-copies of each test
+    /// window in the training set. Returns (train, test).
+    pub fn blocked_split(&self, test_fraction: f64, guard: usize) -> Result<(Dataset, Dataset)> {
+        if !(test_fraction.is_finite() && (0.0..1.0).contains(&test_fraction)) {
+            return Err(MotionError::InvalidParam(
+                "test_fraction must be in [0, 1)".into(),
+            ));
+        }
+        let (mut train, mut test) = (Vec::new(), Vec::new());
+        for c in 0..self.class_names.len() {
+            let idx: Vec<usize> = (0..self.len()).filter(|&i| self.labels[i] == c).collect();
+            let n_test = (test_fraction * idx.len() as f64).round() as usize;
+            let cut = idx.len() - n_test;
+            if !idx.is_empty() && cut <= guard {
+                return Err(MotionError::InvalidData(format!(
+                    "class '{}' has {} sequences: too few for a test fraction of {test_fraction} and a guard of {guard}",
+                    self.class_names[c],
+                    idx.len()
+                )));
+            }
+            test.extend_from_slice(&idx[cut..]);
+            train.extend_from_slice(&idx[..cut.saturating_sub(guard)]);
+        }
+        train.sort_unstable();
+        test.sort_unstable();
+        Ok((self.subset(&train), self.subset(&test)))
+    }
+}
+
 fn perr(line: usize, msg: impl Into<String>) -> MotionError {
-    MotionError::Parse { line, msg: msg.into() }
+    MotionError::Parse {
+        line,
+        msg: msg.into(),
+    }
 }
 
 fn parse_value(tok: &str, line: usize) -> Result<f64> {
@@ -142,7 +189,9 @@ fn parse_value(tok: &str, line: usize) -> Result<f64> {
     if tok == "?" || tok.eq_ignore_ascii_case("nan") {
         return Ok(f64::NAN);
     }
-    let v: f64 = tok.parse().map_err(|_| perr(line, format!("'{tok}' is not a number")))?;
+    let v: f64 = tok
+        .parse()
+        .map_err(|_| perr(line, format!("'{tok}' is not a number")))?;
     if !v.is_finite() {
         return Err(perr(line, format!("'{tok}' is not finite")));
     }
@@ -170,7 +219,10 @@ pub fn parse_ts(text: &str) -> Result<Dataset> {
         }
         if !in_data {
             if !line.starts_with('@') {
-                return Err(perr(ln, "expected a header tag starting with '@' before @data"));
+                return Err(perr(
+                    ln,
+                    "expected a header tag starting with '@' before @data",
+                ));
             }
             let mut parts = line.split_whitespace();
             let tag = parts.next().unwrap_or("").to_ascii_lowercase();
@@ -183,9 +235,13 @@ pub fn parse_ts(text: &str) -> Result<Dataset> {
                 }
             };
             match tag.as_str() {
-                "@problemname" | "@missing" | "@univariate" | "@equallength" | "@serieslength" | "@targetlabel" => {
+                "@problemname" | "@missing" | "@univariate" | "@equallength" | "@serieslength"
+                | "@targetlabel" => {
                     if tag == "@targetlabel" && flag(&rest)? {
-                        return Err(perr(ln, "regression .ts files (@targetLabel true) are not supported"));
+                        return Err(perr(
+                            ln,
+                            "regression .ts files (@targetLabel true) are not supported",
+                        ));
                     }
                 }
                 "@timestamps" => {
@@ -194,9 +250,15 @@ pub fn parse_ts(text: &str) -> Result<Dataset> {
                     }
                 }
                 "@dimensions" => {
-                    let d: usize = rest.first().and_then(|s| s.parse().ok()).ok_or_else(|| perr(ln, "@dimensions needs a number"))?;
+                    let d: usize = rest
+                        .first()
+                        .and_then(|s| s.parse().ok())
+                        .ok_or_else(|| perr(ln, "@dimensions needs a number"))?;
                     if d == 0 || d > MAX_DIMENSIONS {
-                        return Err(perr(ln, format!("@dimensions must be in 1..={MAX_DIMENSIONS}")));
+                        return Err(perr(
+                            ln,
+                            format!("@dimensions must be in 1..={MAX_DIMENSIONS}"),
+                        ));
                     }
                     dims_decl = Some(d);
                 }
@@ -205,7 +267,9 @@ pub fn parse_ts(text: &str) -> Result<Dataset> {
                     has_labels = Some(on);
                     if on && rest.len() > 1 {
                         if rest.len() - 1 > MAX_CLASSES {
-                            return Err(MotionError::Limit(format!("more than {MAX_CLASSES} classes")));
+                            return Err(MotionError::Limit(format!(
+                                "more than {MAX_CLASSES} classes"
+                            )));
                         }
                         declared = Some(rest[1..].iter().map(|s| s.to_string()).collect());
                     }
@@ -226,23 +290,36 @@ pub fn parse_ts(text: &str) -> Result<Dataset> {
         // A data case.
         let fields: Vec<&str> = line.split(':').collect();
         if fields.len() < 2 {
-            return Err(perr(ln, "a case needs at least one dimension and a class label separated by ':'"));
+            return Err(perr(
+                ln,
+                "a case needs at least one dimension and a class label separated by ':'",
+            ));
         }
         let label = fields[fields.len() - 1].trim();
         let dim_fields = &fields[..fields.len() - 1];
         if let Some(d) = dims_decl
             && dim_fields.len() != d
         {
-            return Err(perr(ln, format!("case has {} dimensions, header says {d}", dim_fields.len())));
+            return Err(perr(
+                ln,
+                format!("case has {} dimensions, header says {d}", dim_fields.len()),
+            ));
         }
         if dim_fields.len() > MAX_DIMENSIONS {
-            return Err(MotionError::Limit(format!("more than {MAX_DIMENSIONS} dimensions")));
+            return Err(MotionError::Limit(format!(
+                "more than {MAX_DIMENSIONS} dimensions"
+            )));
         }
         let mut cols: Vec<Vec<f64>> = Vec::with_capacity(dim_fields.len());
         for f in dim_fields {
-            let vals: Vec<f64> = f.split(',').map(|t| parse_value(t, ln)).collect::<Result<_>>()?;
+            let vals: Vec<f64> = f
+                .split(',')
+                .map(|t| parse_value(t, ln))
+                .collect::<Result<_>>()?;
             if vals.len() > MAX_LENGTH {
-                return Err(MotionError::Limit(format!("series longer than {MAX_LENGTH}")));
+                return Err(MotionError::Limit(format!(
+                    "series longer than {MAX_LENGTH}"
+                )));
             }
             cols.push(vals);
         }
@@ -254,12 +331,19 @@ pub fn parse_ts(text: &str) -> Result<Dataset> {
             Some(c) => c,
             None if declared.is_none() => {
                 if ds.class_names.len() >= MAX_CLASSES {
-                    return Err(MotionError::Limit(format!("more than {MAX_CLASSES} classes")));
+                    return Err(MotionError::Limit(format!(
+                        "more than {MAX_CLASSES} classes"
+                    )));
                 }
                 ds.class_names.push(label.to_string());
                 ds.class_names.len() - 1
             }
-            None => return Err(perr(ln, format!("class label '{label}' is not in @classLabel"))),
+            None => {
+                return Err(perr(
+                    ln,
+                    format!("class label '{label}' is not in @classLabel"),
+                ));
+            }
         };
         if ds.series.len() >= MAX_SERIES {
             return Err(MotionError::Limit(format!("more than {MAX_SERIES} series")));
@@ -276,7 +360,9 @@ pub fn parse_ts(text: &str) -> Result<Dataset> {
     }
     let dim = ds.dim();
     if ds.series.iter().any(|s| s.ncols() != dim) {
-        return Err(MotionError::InvalidData("cases have different numbers of dimensions".into()));
+        return Err(MotionError::InvalidData(
+            "cases have different numbers of dimensions".into(),
+        ));
     }
     Ok(ds)
 }
@@ -284,7 +370,10 @@ pub fn parse_ts(text: &str) -> Result<Dataset> {
 /// Parses a class-name file, one name a line (as `point_history_labels.csv`; a byte-order mark
 /// and blank lines are ignored).
 pub fn parse_labels(text: &str) -> Vec<String> {
-    text.lines().map(|l| l.trim().trim_start_matches('\u{feff}').trim().to_string()).filter(|l| !l.is_empty()).collect()
+    text.lines()
+        .map(|l| l.trim().trim_start_matches('\u{feff}').trim().to_string())
+        .filter(|l| !l.is_empty())
+        .collect()
 }
 
 /// Parses MediaPipe `point_history.csv`: per line an integer label then 16 (x, y) fingertip
@@ -301,9 +390,18 @@ pub fn parse_point_history(text: &str, class_names: &[String]) -> Result<Dataset
         }
         let toks: Vec<&str> = line.split(',').collect();
         if toks.len() != 33 {
-            return Err(perr(ln, format!("expected a label and 32 values, found {} fields", toks.len())));
+            return Err(perr(
+                ln,
+                format!(
+                    "expected a label and 32 values, found {} fields",
+                    toks.len()
+                ),
+            ));
         }
-        let label: usize = toks[0].trim().parse().map_err(|_| perr(ln, format!("label '{}' is not a class number", toks[0])))?;
+        let label: usize = toks[0]
+            .trim()
+            .parse()
+            .map_err(|_| perr(ln, format!("label '{}' is not a class number", toks[0])))?;
         if label >= MAX_CLASSES {
             return Err(MotionError::Limit(format!("label above {MAX_CLASSES}")));
         }
@@ -317,7 +415,8 @@ pub fn parse_point_history(text: &str, class_names: &[String]) -> Result<Dataset
         if ds.series.len() >= MAX_SERIES {
             return Err(MotionError::Limit(format!("more than {MAX_SERIES} series")));
         }
-        ds.series.push(DMatrix::from_fn(16, 2, |t, d| vals[2 * t + d]));
+        ds.series
+            .push(DMatrix::from_fn(16, 2, |t, d| vals[2 * t + d]));
         ds.labels.push(label);
         max_label = max_label.max(label);
     }
@@ -328,7 +427,10 @@ pub fn parse_point_history(text: &str, class_names: &[String]) -> Result<Dataset
         ds.class_names = (0..=max_label).map(|l| l.to_string()).collect();
     } else {
         if max_label >= class_names.len() {
-            return Err(MotionError::InvalidData(format!("label {max_label} has no class name ({} names given)", class_names.len())));
+            return Err(MotionError::InvalidData(format!(
+                "label {max_label} has no class name ({} names given)",
+                class_names.len()
+            )));
         }
         ds.class_names = class_names.to_vec();
     }
@@ -360,7 +462,10 @@ mod tests {
 
     #[test]
     fn ts_univariate_without_declared_names() {
-        let ds = parse_ts("@problemName U\n@univariate true\n@classLabel true\n@data\n1.5,2,3:b\n0,0,0:a\n").unwrap();
+        let ds = parse_ts(
+            "@problemName U\n@univariate true\n@classLabel true\n@data\n1.5,2,3:b\n0,0,0:a\n",
+        )
+        .unwrap();
         assert_eq!(ds.class_names, vec!["b", "a"]);
         assert_eq!(ds.series[0].shape(), (3, 1));
     }
@@ -368,7 +473,13 @@ mod tests {
     #[test]
     fn ts_errors_name_the_line() {
         let e = parse_ts("@problemName U\n@classLabel true a\n@data\n1,x,3:a\n").unwrap_err();
-        assert_eq!(e, MotionError::Parse { line: 4, msg: "'x' is not a number".into() });
+        assert_eq!(
+            e,
+            MotionError::Parse {
+                line: 4,
+                msg: "'x' is not a number".into()
+            }
+        );
         assert!(parse_ts("@classLabel true a\n@data\n1,2:b\n").is_err());
         assert!(parse_ts("@dimensions 2\n@classLabel true a\n@data\n1,2:a\n").is_err());
         assert!(parse_ts("@timeStamps true\n@classLabel true a\n@data\n").is_err());
@@ -392,13 +503,18 @@ mod tests {
         assert!((ds.series[0][(15, 1)] - 0.31).abs() < 1e-12);
         assert!(parse_point_history("1,2,3\n", &names).is_err());
         assert!(parse_point_history(&text.replacen('2', "9", 1), &names).is_err());
-        assert_eq!(parse_point_history(&text, &[]).unwrap().class_names.len(), 3);
+        assert_eq!(
+            parse_point_history(&text, &[]).unwrap().class_names.len(),
+            3
+        );
     }
 
     #[test]
     fn split_is_stratified_and_deterministic() {
         let ds = Dataset {
-            series: (0..40).map(|i| DMatrix::from_element(3, 1, i as f64)).collect(),
+            series: (0..40)
+                .map(|i| DMatrix::from_element(3, 1, i as f64))
+                .collect(),
             labels: (0..40).map(|i| i % 2).collect(),
             class_names: vec!["a".into(), "b".into()],
         };
@@ -407,5 +523,14 @@ mod tests {
         assert_eq!(te.labels.iter().filter(|&&l| l == 0).count(), 5);
         assert_eq!(ds.stratified_split(0.25, 3).unwrap().1, te);
         assert_ne!(ds.stratified_split(0.25, 4).unwrap().1, te);
+        let (tr, te) = ds.blocked_split(0.25, 2).unwrap();
+        assert_eq!((tr.len(), te.len()), (26, 10));
+        // Class 0 is rows 0, 2, .., 38: test = its last 5 (rows 30..=38), guard drops 26 and 28.
+        assert_eq!(te.series[0][(0, 0)], 30.0);
+        assert!(
+            tr.series
+                .iter()
+                .all(|s| s[(0, 0)] != 26.0 && s[(0, 0)] != 28.0)
+        );
     }
 }

@@ -31,7 +31,9 @@ impl DtwParams {
     /// Validates the parameters.
     pub fn check(&self) -> Result<()> {
         if !(self.window.is_finite() && (0.0..=1.0).contains(&self.window)) {
-            return Err(MotionError::InvalidParam("DTW window must be in [0, 1]".into()));
+            return Err(MotionError::InvalidParam(
+                "DTW window must be in [0, 1]".into(),
+            ));
         }
         Ok(())
     }
@@ -79,10 +81,17 @@ impl DtwParams {
     }
 
     /// Label of the training sequence nearest to `x` under DTW (ties: the first).
-    pub fn nearest(&self, train: &[DMatrix<f64>], labels: &[usize], x: &DMatrix<f64>) -> Result<usize> {
+    pub fn nearest(
+        &self,
+        train: &[DMatrix<f64>],
+        labels: &[usize],
+        x: &DMatrix<f64>,
+    ) -> Result<usize> {
         self.check()?;
         if train.is_empty() || train.len() != labels.len() {
-            return Err(MotionError::InvalidData("1-NN needs a non-empty training set with one label per sequence".into()));
+            return Err(MotionError::InvalidData(
+                "1-NN needs a non-empty training set with one label per sequence".into(),
+            ));
         }
         check_sequence(x, train[0].ncols(), "1-NN DTW")?;
         let mut best = f64::INFINITY;
@@ -112,7 +121,9 @@ mod tests {
         assert_eq!(full.distance(&a, &a).unwrap(), 0.0);
         // Diagonal only (band 0 widened to the length difference) costs more.
         let c = DMatrix::from_row_slice(5, 1, &[0.0, 1.0, 2.0, 1.0, 0.0]);
-        assert!(DtwParams { window: 0.0 }.distance(&a, &c).unwrap() > full.distance(&a, &c).unwrap());
+        assert!(
+            DtwParams { window: 0.0 }.distance(&a, &c).unwrap() > full.distance(&a, &c).unwrap()
+        );
     }
 
     #[test]
@@ -121,7 +132,11 @@ mod tests {
         let down = DMatrix::from_fn(8, 2, |t, d| -(t as f64) * (d as f64 + 1.0));
         let probe = DMatrix::from_fn(9, 2, |t, d| 0.9 * t as f64 * (d as f64 + 1.0));
         let p = DtwParams::default();
-        assert_eq!(p.nearest(&[up.clone(), down.clone()], &[3, 7], &probe).unwrap(), 3);
+        assert_eq!(
+            p.nearest(&[up.clone(), down.clone()], &[3, 7], &probe)
+                .unwrap(),
+            3
+        );
         assert!(p.nearest(&[up], &[1], &DMatrix::zeros(4, 3)).is_err());
         assert!(DtwParams { window: 2.0 }.check().is_err());
     }

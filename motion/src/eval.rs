@@ -44,11 +44,14 @@ impl EvalParams {
     /// structure), so the HMMs see the raw values and their steps and each GOM equation is a pure
     /// AR(2) on its channel; channels come in joints of 3 when `dim` is a multiple of 3.
     pub fn for_ts(dim: usize) -> Self {
-        let components = if dim % 3 == 0 { 3 } else { 1 };
+        let components = if dim.is_multiple_of(3) { 3 } else { 1 };
         Self {
             classifier: HmmSsParams {
                 features: Features::WithVelocity,
-                gom: GomParams { components, ..GomParams::default() },
+                gom: GomParams {
+                    components,
+                    ..GomParams::default()
+                },
                 ..HmmSsParams::default()
             },
             dtw: DtwParams::default(),
@@ -60,7 +63,10 @@ impl EvalParams {
         Self {
             classifier: HmmSsParams {
                 features: Features::WithVelocity,
-                gom: GomParams { components: 2, ..GomParams::default() },
+                gom: GomParams {
+                    components: 2,
+                    ..GomParams::default()
+                },
                 ..HmmSsParams::default()
             },
             dtw: DtwParams::default(),
@@ -72,7 +78,10 @@ impl EvalParams {
         Self {
             classifier: HmmSsParams {
                 features: Features::RelativeWithVelocity,
-                gom: GomParams { components: 3, ..GomParams::default() },
+                gom: GomParams {
+                    components: 3,
+                    ..GomParams::default()
+                },
                 ..HmmSsParams::default()
             },
             dtw: DtwParams::default(),
@@ -87,9 +96,15 @@ impl EvalParams {
 }
 
 /// Accuracy, macro F1 and confusion matrix of predictions against the truth.
-pub fn metrics(truth: &[usize], pred: &[usize], n_classes: usize) -> Result<(f64, f64, Vec<Vec<usize>>)> {
+pub fn metrics(
+    truth: &[usize],
+    pred: &[usize],
+    n_classes: usize,
+) -> Result<(f64, f64, Vec<Vec<usize>>)> {
     if truth.len() != pred.len() || truth.is_empty() {
-        return Err(MotionError::InvalidData("truth and predictions must be non-empty and of equal length".into()));
+        return Err(MotionError::InvalidData(
+            "truth and predictions must be non-empty and of equal length".into(),
+        ));
     }
     if truth.iter().chain(pred).any(|&c| c >= n_classes) {
         return Err(MotionError::InvalidData("class index out of range".into()));
@@ -112,12 +127,21 @@ pub fn metrics(truth: &[usize], pred: &[usize], n_classes: usize) -> Result<(f64
         f1_sum += f1;
         n_f1 += 1;
     }
-    Ok((correct as f64 / truth.len() as f64, f1_sum / n_f1.max(1) as f64, conf))
+    Ok((
+        correct as f64 / truth.len() as f64,
+        f1_sum / n_f1.max(1) as f64,
+        conf,
+    ))
 }
 
 fn row(method: &str, truth: &[usize], pred: &[usize], n: usize) -> Result<EvalRow> {
     let (accuracy, macro_f1, confusion) = metrics(truth, pred, n)?;
-    Ok(EvalRow { method: method.into(), accuracy, macro_f1, confusion })
+    Ok(EvalRow {
+        method: method.into(),
+        accuracy,
+        macro_f1,
+        confusion,
+    })
 }
 
 /// Trains on `train`, classifies `test` with plain HMMs (`hmm`), the hybrid rule (`hmm_ss`) and
@@ -131,7 +155,9 @@ pub fn evaluate(train: &Dataset, test: &Dataset, params: &EvalParams) -> Result<
         return Err(MotionError::InvalidData("empty test set".into()));
     }
     if train.class_names != test.class_names || train.dim() != test.dim() {
-        return Err(MotionError::InvalidData("train and test sets differ in classes or dimension".into()));
+        return Err(MotionError::InvalidData(
+            "train and test sets differ in classes or dimension".into(),
+        ));
     }
     let n = train.class_names.len();
     let clf = params.classifier.fit(train)?;
@@ -144,7 +170,84 @@ pub fn evaluate(train: &Dataset, test: &Dataset, params: &EvalParams) -> Result<
         hyb.push(s.hybrid_class);
         dtw.push(params.dtw.nearest(&train.series, &train.labels, x)?);
     }
-    Ok(vec![row("hmm", &test.labels, &hmm, n)?, row("hmm_ss", &test.labels, &hyb, n)?, row("dtw_1nn", &test.labels, &dtw, n)?])
+    Ok(vec![
+        row("hmm", &test.labels, &hmm, n)?,
+        row("hmm_ss", &test.labels, &hyb, n)?,
+        row("dtw_1nn", &test.labels, &dtw, n)?,
+    ])
+}
+
+/// `farhand eval gesture --format ts`: parses the `NAME_TRAIN.ts` and `NAME_TEST.ts` texts,
+/// fills missing values by interpolation and runs [`evaluate`] with [`EvalParams::for_ts`].
+pub fn eval_ts(train_text: &str, test_text: &str) -> Result<Vec<EvalRow>> {
+    let mut train = crate::data::parse_ts(train_text)?;
+    let mut test = crate::data::parse_ts(test_text)?;
+    train.impute_missing();
+    test.impute_missing();
+    if train.class_names != test.class_names {
+        // Files without a declared label list number classes by first appearance: align them.
+        let mut names = train.class_names.clone();
+        for n in &test.class_names {
+            if !names.contains(n) {
+                names.push(n.clone());
+            }
+        }
+        let remap = |d: &mut Dataset| {
+            d.labels = d
+                .labels
+                .iter()
+                .map(|&l| {
+                    names
+                        .iter()
+                        .position(|n| *n == d.class_names[l])
+                        .unwrap_or(0)
+                })
+                .collect();
+            d.class_names = names.clone();
+        };
+        remap(&mut train);
+        remap(&mut test);
+    }
+    evaluate(&train, &test, &EvalParams::for_ts(train.dim()))
+}
+
+/// Result of [`eval_point_history`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PointHistoryReport {
+    /// Sequences in the training part of the split.
+    pub train: usize,
+    /// Sequences in the test part.
+    pub test: usize,
+    /// Recognition rows (`hmm`, `hmm_ss`, `dtw_1nn`).
+    pub rows: Vec<EvalRow>,
+    /// Forecasting rows: 8 frames forecast from the first two of every test sequence.
+    pub forecast: Vec<ForecastRow>,
+}
+
+/// `farhand eval gesture --format mediapipe-history`: parses `point_history.csv` (and the
+/// optional `point_history_labels.csv` text, may be empty), splits it with
+/// [`Dataset::blocked_split`]`(0.3, 15)` (the rows are overlapping sliding windows, so a random
+/// split would leak near-copies of test rows into training) and runs [`evaluate`] with
+/// [`EvalParams::for_point_history`] and [`forecast_eval`].
+pub fn eval_point_history(text: &str, labels_text: &str) -> Result<PointHistoryReport> {
+    let ds = crate::data::parse_point_history(text, &crate::data::parse_labels(labels_text))?;
+    let (train, test) = ds.blocked_split(0.3, 15)?;
+    let rows = evaluate(&train, &test, &EvalParams::for_point_history())?;
+    let fp = ForecastParams {
+        horizon: 8,
+        origin_stride: 0,
+        gom: GomParams {
+            components: 2,
+            ..GomParams::default()
+        },
+    };
+    let forecast = forecast_eval(&train, &test, &fp)?;
+    Ok(PointHistoryReport {
+        train: train.len(),
+        test: test.len(),
+        rows,
+        forecast,
+    })
 }
 
 /// Parameters of [`forecast_eval`].
@@ -161,7 +264,14 @@ pub struct ForecastParams {
 
 impl Default for ForecastParams {
     fn default() -> Self {
-        Self { horizon: 30, origin_stride: 0, gom: GomParams { components: 3, ..GomParams::default() } }
+        Self {
+            horizon: 30,
+            origin_stride: 0,
+            gom: GomParams {
+                components: 3,
+                ..GomParams::default()
+            },
+        }
     }
 }
 
@@ -195,25 +305,47 @@ fn mean_stats(v: &[TheilStats]) -> TheilStats {
 
 /// Fits GOMs on `train` and forecasts `horizon` frames of every `test` sequence from two
 /// observed frames, for the per-class GOM, a pooled GOM and two naive forecasts.
-pub fn forecast_eval(train: &Dataset, test: &Dataset, params: &ForecastParams) -> Result<Vec<ForecastRow>> {
+pub fn forecast_eval(
+    train: &Dataset,
+    test: &Dataset,
+    params: &ForecastParams,
+) -> Result<Vec<ForecastRow>> {
     params.gom.check()?;
     train.check()?;
     test.check()?;
     if params.horizon == 0 || params.horizon > 100_000 {
-        return Err(MotionError::InvalidParam("horizon must be in 1..=100000".into()));
+        return Err(MotionError::InvalidParam(
+            "horizon must be in 1..=100000".into(),
+        ));
     }
     if train.class_names != test.class_names || train.dim() != test.dim() {
-        return Err(MotionError::InvalidData("train and test sets differ in classes or dimension".into()));
+        return Err(MotionError::InvalidData(
+            "train and test sets differ in classes or dimension".into(),
+        ));
     }
     let d = train.dim();
     let mut per_class = Vec::new();
     for c in 0..train.class_names.len() {
-        let seqs: Vec<DMatrix<f64>> = (0..train.len()).filter(|&i| train.labels[i] == c).map(|i| train.series[i].clone()).collect();
-        per_class.push(if seqs.is_empty() { None } else { Some(params.gom.fit(&seqs)?.predictor()) });
+        let seqs: Vec<DMatrix<f64>> = (0..train.len())
+            .filter(|&i| train.labels[i] == c)
+            .map(|i| train.series[i].clone())
+            .collect();
+        per_class.push(if seqs.is_empty() {
+            None
+        } else {
+            Some(params.gom.fit(&seqs)?.predictor())
+        });
     }
     let pooled = params.gom.fit(&train.series)?.predictor();
     let cv = Ar2Predictor::constant_velocity(d);
-    let hold = Ar2Predictor { dim: d, a1: (0..d * d).map(|i| if i % (d + 1) == 0 { 1.0 } else { 0.0 }).collect(), a2: vec![0.0; d * d], c: vec![0.0; d] };
+    let hold = Ar2Predictor {
+        dim: d,
+        a1: (0..d * d)
+            .map(|i| if i % (d + 1) == 0 { 1.0 } else { 0.0 })
+            .collect(),
+        a2: vec![0.0; d * d],
+        c: vec![0.0; d],
+    };
     let names = ["gom_class", "gom_pooled", "constant_velocity", "hold"];
     let mut abs: Vec<Vec<TheilStats>> = vec![Vec::new(); 4];
     let mut rel: Vec<Vec<TheilStats>> = vec![Vec::new(); 4];
@@ -223,13 +355,25 @@ pub fn forecast_eval(train: &Dataset, test: &Dataset, params: &ForecastParams) -
         while origin + params.horizon < t_n {
             let prev2: Vec<f64> = x.row(origin - 1).iter().copied().collect();
             let prev1: Vec<f64> = x.row(origin).iter().copied().collect();
-            let actual: Vec<f64> = (origin + 1..=origin + params.horizon).flat_map(|t| x.row(t).iter().copied().collect::<Vec<_>>()).collect();
-            let actual_rel: Vec<f64> = actual.iter().enumerate().map(|(i, v)| v - prev1[i % d]).collect();
+            let actual: Vec<f64> = (origin + 1..=origin + params.horizon)
+                .flat_map(|t| x.row(t).iter().copied().collect::<Vec<_>>())
+                .collect();
+            let actual_rel: Vec<f64> = actual
+                .iter()
+                .enumerate()
+                .map(|(i, v)| v - prev1[i % d])
+                .collect();
             let class_pred = per_class[label].as_ref().unwrap_or(&pooled);
             for (m, p) in [class_pred, &pooled, &cv, &hold].into_iter().enumerate() {
                 let f = p.forecast(&prev2, &prev1, params.horizon)?;
-                let fv: Vec<f64> = (0..params.horizon).flat_map(|t| f.row(t).iter().copied().collect::<Vec<_>>()).collect();
-                let fr: Vec<f64> = fv.iter().enumerate().map(|(i, v)| v - prev1[i % d]).collect();
+                let fv: Vec<f64> = (0..params.horizon)
+                    .flat_map(|t| f.row(t).iter().copied().collect::<Vec<_>>())
+                    .collect();
+                let fr: Vec<f64> = fv
+                    .iter()
+                    .enumerate()
+                    .map(|(i, v)| v - prev1[i % d])
+                    .collect();
                 abs[m].push(theil(&fv, &actual)?);
                 rel[m].push(theil(&fr, &actual_rel)?);
             }
@@ -240,10 +384,18 @@ pub fn forecast_eval(train: &Dataset, test: &Dataset, params: &ForecastParams) -
         }
     }
     if abs[0].is_empty() {
-        return Err(MotionError::InvalidData(format!("no test sequence is longer than horizon + 2 = {} frames", params.horizon + 2)));
+        return Err(MotionError::InvalidData(format!(
+            "no test sequence is longer than horizon + 2 = {} frames",
+            params.horizon + 2
+        )));
     }
     Ok((0..4)
-        .map(|m| ForecastRow { method: names[m].into(), theil: mean_stats(&abs[m]), theil_displacement: mean_stats(&rel[m]), windows: abs[m].len() })
+        .map(|m| ForecastRow {
+            method: names[m].into(),
+            theil: mean_stats(&abs[m]),
+            theil_displacement: mean_stats(&rel[m]),
+            windows: abs[m].len(),
+        })
         .collect())
 }
 
@@ -265,13 +417,25 @@ mod tests {
 
     #[test]
     fn evaluate_rows_serialise_with_the_agreed_names() {
-        let p = SynthParams { persons: 2, reps: 1, ..SynthParams::default() };
+        let p = SynthParams {
+            persons: 2,
+            reps: 1,
+            ..SynthParams::default()
+        };
         let train = generate(&p, 11).unwrap();
         let test = generate(&SynthParams { persons: 1, ..p }, 12).unwrap();
         let params = EvalParams {
             classifier: HmmSsParams {
-                hmm: HmmParams { n_states: 3, n_iter: 3, ..HmmParams::default() },
-                gom: GomParams { components: 3, mle_evals: 0, ..GomParams::default() },
+                hmm: HmmParams {
+                    n_states: 3,
+                    n_iter: 3,
+                    ..HmmParams::default()
+                },
+                gom: GomParams {
+                    components: 3,
+                    mle_evals: 0,
+                    ..GomParams::default()
+                },
                 ..HmmSsParams::default()
             },
             dtw: DtwParams::default(),
@@ -289,16 +453,114 @@ mod tests {
         }
     }
 
+    /// Writes a dataset in the `.ts` format (palm x, y, z relative to the first frame).
+    fn to_ts(d: &Dataset) -> String {
+        let mut out = String::from(
+            "# synthetic\n@problemName Toy\n@timeStamps false\n@missing false\n@univariate false\n@dimensions 3\n@equalLength false\n@classLabel true",
+        );
+        for n in &d.class_names {
+            out.push(' ');
+            out.push_str(n);
+        }
+        out.push_str("\n@data\n");
+        for (x, &l) in d.series.iter().zip(&d.labels) {
+            let dims: Vec<String> = (0..3)
+                .map(|k| {
+                    x.column(k)
+                        .iter()
+                        .map(|v| format!("{:.5}", v - x[(0, k)]))
+                        .collect::<Vec<_>>()
+                        .join(",")
+                })
+                .collect();
+            out.push_str(&format!("{}:{}\n", dims.join(":"), d.class_names[l]));
+        }
+        out
+    }
+
+    #[test]
+    fn eval_ts_runs_on_ts_text() {
+        let p = SynthParams {
+            persons: 3,
+            reps: 2,
+            ..SynthParams::default()
+        };
+        let train = to_ts(&generate(&p, 31).unwrap());
+        let test = to_ts(&generate(&SynthParams { persons: 1, ..p }, 32).unwrap());
+        let rows = eval_ts(&train, &test).unwrap();
+        assert_eq!(rows.len(), 3);
+        for r in &rows {
+            assert_eq!(r.confusion.len(), 9);
+            assert!(r.accuracy > 0.5, "{r:?}");
+        }
+        assert!(eval_ts(&train, "@classLabel true a\n@data\n").is_err());
+    }
+
+    #[test]
+    fn eval_point_history_runs_on_csv_text() {
+        // Fingertip (x, y) relative to the first frame, 16 frames, four classes of synthetic
+        // gestures (swipe left, circle cw, circle ccw, stop pushed as "no motion in x-y").
+        let d = generate(
+            &SynthParams {
+                persons: 5,
+                reps: 12,
+                ..SynthParams::default()
+            },
+            41,
+        )
+        .unwrap();
+        let mut text = String::new();
+        for (x, &l) in d.series.iter().zip(&d.labels) {
+            let label = match l {
+                7 => 0,
+                4 => 1,
+                5 => 2,
+                0 => 3,
+                _ => continue,
+            };
+            text.push_str(&label.to_string());
+            for t in 0..16 {
+                let r = t * (x.nrows() - 1) / 15;
+                text.push_str(&format!(
+                    ",{:.6},{:.6}",
+                    x[(r, 3)] - x[(0, 3)],
+                    -(x[(r, 4)] - x[(0, 4)])
+                ));
+            }
+            text.push('\n');
+        }
+        let rep = eval_point_history(&text, "Stop\nClockwise\nCounter Clockwise\nMove\n").unwrap();
+        assert_eq!(rep.rows.len(), 3);
+        assert_eq!((rep.train, rep.test), (4 * 27, 4 * 18));
+        assert!(rep.rows[1].accuracy > 0.7, "{:?}", rep.rows[1]);
+        assert_eq!(rep.forecast.len(), 4);
+        assert!(eval_point_history("x\n", "").is_err());
+    }
+
     #[test]
     fn gom_forecast_beats_naive_forecasts_on_synthetic_gestures() {
-        let p = SynthParams { persons: 3, reps: 2, ..SynthParams::default() };
+        let p = SynthParams {
+            persons: 3,
+            reps: 2,
+            ..SynthParams::default()
+        };
         let train = generate(&p, 21).unwrap();
         let test = generate(&SynthParams { persons: 2, ..p }, 22).unwrap();
-        let fp = ForecastParams { gom: GomParams { components: 3, mle_evals: 0, ..GomParams::default() }, ..ForecastParams::default() };
+        let fp = ForecastParams {
+            gom: GomParams {
+                components: 3,
+                mle_evals: 0,
+                ..GomParams::default()
+            },
+            ..ForecastParams::default()
+        };
         let rows = forecast_eval(&train, &test, &fp).unwrap();
         let get = |m: &str| rows.iter().find(|r| r.method == m).unwrap().clone();
         let (g, cv) = (get("gom_class"), get("constant_velocity"));
-        assert!(g.theil_displacement.rmse < cv.theil_displacement.rmse, "{g:?} vs {cv:?}");
+        assert!(
+            g.theil_displacement.rmse < cv.theil_displacement.rmse,
+            "{g:?} vs {cv:?}"
+        );
         for r in &rows {
             let t = r.theil;
             assert!((t.bias + t.variance + t.covariance - 1.0).abs() < 1e-9);

@@ -34,10 +34,14 @@ pub struct TheilStats {
 /// perfect forecast has U = 0 and, by convention, Uᶜ = 1 (no systematic error).
 pub fn theil(forecast: &[f64], actual: &[f64]) -> Result<TheilStats> {
     if forecast.len() != actual.len() || forecast.is_empty() {
-        return Err(MotionError::InvalidData("forecast and actual must be non-empty and of equal length".into()));
+        return Err(MotionError::InvalidData(
+            "forecast and actual must be non-empty and of equal length".into(),
+        ));
     }
     if forecast.iter().chain(actual).any(|v| !v.is_finite()) {
-        return Err(MotionError::InvalidData("forecast and actual must be finite".into()));
+        return Err(MotionError::InvalidData(
+            "forecast and actual must be finite".into(),
+        ));
     }
     let n = forecast.len() as f64;
     let mf = forecast.iter().sum::<f64>() / n;
@@ -65,7 +69,14 @@ pub fn theil(forecast: &[f64], actual: &[f64]) -> Result<TheilStats> {
     } else {
         (0.0, 0.0, 1.0)
     };
-    Ok(TheilStats { u, bias, variance, covariance, rmse, n: forecast.len() })
+    Ok(TheilStats {
+        u,
+        bias,
+        variance,
+        covariance,
+        rmse,
+        n: forecast.len(),
+    })
 }
 
 /// Response of a simulated gesture to a shock on one dimension in its two initial frames.
@@ -88,10 +99,19 @@ pub struct ShockResponse {
 /// Shock-sensitivity simulation (the paper's sensitivity analysis): simulates `steps` frames
 /// from the two initial frames `prev2`, `prev1`, once as given and once with dimension `dim`
 /// of both frames multiplied by `1 + factor`, and reports the difference.
-pub fn shock_response(p: &Ar2Predictor, prev2: &[f64], prev1: &[f64], dim: usize, factor: f64, steps: usize) -> Result<ShockResponse> {
+pub fn shock_response(
+    p: &Ar2Predictor,
+    prev2: &[f64],
+    prev1: &[f64],
+    dim: usize,
+    factor: f64,
+    steps: usize,
+) -> Result<ShockResponse> {
     p.check()?;
     if dim >= p.dim || !factor.is_finite() {
-        return Err(MotionError::InvalidParam("shock dimension out of range or factor not finite".into()));
+        return Err(MotionError::InvalidParam(
+            "shock dimension out of range or factor not finite".into(),
+        ));
     }
     let base = p.forecast(prev2, prev1, steps)?;
     let (mut s2, mut s1) = (prev2.to_vec(), prev1.to_vec());
@@ -108,16 +128,28 @@ pub fn shock_response(p: &Ar2Predictor, prev2: &[f64], prev1: &[f64], dim: usize
         // Steps of the deviation, including the step from the shocked initial frame.
         let init = s1[k] - prev1[k];
         let mut last = init;
-        let steps_k: Vec<f64> = col.iter().map(|v| { let s = v - last; last = *v; s.abs() }).collect();
+        let steps_k: Vec<f64> = col
+            .iter()
+            .map(|v| {
+                let s = v - last;
+                last = *v;
+                s.abs()
+            })
+            .collect();
         let peak_step = steps_k.iter().fold(0.0f64, |m, v| m.max(*v));
         if peak_step > 0.0 {
-            settle[k] = steps_k.iter().rposition(|s| *s > 0.01 * peak_step).map_or(0, |i| i + 1);
+            settle[k] = steps_k
+                .iter()
+                .rposition(|s| *s > 0.01 * peak_step)
+                .map_or(0, |i| i + 1);
         }
     }
     Ok(ShockResponse {
         shocked_dim: dim,
         factor,
-        deviation: (0..dev.nrows()).map(|t| dev.row(t).iter().copied().collect()).collect(),
+        deviation: (0..dev.nrows())
+            .map(|t| dev.row(t).iter().copied().collect())
+            .collect(),
         peak,
         settle_frames: settle,
     })
@@ -132,14 +164,19 @@ mod tests {
         let a: Vec<f64> = (0..50).map(|t| (t as f64 * 0.3).sin() + 2.0).collect();
         let ma = a.iter().sum::<f64>() / 50.0;
         let cases: Vec<Vec<f64>> = vec![
-            a.iter().map(|v| v + 0.1).collect(),                         // pure bias
-            a.iter().map(|v| ma + 1.5 * (v - ma)).collect(),             // variance
-            (0..50).map(|t| (t as f64 * 0.3 + 0.4).sin() + 2.0).collect(), // phase: covariance
-            (0..50).map(|t| ((t * 7919) % 13) as f64 / 13.0).collect(),  // unrelated
+            a.iter().map(|v| v + 0.1).collect(),             // pure bias
+            a.iter().map(|v| ma + 1.5 * (v - ma)).collect(), // variance
+            (0..50)
+                .map(|t| (t as f64 * 0.3 + 0.4).sin() + 2.0)
+                .collect(), // phase: covariance
+            (0..50).map(|t| ((t * 7919) % 13) as f64 / 13.0).collect(), // unrelated
         ];
         for f in &cases {
             let s = theil(f, &a).unwrap();
-            assert!((s.bias + s.variance + s.covariance - 1.0).abs() < 1e-9, "{s:?}");
+            assert!(
+                (s.bias + s.variance + s.covariance - 1.0).abs() < 1e-9,
+                "{s:?}"
+            );
             assert!((0.0..=1.0).contains(&s.u));
         }
         let b = theil(&cases[0], &a).unwrap();
@@ -159,7 +196,12 @@ mod tests {
     #[test]
     fn shock_on_a_coupled_dimension_moves_the_other_one_then_settles() {
         // x follows y's steps with a lag: x(t)-x(t-1) = 0.5 (y(t-1)-y(t-2)); y decays its step by 0.5.
-        let p = Ar2Predictor { dim: 2, a1: vec![1.0, 0.5, 0.0, 1.5], a2: vec![0.0, -0.5, 0.0, -0.5], c: vec![0.0, 0.0] };
+        let p = Ar2Predictor {
+            dim: 2,
+            a1: vec![1.0, 0.5, 0.0, 1.5],
+            a2: vec![0.0, -0.5, 0.0, -0.5],
+            c: vec![0.0, 0.0],
+        };
         let r = shock_response(&p, &[0.0, 1.0], &[0.0, 2.0], 1, 0.8, 40).unwrap();
         assert!(r.peak[0] > 0.1, "{r:?}");
         assert!(r.settle_frames[0] > 1 && r.settle_frames[0] < 20, "{r:?}");

@@ -67,7 +67,14 @@ pub struct GomParams {
 
 impl Default for GomParams {
     fn default() -> Self {
-        Self { components: 1, cross: CrossTerms::IntraAndInterJoint, drift: true, ridge: 1e-9, mle_evals: 300, mle_max_sequences: 64 }
+        Self {
+            components: 1,
+            cross: CrossTerms::IntraAndInterJoint,
+            drift: true,
+            ridge: 1e-9,
+            mle_evals: 300,
+            mle_max_sequences: 64,
+        }
     }
 }
 
@@ -116,10 +123,14 @@ impl GomParams {
             return Err(MotionError::InvalidParam("components must be >= 1".into()));
         }
         if !(self.ridge.is_finite() && self.ridge >= 0.0) {
-            return Err(MotionError::InvalidParam("ridge must be finite and >= 0".into()));
+            return Err(MotionError::InvalidParam(
+                "ridge must be finite and >= 0".into(),
+            ));
         }
         if self.mle_evals > 100_000 {
-            return Err(MotionError::InvalidParam("mle_evals must be at most 100000".into()));
+            return Err(MotionError::InvalidParam(
+                "mle_evals must be at most 100000".into(),
+            ));
         }
         Ok(())
     }
@@ -129,7 +140,10 @@ impl GomParams {
         let c = self.components;
         let (p, a) = (j / c, j % c);
         let mut r = vec![j];
-        if matches!(self.cross, CrossTerms::IntraJoint | CrossTerms::IntraAndInterJoint) {
+        if matches!(
+            self.cross,
+            CrossTerms::IntraJoint | CrossTerms::IntraAndInterJoint
+        ) {
             r.extend((0..c).filter(|b| *b != a).map(|b| p * c + b));
         }
         if self.cross == CrossTerms::IntraAndInterJoint {
@@ -142,7 +156,10 @@ impl GomParams {
     /// three frames. Deterministic.
     pub fn fit(&self, seqs: &[DMatrix<f64>]) -> Result<Gom> {
         self.check()?;
-        let dim = seqs.first().map(|s| s.ncols()).ok_or_else(|| MotionError::InvalidData("no training sequences".into()))?;
+        let dim = seqs
+            .first()
+            .map(|s| s.ncols())
+            .ok_or_else(|| MotionError::InvalidData("no training sequences".into()))?;
         if dim == 0 || dim > MAX_DIMS || dim % self.components != 0 {
             return Err(MotionError::InvalidData(format!(
                 "dimension {dim} must be in 1..={MAX_DIMS} and a multiple of components = {}",
@@ -154,9 +171,15 @@ impl GomParams {
         }
         let usable: Vec<&DMatrix<f64>> = seqs.iter().filter(|s| s.nrows() >= 3).collect();
         if usable.is_empty() {
-            return Err(MotionError::InvalidData("GOM needs sequences of at least 3 frames".into()));
+            return Err(MotionError::InvalidData(
+                "GOM needs sequences of at least 3 frames".into(),
+            ));
         }
-        let refine: Vec<&DMatrix<f64>> = usable.iter().take(self.mle_max_sequences.max(1)).copied().collect();
+        let refine: Vec<&DMatrix<f64>> = usable
+            .iter()
+            .take(self.mle_max_sequences.max(1))
+            .copied()
+            .collect();
         let mut equations = Vec::with_capacity(dim);
         let (mut ls_total, mut mle_total) = (0.0, 0.0);
         for j in 0..dim {
@@ -164,11 +187,19 @@ impl GomParams {
             let eq = self.least_squares(&usable, j, &regs)?;
             let ll0 = kalman_equation_ll(&eq, j, &refine);
             ls_total += ll0;
-            let eq = if self.mle_evals > 0 { self.refine(eq, j, &refine, ll0) } else { eq };
+            let eq = if self.mle_evals > 0 {
+                self.refine(eq, j, &refine, ll0)
+            } else {
+                eq
+            };
             mle_total += kalman_equation_ll(&eq, j, &refine);
             equations.push(eq);
         }
-        Ok(Gom { equations, ls_log_likelihood: ls_total, mle_log_likelihood: mle_total })
+        Ok(Gom {
+            equations,
+            ls_log_likelihood: ls_total,
+            mle_log_likelihood: mle_total,
+        })
     }
 
     fn least_squares(&self, seqs: &[&DMatrix<f64>], j: usize, regs: &[usize]) -> Result<Equation> {
@@ -296,7 +327,13 @@ impl Equation {
     /// State after the first two observations `y0`, `y1` of this equation's dimension.
     pub(crate) fn init_state(&self, y0: f64, y1: f64) -> EqState {
         let r = self.r.max(1e-300);
-        EqState { m1: y1, m2: y0, p11: r, p12: 0.0, p22: r }
+        EqState {
+            m1: y1,
+            m2: y0,
+            p11: r,
+            p12: 0.0,
+            p22: r,
+        }
     }
 
     /// One Kalman step: `y` is the new observation of this dimension, `step(d)` the observed
@@ -333,7 +370,12 @@ impl Equation {
 
 /// Runs the scalar-observation Kalman filter of equation `eq` (dimension `j`) over `s`,
 /// calling `on_innovation(innovation, innovation_variance)` for frames 2.. .
-fn kalman_equation_pass(eq: &Equation, j: usize, s: &DMatrix<f64>, mut on_innovation: impl FnMut(f64, f64)) {
+fn kalman_equation_pass(
+    eq: &Equation,
+    j: usize,
+    s: &DMatrix<f64>,
+    mut on_innovation: impl FnMut(f64, f64),
+) {
     if s.nrows() < 3 {
         return;
     }
@@ -370,7 +412,12 @@ impl Gom {
     /// Kalman log-likelihood (eq 10) of one sequence, summed over the equations.
     pub fn log_likelihood(&self, x: &DMatrix<f64>) -> Result<f64> {
         check_sequence(x, self.dim(), "GOM likelihood")?;
-        Ok(self.equations.iter().enumerate().map(|(j, eq)| kalman_equation_ll(eq, j, &[x])).sum())
+        Ok(self
+            .equations
+            .iter()
+            .enumerate()
+            .map(|(j, eq)| kalman_equation_ll(eq, j, &[x]))
+            .sum())
     }
 
     /// The model's one-step simulated values õₜ^{t-1} (Kalman predictions from the real
@@ -394,7 +441,9 @@ impl Gom {
     /// dimension, > 0). Sequences shorter than three frames have distance 0.
     pub fn distance(&self, x: &DMatrix<f64>, scale: &[f64]) -> Result<f64> {
         if scale.len() != self.dim() || scale.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
-            return Err(MotionError::InvalidParam("scale must have one positive entry per dimension".into()));
+            return Err(MotionError::InvalidParam(
+                "scale must have one positive entry per dimension".into(),
+            ));
         }
         let p = self.one_step_predictions(x)?;
         if p.nrows() == 0 {
@@ -437,17 +486,37 @@ impl Ar2Predictor {
             a1[j * dim + j] = 2.0;
             a2[j * dim + j] = -1.0;
         }
-        Self { dim, a1, a2, c: vec![0.0; dim] }
+        Self {
+            dim,
+            a1,
+            a2,
+            c: vec![0.0; dim],
+        }
     }
 
     /// Checks the shapes and that every coefficient is finite.
     pub fn check(&self) -> Result<()> {
         let d2 = self.dim * self.dim;
-        if self.dim == 0 || self.dim > MAX_DIMS || self.a1.len() != d2 || self.a2.len() != d2 || self.c.len() != self.dim {
-            return Err(MotionError::InvalidParam("AR(2) predictor shapes are inconsistent".into()));
+        if self.dim == 0
+            || self.dim > MAX_DIMS
+            || self.a1.len() != d2
+            || self.a2.len() != d2
+            || self.c.len() != self.dim
+        {
+            return Err(MotionError::InvalidParam(
+                "AR(2) predictor shapes are inconsistent".into(),
+            ));
         }
-        if self.a1.iter().chain(&self.a2).chain(&self.c).any(|v| !v.is_finite()) {
-            return Err(MotionError::InvalidParam("AR(2) coefficients must be finite".into()));
+        if self
+            .a1
+            .iter()
+            .chain(&self.a2)
+            .chain(&self.c)
+            .any(|v| !v.is_finite())
+        {
+            return Err(MotionError::InvalidParam(
+                "AR(2) coefficients must be finite".into(),
+            ));
         }
         Ok(())
     }
@@ -455,8 +524,16 @@ impl Ar2Predictor {
     /// Writes the next frame predicted from the two previous ones into `out`.
     pub fn predict_next_into(&self, prev2: &[f64], prev1: &[f64], out: &mut [f64]) -> Result<()> {
         let d = self.dim;
-        if prev2.len() != d || prev1.len() != d || out.len() != d || self.a1.len() != d * d || self.a2.len() != d * d || self.c.len() != d {
-            return Err(MotionError::InvalidData(format!("AR(2) predictor expects frames of {d} values")));
+        if prev2.len() != d
+            || prev1.len() != d
+            || out.len() != d
+            || self.a1.len() != d * d
+            || self.a2.len() != d * d
+            || self.c.len() != d
+        {
+            return Err(MotionError::InvalidData(format!(
+                "AR(2) predictor expects frames of {d} values"
+            )));
         }
         for (j, o) in out.iter_mut().enumerate() {
             let mut v = self.c[j];
@@ -478,7 +555,9 @@ impl Ar2Predictor {
     /// Simulates `steps` frames after the two observations `prev2`, `prev1` (rows = frames).
     pub fn forecast(&self, prev2: &[f64], prev1: &[f64], steps: usize) -> Result<DMatrix<f64>> {
         if steps > 1_000_000 {
-            return Err(MotionError::Limit("forecast horizon above 1e6 frames".into()));
+            return Err(MotionError::Limit(
+                "forecast horizon above 1e6 frames".into(),
+            ));
         }
         let d = self.dim;
         let mut out = DMatrix::<f64>::zeros(steps, d);
@@ -498,7 +577,12 @@ impl Ar2Predictor {
 
 /// Minimises `f` from `x0` with the Nelder-Mead simplex (standard coefficients 1, 2, 0.5, 0.5),
 /// using at most `max_evals` evaluations. Returns the best point and its value.
-fn nelder_mead(f: &impl Fn(&[f64]) -> f64, x0: &[f64], steps: &[f64], max_evals: usize) -> (Vec<f64>, f64) {
+fn nelder_mead(
+    f: &impl Fn(&[f64]) -> f64,
+    x0: &[f64],
+    steps: &[f64],
+    max_evals: usize,
+) -> (Vec<f64>, f64) {
     let n = x0.len();
     let mut pts: Vec<Vec<f64>> = vec![x0.to_vec()];
     for i in 0..n {
@@ -516,8 +600,14 @@ fn nelder_mead(f: &impl Fn(&[f64]) -> f64, x0: &[f64], steps: &[f64], max_evals:
         if (vals[n] - vals[0]).abs() <= 1e-10 * (1.0 + vals[0].abs()) {
             break;
         }
-        let centroid: Vec<f64> = (0..n).map(|k| pts[..n].iter().map(|p| p[k]).sum::<f64>() / n as f64).collect();
-        let along = |t: f64| -> Vec<f64> { (0..n).map(|k| centroid[k] + t * (pts[n][k] - centroid[k])).collect() };
+        let centroid: Vec<f64> = (0..n)
+            .map(|k| pts[..n].iter().map(|p| p[k]).sum::<f64>() / n as f64)
+            .collect();
+        let along = |t: f64| -> Vec<f64> {
+            (0..n)
+                .map(|k| centroid[k] + t * (pts[n][k] - centroid[k]))
+                .collect()
+        };
         let xr = along(-1.0);
         let fr = f(&xr);
         evals += 1;
@@ -536,7 +626,11 @@ fn nelder_mead(f: &impl Fn(&[f64]) -> f64, x0: &[f64], steps: &[f64], max_evals:
             pts[n] = xr;
             vals[n] = fr;
         } else {
-            let xc = if fr < vals[n] { along(-0.5) } else { along(0.5) };
+            let xc = if fr < vals[n] {
+                along(-0.5)
+            } else {
+                along(0.5)
+            };
             let fc = f(&xc);
             evals += 1;
             if fc < vals[n].min(fr) {
@@ -553,7 +647,9 @@ fn nelder_mead(f: &impl Fn(&[f64]) -> f64, x0: &[f64], steps: &[f64], max_evals:
             }
         }
     }
-    let best = (0..=n).min_by(|a, b| vals[*a].total_cmp(&vals[*b])).unwrap_or(0);
+    let best = (0..=n)
+        .min_by(|a, b| vals[*a].total_cmp(&vals[*b]))
+        .unwrap_or(0);
     (pts[best].clone(), vals[best])
 }
 
@@ -578,7 +674,11 @@ mod tests {
                 let w = 0.2;
                 DMatrix::from_fn(40, 2, |t, d| {
                     let a = w * t as f64 + k as f64;
-                    let v = if d == 0 { r * a.cos() + 3.0 } else { r * a.sin() - 1.0 };
+                    let v = if d == 0 {
+                        r * a.cos() + 3.0
+                    } else {
+                        r * a.sin() - 1.0
+                    };
                     v + noise * gauss(&mut rng)
                 })
             })
@@ -588,10 +688,20 @@ mod tests {
     #[test]
     fn exact_circle_is_recovered_and_forecast_from_two_frames() {
         let seqs = circles(4, 0.0, 1);
-        let gom = GomParams { components: 2, cross: CrossTerms::IntraJoint, drift: false, mle_evals: 0, ..GomParams::default() }.fit(&seqs).unwrap();
+        let gom = GomParams {
+            components: 2,
+            cross: CrossTerms::IntraJoint,
+            drift: false,
+            mle_evals: 0,
+            ..GomParams::default()
+        }
+        .fit(&seqs)
+        .unwrap();
         let p = gom.predictor();
         let x = &seqs[0];
-        let f = p.forecast(&[x[(0, 0)], x[(0, 1)]], &[x[(1, 0)], x[(1, 1)]], 30).unwrap();
+        let f = p
+            .forecast(&[x[(0, 0)], x[(0, 1)]], &[x[(1, 0)], x[(1, 1)]], 30)
+            .unwrap();
         for t in 0..30 {
             for d in 0..2 {
                 assert!((f[(t, d)] - x[(t + 2, d)]).abs() < 1e-6, "t={t} d={d}");
@@ -609,24 +719,52 @@ mod tests {
     #[test]
     fn without_cross_terms_a_circle_cannot_be_forecast_exactly() {
         let seqs = circles(4, 0.0, 1);
-        let gom = GomParams { components: 2, cross: CrossTerms::None, drift: false, mle_evals: 0, ..GomParams::default() }.fit(&seqs).unwrap();
+        let gom = GomParams {
+            components: 2,
+            cross: CrossTerms::None,
+            drift: false,
+            mle_evals: 0,
+            ..GomParams::default()
+        }
+        .fit(&seqs)
+        .unwrap();
         let x = &seqs[0];
-        let f = gom.predictor().forecast(&[x[(0, 0)], x[(0, 1)]], &[x[(1, 0)], x[(1, 1)]], 30).unwrap();
-        let err: f64 = (0..30).map(|t| (f[(t, 0)] - x[(t + 2, 0)]).abs()).fold(0.0, f64::max);
+        let f = gom
+            .predictor()
+            .forecast(&[x[(0, 0)], x[(0, 1)]], &[x[(1, 0)], x[(1, 1)]], 30)
+            .unwrap();
+        let err: f64 = (0..30)
+            .map(|t| (f[(t, 0)] - x[(t + 2, 0)]).abs())
+            .fold(0.0, f64::max);
         assert!(err > 0.05, "{err}");
     }
 
     #[test]
     fn mle_refinement_never_lowers_the_likelihood_and_finds_measurement_noise() {
         let seqs = circles(6, 0.02, 7);
-        let params = GomParams { components: 2, cross: CrossTerms::IntraJoint, drift: false, mle_evals: 200, ..GomParams::default() };
+        let params = GomParams {
+            components: 2,
+            cross: CrossTerms::IntraJoint,
+            drift: false,
+            mle_evals: 200,
+            ..GomParams::default()
+        };
         let gom = params.fit(&seqs).unwrap();
         assert!(gom.mle_log_likelihood >= gom.ls_log_likelihood);
-        assert!(gom.mle_log_likelihood > gom.ls_log_likelihood + 1.0, "{} vs {}", gom.mle_log_likelihood, gom.ls_log_likelihood);
+        assert!(
+            gom.mle_log_likelihood > gom.ls_log_likelihood + 1.0,
+            "{} vs {}",
+            gom.mle_log_likelihood,
+            gom.ls_log_likelihood
+        );
         // White measurement noise of sd 0.02 dominates the tiny process noise of this data.
         for eq in &gom.equations {
             assert!(eq.r > eq.q, "r = {} q = {}", eq.r, eq.q);
-            assert!((eq.r.sqrt() - 0.02).abs() < 0.01, "measurement sd {}", eq.r.sqrt());
+            assert!(
+                (eq.r.sqrt() - 0.02).abs() < 0.01,
+                "measurement sd {}",
+                eq.r.sqrt()
+            );
         }
         assert_eq!(gom, params.fit(&seqs).unwrap());
     }
@@ -634,23 +772,37 @@ mod tests {
     #[test]
     fn distance_prefers_the_right_model() {
         let circ = circles(4, 0.0, 1);
-        let lines: Vec<DMatrix<f64>> = (0..4).map(|k| DMatrix::from_fn(40, 2, |t, d| (t as f64) * 0.1 * (d as f64 + 1.0) + k as f64)).collect();
-        let p = GomParams { components: 2, mle_evals: 0, ..GomParams::default() };
+        let lines: Vec<DMatrix<f64>> = (0..4)
+            .map(|k| DMatrix::from_fn(40, 2, |t, d| (t as f64) * 0.1 * (d as f64 + 1.0) + k as f64))
+            .collect();
+        let p = GomParams {
+            components: 2,
+            mle_evals: 0,
+            ..GomParams::default()
+        };
         let g_c = p.fit(&circ).unwrap();
         let g_l = p.fit(&lines).unwrap();
         let scale = [0.1, 0.1];
         assert!(g_c.distance(&circ[1], &scale).unwrap() < g_l.distance(&circ[1], &scale).unwrap());
-        assert!(g_l.distance(&lines[1], &scale).unwrap() < g_c.distance(&lines[1], &scale).unwrap());
+        assert!(
+            g_l.distance(&lines[1], &scale).unwrap() < g_c.distance(&lines[1], &scale).unwrap()
+        );
     }
 
     #[test]
     fn bad_input_is_an_error() {
-        let p = GomParams { components: 2, ..GomParams::default() };
+        let p = GomParams {
+            components: 2,
+            ..GomParams::default()
+        };
         assert!(p.fit(&[]).is_err());
         assert!(p.fit(&[DMatrix::zeros(10, 3)]).is_err());
         assert!(p.fit(&[DMatrix::zeros(2, 2)]).is_err());
         let ar = Ar2Predictor::constant_velocity(2);
         assert!(ar.predict_next(&[0.0], &[1.0, 2.0]).is_err());
-        assert_eq!(ar.predict_next(&[0.0, 1.0], &[1.0, 3.0]).unwrap(), vec![2.0, 5.0]);
+        assert_eq!(
+            ar.predict_next(&[0.0, 1.0], &[1.0, 3.0]).unwrap(),
+            vec![2.0, 5.0]
+        );
     }
 }

@@ -60,7 +60,13 @@ pub struct HmmParams {
 
 impl Default for HmmParams {
     fn default() -> Self {
-        Self { n_states: 5, topology: Topology::LeftToRight { max_jump: 2 }, n_iter: 30, tol: 1e-3, var_floor: 1e-6 }
+        Self {
+            n_states: 5,
+            topology: Topology::LeftToRight { max_jump: 2 },
+            n_iter: 30,
+            tol: 1e-3,
+            var_floor: 1e-6,
+        }
     }
 }
 
@@ -68,21 +74,32 @@ impl HmmParams {
     /// Validates the parameters.
     pub fn check(&self) -> Result<()> {
         if self.n_states == 0 || self.n_states > MAX_STATES {
-            return Err(MotionError::InvalidParam(format!("n_states must be in 1..={MAX_STATES}, got {}", self.n_states)));
+            return Err(MotionError::InvalidParam(format!(
+                "n_states must be in 1..={MAX_STATES}, got {}",
+                self.n_states
+            )));
         }
         if self.n_iter > MAX_ITER {
-            return Err(MotionError::InvalidParam(format!("n_iter must be at most {MAX_ITER}")));
+            return Err(MotionError::InvalidParam(format!(
+                "n_iter must be at most {MAX_ITER}"
+            )));
         }
         if !(self.tol.is_finite() && self.tol >= 0.0) {
-            return Err(MotionError::InvalidParam("tol must be finite and >= 0".into()));
+            return Err(MotionError::InvalidParam(
+                "tol must be finite and >= 0".into(),
+            ));
         }
         if !(self.var_floor.is_finite() && self.var_floor > 0.0) {
-            return Err(MotionError::InvalidParam("var_floor must be finite and > 0".into()));
+            return Err(MotionError::InvalidParam(
+                "var_floor must be finite and > 0".into(),
+            ));
         }
         if let Topology::LeftToRight { max_jump } = self.topology
             && max_jump == 0
         {
-            return Err(MotionError::InvalidParam("left-to-right max_jump must be >= 1".into()));
+            return Err(MotionError::InvalidParam(
+                "left-to-right max_jump must be >= 1".into(),
+            ));
         }
         Ok(())
     }
@@ -97,13 +114,20 @@ impl HmmParams {
     /// Like [`HmmParams::fit`] with one variance floor per dimension (each at least `var_floor`).
     pub fn fit_with_floor(&self, seqs: &[DMatrix<f64>], floor: &[f64]) -> Result<GaussianHmm> {
         self.check()?;
-        let first = seqs.first().ok_or_else(|| MotionError::InvalidData("no training sequences".into()))?;
+        let first = seqs
+            .first()
+            .ok_or_else(|| MotionError::InvalidData("no training sequences".into()))?;
         let dim = first.ncols();
         if dim == 0 {
-            return Err(MotionError::InvalidData("sequences have no dimensions".into()));
+            return Err(MotionError::InvalidData(
+                "sequences have no dimensions".into(),
+            ));
         }
         if floor.len() != dim {
-            return Err(MotionError::InvalidParam(format!("floor has {} entries, data has {dim} dimensions", floor.len())));
+            return Err(MotionError::InvalidParam(format!(
+                "floor has {} entries, data has {dim} dimensions",
+                floor.len()
+            )));
         }
         for s in seqs {
             check_sequence(s, dim, "HMM fit")?;
@@ -125,7 +149,12 @@ impl HmmParams {
 
     /// Uniform segmentation start: frame `t` of a length-`T` sequence belongs to state
     /// `floor(t * S / T)`; means and variances are pooled per state.
-    fn initial_model(&self, seqs: &[DMatrix<f64>], dim: usize, floor: &[f64]) -> Result<GaussianHmm> {
+    fn initial_model(
+        &self,
+        seqs: &[DMatrix<f64>],
+        dim: usize,
+        floor: &[f64],
+    ) -> Result<GaussianHmm> {
         let s_n = self.n_states;
         let mut sum = DMatrix::<f64>::zeros(s_n, dim);
         let mut sq = DMatrix::<f64>::zeros(s_n, dim);
@@ -229,30 +258,63 @@ struct Posteriors {
 impl GaussianHmm {
     /// Builds a model from probabilities (start, transition rows) and per-state means and variances
     /// (rows = states). Probabilities must be non-negative and sum to 1 (within 1e-6).
-    pub fn new(start: &DVector<f64>, trans: &DMatrix<f64>, means: &DMatrix<f64>, vars: &DMatrix<f64>) -> Result<Self> {
+    pub fn new(
+        start: &DVector<f64>,
+        trans: &DMatrix<f64>,
+        means: &DMatrix<f64>,
+        vars: &DMatrix<f64>,
+    ) -> Result<Self> {
         let s_n = start.len();
         if s_n == 0 || s_n > MAX_STATES {
-            return Err(MotionError::InvalidParam(format!("number of states must be in 1..={MAX_STATES}")));
+            return Err(MotionError::InvalidParam(format!(
+                "number of states must be in 1..={MAX_STATES}"
+            )));
         }
-        if trans.shape() != (s_n, s_n) || means.nrows() != s_n || vars.shape() != means.shape() || means.ncols() == 0 {
-            return Err(MotionError::InvalidParam("inconsistent HMM parameter shapes".into()));
+        if trans.shape() != (s_n, s_n)
+            || means.nrows() != s_n
+            || vars.shape() != means.shape()
+            || means.ncols() == 0
+        {
+            return Err(MotionError::InvalidParam(
+                "inconsistent HMM parameter shapes".into(),
+            ));
         }
-        let prob_ok = |v: &[f64]| v.iter().all(|p| p.is_finite() && *p >= 0.0) && (v.iter().sum::<f64>() - 1.0).abs() < 1e-6;
+        let prob_ok = |v: &[f64]| {
+            v.iter().all(|p| p.is_finite() && *p >= 0.0)
+                && (v.iter().sum::<f64>() - 1.0).abs() < 1e-6
+        };
         if !prob_ok(start.as_slice()) {
-            return Err(MotionError::InvalidParam("start probabilities must be >= 0 and sum to 1".into()));
+            return Err(MotionError::InvalidParam(
+                "start probabilities must be >= 0 and sum to 1".into(),
+            ));
         }
         for i in 0..s_n {
             let row: Vec<f64> = trans.row(i).iter().copied().collect();
             if !prob_ok(&row) {
-                return Err(MotionError::InvalidParam(format!("transition row {i} must be >= 0 and sum to 1")));
+                return Err(MotionError::InvalidParam(format!(
+                    "transition row {i} must be >= 0 and sum to 1"
+                )));
             }
         }
-        if means.iter().any(|m| !m.is_finite()) || vars.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-            return Err(MotionError::InvalidParam("means must be finite and variances finite and > 0".into()));
+        if means.iter().any(|m| !m.is_finite()) || vars.iter().any(|v| !(v.is_finite() && *v > 0.0))
+        {
+            return Err(MotionError::InvalidParam(
+                "means must be finite and variances finite and > 0".into(),
+            ));
         }
         let inv_vars = vars.map(|v| 1.0 / v);
-        let log_norm = DVector::from_iterator(s_n, (0..s_n).map(|s| -0.5 * vars.row(s).iter().map(|v| LN_2PI + v.ln()).sum::<f64>()));
-        Ok(Self { log_start: start.map(f64::ln), log_trans: trans.map(f64::ln), means: means.clone(), vars: vars.clone(), inv_vars, log_norm })
+        let log_norm = DVector::from_iterator(
+            s_n,
+            (0..s_n).map(|s| -0.5 * vars.row(s).iter().map(|v| LN_2PI + v.ln()).sum::<f64>()),
+        );
+        Ok(Self {
+            log_start: start.map(f64::ln),
+            log_trans: trans.map(f64::ln),
+            means: means.clone(),
+            vars: vars.clone(),
+            inv_vars,
+            log_norm,
+        })
     }
 
     /// Number of hidden states.
@@ -294,7 +356,9 @@ impl GaussianHmm {
     /// Log emission densities, rows = frames, columns = states.
     fn log_emissions(&self, x: &DMatrix<f64>) -> DMatrix<f64> {
         let s_n = self.n_states();
-        DMatrix::from_fn(x.nrows(), s_n, |t, s| self.log_emission_frame(s, x.row(t).iter().copied()))
+        DMatrix::from_fn(x.nrows(), s_n, |t, s| {
+            self.log_emission_frame(s, x.row(t).iter().copied())
+        })
     }
 
     fn forward_matrix(&self, b: &DMatrix<f64>) -> DMatrix<f64> {
@@ -357,7 +421,9 @@ impl GaussianHmm {
             }
         }
         if !best.is_finite() {
-            return Err(MotionError::Numerical("no state path has a finite density".into()));
+            return Err(MotionError::Numerical(
+                "no state path has a finite density".into(),
+            ));
         }
         let mut path = vec![0usize; t_n];
         path[t_n - 1] = state;
@@ -375,7 +441,9 @@ impl GaussianHmm {
         let last: Vec<f64> = alpha.row(t_n - 1).iter().copied().collect();
         let ll = logsumexp(&last);
         if !ll.is_finite() {
-            return Err(MotionError::Numerical("sequence has zero likelihood under the model".into()));
+            return Err(MotionError::Numerical(
+                "sequence has zero likelihood under the model".into(),
+            ));
         }
         let mut beta = DMatrix::<f64>::zeros(t_n, s_n);
         let mut buf = vec![0.0; s_n];
@@ -395,7 +463,9 @@ impl GaussianHmm {
                     continue;
                 }
                 for j in 0..s_n {
-                    let v = alpha[(t, i)] + self.log_trans[(i, j)] + b[(t + 1, j)] + beta[(t + 1, j)] - ll;
+                    let v =
+                        alpha[(t, i)] + self.log_trans[(i, j)] + b[(t + 1, j)] + beta[(t + 1, j)]
+                            - ll;
                     xi_sum[(i, j)] += v.exp();
                 }
             }
@@ -407,14 +477,22 @@ impl GaussianHmm {
     /// total log-likelihood of the sequences under `self` (before the update). Variances are
     /// floored at `floor` (one entry per dimension); states with no expected occupancy keep their
     /// emission parameters.
-    pub fn baum_welch_step(&self, seqs: &[DMatrix<f64>], floor: &[f64]) -> Result<(GaussianHmm, f64)> {
+    pub fn baum_welch_step(
+        &self,
+        seqs: &[DMatrix<f64>],
+        floor: &[f64],
+    ) -> Result<(GaussianHmm, f64)> {
         let dim = self.dim();
         let s_n = self.n_states();
         if seqs.is_empty() {
-            return Err(MotionError::InvalidData("no sequences for Baum-Welch".into()));
+            return Err(MotionError::InvalidData(
+                "no sequences for Baum-Welch".into(),
+            ));
         }
         if floor.len() != dim {
-            return Err(MotionError::InvalidParam("variance floor length differs from the model dimension".into()));
+            return Err(MotionError::InvalidParam(
+                "variance floor length differs from the model dimension".into(),
+            ));
         }
         let mut start = DVector::<f64>::zeros(s_n);
         let mut trans = DMatrix::<f64>::zeros(s_n, s_n);
@@ -473,7 +551,11 @@ impl GaussianHmm {
 
     /// Starts an online forward pass (one frame at a time).
     pub fn online(&self) -> OnlineForward {
-        OnlineForward { log_alpha: vec![f64::NEG_INFINITY; self.n_states()], buf: vec![0.0; self.n_states()], frames: 0 }
+        OnlineForward {
+            log_alpha: vec![f64::NEG_INFINITY; self.n_states()],
+            buf: vec![0.0; self.n_states()],
+            frames: 0,
+        }
     }
 }
 
@@ -490,15 +572,20 @@ impl OnlineForward {
     /// log p(x₀..xₜ | model).
     pub fn update(&mut self, model: &GaussianHmm, frame: &[f64]) -> Result<f64> {
         if frame.len() != model.dim() || self.log_alpha.len() != model.n_states() {
-            return Err(MotionError::InvalidData("frame or state size differs from the model".into()));
+            return Err(MotionError::InvalidData(
+                "frame or state size differs from the model".into(),
+            ));
         }
         if frame.iter().any(|v| !v.is_finite()) {
-            return Err(MotionError::InvalidData("frame holds a non-finite value".into()));
+            return Err(MotionError::InvalidData(
+                "frame holds a non-finite value".into(),
+            ));
         }
         let s_n = model.n_states();
         if self.frames == 0 {
             for s in 0..s_n {
-                self.buf[s] = model.log_start[s] + model.log_emission_frame(s, frame.iter().copied());
+                self.buf[s] =
+                    model.log_start[s] + model.log_emission_frame(s, frame.iter().copied());
             }
         } else {
             for j in 0..s_n {
@@ -558,13 +645,19 @@ mod tests {
         let a = m.trans_prob();
         let dens = |s: usize, v: f64| {
             let var = m.vars()[(s, 0)];
-            (-(v - m.means()[(s, 0)]).powi(2) / (2.0 * var)).exp() / (2.0 * core::f64::consts::PI * var).sqrt()
+            (-(v - m.means()[(s, 0)]).powi(2) / (2.0 * var)).exp()
+                / (2.0 * core::f64::consts::PI * var).sqrt()
         };
         let mut total = 0.0;
         for s0 in 0..2 {
             for s1 in 0..2 {
                 for s2 in 0..2 {
-                    total += p[s0] * dens(s0, 0.1) * a[(s0, s1)] * dens(s1, 2.5) * a[(s1, s2)] * dens(s2, 3.2);
+                    total += p[s0]
+                        * dens(s0, 0.1)
+                        * a[(s0, s1)]
+                        * dens(s1, 2.5)
+                        * a[(s1, s2)]
+                        * dens(s2, 3.2);
                 }
             }
         }
@@ -588,9 +681,21 @@ mod tests {
     #[test]
     fn baum_welch_increases_likelihood_and_is_deterministic() {
         let seqs: Vec<DMatrix<f64>> = (0..5)
-            .map(|k| DMatrix::from_fn(20, 2, |t, d| if t < 10 { d as f64 + 0.1 * ((t * 7 + k) % 5) as f64 } else { 4.0 - d as f64 + 0.1 * ((t * 3 + k) % 4) as f64 }))
+            .map(|k| {
+                DMatrix::from_fn(20, 2, |t, d| {
+                    if t < 10 {
+                        d as f64 + 0.1 * ((t * 7 + k) % 5) as f64
+                    } else {
+                        4.0 - d as f64 + 0.1 * ((t * 3 + k) % 4) as f64
+                    }
+                })
+            })
             .collect();
-        let params = HmmParams { n_states: 2, n_iter: 1, ..HmmParams::default() };
+        let params = HmmParams {
+            n_states: 2,
+            n_iter: 1,
+            ..HmmParams::default()
+        };
         let m0 = params.fit(&seqs).unwrap();
         let (m1, ll0) = m0.baum_welch_step(&seqs, &[1e-6, 1e-6]).unwrap();
         let (_, ll1) = m1.baum_welch_step(&seqs, &[1e-6, 1e-6]).unwrap();
@@ -605,15 +710,31 @@ mod tests {
         let m = toy();
         assert!(m.log_likelihood(&DMatrix::zeros(0, 1)).is_err());
         assert!(m.log_likelihood(&DMatrix::zeros(3, 2)).is_err());
-        assert!(m.log_likelihood(&DMatrix::from_element(3, 1, f64::NAN)).is_err());
-        assert!(HmmParams { n_states: 0, ..HmmParams::default() }.check().is_err());
+        assert!(
+            m.log_likelihood(&DMatrix::from_element(3, 1, f64::NAN))
+                .is_err()
+        );
+        assert!(
+            HmmParams {
+                n_states: 0,
+                ..HmmParams::default()
+            }
+            .check()
+            .is_err()
+        );
         assert!(HmmParams::default().fit(&[]).is_err());
     }
 
     #[test]
     fn variance_floor_holds_on_constant_data() {
         let seqs = vec![DMatrix::<f64>::zeros(10, 1); 3];
-        let m = HmmParams { n_states: 2, var_floor: 1e-3, ..HmmParams::default() }.fit(&seqs).unwrap();
+        let m = HmmParams {
+            n_states: 2,
+            var_floor: 1e-3,
+            ..HmmParams::default()
+        }
+        .fit(&seqs)
+        .unwrap();
         assert!(m.vars().iter().all(|v| *v >= 1e-3));
         // A log density, not a probability: it is positive here.
         assert!(m.log_likelihood(&seqs[0]).unwrap() > 0.0);

@@ -18,9 +18,10 @@
 use nalgebra::DMatrix;
 
 use crate::data::Dataset;
+use crate::dtw::DtwParams;
 use crate::error::{MotionError, Result, check_sequence};
 use crate::gom::{EqState, Gom, GomParams};
-use crate::hmm::{GaussianHmm, HmmParams, OnlineForward};
+use crate::hmm::{GaussianHmm, HmmParams, OnlineForward, Topology};
 
 /// What the HMMs observe.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -43,6 +44,17 @@ pub enum PosteriorScale {
     PerFrame,
 }
 
+/// How the distance `d` of eq (11) between a class's state-space simulation and the
+/// observations is measured (both unit-free: every dimension divided by its global step RMS).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SsDistance {
+    /// Root mean square of the one-step (Kalman) prediction errors.
+    OneStep,
+    /// The paper's Fig 6 procedure: the GOM simulates the whole gesture from the first two real
+    /// frames; d = √(DTW cost / (frames · dims)) between simulation and observations (band 0.1).
+    Simulation,
+}
+
 /// Parameters of the HMM^SS recogniser.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HmmSsParams {
@@ -59,17 +71,29 @@ pub struct HmmSsParams {
     pub features: Features,
     /// Posterior normalisation.
     pub posterior: PosteriorScale,
+    /// Adds, per joint of 2 or 3 components (`gom.components`), the turn between consecutive
+    /// steps: their cross product over (|v₁||v₂| + ε²), ε = 0.3 × the global step RMS. It tells
+    /// the sense of rotation (clockwise or not) and is 0 when the hand is still.
+    pub turn: bool,
+    /// Distance of eq (11).
+    pub ss_distance: SsDistance,
 }
 
 impl Default for HmmSsParams {
     fn default() -> Self {
         Self {
-            hmm: HmmParams::default(),
+            hmm: HmmParams {
+                n_states: 8,
+                topology: Topology::Ergodic,
+                ..HmmParams::default()
+            },
             gom: GomParams::default(),
             threshold: 0.55,
             rel_var_floor: 1e-3,
             features: Features::RelativeWithVelocity,
-            posterior: PosteriorScale::PerFrame,
+            posterior: PosteriorScale::Joint,
+            turn: true,
+            ss_distance: SsDistance::OneStep,
         }
     }
 }
@@ -85,6 +109,9 @@ pub struct HmmSsClassifier {
     threshold: f64,
     features: Features,
     posterior: PosteriorScale,
+    /// (components per joint, ε) of the turn features, when used.
+    turn: Option<(usize, f64)>,
+    ss_distance: SsDistance,
 }
 
 /// Everything the recogniser computed for one sequence.
@@ -104,8 +131,32 @@ pub struct Scores {
     pub confident: bool,
 }
 
-fn features(x: &DMatrix<f64>, f: Features) -> DMatrix<f64> {
-    match f {
+/// Number of turn values per joint of `comps` components.
+fn turn_width(comps: usize) -> usize {
+    if comps == 2 { 1 } else { 3 }
+}
+
+/// Turn features of one frame: per joint, cross(v_prev, v_cur) / (|v_prev||v_cur| + eps²).
+fn turn_into(out: &mut [f64], v_prev: &[f64], v_cur: &[f64], comps: usize, eps: f64) {
+    let w = turn_width(comps);
+    for (j, o) in out.chunks_mut(w).enumerate() {
+        let a = &v_prev[j * comps..(j + 1) * comps];
+        let b = &v_cur[j * comps..(j + 1) * comps];
+        let na = a.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let nb = b.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let den = na * nb + eps * eps;
+        if comps == 2 {
+            o[0] = (a[0] * b[1] - a[1] * b[0]) / den;
+        } else {
+            o[0] = (a[1] * b[2] - a[2] * b[1]) / den;
+            o[1] = (a[2] * b[0] - a[0] * b[2]) / den;
+            o[2] = (a[0] * b[1] - a[1] * b[0]) / den;
+        }
+    }
+}
+
+fn features(x: &DMatrix<f64>, f: Features, turn: Option<(usize, f64)>) -> DMatrix<f64> {
+    let base = match f {
         Features::Raw => x.clone(),
         Features::WithVelocity | Features::RelativeWithVelocity => {
             let (t_n, d) = x.shape();
@@ -120,7 +171,25 @@ fn features(x: &DMatrix<f64>, f: Features) -> DMatrix<f64> {
                 }
             })
         }
+    };
+    let Some((comps, eps)) = turn else {
+        return base;
+    };
+    let (t_n, d) = x.shape();
+    let tw = d / comps * turn_width(comps);
+    let b = base.ncols();
+    let mut out = DMatrix::<f64>::zeros(t_n, b + tw);
+    out.view_mut((0, 0), (t_n, b)).copy_from(&base);
+    let mut buf = vec![0.0; tw];
+    for t in 2..t_n {
+        let vp: Vec<f64> = (0..d).map(|k| x[(t - 1, k)] - x[(t - 2, k)]).collect();
+        let vc: Vec<f64> = (0..d).map(|k| x[(t, k)] - x[(t - 1, k)]).collect();
+        turn_into(&mut buf, &vp, &vc, comps, eps);
+        for (k, v) in buf.iter().enumerate() {
+            out[(t, b + k)] = *v;
+        }
     }
+    out
 }
 
 fn softmax_into(v: &[f64], out: &mut [f64]) {
@@ -155,10 +224,14 @@ impl HmmSsParams {
         self.hmm.check()?;
         self.gom.check()?;
         if !(self.threshold.is_finite() && (0.0..=1.0).contains(&self.threshold)) {
-            return Err(MotionError::InvalidParam("threshold must be in [0, 1]".into()));
+            return Err(MotionError::InvalidParam(
+                "threshold must be in [0, 1]".into(),
+            ));
         }
         if !(self.rel_var_floor.is_finite() && self.rel_var_floor >= 0.0) {
-            return Err(MotionError::InvalidParam("rel_var_floor must be finite and >= 0".into()));
+            return Err(MotionError::InvalidParam(
+                "rel_var_floor must be finite and >= 0".into(),
+            ));
         }
         Ok(())
     }
@@ -172,7 +245,38 @@ impl HmmSsParams {
             return Err(MotionError::InvalidData("empty training set".into()));
         }
         let dim = data.dim();
-        let feats: Vec<DMatrix<f64>> = data.series.iter().map(|s| features(s, self.features)).collect();
+        // Global RMS of the frame-to-frame step per dimension -> unit-free SS distance.
+        let mut step2 = vec![0.0; dim];
+        let mut m = 0.0;
+        for s in &data.series {
+            for t in 1..s.nrows() {
+                for d in 0..dim {
+                    step2[d] += (s[(t, d)] - s[(t - 1, d)]).powi(2);
+                }
+                m += 1.0;
+            }
+        }
+        let scale: Vec<f64> = step2
+            .iter()
+            .map(|v| {
+                if m > 0.0 {
+                    (v / m).sqrt().max(1e-12)
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let comps = self.gom.components;
+        let turn =
+            (self.turn && (comps == 2 || comps == 3) && dim.is_multiple_of(comps)).then(|| {
+                let rms = (step2.iter().sum::<f64>() / m.max(1.0) / (dim / comps) as f64).sqrt();
+                (comps, 0.3 * rms.max(1e-12))
+            });
+        let feats: Vec<DMatrix<f64>> = data
+            .series
+            .iter()
+            .map(|s| features(s, self.features, turn))
+            .collect();
         let fdim = feats[0].ncols();
         // Global per-dimension variance of the HMM features -> variance floor.
         let mut sum = vec![0.0; fdim];
@@ -187,25 +291,20 @@ impl HmmSsParams {
                 n += 1.0;
             }
         }
-        let floor: Vec<f64> = (0..fdim).map(|d| (self.rel_var_floor * (sq[d] / n - (sum[d] / n).powi(2))).max(self.hmm.var_floor)).collect();
-        // Global RMS of the frame-to-frame step per dimension -> unit-free SS distance.
-        let mut step2 = vec![0.0; dim];
-        let mut m = 0.0;
-        for s in &data.series {
-            for t in 1..s.nrows() {
-                for d in 0..dim {
-                    step2[d] += (s[(t, d)] - s[(t - 1, d)]).powi(2);
-                }
-                m += 1.0;
-            }
-        }
-        let scale: Vec<f64> = step2.iter().map(|v| if m > 0.0 { (v / m).sqrt().max(1e-12) } else { 1.0 }).collect();
+        let floor: Vec<f64> = (0..fdim)
+            .map(|d| {
+                (self.rel_var_floor * (sq[d] / n - (sum[d] / n).powi(2))).max(self.hmm.var_floor)
+            })
+            .collect();
         let mut hmms = Vec::new();
         let mut goms = Vec::new();
         for c in 0..data.class_names.len() {
             let idx: Vec<usize> = (0..data.len()).filter(|&i| data.labels[i] == c).collect();
             if idx.is_empty() {
-                return Err(MotionError::InvalidData(format!("class '{}' has no training sequence", data.class_names[c])));
+                return Err(MotionError::InvalidData(format!(
+                    "class '{}' has no training sequence",
+                    data.class_names[c]
+                )));
             }
             let f: Vec<DMatrix<f64>> = idx.iter().map(|&i| feats[i].clone()).collect();
             let raw: Vec<DMatrix<f64>> = idx.iter().map(|&i| data.series[i].clone()).collect();
@@ -221,6 +320,8 @@ impl HmmSsParams {
             threshold: self.threshold,
             features: self.features,
             posterior: self.posterior,
+            turn,
+            ss_distance: self.ss_distance,
         })
     }
 }
@@ -242,9 +343,24 @@ impl HmmSsClassifier {
     /// Scores one sequence (rows = frames) with every class model.
     pub fn score(&self, x: &DMatrix<f64>) -> Result<Scores> {
         check_sequence(x, self.dim, "HMM^SS")?;
-        let f = features(x, self.features);
-        let ll: Vec<f64> = self.hmms.iter().map(|h| h.log_likelihood(&f)).collect::<Result<_>>()?;
-        let ss: Vec<f64> = self.goms.iter().map(|g| g.distance(x, &self.scale).map(|d| 1.0 / (1.0 + d))).collect::<Result<_>>()?;
+        let f = features(x, self.features, self.turn);
+        let ll: Vec<f64> = self
+            .hmms
+            .iter()
+            .map(|h| h.log_likelihood(&f))
+            .collect::<Result<_>>()?;
+        let ss: Vec<f64> = match self.ss_distance {
+            SsDistance::OneStep => self
+                .goms
+                .iter()
+                .map(|g| g.distance(x, &self.scale).map(|d| 1.0 / (1.0 + d)))
+                .collect::<Result<_>>()?,
+            SsDistance::Simulation => self
+                .goms
+                .iter()
+                .map(|g| self.simulation_distance(g, x).map(|d| 1.0 / (1.0 + d)))
+                .collect::<Result<_>>()?,
+        };
         Ok(self.decide(ll, ss, x.nrows()))
     }
 
@@ -264,7 +380,35 @@ impl HmmSsClassifier {
             let combined: Vec<f64> = post.iter().zip(&ss).map(|(p, s)| p * s).collect();
             argmax(&combined)
         };
-        Scores { log_likelihood: ll, posterior: post, ss_score: ss, hmm_class, hybrid_class, confident }
+        Scores {
+            log_likelihood: ll,
+            posterior: post,
+            ss_score: ss,
+            hmm_class,
+            hybrid_class,
+            confident,
+        }
+    }
+
+    fn simulation_distance(&self, g: &Gom, x: &DMatrix<f64>) -> Result<f64> {
+        let (t_n, d) = x.shape();
+        if t_n < 3 {
+            return Ok(0.0);
+        }
+        let p2: Vec<f64> = x.row(0).iter().copied().collect();
+        let p1: Vec<f64> = x.row(1).iter().copied().collect();
+        let sim = g.predictor().forecast(&p2, &p1, t_n - 2)?;
+        let obs = DMatrix::from_fn(t_n, d, |t, k| x[(t, k)] / self.scale[k]);
+        let sim = DMatrix::from_fn(
+            t_n,
+            d,
+            |t, k| if t < 2 { x[(t, k)] } else { sim[(t - 2, k)] } / self.scale[k],
+        );
+        if sim.iter().any(|v| !v.is_finite()) {
+            return Ok(f64::INFINITY);
+        }
+        let cost = DtwParams { window: 0.1 }.distance(&obs, &sim)?;
+        Ok((cost / (t_n * d) as f64).sqrt())
     }
 
     /// Class chosen by the HMMs alone.
@@ -288,6 +432,8 @@ impl HmmSsClassifier {
             steps: 0,
             prev1: vec![0.0; self.dim],
             first: vec![0.0; self.dim],
+            vp: vec![0.0; self.dim],
+            vc: vec![0.0; self.dim],
             prev2: vec![0.0; self.dim],
             feat: vec![0.0; self.features_dim()],
             ll: vec![0.0; n],
@@ -298,10 +444,11 @@ impl HmmSsClassifier {
     }
 
     fn features_dim(&self) -> usize {
-        match self.features {
+        let base = match self.features {
             Features::Raw => self.dim,
             Features::WithVelocity | Features::RelativeWithVelocity => 2 * self.dim,
-        }
+        };
+        base + self.turn.map_or(0, |(c, _)| self.dim / c * turn_width(c))
     }
 }
 
@@ -329,6 +476,8 @@ pub struct HmmSsStream<'a> {
     steps: usize,
     prev1: Vec<f64>,
     first: Vec<f64>,
+    vp: Vec<f64>,
+    vc: Vec<f64>,
     prev2: Vec<f64>,
     feat: Vec<f64>,
     ll: Vec<f64>,
@@ -343,10 +492,15 @@ impl HmmSsStream<'_> {
         let m = self.model;
         let d = m.dim;
         if frame.len() != d {
-            return Err(MotionError::InvalidData(format!("frame has {} values, model expects {d}", frame.len())));
+            return Err(MotionError::InvalidData(format!(
+                "frame has {} values, model expects {d}",
+                frame.len()
+            )));
         }
         if frame.iter().any(|v| !v.is_finite()) {
-            return Err(MotionError::InvalidData("frame holds a non-finite value".into()));
+            return Err(MotionError::InvalidData(
+                "frame holds a non-finite value".into(),
+            ));
         }
         if self.frames == 0 {
             self.first.copy_from_slice(frame);
@@ -359,7 +513,28 @@ impl HmmSsStream<'_> {
         }
         if m.features != Features::Raw {
             for k in 0..d {
-                self.feat[d + k] = if self.frames == 0 { 0.0 } else { frame[k] - self.prev1[k] };
+                self.feat[d + k] = if self.frames == 0 {
+                    0.0
+                } else {
+                    frame[k] - self.prev1[k]
+                };
+            }
+        }
+        if let Some((comps, eps)) = m.turn {
+            let off = if m.features == Features::Raw {
+                d
+            } else {
+                2 * d
+            };
+            let tail = &mut self.feat[off..];
+            if self.frames >= 2 {
+                for k in 0..d {
+                    self.vp[k] = self.prev1[k] - self.prev2[k];
+                    self.vc[k] = frame[k] - self.prev1[k];
+                }
+                turn_into(tail, &self.vp, &self.vc, comps, eps);
+            } else {
+                tail.fill(0.0);
             }
         }
         for (c, h) in m.hmms.iter().enumerate() {
@@ -368,7 +543,12 @@ impl HmmSsStream<'_> {
         // GOM one-step errors (frames 2..), as in `Gom::distance`.
         if self.frames == 1 {
             for (c, g) in m.goms.iter().enumerate() {
-                self.kalman[c] = g.equations.iter().enumerate().map(|(j, eq)| eq.init_state(self.prev1[j], frame[j])).collect();
+                self.kalman[c] = g
+                    .equations
+                    .iter()
+                    .enumerate()
+                    .map(|(j, eq)| eq.init_state(self.prev1[j], frame[j]))
+                    .collect();
             }
         } else if self.frames >= 2 {
             let (p1, p2) = (&self.prev1, &self.prev2);
@@ -400,7 +580,11 @@ impl HmmSsStream<'_> {
             let mut best = 0;
             let mut best_v = f64::NEG_INFINITY;
             for c in 0..self.post.len() {
-                let dist = if self.steps == 0 { 0.0 } else { (self.sq_err[c] / (self.steps * d) as f64).sqrt() };
+                let dist = if self.steps == 0 {
+                    0.0
+                } else {
+                    (self.sq_err[c] / (self.steps * d) as f64).sqrt()
+                };
                 let v = self.post[c] / (1.0 + dist);
                 if v > best_v {
                     best_v = v;
@@ -409,7 +593,12 @@ impl HmmSsStream<'_> {
             }
             best
         };
-        Ok(StreamDecision { hmm_class, hybrid_class, confidence, frames: self.frames })
+        Ok(StreamDecision {
+            hmm_class,
+            hybrid_class,
+            confidence,
+            frames: self.frames,
+        })
     }
 
     /// Current normalised posterior per class.
@@ -424,14 +613,29 @@ mod tests {
     use crate::synth::{SynthParams, generate};
 
     fn small() -> (Dataset, Dataset) {
-        let p = SynthParams { persons: 3, reps: 2, ..SynthParams::default() };
-        (generate(&p, 1).unwrap(), generate(&SynthParams { persons: 2, ..p }, 2).unwrap())
+        let p = SynthParams {
+            persons: 3,
+            reps: 2,
+            ..SynthParams::default()
+        };
+        (
+            generate(&p, 1).unwrap(),
+            generate(&SynthParams { persons: 2, ..p }, 2).unwrap(),
+        )
     }
 
     fn params() -> HmmSsParams {
         HmmSsParams {
-            hmm: HmmParams { n_states: 4, n_iter: 5, ..HmmParams::default() },
-            gom: GomParams { components: 3, mle_evals: 0, ..GomParams::default() },
+            hmm: HmmParams {
+                n_states: 4,
+                n_iter: 5,
+                ..HmmParams::default()
+            },
+            gom: GomParams {
+                components: 3,
+                mle_evals: 0,
+                ..GomParams::default()
+            },
             ..HmmSsParams::default()
         }
     }
@@ -447,7 +651,11 @@ mod tests {
             assert!(s.ss_score.iter().all(|v| *v > 0.0 && *v <= 1.0));
             correct += usize::from(s.hybrid_class == l);
         }
-        assert!(correct as f64 >= 0.8 * test.len() as f64, "{correct}/{}", test.len());
+        assert!(
+            correct as f64 >= 0.8 * test.len() as f64,
+            "{correct}/{}",
+            test.len()
+        );
     }
 
     #[test]
@@ -478,10 +686,22 @@ mod tests {
         let (train, _) = small();
         let clf = params().fit(&train).unwrap();
         // Equal log densities: posterior is flat, so the SS scores decide.
-        let s = clf.decide(vec![0.0; clf.class_names().len()], (0..clf.class_names().len()).map(|c| if c == 3 { 0.9 } else { 0.5 }).collect(), 10);
+        let s = clf.decide(
+            vec![0.0; clf.class_names().len()],
+            (0..clf.class_names().len())
+                .map(|c| if c == 3 { 0.9 } else { 0.5 })
+                .collect(),
+            10,
+        );
         assert!(!s.confident);
         assert_eq!(s.hybrid_class, 3);
-        let s = clf.decide((0..clf.class_names().len()).map(|c| if c == 1 { 0.0 } else { -100.0 }).collect(), vec![0.5; clf.class_names().len()], 1);
+        let s = clf.decide(
+            (0..clf.class_names().len())
+                .map(|c| if c == 1 { 0.0 } else { -100.0 })
+                .collect(),
+            vec![0.5; clf.class_names().len()],
+            1,
+        );
         assert!(s.confident);
         assert_eq!((s.hmm_class, s.hybrid_class), (1, 1));
     }

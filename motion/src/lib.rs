@@ -24,6 +24,8 @@
 //! in [`hybrid`], Table 8's measures in [`forecast`].
 
 #![warn(missing_docs)]
+// Numeric kernels index several arrays with one loop variable; iterator chains would hide the maths.
+#![allow(clippy::needless_range_loop)]
 
 pub mod data;
 pub mod dtw;
@@ -38,9 +40,15 @@ pub mod synth;
 pub use data::{Dataset, parse_labels, parse_point_history, parse_ts};
 pub use dtw::DtwParams;
 pub use error::{MotionError, Result};
-pub use eval::{EvalParams, EvalRow, ForecastParams, ForecastRow, evaluate, forecast_eval, metrics};
+pub use eval::{
+    EvalParams, EvalRow, ForecastParams, ForecastRow, PointHistoryReport, eval_point_history,
+    eval_ts, evaluate, forecast_eval, metrics,
+};
 pub use forecast::{ShockResponse, TheilStats, shock_response, theil};
 pub use gom::{Ar2Predictor, CrossTerms, Gom, GomParams};
 pub use hmm::{GaussianHmm, HmmParams, Topology};
-pub use hybrid::{Features, HmmSsClassifier, HmmSsParams, HmmSsStream, PosteriorScale, Scores, StreamDecision};
+pub use hybrid::{
+    Features, HmmSsClassifier, HmmSsParams, HmmSsStream, PosteriorScale, Scores, SsDistance,
+    StreamDecision,
+};
 pub use synth::{GESTURES, SynthParams, generate};
