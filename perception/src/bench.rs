@@ -1,0 +1,1387 @@
+//! `farhand bench filter`: synthetic operator data through every filter, measured the same
+//! way.
+//!
+//! Data (seeded): the paper's task paths — a semicircle of radius 100 mm and a 110 x 140 mm
+//! rectangle, traced with minimum-jerk profiles (stopping at the corners, as people do) —
+//! at slow, medium and fast mean speeds, with rests in between; the palm turns while it
+//! moves. Samples arrive at about 90 Hz with timing jitter. Tracker noise is Gaussian per
+//! axis, 0.2 mm at rest and 0.4 mm in motion (the Leap Motion figures the gesture paper
+//! cites), orientation noise 0.5 deg / 1.5 deg; occasional jumps (2-8 cm, 1-3 frames, with a
+//! flipped orientation) and dropouts (0.1-0.8 s). Head-motion episodes are generated in
+//! separate streams (one per reference kind of [`crate::head_motion`]).
+//!
+//! ```text
+//!  trajectory(t) --sample @90 Hz + jitter--> noise, jumps, dropouts --> filter --> output(t_k)
+//!     | truth(t_k)                                                             |
+//!     +---- rms (all clean frames) / jitter (rest, after 0.3 s) / lag (xcorr) -+
+//! ```
+//!
+//! Metrics, per filter: `rms_mm` — RMS 3-D position error against the true path over every
+//! sample that is not itself a corrupted (jump) sample, so a filter disturbed by a jump is
+//! still charged for its aftermath; `lag_ms` — the shift maximising the normalised
+//! cross-correlation between the output and the (analytic) true path over the moving
+//! segments, refined to 0.05 ms; `jitter_mm` — RMS deviation of the output from its own
+//! mean within each rest, after 0.3 s of settling; `orient_deg` — RMS orientation error;
+//! `ns_per_update` — wall time per update from the caller's clock on the fast stream.
+//! The `particle` row is the paper's combination (UKF position, particle-filter
+//! orientation; its cost is the particle filter's alone); `pipeline` is the whole
+//! [`OperatorPipeline`](crate::pipeline::OperatorPipeline) (gates, hold and blend on track
+//! loss, head-motion test).
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::error::{Result, check_positive, check_range, param};
+use crate::fingertip_kf::FingertipKfParams;
+use crate::head_motion::HeadMotionParams;
+use crate::moving_average::MovingAverageParams;
+use crate::one_euro::OneEuroParams;
+use crate::outlier::{GateDecision, JumpGate, JumpGateParams};
+use crate::particle::{OrientationInput, ParticleFilter, ParticleParams};
+use crate::pipeline::{OperatorPipeline, PalmSample, PipelineParams};
+use crate::quat;
+use crate::registration::{RegistrationEvalConfig, RegistrationEvalReport, run_registration_eval};
+use crate::rng::SeededRng;
+use crate::ukf::{Ukf, UkfParams};
+
+/// Configuration of [`run_filter_bench`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FilterBenchConfig {
+    /// Seed of all synthetic data.
+    pub seed: u64,
+    /// Duration of each speed's stream and of each head-motion stream (s).
+    pub duration_s: f64,
+    /// Nominal sample rate (Hz).
+    pub rate_hz: f64,
+    /// Uniform timing jitter on each sample interval (+/- s).
+    pub rate_jitter_s: f64,
+    /// Mean path speeds (m/s) for `slow`, `medium`, `fast`.
+    pub speeds_m_s: [f64; 3],
+    /// Position noise at rest, per axis (m).
+    pub noise_static_m: f64,
+    /// Position noise in motion, per axis (m).
+    pub noise_dynamic_m: f64,
+    /// Orientation noise at rest / in motion, per axis (deg).
+    pub orient_noise_deg: [f64; 2],
+    /// Probability that a sample starts a jump.
+    pub jump_probability: f64,
+    /// Dropouts per second.
+    pub dropout_rate_hz: f64,
+    /// Repetitions of the timing loop (the median is reported).
+    pub timing_repeats: usize,
+    /// Particles in the particle filter.
+    pub particles: usize,
+    /// Registration trials (30 x 20 cm target, 1 mm noise).
+    pub registration_trials: usize,
+}
+
+impl Default for FilterBenchConfig {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            duration_s: 60.0,
+            rate_hz: 90.0,
+            rate_jitter_s: 0.001,
+            speeds_m_s: [0.05, 0.10, 0.20],
+            noise_static_m: 0.0002,
+            noise_dynamic_m: 0.0004,
+            orient_noise_deg: [0.5, 1.5],
+            jump_probability: 0.003,
+            dropout_rate_hz: 0.1,
+            timing_repeats: 5,
+            particles: 500,
+            registration_trials: 500,
+        }
+    }
+}
+
+impl FilterBenchConfig {
+    fn validate(&self) -> Result<()> {
+        check_range("duration_s", self.duration_s, 5.0, 3600.0)?;
+        check_range("rate_hz", self.rate_hz, 10.0, 1000.0)?;
+        check_range("rate_jitter_s", self.rate_jitter_s, 0.0, 0.4 / self.rate_hz)?;
+        for s in self.speeds_m_s {
+            check_range("speeds_m_s", s, 0.005, 5.0)?;
+        }
+        check_range("noise_static_m", self.noise_static_m, 0.0, 0.05)?;
+        check_range("noise_dynamic_m", self.noise_dynamic_m, 0.0, 0.05)?;
+        for s in self.orient_noise_deg {
+            check_range("orient_noise_deg", s, 0.0, 30.0)?;
+        }
+        check_range("jump_probability", self.jump_probability, 0.0, 0.1)?;
+        check_range("dropout_rate_hz", self.dropout_rate_hz, 0.0, 1.0)?;
+        if self.timing_repeats == 0 || self.timing_repeats > 1000 {
+            return Err(param("timing_repeats", "must be in 1..=1000"));
+        }
+        if self.registration_trials == 0 || self.registration_trials > 100_000 {
+            return Err(param("registration_trials", "must be in 1..=100000"));
+        }
+        Ok(())
+    }
+}
+
+/// One row of the filter table (field names are part of the `--json` contract).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FilterBenchRow {
+    /// Filter name: `raw`, `moving_average`, `one_euro`, `fingertip_kf`, `ukf`, `particle`,
+    /// `pipeline`.
+    pub filter: String,
+    /// Position RMS error against the true path (mm).
+    pub rms_mm: f64,
+    /// Lag by cross-correlation (ms).
+    pub lag_ms: f64,
+    /// Jitter at rest (mm RMS).
+    pub jitter_mm: f64,
+    /// Orientation RMS error (deg), `None` for position-only filters.
+    pub orient_deg: Option<f64>,
+    /// Cost per update (ns).
+    pub ns_per_update: f64,
+}
+
+/// One filter at one speed.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct SpeedRow {
+    /// `slow`, `medium` or `fast`.
+    pub speed: String,
+    /// Mean path speed (m/s).
+    pub speed_m_s: f64,
+    /// Filter name.
+    pub filter: String,
+    /// Position RMS error (mm).
+    pub rms_mm: f64,
+    /// Lag (ms).
+    pub lag_ms: f64,
+    /// Jitter at rest (mm).
+    pub jitter_mm: f64,
+    /// Orientation RMS error (deg).
+    pub orient_deg: Option<f64>,
+}
+
+/// One point of the One Euro parameter sweep.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct OneEuroSweepPoint {
+    /// Minimum cutoff (Hz).
+    pub min_cutoff_hz: f64,
+    /// Beta (Hz per m/s).
+    pub beta: f64,
+    /// Position RMS error over all speeds (mm).
+    pub rms_mm: f64,
+    /// Mean lag over the speeds (ms).
+    pub lag_ms: f64,
+    /// Jitter at rest (mm).
+    pub jitter_mm: f64,
+}
+
+/// Detection rates of the head-motion test for one reference kind.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct HeadMotionRates {
+    /// `hand_velocity` (paper, palm IMU) or `headset_velocity` (WebXR).
+    pub reference: String,
+    /// Head-motion episodes in the stream.
+    pub episodes: usize,
+    /// Episodes with at least one flagged sample.
+    pub caught: usize,
+    /// `caught / episodes`.
+    pub caught_rate: f64,
+    /// Fraction of samples inside episodes that were flagged.
+    pub episode_samples_flagged: f64,
+    /// Samples whose whole window had a still head.
+    pub still_windows: usize,
+    /// Fraction of those flagged.
+    pub false_flag_rate: f64,
+    /// Median delay from episode start to the first flag (ms).
+    pub median_delay_ms: f64,
+}
+
+/// The goals of the filtering work, evaluated on this run.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct GoalCheck {
+    /// UKF RMS at most half of raw at every speed.
+    pub ukf_rms_half_of_raw_every_speed: bool,
+    /// UKF lag at most one frame at the nominal rate, at every speed.
+    pub ukf_lag_within_one_frame: bool,
+    /// UKF jitter at rest at least 5x lower than raw.
+    pub ukf_jitter_5x_lower: bool,
+    /// No One Euro sweep point has both lower (or equal) lag and jitter than the UKF.
+    pub ukf_not_dominated_by_one_euro: bool,
+    /// Every head-motion reference catches at least 95 % of episodes.
+    pub head_motion_caught_95: bool,
+    /// Every head-motion reference flags at most 2 % of still-head windows.
+    pub head_motion_false_flags_2: bool,
+    /// Registration: p95 rotation error <= 1 deg and p95 translation error <= 1.5 mm.
+    pub registration_within: bool,
+}
+
+/// Everything [`run_filter_bench`] measured.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FilterBenchReport {
+    /// The configuration run.
+    pub config: FilterBenchConfig,
+    /// One row per filter, all speeds pooled.
+    pub rows: Vec<FilterBenchRow>,
+    /// The same per speed.
+    pub per_speed: Vec<SpeedRow>,
+    /// The One Euro sweep (jitter-lag points).
+    pub one_euro_sweep: Vec<OneEuroSweepPoint>,
+    /// The One Euro parameters of the `one_euro` row (lowest RMS in the sweep).
+    pub one_euro_tuned: OneEuroParams,
+    /// Head-motion detection rates.
+    pub head_motion: Vec<HeadMotionRates>,
+    /// Registration accuracy.
+    pub registration: RegistrationEvalReport,
+    /// Goal checks.
+    pub goals: GoalCheck,
+    /// Parameters of the UKF under test.
+    pub ukf_params: UkfParams,
+}
+
+// ---------------------------------------------------------------------------------------
+// Synthetic trajectories
+
+fn min_jerk(u: f64) -> f64 {
+    let u = u.clamp(0.0, 1.0);
+    u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Shape {
+    Rest(Vector3<f64>),
+    Line(Vector3<f64>, Vector3<f64>),
+    /// centre, radius, start angle, end angle (x-z plane at the centre's height)
+    Arc(Vector3<f64>, f64, f64, f64),
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Segment {
+    t0: f64,
+    t1: f64,
+    shape: Shape,
+    q0: UnitQuaternion<f64>,
+    dq: Vector3<f64>,
+}
+
+impl Segment {
+    fn eval(&self, t: f64) -> (Vector3<f64>, UnitQuaternion<f64>) {
+        let u = if self.t1 > self.t0 {
+            (t - self.t0) / (self.t1 - self.t0)
+        } else {
+            1.0
+        };
+        let s = min_jerk(u);
+        let p = match self.shape {
+            Shape::Rest(p) => p,
+            Shape::Line(a, b) => a + (b - a) * s,
+            Shape::Arc(c, r, a0, a1) => {
+                let a = a0 + (a1 - a0) * s;
+                c + Vector3::new(r * a.cos(), 0.0, r * a.sin())
+            }
+        };
+        let q = if matches!(self.shape, Shape::Rest(_)) {
+            self.q0
+        } else {
+            self.q0 * quat::exp(&(self.dq * s))
+        };
+        (p, q)
+    }
+    fn end(&self) -> (Vector3<f64>, UnitQuaternion<f64>) {
+        self.eval(self.t1)
+    }
+}
+
+/// A piecewise trajectory with analytic evaluation.
+#[derive(Debug, Clone)]
+struct Trajectory {
+    segs: Vec<Segment>,
+}
+
+impl Trajectory {
+    fn index(&self, t: f64) -> usize {
+        let i = self.segs.partition_point(|s| s.t1 < t);
+        i.min(self.segs.len() - 1)
+    }
+    fn eval(&self, t: f64) -> (Vector3<f64>, UnitQuaternion<f64>) {
+        if t <= self.segs[0].t0 {
+            return self.segs[0].eval(self.segs[0].t0);
+        }
+        self.segs[self.index(t)].eval(t)
+    }
+    /// (segment index, is rest, time since segment start)
+    fn phase(&self, t: f64) -> (usize, bool, f64) {
+        let i = self.index(t);
+        let s = &self.segs[i];
+        (i, matches!(s.shape, Shape::Rest(_)), t - s.t0)
+    }
+    fn end_time(&self) -> f64 {
+        self.segs.last().map(|s| s.t1).unwrap_or(0.0)
+    }
+}
+
+fn random_turn(rng: &mut SeededRng, max_rad: f64) -> Vector3<f64> {
+    let axis = Vector3::new(rng.normal(), rng.normal(), rng.normal());
+    let n = axis.norm().max(1e-9);
+    axis / n * rng.range(0.3 * max_rad, max_rad)
+}
+
+/// The paper's paths at `speed` (m/s mean), alternating with rests, until `duration`.
+fn task_trajectory(rng: &mut SeededRng, speed: f64, duration: f64) -> Trajectory {
+    let mut segs = Vec::new();
+    let mut t = 0.0;
+    let mut p = Vector3::new(-0.1, 1.0, -0.4);
+    let mut q = UnitQuaternion::from_euler_angles(-1.2, 0.1, 0.3);
+    let mut k = 0usize;
+    let push = |segs: &mut Vec<Segment>,
+                t: &mut f64,
+                shape: Shape,
+                dur: f64,
+                q: &mut UnitQuaternion<f64>,
+                dq: Vector3<f64>| {
+        let s = Segment {
+            t0: *t,
+            t1: *t + dur,
+            shape,
+            q0: *q,
+            dq,
+        };
+        *t += dur;
+        let (_, qe) = s.end();
+        *q = qe;
+        segs.push(s);
+    };
+    while t < duration {
+        let rest = rng.range(1.5, 2.5);
+        push(
+            &mut segs,
+            &mut t,
+            Shape::Rest(p),
+            rest,
+            &mut q,
+            Vector3::zeros(),
+        );
+        match k % 4 {
+            0 | 2 => {
+                // semicircle r = 100 mm, forward then back
+                let r = 0.1;
+                let (c, a0, a1) = if k % 4 == 0 {
+                    (p + Vector3::new(r, 0.0, 0.0), core::f64::consts::PI, 0.0)
+                } else {
+                    (p - Vector3::new(r, 0.0, 0.0), 0.0, core::f64::consts::PI)
+                };
+                let dur = core::f64::consts::PI * r / speed;
+                let dq = random_turn(rng, 0.8);
+                push(&mut segs, &mut t, Shape::Arc(c, r, a0, a1), dur, &mut q, dq);
+                p = c + Vector3::new(r * a1.cos(), 0.0, r * a1.sin());
+            }
+            _ => {
+                // 110 x 140 mm rectangle, corner to corner with short stops
+                let (a, b) = (0.11, 0.14);
+                let corners = [
+                    p + Vector3::new(a, 0.0, 0.0),
+                    p + Vector3::new(a, 0.0, b),
+                    p + Vector3::new(0.0, 0.0, b),
+                    p,
+                ];
+                let mut from = p;
+                for c in corners {
+                    let len = (c - from).norm();
+                    let dq = random_turn(rng, 0.5);
+                    push(
+                        &mut segs,
+                        &mut t,
+                        Shape::Line(from, c),
+                        len / speed,
+                        &mut q,
+                        dq,
+                    );
+                    push(
+                        &mut segs,
+                        &mut t,
+                        Shape::Rest(c),
+                        0.08,
+                        &mut q,
+                        Vector3::zeros(),
+                    );
+                    from = c;
+                }
+            }
+        }
+        k += 1;
+    }
+    let rest = 1.2;
+    push(
+        &mut segs,
+        &mut t,
+        Shape::Rest(p),
+        rest,
+        &mut q,
+        Vector3::zeros(),
+    );
+    Trajectory { segs }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Meas {
+    t: f64,
+    p: Vector3<f64>,
+    q: UnitQuaternion<f64>,
+    corrupt: bool,
+}
+
+fn sample_times(rng: &mut SeededRng, cfg: &FilterBenchConfig, t_end: f64) -> Vec<f64> {
+    let mut out = Vec::new();
+    let mut t = 0.0;
+    let dt = 1.0 / cfg.rate_hz;
+    let mut drop_until = -1.0;
+    while t < t_end {
+        if t >= drop_until && rng.uniform() < cfg.dropout_rate_hz * dt {
+            drop_until = t + rng.range(0.1, 0.8);
+        }
+        if t >= drop_until {
+            out.push(t);
+        }
+        t += dt + rng.range(-cfg.rate_jitter_s, cfg.rate_jitter_s);
+    }
+    out
+}
+
+fn measure(rng: &mut SeededRng, cfg: &FilterBenchConfig, traj: &Trajectory) -> Vec<Meas> {
+    let times = sample_times(rng, cfg, traj.end_time());
+    let mut out = Vec::with_capacity(times.len());
+    let mut jump_left = 0u32;
+    let mut jump_off = Vector3::zeros();
+    let mut jump_rot = UnitQuaternion::identity();
+    let mut clean_run = 0u32;
+    for t in times {
+        let (p, q) = traj.eval(t);
+        let (_, rest, _) = traj.phase(t);
+        let (sp, sq) = if rest {
+            (cfg.noise_static_m, cfg.orient_noise_deg[0].to_radians())
+        } else {
+            (cfg.noise_dynamic_m, cfg.orient_noise_deg[1].to_radians())
+        };
+        let mut pm = p + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * sp;
+        let mut qm = q * quat::exp(&(Vector3::new(rng.normal(), rng.normal(), rng.normal()) * sq));
+        if jump_left == 0 && clean_run >= 10 && rng.uniform() < cfg.jump_probability {
+            jump_left = 1 + (rng.uniform() * 3.0) as u32;
+            let d = Vector3::new(rng.normal(), rng.normal(), rng.normal());
+            jump_off = d / d.norm().max(1e-9) * rng.range(0.02, 0.08);
+            jump_rot = quat::exp(&random_turn(rng, 1.5));
+        }
+        let corrupt = jump_left > 0;
+        clean_run = if corrupt { 0 } else { clean_run + 1 };
+        if corrupt {
+            pm += jump_off;
+            qm = jump_rot * qm;
+            jump_left -= 1;
+        }
+        out.push(Meas {
+            t,
+            p: pm,
+            q: qm,
+            corrupt,
+        });
+    }
+    out
+}
+
+// ---------------------------------------------------------------------------------------
+// Filters under test
+
+/// Position (and optionally orientation) output per measurement.
+type Outputs = Vec<(Vector3<f64>, Option<UnitQuaternion<f64>>)>;
+
+#[derive(Debug, Clone)]
+enum Candidate {
+    Raw,
+    MovingAverage(MovingAverageParams),
+    OneEuro(OneEuroParams, OneEuroParams),
+    FingertipKf(FingertipKfParams),
+    Ukf(UkfParams),
+    Particle(UkfParams, ParticleParams),
+    Pipeline(Box<PipelineParams>),
+}
+
+/// Consecutive rejections after which a displacement is taken as real (about 0.1 s).
+const GATE_MAX_REJECTS: u32 = 8;
+
+/// The UKF as the pipeline uses it: gated, re-initialised after persistent rejection or a
+/// gap longer than `max_dt_s`.
+struct GatedUkf {
+    ukf: Ukf,
+    rejects: u32,
+}
+
+impl GatedUkf {
+    fn new(p: &UkfParams) -> Result<Self> {
+        Ok(Self {
+            ukf: p.check()?,
+            rejects: 0,
+        })
+    }
+    fn step(&mut self, t: f64, z: &Vector3<f64>) -> Result<Vector3<f64>> {
+        match self.ukf.update(t, z) {
+            Ok(u) if u.accepted => self.rejects = 0,
+            Ok(_) => {
+                self.rejects += 1;
+                if self.rejects >= GATE_MAX_REJECTS {
+                    self.ukf.initialize(t, z)?;
+                    self.rejects = 0;
+                }
+            }
+            Err(e) => return Err(e),
+        }
+        Ok(self.ukf.position())
+    }
+}
+
+/// One filter (or filter pair) under test, fed sample by sample.
+trait Runner {
+    fn step(
+        &mut self,
+        t: f64,
+        p: &Vector3<f64>,
+        q: &UnitQuaternion<f64>,
+    ) -> Result<(Vector3<f64>, Option<UnitQuaternion<f64>>)>;
+}
+
+struct RawRunner;
+impl Runner for RawRunner {
+    fn step(
+        &mut self,
+        _t: f64,
+        p: &Vector3<f64>,
+        q: &UnitQuaternion<f64>,
+    ) -> Result<(Vector3<f64>, Option<UnitQuaternion<f64>>)> {
+        Ok((core::hint::black_box(*p), Some(*q)))
+    }
+}
+
+/// A baseline behind the shared jump gate: a rejected sample holds the last output, a
+/// relocation resets the filter.
+struct Gated<F> {
+    gate: JumpGate,
+    last: Option<(Vector3<f64>, Option<UnitQuaternion<f64>>)>,
+    filter: F,
+}
+
+type StepFn<S> = fn(
+    &mut S,
+    f64,
+    &Vector3<f64>,
+    &UnitQuaternion<f64>,
+) -> Result<(Vector3<f64>, Option<UnitQuaternion<f64>>)>;
+
+struct Baseline<S> {
+    state: S,
+    fresh: S,
+    step: StepFn<S>,
+}
+
+impl<S: Clone> Runner for Gated<Baseline<S>> {
+    fn step(
+        &mut self,
+        t: f64,
+        p: &Vector3<f64>,
+        q: &UnitQuaternion<f64>,
+    ) -> Result<(Vector3<f64>, Option<UnitQuaternion<f64>>)> {
+        match self.gate.check_sample(t, p)? {
+            GateDecision::Reject => {
+                if let Some(o) = self.last {
+                    return Ok(o);
+                }
+            }
+            GateDecision::Relocate => self.filter.state = self.filter.fresh.clone(),
+            GateDecision::Accept => {}
+        }
+        let o = (self.filter.step)(&mut self.filter.state, t, p, q)?;
+        self.last = Some(o);
+        Ok(o)
+    }
+}
+
+fn gated<S: Clone + 'static>(state: S, step: StepFn<S>) -> Result<Box<dyn Runner>> {
+    Ok(Box::new(Gated {
+        gate: JumpGateParams {
+            max_consecutive: GATE_MAX_REJECTS,
+            ..JumpGateParams::default()
+        }
+        .check()?,
+        last: None,
+        filter: Baseline {
+            fresh: state.clone(),
+            state,
+            step,
+        },
+    }))
+}
+
+struct UkfRunner(GatedUkf);
+impl Runner for UkfRunner {
+    fn step(
+        &mut self,
+        t: f64,
+        p: &Vector3<f64>,
+        _q: &UnitQuaternion<f64>,
+    ) -> Result<(Vector3<f64>, Option<UnitQuaternion<f64>>)> {
+        Ok((self.0.step(t, p)?, None))
+    }
+}
+
+struct ParticleRunner(GatedUkf, ParticleFilter);
+impl Runner for ParticleRunner {
+    fn step(
+        &mut self,
+        t: f64,
+        p: &Vector3<f64>,
+        q: &UnitQuaternion<f64>,
+    ) -> Result<(Vector3<f64>, Option<UnitQuaternion<f64>>)> {
+        let pos = self.0.step(t, p)?;
+        let pf = &mut self.1;
+        // the pipeline's angle gate
+        let far = pf.is_initialized() && quat::angle_between(&pf.estimate(), q) > 1.0;
+        let input = if far {
+            OrientationInput::default()
+        } else {
+            OrientationInput {
+                measured: Some(*q),
+                ..OrientationInput::default()
+            }
+        };
+        Ok((pos, Some(pf.update(t, &input)?)))
+    }
+}
+
+struct PipelineRunner(OperatorPipeline);
+impl Runner for PipelineRunner {
+    fn step(
+        &mut self,
+        t: f64,
+        p: &Vector3<f64>,
+        q: &UnitQuaternion<f64>,
+    ) -> Result<(Vector3<f64>, Option<UnitQuaternion<f64>>)> {
+        let o = self.0.push(&PalmSample::new(t, *p, *q))?;
+        Ok((o.position, Some(o.orientation)))
+    }
+}
+
+fn runner(c: &Candidate) -> Result<Box<dyn Runner>> {
+    Ok(match c {
+        Candidate::Raw => Box::new(RawRunner),
+        Candidate::MovingAverage(p) => gated((p.check()?, p.check_quat()?), |s, t, p, q| {
+            Ok((s.0.filter(t, p)?, Some(s.1.filter(t, q)?)))
+        })?,
+        Candidate::OneEuro(pp, pq) => gated((pp.check_vec3()?, pq.check_quat()?), |s, t, p, q| {
+            Ok((s.0.filter(t, p)?, Some(s.1.filter(t, q)?)))
+        })?,
+        Candidate::FingertipKf(p) => gated(p.check()?, |s, t, p, _q| Ok((s.update(t, p)?, None)))?,
+        Candidate::Ukf(p) => Box::new(UkfRunner(GatedUkf::new(p)?)),
+        Candidate::Particle(pu, pp) => Box::new(ParticleRunner(GatedUkf::new(pu)?, pp.check()?)),
+        Candidate::Pipeline(p) => Box::new(PipelineRunner(p.check()?)),
+    })
+}
+
+fn run_candidate(c: &Candidate, data: &[Meas]) -> Result<Outputs> {
+    let mut r = runner(c)?;
+    data.iter().map(|m| r.step(m.t, &m.p, &m.q)).collect()
+}
+
+/// Cost of one update in ns on `data`, median of `repeats`.
+fn time_candidate(
+    c: &Candidate,
+    data: &[Meas],
+    repeats: usize,
+    now_ns: &mut dyn FnMut() -> u64,
+) -> Result<f64> {
+    let mut per = Vec::with_capacity(repeats);
+    let n = data.len().max(1) as f64;
+    for _ in 0..repeats {
+        let mut r = runner(c)?;
+        let mut sink = 0.0f64;
+        let start = now_ns();
+        for m in data {
+            sink += r.step(m.t, &m.p, &m.q)?.0.x;
+        }
+        let end = now_ns();
+        core::hint::black_box(sink);
+        per.push(end.saturating_sub(start) as f64 / n);
+    }
+    per.sort_by(f64::total_cmp);
+    Ok(per[per.len() / 2])
+}
+
+// ---------------------------------------------------------------------------------------
+// Metrics
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Sums {
+    err2: f64,
+    n: usize,
+    err2_move: f64,
+    n_move: usize,
+    jit2: f64,
+    njit: usize,
+    ang2: f64,
+    nang: usize,
+}
+
+struct Metrics {
+    sums: Sums,
+    lag_ms: f64,
+}
+
+const SETTLE_S: f64 = 0.5;
+
+fn metrics(traj: &Trajectory, data: &[Meas], out: &Outputs) -> Metrics {
+    let mut s = Sums::default();
+    // rms + orientation
+    for (m, (p, q)) in data.iter().zip(out) {
+        if m.corrupt {
+            continue;
+        }
+        let (tp, tq) = traj.eval(m.t);
+        s.err2 += (p - tp).norm_squared();
+        s.n += 1;
+        if !traj.phase(m.t).1 {
+            s.err2_move += (p - tp).norm_squared();
+            s.n_move += 1;
+        }
+        if let Some(q) = q {
+            let a = quat::angle_between(q, &tq);
+            s.ang2 += a * a;
+            s.nang += 1;
+        }
+    }
+    // jitter: per rest segment, after settling
+    let mut i = 0;
+    while i < data.len() {
+        let (seg, rest, since) = traj.phase(data[i].t);
+        if !rest {
+            i += 1;
+            continue;
+        }
+        let mut j = i;
+        let mut pts = Vec::new();
+        while j < data.len() && traj.phase(data[j].t).0 == seg {
+            let (_, _, since_j) = traj.phase(data[j].t);
+            if since_j >= SETTLE_S && !data[j].corrupt {
+                pts.push(out[j].0);
+            }
+            j += 1;
+        }
+        let _ = since;
+        if pts.len() >= 10 {
+            let mean = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+            for p in &pts {
+                s.jit2 += (p - mean).norm_squared();
+            }
+            s.njit += pts.len();
+        }
+        i = j.max(i + 1);
+    }
+    Metrics {
+        sums: s,
+        lag_ms: lag_ms(traj, data, out),
+    }
+}
+
+/// Normalised cross-correlation between output and truth shifted by `tau`, pooled over
+/// the moving segments (segment means removed).
+fn xcorr(traj: &Trajectory, groups: &[Vec<(f64, Vector3<f64>)>], tau: f64) -> f64 {
+    let (mut sfg, mut sff, mut sgg) = (0.0, 0.0, 0.0);
+    let mut g = Vec::new();
+    for grp in groups {
+        let n = grp.len() as f64;
+        g.clear();
+        g.extend(grp.iter().map(|(t, _)| traj.eval(t - tau).0));
+        let mf = grp.iter().map(|(_, p)| *p).sum::<Vector3<f64>>() / n;
+        let mg = g.iter().sum::<Vector3<f64>>() / n;
+        for ((_, f), gv) in grp.iter().zip(&g) {
+            let (df, dg) = (f - mf, gv - mg);
+            sfg += df.dot(&dg);
+            sff += df.norm_squared();
+            sgg += dg.norm_squared();
+        }
+    }
+    if sff > 0.0 && sgg > 0.0 {
+        sfg / (sff * sgg).sqrt()
+    } else {
+        0.0
+    }
+}
+
+fn lag_ms(traj: &Trajectory, data: &[Meas], out: &Outputs) -> f64 {
+    let mut groups: Vec<Vec<(f64, Vector3<f64>)>> = Vec::new();
+    let mut last_seg = usize::MAX;
+    for (m, (p, _)) in data.iter().zip(out) {
+        let (seg, rest, _) = traj.phase(m.t);
+        if rest || m.corrupt {
+            continue;
+        }
+        if seg != last_seg {
+            groups.push(Vec::new());
+            last_seg = seg;
+        }
+        if let Some(g) = groups.last_mut() {
+            g.push((m.t, *p));
+        }
+    }
+    groups.retain(|g| g.len() >= 5);
+    if groups.is_empty() {
+        return f64::NAN;
+    }
+    let mut best = (f64::NEG_INFINITY, 0.0);
+    let mut tau = -0.05;
+    while tau <= 0.15 + 1e-12 {
+        let c = xcorr(traj, &groups, tau);
+        if c > best.0 {
+            best = (c, tau);
+        }
+        tau += 0.001;
+    }
+    let centre = best.1;
+    let mut tau = centre - 0.001;
+    while tau <= centre + 0.001 + 1e-12 {
+        let c = xcorr(traj, &groups, tau);
+        if c > best.0 {
+            best = (c, tau);
+        }
+        tau += 0.00005;
+    }
+    best.1 * 1000.0
+}
+
+fn head_motion_rates(
+    cfg: &FilterBenchConfig,
+    params: &HeadMotionParams,
+    seed: u64,
+) -> Result<HeadMotionRates> {
+    use crate::head_motion::HeadMotionReference as R;
+    let mut rng = SeededRng::new(seed);
+    let traj = task_trajectory(&mut rng, cfg.speeds_m_s[1], cfg.duration_s);
+    let t_end = traj.end_time();
+    // Episodes: still 2-4 s, then 0.6-1.5 s of head motion (sin^2 velocity bump).
+    let mut episodes = Vec::new();
+    let mut t = 1.0;
+    while t < t_end - 3.0 {
+        t += rng.range(2.0, 4.0);
+        let dur = rng.range(0.6, 1.5);
+        let d = Vector3::new(rng.normal(), 0.3 * rng.normal(), rng.normal());
+        let dir = d / d.norm().max(1e-9);
+        let peak = rng.range(0.15, 0.5);
+        let coupling = rng.range(0.1, 0.3);
+        episodes.push((t, t + dur, dir * peak, coupling));
+        t += dur;
+    }
+    let head_vel = |t: f64| -> Vector3<f64> {
+        for (a, b, v, _) in &episodes {
+            if t >= *a && t < *b {
+                let u = (t - a) / (b - a);
+                return v * (core::f64::consts::PI * u).sin().powi(2);
+            }
+        }
+        Vector3::zeros()
+    };
+    let mut det = params.check()?;
+    let dt = 1.0 / cfg.rate_hz;
+    let mut head_disp = Vector3::zeros(); // head displacement (paper: enters the tracker)
+    let mut drift = Vector3::zeros(); // WebXR: compensation error
+    let mut flagged_in = vec![false; episodes.len()];
+    let mut first_flag = vec![f64::NAN; episodes.len()];
+    let (mut ep_samples, mut ep_flagged) = (0usize, 0usize);
+    let (mut still, mut still_flagged) = (0usize, 0usize);
+    let mut t = 0.0;
+    let guard = params.window_s + params.velocity_span_s + 0.05;
+    let mut prev_hand = traj.eval(0.0).0;
+    while t < t_end {
+        let step = dt + rng.range(-cfg.rate_jitter_s, cfg.rate_jitter_s);
+        t += step;
+        let vh = head_vel(t);
+        let (hand, _) = traj.eval(t);
+        let hand_v = (hand - prev_hand) / step;
+        prev_hand = hand;
+        let ep = episodes.iter().position(|(a, b, _, _)| t >= *a && t < *b);
+        let noise_p = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * cfg.noise_dynamic_m;
+        let tremor = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.003;
+        let (tracker, reference) = match params.reference {
+            R::HandVelocity => {
+                head_disp += vh * step;
+                let imu = hand_v + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 0.01;
+                (hand - head_disp + noise_p, imu)
+            }
+            R::HeadsetVelocity => {
+                let k = ep.map(|i| episodes[i].3).unwrap_or(0.0);
+                // drift moves with the head during an episode, relaxes after it
+                drift += vh * k * step
+                    - drift * (step / 0.5).min(1.0) * if ep.is_some() { 0.0 } else { 1.0 };
+                (hand + drift + noise_p, vh + tremor)
+            }
+        };
+        let st = det.push(t, &tracker, &reference)?;
+        if let Some(i) = ep {
+            ep_samples += 1;
+            if st.flagged {
+                ep_flagged += 1;
+                if !flagged_in[i] {
+                    flagged_in[i] = true;
+                    first_flag[i] = t - episodes[i].0;
+                }
+            }
+        } else {
+            let near = episodes
+                .iter()
+                .any(|(a, b, _, _)| t >= *a - 0.01 && t < *b + guard);
+            if !near {
+                still += 1;
+                if st.flagged {
+                    still_flagged += 1;
+                }
+            }
+        }
+    }
+    let caught = flagged_in.iter().filter(|f| **f).count();
+    let mut delays: Vec<f64> = first_flag
+        .iter()
+        .cloned()
+        .filter(|d| d.is_finite())
+        .collect();
+    delays.sort_by(f64::total_cmp);
+    let median_delay_ms = if delays.is_empty() {
+        f64::NAN
+    } else {
+        delays[delays.len() / 2] * 1000.0
+    };
+    Ok(HeadMotionRates {
+        reference: match params.reference {
+            R::HandVelocity => "hand_velocity".into(),
+            R::HeadsetVelocity => "headset_velocity".into(),
+        },
+        episodes: episodes.len(),
+        caught,
+        caught_rate: caught as f64 / episodes.len().max(1) as f64,
+        episode_samples_flagged: ep_flagged as f64 / ep_samples.max(1) as f64,
+        still_windows: still,
+        false_flag_rate: still_flagged as f64 / still.max(1) as f64,
+        median_delay_ms,
+    })
+}
+
+fn make_streams(cfg: &FilterBenchConfig) -> Vec<(Trajectory, Vec<Meas>)> {
+    let mut streams = Vec::new();
+    for (i, speed) in cfg.speeds_m_s.iter().enumerate() {
+        let mut rng = SeededRng::new(
+            cfg.seed
+                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .wrapping_add(i as u64),
+        );
+        let traj = task_trajectory(&mut rng, *speed, cfg.duration_s);
+        let data = measure(&mut rng, cfg, &traj);
+        streams.push((traj, data));
+    }
+    streams
+}
+
+/// The UKF parameters the bench evaluates (the pipeline's defaults).
+pub fn bench_ukf_params() -> UkfParams {
+    UkfParams::default()
+}
+
+/// Runs the whole filter benchmark. `now_ns` is the caller's monotonic clock in
+/// nanoseconds (the crate reads no clock); it is only used for `ns_per_update`.
+pub fn run_filter_bench(
+    cfg: &FilterBenchConfig,
+    now_ns: &mut dyn FnMut() -> u64,
+) -> Result<FilterBenchReport> {
+    cfg.validate()?;
+    check_positive("rate_hz", cfg.rate_hz)?;
+    let names = ["slow", "medium", "fast"];
+    let streams = make_streams(cfg);
+    let ukf = bench_ukf_params();
+    let particle = ParticleParams {
+        particles: cfg.particles,
+        seed: cfg.seed,
+        ..ParticleParams::default()
+    };
+
+    // One Euro sweep on positions.
+    let mut sweep = Vec::new();
+    for &mc in &[0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0] {
+        for &beta in &[0.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 300.0] {
+            let p = OneEuroParams {
+                min_cutoff_hz: mc,
+                beta,
+                d_cutoff_hz: 1.0,
+                initial_rate_hz: cfg.rate_hz,
+            };
+            let c = Candidate::OneEuro(p, OneEuroParams::default());
+            let (mut tot, mut lag) = (Sums::default(), 0.0);
+            for (traj, data) in &streams {
+                let out = run_candidate(&c, data)?;
+                let m = metrics(traj, data, &out);
+                add(&mut tot, &m.sums);
+                lag += m.lag_ms / streams.len() as f64;
+            }
+            sweep.push(OneEuroSweepPoint {
+                min_cutoff_hz: mc,
+                beta,
+                rms_mm: rms_mm(&tot),
+                lag_ms: lag,
+                jitter_mm: jitter_mm(&tot),
+            });
+        }
+    }
+    let best = sweep
+        .iter()
+        .min_by(|a, b| a.rms_mm.total_cmp(&b.rms_mm))
+        .cloned()
+        .ok_or_else(|| param("sweep", "empty"))?;
+    let one_euro_pos = OneEuroParams {
+        min_cutoff_hz: best.min_cutoff_hz,
+        beta: best.beta,
+        d_cutoff_hz: 1.0,
+        initial_rate_hz: cfg.rate_hz,
+    };
+    // Orientation One Euro: small sweep on the medium stream, lowest orientation error.
+    let mut best_q = (f64::INFINITY, OneEuroParams::default());
+    for &mc in &[0.5, 1.0, 2.0, 4.0] {
+        for &beta in &[0.0, 0.3, 1.0, 3.0] {
+            let pq = OneEuroParams {
+                min_cutoff_hz: mc,
+                beta,
+                d_cutoff_hz: 1.0,
+                initial_rate_hz: cfg.rate_hz,
+            };
+            let (traj, data) = &streams[1];
+            let out = run_candidate(&Candidate::OneEuro(one_euro_pos, pq), data)?;
+            let m = metrics(traj, data, &out);
+            let e = orient_deg(&m.sums).unwrap_or(f64::INFINITY);
+            if e < best_q.0 {
+                best_q = (e, pq);
+            }
+        }
+    }
+    let pipeline = PipelineParams {
+        ukf: ukf.clone(),
+        particle: particle.clone(),
+        head_motion: None,
+        ..PipelineParams::default()
+    };
+    let candidates: Vec<(&str, Candidate)> = vec![
+        ("raw", Candidate::Raw),
+        (
+            "moving_average",
+            Candidate::MovingAverage(MovingAverageParams::default()),
+        ),
+        ("one_euro", Candidate::OneEuro(one_euro_pos, best_q.1)),
+        (
+            "fingertip_kf",
+            Candidate::FingertipKf(FingertipKfParams::default()),
+        ),
+        ("ukf", Candidate::Ukf(ukf.clone())),
+        (
+            "particle",
+            Candidate::Particle(ukf.clone(), particle.clone()),
+        ),
+        ("pipeline", Candidate::Pipeline(Box::new(pipeline))),
+    ];
+    let mut rows = Vec::new();
+    let mut per_speed = Vec::new();
+    for (name, c) in &candidates {
+        let (mut tot, mut lag) = (Sums::default(), 0.0);
+        for (i, (traj, data)) in streams.iter().enumerate() {
+            let out = run_candidate(c, data)?;
+            let m = metrics(traj, data, &out);
+            add(&mut tot, &m.sums);
+            lag += m.lag_ms / streams.len() as f64;
+            per_speed.push(SpeedRow {
+                speed: names[i].into(),
+                speed_m_s: cfg.speeds_m_s[i],
+                filter: (*name).into(),
+                rms_mm: rms_mm(&m.sums),
+                lag_ms: m.lag_ms,
+                jitter_mm: jitter_mm(&m.sums),
+                orient_deg: orient_deg(&m.sums),
+            });
+        }
+        let ns = time_candidate(c, &streams[2].1, cfg.timing_repeats, now_ns)?;
+        rows.push(FilterBenchRow {
+            filter: (*name).into(),
+            rms_mm: rms_mm(&tot),
+            lag_ms: lag,
+            jitter_mm: jitter_mm(&tot),
+            orient_deg: orient_deg(&tot),
+            ns_per_update: ns,
+        });
+    }
+
+    let head_motion = vec![
+        head_motion_rates(cfg, &HeadMotionParams::hand_velocity(), cfg.seed ^ 0xA5A5)?,
+        head_motion_rates(
+            cfg,
+            &HeadMotionParams::headset_velocity(),
+            cfg.seed ^ 0x5A5A,
+        )?,
+    ];
+    let registration = run_registration_eval(&RegistrationEvalConfig {
+        seed: cfg.seed,
+        trials: cfg.registration_trials,
+        ..RegistrationEvalConfig::default()
+    })?;
+
+    let row = |n: &str| rows.iter().find(|r| r.filter == n);
+    let speed_row = |n: &str, s: &str| per_speed.iter().find(|r| r.filter == n && r.speed == s);
+    let frame_ms = 1000.0 / cfg.rate_hz;
+    let ukf_rms_half = names.iter().all(|s| {
+        matches!((speed_row("ukf", s), speed_row("raw", s)), (Some(u), Some(r)) if u.rms_mm <= 0.5 * r.rms_mm)
+    });
+    let ukf_lag = names
+        .iter()
+        .all(|s| speed_row("ukf", s).is_some_and(|u| u.lag_ms.abs() <= frame_ms));
+    let ukf_jit =
+        matches!((row("ukf"), row("raw")), (Some(u), Some(r)) if u.jitter_mm * 5.0 <= r.jitter_mm);
+    let not_dominated = row("ukf").is_some_and(|u| {
+        !sweep.iter().any(|p| {
+            p.lag_ms <= u.lag_ms.abs()
+                && p.jitter_mm <= u.jitter_mm
+                && (p.lag_ms < u.lag_ms.abs() || p.jitter_mm < u.jitter_mm)
+        })
+    });
+    let goals = GoalCheck {
+        ukf_rms_half_of_raw_every_speed: ukf_rms_half,
+        ukf_lag_within_one_frame: ukf_lag,
+        ukf_jitter_5x_lower: ukf_jit,
+        ukf_not_dominated_by_one_euro: not_dominated,
+        head_motion_caught_95: head_motion.iter().all(|h| h.caught_rate >= 0.95),
+        head_motion_false_flags_2: head_motion.iter().all(|h| h.false_flag_rate <= 0.02),
+        registration_within: registration.rot_err_deg_p95 <= 1.0
+            && registration.trans_err_mm_p95 <= 1.5,
+    };
+    Ok(FilterBenchReport {
+        config: cfg.clone(),
+        rows,
+        per_speed,
+        one_euro_sweep: sweep,
+        one_euro_tuned: one_euro_pos,
+        head_motion,
+        registration,
+        goals,
+        ukf_params: ukf,
+    })
+}
+
+fn add(a: &mut Sums, b: &Sums) {
+    a.err2 += b.err2;
+    a.n += b.n;
+    a.err2_move += b.err2_move;
+    a.n_move += b.n_move;
+    a.jit2 += b.jit2;
+    a.njit += b.njit;
+    a.ang2 += b.ang2;
+    a.nang += b.nang;
+}
+
+fn rms_mm(s: &Sums) -> f64 {
+    (s.err2 / s.n.max(1) as f64).sqrt() * 1000.0
+}
+
+fn jitter_mm(s: &Sums) -> f64 {
+    (s.jit2 / s.njit.max(1) as f64).sqrt() * 1000.0
+}
+
+fn orient_deg(s: &Sums) -> Option<f64> {
+    (s.nang > 0).then(|| (s.ang2 / s.nang as f64).sqrt().to_degrees())
+}
+
+#[cfg(test)]
+mod tuning {
+    use super::*;
+
+    /// Parameter exploration used while tuning; run with
+    /// `cargo test --release -p farhand-perception tune_ -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn tune_ukf() {
+        let speeds: Vec<f64> = std::env::var("TS")
+            .ok()
+            .map(|s| s.split(',').map(|x| x.parse().unwrap()).collect())
+            .unwrap_or(vec![0.05, 0.15, 0.3]);
+        let cfg = FilterBenchConfig {
+            duration_s: 30.0,
+            speeds_m_s: [speeds[0], speeds[1], speeds[2]],
+            ..FilterBenchConfig::default()
+        };
+        let streams = make_streams(&cfg);
+        let raw: Vec<Metrics> = streams
+            .iter()
+            .map(|(tr, d)| metrics(tr, d, &run_candidate(&Candidate::Raw, d).unwrap()))
+            .collect();
+        for (i, m) in raw.iter().enumerate() {
+            println!(
+                "raw {i}: rms {:.3} mv {:.3} lag {:.2} jit {:.4}",
+                rms_mm(&m.sums),
+                (m.sums.err2_move / m.sums.n_move as f64).sqrt() * 1000.0,
+                m.lag_ms,
+                jitter_mm(&m.sums)
+            );
+        }
+        let grid_q: Vec<f64> = std::env::var("TQ")
+            .ok()
+            .map(|s| s.split(',').map(|x| x.parse().unwrap()).collect())
+            .unwrap_or(vec![1e-3, 1e-2]);
+        let grid_g: Vec<f64> = std::env::var("TG")
+            .ok()
+            .map(|s| s.split(',').map(|x| x.parse().unwrap()).collect())
+            .unwrap_or(vec![0.0, 100.0, 1000.0]);
+        let zupt: f64 = std::env::var("TZ")
+            .ok()
+            .map(|s| s.parse().unwrap())
+            .unwrap_or(0.0);
+        let thr: f64 = std::env::var("TH")
+            .ok()
+            .map(|s| s.parse().unwrap())
+            .unwrap_or(3.0);
+        let grid_tau: Vec<f64> = std::env::var("TT")
+            .ok()
+            .map(|s| s.split(',').map(|x| x.parse().unwrap()).collect())
+            .unwrap_or(vec![0.05, 0.1]);
+        for &q in &grid_q {
+            for &g in &grid_g {
+                for &tau in &grid_tau {
+                    let p = UkfParams {
+                        jerk_density: q,
+                        maneuver_gain: g,
+                        maneuver_tau_s: tau,
+                        maneuver_threshold: thr,
+                        zupt_speed_m_s: zupt,
+                        ..bench_ukf_params()
+                    };
+                    let mut line = format!("q {q:e} g {g} tau {tau}:");
+                    for (tr, d) in &streams {
+                        let m = metrics(
+                            tr,
+                            d,
+                            &run_candidate(&Candidate::Ukf(p.clone()), d).unwrap(),
+                        );
+                        line += &format!(
+                            " | rms {:.3} mv {:.3} lag {:.2} jit {:.4}",
+                            rms_mm(&m.sums),
+                            (m.sums.err2_move / m.sums.n_move as f64).sqrt() * 1000.0,
+                            m.lag_ms,
+                            jitter_mm(&m.sums)
+                        );
+                    }
+                    println!("{line}");
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod diag {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn tune_diag_fast() {
+        let cfg = FilterBenchConfig {
+            duration_s: 30.0,
+            ..FilterBenchConfig::default()
+        };
+        let streams = make_streams(&cfg);
+        let (tr, d) = &streams[2];
+        let p = UkfParams {
+            jerk_density: 1e-3,
+            maneuver_gain: 10000.0,
+            maneuver_tau_s: 0.03,
+            ..bench_ukf_params()
+        };
+        let mut f = p.check().unwrap();
+        let mut worst = Vec::new();
+        {
+            let mut g = p.check().unwrap();
+            for m in d.iter().take(210) {
+                let u = g.update(m.t, &m.p).unwrap();
+                if m.t < 3.0 && m.t > 1.9 {
+                    println!(
+                        "t {:.3} acc {} d2 {:.1} err {:.2} v {:.3} a {:.2}",
+                        m.t,
+                        u.accepted,
+                        u.mahalanobis2,
+                        (g.position() - tr.eval(m.t).0).norm() * 1000.0,
+                        g.velocity().norm(),
+                        g.state()[2]
+                    );
+                }
+            }
+        }
+        for (i, m) in d.iter().enumerate() {
+            let u = f.update(m.t, &m.p);
+            let e = (f.position() - tr.eval(m.t).0).norm() * 1000.0;
+            let ph = tr.phase(m.t);
+            worst.push((
+                e,
+                i,
+                m.t,
+                m.corrupt,
+                format!("{:?}", u.map(|u| (u.accepted, u.mahalanobis2))),
+                ph,
+            ));
+        }
+        {
+            let p0 = UkfParams {
+                jerk_density: 1e-4,
+                maneuver_gain: 0.0,
+                ..bench_ukf_params()
+            };
+            let out = run_candidate(&Candidate::Ukf(p0), d).unwrap();
+            let mut cur = usize::MAX;
+            let mut pts: Vec<(f64, Vector3<f64>)> = Vec::new();
+            for (m, o) in d.iter().zip(&out) {
+                let (seg, rest, since) = tr.phase(m.t);
+                if seg != cur {
+                    if pts.len() > 10 {
+                        let mean = pts.iter().map(|p| p.1).sum::<Vector3<f64>>() / pts.len() as f64;
+                        let j = (pts.iter().map(|p| (p.1 - mean).norm_squared()).sum::<f64>()
+                            / pts.len() as f64)
+                            .sqrt()
+                            * 1000.0;
+                        let first = (pts[0].1 - mean).norm() * 1000.0;
+                        let last = (pts[pts.len() - 1].1 - mean).norm() * 1000.0;
+                        println!(
+                            "seg {cur} n {} jit {j:.4} first {first:.3} last {last:.3} t0 {:.2}",
+                            pts.len(),
+                            pts[0].0
+                        );
+                    }
+                    pts.clear();
+                    cur = seg;
+                }
+                if rest && since >= SETTLE_S && !m.corrupt {
+                    pts.push((m.t, o.0));
+                }
+            }
+        }
+        let clean: Vec<f64> = worst.iter().filter(|w| !w.3).map(|w| w.0).collect();
+        println!(
+            "direct rms {:.3} n {}",
+            (clean.iter().map(|e| e * e).sum::<f64>() / clean.len() as f64).sqrt(),
+            clean.len()
+        );
+        let out = run_candidate(&Candidate::Ukf(p.clone()), d).unwrap();
+        let m = metrics(tr, d, &out);
+        println!("metrics rms {:.3}", rms_mm(&m.sums));
+        let mut g = GatedUkf::new(&p).unwrap();
+        for (i, m) in d.iter().enumerate() {
+            let before = g.rejects;
+            let o = g.step(m.t, &m.p).unwrap();
+            let e = (o - tr.eval(m.t).0).norm() * 1000.0;
+            if e > 5.0 {
+                println!(
+                    "{i} t {:.3} rejects {} corrupt {} err {:.2}",
+                    m.t, g.rejects, m.corrupt, e
+                );
+            }
+        }
+        worst.sort_by(|a, b| b.0.total_cmp(&a.0));
+        for w in worst.iter().take(15) {
+            println!("{w:?}");
+        }
+    }
+}

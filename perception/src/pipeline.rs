@@ -1,0 +1,444 @@
+//! The per-operator pipeline the server runs for each tracked palm.
+//!
+//! ```text
+//!  PalmSample --confidence / finite check--+--> head-motion test (R^2) --flagged--> UKF velocity update
+//!   (t, p, q, c, head, imu)                |                            \--else--> UKF position update (gated)
+//!                                          +--> particle filter (orientation, gated by angle)
+//!  output = filtered pose (blended from the held pose after a re-acquisition), raw pose, state, flags
+//!
+//!  states:  Tracking --no sample for coast--> Coasting (hold) --lost_after_s--> Lost (hold)
+//!           Coasting/Lost --sample near hold--> Tracking (continue)
+//!           Lost or too many gated jumps --> re-initialise, blend over reacquire_blend_s
+//! ```
+//!
+//! The output never jumps: while samples are missing the last filtered pose is held (not
+//! extrapolated); a re-initialised filter is faded in from the held pose with a smoothstep
+//! over `reacquire_blend_s`; isolated jumps are rejected by the UKF innovation gate and by
+//! an angle gate on orientation, and only a jump that persists for
+//! `max_consecutive_rejects` samples is taken as a real relocation (then blended).
+
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::error::{PerceptionError, Result, check_positive, check_range, param};
+use crate::head_motion::{HeadMotionDetector, HeadMotionParams, HeadMotionReference};
+use crate::particle::{OrientationInput, ParticleFilter, ParticleParams};
+use crate::quat;
+use crate::ukf::{Ukf, UkfParams};
+
+/// One raw palm pose sample as the server receives it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PalmSample {
+    /// Sample time (s), any monotonic origin.
+    pub t: f64,
+    /// Palm position (m) in the headset's reference space.
+    pub position: Vector3<f64>,
+    /// Palm orientation.
+    pub orientation: UnitQuaternion<f64>,
+    /// Tracker confidence in [0, 1] (1 when the tracker gives none).
+    pub confidence: f64,
+    /// Headset position (m) at the same time, if known.
+    pub head_position: Option<Vector3<f64>>,
+    /// Headset velocity (m/s), if known; otherwise differenced from `head_position`.
+    pub head_velocity: Option<Vector3<f64>>,
+    /// Palm velocity from an independent sensor (IMU, m/s): the paper's reference.
+    pub hand_velocity: Option<Vector3<f64>>,
+}
+
+impl PalmSample {
+    /// A sample with full confidence and no head or IMU data.
+    pub fn new(t: f64, position: Vector3<f64>, orientation: UnitQuaternion<f64>) -> Self {
+        Self {
+            t,
+            position,
+            orientation,
+            confidence: 1.0,
+            head_position: None,
+            head_velocity: None,
+            hand_velocity: None,
+        }
+    }
+}
+
+/// Tracking state of the pipeline.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum TrackState {
+    /// No sample yet.
+    Idle,
+    /// Samples arriving and used.
+    Tracking,
+    /// Samples missing for less than `lost_after_s`; the pose is held.
+    Coasting,
+    /// Samples missing for `lost_after_s` or more; the pose is held.
+    Lost,
+}
+
+/// Per-output flags.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct PoseFlags {
+    /// The head-motion test attributed this sample's motion to the head.
+    pub head_motion: bool,
+    /// The position was rejected as a jump (gate).
+    pub rejected_jump: bool,
+    /// The orientation was rejected as a jump (angle gate).
+    pub rejected_orientation: bool,
+    /// The sample was below `min_confidence` (treated as missing).
+    pub low_confidence: bool,
+    /// The filters were re-initialised at this sample.
+    pub reinitialized: bool,
+    /// The output is blending from the held pose into the filter's.
+    pub blending: bool,
+}
+
+/// What the pipeline produces for one sample or poll.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PipelineOutput {
+    /// Time of this output (s).
+    pub t: f64,
+    /// Filtered palm position (m).
+    pub position: Vector3<f64>,
+    /// Filtered palm orientation.
+    pub orientation: UnitQuaternion<f64>,
+    /// Filtered palm velocity (m/s); zero while holding.
+    pub velocity: Vector3<f64>,
+    /// The raw sample this output is for (`None` for a poll without a sample).
+    pub raw: Option<PalmSample>,
+    /// Tracking state after this step.
+    pub state: TrackState,
+    /// Flags for this step.
+    pub flags: PoseFlags,
+    /// R^2 of the head-motion window, when the test runs.
+    pub head_r2: Option<f64>,
+}
+
+/// Parameters of [`OperatorPipeline`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PipelineParams {
+    /// Position filter.
+    pub ukf: UkfParams,
+    /// Orientation filter.
+    pub particle: ParticleParams,
+    /// Head-motion test; `None` disables it.
+    pub head_motion: Option<HeadMotionParams>,
+    /// Samples below this confidence count as missing.
+    pub min_confidence: f64,
+    /// A gap longer than this (s) makes the state `Coasting`.
+    pub coast_after_s: f64,
+    /// A gap longer than this (s) makes the state `Lost`; the next sample re-initialises.
+    pub lost_after_s: f64,
+    /// Blend time (s) from the held pose into a re-initialised filter.
+    pub reacquire_blend_s: f64,
+    /// After this many consecutive gated samples the filter re-initialises at the sample.
+    pub max_consecutive_rejects: u32,
+    /// Orientation samples farther than this (rad) from the estimate are gated.
+    pub orientation_gate_rad: f64,
+}
+
+impl Default for PipelineParams {
+    fn default() -> Self {
+        Self {
+            ukf: UkfParams::default(),
+            particle: ParticleParams::default(),
+            head_motion: Some(HeadMotionParams::headset_velocity()),
+            min_confidence: 0.3,
+            coast_after_s: 0.05,
+            lost_after_s: 0.5,
+            reacquire_blend_s: 0.25,
+            max_consecutive_rejects: 8,
+            orientation_gate_rad: 1.0,
+        }
+    }
+}
+
+impl PipelineParams {
+    /// Validates and builds the pipeline.
+    pub fn check(&self) -> Result<OperatorPipeline> {
+        let ukf = self.ukf.check()?;
+        let pf = self.particle.check()?;
+        let head = self.head_motion.as_ref().map(|h| h.check()).transpose()?;
+        check_range("min_confidence", self.min_confidence, 0.0, 1.0)?;
+        check_positive("coast_after_s", self.coast_after_s)?;
+        check_positive("lost_after_s", self.lost_after_s)?;
+        if self.lost_after_s < self.coast_after_s {
+            return Err(param("lost_after_s", "must be >= coast_after_s"));
+        }
+        check_range("reacquire_blend_s", self.reacquire_blend_s, 0.0, 10.0)?;
+        if self.max_consecutive_rejects == 0 || self.max_consecutive_rejects > 1000 {
+            return Err(param("max_consecutive_rejects", "must be in 1..=1000"));
+        }
+        check_range(
+            "orientation_gate_rad",
+            self.orientation_gate_rad,
+            0.01,
+            core::f64::consts::PI,
+        )?;
+        Ok(OperatorPipeline {
+            params: self.clone(),
+            ukf,
+            pf,
+            head,
+            last_sample_t: None,
+            last_t: None,
+            last_head: None,
+            held: None,
+            blend: None,
+            rejects: 0,
+            orient_rejects: 0,
+            state: TrackState::Idle,
+        })
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Blend {
+    start_t: f64,
+    from_p: Vector3<f64>,
+    from_q: UnitQuaternion<f64>,
+}
+
+/// Filters one operator's palm pose; build it with [`PipelineParams::check`].
+#[derive(Debug, Clone)]
+pub struct OperatorPipeline {
+    params: PipelineParams,
+    ukf: Ukf,
+    pf: ParticleFilter,
+    head: Option<HeadMotionDetector>,
+    last_sample_t: Option<f64>,
+    last_t: Option<f64>,
+    last_head: Option<(f64, Vector3<f64>)>,
+    held: Option<(Vector3<f64>, UnitQuaternion<f64>)>,
+    blend: Option<Blend>,
+    rejects: u32,
+    orient_rejects: u32,
+    state: TrackState,
+}
+
+fn smoothstep(x: f64) -> f64 {
+    let x = x.clamp(0.0, 1.0);
+    x * x * (3.0 - 2.0 * x)
+}
+
+impl OperatorPipeline {
+    /// Current tracking state.
+    pub fn state(&self) -> TrackState {
+        self.state
+    }
+
+    /// The parameters in use.
+    pub fn params(&self) -> &PipelineParams {
+        &self.params
+    }
+
+    fn check_time(&self, t: f64) -> Result<()> {
+        if !t.is_finite() {
+            return Err(PerceptionError::NonFinite { what: "time" });
+        }
+        if let Some(l) = self.last_t {
+            if t < l {
+                return Err(PerceptionError::TimeWentBackwards { t, last: l });
+            }
+        }
+        Ok(())
+    }
+
+    fn gap_state(&self, t: f64) -> TrackState {
+        match self.last_sample_t {
+            None => TrackState::Idle,
+            Some(ls) if t - ls > self.params.lost_after_s => TrackState::Lost,
+            Some(ls) if t - ls > self.params.coast_after_s => TrackState::Coasting,
+            Some(_) => self.state,
+        }
+    }
+
+    fn held_output(&self, t: f64, raw: Option<PalmSample>, flags: PoseFlags) -> PipelineOutput {
+        let (p, q) = self
+            .held
+            .unwrap_or((Vector3::zeros(), UnitQuaternion::identity()));
+        PipelineOutput {
+            t,
+            position: p,
+            orientation: q,
+            velocity: Vector3::zeros(),
+            raw,
+            state: self.state,
+            flags,
+            head_r2: None,
+        }
+    }
+
+    /// Advances time without a sample (call it on a timer): updates the track state and
+    /// returns the held pose.
+    pub fn poll(&mut self, t: f64) -> Result<PipelineOutput> {
+        self.check_time(t)?;
+        self.last_t = Some(t);
+        self.state = self.gap_state(t);
+        Ok(self.held_output(t, None, PoseFlags::default()))
+    }
+
+    fn reinitialize(&mut self, s: &PalmSample) -> Result<()> {
+        self.ukf.reset();
+        self.ukf.initialize(s.t, &s.position)?;
+        self.pf.reset();
+        self.pf.initialize(s.t, &s.orientation)?;
+        if let Some(h) = self.head.as_mut() {
+            h.reset();
+        }
+        if let Some((p, q)) = self.held {
+            if self.params.reacquire_blend_s > 0.0 {
+                self.blend = Some(Blend {
+                    start_t: s.t,
+                    from_p: p,
+                    from_q: q,
+                });
+            }
+        }
+        self.rejects = 0;
+        self.orient_rejects = 0;
+        Ok(())
+    }
+
+    /// Feeds one raw sample and returns the filtered pose with the raw one.
+    pub fn push(&mut self, s: &PalmSample) -> Result<PipelineOutput> {
+        self.check_time(s.t)?;
+        let finite = quat::vec_finite(&s.position)
+            && quat::is_finite(&s.orientation)
+            && s.confidence.is_finite()
+            && s.head_position.is_none_or(|v| quat::vec_finite(&v))
+            && s.head_velocity.is_none_or(|v| quat::vec_finite(&v))
+            && s.hand_velocity.is_none_or(|v| quat::vec_finite(&v));
+        if !finite {
+            return Err(PerceptionError::NonFinite {
+                what: "palm sample",
+            });
+        }
+        let t = s.t;
+        let mut flags = PoseFlags::default();
+        if s.confidence < self.params.min_confidence {
+            flags.low_confidence = true;
+            self.last_t = Some(t);
+            self.state = self.gap_state(t);
+            return Ok(self.held_output(t, Some(*s), flags));
+        }
+        let s_norm = PalmSample {
+            orientation: quat::normalize_or_identity(s.orientation.into_inner()),
+            ..*s
+        };
+        let gap = self.last_sample_t.map(|ls| t - ls);
+        let lost = match gap {
+            None => true,
+            Some(g) => g > self.params.lost_after_s,
+        };
+        let mut head_r2 = None;
+        let was_coasting = gap.is_some_and(|g| g > self.params.coast_after_s);
+        if was_coasting && !lost && self.params.reacquire_blend_s > 0.0 {
+            if let Some((p, q)) = self.held {
+                self.blend = Some(Blend {
+                    start_t: t,
+                    from_p: p,
+                    from_q: q,
+                });
+            }
+        }
+        if lost {
+            self.reinitialize(&s_norm)?;
+            flags.reinitialized = true;
+        } else {
+            // Head-motion test.
+            let mut substitute = None;
+            if let Some(det) = self.head.as_mut() {
+                let reference = match det_reference(det) {
+                    HeadMotionReference::HandVelocity => s.hand_velocity,
+                    HeadMotionReference::HeadsetVelocity => {
+                        s.head_velocity
+                            .or_else(|| match (s.head_position, self.last_head) {
+                                (Some(p), Some((t0, p0))) if t > t0 => Some((p - p0) / (t - t0)),
+                                _ => None,
+                            })
+                    }
+                };
+                if let Some(r) = reference {
+                    let st = det.push(t, &s.position, &r)?;
+                    head_r2 = st.r2;
+                    if st.flagged {
+                        flags.head_motion = true;
+                        substitute = st.substitute_velocity.map(Vector3::from);
+                    }
+                }
+            }
+            if let Some(v) = substitute {
+                self.ukf.update_velocity(t, &v)?;
+                self.rejects = 0;
+            } else {
+                let up = self.ukf.update(t, &s.position)?;
+                if up.accepted {
+                    self.rejects = 0;
+                } else {
+                    flags.rejected_jump = true;
+                    self.rejects += 1;
+                }
+            }
+            // Orientation.
+            let est = self.pf.estimate();
+            let far =
+                quat::angle_between(&est, &s_norm.orientation) > self.params.orientation_gate_rad;
+            let input = if far {
+                flags.rejected_orientation = true;
+                self.orient_rejects += 1;
+                OrientationInput::default()
+            } else {
+                self.orient_rejects = 0;
+                OrientationInput {
+                    measured: Some(s_norm.orientation),
+                    ..OrientationInput::default()
+                }
+            };
+            self.pf.update(t, &input)?;
+            if self.rejects >= self.params.max_consecutive_rejects
+                || self.orient_rejects >= self.params.max_consecutive_rejects
+            {
+                self.reinitialize(&s_norm)?;
+                flags.reinitialized = true;
+            }
+        }
+        if let Some(p) = s.head_position {
+            self.last_head = Some((t, p));
+        }
+        self.last_sample_t = Some(t);
+        self.last_t = Some(t);
+        self.state = TrackState::Tracking;
+
+        let mut p = self.ukf.position();
+        let mut q = self.pf.estimate();
+        let mut v = self.ukf.velocity();
+        if let Some(b) = self.blend {
+            let x = if self.params.reacquire_blend_s > 0.0 {
+                (t - b.start_t) / self.params.reacquire_blend_s
+            } else {
+                1.0
+            };
+            if x >= 1.0 {
+                self.blend = None;
+            } else {
+                let a = smoothstep(x);
+                p = b.from_p + (p - b.from_p) * a;
+                q = quat::slerp(&b.from_q, &q, a);
+                v *= a;
+                flags.blending = true;
+            }
+        }
+        self.held = Some((p, q));
+        Ok(PipelineOutput {
+            t,
+            position: p,
+            orientation: q,
+            velocity: v,
+            raw: Some(*s),
+            state: self.state,
+            flags,
+            head_r2,
+        })
+    }
+}
+
+fn det_reference(d: &HeadMotionDetector) -> HeadMotionReference {
+    d.reference()
+}
