@@ -28,8 +28,8 @@ pub struct IkAccuracyReport {
     pub failures: Vec<[f64; 3]>,
 }
 
-/// The tool-down orientation (TCP z along base -z, TCP x along base +x... rotated by `yaw`) tilted
-/// by `tilt` about base x.
+/// The tool-down orientation (TCP z along base -z), turned by `yaw` about base z, then tilted by
+/// `tilt` about base x.
 pub fn tool_down(yaw: f64, tilt: f64) -> UnitQuaternion<f64> {
     UnitQuaternion::from_axis_angle(&Vector3::x_axis(), tilt)
         * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
@@ -93,4 +93,26 @@ pub fn ik_accuracy(
         0.0
     };
     r
+}
+
+/// [`ik_accuracy`] for the committed FH-6 arm over the default workspace: an `n`^3 grid times
+/// four tool orientations (down; yawed 0.8 rad; yawed -1.2 rad and tilted 0.25 rad; yawed
+/// 0.3 rad and tilted -0.25 rad), seeded from home. This is what `farhand eval robot-ik` prints.
+pub fn ik_accuracy_default(n: usize) -> IkAccuracyReport {
+    let model = ArmModel::farhand_arm();
+    let params = crate::sim::SimParams::default();
+    let orientations = [
+        tool_down(0.0, 0.0),
+        tool_down(0.8, 0.0),
+        tool_down(-1.2, 0.25),
+        tool_down(0.3, -0.25),
+    ];
+    ik_accuracy(
+        &model,
+        &IkSolver::default(),
+        &params.workspace,
+        n,
+        &orientations,
+        &params.home,
+    )
 }

@@ -51,7 +51,7 @@ pub mod sim;
 pub mod state;
 
 pub use error::{IkError, ModelError, SimError};
-pub use eval::{IkAccuracyReport, ik_accuracy};
+pub use eval::{IkAccuracyReport, ik_accuracy, ik_accuracy_default};
 pub use kinematics::{ChainFrames, IkParams, IkSolution, IkSolver};
 pub use model::{ArmModel, DOF, FARHAND_ARM_URDF, FARHAND_TCP_LINK, JointSpec, Joints};
 pub use scene::{Contact, Plate, PlateDrawing, Scene, ToolGeometry, ToolPart};

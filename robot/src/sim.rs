@@ -39,6 +39,10 @@ use crate::state::{
 };
 
 /// A command to the arm, SI units, base frame (REP 103: x forward, y left, z up).
+///
+/// Relative moves start from the goal of a straight move still running (so two quick "move 10 cm
+/// left" make 20 cm), else from the current TCP pose. Any move, `Home` or `Undo` ends follow
+/// mode; a protective stop ends it too (send `Follow` again).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Command {
     /// Move the TCP in a straight line by `delta` (m), keeping its orientation.
@@ -89,6 +93,24 @@ pub enum Command {
     SetSpeed(f64),
     /// Return to the pose before the last move.
     Undo,
+}
+
+impl Command {
+    /// Unit vector (base frame, REP 103) of a named direction: `forward` +x, `back`/`backward`
+    /// -x, `left` +y, `right` -y, `up` +z, `down` -z, or their initials `F B L R U D`
+    /// (case-insensitive). `None` for anything else.
+    pub fn named_direction(name: &str) -> Option<[f64; 3]> {
+        let n = name.trim().to_ascii_lowercase();
+        Some(match n.as_str() {
+            "forward" | "forwards" | "front" | "f" => [1.0, 0.0, 0.0],
+            "back" | "backward" | "backwards" | "b" => [-1.0, 0.0, 0.0],
+            "left" | "l" => [0.0, 1.0, 0.0],
+            "right" | "r" => [0.0, -1.0, 0.0],
+            "up" | "u" => [0.0, 0.0, 1.0],
+            "down" | "d" => [0.0, 0.0, -1.0],
+            _ => return None,
+        })
+    }
 }
 
 /// Parameters of the simulated arm (`SimParams -> SimArm::new` checks them).
@@ -814,7 +836,9 @@ impl SimArm {
             let a = j.max_acceleration;
             let e = self.q_goal[i] - q;
             let v_ff = ((self.q_goal[i] - self.q_goal_prev[i]) / dt).clamp(-vmax, vmax);
-            let rel = e.signum() * (e.abs() / dt).min(brake_speed(e.abs(), a, dt));
+            // error not explained by the goal's own motion this step
+            let e_rel = e - v_ff * dt;
+            let rel = e_rel.signum() * (e_rel.abs() / dt).min(brake_speed(e_rel.abs(), a, dt));
             let v_des = (v_ff + rel).clamp(-vmax, vmax);
             let mut v_new = v_des.clamp(v - a * dt, v + a * dt);
             v_new = v_new.clamp(-j.max_velocity, j.max_velocity);
@@ -930,6 +954,13 @@ fn max_abs_diff(a: &Joints, b: &Joints) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn named_directions() {
+        assert_eq!(Command::named_direction("Left"), Some([0.0, 1.0, 0.0]));
+        assert_eq!(Command::named_direction(" D "), Some([0.0, 0.0, -1.0]));
+        assert_eq!(Command::named_direction("sideways"), None);
+    }
 
     #[test]
     fn defaults_are_valid() {

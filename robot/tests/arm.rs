@@ -1,0 +1,520 @@
+//! Behaviour of the simulated arm: kinematics over the workspace, commands, stops, limits, plates.
+
+use farhand_robot::eval::tool_down;
+use farhand_robot::{
+    Activity, ArmModel, Command, GripperCommand, IkSolver, Pose, Scene, SimArm, SimError,
+    SimParams, ik_accuracy,
+};
+use nalgebra::{Isometry3, Translation3, Vector3};
+use proptest::prelude::*;
+
+const DT: f64 = 0.01;
+
+fn run(arm: &mut SimArm, seconds: f64) {
+    let n = (seconds / DT).round() as usize;
+    for _ in 0..n {
+        arm.step(DT).unwrap();
+    }
+}
+
+fn run_until_settled(arm: &mut SimArm, max_seconds: f64) {
+    let mut t = 0.0;
+    while !arm.is_settled() {
+        arm.step(DT).unwrap();
+        t += DT;
+        assert!(
+            t < max_seconds,
+            "not settled after {max_seconds} s: {:?}",
+            arm.status()
+        );
+    }
+}
+
+fn pos(arm: &SimArm) -> Vector3<f64> {
+    arm.tcp_pose().translation.vector
+}
+
+#[test]
+fn ik_round_trip_over_the_workspace_grid() {
+    let model = ArmModel::farhand_arm();
+    let solver = IkSolver::default();
+    let ws = SimParams::default().workspace;
+    let home = SimParams::default().home;
+    let orientations = [
+        tool_down(0.0, 0.0),
+        tool_down(0.8, 0.0),
+        tool_down(-1.2, 0.25),
+        tool_down(0.3, -0.25),
+    ];
+    let r = ik_accuracy(&model, &solver, &ws, 7, &orientations, &home);
+    assert_eq!(r.samples, 7 * 7 * 7 * 4);
+    assert_eq!(r.converged, r.samples, "failures: {:?}", r.failures);
+    assert!(r.max_position_error_m < 1e-4, "{}", r.max_position_error_m);
+    assert!(r.max_orientation_error_rad < 1e-3);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
+
+    /// Seeded from the current joints (a nearby pose), IK lands within 0.1 mm and inside limits.
+    #[test]
+    fn ik_round_trip_from_current_joints(
+        fx in 0.0..1.0f64, fy in 0.0..1.0f64, fz in 0.0..1.0f64,
+        yaw in -1.5..1.5f64, tilt in -0.3..0.3f64,
+        dx in -0.05..0.05f64, dy in -0.05..0.05f64, dz in -0.05..0.05f64,
+    ) {
+        let model = ArmModel::farhand_arm();
+        let solver = IkSolver::default();
+        let ws = SimParams::default().workspace;
+        let p = Vector3::new(
+            ws.min[0] + fx * (ws.max[0] - ws.min[0]),
+            ws.min[1] + fy * (ws.max[1] - ws.min[1]),
+            ws.min[2] + fz * (ws.max[2] - ws.min[2]),
+        );
+        let rot = tool_down(yaw, tilt);
+        // "current" joints: a solution for a pose a few cm away
+        let near = Isometry3::from_parts(Translation3::from(p + Vector3::new(dx, dy, dz)), rot);
+        let current = solver.solve(&model, &near, &SimParams::default().home).unwrap().joints;
+        let target = Isometry3::from_parts(Translation3::from(p), rot);
+        let s = solver.solve(&model, &target, &current).unwrap();
+        prop_assert!(model.within_limits(&s.joints));
+        let got = model.fk(&s.joints);
+        prop_assert!((got.translation.vector - p).norm() < 1e-4);
+        prop_assert!(got.rotation.angle_to(&rot) < 1e-3);
+    }
+}
+
+#[test]
+fn move_left_10cm_ends_100mm_to_plus_y() {
+    let mut arm = SimArm::farhand_default();
+    let p0 = pos(&arm);
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.1, 0.0],
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 5.0);
+    let d = (pos(&arm) - p0) * 1e3;
+    assert!((d.y - 100.0).abs() < 1.0, "{d}");
+    assert!(d.x.abs() < 1.0 && d.z.abs() < 1.0, "{d}");
+    // straight line: the TCP stayed near the segment all along (checked on a second move)
+    let p1 = pos(&arm);
+    arm.command(Command::MoveAlong {
+        direction: [1.0, -1.0, 0.0],
+        distance: 0.05,
+    })
+    .unwrap();
+    let mut worst: f64 = 0.0;
+    while !arm.is_settled() {
+        arm.step(DT).unwrap();
+        let r = pos(&arm) - p1;
+        let u = Vector3::new(1.0, -1.0, 0.0).normalize();
+        worst = worst.max((r - u * r.dot(&u)).norm());
+    }
+    let d = pos(&arm) - p1;
+    let e = Vector3::new(1.0, -1.0, 0.0).normalize() * 0.05;
+    assert!((d - e).norm() < 1e-3, "{d}");
+    assert!(worst < 1e-3, "path deviation {worst}");
+}
+
+#[test]
+fn speed_limit_and_faster_slower() {
+    let mut arm = SimArm::farhand_default();
+    let p = arm.params().clone();
+    arm.command(Command::MoveBy {
+        delta: [0.0, -0.25, 0.0],
+    })
+    .unwrap();
+    let mut top: f64 = 0.0;
+    while !arm.is_settled() {
+        arm.step(DT).unwrap();
+        top = top.max(arm.status().ee_speed);
+    }
+    let limit = p.max_linear_speed * p.default_speed_scale;
+    assert!(top <= limit * 1.02, "{top} > {limit}");
+    assert!(
+        top >= limit * 0.9,
+        "cruise speed {top} never reached {limit}"
+    );
+    arm.command(Command::Faster).unwrap();
+    assert!((arm.status().speed_scale - p.default_speed_scale * p.speed_step).abs() < 1e-12);
+    arm.command(Command::SetSpeed(5.0)).unwrap();
+    assert_eq!(arm.status().speed_scale, 1.0);
+    arm.command(Command::Slower).unwrap();
+    assert!((arm.status().speed_scale - 1.0 / p.speed_step).abs() < 1e-12);
+    assert!(arm.command(Command::SetSpeed(f64::NAN)).is_err());
+}
+
+#[test]
+fn outside_workspace_is_rejected_not_clipped() {
+    let mut arm = SimArm::farhand_default();
+    let q0 = arm.joints();
+    let e = arm
+        .command(Command::MoveBy {
+            delta: [0.0, 1.0, 0.0],
+        })
+        .unwrap_err();
+    assert!(matches!(e, SimError::OutsideWorkspace { .. }), "{e}");
+    assert!(e.to_string().contains("outside the workspace"));
+    run(&mut arm, 0.5);
+    assert_eq!(arm.joints(), q0);
+    assert_eq!(arm.status().last_error, Some(e));
+    assert!(
+        arm.command(Command::MoveAlong {
+            direction: [0.0; 3],
+            distance: 0.1
+        })
+        .is_err()
+    );
+    assert!(
+        arm.command(Command::MoveBy {
+            delta: [f64::NAN, 0.0, 0.0]
+        })
+        .is_err()
+    );
+    // follow targets outside the box are refused too
+    arm.command(Command::Follow).unwrap();
+    let far = Pose::new([2.0, 0.0, 0.2], [0.0, 1.0, 0.0, 0.0]);
+    assert!(matches!(
+        arm.push_target(&far),
+        Err(SimError::OutsideWorkspace { .. })
+    ));
+}
+
+#[test]
+fn pause_stops_within_one_control_period_and_resume_finishes() {
+    let mut arm = SimArm::farhand_default();
+    let p0 = pos(&arm);
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.15, 0.0],
+    })
+    .unwrap();
+    run(&mut arm, 0.4); // cruising
+    assert!(arm.status().ee_speed > 0.1);
+    arm.command(Command::Pause).unwrap();
+    arm.step(DT).unwrap();
+    let s = arm.status();
+    assert!(
+        !s.flags.moving,
+        "still moving one period after pause: {:?}",
+        s.joint_velocities
+    );
+    assert!(s.flags.paused && s.flags.holding);
+    let held = pos(&arm);
+    run(&mut arm, 1.0);
+    assert!((pos(&arm) - held).norm() < 1e-12);
+    assert!(matches!(
+        arm.command(Command::MoveBy {
+            delta: [0.0, 0.01, 0.0]
+        }),
+        Err(SimError::Paused)
+    ));
+    arm.command(Command::Resume).unwrap();
+    run_until_settled(&mut arm, 5.0);
+    assert!(((pos(&arm) - p0).y - 0.15).abs() < 1e-3);
+}
+
+#[test]
+fn emergency_stop_is_latched_until_reset() {
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.15, 0.0],
+    })
+    .unwrap();
+    run(&mut arm, 0.3);
+    arm.command(Command::Stop).unwrap();
+    arm.step(DT).unwrap();
+    assert!(!arm.status().flags.moving);
+    assert!(arm.status().flags.estop);
+    let held = pos(&arm);
+    assert_eq!(arm.command(Command::Resume), Err(SimError::EStopLatched));
+    assert_eq!(arm.command(Command::Home), Err(SimError::EStopLatched));
+    assert_eq!(arm.command(Command::Follow), Err(SimError::EStopLatched));
+    assert_eq!(
+        arm.command(Command::Gripper(GripperCommand::Close)),
+        Err(SimError::EStopLatched)
+    );
+    run(&mut arm, 1.0);
+    assert!((pos(&arm) - held).norm() < 1e-12, "moved while latched");
+    arm.command(Command::Reset).unwrap();
+    assert!(!arm.status().flags.estop);
+    // the cancelled move does not resume by itself
+    run(&mut arm, 0.5);
+    assert!((pos(&arm) - held).norm() < 1e-12);
+    arm.command(Command::Home).unwrap();
+    run_until_settled(&mut arm, 10.0);
+    let home = SimParams::default().home;
+    assert!(
+        arm.joints()
+            .iter()
+            .zip(&home)
+            .all(|(a, b)| (a - b).abs() < 1e-6)
+    );
+}
+
+#[test]
+fn deadman_holds_and_reports() {
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::MoveBy {
+        delta: [0.0, -0.1, 0.0],
+    })
+    .unwrap();
+    run(&mut arm, 0.3);
+    arm.set_operator_fresh(false);
+    arm.step(DT).unwrap();
+    let s = arm.status();
+    assert!(s.flags.deadman_hold && s.flags.holding && !s.flags.moving);
+    let held = pos(&arm);
+    run(&mut arm, 0.5);
+    assert!((pos(&arm) - held).norm() < 1e-12);
+    arm.set_operator_fresh(true);
+    run_until_settled(&mut arm, 5.0);
+    assert!(!arm.status().flags.deadman_hold);
+}
+
+fn over(arm: &mut SimArm, target: [f64; 3]) {
+    let p = pos(arm);
+    arm.command(Command::MoveBy {
+        delta: [target[0] - p.x, target[1] - p.y, target[2] - p.z],
+    })
+    .unwrap();
+    run_until_settled(arm, 10.0);
+}
+
+#[test]
+fn tool_pushed_into_plate_is_stopped_and_reported() {
+    let mut arm = SimArm::farhand_default();
+    let plate = arm.scene().plate("trajectory_plate").unwrap().clone();
+    let top = plate.to_base([0.05, -0.2], 0.0); // solid area
+    over(&mut arm, [top[0], top[1], top[2] + 0.03]);
+    let s = arm.status();
+    assert!(
+        s.contacts.is_empty() && !s.flags.collision,
+        "30 mm above: {:?}",
+        s.contacts
+    );
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.0, -0.06],
+    })
+    .unwrap();
+    run(&mut arm, 2.0);
+    let s = arm.status();
+    assert!(s.flags.protective_stop && s.flags.holding, "{:?}", s.flags);
+    assert!(
+        matches!(s.last_error, Some(SimError::Collision { .. })),
+        "{:?}",
+        s.last_error
+    );
+    let z = pos(&arm).z;
+    assert!(
+        z > top[2] - 0.002,
+        "tip {:.4} went deep into the plate (top {:.4})",
+        z,
+        top[2]
+    );
+    assert!(z < top[2] + 0.005, "stopped early at {z}");
+    // backing off is allowed and clears the contact
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.0, 0.02],
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 5.0);
+    let s = arm.status();
+    assert!(s.contacts.is_empty() && !s.flags.collision && !s.flags.protective_stop);
+}
+
+#[test]
+fn peg_goes_into_a_hole_without_contact() {
+    let mut arm = SimArm::farhand_default();
+    let plate = arm.scene().plate("trajectory_plate").unwrap().clone();
+    let hole = plate.cutout_centre("hole_17mm_2").unwrap();
+    over(&mut arm, [hole[0], hole[1], hole[2] + 0.03]);
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.0, -0.045],
+    })
+    .unwrap();
+    let mut touched = false;
+    while !arm.is_settled() {
+        arm.step(DT).unwrap();
+        touched |= arm.status().flags.collision;
+    }
+    assert!(!touched);
+    assert!((pos(&arm).z - (hole[2] - 0.015)).abs() < 1e-3);
+    assert!(arm.status().last_error.is_none());
+}
+
+#[test]
+fn follow_tracks_a_streamed_semicircle() {
+    let mut arm = SimArm::farhand_default();
+    let plate = arm.scene().plate("trajectory_plate").unwrap().clone();
+    let path = plate.track_in_base("semicircle", 0.02).unwrap();
+    let rot = arm.tcp_pose().rotation;
+    let q = rot.coords;
+    let quat = [q.x, q.y, q.z, q.w];
+    over(&mut arm, path[0]);
+    arm.command(Command::Follow).unwrap();
+    assert!(arm.status().flags.following);
+    // 90 Hz targets along the arc (length ~0.31 m) over 4 s; the arm steps at 100 Hz
+    let arc = |u: f64| {
+        let c = plate.to_base([-0.03, 0.125], 0.02);
+        let a = -std::f64::consts::FRAC_PI_2 + std::f64::consts::PI * u;
+        [c[0] + 0.1 * a.cos(), c[1] + 0.1 * a.sin(), c[2]]
+    };
+    let (mut t, mut next_target, mut worst) = (0.0f64, 0.0f64, 0.0f64);
+    while t < 4.5 {
+        if t >= next_target {
+            let u = (next_target / 4.0).min(1.0);
+            arm.push_target(&Pose::new(arc(u), quat)).unwrap();
+            next_target += 1.0 / 90.0;
+        }
+        arm.step(DT).unwrap();
+        t += DT;
+        if t > 0.2 {
+            // distance to the arc (centre-line radius 100 mm)
+            let p = pos(&arm);
+            let c = plate.to_base([-0.03, 0.125], 0.02);
+            let r = ((p.x - c[0]).powi(2) + (p.y - c[1]).powi(2)).sqrt();
+            worst = worst.max((r - 0.1).abs()).max((p.z - c[2]).abs());
+        }
+    }
+    assert!(worst < 0.002, "left the arc by {:.2} mm", worst * 1e3);
+    let end = arc(1.0);
+    assert!((pos(&arm) - Vector3::from(end)).norm() < 1e-3);
+    arm.command(Command::StopFollow).unwrap();
+    assert_eq!(arm.status().activity, Activity::Idle);
+    assert_eq!(
+        arm.push_target(&Pose::new(end, quat)),
+        Err(SimError::NotFollowing)
+    );
+}
+
+#[test]
+fn rotate_and_undo() {
+    let mut arm = SimArm::farhand_default();
+    let start = arm.tcp_pose();
+    arm.command(Command::Rotate {
+        axis: [0.0, 0.0, 1.0],
+        angle: 0.5,
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 5.0);
+    let now = arm.tcp_pose();
+    assert!((now.rotation.angle_to(&start.rotation) - 0.5).abs() < 1e-4);
+    assert!((now.translation.vector - start.translation.vector).norm() < 1e-4);
+    arm.command(Command::MoveBy {
+        delta: [0.05, 0.0, -0.05],
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 5.0);
+    arm.command(Command::Undo).unwrap();
+    run_until_settled(&mut arm, 5.0);
+    assert!((arm.tcp_pose().translation.vector - now.translation.vector).norm() < 1e-4);
+    arm.command(Command::Undo).unwrap();
+    run_until_settled(&mut arm, 5.0);
+    assert!(arm.tcp_pose().rotation.angle_to(&start.rotation) < 1e-4);
+    assert_eq!(arm.command(Command::Undo), Err(SimError::NothingToUndo));
+}
+
+#[test]
+fn gripper_travels_in_realistic_time() {
+    let mut arm = SimArm::farhand_default();
+    assert!((arm.status().gripper.opening - 0.08).abs() < 1e-12);
+    arm.command(Command::Gripper(GripperCommand::Close))
+        .unwrap();
+    run(&mut arm, 0.4);
+    assert!((arm.status().gripper.opening - 0.04).abs() < 1e-6);
+    run(&mut arm, 0.5);
+    assert_eq!(arm.status().gripper.opening, 0.0);
+    arm.command(Command::Gripper(GripperCommand::Half)).unwrap();
+    run(&mut arm, 1.0);
+    assert!((arm.status().gripper.opening - 0.04).abs() < 1e-9);
+}
+
+#[test]
+fn status_serialises_with_ee_mm() {
+    let arm = SimArm::farhand_default();
+    let v = serde_json::to_value(arm.status()).unwrap();
+    assert_eq!(v["ee_mm"].as_array().unwrap().len(), 3);
+    assert_eq!(v["joints"].as_array().unwrap().len(), 6);
+    let d = serde_json::to_value(Scene::trajectory_plate().drawings()).unwrap();
+    assert_eq!(d[0]["cutouts"].as_array().unwrap().len(), 16);
+}
+
+#[derive(Debug, Clone)]
+enum Op {
+    Cmd(Command),
+    Target([f64; 3]),
+    Fresh(bool),
+    Steps(usize),
+}
+
+fn op() -> impl Strategy<Value = Op> {
+    let v = || -0.4..0.4f64;
+    prop_oneof![
+        (v(), v(), v()).prop_map(|(x, y, z)| Op::Cmd(Command::MoveBy { delta: [x, y, z] })),
+        (v(), v(), v(), v()).prop_map(|(x, y, z, d)| Op::Cmd(Command::MoveAlong {
+            direction: [x, y, z],
+            distance: d
+        })),
+        (v(), v(), v(), -2.0..2.0f64).prop_map(|(x, y, z, a)| Op::Cmd(Command::Rotate {
+            axis: [x, y, z],
+            angle: a
+        })),
+        Just(Op::Cmd(Command::Follow)),
+        Just(Op::Cmd(Command::StopFollow)),
+        Just(Op::Cmd(Command::Pause)),
+        Just(Op::Cmd(Command::Resume)),
+        Just(Op::Cmd(Command::Stop)),
+        Just(Op::Cmd(Command::Reset)),
+        Just(Op::Cmd(Command::Home)),
+        Just(Op::Cmd(Command::Undo)),
+        Just(Op::Cmd(Command::Faster)),
+        Just(Op::Cmd(Command::Slower)),
+        (0.1..0.7f64, -0.4..0.4f64, -0.1..0.5f64).prop_map(|(x, y, z)| Op::Target([x, y, z])),
+        any::<bool>().prop_map(Op::Fresh),
+        (1..80usize).prop_map(Op::Steps),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+
+    /// Whatever the commands, joint positions, velocities and accelerations stay inside their
+    /// limits and the TCP stays inside the workspace box.
+    #[test]
+    fn limits_never_exceeded(ops in proptest::collection::vec(op(), 1..40)) {
+        let mut arm = SimArm::farhand_default();
+        let model = arm.model().clone();
+        let p = arm.params().clone();
+        let down = arm.tcp_pose().rotation.coords;
+        let quat = [down.x, down.y, down.z, down.w];
+        let mut v_prev = arm.joint_velocities();
+        for op in ops {
+            let steps = match op {
+                Op::Cmd(c) => { let _ = arm.command(c); 1 }
+                Op::Target(t) => { let _ = arm.push_target(&Pose::new(t, quat)); 1 }
+                Op::Fresh(f) => { arm.set_operator_fresh(f); 1 }
+                Op::Steps(n) => n,
+            };
+            for _ in 0..steps {
+                arm.step(DT).unwrap();
+                let q = arm.joints();
+                let v = arm.joint_velocities();
+                let s = arm.status();
+                for (i, j) in model.joints().iter().enumerate() {
+                    prop_assert!(q[i] >= j.lower && q[i] <= j.upper, "joint {i} at {}", q[i]);
+                    prop_assert!(v[i].abs() <= j.max_velocity + 1e-9, "joint {i} speed {}", v[i]);
+                    let a = (v[i] - v_prev[i]).abs() / DT;
+                    let a_max = if s.flags.holding || s.flags.protective_stop {
+                        p.stop_deceleration.max(j.max_acceleration)
+                    } else {
+                        j.max_acceleration
+                    };
+                    prop_assert!(a <= a_max + 1e-6, "joint {i} accel {a} > {a_max}");
+                }
+                let tcp = arm.tcp_pose().translation.vector;
+                prop_assert!(p.workspace.contains(&tcp, 1e-4), "TCP {tcp} left the box");
+                v_prev = v;
+            }
+        }
+    }
+}
