@@ -1,0 +1,569 @@
+//! Tokenisation and normalisation of transcripts.
+//!
+//! ```text
+//!  "Uh, could you move it like 10cm to the lef, please?"
+//!     │ lowercase, split digits from letters, drop punctuation, expand contractions
+//!     ▼
+//!  [uh] [could] [you] [move] [it] [like] [10] [cm] [to] [the] [lef] [please]
+//!     │ phrase rewrites (recogniser confusions, spellings, multi-word fillers)
+//!     │ word rewrites (British/American, misrecognitions), fillers dropped
+//!     │ number-context fixes ("for" -> "four", "to" -> "two" before a unit)
+//!     ▼
+//!  [move] [it] [10] [centimeter] [to] [the] [left]
+//! ```
+//!
+//! The rules are small hand-written tables: they encode what speech recognisers actually get
+//! wrong on this vocabulary (homophones of "right", "four", "two", "centimetre") and the spelling
+//! variants of the units. Rewrites never invent a number or a direction out of nothing: the
+//! number-context fixes fire only directly before a unit word.
+
+/// Longest input considered, in characters (longer text is cut before tokenising).
+pub const MAX_CHARS: usize = 500;
+/// Most tokens kept from one utterance.
+pub const MAX_TOKENS: usize = 80;
+
+/// Words dropped wherever they occur.
+const FILLERS: &[&str] = &[
+    "uh",
+    "uhh",
+    "um",
+    "umm",
+    "uhm",
+    "er",
+    "erm",
+    "ah",
+    "ahh",
+    "eh",
+    "hmm",
+    "hm",
+    "like",
+    "please",
+    "pls",
+    "plz",
+    "kindly",
+    "just",
+    "basically",
+    "actually",
+    "literally",
+    "alright",
+    "okay",
+    "ok",
+    "okey",
+    "so",
+    "well",
+    "hey",
+    "yo",
+    "oh",
+    "now",
+    "maybe",
+    "thanks",
+    "thank",
+    "cheers",
+    "mate",
+    "buddy",
+    "robot",
+    "arm",
+    "sir",
+];
+
+/// Multi-word sequences rewritten before the word rules (longest first within a start word).
+/// The right side may be empty (dropped).
+const PHRASES: &[(&[&str], &[&str])] = &[
+    // polite frames and hedges
+    (&["could", "you"], &[]),
+    (&["can", "you"], &[]),
+    (&["would", "you"], &[]),
+    (&["will", "you"], &[]),
+    (&["i", "want", "you", "to"], &[]),
+    (&["i", "would", "want", "you", "to"], &[]),
+    (&["i", "would", "you", "to"], &[]),
+    (&["i", "need", "you", "to"], &[]),
+    (&["i", "would", "love", "you", "to"], &[]),
+    (&["i", "would", "love", "it", "if", "you"], &[]),
+    (&["go", "ahead", "and"], &[]),
+    (&["you", "know"], &[]),
+    (&["i", "mean"], &[]),
+    (&["all", "right"], &[]),
+    (&["right", "now"], &[]),
+    (&["right", "away"], &[]),
+    (&["thank", "you"], &[]),
+    (&["if", "you", "can"], &[]),
+    (&["if", "you", "could"], &[]),
+    (&["for", "me"], &[]),
+    (&["a", "little", "bit"], &["bit"]),
+    (&["kind", "of"], &[]),
+    (&["sort", "of"], &[]),
+    // "right here/there" is an intensifier, not a direction
+    (&["right", "here"], &["here"]),
+    (&["right", "there"], &["there"]),
+    (&["right", "over", "there"], &["over", "there"]),
+    (&["right", "over", "here"], &["over", "here"]),
+    // recogniser confusions of units
+    (&["sent", "a", "meter"], &["centimeter"]),
+    (&["sent", "a", "meters"], &["centimeter"]),
+    (&["sent", "a", "metre"], &["centimeter"]),
+    (&["sent", "a", "metres"], &["centimeter"]),
+    (&["sent", "the", "meters"], &["centimeter"]),
+    (&["sent", "the", "meter"], &["centimeter"]),
+    (&["santa", "meter"], &["centimeter"]),
+    (&["santa", "meters"], &["centimeter"]),
+    (&["santa", "metres"], &["centimeter"]),
+    (&["center", "meters"], &["centimeter"]),
+    (&["center", "meter"], &["centimeter"]),
+    (&["centre", "metres"], &["centimeter"]),
+    (&["centi", "meter"], &["centimeter"]),
+    (&["centi", "meters"], &["centimeter"]),
+    (&["centi", "metre"], &["centimeter"]),
+    (&["centi", "metres"], &["centimeter"]),
+    (&["senti", "meters"], &["centimeter"]),
+    (&["senti", "meter"], &["centimeter"]),
+    (&["cent", "a", "meter"], &["centimeter"]),
+    (&["cent", "a", "meters"], &["centimeter"]),
+    (&["milli", "meter"], &["millimeter"]),
+    (&["milli", "meters"], &["millimeter"]),
+    (&["milli", "metre"], &["millimeter"]),
+    (&["milli", "metres"], &["millimeter"]),
+    (&["mili", "meters"], &["millimeter"]),
+    (&["mili", "meter"], &["millimeter"]),
+    (&["milly", "meters"], &["millimeter"]),
+    (&["million", "meters"], &["millimeter"]),
+    (&["in", "ches"], &["inch"]),
+    (&["de", "grees"], &["degree"]),
+    (&["clock", "wise"], &["clockwise"]),
+    (&["counter", "clockwise"], &["counterclockwise"]),
+    (&["counter", "clock", "wise"], &["counterclockwise"]),
+    (&["anti", "clockwise"], &["counterclockwise"]),
+    (&["anti", "clock", "wise"], &["counterclockwise"]),
+    (&["row", "tate"], &["rotate"]),
+    (&["roe", "tate"], &["rotate"]),
+    (&["grip", "her"], &["gripper"]),
+    (&["gripe", "her"], &["gripper"]),
+    (&["cali", "brate"], &["calibrate"]),
+    (&["re", "calibrate"], &["recalibrate"]),
+    (&["un", "do"], &["undo"]),
+    (&["re", "zoom"], &["resume"]),
+    (&["for", "ward"], &["forward"]),
+    (&["four", "ward"], &["forward"]),
+    (&["up", "wards"], &["up"]),
+    (&["down", "wards"], &["down"]),
+    (&["back", "wards"], &["back"]),
+    (&["to", "the", "front"], &["forward"]),
+    (&["in", "front"], &["forward"]),
+    (&["towards", "the", "front"], &["forward"]),
+    (&["to", "the", "back"], &["back"]),
+    (&["towards", "the", "back"], &["back"]),
+];
+
+/// Single-word rewrites: spellings, inflections of units, common misrecognitions.
+const WORDS: &[(&str, &str)] = &[
+    // units, British and American, singular and plural
+    ("centimetre", "centimeter"),
+    ("centimetres", "centimeter"),
+    ("centimeters", "centimeter"),
+    ("centimeter", "centimeter"),
+    ("cms", "cm"),
+    ("centimetermeter", "centimeter"),
+    ("sentimeter", "centimeter"),
+    ("sentimeters", "centimeter"),
+    ("sentimetres", "centimeter"),
+    ("centimiters", "centimeter"),
+    ("centimiter", "centimeter"),
+    ("millimetre", "millimeter"),
+    ("millimetres", "millimeter"),
+    ("millimeters", "millimeter"),
+    ("milimeter", "millimeter"),
+    ("milimeters", "millimeter"),
+    ("milimetres", "millimeter"),
+    ("mil", "millimeter"),
+    ("mils", "millimeter"),
+    ("mills", "millimeter"),
+    ("mms", "mm"),
+    ("metre", "meter"),
+    ("metres", "meter"),
+    ("meters", "meter"),
+    ("inches", "inch"),
+    ("ins", "inch"),
+    ("feet", "foot"),
+    ("ft", "foot"),
+    ("degrees", "degree"),
+    ("degs", "degree"),
+    ("degree's", "degree"),
+    ("degrease", "degree"),
+    ("degreess", "degree"),
+    ("decrees", "degree"),
+    ("radians", "radian"),
+    ("rad", "radian"),
+    ("turns", "turn"),
+    // directions
+    ("write", "right"),
+    ("rite", "right"),
+    ("wright", "right"),
+    ("righ", "right"),
+    ("lef", "left"),
+    ("leftt", "left"),
+    ("forwards", "forward"),
+    ("foreword", "forward"),
+    ("forword", "forward"),
+    ("ahead", "forward"),
+    ("frontward", "forward"),
+    ("frontwards", "forward"),
+    ("backward", "back"),
+    ("backwards", "back"),
+    ("rearward", "back"),
+    ("rearwards", "back"),
+    ("upward", "up"),
+    ("upwards", "up"),
+    ("downward", "down"),
+    ("downwards", "down"),
+    ("anticlockwise", "counterclockwise"),
+    ("counterclock", "counterclockwise"),
+    ("clockwize", "clockwise"),
+    // spellings and misrecognitions of command words
+    ("paws", "pause"),
+    ("pours", "pause"),
+    ("pores", "pause"),
+    ("paus", "pause"),
+    ("cloze", "close"),
+    ("clothes", "close"),
+    ("closed", "close"),
+    ("griper", "gripper"),
+    ("grippers", "gripper"),
+    ("grabber", "gripper"),
+    ("fallow", "follow"),
+    ("folow", "follow"),
+    ("calibrates", "calibrate"),
+    ("callibrate", "calibrate"),
+    ("calibration", "calibration"),
+    ("callibration", "calibration"),
+    ("rotates", "rotate"),
+    ("rotation", "rotation"),
+    ("undue", "undo"),
+    ("andu", "undo"),
+    ("stopp", "stop"),
+    ("colour", "color"),
+    ("realign", "realign"),
+    ("half-open", "half open"),
+    ("halfway", "halfway"),
+    ("quicker", "faster"),
+    ("speedier", "faster"),
+    ("slowlier", "slower"),
+    ("towards", "toward"),
+];
+
+/// Words that a recogniser writes for a number word, fixed only directly before a unit.
+const NUMBER_HOMOPHONES: &[(&str, &str)] = &[
+    ("to", "two"),
+    ("too", "two"),
+    ("for", "four"),
+    ("fore", "four"),
+    ("won", "one"),
+    ("ate", "eight"),
+    ("tree", "three"),
+    ("free", "three"),
+    ("then", "ten"),
+    ("tin", "ten"),
+    ("sicks", "six"),
+    ("fife", "five"),
+    ("nein", "nine"),
+];
+
+/// Contractions expanded into their words.
+const CONTRACTIONS: &[(&str, &str)] = &[
+    ("don't", "do not"),
+    ("dont", "do not"),
+    ("doesn't", "does not"),
+    ("didn't", "did not"),
+    ("can't", "can not"),
+    ("cannot", "can not"),
+    ("won't", "will not"),
+    ("wouldn't", "would not"),
+    ("shouldn't", "should not"),
+    ("isn't", "is not"),
+    ("aren't", "are not"),
+    ("wasn't", "was not"),
+    ("it's", "it is"),
+    ("that's", "that is"),
+    ("what's", "what is"),
+    ("where's", "where is"),
+    ("how's", "how is"),
+    ("who's", "who is"),
+    ("there's", "there is"),
+    ("here's", "here is"),
+    ("let's", "let us"),
+    ("i'm", "i am"),
+    ("you're", "you are"),
+    ("we're", "we are"),
+    ("they're", "they are"),
+    ("i'd", "i would"),
+    ("you'd", "you would"),
+    ("i'll", "i will"),
+    ("you'll", "you will"),
+    ("we'll", "we will"),
+    ("i've", "i have"),
+    ("you've", "you have"),
+    ("gonna", "going to"),
+    ("wanna", "want to"),
+    ("gotta", "got to"),
+    ("lemme", "let me"),
+];
+
+/// Unit words after normalisation (used by the number-context rule).
+pub(crate) fn is_unit_word(w: &str) -> bool {
+    matches!(
+        w,
+        "mm" | "millimeter"
+            | "cm"
+            | "centimeter"
+            | "m"
+            | "meter"
+            | "in"
+            | "inch"
+            | "foot"
+            | "deg"
+            | "degree"
+            | "radian"
+            | "turn"
+    )
+}
+
+/// Splits text into raw lowercase word tokens (digits and letters separated, decimals kept).
+fn split_raw(text: &str) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    let mut cur = String::new();
+    let chars: Vec<char> = text.chars().take(MAX_CHARS).collect();
+    let flush = |cur: &mut String, out: &mut Vec<String>| {
+        if !cur.is_empty() {
+            let t = std::mem::take(cur);
+            let t = t.trim_matches('\'').to_string();
+            if !t.is_empty() {
+                out.push(t);
+            }
+        }
+    };
+    for (i, &c0) in chars.iter().enumerate() {
+        let c = match c0 {
+            '\u{2019}' | '\u{2018}' | '`' => '\'',
+            _ => c0,
+        };
+        let prev = if i > 0 { chars[i - 1] } else { ' ' };
+        let next = chars.get(i + 1).copied().unwrap_or(' ');
+        if c == '°' {
+            flush(&mut cur, &mut out);
+            out.push("degree".into());
+            continue;
+        }
+        if c == '%' {
+            flush(&mut cur, &mut out);
+            out.push("percent".into());
+            continue;
+        }
+        if (c == '.' || c == ',') && prev.is_ascii_digit() && next.is_ascii_digit() {
+            cur.push('.');
+            continue;
+        }
+        if c == '.' && next.is_ascii_digit() && !prev.is_alphanumeric() {
+            // ".5 cm"
+            flush(&mut cur, &mut out);
+            cur.push_str("0.");
+            continue;
+        }
+        if c == '-' && !prev.is_ascii_digit() && next.is_ascii_digit() && cur.is_empty() {
+            // "-5" as a sign
+            out.push("minus".into());
+            continue;
+        }
+        if c.is_alphanumeric() || (c == '\'' && prev.is_alphabetic() && next.is_alphabetic()) {
+            let boundary = !cur.is_empty()
+                && ((c.is_ascii_digit() && prev.is_alphabetic())
+                    || (c.is_alphabetic() && prev.is_ascii_digit()));
+            if boundary {
+                flush(&mut cur, &mut out);
+            }
+            for lc in c.to_lowercase() {
+                cur.push(lc);
+            }
+        } else {
+            flush(&mut cur, &mut out);
+        }
+        if out.len() > MAX_TOKENS * 2 {
+            break;
+        }
+    }
+    flush(&mut cur, &mut out);
+    out
+}
+
+fn lookup<'a>(table: &'a [(&str, &str)], w: &str) -> Option<&'a str> {
+    table.iter().find(|(k, _)| *k == w).map(|(_, v)| *v)
+}
+
+/// Tokenises and normalises a transcript into canonical lowercase words.
+///
+/// Never fails: unknown characters are separators, input beyond [`MAX_CHARS`] is ignored and
+/// at most [`MAX_TOKENS`] tokens are returned.
+pub fn normalize(text: &str) -> Vec<String> {
+    // 1. raw split + contractions
+    let mut toks: Vec<String> = Vec::new();
+    for t in split_raw(text) {
+        match lookup(CONTRACTIONS, &t) {
+            Some(exp) => toks.extend(exp.split(' ').map(str::to_string)),
+            None => {
+                if let Some(stem) = t.strip_suffix("'s") {
+                    // possessive / "is": keep the word ("gripper's" -> "gripper")
+                    toks.push(stem.to_string());
+                } else {
+                    toks.push(t.replace('\'', ""));
+                }
+            }
+        }
+    }
+    // 2. phrase rewrites (applied left to right, first match wins, longest first)
+    let mut out: Vec<String> = Vec::with_capacity(toks.len());
+    let mut i = 0;
+    'outer: while i < toks.len() {
+        let mut best: Option<(&[&str], &[&str])> = None;
+        for (pat, rep) in PHRASES {
+            if toks.len() - i >= pat.len()
+                && pat.iter().zip(&toks[i..]).all(|(p, t)| p == t)
+                && best.is_none_or(|(b, _)| pat.len() > b.len())
+            {
+                best = Some((pat, rep));
+            }
+        }
+        if let Some((pat, rep)) = best {
+            out.extend(rep.iter().map(|s| s.to_string()));
+            i += pat.len();
+            continue 'outer;
+        }
+        out.push(std::mem::take(&mut toks[i]));
+        i += 1;
+    }
+    // 3. word rewrites, fillers
+    let mut words: Vec<String> = Vec::with_capacity(out.len());
+    for w in out {
+        let w = lookup(WORDS, &w).map(str::to_string).unwrap_or(w);
+        if w.contains(' ') {
+            words.extend(w.split(' ').map(str::to_string));
+        } else if !FILLERS.contains(&w.as_str()) {
+            words.push(w);
+        }
+    }
+    // 4. number-context fixes: a homophone of a number word directly before a unit, unless the
+    //    word before it is already a number ("5 to 10 cm" stays a range).
+    for k in 0..words.len() {
+        let before_unit = words
+            .get(k + 1)
+            .is_some_and(|n| is_unit_word(n) && n != "in");
+        if !before_unit {
+            continue;
+        }
+        let prev_is_number = k > 0 && crate::numbers::is_number_word(&words[k - 1]);
+        if prev_is_number {
+            continue;
+        }
+        if let Some(r) = lookup(NUMBER_HOMOPHONES, &words[k]) {
+            words[k] = r.to_string();
+        }
+    }
+    // 5. "in" after a number means inches unless a phrase follows ("5 in this direction")
+    for k in 1..words.len() {
+        if words[k] == "in" && crate::numbers::is_number_word(&words[k - 1]) {
+            let next = words.get(k + 1).map(String::as_str);
+            let phrase_follows = matches!(
+                next,
+                Some(
+                    "the"
+                        | "this"
+                        | "that"
+                        | "a"
+                        | "an"
+                        | "my"
+                        | "your"
+                        | "which"
+                        | "what"
+                        | "its"
+                        | "these"
+                        | "those"
+                        | "there"
+                        | "here"
+                )
+            );
+            if !phrase_follows {
+                words[k] = "inch".into();
+            }
+        }
+    }
+    words.truncate(MAX_TOKENS);
+    words
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn n(s: &str) -> String {
+        normalize(s).join(" ")
+    }
+
+    #[test]
+    fn lowercases_splits_and_drops_fillers() {
+        assert_eq!(
+            n("Uh, could you move it like 10cm to the LEFT, please?"),
+            "move it 10 cm to the left"
+        );
+        assert_eq!(n("um   erm... PAUSE!!"), "pause");
+    }
+
+    #[test]
+    fn spellings_are_unified() {
+        assert_eq!(n("ten centimetres"), "ten centimeter");
+        assert_eq!(n("ten centimeters"), "ten centimeter");
+        assert_eq!(n("half a metre"), "half a meter");
+        assert_eq!(n("5 millimetres"), "5 millimeter");
+        assert_eq!(n("turn anti-clockwise"), "turn counterclockwise");
+        assert_eq!(n("turn counter clockwise"), "turn counterclockwise");
+    }
+
+    #[test]
+    fn recogniser_confusions_are_fixed() {
+        assert_eq!(
+            n("move write five sent a meter"),
+            "move right five centimeter"
+        );
+        assert_eq!(n("move for centimetres left"), "move four centimeter left");
+        assert_eq!(n("go to inches up"), "go two inch up");
+        assert_eq!(n("go too cm up"), "go two cm up");
+        // not before a unit: left alone
+        assert_eq!(n("go to the left"), "go to the left");
+        assert_eq!(n("wait for me"), "wait");
+        // a range keeps its "to"
+        assert_eq!(n("5 to 10 cm"), "5 to 10 cm");
+    }
+
+    #[test]
+    fn decimals_signs_and_symbols() {
+        assert_eq!(n("2.5cm"), "2.5 cm");
+        assert_eq!(n("2,5 cm"), "2.5 cm");
+        assert_eq!(n("turn 90° cw"), "turn 90 degree cw");
+        assert_eq!(n("move -5 cm"), "move minus 5 cm");
+        assert_eq!(n("move .5 cm"), "move 0.5 cm");
+    }
+
+    #[test]
+    fn inches_versus_preposition() {
+        assert_eq!(n("move 3 in left"), "move 3 inch left");
+        assert_eq!(n("move 3 in this direction"), "move 3 in this direction");
+    }
+
+    #[test]
+    fn contractions_expand() {
+        assert_eq!(n("don't move"), "do not move");
+        assert_eq!(n("what's that"), "what is that");
+    }
+
+    #[test]
+    fn long_input_is_bounded() {
+        let long = "move ".repeat(10_000);
+        assert!(normalize(&long).len() <= MAX_TOKENS);
+    }
+}

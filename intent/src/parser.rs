@@ -1,0 +1,395 @@
+//! From one utterance (and optionally a pointing direction) to an [`IntentResult`]: the
+//! classifier's decision, the rejection rules and the slots each op needs.
+//!
+//! ```text
+//!  text ─> slots::analyse ─> nothing heard / no known words / question ────────────> rejected
+//!                │           classify: ood, or confidence < min_confidence ─────────> rejected
+//!                │           cut-off or negated sentence (unless stop/pause) ───────> rejected
+//!                ▼
+//!           op slots:  move   = one distance (limits) + one direction | deictic ─> NeedsPoint
+//!                      rotate = one angle (limits) + cw/ccw (left = ccw, right = cw)
+//!                      others = no slots
+//!                ▼
+//!          Outcome::Ready(result) | Outcome::NeedsPoint(Pending) ─bind(pointing ray)─> result
+//! ```
+
+use farhand_protocol::message::{
+    Direction, Feedback, Instruction, MAX_REASON, MAX_TEXT, NamedDir, Op, Source, Unit,
+};
+use farhand_protocol::truncate_utf8;
+use serde::{Deserialize, Serialize};
+
+use crate::IntentError;
+use crate::model::Model;
+use crate::slots::{Analysis, Limits, analyse, fmt_val};
+
+/// The reason given when a deictic command gets no pointing gesture.
+pub const WHICH_DIRECTION: &str = "which direction? point while you speak";
+
+/// The understood (or not) instruction, as printed by `farhand intent` and in JSON Lines:
+/// `{"understood", "op", "dir", "val", "unit", "confidence", "reason"}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IntentResult {
+    /// True when an instruction may be sent.
+    pub understood: bool,
+    /// The op (also set when a known op lacks a slot, e.g. a move without a direction).
+    pub op: Option<Op>,
+    /// A direction name or a vector from a gesture; null where the op takes none.
+    pub dir: Option<Direction>,
+    /// The value in `unit`; null where the op takes none.
+    pub val: Option<f32>,
+    /// Unit of `val`.
+    pub unit: Option<Unit>,
+    /// Calibrated confidence of the op in `[0, 1]`.
+    pub confidence: f32,
+    /// Why it was not understood (null when understood).
+    pub reason: Option<String>,
+}
+
+impl IntentResult {
+    /// A rejection.
+    pub fn rejected(op: Option<Op>, confidence: f64, reason: impl Into<String>) -> Self {
+        IntentResult {
+            understood: false,
+            op,
+            dir: None,
+            val: None,
+            unit: None,
+            confidence: confidence as f32,
+            reason: Some(reason.into()),
+        }
+    }
+
+    /// The instruction to send, when understood.
+    pub fn to_instruction(&self, source: Source) -> Option<Instruction> {
+        if !self.understood {
+            return None;
+        }
+        Some(Instruction {
+            op: self.op?,
+            dir: self.dir,
+            val: self.val,
+            unit: self.unit,
+            source,
+            confidence: self.confidence,
+            path: Vec::new(),
+        })
+    }
+
+    /// A short human description: "move 10 cm left", or the reason it was not understood.
+    pub fn describe(&self) -> String {
+        match (self.understood, self.op) {
+            (true, Some(op)) => {
+                let mut s = op.name().to_string();
+                if let (Some(v), Some(u)) = (self.val, self.unit) {
+                    s.push_str(&format!(" {} {}", fmt_val(f64::from(v)), u));
+                }
+                match self.dir {
+                    Some(Direction::Named(d)) => s.push_str(&format!(" {d}")),
+                    Some(Direction::Vector(v)) => {
+                        s.push_str(&format!(" [{:.2}, {:.2}, {:.2}]", v[0], v[1], v[2]))
+                    }
+                    None => {}
+                }
+                s
+            }
+            _ => format!(
+                "not understood: {}",
+                self.reason.as_deref().unwrap_or("no reason")
+            ),
+        }
+    }
+
+    /// The feedback message for the operator (texts truncated to the wire limits).
+    pub fn to_feedback(
+        &self,
+        time_us: u64,
+        heard: &str,
+        gesture: Option<&str>,
+        source: Source,
+    ) -> Feedback {
+        Feedback {
+            time_us,
+            heard: truncate_utf8(heard, MAX_TEXT).to_string(),
+            gesture: gesture
+                .map(|g| truncate_utf8(g, farhand_protocol::message::MAX_LABEL).to_string()),
+            understood: self.understood && self.op.is_some(),
+            instruction: self.to_instruction(source),
+            reason: truncate_utf8(&self.describe(), MAX_REASON).to_string(),
+            confidence: self.confidence,
+        }
+    }
+}
+
+/// Parameters of the parser.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ParseParams {
+    /// Lowest calibrated confidence accepted.
+    pub min_confidence: f64,
+    /// Safety limits.
+    pub limits: Limits,
+}
+
+impl Default for ParseParams {
+    fn default() -> Self {
+        ParseParams {
+            min_confidence: 0.6,
+            limits: Limits::default(),
+        }
+    }
+}
+
+impl ParseParams {
+    /// Checks the parameters.
+    pub fn check(&self) -> Result<(), IntentError> {
+        if !(0.0..=1.0).contains(&self.min_confidence) {
+            return Err(IntentError::InvalidParam(
+                "min_confidence must be in [0, 1]".into(),
+            ));
+        }
+        self.limits.check()
+    }
+}
+
+/// A command that needs a pointing gesture for its direction.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pending {
+    /// The result with everything but the direction.
+    pub partial: IntentResult,
+    /// Position of the deictic word as a fraction of the utterance (0 = first word, 1 = last).
+    pub deictic_at: f64,
+}
+
+impl Pending {
+    /// Completes the command with a pointing direction (robot base frame), or rejects it with
+    /// "which direction?" when there is none or it is not a usable vector.
+    pub fn bind(&self, pointing: Option<[f32; 3]>) -> IntentResult {
+        let unit = pointing.and_then(|v| {
+            let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            (n.is_finite() && n > 1e-6).then(|| [v[0] / n, v[1] / n, v[2] / n])
+        });
+        match unit {
+            Some(u) => IntentResult {
+                understood: true,
+                dir: Some(Direction::Vector(u)),
+                reason: None,
+                ..self.partial.clone()
+            },
+            None => IntentResult {
+                understood: false,
+                reason: Some(WHICH_DIRECTION.into()),
+                ..self.partial.clone()
+            },
+        }
+    }
+}
+
+/// The parser's answer to one utterance.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// Complete (understood or rejected).
+    Ready(IntentResult),
+    /// Needs a pointing gesture.
+    NeedsPoint(Pending),
+}
+
+/// The speech parser: a trained [`Model`] plus rejection rules and limits.
+#[derive(Debug, Clone)]
+pub struct IntentParser {
+    model: Model,
+    params: ParseParams,
+}
+
+/// The committed model, embedded at compile time.
+pub const EMBEDDED_MODEL: &str = include_str!("../models/intent.json");
+
+impl Default for IntentParser {
+    /// The committed model with default parameters (parses the embedded JSON: build it once).
+    fn default() -> Self {
+        IntentParser::embedded()
+    }
+}
+
+impl IntentParser {
+    /// A parser over `model`.
+    pub fn new(model: Model, params: ParseParams) -> Result<Self, IntentError> {
+        model.check()?;
+        params.check()?;
+        Ok(IntentParser { model, params })
+    }
+
+    /// The committed model (`models/intent.json`) with default parameters.
+    pub fn embedded() -> Self {
+        // the embedded file is produced by examples/train.rs and checked by the tests
+        let model = Model::from_json(EMBEDDED_MODEL)
+            .unwrap_or_else(|e| panic!("the embedded intent model is invalid: {e}"));
+        IntentParser {
+            model,
+            params: ParseParams::default(),
+        }
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &ParseParams {
+        &self.params
+    }
+
+    /// Parses one utterance; a deictic command comes back as [`Outcome::NeedsPoint`].
+    pub fn analyse_text(&self, text: &str) -> Outcome {
+        let a = analyse(text);
+        self.decide(&a)
+    }
+
+    /// Parses one utterance with an optional simultaneous pointing direction.
+    pub fn parse(&self, text: &str, pointing: Option<[f32; 3]>) -> IntentResult {
+        match self.analyse_text(text) {
+            Outcome::Ready(r) => r,
+            Outcome::NeedsPoint(p) => p.bind(pointing),
+        }
+    }
+
+    fn decide(&self, a: &Analysis) -> Outcome {
+        use Outcome::Ready;
+        if a.words.is_empty() {
+            return Ready(IntentResult::rejected(None, 0.0, "nothing heard"));
+        }
+        let c = self.model.classify(&a.features);
+        let p = c.probability;
+        if c.known_ngrams == 0 {
+            return Ready(IntentResult::rejected(None, 0.0, "no words I know"));
+        }
+        if a.question {
+            return Ready(IntentResult::rejected(
+                None,
+                p,
+                "that sounds like a question, not a command",
+            ));
+        }
+        let Some(op) = c.op else {
+            return Ready(IntentResult::rejected(None, p, "not a robot command"));
+        };
+        if p < self.params.min_confidence {
+            return Ready(IntentResult::rejected(
+                None,
+                p,
+                format!("not sure what you mean ({op}? {:.0}%)", p * 100.0),
+            ));
+        }
+        let safety = matches!(op, Op::Stop | Op::Pause);
+        if !safety && a.incomplete {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "the sentence seems cut off",
+            ));
+        }
+        if !safety && a.negated {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "a negated command is not executed",
+            ));
+        }
+        let ok = |dir, val: Option<f64>, unit| IntentResult {
+            understood: true,
+            op: Some(op),
+            dir,
+            val: val.map(|v| v as f32),
+            unit,
+            confidence: p as f32,
+            reason: None,
+        };
+        let no = |reason: String| Ready(IntentResult::rejected(Some(op), p, reason));
+        match op {
+            Op::Move => {
+                let q = match a.quantities.as_slice() {
+                    [q] => *q,
+                    [] if !a.bare_numbers.is_empty() => {
+                        return no(format!(
+                            "{} what? say mm, cm, m or inches",
+                            fmt_val(a.bare_numbers[0])
+                        ));
+                    }
+                    [] if a.vague => return no("how far exactly?".into()),
+                    [] => return no("how far?".into()),
+                    _ => return no("one move at a time, please".into()),
+                };
+                if !a.bare_numbers.is_empty() {
+                    return no("which distance? I heard more than one number".into());
+                }
+                if let Err(e) = self.params.limits.check_move(&q) {
+                    return no(e);
+                }
+                let mut dirs = a.dirs.clone();
+                dirs.dedup();
+                match dirs.as_slice() {
+                    [d] => Ready(ok(Some(Direction::Named(*d)), Some(q.val), Some(q.unit))),
+                    [] if a.deictic.is_some() => {
+                        let at = a.deictic.unwrap_or(0) as f64
+                            / (a.words.len().saturating_sub(1)).max(1) as f64;
+                        Outcome::NeedsPoint(Pending {
+                            partial: IntentResult {
+                                understood: false,
+                                op: Some(op),
+                                dir: None,
+                                val: Some(q.val as f32),
+                                unit: Some(q.unit),
+                                confidence: p as f32,
+                                reason: Some(WHICH_DIRECTION.into()),
+                            },
+                            deictic_at: at.clamp(0.0, 1.0),
+                        })
+                    }
+                    [] if !a.rots.is_empty() => {
+                        no("clockwise is for rotations: which direction?".into())
+                    }
+                    [] => no("which direction?".into()),
+                    _ => no("one direction at a time, please".into()),
+                }
+            }
+            Op::Rotate => {
+                let q = match a.quantities.as_slice() {
+                    [q] => *q,
+                    [] if !a.bare_numbers.is_empty() => {
+                        return no(format!("{} what? say degrees", fmt_val(a.bare_numbers[0])));
+                    }
+                    [] => return no("by how many degrees?".into()),
+                    _ => return no("one rotation at a time, please".into()),
+                };
+                if let Err(e) = self.params.limits.check_rotate(&q) {
+                    return no(e);
+                }
+                let mut rots = a.rots.clone();
+                rots.dedup();
+                let mut lr: Vec<NamedDir> = a
+                    .dirs
+                    .iter()
+                    .filter_map(|d| match d {
+                        NamedDir::Left => Some(NamedDir::Ccw),
+                        NamedDir::Right => Some(NamedDir::Cw),
+                        _ => None,
+                    })
+                    .collect();
+                lr.dedup();
+                let sense = match (rots.as_slice(), lr.as_slice()) {
+                    ([r], []) => *r,
+                    ([], [r]) => *r,
+                    ([r], [s]) if r == s => *r,
+                    ([], []) => return no("which way, clockwise or counterclockwise?".into()),
+                    _ => return no("one rotation at a time, please".into()),
+                };
+                Ready(ok(
+                    Some(Direction::Named(sense)),
+                    Some(q.val),
+                    Some(Unit::Deg),
+                ))
+            }
+            _ => Ready(ok(None, None, None)),
+        }
+    }
+}

@@ -1,0 +1,595 @@
+//! Slots: quantities with units, directions, deictic words, and the cues that make an utterance
+//! not a command (questions, negations, half sentences).
+//!
+//! ```text
+//!  normalised words  [move] [it] [two] [and] [a] [half] [centimeter] [this] [way]
+//!        │ numbers::parse_number + unit word            │ deictic phrase table
+//!        ▼                                              ▼
+//!  Tok   Word(move) Word(it) Quantity(2.5 cm)           Deictic
+//!        │                                              │
+//!        ├── features for the classifier: "move it <num> <len> <deictic>"
+//!        └── slots: quantities [2.5 cm], dirs [], deictic at word 6, cues {question, negated, ...}
+//! ```
+//!
+//! Numbers and directions are replaced by class tokens (`<num>`, `<len>`, `<ang>`, `<dir>`,
+//! `<rot>`, `<deictic>`) in the classifier's input, so the classifier learns the shape of a
+//! command rather than particular values. Conversions go into the protocol's units: feet become
+//! inches (x 12), radians and turns become degrees; [`Limits`] are checked in SI units and a value
+//! beyond them is refused with a reason, never clipped.
+
+use farhand_protocol::message::{NamedDir, Unit};
+use serde::{Deserialize, Serialize};
+
+use crate::IntentError;
+use crate::normalize::normalize;
+use crate::numbers::parse_number;
+
+/// A value with its unit, converted into one of the protocol's units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Quantity {
+    /// The value in `unit`.
+    pub val: f64,
+    /// The unit.
+    pub unit: Unit,
+}
+
+impl Quantity {
+    /// The value in metres (lengths) or radians (angles).
+    pub fn si(&self) -> f64 {
+        self.val * self.unit.to_si()
+    }
+}
+
+/// A unit word: the protocol unit it maps to and the factor into that unit.
+fn unit_of(w: &str) -> Option<(Unit, f64)> {
+    Some(match w {
+        "mm" | "millimeter" => (Unit::Mm, 1.0),
+        "cm" | "centimeter" => (Unit::Cm, 1.0),
+        "m" | "meter" => (Unit::M, 1.0),
+        "in" | "inch" => (Unit::In, 1.0),
+        "foot" => (Unit::In, 12.0),
+        "deg" | "degree" => (Unit::Deg, 1.0),
+        "radian" => (Unit::Deg, 180.0 / core::f64::consts::PI),
+        "turn" => (Unit::Deg, 360.0),
+        _ => return None,
+    })
+}
+
+/// Linear direction words; the second field is true for verbs that carry a direction ("raise").
+fn dir_of(w: &str) -> Option<(NamedDir, bool)> {
+    Some(match w {
+        "left" => (NamedDir::Left, false),
+        "right" => (NamedDir::Right, false),
+        "up" | "higher" => (NamedDir::Up, false),
+        "raise" | "lift" | "elevate" => (NamedDir::Up, true),
+        "down" => (NamedDir::Down, false),
+        "lower" => (NamedDir::Down, true),
+        "forward" | "forth" | "front" => (NamedDir::Forward, false),
+        "back" | "rear" => (NamedDir::Back, false),
+        _ => return None,
+    })
+}
+
+fn rot_of(w: &str) -> Option<NamedDir> {
+    match w {
+        "clockwise" | "cw" => Some(NamedDir::Cw),
+        "counterclockwise" | "ccw" => Some(NamedDir::Ccw),
+        _ => None,
+    }
+}
+
+/// Words after which "up"/"down" is part of a phrasal verb, not a direction.
+const PHRASAL: &[&str] = &[
+    "speed", "slow", "hurry", "hold", "hang", "calm", "shut", "wake", "set", "pick", "give",
+    "open", "close", "power", "wind", "back", "turn", "sit", "let", "shut", "cool", "step",
+];
+
+/// Deictic phrases: the direction comes from a pointing gesture.
+const DEICTIC: &[&[&str]] = &[
+    &["in", "the", "direction", "i", "am", "pointing"],
+    &["the", "direction", "i", "am", "pointing"],
+    &["in", "the", "direction", "i", "am", "pointing", "at"],
+    &["the", "way", "i", "am", "pointing"],
+    &["where", "i", "am", "pointing"],
+    &["where", "i", "am", "pointing", "at"],
+    &["where", "i", "point"],
+    &["where", "i", "pointed"],
+    &["where", "my", "finger", "is", "pointing"],
+    &["where", "my", "finger", "points"],
+    &["along", "my", "finger"],
+    &["toward", "my", "finger"],
+    &["in", "this", "direction"],
+    &["in", "that", "direction"],
+    &["this", "direction"],
+    &["that", "direction"],
+    &["this", "way"],
+    &["that", "way"],
+    &["thataway"],
+    &["over", "there"],
+    &["over", "here"],
+    &["toward", "there"],
+    &["toward", "here"],
+    &["there"],
+    &["here"],
+    &["yonder"],
+];
+
+/// Words a sentence does not end with unless it was cut off.
+const DANGLING: &[&str] = &[
+    "the", "a", "an", "to", "by", "in", "of", "into", "toward", "about", "and", "or", "my", "your",
+    "some", "with", "at", "from", "but", "around", "its", "is", "are", "please", "move", "rotate",
+    "turn", "go", "very", "then", "than", "point", "minus", "like", "so",
+];
+
+/// Words that make a sentence a question when they start it.
+const QUESTION_START: &[&str] = &[
+    "what", "why", "where", "when", "who", "whom", "whose", "which", "how", "did", "does", "is",
+    "are", "was", "were", "has", "have", "had", "am", "isnt", "arent", "whats",
+];
+
+/// Words that seem vague amounts ("a bit", "a few").
+const VAGUE: &[&str] = &[
+    "bit", "little", "few", "several", "tad", "smidge", "lot", "bunch", "slightly", "somewhat",
+    "more", "further",
+];
+
+/// One token after slot tagging.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum Tok {
+    Word(String),
+    Quantity(Quantity),
+    Number(f64),
+    UnitOnly(Unit),
+    Dir(NamedDir, Option<String>),
+    Rot(NamedDir),
+    Deictic,
+}
+
+/// Everything the parser needs from one utterance.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Analysis {
+    /// Normalised words.
+    pub words: Vec<String>,
+    /// Classifier input tokens (words with slots replaced by class tokens).
+    pub features: Vec<String>,
+    /// Values with units, in order.
+    pub quantities: Vec<Quantity>,
+    /// Numbers without a unit.
+    pub bare_numbers: Vec<f64>,
+    /// Units without a number.
+    pub bare_units: Vec<Unit>,
+    /// Linear directions, in order.
+    pub dirs: Vec<NamedDir>,
+    /// Rotation senses (`cw`/`ccw`), in order.
+    pub rots: Vec<NamedDir>,
+    /// Index (in `words`) of the first word of a deictic phrase.
+    pub deictic: Option<usize>,
+    /// A vague amount ("a bit") was said.
+    pub vague: bool,
+    /// The sentence is a question.
+    pub question: bool,
+    /// The sentence is negated ("do not", "never").
+    pub negated: bool,
+    /// The sentence ends where a sentence cannot end ("move it to the").
+    pub incomplete: bool,
+}
+
+/// Tags normalised words into slot tokens. Also returns the word index of each token.
+fn tag(words: &[String]) -> (Vec<Tok>, Option<usize>) {
+    let mut toks = Vec::with_capacity(words.len());
+    let mut deictic = None;
+    let mut i = 0;
+    while i < words.len() {
+        // deictic phrases, longest first
+        let mut best = 0;
+        for pat in DEICTIC {
+            if pat.len() > best
+                && words.len() - i >= pat.len()
+                && pat.iter().zip(&words[i..]).all(|(p, w)| p == w)
+            {
+                best = pat.len();
+            }
+        }
+        if best > 0 {
+            toks.push(Tok::Deictic);
+            deictic.get_or_insert(i);
+            i += best;
+            continue;
+        }
+        // numbers (with an optional unit)
+        let bare_article = matches!(words[i].as_str(), "a" | "an" | "one");
+        let article_unit = bare_article
+            && words
+                .get(i + 1)
+                .is_some_and(|w| unit_of(w).is_some() && w != "in" && w != "m");
+        if article_unit {
+            let (unit, f) = unit_of(&words[i + 1]).unwrap_or((Unit::Cm, 1.0));
+            toks.push(Tok::Quantity(Quantity { val: f, unit }));
+            i += 2;
+            continue;
+        }
+        if let Some((v, n)) = parse_number(words, i) {
+            let next = words.get(i + n).map(String::as_str).unwrap_or("");
+            if let Some((unit, f)) = unit_of(next) {
+                toks.push(Tok::Quantity(Quantity { val: v * f, unit }));
+                i += n + 1;
+                continue;
+            }
+            // fraction idioms without a unit stay words ("half open")
+            let first = words[i].as_str();
+            let idiomatic = matches!(first, "half" | "quarter" | "a" | "an" | "couple" | "third")
+                || (first == "three" && words.get(i + 1).is_some_and(|w| w == "quarters"));
+            if !idiomatic {
+                toks.push(Tok::Number(v));
+                i += n;
+                continue;
+            }
+        }
+        let w = words[i].as_str();
+        if let Some((unit, _)) = unit_of(w) {
+            // "in" and "m" alone are too ambiguous to be units
+            if w != "in" && w != "m" {
+                toks.push(Tok::UnitOnly(unit));
+                i += 1;
+                continue;
+            }
+        }
+        if let Some(r) = rot_of(w) {
+            toks.push(Tok::Rot(r));
+            i += 1;
+            continue;
+        }
+        if let Some((d, verb)) = dir_of(w) {
+            let prev = if i > 0 { words[i - 1].as_str() } else { "" };
+            let phrasal = matches!(d, NamedDir::Up | NamedDir::Down) && PHRASAL.contains(&prev);
+            // "lower the speed": a verb form followed by speed words is not a direction
+            let speedy = verb
+                && words
+                    .get(i + 1..(i + 3).min(words.len()))
+                    .is_some_and(|r| r.iter().any(|w| w == "speed" || w == "velocity"));
+            if !phrasal && !speedy {
+                toks.push(Tok::Dir(d, verb.then(|| w.to_string())));
+                i += 1;
+                continue;
+            }
+        }
+        toks.push(Tok::Word(w.to_string()));
+        i += 1;
+    }
+    (toks, deictic)
+}
+
+/// Analyses an utterance: normalisation, slot tagging, classifier features and cues.
+pub fn analyse(text: &str) -> Analysis {
+    let words = normalize(text);
+    let (toks, deictic) = tag(&words);
+    let mut a = Analysis {
+        deictic,
+        ..Analysis::default()
+    };
+    for t in &toks {
+        match t {
+            Tok::Word(w) => {
+                if VAGUE.contains(&w.as_str()) {
+                    a.vague = true;
+                }
+                if matches!(w.as_str(), "not" | "never" | "nt") {
+                    a.negated = true;
+                }
+                a.features.push(w.clone());
+            }
+            Tok::Quantity(q) => {
+                a.quantities.push(*q);
+                a.features.push("<num>".into());
+                a.features
+                    .push(if q.unit.is_length() { "<len>" } else { "<ang>" }.into());
+            }
+            Tok::Number(v) => {
+                a.bare_numbers.push(*v);
+                a.features.push("<num>".into());
+            }
+            Tok::UnitOnly(u) => {
+                a.bare_units.push(*u);
+                a.features
+                    .push(if u.is_length() { "<len>" } else { "<ang>" }.into());
+            }
+            Tok::Dir(d, verb) => {
+                a.dirs.push(*d);
+                a.features
+                    .push(verb.clone().unwrap_or_else(|| "<dir>".into()));
+            }
+            Tok::Rot(r) => {
+                a.rots.push(*r);
+                a.features.push("<rot>".into());
+            }
+            Tok::Deictic => a.features.push("<deictic>".into()),
+        }
+    }
+    let first = words.first().map(String::as_str).unwrap_or("");
+    let second = words.get(1).map(String::as_str).unwrap_or("");
+    a.question = QUESTION_START.contains(&first)
+        || (matches!(
+            first,
+            "do" | "can" | "could" | "would" | "will" | "shall" | "should" | "may" | "might"
+        ) && matches!(second, "i" | "we" | "you" | "they" | "it" | "he" | "she"));
+    a.incomplete = words.last().is_some_and(|w| DANGLING.contains(&w.as_str()))
+        && !matches!(toks.last(), Some(Tok::Deictic));
+    a.words = words;
+    a
+}
+
+/// Safety limits on instruction values (checked in SI units).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Limits {
+    /// Longest move, metres.
+    pub max_move_m: f64,
+    /// Shortest move, metres (smaller values are refused as meaningless).
+    pub min_move_m: f64,
+    /// Largest rotation, degrees.
+    pub max_rotate_deg: f64,
+    /// Smallest rotation, degrees.
+    pub min_rotate_deg: f64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_move_m: 0.5,
+            min_move_m: 0.0005,
+            max_rotate_deg: 180.0,
+            min_rotate_deg: 0.5,
+        }
+    }
+}
+
+impl Limits {
+    /// Checks that the limits are usable.
+    pub fn check(&self) -> Result<(), IntentError> {
+        let ok = self.min_move_m.is_finite()
+            && self.max_move_m.is_finite()
+            && self.min_move_m >= 0.0
+            && self.min_move_m < self.max_move_m
+            && self.min_rotate_deg.is_finite()
+            && self.max_rotate_deg.is_finite()
+            && self.min_rotate_deg >= 0.0
+            && self.min_rotate_deg < self.max_rotate_deg;
+        if ok {
+            Ok(())
+        } else {
+            Err(IntentError::InvalidParam(format!("bad limits {self:?}")))
+        }
+    }
+
+    /// Checks a move distance; `Err` carries the reason it is refused.
+    pub fn check_move(&self, q: &Quantity) -> Result<(), String> {
+        if !q.unit.is_length() {
+            return Err("a move needs a distance, not an angle".into());
+        }
+        let m = q.si();
+        if !m.is_finite() || m < 0.0 {
+            return Err("a distance cannot be negative".into());
+        }
+        if m < self.min_move_m {
+            return Err(format!(
+                "{} {} is too small to move",
+                fmt_val(q.val),
+                q.unit
+            ));
+        }
+        if m > self.max_move_m {
+            return Err(format!(
+                "{} {} is beyond the {} m limit",
+                fmt_val(q.val),
+                q.unit,
+                fmt_val(self.max_move_m)
+            ));
+        }
+        Ok(())
+    }
+
+    /// Checks a rotation angle; `Err` carries the reason it is refused.
+    pub fn check_rotate(&self, q: &Quantity) -> Result<(), String> {
+        if q.unit != Unit::Deg {
+            return Err("a rotation needs an angle, not a distance".into());
+        }
+        if !q.val.is_finite() || q.val < 0.0 {
+            return Err("an angle cannot be negative; say clockwise or counterclockwise".into());
+        }
+        if q.val < self.min_rotate_deg {
+            return Err(format!("{} deg is too small to rotate", fmt_val(q.val)));
+        }
+        if q.val > self.max_rotate_deg {
+            return Err(format!(
+                "{} deg is beyond the {} deg limit",
+                fmt_val(q.val),
+                fmt_val(self.max_rotate_deg)
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Formats a value with at most 3 decimals and no trailing zeros.
+pub(crate) fn fmt_val(v: f64) -> String {
+    let s = format!("{v:.3}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s.is_empty() || s == "-0" {
+        "0".into()
+    } else {
+        s.to_string()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn q(text: &str) -> Vec<(f64, Unit)> {
+        analyse(text)
+            .quantities
+            .iter()
+            .map(|q| ((q.val * 1e6).round() / 1e6, q.unit))
+            .collect()
+    }
+
+    #[test]
+    fn numbers_with_units() {
+        assert_eq!(q("move 10 cm left"), vec![(10.0, Unit::Cm)]);
+        assert_eq!(q("move ten centimetres left"), vec![(10.0, Unit::Cm)]);
+        assert_eq!(q("two and a half centimeters"), vec![(2.5, Unit::Cm)]);
+        assert_eq!(q("a couple of millimetres"), vec![(2.0, Unit::Mm)]);
+        assert_eq!(q("fifteen point five mm"), vec![(15.5, Unit::Mm)]);
+        assert_eq!(q("half a metre"), vec![(0.5, Unit::M)]);
+        assert_eq!(q("an inch up"), vec![(1.0, Unit::In)]);
+        assert_eq!(q("a centimetre"), vec![(1.0, Unit::Cm)]);
+        assert_eq!(q("3 in left"), vec![(3.0, Unit::In)]);
+        assert_eq!(q("twenty five mm"), vec![(25.0, Unit::Mm)]);
+        assert_eq!(q("5 sent a meters"), vec![(5.0, Unit::Cm)]);
+        assert_eq!(q("move for centimetres"), vec![(4.0, Unit::Cm)]);
+    }
+
+    #[test]
+    fn unit_conversions() {
+        assert_eq!(q("one foot"), vec![(12.0, Unit::In)]);
+        assert_eq!(q("half a foot"), vec![(6.0, Unit::In)]);
+        assert_eq!(q("a quarter turn"), vec![(90.0, Unit::Deg)]);
+        assert_eq!(q("half a turn"), vec![(180.0, Unit::Deg)]);
+        let r = q("1.5 radians");
+        assert!((r[0].0 - 85.943669).abs() < 1e-5 && r[0].1 == Unit::Deg);
+        let m = Quantity {
+            val: 10.0,
+            unit: Unit::Cm,
+        };
+        assert!((m.si() - 0.1).abs() < 1e-12);
+        let i = Quantity {
+            val: 2.0,
+            unit: Unit::In,
+        };
+        assert!((i.si() - 0.0508).abs() < 1e-12);
+    }
+
+    #[test]
+    fn directions_and_deixis() {
+        let a = analyse("move it up 5 cm");
+        assert_eq!(a.dirs, vec![NamedDir::Up]);
+        assert_eq!(analyse("speed up").dirs, vec![]);
+        assert_eq!(analyse("slow down a bit").dirs, vec![]);
+        assert_eq!(analyse("raise it 2 cm").dirs, vec![NamedDir::Up]);
+        assert_eq!(analyse("lower the speed").dirs, vec![]);
+        assert_eq!(analyse("turn anticlockwise").rots, vec![NamedDir::Ccw]);
+        let d = analyse("move 5 cm in this direction");
+        assert_eq!(d.deictic, Some(3));
+        assert!(d.dirs.is_empty());
+        assert_eq!(d.features.join(" "), "move <num> <len> <deictic>");
+        assert_eq!(analyse("go over there").deictic, Some(1));
+        assert_eq!(analyse("all right move left").dirs, vec![NamedDir::Left]);
+    }
+
+    #[test]
+    fn cues() {
+        assert!(analyse("what is the weather like").question);
+        assert!(analyse("how far did it move").question);
+        assert!(analyse("do you like robots").question);
+        assert!(!analyse("could you move it left 5 cm").question);
+        assert!(analyse("don't move").negated);
+        assert!(analyse("never open the gripper").negated);
+        assert!(analyse("move it to the").incomplete);
+        assert!(analyse("rotate by").incomplete);
+        assert!(!analyse("move it 5 cm that way").incomplete);
+        assert!(analyse("move a bit left").vague);
+        assert_eq!(analyse("move left five").bare_numbers, vec![5.0]);
+        assert!(analyse("half open the gripper").quantities.is_empty());
+    }
+
+    #[test]
+    fn limits_refuse_never_clip() {
+        let l = Limits::default();
+        l.check().unwrap();
+        let ok = Quantity {
+            val: 50.0,
+            unit: Unit::Cm,
+        };
+        assert!(l.check_move(&ok).is_ok());
+        let far = Quantity {
+            val: 3.0,
+            unit: Unit::M,
+        };
+        let e = l.check_move(&far).unwrap_err();
+        assert!(e.contains("beyond") && e.contains("0.5 m"), "{e}");
+        assert!(
+            l.check_move(&Quantity {
+                val: 51.0,
+                unit: Unit::Cm
+            })
+            .is_err()
+        );
+        assert!(
+            l.check_move(&Quantity {
+                val: 20.0,
+                unit: Unit::In
+            })
+            .is_err()
+        );
+        assert!(
+            l.check_move(&Quantity {
+                val: 19.0,
+                unit: Unit::In
+            })
+            .is_ok()
+        );
+        assert!(
+            l.check_move(&Quantity {
+                val: -5.0,
+                unit: Unit::Cm
+            })
+            .is_err()
+        );
+        assert!(
+            l.check_move(&Quantity {
+                val: 0.0,
+                unit: Unit::Mm
+            })
+            .is_err()
+        );
+        assert!(
+            l.check_move(&Quantity {
+                val: 90.0,
+                unit: Unit::Deg
+            })
+            .is_err()
+        );
+        assert!(
+            l.check_rotate(&Quantity {
+                val: 180.0,
+                unit: Unit::Deg
+            })
+            .is_ok()
+        );
+        assert!(
+            l.check_rotate(&Quantity {
+                val: 181.0,
+                unit: Unit::Deg
+            })
+            .is_err()
+        );
+        assert!(
+            l.check_rotate(&Quantity {
+                val: 5.0,
+                unit: Unit::Cm
+            })
+            .is_err()
+        );
+        let bad = Limits {
+            max_move_m: -1.0,
+            ..l
+        };
+        assert!(bad.check().is_err());
+    }
+
+    #[test]
+    fn fmt_val_trims() {
+        assert_eq!(fmt_val(10.0), "10");
+        assert_eq!(fmt_val(2.5), "2.5");
+        assert_eq!(fmt_val(0.3333333), "0.333");
+    }
+}
