@@ -36,6 +36,7 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             let params = EvalParams::for_ts(train.dim());
             let rows = evaluate(&train, &test, &params)?;
             println!("{}", serde_json::to_string(&rows)?);
+            deferred(&params, &train, &test)?;
         }
         "mediapipe-history" => {
             let text = std::fs::read_to_string(&path)?;
@@ -77,6 +78,7 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             let rows = evaluate(&train, &test, &params)?;
             println!("{split} split: train {} test {}", train.len(), test.len());
             println!("{}", serde_json::to_string(&rows)?);
+            deferred(&params, &train, &test)?;
             let fp = ForecastParams {
                 horizon: 8,
                 origin_stride: 0,
@@ -109,6 +111,19 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             )?;
             let rows = evaluate(&train, &test, &EvalParams::for_synth())?;
             println!("{}", serde_json::to_string(&rows)?);
+            deferred(&EvalParams::for_synth(), &train, &test)?;
+            let ls_only = ForecastParams {
+                gom: GomParams {
+                    components: 3,
+                    mle_evals: 0,
+                    ..GomParams::default()
+                },
+                ..ForecastParams::default()
+            };
+            println!(
+                "least squares only: {}",
+                serde_json::to_string(&forecast_eval(&train, &test, &ls_only)?[0])?
+            );
             let fr = forecast_eval(&train, &test, &ForecastParams::default())?;
             println!("{}", serde_json::to_string(&fr)?);
             let rolling = ForecastParams {
@@ -141,5 +156,32 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         }
         other => return Err(format!("unknown format {other}").into()),
     }
+    Ok(())
+}
+
+/// How often the hybrid rule deferred to the state-space scores, and what that changed.
+fn deferred(
+    params: &EvalParams,
+    train: &Dataset,
+    test: &Dataset,
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
+    let clf = params.classifier.fit(train)?;
+    let (mut n, mut fixed, mut broke) = (0, 0, 0);
+    let mut ll_gain = 0.0;
+    for (x, &l) in test.series.iter().zip(&test.labels) {
+        let s = clf.score(x)?;
+        if !s.confident {
+            n += 1;
+            fixed += usize::from(s.hybrid_class == l && s.hmm_class != l);
+            broke += usize::from(s.hybrid_class != l && s.hmm_class == l);
+        }
+    }
+    for g in clf.goms() {
+        ll_gain += g.mle_log_likelihood - g.ls_log_likelihood;
+    }
+    println!(
+        "HMM posterior below threshold on {n}/{} test sequences; SS fixed {fixed}, broke {broke}; GOM MLE log-lik gain over LS start: {ll_gain:.1}",
+        test.len()
+    );
     Ok(())
 }

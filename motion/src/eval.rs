@@ -497,6 +497,19 @@ mod tests {
     }
 
     #[test]
+    fn eval_ts_on_the_committed_fixture() {
+        let rows = eval_ts(
+            include_str!("../fixtures/toy_TRAIN.ts"),
+            include_str!("../fixtures/toy_TEST.ts"),
+        )
+        .unwrap();
+        for r in &rows {
+            assert_eq!(r.confusion.iter().flatten().sum::<usize>(), 9);
+            assert!(r.accuracy >= 8.0 / 9.0, "{r:?}");
+        }
+    }
+
+    #[test]
     fn eval_point_history_runs_on_csv_text() {
         // Fingertip (x, y) relative to the first frame, 16 frames, four classes of synthetic
         // gestures (swipe left, circle cw, circle ccw, stop pushed as "no motion in x-y").
