@@ -1,4 +1,8 @@
 //! Command-line definition and dispatch.
+//!
+//! Adding a subcommand: a module in `cmd/` with an `Args`/`Subcommand` type and a
+//! `run(args) -> anyhow::Result<ExitCode>`, then one [`Command`] variant and one match arm
+//! in [`run`].
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -6,17 +10,23 @@ use std::process::ExitCode;
 use crate::cmd;
 
 /// Farhand: guide remote robot arms with bare hands and voice over slow, lossy links.
+///
+/// Without a subcommand, `farhand` serves (as `farhand serve` with its defaults).
 #[derive(Debug, Parser)]
 #[command(name = "farhand", version, about, long_about = None)]
 pub struct Cli {
-    /// What to do.
+    /// What to do (default: serve).
     #[command(subcommand)]
-    pub command: Command,
+    pub command: Option<Command>,
 }
 
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Serve the client, the dashboard, the API and the built-in simulated robot.
+    Serve(cmd::serve::ServeArgs),
+    /// Run the simulated arm as a robot agent connected to a server.
+    Robot(cmd::robot::RobotArgs),
     /// Work with protocol frames.
     #[command(subcommand)]
     Frame(cmd::frame::FrameCommand),
@@ -25,7 +35,10 @@ pub enum Command {
 /// Runs a parsed command line and returns the process exit code.
 pub fn run(cli: Cli) -> ExitCode {
     let result = match cli.command {
-        Command::Frame(c) => cmd::frame::run(c),
+        None => cmd::serve::run(cmd::serve::ServeArgs::default()),
+        Some(Command::Serve(a)) => cmd::serve::run(a),
+        Some(Command::Robot(a)) => cmd::robot::run(a),
+        Some(Command::Frame(c)) => cmd::frame::run(c),
     };
     match result {
         Ok(code) => code,

@@ -1,12 +1,40 @@
 //! # farhand-server
 //!
-//! The only crate with I/O besides the client: the `farhand` command line ([`cli`]) and
-//! its subcommands ([`cmd`]).
+//! The only crate with I/O besides the client: the hub between operators and robots,
+//! its transports (WebSocket, UDP), the REST API and metrics, the robot agent, and the
+//! `farhand` command line.
 //!
 //! ```text
-//!   farhand <subcommand>
-//!      frame inspect   decode frames from hex (stdin or a file), print them or the exact error
+//!   browser/headset --WS /ws/operator--> conn task --> pipeline (hand -> target,
+//!                                           |            speech -> instruction)
+//!                                           v
+//!                                          hub --MOTION/COMMAND--> conn task --WS|UDP--> robot agent
+//!   dashboard <--WS /ws/dashboard (JSON)--  hub <--STATE------------ conn task <--------- (SimArm)
+//!   curl -----> /api/* , /metrics ------->  hub, link (per-leg impairment), metrics
 //! ```
+//!
+//! - [`cli`], [`cmd`]: the `farhand` command line (`serve`, `robot`, `frame`).
+//! - [`config`]: server configuration (defaults, TOML file, env, flags).
+//! - [`server`]: `app(hub) -> Router` and the run loop with graceful shutdown.
+//! - [`hub`]: sessions, claims, routing, fan-out, dashboard events.
+//! - [`conn`]: one task per connection: handshake, limits, impairment, routing by role.
+//! - [`ws`], [`udp`]: the transports; Origin/token checks on upgrade.
+//! - [`api`]: REST handlers and `/metrics`; errors as `{"error": ...}`.
+//! - [`pipeline`]: the per-operator stages (hand -> motion target, speech -> instruction).
+//! - [`agent`]: the robot agent driving `farhand_robot::SimArm`.
+//! - [`link`]: per-leg simulated impairment.
+//! - [`metrics`]: Prometheus counters and histogram.
 
+pub mod agent;
+pub mod api;
 pub mod cli;
 pub mod cmd;
+pub mod config;
+pub mod conn;
+pub mod hub;
+pub mod link;
+pub mod metrics;
+pub mod pipeline;
+pub mod server;
+pub mod udp;
+pub mod ws;

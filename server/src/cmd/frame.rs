@@ -73,7 +73,8 @@ fn read_input(file: Option<&std::path::Path>) -> Result<String> {
     let mut text = String::new();
     match file {
         Some(p) => {
-            let f = std::fs::File::open(p).with_context(|| format!("cannot open {}", p.display()))?;
+            let f =
+                std::fs::File::open(p).with_context(|| format!("cannot open {}", p.display()))?;
             f.take(MAX_INPUT)
                 .read_to_string(&mut text)
                 .with_context(|| format!("cannot read {} as text", p.display()))?;
@@ -180,7 +181,10 @@ mod tests {
         let ok = inspect(&text, true, &mut out).unwrap();
         let out = String::from_utf8(out).unwrap();
         assert!(!ok);
-        assert!(out.contains("line 1: ok: 28 bytes, channel 1 (command), seq 9, kind Heartbeat"), "{out}");
+        assert!(
+            out.contains("line 1: ok: 28 bytes, channel 1 (command), seq 9, kind Heartbeat"),
+            "{out}"
+        );
         assert!(out.contains("line 2: error (crc_mismatch)"), "{out}");
         assert!(out.contains("line 3: error (too_short)"), "{out}");
         assert!(out.contains("line 4: error: not hex"), "{out}");
@@ -188,6 +192,9 @@ mod tests {
 
     #[test]
     fn hex_separators_are_ignored() {
-        assert_eq!(parse_hex("0x46 48:01,ff").unwrap(), vec![0x46, 0x48, 0x01, 0xff]);
+        assert_eq!(
+            parse_hex("0x46 48:01,ff").unwrap(),
+            vec![0x46, 0x48, 0x01, 0xff]
+        );
     }
 }

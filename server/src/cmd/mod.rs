@@ -1,3 +1,5 @@
 //! One module per subcommand.
 
 pub mod frame;
+pub mod robot;
+pub mod serve;

@@ -1,0 +1,385 @@
+//! The robot agent: the simulated arm behind a real connection.
+//!
+//! ```text
+//!   WebSocket /ws/robot  <-- Hello(robot, id, token) / Welcome
+//!     MotionTarget (MOTION)  --> SimArm::push_target   (while following; refreshes dead-man)
+//!     Instruction (COMMAND)  --> to_commands (units -> SI) --> SimArm::command
+//!                                stop/pause in a batch are applied before anything else
+//!     every control period   --> SimArm::step(dt), set_operator_fresh(stream age <= deadman)
+//!     at state_hz            --> RobotState (STATE)
+//! ```
+//!
+//! `farhand serve` starts it in-process over a real local WebSocket (the same code path as
+//! `farhand robot --connect URL --token T` in another process). On a lost connection the
+//! arm leaves follow mode and holds; the agent reconnects with a back-off.
+
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use farhand_protocol::message::{
+    Direction, Hello, Instruction, NamedDir, Op, Pose as WirePose, RobotState, Role, StatusFlags,
+};
+use farhand_protocol::{Frame, Message, channel};
+use farhand_robot::{Command, GripperCommand, Pose, SimArm};
+use futures_util::{FutureExt, SinkExt, StreamExt};
+use tokio::sync::watch;
+use tokio::time::Instant;
+use tokio_tungstenite::tungstenite::Message as WsMessage;
+use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
+
+/// How the agent runs.
+#[derive(Debug, Clone)]
+pub struct AgentConfig {
+    /// `ws://host:port/ws/robot` (the token is sent in the Hello).
+    pub url: String,
+    /// Access token.
+    pub token: String,
+    /// Robot id.
+    pub robot_id: String,
+    /// Dead-man timeout while following.
+    pub deadman: Duration,
+    /// Robot state rate, Hz.
+    pub state_hz: f64,
+    /// Reconnect after a lost connection (else return).
+    pub reconnect: bool,
+}
+
+/// Converts a wire instruction (with units) into arm commands (SI, base frame).
+///
+/// `resume` clears a latched emergency stop too (the protocol has no separate reset op:
+/// resuming is the operator's explicit decision). `cw`/`ccw` and rotations without a
+/// direction turn about the tool axis `tool_z`.
+pub fn to_commands(i: &Instruction, estop: bool, tool_z: [f64; 3]) -> Result<Vec<Command>, String> {
+    let dist = || -> Result<f64, String> {
+        match (i.val, i.unit) {
+            (Some(v), Some(u)) if u.is_length() && v.is_finite() => Ok(f64::from(v) * u.to_si()),
+            _ => Err("move needs a finite value with a length unit".into()),
+        }
+    };
+    Ok(match i.op {
+        Op::Move => match i.dir {
+            Some(Direction::Named(d)) => {
+                let v = d
+                    .vector()
+                    .ok_or_else(|| format!("{d} is not a linear direction"))?;
+                let s = dist()?;
+                vec![Command::MoveBy {
+                    delta: v.map(|c| f64::from(c) * s),
+                }]
+            }
+            Some(Direction::Vector(v)) => vec![Command::MoveAlong {
+                direction: v.map(f64::from),
+                distance: dist()?,
+            }],
+            None => return Err("move needs a direction".into()),
+        },
+        Op::Rotate => {
+            let angle = match (i.val, i.unit) {
+                (Some(v), Some(u)) if !u.is_length() && v.is_finite() => f64::from(v) * u.to_si(),
+                _ => return Err("rotate needs a finite value in deg".into()),
+            };
+            let (axis, sign) = match i.dir {
+                Some(Direction::Named(NamedDir::Cw)) => (tool_z, -1.0),
+                Some(Direction::Named(NamedDir::Ccw)) | None => (tool_z, 1.0),
+                Some(Direction::Named(d)) => {
+                    (d.vector().unwrap_or([0.0, 0.0, 1.0]).map(f64::from), 1.0)
+                }
+                Some(Direction::Vector(v)) => (v.map(f64::from), 1.0),
+            };
+            vec![Command::Rotate {
+                axis,
+                angle: sign * angle,
+            }]
+        }
+        Op::Follow => vec![Command::Follow],
+        Op::StopFollow => vec![Command::StopFollow],
+        Op::Pause => vec![Command::Pause],
+        Op::Resume if estop => vec![Command::Reset],
+        Op::Resume => vec![Command::Resume],
+        Op::Stop => vec![Command::Stop],
+        Op::Home => vec![Command::Home],
+        Op::Open => vec![Command::Gripper(GripperCommand::Open)],
+        Op::Close => vec![Command::Gripper(GripperCommand::Close)],
+        Op::HalfOpen => vec![Command::Gripper(GripperCommand::Half)],
+        Op::Faster => vec![Command::Faster],
+        Op::Slower => vec![Command::Slower],
+        Op::Undo => vec![Command::Undo],
+        Op::Calibrate => Vec::new(),
+    })
+}
+
+/// The arm's status as a wire robot state.
+pub fn robot_state(arm: &SimArm) -> RobotState {
+    let s = arm.status();
+    let f = s.flags;
+    let max_open = arm.params().gripper.max_opening;
+    RobotState {
+        time_us: (s.time * 1e6) as u64,
+        joints: s.joints.iter().map(|j| *j as f32).collect(),
+        ee: WirePose {
+            position: s.ee.position.map(|v| v as f32),
+            orientation: s.ee.quaternion.map(|v| v as f32),
+        },
+        gripper: (s.gripper.opening / max_open).clamp(0.0, 1.0) as f32,
+        flags: StatusFlags {
+            moving: f.moving,
+            holding: f.holding,
+            collision: f.collision,
+            estop: f.estop,
+            paused: f.paused,
+            following: f.following,
+            deadman: f.deadman_hold,
+            error: f.protective_stop || s.last_error.is_some(),
+        },
+    }
+}
+
+fn gripper_command(opening: f32) -> GripperCommand {
+    if opening < 1.0 / 3.0 {
+        GripperCommand::Close
+    } else if opening < 2.0 / 3.0 {
+        GripperCommand::Half
+    } else {
+        GripperCommand::Open
+    }
+}
+
+/// The arm plus the agent's bookkeeping, independent of the transport.
+#[derive(Debug)]
+pub struct ArmDriver {
+    /// The simulated arm.
+    pub arm: SimArm,
+    deadman: Duration,
+    last_target: Option<Instant>,
+    was_following: bool,
+    gripper: Option<GripperCommand>,
+}
+
+impl ArmDriver {
+    /// A driver of the default FH-6 arm.
+    pub fn new(deadman: Duration) -> Self {
+        ArmDriver {
+            arm: SimArm::farhand_default(),
+            deadman,
+            last_target: None,
+            was_following: false,
+            gripper: None,
+        }
+    }
+
+    /// Applies a batch of messages from the server: stop and pause first.
+    pub fn apply(&mut self, batch: Vec<Message>, now: Instant) {
+        let (safety, rest): (Vec<_>, Vec<_>) = batch.into_iter().partition(
+            |m| matches!(m, Message::Instruction(i) if matches!(i.op, Op::Stop | Op::Pause)),
+        );
+        for m in safety.into_iter().chain(rest) {
+            match m {
+                Message::Instruction(i) => self.instruction(&i, now),
+                Message::MotionTarget(t) => self.target(&t, now),
+                _ => {}
+            }
+        }
+    }
+
+    fn instruction(&mut self, i: &Instruction, now: Instant) {
+        let estop = self.arm.status().flags.estop;
+        let z = self.arm.tcp_pose().rotation * nalgebra::Vector3::z();
+        match to_commands(i, estop, [z.x, z.y, z.z]) {
+            Ok(cmds) => {
+                for c in cmds {
+                    if matches!(c, Command::Follow) {
+                        // The stream gets one dead-man period to start.
+                        self.last_target = Some(now);
+                    }
+                    if let Err(e) = self.arm.command(c) {
+                        tracing::debug!(error = %e, "command refused");
+                    }
+                }
+            }
+            Err(e) => tracing::debug!(error = %e, "instruction not converted"),
+        }
+    }
+
+    fn target(&mut self, t: &farhand_protocol::message::MotionTarget, now: Instant) {
+        if !self.arm.status().flags.following {
+            return;
+        }
+        let pose = Pose::new(
+            t.pose.position.map(f64::from),
+            t.pose.orientation.map(f64::from),
+        );
+        self.last_target = Some(now);
+        // An unreachable or out-of-box target is refused by the arm and reported.
+        let _ = self.arm.push_target(&pose);
+        let g = gripper_command(t.gripper);
+        if self.gripper != Some(g) {
+            self.gripper = Some(g);
+            let _ = self.arm.command(Command::Gripper(g));
+        }
+    }
+
+    /// Advances the arm one control period at `now`.
+    pub fn step(&mut self, now: Instant) {
+        let following = self.arm.status().flags.following;
+        if following && !self.was_following {
+            self.last_target = Some(now);
+        }
+        self.was_following = following;
+        let fresh = !following
+            || self
+                .last_target
+                .is_some_and(|t| now.duration_since(t) <= self.deadman);
+        self.arm.set_operator_fresh(fresh);
+        let dt = self.arm.params().control_period();
+        if let Err(e) = self.arm.step(dt) {
+            tracing::warn!(error = %e, "arm step failed");
+        }
+    }
+
+    /// The connection is gone: leave follow mode and hold.
+    pub fn disconnected(&mut self) {
+        if self.arm.status().flags.following {
+            let _ = self.arm.command(Command::StopFollow);
+        }
+        self.gripper = None;
+    }
+}
+
+/// Runs the agent until shutdown (or until the connection ends, without `reconnect`).
+pub async fn run(cfg: AgentConfig, mut shutdown: watch::Receiver<bool>) -> Result<()> {
+    let mut driver = ArmDriver::new(cfg.deadman);
+    let mut backoff = Duration::from_millis(200);
+    loop {
+        if *shutdown.borrow() {
+            return Ok(());
+        }
+        let r = session(&cfg, &mut driver, &mut shutdown).await;
+        driver.disconnected();
+        match r {
+            Ok(()) if !cfg.reconnect => return Ok(()),
+            Err(e) if !cfg.reconnect => return Err(e),
+            Ok(()) => tracing::info!(robot = %cfg.robot_id, "connection closed; reconnecting"),
+            Err(e) => {
+                tracing::warn!(robot = %cfg.robot_id, error = %format!("{e:#}"), "connection failed; reconnecting")
+            }
+        }
+        if *shutdown.borrow() {
+            return Ok(());
+        }
+        // Keep the arm stepping (holding) while disconnected.
+        let until = Instant::now() + backoff;
+        let period = Duration::from_secs_f64(driver.arm.params().control_period());
+        while Instant::now() < until {
+            tokio::time::sleep(period).await;
+            driver.step(Instant::now());
+        }
+        backoff = (backoff * 2).min(Duration::from_secs(5));
+    }
+}
+
+fn encode(seqs: &mut [u32; 8], channel: u8, message: Message, epoch: Instant) -> WsMessage {
+    let s = &mut seqs[usize::from(channel).min(7)];
+    let mut f = Frame::new(channel, *s, message);
+    *s = s.wrapping_add(1);
+    f.timestamp_us = epoch.elapsed().as_micros() as u32;
+    WsMessage::Binary(f.to_bytes().into())
+}
+
+async fn session(
+    cfg: &AgentConfig,
+    driver: &mut ArmDriver,
+    shutdown: &mut watch::Receiver<bool>,
+) -> Result<()> {
+    let mut wscfg = WebSocketConfig::default();
+    wscfg.read_buffer_size = 4 * 1024;
+    wscfg.max_message_size = Some(64 * 1024);
+    let (mut ws, _) =
+        tokio_tungstenite::connect_async_with_config(cfg.url.as_str(), Some(wscfg), true)
+            .await
+            .with_context(|| format!("cannot connect to {}", cfg.url))?;
+    let epoch = Instant::now();
+    let mut seqs = [0u32; 8];
+    let hello = Message::Hello(Hello {
+        version: farhand_protocol::VERSION,
+        role: Role::Robot,
+        token: cfg.token.clone(),
+        name: cfg.robot_id.clone(),
+        resume: None,
+    });
+    ws.send(encode(&mut seqs, channel::CONTROL, hello, epoch))
+        .await?;
+    let first = tokio::time::timeout(Duration::from_secs(5), ws.next())
+        .await
+        .map_err(|_| anyhow!("no welcome within 5 s"))?
+        .ok_or_else(|| anyhow!("closed before welcome"))??;
+    let WsMessage::Binary(b) = first else {
+        bail!("expected a binary welcome frame");
+    };
+    match Frame::decode(&b)?.message {
+        Message::Welcome(w) => {
+            tracing::info!(robot = %cfg.robot_id, session = w.session_id, "robot connected")
+        }
+        Message::Bye { reason, text } => bail!("refused by the server: {reason}: {text}"),
+        m => bail!("expected welcome, got {:?}", m.kind()),
+    }
+    let period = Duration::from_secs_f64(driver.arm.params().control_period());
+    let mut step = tokio::time::interval(period);
+    step.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    let state_period = Duration::from_secs_f64(1.0 / cfg.state_hz.clamp(1.0, 200.0));
+    let mut next_state = Instant::now();
+    loop {
+        tokio::select! {
+            biased;
+            m = ws.next() => {
+                let now = Instant::now();
+                let mut batch = Vec::new();
+                let mut item = m;
+                loop {
+                    match item {
+                        None => return Ok(()),
+                        Some(Err(e)) => return Err(e.into()),
+                        Some(Ok(WsMessage::Binary(b))) => match Frame::decode(&b) {
+                            Ok(f) => match f.message {
+                                Message::Bye { reason, text } => {
+                                    driver.apply(batch, now);
+                                    tracing::info!(%reason, %text, "server said bye");
+                                    return Ok(());
+                                }
+                                m => batch.push(m),
+                            },
+                            Err(e) => tracing::warn!(error = %e, "bad frame from the server"),
+                        },
+                        Some(Ok(WsMessage::Close(_))) => return Ok(()),
+                        Some(Ok(_)) => {}
+                    }
+                    if batch.len() >= 64 {
+                        break;
+                    }
+                    match ws.next().now_or_never() {
+                        Some(next) => item = next,
+                        None => break,
+                    }
+                }
+                driver.apply(batch, now);
+            }
+            _ = step.tick() => {
+                let now = Instant::now();
+                driver.step(now);
+                if now >= next_state {
+                    next_state += state_period;
+                    if next_state < now {
+                        next_state = now + state_period;
+                    }
+                    let st = Message::RobotState(robot_state(&driver.arm));
+                    ws.send(encode(&mut seqs, channel::STATE, st, epoch)).await?;
+                }
+            }
+            _ = shutdown.changed() => {
+                let bye = Message::Bye { reason: farhand_protocol::message::ByeReason::Normal, text: "robot agent stopping".into() };
+                let _ = ws.send(encode(&mut seqs, channel::CONTROL, bye, epoch)).await;
+                let _ = ws.close(None).await;
+                return Ok(());
+            }
+        }
+    }
+}

@@ -1,0 +1,293 @@
+//! The REST API (JSON) and `/metrics`.
+//!
+//! Reads are open; writes (`PUT /api/link/{leg}`, `POST /api/robots/{id}/instruction`)
+//! need the token (`Authorization: Bearer T` or `?token=T`). Every error is a 4xx with
+//! `{"error": "..."}`; bodies are parsed here (not by the extractor) so that invalid
+//! JSON gets the same shape.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
+
+use axum::Json;
+use axum::body::Bytes;
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use farhand_protocol::message::Instruction;
+use serde::Deserialize;
+
+use crate::hub::{Hub, RouteError};
+use crate::link::{Leg, LinkParams, PRESETS};
+use crate::pipeline::{describe, parse_canonical, validate_instruction};
+use crate::ws::{TokenQuery, presented_token};
+
+/// Largest request body accepted, bytes.
+pub const MAX_BODY: usize = 16 * 1024;
+
+/// An HTTP error with a JSON body `{"error": "..."}`.
+#[derive(Debug)]
+pub struct ApiError {
+    status: StatusCode,
+    message: String,
+}
+
+impl ApiError {
+    /// An error with a status and message.
+    pub fn new(status: StatusCode, message: impl Into<String>) -> Self {
+        ApiError {
+            status,
+            message: message.into(),
+        }
+    }
+
+    fn bad(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::BAD_REQUEST, message)
+    }
+}
+
+/// A JSON error response.
+pub fn json_error(status: StatusCode, message: &str) -> Response {
+    (status, Json(serde_json::json!({ "error": message }))).into_response()
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        json_error(self.status, &self.message)
+    }
+}
+
+impl From<RouteError> for ApiError {
+    fn from(e: RouteError) -> Self {
+        let status = match e {
+            RouteError::UnknownRobot(_) => StatusCode::NOT_FOUND,
+            RouteError::NotController(_) => StatusCode::CONFLICT,
+            RouteError::Busy(_) => StatusCode::SERVICE_UNAVAILABLE,
+        };
+        ApiError::new(status, e.to_string())
+    }
+}
+
+/// Counts client errors for `/metrics`.
+pub async fn count_errors(
+    State(hub): State<Arc<Hub>>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let resp = next.run(req).await;
+    if resp.status().is_client_error() {
+        hub.metrics.http_client_errors.fetch_add(1, Relaxed);
+    }
+    resp
+}
+
+fn authorize(hub: &Hub, headers: &HeaderMap, query: &TokenQuery) -> Result<(), ApiError> {
+    match presented_token(headers, query) {
+        Some(t) if hub.token_ok(&t) => Ok(()),
+        Some(_) => Err(ApiError::new(StatusCode::UNAUTHORIZED, "wrong token")),
+        None => Err(ApiError::new(
+            StatusCode::UNAUTHORIZED,
+            "token required (Authorization: Bearer T or ?token=T)",
+        )),
+    }
+}
+
+fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
+    if body.len() > MAX_BODY {
+        return Err(ApiError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            format!("body larger than {MAX_BODY} bytes"),
+        ));
+    }
+    serde_json::from_slice(body).map_err(|e| ApiError::bad(format!("invalid JSON: {e}")))
+}
+
+/// `GET /api/health`
+pub async fn health(State(hub): State<Arc<Hub>>) -> Json<serde_json::Value> {
+    Json(serde_json::json!({
+        "status": if hub.shutting_down() { "shutting_down" } else { "ok" },
+        "version": env!("CARGO_PKG_VERSION"),
+        "protocol_version": farhand_protocol::VERSION,
+        "uptime_s": hub.epoch.elapsed().as_secs_f64(),
+        "robots": hub.robots().len(),
+        "sessions": hub.sessions().len(),
+    }))
+}
+
+/// `GET /api/version`
+pub async fn version() -> Json<serde_json::Value> {
+    Json(serde_json::json!({
+        "version": env!("CARGO_PKG_VERSION"),
+        "protocol_version": farhand_protocol::VERSION,
+    }))
+}
+
+/// `GET /api/sessions`
+pub async fn sessions(State(hub): State<Arc<Hub>>) -> Response {
+    Json(hub.sessions()).into_response()
+}
+
+/// `GET /api/robots`
+pub async fn robots(State(hub): State<Arc<Hub>>) -> Response {
+    Json(hub.robots()).into_response()
+}
+
+/// `GET /api/robots/{id}`
+pub async fn robot(
+    State(hub): State<Arc<Hub>>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    hub.robots()
+        .into_iter()
+        .find(|r| r.id == id)
+        .map(|r| Json(r).into_response())
+        .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("unknown robot {id:?}")))
+}
+
+/// The body of `POST /api/robots/{id}/instruction`.
+#[derive(Debug, Deserialize)]
+#[serde(untagged)]
+enum InstructionBody {
+    Text { text: String },
+    Instruction(Instruction),
+}
+
+/// `POST /api/robots/{id}/instruction` with an Instruction as JSON or `{"text": "..."}`
+/// (exact canonical commands, see `pipeline::parse_canonical`).
+pub async fn instruction(
+    State(hub): State<Arc<Hub>>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    Query(query): Query<TokenQuery>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    authorize(&hub, &headers, &query)?;
+    let parsed: InstructionBody = parse_json(&body).map_err(|e| {
+        if e.status == StatusCode::BAD_REQUEST {
+            ApiError::bad(format!(
+                "{}; expected an instruction {{\"op\":\"move\",\"dir\":\"left\",\"val\":10,\"unit\":\"cm\",\"source\":\"api\",\"confidence\":1}} or {{\"text\":\"move 10 cm left\"}}",
+                e.message
+            ))
+        } else {
+            e
+        }
+    })?;
+    let instr = match parsed {
+        InstructionBody::Text { text } => parse_canonical(&text).map_err(ApiError::bad)?,
+        InstructionBody::Instruction(i) => {
+            validate_instruction(&i).map_err(ApiError::bad)?;
+            i
+        }
+    };
+    if !hub.has_robot(&id) {
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            format!("unknown robot {id:?}"),
+        ));
+    }
+    hub.send_instruction(&id, instr.clone(), None)?;
+    Ok(Json(serde_json::json!({
+        "robot": id,
+        "sent": instr,
+        "text": describe(&instr),
+    }))
+    .into_response())
+}
+
+/// The link state as JSON.
+pub fn link_json(hub: &Hub) -> serde_json::Value {
+    serde_json::json!({
+        "operator": hub.link(Leg::Operator),
+        "robot": hub.link(Leg::Robot),
+        "presets": PRESETS,
+    })
+}
+
+/// `GET /api/link`
+pub async fn get_link(State(hub): State<Arc<Hub>>) -> Json<serde_json::Value> {
+    Json(link_json(&hub))
+}
+
+/// The body of `PUT /api/link/{leg}`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PresetBody {
+    preset: String,
+}
+
+/// `PUT /api/link/{leg}` with `{"preset": "paper"}` or explicit fields (absent fields are
+/// those of `lan`: no impairment).
+pub async fn put_link(
+    State(hub): State<Arc<Hub>>,
+    Path(leg): Path<String>,
+    headers: HeaderMap,
+    Query(query): Query<TokenQuery>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    authorize(&hub, &headers, &query)?;
+    let leg = Leg::parse(&leg).ok_or_else(|| {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            format!("unknown leg {leg:?} (operator or robot)"),
+        )
+    })?;
+    let value: serde_json::Value = parse_json(&body)?;
+    let params = if value.get("preset").is_some() {
+        let p: PresetBody = serde_json::from_value(value)
+            .map_err(|e| ApiError::bad(format!("invalid preset body: {e}")))?;
+        LinkParams::preset(&p.preset).ok_or_else(|| {
+            ApiError::bad(format!(
+                "unknown preset {:?} (known: {})",
+                p.preset,
+                PRESETS.join(", ")
+            ))
+        })?
+    } else {
+        let p: LinkParams = serde_json::from_value(value)
+            .map_err(|e| ApiError::bad(format!("invalid link parameters: {e}")))?;
+        p.check().map_err(ApiError::bad)?;
+        p
+    };
+    hub.set_link(leg, params);
+    Ok(Json(serde_json::json!({ "leg": leg.name(), "params": params })).into_response())
+}
+
+/// `GET /metrics`
+pub async fn metrics(State(hub): State<Arc<Hub>>) -> Response {
+    let body = hub.metrics.render(&hub.gauges());
+    (
+        [(
+            header::CONTENT_TYPE,
+            "text/plain; version=0.0.4; charset=utf-8",
+        )],
+        body,
+    )
+        .into_response()
+}
+
+/// A short metrics summary for dashboards.
+pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
+    let m = &hub.metrics;
+    let names = ["control", "command", "motion", "hand", "state", "stats"];
+    let frames_in: serde_json::Map<_, _> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (n.to_string(), m.frames_in(i as u8).into()))
+        .collect();
+    serde_json::json!({
+        "type": "metrics",
+        "frames_in": frames_in,
+        "crc_failures": m.frame_errors("crc_mismatch"),
+        "motion_targets": m.motion_targets.load(Relaxed),
+        "instructions": m.instructions.load(Relaxed),
+        "relay_latency_count": m.relay_latency.count(),
+        "relay_latency_p50_le_s": m.relay_latency.quantile_upper_bound(0.5),
+        "relay_latency_p99_le_s": m.relay_latency.quantile_upper_bound(0.99),
+        "connections": hub.connections.load(Relaxed),
+        "sessions": hub.sessions(),
+    })
+}
+
+/// Unknown `/api/*` paths.
+pub async fn not_found() -> ApiError {
+    ApiError::new(StatusCode::NOT_FOUND, "no such endpoint")
+}

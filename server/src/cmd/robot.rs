@@ -1,0 +1,101 @@
+//! `farhand robot --connect URL --token T`: the simulated arm as a separate process.
+
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+
+use crate::agent::{self, AgentConfig};
+
+/// Arguments of `farhand robot`.
+#[derive(Debug, Args, Clone)]
+pub struct RobotArgs {
+    /// Server robot endpoint, e.g. ws://127.0.0.1:8080/ws/robot (a bare http:// or ws://
+    /// host:port gets /ws/robot appended).
+    #[arg(long, env = "FARHAND_CONNECT")]
+    pub connect: String,
+    /// Access token (printed by `farhand serve`).
+    #[arg(long, env = "FARHAND_TOKEN")]
+    pub token: String,
+    /// Robot id.
+    #[arg(long, env = "FARHAND_ROBOT_ID", default_value = "sim-2")]
+    pub id: String,
+    /// Dead-man timeout in ms while following.
+    #[arg(long, env = "FARHAND_DEADMAN_MS", default_value_t = 500)]
+    pub deadman_ms: u64,
+    /// Robot state rate, Hz.
+    #[arg(long, default_value_t = 30.0)]
+    pub state_hz: f64,
+    /// Exit when the connection ends instead of reconnecting.
+    #[arg(long)]
+    pub once: bool,
+}
+
+/// Normalises a server address to its robot endpoint URL.
+pub fn robot_url(connect: &str) -> Result<String> {
+    let u = connect.trim();
+    let u = if let Some(rest) = u.strip_prefix("http://") {
+        format!("ws://{rest}")
+    } else if let Some(rest) = u.strip_prefix("https://") {
+        format!("wss://{rest}")
+    } else if u.starts_with("ws://") || u.starts_with("wss://") {
+        u.to_string()
+    } else {
+        bail!("--connect must be a ws:// or http:// URL, got {u:?}");
+    };
+    let (scheme, rest) = u.split_once("://").unwrap_or(("ws", &u));
+    Ok(if rest.contains('/') && !rest.ends_with('/') {
+        u.clone()
+    } else {
+        format!("{scheme}://{}/ws/robot", rest.trim_end_matches('/'))
+    })
+}
+
+/// Runs `farhand robot`.
+pub fn run(args: RobotArgs) -> Result<std::process::ExitCode> {
+    if !crate::hub::valid_robot_id(&args.id) {
+        bail!(
+            "robot id {:?} must be 1-64 characters of [A-Za-z0-9_.-]",
+            args.id
+        );
+    }
+    let cfg = AgentConfig {
+        url: robot_url(&args.connect)?,
+        token: args.token,
+        robot_id: args.id,
+        deadman: Duration::from_millis(args.deadman_ms.clamp(10, 60_000)),
+        state_hz: args.state_hz,
+        reconnect: !args.once,
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .context("cannot start the runtime")?;
+    rt.block_on(async move {
+        let (tx, rx) = tokio::sync::watch::channel(false);
+        tokio::spawn(async move {
+            let _ = tokio::signal::ctrl_c().await;
+            let _ = tx.send(true);
+        });
+        println!("robot {} connecting to {}", cfg.robot_id, cfg.url);
+        agent::run(cfg, rx).await
+    })?;
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::robot_url;
+
+    #[test]
+    fn urls_are_normalised() {
+        assert_eq!(
+            robot_url("http://127.0.0.1:8080").unwrap(),
+            "ws://127.0.0.1:8080/ws/robot"
+        );
+        assert_eq!(robot_url("ws://h:1/ws/robot").unwrap(), "ws://h:1/ws/robot");
+        assert_eq!(robot_url("ws://h:1/").unwrap(), "ws://h:1/ws/robot");
+        assert!(robot_url("h:1").is_err());
+    }
+}

@@ -1,0 +1,148 @@
+//! `farhand serve`: the server with the built-in simulated robot (the default command).
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Args;
+
+use crate::config::{ServerConfig, generate_token};
+use crate::hub::Hub;
+
+/// Arguments of `farhand serve`. Each may also come from the environment (`FARHAND_*`)
+/// or from the TOML file given by `--config` (flags and environment win over the file).
+#[derive(Debug, Args, Default, Clone)]
+pub struct ServeArgs {
+    /// TOML configuration file (keys: addr, token, web_dir, udp, allowed_origins, sim_robot,
+    /// sim_robot_id, deadman_ms, link_operator, link_robot, max_connections,
+    /// max_msgs_per_sec, max_msgs_burst, hello_timeout_ms, idle_timeout_ms, resume_grace_ms).
+    #[arg(long, env = "FARHAND_CONFIG")]
+    pub config: Option<PathBuf>,
+    /// HTTP and WebSocket listen address [default: 127.0.0.1:8080].
+    #[arg(long, env = "FARHAND_ADDR")]
+    pub addr: Option<SocketAddr>,
+    /// Access token for operators, robots and API writes [default: generated and printed].
+    #[arg(long, env = "FARHAND_TOKEN")]
+    pub token: Option<String>,
+    /// Directory of the web pages [default: the workspace's web/].
+    #[arg(long, env = "FARHAND_WEB_DIR")]
+    pub web_dir: Option<PathBuf>,
+    /// Also accept robots over UDP on this address (one frame per datagram).
+    #[arg(long, env = "FARHAND_UDP")]
+    pub udp: Option<SocketAddr>,
+    /// Extra allowed WebSocket Origin (repeatable), e.g. https://host:8443.
+    #[arg(
+        long = "allow-origin",
+        env = "FARHAND_ALLOW_ORIGINS",
+        value_delimiter = ','
+    )]
+    pub allowed_origins: Vec<String>,
+    /// Do not start the built-in simulated robot.
+    #[arg(long, env = "FARHAND_NO_SIM_ROBOT")]
+    pub no_sim_robot: bool,
+    /// Id of the built-in simulated robot [default: sim-1].
+    #[arg(long, env = "FARHAND_SIM_ROBOT_ID")]
+    pub sim_robot_id: Option<String>,
+    /// Dead-man timeout in ms: no fresh operator data this long while following -> hold
+    /// [default: 500].
+    #[arg(long, env = "FARHAND_DEADMAN_MS")]
+    pub deadman_ms: Option<u64>,
+    /// Link preset of the operator leg at start: lan, wifi, cellular, satellite, paper
+    /// [default: lan].
+    #[arg(long, env = "FARHAND_LINK_OPERATOR")]
+    pub link_operator: Option<String>,
+    /// Link preset of the robot leg at start [default: lan].
+    #[arg(long, env = "FARHAND_LINK_ROBOT")]
+    pub link_robot: Option<String>,
+    /// Most simultaneous sessions [default: 64].
+    #[arg(long, env = "FARHAND_MAX_CONNECTIONS")]
+    pub max_connections: Option<usize>,
+    /// Sustained frames per second a peer may send before it is closed as a flood
+    /// [default: 400].
+    #[arg(long, env = "FARHAND_MAX_MSGS_PER_SEC")]
+    pub max_msgs_per_sec: Option<f64>,
+}
+
+impl ServeArgs {
+    /// Builds the configuration: defaults, then the file, then flags/environment.
+    pub fn to_config(&self) -> Result<ServerConfig> {
+        let mut c = match &self.config {
+            Some(p) => ServerConfig::from_file(p)?,
+            None => ServerConfig::default(),
+        };
+        if let Some(v) = self.addr {
+            c.addr = v;
+        }
+        if let Some(v) = &self.token {
+            c.token = Some(v.clone());
+        }
+        if let Some(v) = &self.web_dir {
+            c.web_dir = v.clone();
+        }
+        if let Some(v) = self.udp {
+            c.udp = Some(v);
+        }
+        c.allowed_origins
+            .extend(self.allowed_origins.iter().cloned());
+        if self.no_sim_robot {
+            c.sim_robot = false;
+        }
+        if let Some(v) = &self.sim_robot_id {
+            c.sim_robot_id = v.clone();
+        }
+        if let Some(v) = self.deadman_ms {
+            c.deadman_ms = v;
+        }
+        if let Some(v) = &self.link_operator {
+            c.link_operator = v.clone();
+        }
+        if let Some(v) = &self.link_robot {
+            c.link_robot = v.clone();
+        }
+        if let Some(v) = self.max_connections {
+            c.max_connections = v;
+        }
+        if let Some(v) = self.max_msgs_per_sec {
+            c.max_msgs_per_sec = v;
+        }
+        c.check()?;
+        Ok(c)
+    }
+}
+
+/// Runs `farhand serve`.
+pub fn run(args: ServeArgs) -> Result<std::process::ExitCode> {
+    let config = args.to_config()?;
+    let token = match &config.token {
+        Some(t) => t.clone(),
+        None => generate_token().context("cannot generate a token")?,
+    };
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the runtime")?;
+    rt.block_on(async move {
+        let hub = Hub::new(config, token.clone());
+        let (tcp, udp) = crate::server::bind(&hub).await?;
+        let http = tcp.local_addr()?;
+        if !hub.config.web_dir.join("index.html").is_file() {
+            tracing::warn!(dir = %hub.config.web_dir.display(), "web directory has no index.html");
+        }
+        println!(
+            "farhand {} serving on http://{http}",
+            env!("CARGO_PKG_VERSION")
+        );
+        println!("  client:    http://{http}/?token={token}");
+        println!("  dashboard: http://{http}/dashboard.html?token={token}");
+        println!("  robots:    ws://{http}/ws/robot (token {token})");
+        if let Some(u) = udp.as_ref().and_then(|u| u.local_addr().ok()) {
+            println!("  robots:    udp://{u}");
+        }
+        println!("  api:       curl http://{http}/api/robots   (Ctrl-C stops)");
+        let shutdown = async {
+            let _ = tokio::signal::ctrl_c().await;
+        };
+        crate::server::run(hub, tcp, udp, shutdown).await
+    })?;
+    Ok(std::process::ExitCode::SUCCESS)
+}

@@ -1,0 +1,230 @@
+//! Server configuration: defaults, an optional TOML file, environment and flags.
+//!
+//! Precedence, lowest first: built-in defaults, the TOML file given by `--config`
+//! (keys as the field names below), then environment variables `FARHAND_*` and flags
+//! (clap reads both; a flag wins over its variable).
+
+use serde::Deserialize;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Largest configuration file read, bytes.
+pub const MAX_CONFIG_BYTES: u64 = 256 * 1024;
+
+/// Everything `farhand serve` can be told.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerConfig {
+    /// HTTP/WebSocket listen address.
+    pub addr: SocketAddr,
+    /// Access token for operators and robots (generated when absent).
+    pub token: Option<String>,
+    /// Directory of static files (`index.html`, `dashboard.html`, `pkg/`, `vendor/`).
+    pub web_dir: PathBuf,
+    /// UDP address for robots (none: no UDP transport).
+    pub udp: Option<SocketAddr>,
+    /// Extra WebSocket origins allowed besides the server's own (e.g. `https://host:8443`).
+    pub allowed_origins: Vec<String>,
+    /// Start the built-in simulated robot.
+    pub sim_robot: bool,
+    /// Id of the built-in simulated robot.
+    pub sim_robot_id: String,
+    /// Dead-man timeout: no fresh operator data for this long while following -> hold.
+    pub deadman_ms: u64,
+    /// Link preset applied to the operator leg at start.
+    pub link_operator: String,
+    /// Link preset applied to the robot leg at start.
+    pub link_robot: String,
+    /// Most simultaneous WebSocket/UDP sessions.
+    pub max_connections: usize,
+    /// Sustained frames per second one peer may send.
+    pub max_msgs_per_sec: f64,
+    /// Burst of frames one peer may send above the sustained rate.
+    pub max_msgs_burst: f64,
+    /// Time a new connection has to send its Hello, milliseconds.
+    pub hello_timeout_ms: u64,
+    /// A session that sends nothing for this long is closed, milliseconds.
+    pub idle_timeout_ms: u64,
+    /// How long a disconnected operator keeps its claim for a resume, milliseconds.
+    pub resume_grace_ms: u64,
+}
+
+/// The workspace's `web/` directory as seen at build time.
+pub fn default_web_dir() -> PathBuf {
+    let built = PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../web"));
+    if built.is_dir() {
+        built
+    } else {
+        PathBuf::from("web")
+    }
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            token: None,
+            web_dir: default_web_dir(),
+            udp: None,
+            allowed_origins: Vec::new(),
+            sim_robot: true,
+            sim_robot_id: "sim-1".to_string(),
+            deadman_ms: 500,
+            link_operator: "lan".to_string(),
+            link_robot: "lan".to_string(),
+            max_connections: 64,
+            max_msgs_per_sec: 400.0,
+            max_msgs_burst: 200.0,
+            hello_timeout_ms: 5_000,
+            idle_timeout_ms: 15_000,
+            resume_grace_ms: 15_000,
+        }
+    }
+}
+
+/// A configuration that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read config file {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The file is larger than [`MAX_CONFIG_BYTES`].
+    #[error("config file {0} is larger than {MAX_CONFIG_BYTES} bytes")]
+    TooLarge(PathBuf),
+    /// The file is not valid TOML for this configuration.
+    #[error("config file {path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message.
+        message: String,
+    },
+    /// A value is out of range.
+    #[error("invalid configuration: {0}")]
+    Invalid(String),
+}
+
+impl ServerConfig {
+    /// Reads a TOML file over the defaults.
+    pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
+        let meta = std::fs::metadata(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        if meta.len() > MAX_CONFIG_BYTES {
+            return Err(ConfigError::TooLarge(path.to_owned()));
+        }
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::from_toml(&text).map_err(|message| ConfigError::Parse {
+            path: path.to_owned(),
+            message,
+        })
+    }
+
+    /// Parses TOML text over the defaults.
+    pub fn from_toml(text: &str) -> Result<Self, String> {
+        toml::from_str(text).map_err(|e| e.to_string())
+    }
+
+    /// Checks ranges and presets.
+    pub fn check(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Invalid(m));
+        if !(10..=60_000).contains(&self.deadman_ms) {
+            return bad(format!(
+                "deadman_ms must be in 10..=60000, got {}",
+                self.deadman_ms
+            ));
+        }
+        for (leg, p) in [
+            ("link_operator", &self.link_operator),
+            ("link_robot", &self.link_robot),
+        ] {
+            if crate::link::LinkParams::preset(p).is_none() {
+                return bad(format!(
+                    "{leg}: unknown preset {p:?} (known: {})",
+                    crate::link::PRESETS.join(", ")
+                ));
+            }
+        }
+        if self.max_connections == 0 || self.max_connections > 100_000 {
+            return bad(format!(
+                "max_connections must be in 1..=100000, got {}",
+                self.max_connections
+            ));
+        }
+        if !(self.max_msgs_per_sec >= 1.0 && self.max_msgs_burst >= 1.0) {
+            return bad("max_msgs_per_sec and max_msgs_burst must be at least 1".into());
+        }
+        if let Some(t) = &self.token
+            && (t.is_empty() || t.len() > farhand_protocol::message::MAX_TOKEN)
+        {
+            return bad(format!(
+                "token must be 1..={} bytes",
+                farhand_protocol::message::MAX_TOKEN
+            ));
+        }
+        if !crate::hub::valid_robot_id(&self.sim_robot_id) {
+            return bad(format!(
+                "sim_robot_id {:?} is not a valid robot id",
+                self.sim_robot_id
+            ));
+        }
+        if self.hello_timeout_ms == 0 || self.idle_timeout_ms == 0 {
+            return bad("timeouts must be positive".into());
+        }
+        Ok(())
+    }
+
+    /// The dead-man timeout.
+    pub fn deadman(&self) -> Duration {
+        Duration::from_millis(self.deadman_ms)
+    }
+}
+
+/// A fresh random token: 16 bytes as 32 hex digits.
+pub fn generate_token() -> Result<String, getrandom::Error> {
+    let mut b = [0u8; 16];
+    getrandom::fill(&mut b)?;
+    Ok(hex::encode(b))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_overrides_defaults_and_rejects_unknown_keys() {
+        let c = ServerConfig::from_toml("addr = \"127.0.0.1:9000\"\ndeadman_ms = 250\n").unwrap();
+        assert_eq!(c.addr.port(), 9000);
+        assert_eq!(c.deadman_ms, 250);
+        assert_eq!(c.sim_robot_id, "sim-1");
+        assert!(
+            ServerConfig::from_toml("adr = 1")
+                .unwrap_err()
+                .contains("adr")
+        );
+        c.check().unwrap();
+        let bad = ServerConfig {
+            link_robot: "moon".into(),
+            ..ServerConfig::default()
+        };
+        assert!(bad.check().is_err());
+    }
+
+    #[test]
+    fn tokens_are_random_hex() {
+        let a = generate_token().unwrap();
+        let b = generate_token().unwrap();
+        assert_eq!(a.len(), 32);
+        assert_ne!(a, b);
+    }
+}

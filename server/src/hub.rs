@@ -1,0 +1,862 @@
+//! The hub: who is connected, who controls which robot, and where messages go.
+//!
+//! ```text
+//!   operator conn --claim/motion/instruction--> Hub --MOTION/COMMAND--> robot conn
+//!   robot conn ----------RobotState----------> Hub --STATE--> controller + watchers
+//!                                               \--JSON--> dashboards (broadcast)
+//! ```
+//!
+//! Connection tasks own their sockets and sessions; the hub only holds each one's
+//! outbound queues ([`PeerTx`]) and a little state, behind one short-held lock (no
+//! `.await` while it is held). Every peer has two queues: `urgent` (stop, pause, close)
+//! is always drained before `normal`, so a safety command is never stuck behind motion.
+
+use std::collections::{BTreeMap, HashSet};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering::Relaxed};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+use farhand_protocol::Message;
+use farhand_protocol::channel;
+use farhand_protocol::message::{
+    ByeReason, ClaimResult, Instruction, MotionTarget, Op, RobotState, Role,
+};
+use serde::Serialize;
+use tokio::sync::{broadcast, mpsc, watch};
+use tokio::time::Instant;
+
+use crate::config::ServerConfig;
+use crate::link::{Leg, LinkParams};
+use crate::metrics::{ConnGauge, Metrics};
+
+/// Capacity of a peer's normal outbound queue, frames.
+pub const QUEUE_NORMAL: usize = 256;
+/// Capacity of a peer's urgent outbound queue, frames.
+pub const QUEUE_URGENT: usize = 32;
+/// Capacity of the dashboard broadcast, events.
+pub const DASHBOARD_EVENTS: usize = 256;
+
+/// Something for a connection task to send.
+#[derive(Debug)]
+pub enum Outgoing {
+    /// A message on a channel; `ingress` is when the input that caused it arrived
+    /// (for the relay-latency histogram).
+    Msg {
+        /// Channel id.
+        channel: u8,
+        /// The message.
+        message: Message,
+        /// Arrival time of the operator input this relays.
+        ingress: Option<Instant>,
+    },
+    /// Close the session with a bye.
+    Close {
+        /// Why.
+        reason: ByeReason,
+        /// Detail.
+        text: String,
+    },
+}
+
+/// The sending halves of a peer's queues.
+#[derive(Debug, Clone)]
+pub struct PeerTx {
+    normal: mpsc::Sender<Outgoing>,
+    urgent: mpsc::Sender<Outgoing>,
+}
+
+/// The receiving halves, owned by the connection task.
+#[derive(Debug)]
+pub struct PeerRx {
+    /// Normal queue.
+    pub normal: mpsc::Receiver<Outgoing>,
+    /// Urgent queue (drained first).
+    pub urgent: mpsc::Receiver<Outgoing>,
+}
+
+/// A new pair of queues.
+pub fn peer_queues() -> (PeerTx, PeerRx) {
+    let (n_tx, n_rx) = mpsc::channel(QUEUE_NORMAL);
+    let (u_tx, u_rx) = mpsc::channel(QUEUE_URGENT);
+    (
+        PeerTx {
+            normal: n_tx,
+            urgent: u_tx,
+        },
+        PeerRx {
+            normal: n_rx,
+            urgent: u_rx,
+        },
+    )
+}
+
+impl PeerTx {
+    /// Queues a message; drops it (counted) when the queue is full.
+    pub fn send(
+        &self,
+        metrics: &Metrics,
+        channel: u8,
+        message: Message,
+        ingress: Option<Instant>,
+    ) -> bool {
+        let ok = self
+            .normal
+            .try_send(Outgoing::Msg {
+                channel,
+                message,
+                ingress,
+            })
+            .is_ok();
+        if !ok {
+            metrics.queue_drops.fetch_add(1, Relaxed);
+        }
+        ok
+    }
+
+    /// Queues on the urgent lane.
+    pub fn send_urgent(&self, metrics: &Metrics, channel: u8, message: Message) -> bool {
+        let ok = self
+            .urgent
+            .try_send(Outgoing::Msg {
+                channel,
+                message,
+                ingress: None,
+            })
+            .is_ok();
+        if !ok {
+            metrics.queue_drops.fetch_add(1, Relaxed);
+        }
+        ok
+    }
+
+    /// Asks the connection to close with a bye.
+    pub fn close(&self, reason: ByeReason, text: impl Into<String>) {
+        let _ = self.urgent.try_send(Outgoing::Close {
+            reason,
+            text: text.into(),
+        });
+    }
+
+    /// Frames waiting.
+    pub fn depth(&self) -> usize {
+        (self.normal.max_capacity() - self.normal.capacity())
+            + (self.urgent.max_capacity() - self.urgent.capacity())
+    }
+}
+
+/// True for ids of 1 to 64 characters from `[A-Za-z0-9_.-]`.
+pub fn valid_robot_id(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= farhand_protocol::message::MAX_NAME
+        && id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'))
+}
+
+/// A connected robot.
+#[derive(Debug)]
+struct RobotEntry {
+    session: u64,
+    tx: PeerTx,
+    state: Option<RobotState>,
+    state_at: Option<Instant>,
+    controller: Option<u64>,
+    watchers: HashSet<u64>,
+}
+
+/// A session (operator, robot or dashboard).
+#[derive(Debug)]
+struct SessionEntry {
+    role: Role,
+    name: String,
+    transport: &'static str,
+    remote: String,
+    tx: Option<PeerTx>,
+    robot: Option<String>,
+    controller: bool,
+    opened: Instant,
+    /// Set when the connection dropped; the session may be resumed until then + grace.
+    detached_at: Option<Instant>,
+    rtt: Option<Duration>,
+}
+
+#[derive(Debug, Default)]
+struct Inner {
+    robots: BTreeMap<String, RobotEntry>,
+    sessions: BTreeMap<u64, SessionEntry>,
+}
+
+/// A robot as the API shows it.
+#[derive(Debug, Clone, Serialize)]
+pub struct RobotView {
+    /// Robot id.
+    pub id: String,
+    /// `idle`, `moving`, `following`, `paused`, `deadman`, `estop`, `error`, `collision` or
+    /// `connecting` (no state yet).
+    pub status: &'static str,
+    /// Joint positions, radians.
+    pub joints: Vec<f32>,
+    /// End-effector position, millimetres, base frame.
+    pub ee_mm: [f32; 3],
+    /// End-effector orientation `[x, y, z, w]`.
+    pub ee_quat: [f32; 4],
+    /// Gripper opening, 0 closed to 1 open.
+    pub gripper: f32,
+    /// All status flags.
+    pub flags: farhand_protocol::message::StatusFlags,
+    /// Session id of the robot's connection.
+    pub session: u64,
+    /// Session id of the controlling operator, if any.
+    pub controller: Option<u64>,
+    /// Session ids of watchers.
+    pub watchers: Vec<u64>,
+    /// Age of the last state, milliseconds.
+    pub state_age_ms: Option<u64>,
+}
+
+/// A session as the API shows it.
+#[derive(Debug, Clone, Serialize)]
+pub struct SessionView {
+    /// Session id.
+    pub id: u64,
+    /// `operator`, `robot` or `dashboard`.
+    pub role: &'static str,
+    /// Peer name.
+    pub name: String,
+    /// `websocket` or `udp`.
+    pub transport: &'static str,
+    /// Remote address.
+    pub remote: String,
+    /// Claimed or watched robot.
+    pub robot: Option<String>,
+    /// Controls `robot`.
+    pub controller: bool,
+    /// Connected for, seconds.
+    pub age_s: f64,
+    /// Disconnected and waiting for a resume.
+    pub detached: bool,
+    /// Frames waiting in its outbound queue.
+    pub queue_depth: usize,
+}
+
+/// What `register` hands back.
+#[derive(Debug)]
+pub struct Registered {
+    /// Session id.
+    pub session: u64,
+    /// The robot still claimed after a resume.
+    pub robot: Option<String>,
+}
+
+/// Why an instruction could not be delivered.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RouteError {
+    /// No robot with that id is connected.
+    #[error("unknown robot {0:?}")]
+    UnknownRobot(String),
+    /// The sender does not control the robot.
+    #[error("not the controller of robot {0:?}")]
+    NotController(String),
+    /// The robot's queue is full.
+    #[error("robot {0:?} is not keeping up (queue full)")]
+    Busy(String),
+}
+
+/// A robot status name from its flags.
+pub fn status_name(f: &farhand_protocol::message::StatusFlags) -> &'static str {
+    if f.estop {
+        "estop"
+    } else if f.deadman {
+        "deadman"
+    } else if f.paused {
+        "paused"
+    } else if f.error {
+        "error"
+    } else if f.collision {
+        "collision"
+    } else if f.following {
+        "following"
+    } else if f.moving {
+        "moving"
+    } else {
+        "idle"
+    }
+}
+
+fn role_name(r: Role) -> &'static str {
+    r.name()
+}
+
+/// The shared state of the server.
+#[derive(Debug)]
+pub struct Hub {
+    /// Configuration in force.
+    pub config: ServerConfig,
+    /// The token operators and robots present.
+    pub token: String,
+    /// Counters.
+    pub metrics: Metrics,
+    /// Clock origin for frame timestamps.
+    pub epoch: Instant,
+    next_session: AtomicU64,
+    /// Open connections (WebSocket and UDP peers).
+    pub connections: AtomicUsize,
+    inner: Mutex<Inner>,
+    links: [watch::Sender<LinkParams>; 2],
+    dashboards: broadcast::Sender<Arc<str>>,
+    shutdown: watch::Sender<bool>,
+}
+
+impl Hub {
+    /// A hub for `config` with `token`.
+    pub fn new(config: ServerConfig, token: String) -> Arc<Hub> {
+        let op = LinkParams::preset(&config.link_operator).unwrap_or_default();
+        let rb = LinkParams::preset(&config.link_robot).unwrap_or_default();
+        Arc::new(Hub {
+            config,
+            token,
+            metrics: Metrics::default(),
+            epoch: Instant::now(),
+            next_session: AtomicU64::new(1),
+            connections: AtomicUsize::new(0),
+            inner: Mutex::new(Inner::default()),
+            links: [watch::channel(op).0, watch::channel(rb).0],
+            dashboards: broadcast::channel(DASHBOARD_EVENTS).0,
+            shutdown: watch::channel(false).0,
+        })
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Inner> {
+        // A panic while holding the lock would be a bug; keep serving with the data as is.
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Server time in microseconds since start.
+    pub fn now_us(&self) -> u64 {
+        u64::try_from(self.epoch.elapsed().as_micros()).unwrap_or(u64::MAX)
+    }
+
+    /// Checks a presented token in constant time.
+    pub fn token_ok(&self, presented: &str) -> bool {
+        let a = presented.as_bytes();
+        let b = self.token.as_bytes();
+        a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+    }
+
+    /// Subscribes to a leg's impairment parameters.
+    pub fn link_watch(&self, leg: Leg) -> watch::Receiver<LinkParams> {
+        self.links[leg.index()].subscribe()
+    }
+
+    /// A leg's parameters.
+    pub fn link(&self, leg: Leg) -> LinkParams {
+        *self.links[leg.index()].borrow()
+    }
+
+    /// Sets a leg's parameters (applies live to every connection on the leg).
+    pub fn set_link(&self, leg: Leg, params: LinkParams) {
+        self.links[leg.index()].send_replace(params);
+        self.event(&serde_json::json!({"type": "link", "leg": leg.name(), "params": params}));
+    }
+
+    /// Subscribes to dashboard events (JSON text).
+    pub fn dashboard_events(&self) -> broadcast::Receiver<Arc<str>> {
+        self.dashboards.subscribe()
+    }
+
+    /// Publishes a dashboard event.
+    pub fn event(&self, v: &serde_json::Value) {
+        if self.dashboards.receiver_count() > 0 {
+            let _ = self.dashboards.send(Arc::from(v.to_string()));
+        }
+    }
+
+    /// Subscribes to the shutdown signal.
+    pub fn shutdown_watch(&self) -> watch::Receiver<bool> {
+        self.shutdown.subscribe()
+    }
+
+    /// Tells every session the server is going down: robots are told to pause (hold)
+    /// first, then every session is closed with `shutdown`.
+    pub fn begin_shutdown(&self) {
+        {
+            let inner = self.lock();
+            for r in inner.robots.values() {
+                r.tx.send_urgent(
+                    &self.metrics,
+                    channel::COMMAND,
+                    Message::Instruction(Instruction::simple(Op::Pause)),
+                );
+            }
+        }
+        self.shutdown.send_replace(true);
+    }
+
+    /// True once shutdown began.
+    pub fn shutting_down(&self) -> bool {
+        *self.shutdown.borrow()
+    }
+
+    /// Registers a session. A robot replaces an earlier connection with the same id; an
+    /// operator with `resume` takes back a detached session and its claim.
+    pub fn register(
+        &self,
+        role: Role,
+        name: &str,
+        resume: Option<u64>,
+        transport: &'static str,
+        remote: String,
+        tx: PeerTx,
+    ) -> Result<Registered, (ByeReason, String)> {
+        let now = Instant::now();
+        let grace = Duration::from_millis(self.config.resume_grace_ms);
+        let mut inner = self.lock();
+        Self::expire_detached(&mut inner, now, grace);
+        if role == Role::Robot {
+            if !valid_robot_id(name) {
+                return Err((
+                    ByeReason::ProtocolError,
+                    format!("robot id {name:?} must be 1-64 characters of [A-Za-z0-9_.-]"),
+                ));
+            }
+            let session = self.next_session.fetch_add(1, Relaxed);
+            let (controller, watchers) = match inner.robots.remove(name) {
+                Some(old) => {
+                    old.tx.close(
+                        ByeReason::Replaced,
+                        "a newer connection of this robot took over",
+                    );
+                    inner.sessions.remove(&old.session);
+                    (old.controller, old.watchers)
+                }
+                None => (None, HashSet::new()),
+            };
+            inner.robots.insert(
+                name.to_string(),
+                RobotEntry {
+                    session,
+                    tx: tx.clone(),
+                    state: None,
+                    state_at: None,
+                    controller,
+                    watchers,
+                },
+            );
+            inner.sessions.insert(
+                session,
+                SessionEntry {
+                    role,
+                    name: name.to_string(),
+                    transport,
+                    remote,
+                    tx: Some(tx),
+                    robot: Some(name.to_string()),
+                    controller: false,
+                    opened: now,
+                    detached_at: None,
+                    rtt: None,
+                },
+            );
+            drop(inner);
+            self.event(&serde_json::json!({"type": "session_open", "session": session, "role": "robot", "name": name}));
+            return Ok(Registered {
+                session,
+                robot: Some(name.to_string()),
+            });
+        }
+        if let Some(id) = resume
+            && let Some(s) = inner.sessions.get_mut(&id)
+            && s.role == role
+            && s.detached_at.is_some()
+        {
+            if let Some(old) = s.tx.take() {
+                old.close(ByeReason::Replaced, "session resumed elsewhere");
+            }
+            s.tx = Some(tx);
+            s.detached_at = None;
+            s.remote = remote;
+            let robot = s.robot.clone();
+            drop(inner);
+            self.event(&serde_json::json!({"type": "session_resume", "session": id}));
+            return Ok(Registered { session: id, robot });
+        }
+        let session = self.next_session.fetch_add(1, Relaxed);
+        inner.sessions.insert(
+            session,
+            SessionEntry {
+                role,
+                name: name.to_string(),
+                transport,
+                remote,
+                tx: Some(tx),
+                robot: None,
+                controller: false,
+                opened: now,
+                detached_at: None,
+                rtt: None,
+            },
+        );
+        drop(inner);
+        self.event(&serde_json::json!({"type": "session_open", "session": session, "role": role_name(role), "name": name}));
+        Ok(Registered {
+            session,
+            robot: None,
+        })
+    }
+
+    fn expire_detached(inner: &mut Inner, now: Instant, grace: Duration) {
+        let expired: Vec<u64> = inner
+            .sessions
+            .iter()
+            .filter(|(_, s)| {
+                s.detached_at
+                    .is_some_and(|t| now.duration_since(t) >= grace)
+            })
+            .map(|(id, _)| *id)
+            .collect();
+        for id in expired {
+            inner.sessions.remove(&id);
+            for r in inner.robots.values_mut() {
+                if r.controller == Some(id) {
+                    r.controller = None;
+                }
+                r.watchers.remove(&id);
+            }
+        }
+    }
+
+    /// The connection of `session` ended. Operators stay resumable for the grace period
+    /// (their claim is kept; the robot's dead-man holds it meanwhile); robots are removed.
+    pub fn unregister(&self, session: u64) {
+        let mut inner = self.lock();
+        let Some(s) = inner.sessions.get_mut(&session) else {
+            return;
+        };
+        match s.role {
+            Role::Robot => {
+                let name = s.name.clone();
+                inner.sessions.remove(&session);
+                if inner
+                    .robots
+                    .get(&name)
+                    .is_some_and(|r| r.session == session)
+                {
+                    inner.robots.remove(&name);
+                }
+            }
+            Role::Operator if !self.shutting_down() => {
+                s.tx = None;
+                s.detached_at = Some(Instant::now());
+            }
+            _ => {
+                inner.sessions.remove(&session);
+                for r in inner.robots.values_mut() {
+                    if r.controller == Some(session) {
+                        r.controller = None;
+                    }
+                    r.watchers.remove(&session);
+                }
+            }
+        }
+        drop(inner);
+        self.event(&serde_json::json!({"type": "session_close", "session": session}));
+    }
+
+    /// An operator claims (or watches) a robot.
+    pub fn claim(&self, session: u64, robot_id: &str, watch: bool) -> ClaimResult {
+        let now = Instant::now();
+        let grace = Duration::from_millis(self.config.resume_grace_ms);
+        let mut inner = self.lock();
+        Self::expire_detached(&mut inner, now, grace);
+        let deny = |reason: String| ClaimResult {
+            robot_id: robot_id.to_string(),
+            granted: false,
+            controller: false,
+            reason,
+        };
+        let Some(robot) = inner.robots.get_mut(robot_id) else {
+            return deny(format!("unknown robot {robot_id:?}"));
+        };
+        let (granted, controller, reason) = if watch {
+            robot.watchers.insert(session);
+            if robot.controller == Some(session) {
+                robot.controller = None;
+            }
+            (true, false, "watching".to_string())
+        } else {
+            match robot.controller {
+                None => {
+                    robot.controller = Some(session);
+                    robot.watchers.remove(&session);
+                    (true, true, "controller".to_string())
+                }
+                Some(c) if c == session => (true, true, "controller".to_string()),
+                Some(c) => {
+                    robot.watchers.insert(session);
+                    (
+                        false,
+                        false,
+                        format!("robot {robot_id:?} is controlled by session {c}; watching"),
+                    )
+                }
+            }
+        };
+        let previous = inner
+            .sessions
+            .get(&session)
+            .and_then(|s| s.robot.clone())
+            .filter(|r| r != robot_id);
+        if let Some(prev) = previous
+            && let Some(r) = inner.robots.get_mut(&prev)
+        {
+            if r.controller == Some(session) {
+                r.controller = None;
+            }
+            r.watchers.remove(&session);
+        }
+        if let Some(s) = inner.sessions.get_mut(&session) {
+            s.robot = Some(robot_id.to_string());
+            s.controller = controller;
+        }
+        drop(inner);
+        self.event(&serde_json::json!({"type": "claim", "session": session, "robot": robot_id, "controller": controller, "granted": granted}));
+        ClaimResult {
+            robot_id: robot_id.to_string(),
+            granted,
+            controller,
+            reason,
+        }
+    }
+
+    /// The robot `session` controls, if any.
+    pub fn controlled_robot(&self, session: u64) -> Option<String> {
+        let inner = self.lock();
+        let s = inner.sessions.get(&session)?;
+        let r = s.robot.as_ref()?;
+        (inner.robots.get(r)?.controller == Some(session)).then(|| r.clone())
+    }
+
+    /// A robot reported its state: store it and fan it out.
+    pub fn robot_state(&self, session: u64, state: RobotState) {
+        let mut inner = self.lock();
+        let Some(name) = inner.sessions.get(&session).map(|s| s.name.clone()) else {
+            return;
+        };
+        let Some(robot) = inner.robots.get_mut(&name) else {
+            return;
+        };
+        if robot.session != session {
+            return;
+        }
+        robot.state = Some(state.clone());
+        robot.state_at = Some(Instant::now());
+        let targets: Vec<u64> = robot
+            .controller
+            .into_iter()
+            .chain(robot.watchers.iter().copied())
+            .collect();
+        for t in targets {
+            if let Some(tx) = inner.sessions.get(&t).and_then(|s| s.tx.as_ref()) {
+                tx.send(
+                    &self.metrics,
+                    channel::STATE,
+                    Message::RobotState(state.clone()),
+                    None,
+                );
+            }
+        }
+        drop(inner);
+        if self.dashboards.receiver_count() > 0 {
+            let mut v = serde_json::to_value(&state).unwrap_or_default();
+            if let Some(o) = v.as_object_mut() {
+                o.insert("type".into(), "robot_state".into());
+                o.insert("robot".into(), name.into());
+                o.insert("status".into(), status_name(&state.flags).into());
+            }
+            self.event(&v);
+        }
+    }
+
+    /// Sends a motion target from `session` to the robot it controls, when that robot
+    /// is following. Returns whether it was sent.
+    pub fn send_motion(&self, session: u64, target: MotionTarget, ingress: Instant) -> bool {
+        let inner = self.lock();
+        let Some(robot_id) = inner.sessions.get(&session).and_then(|s| s.robot.as_ref()) else {
+            return false;
+        };
+        let Some(robot) = inner.robots.get(robot_id) else {
+            return false;
+        };
+        let following = robot.state.as_ref().is_some_and(|s| s.flags.following);
+        if robot.controller != Some(session) || !following {
+            return false;
+        }
+        let ok = robot.tx.send(
+            &self.metrics,
+            channel::MOTION,
+            Message::MotionTarget(target),
+            Some(ingress),
+        );
+        if ok {
+            self.metrics.motion_targets.fetch_add(1, Relaxed);
+        }
+        ok
+    }
+
+    /// Sends an instruction to a robot. `from` is the operator session (it must be the
+    /// controller, except for `stop` and `pause` which anyone connected may send); `None`
+    /// is the API. `stop`, `pause` and `resume` use the urgent lane.
+    pub fn send_instruction(
+        &self,
+        robot_id: &str,
+        instr: Instruction,
+        from: Option<u64>,
+    ) -> Result<(), RouteError> {
+        let inner = self.lock();
+        let robot = inner
+            .robots
+            .get(robot_id)
+            .ok_or_else(|| RouteError::UnknownRobot(robot_id.to_string()))?;
+        let safety = matches!(instr.op, Op::Stop | Op::Pause);
+        if let Some(s) = from
+            && robot.controller != Some(s)
+            && !safety
+        {
+            return Err(RouteError::NotController(robot_id.to_string()));
+        }
+        let urgent = matches!(instr.op, Op::Stop | Op::Pause | Op::Resume);
+        let msg = Message::Instruction(instr.clone());
+        let ok = if urgent {
+            robot.tx.send_urgent(&self.metrics, channel::COMMAND, msg)
+        } else {
+            robot.tx.send(&self.metrics, channel::COMMAND, msg, None)
+        };
+        drop(inner);
+        if !ok {
+            return Err(RouteError::Busy(robot_id.to_string()));
+        }
+        self.metrics.instructions.fetch_add(1, Relaxed);
+        self.event(&serde_json::json!({"type": "instruction", "robot": robot_id, "from": from, "instruction": instr}));
+        Ok(())
+    }
+
+    /// The outbound queues of a connected session.
+    pub fn session_tx(&self, session: u64) -> Option<PeerTx> {
+        self.lock().sessions.get(&session)?.tx.clone()
+    }
+
+    /// The robot a session claimed or watches.
+    pub fn session_robot(&self, session: u64) -> Option<String> {
+        self.lock().sessions.get(&session)?.robot.clone()
+    }
+
+    /// Records a connection's round-trip time.
+    pub fn set_rtt(&self, session: u64, rtt: Duration) {
+        if let Some(s) = self.lock().sessions.get_mut(&session) {
+            s.rtt = Some(rtt);
+        }
+    }
+
+    /// Whether a robot with this id is connected.
+    pub fn has_robot(&self, id: &str) -> bool {
+        self.lock().robots.contains_key(id)
+    }
+
+    /// The robots.
+    pub fn robots(&self) -> Vec<RobotView> {
+        let inner = self.lock();
+        let now = Instant::now();
+        inner
+            .robots
+            .iter()
+            .map(|(id, r)| {
+                let st = r.state.as_ref();
+                RobotView {
+                    id: id.clone(),
+                    status: st.map_or("connecting", |s| status_name(&s.flags)),
+                    joints: st.map(|s| s.joints.clone()).unwrap_or_default(),
+                    ee_mm: st.map_or([0.0; 3], |s| s.ee.position.map(|v| v * 1000.0)),
+                    ee_quat: st.map_or([0.0, 0.0, 0.0, 1.0], |s| s.ee.orientation),
+                    gripper: st.map_or(0.0, |s| s.gripper),
+                    flags: st.map(|s| s.flags).unwrap_or_default(),
+                    session: r.session,
+                    controller: r.controller,
+                    watchers: r.watchers.iter().copied().collect(),
+                    state_age_ms: r.state_at.map(|t| {
+                        u64::try_from(now.duration_since(t).as_millis()).unwrap_or(u64::MAX)
+                    }),
+                }
+            })
+            .collect()
+    }
+
+    /// The latest state of a robot.
+    pub fn robot_latest(&self, id: &str) -> Option<RobotState> {
+        self.lock().robots.get(id)?.state.clone()
+    }
+
+    /// The sessions.
+    pub fn sessions(&self) -> Vec<SessionView> {
+        let inner = self.lock();
+        let now = Instant::now();
+        inner
+            .sessions
+            .iter()
+            .map(|(id, s)| SessionView {
+                id: *id,
+                role: role_name(s.role),
+                name: s.name.clone(),
+                transport: s.transport,
+                remote: s.remote.clone(),
+                robot: s.robot.clone(),
+                controller: s.robot.as_ref().is_some_and(|r| {
+                    inner
+                        .robots
+                        .get(r)
+                        .is_some_and(|e| e.controller == Some(*id))
+                }) || (s.controller && s.detached_at.is_some()),
+                age_s: now.duration_since(s.opened).as_secs_f64(),
+                detached: s.detached_at.is_some(),
+                queue_depth: s.tx.as_ref().map_or(0, PeerTx::depth),
+            })
+            .collect()
+    }
+
+    /// Gauges for `/metrics`.
+    pub fn gauges(&self) -> Vec<ConnGauge> {
+        let inner = self.lock();
+        inner
+            .sessions
+            .iter()
+            .filter(|(_, s)| s.detached_at.is_none())
+            .map(|(id, s)| ConnGauge {
+                session: *id,
+                role: role_name(s.role),
+                name: s.name.clone(),
+                queue_depth: s.tx.as_ref().map_or(0, PeerTx::depth),
+                rtt: s.rtt,
+            })
+            .collect()
+    }
+
+    /// Registers a dashboard session (read-only, JSON).
+    pub fn register_dashboard(&self, remote: String) -> u64 {
+        let session = self.next_session.fetch_add(1, Relaxed);
+        self.lock().sessions.insert(
+            session,
+            SessionEntry {
+                role: Role::Dashboard,
+                name: "dashboard".into(),
+                transport: "websocket",
+                remote,
+                tx: None,
+                robot: None,
+                controller: false,
+                opened: Instant::now(),
+                detached_at: None,
+                rtt: None,
+            },
+        );
+        session
+    }
+}

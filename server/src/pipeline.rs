@@ -1,0 +1,565 @@
+//! The per-operator pipeline: hand frames in, motion targets out; transcripts in,
+//! instructions out.
+//!
+//! ```text
+//!   HandFrame (client space, metres, WebXR local-floor, y up)
+//!     -> OperatorPipeline::on_hand
+//!          [filter: pass-through today]  -> filtered palm pose (client space)
+//!          [gesture: none today]         -> optional GestureText
+//!          Registration (client -> robot base, REP 103)
+//!     -> MotionTarget (robot base frame) -> hub -> robot (while following)
+//!
+//!   SpeechText (final) + recent GestureText
+//!     -> IntentStage::interpret -> Instruction + Feedback
+//! ```
+//!
+//! Both stages are traits so the perception (filters, gestures) and intent (TF-IDF +
+//! maximum entropy) crates replace the defaults here without touching the transports:
+//! [`PassThrough`] relays the palm pose through the [`Registration`]; [`CanonicalCommands`]
+//! accepts only exact canonical commands (see [`parse_canonical`]).
+//!
+//! Default registration (used until the client calibrates): the operator stands facing
+//! the same way as the robot, with the robot working in front of them; client `-z`
+//! (forward) is robot `+x`, client `+x` (right) is robot `-y`, client `+y` (up) is robot
+//! `+z`, and the client point [`DEFAULT_CLIENT_ANCHOR`] (1.2 m high, 0.4 m in front of the
+//! reference origin) maps to [`DEFAULT_ROBOT_ANCHOR`] in the robot base frame. Palm
+//! rotations are expressed in the robot frame by the same rotation and applied on top of
+//! the neutral tool orientation (the arm's home tool orientation).
+
+use farhand_protocol::message::{
+    CalibrationResult, CalibrationSample, Direction, GestureText, HandFrame, Instruction,
+    MotionTarget, NamedDir, Op, Pose, Source, SpeechText, Unit,
+};
+use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
+
+/// Client-space point (metres) the default registration maps to the robot anchor.
+pub const DEFAULT_CLIENT_ANCHOR: [f64; 3] = [0.0, 1.2, -0.4];
+/// Robot base-frame point (metres) the client anchor maps to by default.
+pub const DEFAULT_ROBOT_ANCHOR: [f64; 3] = [0.42, 0.0, 0.25];
+/// Most calibration points accepted.
+pub const MAX_CALIBRATION_POINTS: usize = 32;
+/// Pinch distance (thumb tip to index tip) at or below which the gripper is closed, m.
+pub const PINCH_CLOSED_M: f32 = 0.02;
+/// Pinch distance at or above which the gripper is fully open, m.
+pub const PINCH_OPEN_M: f32 = 0.08;
+
+/// A rigid transform client space -> robot base frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Registration {
+    /// Rotation client -> robot.
+    pub rotation: UnitQuaternion<f64>,
+    /// Translation (metres, robot frame).
+    pub translation: Vector3<f64>,
+}
+
+impl Default for Registration {
+    fn default() -> Self {
+        // Columns: images of client x, y, z in the robot frame.
+        let m = Matrix3::new(0.0, 0.0, -1.0, -1.0, 0.0, 0.0, 0.0, 1.0, 0.0);
+        let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
+        let translation =
+            Vector3::from(DEFAULT_ROBOT_ANCHOR) - rotation * Vector3::from(DEFAULT_CLIENT_ANCHOR);
+        Registration {
+            rotation,
+            translation,
+        }
+    }
+}
+
+impl Registration {
+    /// Maps a client-space point.
+    pub fn map_point(&self, p: [f32; 3]) -> [f64; 3] {
+        let v = Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+        let r = self.rotation * v + self.translation;
+        [r.x, r.y, r.z]
+    }
+
+    /// Maps a client-space orientation `[x, y, z, w]` to a tool orientation.
+    pub fn map_orientation(&self, q: [f32; 4]) -> [f64; 4] {
+        let q = UnitQuaternion::from_quaternion(Quaternion::new(
+            f64::from(q[3]),
+            f64::from(q[0]),
+            f64::from(q[1]),
+            f64::from(q[2]),
+        ));
+        let in_robot = self.rotation * q * self.rotation.inverse();
+        let r = in_robot * tool_neutral();
+        [r.i, r.j, r.k, r.w]
+    }
+
+    /// Solves the rigid transform from correspondences (client point, robot point) by the
+    /// Kabsch method (SVD of the cross-covariance). Needs three non-collinear points.
+    /// Returns the transform and the RMS residual in metres.
+    pub fn solve(pairs: &[([f64; 3], [f64; 3])]) -> Result<(Registration, f64), String> {
+        if pairs.len() < 3 {
+            return Err(format!("need at least 3 points, have {}", pairs.len()));
+        }
+        if pairs
+            .iter()
+            .any(|(a, b)| a.iter().chain(b.iter()).any(|v| !v.is_finite()))
+        {
+            return Err("calibration points must be finite".into());
+        }
+        let n = pairs.len() as f64;
+        let ca = pairs
+            .iter()
+            .map(|(a, _)| Vector3::from(*a))
+            .sum::<Vector3<f64>>()
+            / n;
+        let cb = pairs
+            .iter()
+            .map(|(_, b)| Vector3::from(*b))
+            .sum::<Vector3<f64>>()
+            / n;
+        let mut h = Matrix3::zeros();
+        for (a, b) in pairs {
+            h += (Vector3::from(*a) - ca) * (Vector3::from(*b) - cb).transpose();
+        }
+        let svd = h.svd(true, true);
+        let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+            return Err("SVD failed".into());
+        };
+        let mut s = svd.singular_values;
+        s.as_mut_slice().sort_by(|x, y| y.total_cmp(x));
+        if s[1] < 1e-6 * s[0].max(1e-12) || s[0] < 1e-9 {
+            return Err("calibration points are collinear or coincident".into());
+        }
+        let mut d = Matrix3::identity();
+        if (v_t.transpose() * u.transpose()).determinant() < 0.0 {
+            d[(2, 2)] = -1.0;
+        }
+        let r = v_t.transpose() * d * u.transpose();
+        let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+        let translation = cb - rotation * ca;
+        let reg = Registration {
+            rotation,
+            translation,
+        };
+        let sq: f64 = pairs
+            .iter()
+            .map(|(a, b)| {
+                (rotation * Vector3::from(*a) + translation - Vector3::from(*b)).norm_squared()
+            })
+            .sum();
+        Ok((reg, (sq / n).sqrt()))
+    }
+}
+
+/// The neutral tool orientation: the FH-6 arm's tool orientation at its home pose.
+pub fn tool_neutral() -> UnitQuaternion<f64> {
+    static NEUTRAL: std::sync::OnceLock<UnitQuaternion<f64>> = std::sync::OnceLock::new();
+    *NEUTRAL.get_or_init(|| {
+        let model = farhand_robot::ArmModel::farhand_arm();
+        model.fk(&farhand_robot::SimParams::default().home).rotation
+    })
+}
+
+/// What the pipeline makes of one hand frame.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PipelineOutput {
+    /// The filtered palm pose, client space.
+    pub filtered: Option<Pose>,
+    /// The target for the robot, base frame.
+    pub target: Option<MotionTarget>,
+    /// A recognised gesture to report to the operator and the intent stage.
+    pub gesture: Option<GestureText>,
+}
+
+/// The per-operator hand pipeline. One instance per operator session; `now_us` is the
+/// server clock.
+pub trait OperatorPipeline: Send {
+    /// Processes one hand frame.
+    fn on_hand(&mut self, frame: &HandFrame, now_us: u64) -> PipelineOutput;
+    /// Takes one calibration sample; answers when the set is complete.
+    fn on_calibration(&mut self, sample: &CalibrationSample) -> Option<CalibrationResult>;
+    /// The registration in force.
+    fn registration(&self) -> Registration;
+}
+
+/// Relays the palm pose through the registration; the gripper opening follows the
+/// pinch distance when joints are present.
+#[derive(Debug, Clone)]
+pub struct PassThrough {
+    registration: Registration,
+    samples: Vec<Option<CalibrationSample>>,
+    gripper: f32,
+}
+
+impl Default for PassThrough {
+    fn default() -> Self {
+        PassThrough {
+            registration: Registration::default(),
+            samples: Vec::new(),
+            gripper: 1.0,
+        }
+    }
+}
+
+impl PassThrough {
+    /// A pass-through stage with a given registration.
+    pub fn with_registration(registration: Registration) -> Self {
+        PassThrough {
+            registration,
+            ..PassThrough::default()
+        }
+    }
+}
+
+fn finite_pose(p: &Pose) -> bool {
+    p.position
+        .iter()
+        .chain(p.orientation.iter())
+        .all(|v| v.is_finite())
+}
+
+impl OperatorPipeline for PassThrough {
+    fn on_hand(&mut self, frame: &HandFrame, _now_us: u64) -> PipelineOutput {
+        if !finite_pose(&frame.palm) {
+            return PipelineOutput::default();
+        }
+        if let Some(j) = &frame.joints {
+            let (t, i) = (j[4], j[9]);
+            let d = ((t[0] - i[0]).powi(2) + (t[1] - i[1]).powi(2) + (t[2] - i[2]).powi(2)).sqrt();
+            if d.is_finite() {
+                self.gripper =
+                    ((d - PINCH_CLOSED_M) / (PINCH_OPEN_M - PINCH_CLOSED_M)).clamp(0.0, 1.0);
+            }
+        }
+        let p = self.registration.map_point(frame.palm.position);
+        let q = self.registration.map_orientation(frame.palm.orientation);
+        let target = MotionTarget {
+            time_us: frame.time_us,
+            pose: Pose {
+                position: p.map(|v| v as f32),
+                orientation: q.map(|v| v as f32),
+            },
+            gripper: self.gripper,
+        };
+        PipelineOutput {
+            filtered: Some(frame.palm),
+            target: Some(target),
+            gesture: None,
+        }
+    }
+
+    fn on_calibration(&mut self, s: &CalibrationSample) -> Option<CalibrationResult> {
+        let total = usize::from(s.total);
+        let fail = |points: usize, reason: String| CalibrationResult {
+            ok: false,
+            points: u8::try_from(points).unwrap_or(u8::MAX),
+            residual_mm: 0.0,
+            rotation: [0.0, 0.0, 0.0, 1.0],
+            translation: [0.0; 3],
+            reason,
+        };
+        if total == 0 || total > MAX_CALIBRATION_POINTS || s.index >= s.total {
+            return Some(fail(
+                0,
+                format!(
+                    "sample {} of {}: index must be below total, total 1..={MAX_CALIBRATION_POINTS}",
+                    s.index, s.total
+                ),
+            ));
+        }
+        if self.samples.len() != total {
+            self.samples = vec![None; total];
+        }
+        self.samples[usize::from(s.index)] = Some(*s);
+        if self.samples.iter().any(Option::is_none) {
+            return None;
+        }
+        let pairs: Vec<_> = self
+            .samples
+            .iter()
+            .flatten()
+            .map(|s| (s.measured.map(f64::from), s.target.map(f64::from)))
+            .collect();
+        self.samples.clear();
+        match Registration::solve(&pairs) {
+            Ok((reg, rms)) => {
+                self.registration = reg;
+                let q = reg.rotation;
+                let t = reg.translation;
+                Some(CalibrationResult {
+                    ok: true,
+                    points: u8::try_from(pairs.len()).unwrap_or(u8::MAX),
+                    residual_mm: (rms * 1e3) as f32,
+                    rotation: [q.i as f32, q.j as f32, q.k as f32, q.w as f32],
+                    translation: [t.x as f32, t.y as f32, t.z as f32],
+                    reason: String::new(),
+                })
+            }
+            Err(e) => Some(fail(pairs.len(), e)),
+        }
+    }
+
+    fn registration(&self) -> Registration {
+        self.registration
+    }
+}
+
+/// What the intent stage made of a transcript.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Interpretation {
+    /// The instruction, when understood.
+    pub instruction: Option<Instruction>,
+    /// Why not, or a short confirmation.
+    pub reason: String,
+}
+
+/// Transcript (+ recent gesture) -> instruction. One instance per operator session.
+pub trait IntentStage: Send {
+    /// Interprets a final transcript; `gesture` is the latest gesture seen, if recent.
+    fn interpret(&mut self, speech: &SpeechText, gesture: Option<&GestureText>) -> Interpretation;
+}
+
+/// Accepts exact canonical commands only (see [`parse_canonical`]).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CanonicalCommands;
+
+impl IntentStage for CanonicalCommands {
+    fn interpret(&mut self, speech: &SpeechText, _gesture: Option<&GestureText>) -> Interpretation {
+        match parse_canonical(&speech.text) {
+            Ok(mut i) => {
+                i.source = Source::Speech;
+                Interpretation {
+                    reason: format!("understood: {}", describe(&i)),
+                    instruction: Some(i),
+                }
+            }
+            Err(e) => Interpretation {
+                instruction: None,
+                reason: e,
+            },
+        }
+    }
+}
+
+/// A short human description of an instruction, e.g. `move left 10 cm`.
+pub fn describe(i: &Instruction) -> String {
+    let mut s = i.op.name().to_string();
+    match i.dir {
+        Some(Direction::Named(d)) => s.push_str(&format!(" {d}")),
+        Some(Direction::Vector(v)) => {
+            s.push_str(&format!(" along [{:.2}, {:.2}, {:.2}]", v[0], v[1], v[2]))
+        }
+        None => {}
+    }
+    if let Some(v) = i.val {
+        s.push_str(&format!(" {v}"));
+        if let Some(u) = i.unit {
+            s.push_str(&format!(" {u}"));
+        }
+    }
+    s
+}
+
+/// Longest canonical command accepted, bytes.
+pub const MAX_COMMAND: usize = 200;
+
+/// Parses an exact canonical command: an instruction in its JSON form, or words
+/// `OP [DIR] [VALUE UNIT]` in any order after the op, with the canonical names of
+/// [`Op`], [`NamedDir`] and [`Unit`] (`stop`, `pause`, `follow`, `move left 10 cm`,
+/// `move 10 cm left`, `rotate cw 15 deg`, `half_open`). Case and surrounding space are
+/// ignored; nothing else is guessed.
+pub fn parse_canonical(text: &str) -> Result<Instruction, String> {
+    let t = text.trim();
+    if t.is_empty() {
+        return Err("empty command".into());
+    }
+    if t.len() > MAX_COMMAND {
+        return Err(format!("command longer than {MAX_COMMAND} bytes"));
+    }
+    if t.starts_with('{') {
+        let i: Instruction =
+            serde_json::from_str(t).map_err(|e| format!("not an instruction: {e}"))?;
+        validate_instruction(&i)?;
+        return Ok(i);
+    }
+    let lower = t.to_ascii_lowercase();
+    let mut words = lower.split_whitespace();
+    let op_word = words.next().unwrap_or_default();
+    let op: Op = op_word
+        .parse()
+        .map_err(|_| format!("unknown command {op_word:?}; canonical ops: {}", op_names()))?;
+    let mut instr = Instruction::simple(op);
+    let rest: Vec<&str> = words.collect();
+    let mut k = 0;
+    while k < rest.len() {
+        let w = rest[k];
+        if let Ok(d) = w.parse::<NamedDir>() {
+            if instr.dir.is_some() {
+                return Err(format!("two directions in {t:?}"));
+            }
+            instr.dir = Some(Direction::Named(d));
+            k += 1;
+        } else if let Ok(v) = w.parse::<f32>() {
+            if instr.val.is_some() {
+                return Err(format!("two values in {t:?}"));
+            }
+            let unit_word = rest
+                .get(k + 1)
+                .ok_or_else(|| format!("value {w} needs a unit (mm, cm, m, in, deg)"))?;
+            let u: Unit = unit_word
+                .parse()
+                .map_err(|_| format!("unknown unit {unit_word:?} (mm, cm, m, in, deg)"))?;
+            instr.val = Some(v);
+            instr.unit = Some(u);
+            k += 2;
+        } else {
+            return Err(format!("unexpected word {w:?} in {t:?}"));
+        }
+    }
+    validate_instruction(&instr)?;
+    Ok(instr)
+}
+
+fn op_names() -> String {
+    Op::ALL
+        .iter()
+        .map(|o| o.name())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// Checks that an instruction's parts fit its op.
+pub fn validate_instruction(i: &Instruction) -> Result<(), String> {
+    let finite = i.val.is_none_or(f32::is_finite)
+        && i.confidence.is_finite()
+        && match i.dir {
+            Some(Direction::Vector(v)) => v.iter().all(|c| c.is_finite()),
+            _ => true,
+        }
+        && i.path.iter().flatten().all(|c| c.is_finite());
+    if !finite {
+        return Err("numbers must be finite".into());
+    }
+    match i.op {
+        Op::Move => {
+            let dir_ok = match i.dir {
+                Some(Direction::Named(d)) => d.vector().is_some(),
+                Some(Direction::Vector(v)) => v.iter().any(|c| *c != 0.0),
+                None => false,
+            };
+            if !dir_ok {
+                return Err("move needs a linear direction (left, right, up, down, forward, back or a vector)".into());
+            }
+            match (i.val, i.unit) {
+                (Some(_), Some(u)) if u.is_length() => Ok(()),
+                _ => Err("move needs a value with a length unit (mm, cm, m, in)".into()),
+            }
+        }
+        Op::Rotate => match (i.val, i.unit) {
+            (Some(_), Some(Unit::Deg)) => Ok(()),
+            _ => Err("rotate needs a value in deg".into()),
+        },
+        _ => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_registration_maps_anchor_and_axes() {
+        let r = Registration::default();
+        let a = r.map_point(DEFAULT_CLIENT_ANCHOR.map(|v| v as f32));
+        for k in 0..3 {
+            assert!((a[k] - DEFAULT_ROBOT_ANCHOR[k]).abs() < 1e-6);
+        }
+        // 10 cm to the operator's right -> 10 cm towards robot -y.
+        let b = r.map_point([0.1, 1.2, -0.4]);
+        assert!((b[1] - (DEFAULT_ROBOT_ANCHOR[1] - 0.1)).abs() < 1e-6);
+        // 10 cm forward (-z) -> robot +x.
+        let c = r.map_point([0.0, 1.2, -0.5]);
+        assert!((c[0] - (DEFAULT_ROBOT_ANCHOR[0] + 0.1)).abs() < 1e-6);
+        // Identity palm -> neutral tool.
+        let q = r.map_orientation([0.0, 0.0, 0.0, 1.0]);
+        let n = tool_neutral();
+        assert!((q[0] - n.i).abs() < 1e-9 && (q[3] - n.w).abs() < 1e-9);
+    }
+
+    #[test]
+    fn kabsch_recovers_a_transform() {
+        let truth = Registration {
+            rotation: UnitQuaternion::from_euler_angles(0.3, -0.2, 1.1),
+            translation: Vector3::new(0.2, -0.1, 0.5),
+        };
+        let pts = [
+            [0.0, 0.0, 0.0],
+            [0.3, 0.0, 0.0],
+            [0.0, 0.2, 0.1],
+            [0.1, 0.1, 0.4],
+        ];
+        let pairs: Vec<_> = pts
+            .iter()
+            .map(|p| (*p, truth.map_point(p.map(|v| v as f32))))
+            .collect();
+        let (reg, rms) = Registration::solve(&pairs).unwrap();
+        assert!(rms < 1e-6, "rms {rms}");
+        assert!(reg.rotation.angle_to(&truth.rotation) < 1e-6);
+        let line = [
+            ([0.0; 3], [0.0; 3]),
+            ([1.0, 0.0, 0.0], [1.0, 0.0, 0.0]),
+            ([2.0, 0.0, 0.0], [2.0, 0.0, 0.0]),
+        ];
+        assert!(
+            Registration::solve(&line)
+                .unwrap_err()
+                .contains("collinear")
+        );
+    }
+
+    #[test]
+    fn canonical_commands() {
+        let i = parse_canonical("move 10 cm left").unwrap();
+        assert_eq!(i.op, Op::Move);
+        assert_eq!(i.dir, Some(Direction::Named(NamedDir::Left)));
+        assert_eq!((i.val, i.unit), (Some(10.0), Some(Unit::Cm)));
+        assert_eq!(parse_canonical("  PAUSE ").unwrap().op, Op::Pause);
+        assert_eq!(parse_canonical("rotate cw 15 deg").unwrap().op, Op::Rotate);
+        assert!(parse_canonical("move left").unwrap_err().contains("value"));
+        assert!(
+            parse_canonical("please move a bit")
+                .unwrap_err()
+                .contains("unknown command")
+        );
+        assert!(
+            parse_canonical("move 10 furlongs left")
+                .unwrap_err()
+                .contains("unit")
+        );
+        let j = parse_canonical(
+            r#"{"op":"move","dir":[0,1,0],"val":5,"unit":"mm","source":"api","confidence":1}"#,
+        )
+        .unwrap();
+        assert_eq!(j.val, Some(5.0));
+        assert!(parse_canonical("{not json").is_err());
+    }
+
+    #[test]
+    fn pass_through_relays_and_pinch_sets_gripper() {
+        let mut p = PassThrough::default();
+        let mut joints = Box::new([[0.0f32, 1.2, -0.4]; 25]);
+        joints[9] = [0.01, 1.2, -0.4];
+        let f = HandFrame {
+            hand: farhand_protocol::message::Hand::Right,
+            time_us: 7,
+            confidence: 1.0,
+            palm: Pose {
+                position: [0.0, 1.2, -0.4],
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+            joints: Some(joints),
+        };
+        let out = p.on_hand(&f, 0);
+        let t = out.target.unwrap();
+        assert!((t.pose.position[0] - 0.42).abs() < 1e-6);
+        assert_eq!(t.gripper, 0.0);
+        assert_eq!(t.time_us, 7);
+        let mut bad = f.clone();
+        bad.palm.position[0] = f32::NAN;
+        assert!(p.on_hand(&bad, 0).target.is_none());
+    }
+}

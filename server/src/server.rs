@@ -1,0 +1,132 @@
+//! The HTTP application and the server's run loop.
+//!
+//! ```text
+//!   TcpListener --axum--> app(hub): /api/*, /metrics, /ws/{operator,robot,dashboard}, static web/
+//!   UdpSocket (optional) --> udp::serve
+//!   built-in robot: agent::run over ws://<addr>/ws/robot (a real local connection)
+//!   shutdown: robots told to pause (hold), sessions closed with bye(shutdown)
+//! ```
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
+use std::time::Duration;
+
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use axum::routing::{get, post, put};
+use tokio::net::{TcpListener, UdpSocket};
+use tower_http::services::ServeDir;
+
+use crate::agent::{self, AgentConfig};
+use crate::api;
+use crate::hub::Hub;
+use crate::ws;
+
+/// The application: API, metrics, WebSockets and static files.
+pub fn app(hub: Arc<Hub>) -> Router {
+    let static_files = ServeDir::new(&hub.config.web_dir);
+    Router::new()
+        .route("/api/health", get(api::health))
+        .route("/api/version", get(api::version))
+        .route("/api/sessions", get(api::sessions))
+        .route("/api/robots", get(api::robots))
+        .route("/api/robots/{id}", get(api::robot))
+        .route("/api/robots/{id}/instruction", post(api::instruction))
+        .route("/api/link", get(api::get_link))
+        .route("/api/link/{leg}", put(api::put_link))
+        .route("/api/{*rest}", axum::routing::any(api::not_found))
+        .route("/metrics", get(api::metrics))
+        .route("/ws/operator", get(ws::operator))
+        .route("/ws/robot", get(ws::robot))
+        .route("/ws/dashboard", get(ws::dashboard))
+        .fallback_service(static_files)
+        .layer(DefaultBodyLimit::max(api::MAX_BODY))
+        .layer(axum::middleware::from_fn_with_state(
+            hub.clone(),
+            api::count_errors,
+        ))
+        .with_state(hub)
+}
+
+/// What a running server bound to.
+#[derive(Debug, Clone, Copy)]
+pub struct Bound {
+    /// HTTP address.
+    pub http: SocketAddr,
+    /// UDP address, if any.
+    pub udp: Option<SocketAddr>,
+}
+
+/// Binds the listeners of `hub.config` (HTTP, optional UDP).
+pub async fn bind(hub: &Hub) -> anyhow::Result<(TcpListener, Option<UdpSocket>)> {
+    let tcp = TcpListener::bind(hub.config.addr)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", hub.config.addr))?;
+    let udp = match hub.config.udp {
+        Some(a) => Some(
+            UdpSocket::bind(a)
+                .await
+                .map_err(|e| anyhow::anyhow!("cannot bind UDP {a}: {e}"))?,
+        ),
+        None => None,
+    };
+    Ok((tcp, udp))
+}
+
+/// Serves until `shutdown` resolves, then closes every session (robots hold first) and
+/// waits up to two seconds for them to say bye.
+pub async fn run(
+    hub: Arc<Hub>,
+    listener: TcpListener,
+    udp: Option<UdpSocket>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
+    let http = listener.local_addr()?;
+    if let Some(u) = udp {
+        tokio::spawn(crate::udp::serve(hub.clone(), u));
+    }
+    let mut agent_task = None;
+    if hub.config.sim_robot {
+        let cfg = AgentConfig {
+            url: format!("ws://{http}/ws/robot"),
+            token: hub.token.clone(),
+            robot_id: hub.config.sim_robot_id.clone(),
+            deadman: hub.config.deadman(),
+            state_hz: 30.0,
+            reconnect: true,
+        };
+        let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        let task = tokio::spawn(async move {
+            if let Err(e) = agent::run(cfg, stop_rx).await {
+                tracing::error!(error = %format!("{e:#}"), "built-in robot stopped");
+            }
+        });
+        agent_task = Some((stop_tx, task));
+    }
+    let h = hub.clone();
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel::<()>();
+    let graceful = async move {
+        shutdown.await;
+        tracing::info!("shutting down: robots hold, sessions close");
+        h.begin_shutdown();
+        // Give sessions their byes before the listener stops.
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
+        while h.connections.load(Relaxed) > 0 && tokio::time::Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let _ = done_tx.send(());
+    };
+    let server = axum::serve(
+        listener,
+        app(hub.clone()).into_make_service_with_connect_info::<SocketAddr>(),
+    )
+    .with_graceful_shutdown(graceful);
+    server.await?;
+    let _ = done_rx.await;
+    if let Some((stop, task)) = agent_task {
+        let _ = stop.send(true);
+        let _ = tokio::time::timeout(Duration::from_secs(1), task).await;
+    }
+    Ok(())
+}

@@ -1,0 +1,261 @@
+//! WebSocket endpoints: `/ws/operator` and `/ws/robot` (binary protocol frames, one per
+//! message) and `/ws/dashboard` (JSON events, read-only).
+//!
+//! Before the upgrade: the Origin header must be absent (non-browser peers), the server's
+//! own origin, or one of the configured origins; a token given as `?token=` or
+//! `Authorization: Bearer` must be right (refused with HTTP 401 JSON otherwise; without
+//! one the Hello must carry it); the connection count must be under the limit (else the
+//! peer gets a `Bye{too_many}`). Messages are bounded by [`WS_MESSAGE_LIMIT`]; frames
+//! above the protocol's own limit get a `Bye{protocol_error}`.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::sync::atomic::Ordering::Relaxed;
+use std::time::Duration;
+
+use axum::Extension;
+use axum::extract::ws::{Message as WsMessage, WebSocket, WebSocketUpgrade};
+use axum::extract::{ConnectInfo, Query, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use farhand_protocol::message::{ByeReason, Role};
+use serde::Deserialize;
+
+use crate::api::{ApiError, json_error};
+use crate::conn::{self, ConnSlot, Inbound, PeerIo, Preauth};
+use crate::hub::Hub;
+
+/// Largest WebSocket message read at all (frames are at most 1228 bytes; up to this size
+/// an oversized one still gets a clear bye).
+pub const WS_MESSAGE_LIMIT: usize = 64 * 1024;
+/// Read buffer of a WebSocket connection (see DESIGN.md, performance notes).
+pub const WS_READ_BUFFER: usize = 4 * 1024;
+
+/// The query of an upgrade request.
+#[derive(Debug, Deserialize, Default)]
+pub struct TokenQuery {
+    /// Access token.
+    pub token: Option<String>,
+}
+
+/// The token presented with a request (`?token=` or `Authorization: Bearer`).
+pub fn presented_token(headers: &HeaderMap, query: &TokenQuery) -> Option<String> {
+    if let Some(t) = &query.token {
+        return Some(t.clone());
+    }
+    let v = headers.get(header::AUTHORIZATION)?.to_str().ok()?;
+    v.strip_prefix("Bearer ").map(|t| t.trim().to_string())
+}
+
+/// Whether the request's Origin is acceptable.
+pub fn origin_ok(hub: &Hub, headers: &HeaderMap) -> bool {
+    let Some(origin) = headers.get(header::ORIGIN) else {
+        return true;
+    };
+    let Ok(origin) = origin.to_str() else {
+        return false;
+    };
+    if hub
+        .config
+        .allowed_origins
+        .iter()
+        .any(|o| o == origin || o == "*")
+    {
+        return true;
+    }
+    let host = headers.get(header::HOST).and_then(|h| h.to_str().ok());
+    match (host, origin.split_once("://")) {
+        (Some(host), Some((scheme, rest))) => {
+            (scheme == "http" || scheme == "https") && rest.eq_ignore_ascii_case(host)
+        }
+        _ => false,
+    }
+}
+
+fn check_upgrade(hub: &Hub, headers: &HeaderMap, query: &TokenQuery) -> Result<Preauth, ApiError> {
+    if !origin_ok(hub, headers) {
+        hub.metrics.ws_refused.fetch_add(1, Relaxed);
+        return Err(ApiError::new(StatusCode::FORBIDDEN, "origin not allowed"));
+    }
+    match presented_token(headers, query) {
+        Some(t) if hub.token_ok(&t) => Ok(Preauth::Token),
+        Some(_) => {
+            hub.metrics.ws_refused.fetch_add(1, Relaxed);
+            Err(ApiError::new(StatusCode::UNAUTHORIZED, "wrong token"))
+        }
+        None => Ok(Preauth::None),
+    }
+}
+
+/// The transport of one WebSocket connection.
+#[derive(Debug)]
+pub struct WsIo(pub WebSocket);
+
+impl PeerIo for WsIo {
+    async fn recv(&mut self) -> Inbound {
+        loop {
+            match self.0.recv().await {
+                None => return Inbound::Closed,
+                Some(Ok(WsMessage::Binary(b))) => return Inbound::Binary(b.to_vec()),
+                Some(Ok(WsMessage::Text(t))) => return Inbound::Text(t.len()),
+                Some(Ok(WsMessage::Close(_))) => return Inbound::Closed,
+                Some(Ok(_)) => continue,
+                Some(Err(e)) => {
+                    use tokio_tungstenite::tungstenite::Error as TE;
+                    use tokio_tungstenite::tungstenite::error::CapacityError;
+                    let inner = e.into_inner();
+                    return match inner.downcast_ref::<TE>() {
+                        Some(TE::Capacity(CapacityError::MessageTooLong { size, .. })) => {
+                            Inbound::Oversized(*size)
+                        }
+                        _ => Inbound::Closed,
+                    };
+                }
+            }
+        }
+    }
+
+    async fn send(&mut self, bytes: Vec<u8>) -> Result<(), ()> {
+        self.0
+            .send(WsMessage::Binary(bytes.into()))
+            .await
+            .map_err(|_| ())
+    }
+
+    async fn close(&mut self) {
+        let _ = self.0.send(WsMessage::Close(None)).await;
+    }
+
+    fn transport(&self) -> &'static str {
+        "websocket"
+    }
+}
+
+fn remote_addr(r: Option<Extension<ConnectInfo<SocketAddr>>>) -> String {
+    r.map_or_else(
+        || "unknown".to_string(),
+        |Extension(ConnectInfo(a))| a.to_string(),
+    )
+}
+
+fn upgrade(
+    hub: Arc<Hub>,
+    ws: WebSocketUpgrade,
+    headers: HeaderMap,
+    query: TokenQuery,
+    remote: String,
+    role: Role,
+) -> Response {
+    let preauth = match check_upgrade(&hub, &headers, &query) {
+        Ok(p) => p,
+        Err(e) => return e.into_response(),
+    };
+    let slot = ConnSlot::acquire(&hub);
+    ws.read_buffer_size(WS_READ_BUFFER)
+        .max_message_size(WS_MESSAGE_LIMIT)
+        .max_frame_size(WS_MESSAGE_LIMIT)
+        .on_upgrade(move |socket| async move {
+            let mut io = WsIo(socket);
+            let Some(_slot) = slot else {
+                hub.metrics.ws_refused.fetch_add(1, Relaxed);
+                conn::bye(&hub, &mut io, ByeReason::TooMany, "too many connections").await;
+                return;
+            };
+            conn::run(hub, io, role, preauth, remote).await;
+        })
+}
+
+/// `GET /ws/operator`
+pub async fn operator(
+    State(hub): State<Arc<Hub>>,
+    remote: Option<Extension<ConnectInfo<SocketAddr>>>,
+    headers: HeaderMap,
+    Query(q): Query<TokenQuery>,
+    ws: WebSocketUpgrade,
+) -> Response {
+    let remote = remote_addr(remote);
+    upgrade(hub, ws, headers, q, remote, Role::Operator)
+}
+
+/// `GET /ws/robot`
+pub async fn robot(
+    State(hub): State<Arc<Hub>>,
+    remote: Option<Extension<ConnectInfo<SocketAddr>>>,
+    headers: HeaderMap,
+    Query(q): Query<TokenQuery>,
+    ws: WebSocketUpgrade,
+) -> Response {
+    let remote = remote_addr(remote);
+    upgrade(hub, ws, headers, q, remote, Role::Robot)
+}
+
+/// `GET /ws/dashboard`: read-only JSON events. First a `snapshot` event, then hub events
+/// (`robot_state`, `session_open`, `claim`, `link`, `instruction`, ...) and a `metrics`
+/// event every second.
+pub async fn dashboard(
+    State(hub): State<Arc<Hub>>,
+    remote: Option<Extension<ConnectInfo<SocketAddr>>>,
+    headers: HeaderMap,
+    ws: WebSocketUpgrade,
+) -> Response {
+    let remote = remote_addr(remote);
+    if !origin_ok(&hub, &headers) {
+        hub.metrics.ws_refused.fetch_add(1, Relaxed);
+        return json_error(StatusCode::FORBIDDEN, "origin not allowed");
+    }
+    let Some(slot) = ConnSlot::acquire(&hub) else {
+        hub.metrics.ws_refused.fetch_add(1, Relaxed);
+        return json_error(StatusCode::SERVICE_UNAVAILABLE, "too many connections");
+    };
+    ws.read_buffer_size(WS_READ_BUFFER)
+        .max_message_size(WS_MESSAGE_LIMIT)
+        .on_upgrade(move |socket| async move {
+            let _slot = slot;
+            run_dashboard(hub, socket, remote).await;
+        })
+}
+
+async fn run_dashboard(hub: Arc<Hub>, mut socket: WebSocket, remote: String) {
+    let session = hub.register_dashboard(remote);
+    let mut events = hub.dashboard_events();
+    let mut shutdown = hub.shutdown_watch();
+    let snapshot = serde_json::json!({
+        "type": "snapshot",
+        "session": session,
+        "robots": hub.robots(),
+        "sessions": hub.sessions(),
+        "link": crate::api::link_json(&hub),
+    });
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    if socket
+        .send(WsMessage::Text(snapshot.to_string().into()))
+        .await
+        .is_ok()
+    {
+        loop {
+            let msg = tokio::select! {
+                _ = shutdown.changed() => {
+                    let _ = socket.send(WsMessage::Text(serde_json::json!({"type": "bye", "reason": "shutdown"}).to_string().into())).await;
+                    break;
+                }
+                ev = events.recv() => match ev {
+                    Ok(e) => e.to_string(),
+                    Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                        serde_json::json!({"type": "lagged", "missed": n}).to_string()
+                    }
+                    Err(_) => break,
+                },
+                _ = tick.tick() => crate::api::metrics_summary(&hub).to_string(),
+                m = socket.recv() => match m {
+                    Some(Ok(WsMessage::Close(_))) | None | Some(Err(_)) => break,
+                    Some(Ok(_)) => continue,
+                },
+            };
+            if socket.send(WsMessage::Text(msg.into())).await.is_err() {
+                break;
+            }
+        }
+    }
+    let _ = socket.send(WsMessage::Close(None)).await;
+    hub.unregister(session);
+}
