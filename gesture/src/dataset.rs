@@ -208,8 +208,8 @@ mod tests {
         assert_eq!(set.len(), expected);
         assert_eq!(set.dim, 70);
         assert_eq!(set.inputs.len(), expected * 4 * 70);
-        assert!(set.progress.iter().any(|&x| x == 0.0));
-        assert!(set.progress.iter().any(|&x| x == 1.0));
+        assert!(set.progress.contains(&0.0));
+        assert!(set.progress.contains(&1.0));
         let sub = set.filter(|i| set.progress[i] == 1.0);
         assert!(sub.len() < set.len() && !sub.is_empty());
     }

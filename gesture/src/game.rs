@@ -463,11 +463,10 @@ mod tests {
     fn a_fist_held_past_the_shoot_beat_is_rock_and_a_wrong_guess_loses() {
         let mut g = Game::new(GameParams::default()).unwrap();
         let (t, ev) = drive(&mut g, 0.0, &[(Shape::Rock, 0.9); 50]);
-        assert!(ev.iter().any(|e| *e
-            == GameEvent::Committed {
-                predicted: Shape::Rock,
-                robot: Shape::Paper
-            }));
+        assert!(ev.contains(&GameEvent::Committed {
+            predicted: Shape::Rock,
+            robot: Shape::Paper
+        }));
         let GameEvent::RoundOver(r) = ev.last().copied().unwrap() else {
             panic!("{ev:?}")
         };

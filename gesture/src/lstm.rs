@@ -81,9 +81,9 @@ impl LstmParams {
                 "epochs must be in 1..=10000 and batch_size in 1..=65536".into(),
             ));
         }
-        if !(self.learning_rate.is_finite() && self.learning_rate > 0.0)
-            || !(self.weight_decay.is_finite() && self.weight_decay >= 0.0)
-        {
+        let lr_ok = self.learning_rate.is_finite() && self.learning_rate > 0.0;
+        let wd_ok = self.weight_decay.is_finite() && self.weight_decay >= 0.0;
+        if !(lr_ok && wd_ok) {
             return Err(GestureError::InvalidParam(
                 "learning_rate must be positive and weight_decay non-negative".into(),
             ));
@@ -254,8 +254,13 @@ impl LstmModel {
                 "state does not belong to this model".into(),
             ));
         }
-        for k in 0..d {
-            state.x[k] = (frame[k] - self.mean[k]) * self.inv_std[k];
+        for ((x, f), (m, s)) in state
+            .x
+            .iter_mut()
+            .zip(frame)
+            .zip(self.mean.iter().zip(&self.inv_std))
+        {
+            *x = (f - m) * s;
         }
         for r in 0..4 * h {
             state.gates[r] = self.bias[r]
@@ -286,7 +291,7 @@ impl LstmModel {
     /// Class probabilities of a window of `k * dim` floats (`1 <= k <= 64`, normally `seq_len`).
     pub fn predict_proba(&self, window: &[f32]) -> Result<Vec<f32>, GestureError> {
         let d = self.meta.dim;
-        if window.is_empty() || window.len() % d != 0 || window.len() / d > MAX_SEQ_LEN {
+        if window.is_empty() || !window.len().is_multiple_of(d) || window.len() / d > MAX_SEQ_LEN {
             return Err(GestureError::Data(format!(
                 "window of {} floats is not 1..={MAX_SEQ_LEN} frames of {d}",
                 window.len()

@@ -171,7 +171,7 @@ fn model_window(model: &LstmModel) -> Result<WindowParams, GestureError> {
 pub fn early_curve(model: &LstmModel, trials: &[Trial]) -> Result<EarlyCurve, GestureError> {
     let wp = model_window(model)?;
     let t = wp.seq_len;
-    let mut bins = vec![(0usize, 0usize); 5];
+    let mut bins = [(0usize, 0usize); 5];
     let mut conf = Confusion::new(Shape::ALL.len());
     let (mut sum_first, mut never, mut count) = (0.0f64, 0usize, 0usize);
     let mut window = Vec::new();

@@ -84,15 +84,15 @@ impl HandStream {
             return Err(GestureError::Data("non-finite time".into()));
         }
         let interval = f64::from(meta.frame_interval);
-        if let Some((last_t, _)) = self.last {
-            if t <= last_t || t - last_t > 4.0 * interval {
-                self.reset();
-            }
+        if let Some((last_t, _)) = self.last
+            && (t <= last_t || t - last_t > 4.0 * interval)
+        {
+            self.reset();
         }
-        if let Some(due) = self.next_due {
-            if t + 0.2 * interval < due {
-                return Ok(None);
-            }
+        if let Some(due) = self.next_due
+            && t + 0.2 * interval < due
+        {
+            return Ok(None);
         }
         self.next_due = Some(self.next_due.map_or(t, |d| d.max(t - interval)) + interval);
         let f = frame_features(joints, self.handedness, convention)?;

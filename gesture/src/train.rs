@@ -10,7 +10,7 @@
 
 use crate::GestureError;
 use crate::features::FeatureSet;
-use crate::lstm::TrainMetrics;
+use crate::lstm::{LstmModel, TrainMetrics};
 use crate::report::{
     EarlyCurve, KeypointExperiment, MethodReport, SynthExperiment, early_curve, train_keypoint,
 };
@@ -20,6 +20,22 @@ use serde::{Deserialize, Serialize};
 pub const HAND3D_MODEL: &str = "hand3d-lstm.safetensors";
 /// File name of the 2-D MediaPipe model.
 pub const KEYPOINT2D_MODEL: &str = "keypoint2d-lstm.safetensors";
+
+/// The committed 3-D hand model's bytes (made by `farhand train gesture --seed 0`).
+pub const BUNDLED_HAND3D: &[u8] = include_bytes!("../models/hand3d-lstm.safetensors");
+
+/// The committed 2-D MediaPipe model's bytes (same command, with the keypoint data).
+pub const BUNDLED_KEYPOINT2D: &[u8] = include_bytes!("../models/keypoint2d-lstm.safetensors");
+
+/// The committed 3-D hand model.
+pub fn bundled_hand_model() -> Result<LstmModel, GestureError> {
+    LstmModel::from_bytes(BUNDLED_HAND3D)
+}
+
+/// The committed 2-D MediaPipe model.
+pub fn bundled_keypoint_model() -> Result<LstmModel, GestureError> {
+    LstmModel::from_bytes(BUNDLED_KEYPOINT2D)
+}
 
 /// A model file to write.
 #[derive(Debug, Clone, PartialEq)]
@@ -137,4 +153,85 @@ pub fn train_gesture_with(
             keypoint2d,
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Shape;
+    use crate::features::{Handedness, Joints};
+    use crate::lstm::InputKind;
+    use crate::report::KeypointExperiment;
+    use crate::stream::HandStream;
+    use crate::synth::{HandModel, Pose, rigid_transform};
+
+    #[test]
+    fn bundled_models_load_and_describe_themselves() {
+        let m = bundled_hand_model().unwrap();
+        assert_eq!(m.meta().seq_len, 4);
+        assert_eq!(m.meta().hidden, 100);
+        assert_eq!(m.meta().classes.len(), 5);
+        assert!(
+            matches!(m.meta().input, InputKind::Hand3d { feature_set, .. } if feature_set == FeatureSet::COORD_LENGTH_ANGLE)
+        );
+        let k = bundled_keypoint_model().unwrap();
+        assert_eq!(k.meta().input, InputKind::Keypoint2d);
+        assert_eq!(k.meta().classes, vec!["open", "close", "pointer"]);
+    }
+
+    /// The committed model recognises clean canonical shapes streamed at 90 Hz.
+    #[test]
+    fn bundled_model_streams_canonical_shapes() {
+        let model = bundled_hand_model().unwrap();
+        let hand = HandModel::reference();
+        for shape in [Shape::Rock, Shape::Paper, Shape::Scissors, Shape::Point] {
+            let joints: Joints = rigid_transform(
+                &hand.joints(&Pose::canonical(shape)),
+                [0.1, 1.2, -0.4],
+                [0.3, 2.0, 0.1],
+            );
+            let mut stream = HandStream::new(Handedness::Right);
+            let mut last = None;
+            for i in 0..60 {
+                if let Some(p) = stream.push(&model, f64::from(i) / 90.0, &joints).unwrap() {
+                    last = Some(p);
+                }
+            }
+            let p = last.expect("a prediction after 60 frames");
+            assert_eq!(p.shape, shape, "{:?}", p.probs);
+        }
+    }
+
+    #[test]
+    fn train_gesture_is_deterministic_on_a_tiny_experiment() {
+        let exp = SynthExperiment {
+            seed: 11,
+            train_players: 1,
+            test_players: 1,
+            train_repeats: 1,
+            test_repeats: 1,
+            lstm: crate::lstm::LstmParams {
+                hidden: 6,
+                epochs: 2,
+                ..crate::lstm::LstmParams::default()
+            },
+            ..SynthExperiment::default()
+        };
+        let csv = crate::keypoint::tests::synthetic_csv(10, 3);
+        let kexp = KeypointExperiment {
+            seed: 11,
+            lstm: crate::lstm::LstmParams {
+                hidden: 6,
+                epochs: 2,
+                ..crate::lstm::LstmParams::default()
+            },
+            ..KeypointExperiment::default()
+        };
+        let a = train_gesture_with(&exp, Some((&csv, kexp.clone()))).unwrap();
+        let b = train_gesture_with(&exp, Some((&csv, kexp))).unwrap();
+        assert_eq!(a.files.len(), 2);
+        assert_eq!(a.files, b.files);
+        assert_eq!(a.files[0].name, HAND3D_MODEL);
+        assert!(LstmModel::from_bytes(&a.files[1].bytes).is_ok());
+    }
 }
