@@ -24,6 +24,7 @@
 
 pub mod channel;
 pub mod fit;
+pub mod linkbench;
 pub mod frame;
 pub mod message;
 pub mod netsim;

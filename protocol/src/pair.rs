@@ -28,8 +28,9 @@ pub struct Pair {
     pub a_events: Vec<(Time, Event)>,
     /// Events of `b`, with the time they were polled.
     pub b_events: Vec<(Time, Event)>,
-    /// Fates of the packets `a` sent, in order, when recording is on.
-    pub ab_fates: Vec<(Time, usize, Fate)>,
+    /// Packets `a` sent (as emitted, before any impairment) with their fate, in order,
+    /// when recording is on.
+    pub ab_fates: Vec<(Time, Vec<u8>, Fate)>,
     /// Record fates of `a`'s packets.
     pub record_fates: bool,
 }
@@ -55,10 +56,12 @@ impl Pair {
     pub fn flush(&mut self) {
         let now = self.now;
         while let Some(p) = self.a.poll_transmit(now) {
-            let len = p.len();
-            let f = self.ab.send(now, p);
             if self.record_fates {
-                self.ab_fates.push((now, len, f));
+                let copy = p.clone();
+                let f = self.ab.send(now, p);
+                self.ab_fates.push((now, copy, f));
+            } else {
+                self.ab.send(now, p);
             }
         }
         while let Some(p) = self.b.poll_transmit(now) {

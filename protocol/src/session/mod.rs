@@ -139,7 +139,8 @@ pub enum LongGap {
     /// hold buffer (`max_held`) gives up on the gap.
     Hold,
     /// NACK it and hold later samples for at most `after_us`, then fit what can be
-    /// fitted and move on.
+    /// fitted and move on. When the RTT estimate exceeds `after_us` a resend cannot
+    /// arrive in time, so the gap is fitted at once (the NACK still goes out).
     Deadline {
         /// Longest hold, microseconds.
         after_us: u64,
@@ -188,12 +189,12 @@ impl FitConfig {
 
     /// What Farhand uses by default on motion and hand channels: Rule 1 fitting with
     /// cubic Hermite, three samples per frame, each frame repeating the previous six,
-    /// long gaps NACKed but held for at most 150 ms, gaps over 2 s skipped.
+    /// long gaps NACKed but held for at most 100 ms (not at all when the RTT is longer), gaps over 2 s skipped.
     pub fn recommended(n0: u32) -> FitConfig {
         FitConfig {
             n0,
             method: FitMethod::Hermite,
-            long_gap: LongGap::Deadline { after_us: 150_000 },
+            long_gap: LongGap::Deadline { after_us: 100_000 },
             max_gap: 180,
             batch: 3,
             max_batch_delay_us: 40_000,
@@ -201,6 +202,21 @@ impl FitConfig {
             max_held: 512,
             history: 512,
         }
+    }
+}
+
+impl FitConfig {
+    /// [`FitConfig::recommended`], with larger batches on a link slower than 200 kb/s so
+    /// that a 90 Hz stream and its redundancy stay within the rate: nine samples per
+    /// frame, each frame repeating the previous nine.
+    pub fn for_link(n0: u32, link: &crate::netsim::LinkParams) -> FitConfig {
+        let mut c = FitConfig::recommended(n0);
+        if link.rate_bps > 0.0 && link.rate_bps < 200_000.0 {
+            c.batch = 9;
+            c.redundancy = 9;
+            c.max_batch_delay_us = 120_000;
+        }
+        c
     }
 }
 
@@ -537,6 +553,7 @@ struct FitRx {
     renack_at: Option<Time>,
     nacked: BTreeMap<u32, Time>,
     ack_dirty: bool,
+    dirty: bool,
 }
 
 #[derive(Debug, Default)]
@@ -660,6 +677,25 @@ fn from_sample(template: &Message, s: &Sample) -> Option<Message> {
         }
         _ => None,
     }
+}
+
+/// Decodes one datagram into its channel and the `(sequence, message)` pairs it carries:
+/// one for a plain frame, one per sample for a bundle. For tools and tests that watch a
+/// link; sessions do this internally.
+pub fn decode_datagram(bytes: &[u8]) -> Result<(u8, Vec<(u32, Message)>), FrameError> {
+    let view = FrameView::new_checked(bytes)?;
+    if view.kind_byte() == BUNDLE_KIND {
+        let (first, samples) =
+            bundle::decode(view.payload()).map_err(|_| FrameError::UnknownKind(BUNDLE_KIND))?;
+        let v = samples
+            .into_iter()
+            .enumerate()
+            .map(|(k, m)| (first + k as u32, m))
+            .collect();
+        return Ok((view.channel(), v));
+    }
+    let f = Frame::parse(&view)?;
+    Ok((f.channel, vec![(f.seq, f.message)]))
 }
 
 impl Session {
@@ -808,7 +844,20 @@ impl Session {
             self.rtt.backoff = self.rtt.backoff.saturating_add(1);
         }
         for i in 0..self.chans.len() {
-            if matches!(self.chans[i], Chan::Fit { .. }) {
+            let due = match &self.chans[i] {
+                Chan::Fit { cfg, rx, .. } => {
+                    rx.dirty
+                        || rx.renack_at.is_some_and(|t| t <= now)
+                        || match (cfg.long_gap, rx.gap_since) {
+                            (LongGap::Deadline { after_us }, Some((_, since))) => {
+                                since.plus(after_us) <= now
+                            }
+                            _ => false,
+                        }
+                }
+                _ => false,
+            };
+            if due {
                 self.process_fit(i);
             }
         }
@@ -991,6 +1040,7 @@ impl Session {
             return;
         };
         rx.ack_dirty = true;
+        rx.dirty = true;
         let next = *rx.next.get_or_insert(seq);
         if seq < next || rx.buf.contains_key(&seq) {
             self.stats.duplicates += 1;
@@ -1008,6 +1058,7 @@ impl Session {
         };
         let Some(mut next) = rx.next else { return };
         rx.renack_at = None;
+        rx.dirty = false;
         loop {
             if let Some(m) = rx.buf.remove(&next) {
                 rx.hist.push_back((next, m.clone()));
@@ -1038,7 +1089,8 @@ impl Session {
                 || match cfg.long_gap {
                     LongGap::Fit => true,
                     LongGap::Hold => false,
-                    LongGap::Deadline { after_us } => since.plus(after_us) <= now,
+                    // A resend cannot beat the deadline when the RTT exceeds it: fit now.
+                    LongGap::Deadline { after_us } => since.plus(after_us) <= now || rtt > after_us,
                 };
             if resolve {
                 Self::fill_gap(cfg, rx, channel, next, b, &mut self.events, &mut self.stats);
@@ -1047,25 +1099,37 @@ impl Session {
                 continue;
             }
             rx.gap_since = Some((next, since));
+            // NACK every missing sample up to the newest held one (not only the first
+            // gap), so that gaps recover in parallel, each at most once per RTT.
+            let last = rx.buf.keys().next_back().copied().unwrap_or(b);
             let mut seqs = Vec::new();
-            for s in next..b {
-                if seqs.len() >= crate::message::MAX_NACKS {
+            let mut renack: Option<Time> = None;
+            for s in next..last {
+                if seqs.len() >= 2 * crate::message::MAX_NACKS {
                     break;
                 }
-                let due = rx.nacked.get(&s).is_none_or(|t| t.plus(rtt) <= now);
-                if due {
-                    rx.nacked.insert(s, now);
-                    seqs.push(s);
+                if rx.buf.contains_key(&s) {
+                    continue;
+                }
+                match rx.nacked.get(&s) {
+                    Some(t) if t.plus(rtt) > now => {
+                        let at = t.plus(rtt);
+                        renack = Some(renack.map_or(at, |r| r.min(at)));
+                    }
+                    _ => {
+                        rx.nacked.insert(s, now);
+                        seqs.push(s);
+                    }
                 }
             }
             if !seqs.is_empty() {
-                self.nacks.push_back((channel, seqs));
+                let at = now.plus(rtt);
+                renack = Some(renack.map_or(at, |r| r.min(at)));
             }
-            rx.renack_at = (next..b)
-                .take(crate::message::MAX_NACKS)
-                .filter_map(|s| rx.nacked.get(&s))
-                .min()
-                .map(|t| t.plus(rtt));
+            for chunk in seqs.chunks(crate::message::MAX_NACKS) {
+                self.nacks.push_back((channel, chunk.to_vec()));
+            }
+            rx.renack_at = renack;
             break;
         }
         rx.next = Some(next);
