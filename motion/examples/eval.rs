@@ -33,7 +33,8 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             )?)?;
             train.impute_missing();
             test.impute_missing();
-            let params = EvalParams::for_ts(train.dim());
+            let mut params = EvalParams::for_ts(train.dim());
+            tweak(&mut params);
             let rows = evaluate(&train, &test, &params)?;
             println!("{}", serde_json::to_string(&rows)?);
             deferred(&params, &train, &test)?;
@@ -55,11 +56,15 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             if let Some(n) = args.get(4) {
                 params.classifier.hmm.n_states = n.parse()?;
             }
-            if args.get(5).map(String::as_str) == Some("joint") {
-                params.classifier.posterior = PosteriorScale::Joint;
+            match args.get(5).map(String::as_str) {
+                Some("joint") => params.classifier.posterior = PosteriorScale::Joint,
+                Some("perframe") => params.classifier.posterior = PosteriorScale::PerFrame,
+                _ => {}
             }
-            if args.get(6).map(String::as_str) == Some("sim") {
-                params.classifier.ss_distance = farhand_motion::hybrid::SsDistance::Simulation;
+            match args.get(6).map(String::as_str) {
+                Some("sim") => params.classifier.ss_distance = SsDistance::Simulation,
+                Some("std") => params.classifier.ss_distance = SsDistance::Standardized,
+                _ => {}
             }
             match std::env::var("FEAT").as_deref() {
                 Ok("raw") => params.classifier.features = Features::Raw,
@@ -109,9 +114,11 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 },
                 2,
             )?;
-            let rows = evaluate(&train, &test, &EvalParams::for_synth())?;
+            let mut params = EvalParams::for_synth();
+            tweak(&mut params);
+            let rows = evaluate(&train, &test, &params)?;
             println!("{}", serde_json::to_string(&rows)?);
-            deferred(&EvalParams::for_synth(), &train, &test)?;
+            deferred(&params, &train, &test)?;
             let ls_only = ForecastParams {
                 gom: GomParams {
                     components: 3,
@@ -157,6 +164,21 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         other => return Err(format!("unknown format {other}").into()),
     }
     Ok(())
+}
+
+/// Overrides from the environment for experiments: POST=perframe|joint, SS=one|sim|std.
+fn tweak(p: &mut EvalParams) {
+    match std::env::var("POST").as_deref() {
+        Ok("perframe") => p.classifier.posterior = PosteriorScale::PerFrame,
+        Ok("joint") => p.classifier.posterior = PosteriorScale::Joint,
+        _ => {}
+    }
+    match std::env::var("SS").as_deref() {
+        Ok("one") => p.classifier.ss_distance = SsDistance::OneStep,
+        Ok("sim") => p.classifier.ss_distance = SsDistance::Simulation,
+        Ok("std") => p.classifier.ss_distance = SsDistance::Standardized,
+        _ => {}
+    }
 }
 
 /// How often the hybrid rule deferred to the state-space scores, and what that changed.

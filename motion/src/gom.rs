@@ -460,6 +460,24 @@ impl Gom {
     }
 }
 
+impl Gom {
+    /// Root mean square of the Kalman innovations standardised by their own predicted standard
+    /// deviation (√(mean e²/F)) over frames 2.. and all dimensions: about 1 when the sequence
+    /// moves as this model expects, larger when not. 0 for sequences under three frames.
+    pub fn standardized_distance(&self, x: &DMatrix<f64>) -> Result<f64> {
+        check_sequence(x, self.dim(), "GOM distance")?;
+        let mut acc = 0.0;
+        let mut n = 0usize;
+        for (j, eq) in self.equations.iter().enumerate() {
+            kalman_equation_pass(eq, j, x, |e, f| {
+                acc += e * e / f;
+                n += 1;
+            });
+        }
+        Ok(if n == 0 { 0.0 } else { (acc / n as f64).sqrt() })
+    }
+}
+
 /// A plain AR(2) predictor over `dim` values: `next = A1·prev1 + A2·prev2 + c`.
 ///
 /// `a1` and `a2` are row-major `dim × dim`. A GOM-fitted predictor has `A1 + A2 = I`, so it is
