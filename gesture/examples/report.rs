@@ -2,13 +2,19 @@
 //! trained on synthetic players and scored on held-out players.
 //!
 //! `cargo run --release -p farhand-gesture --example report -- [--seed 0] [--sets all|singles|NAME,NAME]`
+//!
+//! With `--game`, plays the finger-guessing game with the committed model against the held-out
+//! synthetic players instead and prints that report.
 
 use farhand_gesture::features::FeatureSet;
-use farhand_gesture::report::{SynthExperiment, feature_set_report};
+use farhand_gesture::game::GameParams;
+use farhand_gesture::report::{SynthExperiment, feature_set_report, game_report};
+use farhand_gesture::train::bundled_hand_model;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut seed = 0u64;
     let mut sets = FeatureSet::all_combinations();
+    let mut game = false;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
@@ -27,6 +33,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                         .collect::<Result<_, _>>()?,
                 };
             }
+            "--game" => game = true,
             other => return Err(format!("unknown argument {other}").into()),
         }
     }
@@ -34,6 +41,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         seed,
         ..SynthExperiment::default()
     };
+    if game {
+        let r = game_report(&bundled_hand_model()?, &experiment, &GameParams::default())?;
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
     let report = feature_set_report(&experiment, &sets)?;
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())

@@ -389,6 +389,111 @@ pub fn eval_mediapipe_keypoint(
     Ok(vec![train_keypoint(csv, experiment)?.report])
 }
 
+/// Rounds of the finger-guessing game played by synthetic players against a model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GameReport {
+    /// Rounds played (one per throw).
+    pub rounds: usize,
+    /// Rounds the robot won.
+    pub robot_wins: usize,
+    /// Rounds the operator won.
+    pub operator_wins: usize,
+    /// Draws.
+    pub draws: usize,
+    /// Void rounds (no settled rock, paper or scissors).
+    pub void: usize,
+    /// Rounds where the robot committed before the operator's hand had settled.
+    pub early: usize,
+    /// Paper and scissors throws committed on, and the mean fraction of their transition seen
+    /// at the commit (rock throws are answered at the shoot beat instead).
+    pub moving_throws: usize,
+    /// Mean fraction of the transition seen when the robot committed on a paper or scissors throw.
+    pub mean_commit_fraction: f64,
+}
+
+/// Plays one round per throw of held-out synthetic players (rock, paper and scissors targets,
+/// starting from a fist held through the countdown) through [`crate::stream::HandStream`] and
+/// [`crate::game::Game`], with the model's frame interval as the frame rate.
+pub fn game_report(
+    model: &LstmModel,
+    experiment: &SynthExperiment,
+    params: &crate::game::GameParams,
+) -> Result<GameReport, GestureError> {
+    use crate::game::{Game, GameEvent, Outcome};
+    let interval = f64::from(model.meta().frame_interval);
+    if interval.is_nan() || interval <= 0.0 {
+        return Err(GestureError::Model("not a streaming model".into()));
+    }
+    // the fist is held through the countdown; the throw starts about on the shoot beat
+    let lead = (params.countdown / interval).ceil() as usize + 6;
+    let synth = SynthParams {
+        seed: experiment.seed,
+        first_player: experiment.train_players,
+        players: experiment.test_players,
+        repeats: experiment.test_repeats,
+        targets: vec![Shape::Rock, Shape::Paper, Shape::Scissors],
+        pre_frames: lead.clamp(2, 64),
+        post_frames: 12,
+        relaxed_start: 0.0,
+        ..SynthParams::default()
+    };
+    let trials = synth.generate()?;
+    let mut r = GameReport {
+        rounds: 0,
+        robot_wins: 0,
+        operator_wins: 0,
+        draws: 0,
+        void: 0,
+        early: 0,
+        moving_throws: 0,
+        mean_commit_fraction: 0.0,
+    };
+    let mut frac_sum = 0.0;
+    for trial in &trials {
+        let mut game = Game::new(params.clone())?;
+        let mut stream = crate::stream::HandStream::new(trial.handedness);
+        let mut commit_frame = None;
+        let mut round = None;
+        for (i, joints) in trial.frames.iter().enumerate() {
+            let t = i as f64 * interval;
+            let Some(p) = stream.push(model, t, joints)? else {
+                continue;
+            };
+            match game.update(t, &p.probs)? {
+                Some(GameEvent::Committed { .. }) => commit_frame = Some(i),
+                Some(GameEvent::RoundOver(done)) => {
+                    round = Some(done);
+                    break;
+                }
+                _ => {}
+            }
+        }
+        r.rounds += 1;
+        let Some(done) = round else {
+            r.void += 1;
+            continue;
+        };
+        match done.outcome {
+            Outcome::RobotWins => r.robot_wins += 1,
+            Outcome::OperatorWins => r.operator_wins += 1,
+            Outcome::Draw => r.draws += 1,
+            Outcome::Void => r.void += 1,
+        }
+        r.early += usize::from(done.early);
+        if let Some(i) = commit_frame
+            && trial.target != Shape::Rock
+            && done.predicted != Shape::Rock
+        {
+            r.moving_throws += 1;
+            frac_sum += f64::from(trial.progress_at(i));
+        }
+    }
+    if r.moving_throws > 0 {
+        r.mean_commit_fraction = frac_sum / r.moving_throws as f64;
+    }
+    Ok(r)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -464,5 +569,21 @@ mod tests {
         let json = serde_json::to_value(&rows).unwrap();
         assert!(json[0].get("macro_f1").is_some());
         assert!(eval_mediapipe_keypoint("0,1", &exp).is_err());
+    }
+
+    #[test]
+    fn game_report_plays_one_round_per_throw_with_the_bundled_model() {
+        let model = crate::train::bundled_hand_model().unwrap();
+        let exp = SynthExperiment {
+            test_players: 1,
+            test_repeats: 1,
+            ..SynthExperiment::default()
+        };
+        let r = game_report(&model, &exp, &crate::game::GameParams::default()).unwrap();
+        assert_eq!(r.rounds, 9);
+        assert_eq!(r.robot_wins + r.operator_wins + r.draws + r.void, 9);
+        // the committed model wins most rounds against an unseen player
+        assert!(r.robot_wins >= 6, "{r:?}");
+        assert!((0.0..=1.0).contains(&r.mean_commit_fraction));
     }
 }
