@@ -73,7 +73,17 @@ pub struct ArmModel {
     base_offset: Isometry3<f64>,
     joints: Vec<JointSpec>,
     tool_offset: Isometry3<f64>,
+    chain_links: Vec<ChainLink>,
     urdf: urdf_rs::Robot,
+}
+
+/// A link of the chain and where it sits: `offset` after the child frame of movable joint
+/// `after_joint` (`None`: after the base link).
+#[derive(Debug, Clone, PartialEq)]
+struct ChainLink {
+    name: String,
+    after_joint: Option<usize>,
+    offset: Isometry3<f64>,
 }
 
 fn pose_of(p: &urdf_rs::Pose) -> Result<Isometry3<f64>, ModelError> {
@@ -145,17 +155,29 @@ impl ArmModel {
 
         let mut base_offset = Isometry3::identity();
         let mut pending = Isometry3::identity();
-        let mut joints = Vec::new();
+        let mut joints: Vec<JointSpec> = Vec::new();
+        let mut chain_links = vec![ChainLink {
+            name: base_link.clone(),
+            after_joint: None,
+            offset: Isometry3::identity(),
+        }];
         for &ji in &path {
             let j = &robot.joints[ji];
             let origin = pose_of(&j.origin)?;
             match j.joint_type {
                 urdf_rs::JointType::Fixed => {
-                    if joints.is_empty() {
+                    let (after_joint, offset) = if joints.is_empty() {
                         base_offset *= origin;
+                        (None, base_offset)
                     } else {
                         pending *= origin;
-                    }
+                        (Some(joints.len() - 1), pending)
+                    };
+                    chain_links.push(ChainLink {
+                        name: j.child.link.clone(),
+                        after_joint,
+                        offset,
+                    });
                 }
                 urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => {
                     let [ax, ay, az] = j.axis.xyz.0;
@@ -196,6 +218,11 @@ impl ArmModel {
                         pending * origin
                     };
                     pending = Isometry3::identity();
+                    chain_links.push(ChainLink {
+                        name: j.child.link.clone(),
+                        after_joint: Some(joints.len()),
+                        offset: Isometry3::identity(),
+                    });
                     joints.push(JointSpec {
                         name: j.name.clone(),
                         child_link: j.child.link.clone(),
@@ -228,6 +255,7 @@ impl ArmModel {
             base_offset,
             joints,
             tool_offset: pending,
+            chain_links,
             urdf: robot,
         })
     }
@@ -260,6 +288,25 @@ impl ArmModel {
     /// The six movable joints, base to tip.
     pub fn joints(&self) -> &[JointSpec] {
         &self.joints
+    }
+
+    /// Names of the chain's links, base to tip (movable and fixed), in [`Self::link_poses`] order.
+    pub fn link_names(&self) -> impl Iterator<Item = &str> {
+        self.chain_links.iter().map(|l| l.name.as_str())
+    }
+
+    /// Pose of every link of the chain in the base frame at `q`, base to tip, in
+    /// [`Self::link_names`] order. With the URDF's `<visual>` origins (see [`Self::urdf`]) this
+    /// is what a renderer needs to draw the arm.
+    pub fn link_poses(&self, q: &Joints) -> Vec<Isometry3<f64>> {
+        let f = self.frames(q);
+        self.chain_links
+            .iter()
+            .map(|l| match l.after_joint {
+                None => l.offset,
+                Some(i) => f.links[i] * l.offset,
+            })
+            .collect()
     }
 
     /// The parsed URDF (links with visual geometry, for renderers).
@@ -296,6 +343,20 @@ mod tests {
         assert_eq!(m.joints()[0].name, "joint_1");
         assert!((m.joints()[0].max_acceleration - 8.0).abs() < 1e-12);
         assert!((m.tool_offset().translation.vector.norm() - 0.12).abs() < 1e-9);
+        let names: Vec<&str> = m.link_names().collect();
+        assert_eq!(names.len(), 9);
+        assert_eq!(
+            (names[0], names[7], names[8]),
+            ("base_link", "tool0", "tcp")
+        );
+        let q = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6];
+        let poses = m.link_poses(&q);
+        let tcp = m.fk(&q);
+        assert!((poses[8].translation.vector - tcp.translation.vector).norm() < 1e-12);
+        assert!(poses[8].rotation.angle_to(&tcp.rotation) < 1e-12);
+        // tool0 is 0.11 m behind the TCP along the tool axis
+        let d = tcp.translation.vector - poses[7].translation.vector;
+        assert!((d - tcp.rotation * nalgebra::Vector3::z() * 0.11).norm() < 1e-12);
     }
 
     #[test]
