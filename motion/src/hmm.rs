@@ -244,6 +244,9 @@ pub struct GaussianHmm {
     inv_vars: DMatrix<f64>,
     /// `-0.5 * sum_d ln(2 pi var)` per state.
     log_norm: DVector<f64>,
+    /// Probability-space copies for the online forward pass.
+    start: DVector<f64>,
+    trans: DMatrix<f64>,
 }
 
 /// Result of the forward-backward pass of one sequence.
@@ -314,6 +317,8 @@ impl GaussianHmm {
             vars: vars.clone(),
             inv_vars,
             log_norm,
+            start: start.clone(),
+            trans: trans.clone(),
         })
     }
 
@@ -551,19 +556,29 @@ impl GaussianHmm {
 
     /// Starts an online forward pass (one frame at a time).
     pub fn online(&self) -> OnlineForward {
+        let n = self.n_states();
         OnlineForward {
-            log_alpha: vec![f64::NEG_INFINITY; self.n_states()],
-            buf: vec![0.0; self.n_states()],
+            alpha: vec![0.0; n],
+            buf: vec![0.0; n],
+            emit: vec![0.0; n],
+            log_scale: 0.0,
             frames: 0,
         }
     }
 }
 
 /// State of an online forward pass; see [`GaussianHmm::online`].
+///
+/// Per frame it keeps the forward variables normalised to sum 1 plus the log of the running
+/// scale (Rabiner's scaling), with each frame's emission densities shifted by their maximum
+/// log value before exponentiation: the same quantity as the log-space forward pass, with one
+/// `exp` per state instead of one per transition.
 #[derive(Debug, Clone, PartialEq)]
 pub struct OnlineForward {
-    log_alpha: Vec<f64>,
+    alpha: Vec<f64>,
     buf: Vec<f64>,
+    emit: Vec<f64>,
+    log_scale: f64,
     frames: usize,
 }
 
@@ -571,7 +586,8 @@ impl OnlineForward {
     /// Adds one frame (`frame.len()` must equal the model dimension) and returns
     /// log p(x₀..xₜ | model).
     pub fn update(&mut self, model: &GaussianHmm, frame: &[f64]) -> Result<f64> {
-        if frame.len() != model.dim() || self.log_alpha.len() != model.n_states() {
+        let s_n = model.n_states();
+        if frame.len() != model.dim() || self.alpha.len() != s_n {
             return Err(MotionError::InvalidData(
                 "frame or state size differs from the model".into(),
             ));
@@ -581,33 +597,43 @@ impl OnlineForward {
                 "frame holds a non-finite value".into(),
             ));
         }
-        let s_n = model.n_states();
+        if self.log_scale == f64::NEG_INFINITY {
+            self.frames += 1;
+            return Ok(f64::NEG_INFINITY);
+        }
+        let mut emax = f64::NEG_INFINITY;
+        for s in 0..s_n {
+            let e = model.log_emission_frame(s, frame.iter().copied());
+            self.emit[s] = e;
+            emax = emax.max(e);
+        }
+        for e in self.emit.iter_mut() {
+            *e = (*e - emax).exp();
+        }
         if self.frames == 0 {
             for s in 0..s_n {
-                self.buf[s] =
-                    model.log_start[s] + model.log_emission_frame(s, frame.iter().copied());
+                self.buf[s] = model.start[s] * self.emit[s];
             }
         } else {
             for j in 0..s_n {
-                let mut m = f64::NEG_INFINITY;
+                let mut acc = 0.0;
                 for i in 0..s_n {
-                    m = m.max(self.log_alpha[i] + model.log_trans[(i, j)]);
+                    acc += self.alpha[i] * model.trans[(i, j)];
                 }
-                let acc = if m == f64::NEG_INFINITY {
-                    f64::NEG_INFINITY
-                } else {
-                    let mut acc = 0.0;
-                    for i in 0..s_n {
-                        acc += (self.log_alpha[i] + model.log_trans[(i, j)] - m).exp();
-                    }
-                    m + acc.ln()
-                };
-                self.buf[j] = acc + model.log_emission_frame(j, frame.iter().copied());
+                self.buf[j] = acc * self.emit[j];
             }
         }
-        core::mem::swap(&mut self.log_alpha, &mut self.buf);
+        let c: f64 = self.buf.iter().sum();
         self.frames += 1;
-        Ok(logsumexp(&self.log_alpha))
+        if !(c > 0.0 && c.is_finite()) {
+            self.log_scale = f64::NEG_INFINITY;
+            return Ok(f64::NEG_INFINITY);
+        }
+        for (a, b) in self.alpha.iter_mut().zip(&self.buf) {
+            *a = b / c;
+        }
+        self.log_scale += c.ln() + emax;
+        Ok(self.log_scale)
     }
 
     /// Frames seen so far.

@@ -98,3 +98,17 @@ fn one_baum_welch_step_matches_hmmlearn() {
     close(next.means(), &mat(&a["means"]), 1e-8);
     close(next.vars(), &mat(&a["vars"]), 1e-8);
 }
+
+#[test]
+fn online_forward_matches_hmmlearn() {
+    let (g, m, seqs) = fixture();
+    for (s, want) in seqs.iter().zip(g["log_likelihood"].as_array().unwrap()) {
+        let mut on = m.online();
+        let mut ll = 0.0;
+        for t in 0..s.nrows() {
+            let row: Vec<f64> = s.row(t).iter().copied().collect();
+            ll = on.update(&m, &row).unwrap();
+        }
+        assert!((ll - want.as_f64().unwrap()).abs() < 1e-9);
+    }
+}
