@@ -9,7 +9,10 @@ use std::time::Instant;
 fn cpu_s() -> f64 {
     let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
     let rest = stat.rsplit(')').next().unwrap_or("");
-    let f: Vec<f64> = rest.split_whitespace().map(|x| x.parse().unwrap_or(0.0)).collect();
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .map(|x| x.parse().unwrap_or(0.0))
+        .collect();
     // Fields 14 and 15 of the file (utime, stime), in clock ticks of 1/100 s.
     (f.get(11).copied().unwrap_or(0.0) + f.get(12).copied().unwrap_or(0.0)) / 100.0
 }
@@ -32,7 +35,10 @@ fn main() {
         cpu * 1000.0 / cells as f64 * 60.0 / cfg.duration_s,
         cfg.duration_s * cells as f64 / cpu.max(1e-9)
     );
-    let imp = default_impairments(3).into_iter().find(|i| i.label == "paper").unwrap();
+    let imp = default_impairments(3)
+        .into_iter()
+        .find(|i| i.label == "paper")
+        .unwrap();
     let c0 = cpu_s();
     let n = 50u32;
     for k in 0..n {
@@ -45,8 +51,15 @@ fn main() {
     let frames = if quick { 200_000 } else { 10_000_000 };
     for corrupt in [0.01, 0.1] {
         let t0 = Instant::now();
-        let r = run_corruption_soak(&CorruptionSoakConfig { frames, corrupt, seed: 7 });
-        println!("corruption soak {corrupt}: {r:?} in {:.1} s", t0.elapsed().as_secs_f64());
+        let r = run_corruption_soak(&CorruptionSoakConfig {
+            frames,
+            corrupt,
+            seed: 7,
+        });
+        println!(
+            "corruption soak {corrupt}: {r:?} in {:.1} s",
+            t0.elapsed().as_secs_f64()
+        );
     }
     let count = if quick { 10_000 } else { 100_000 };
     let t0 = Instant::now();
@@ -57,5 +70,8 @@ fn main() {
         reorder: 0.1,
         seed: 3,
     });
-    println!("reliable soak: {r:?} in {:.1} s", t0.elapsed().as_secs_f64());
+    println!(
+        "reliable soak: {r:?} in {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
 }

@@ -123,7 +123,10 @@ pub fn default_impairments(n0: u32) -> Vec<Impairment> {
     for loss in [0.0, 0.01, 0.05, 0.1, 0.2] {
         v.push(Impairment {
             label: format!("loss {}%", loss * 100.0),
-            params: LinkParams { loss, ..base.clone() },
+            params: LinkParams {
+                loss,
+                ..base.clone()
+            },
         });
     }
     for burst in [3.0, 6.0, 20.0] {
@@ -330,7 +333,9 @@ fn robot_state(i: u32) -> RobotState {
     let (p, q) = reference_pose(t);
     RobotState {
         time_us: (t * 1e6) as u64,
-        joints: (0..6).map(|j| (0.3 * (t + f64::from(j)).sin()) as f32).collect(),
+        joints: (0..6)
+            .map(|j| (0.3 * (t + f64::from(j)).sin()) as f32)
+            .collect(),
         ee: Pose {
             position: p.map(|v| v as f32),
             orientation: q.map(|v| v as f32),
@@ -438,10 +443,10 @@ pub fn run_cell(
         if !fitted && !acceptable.get(&seq).is_some_and(|v| v.contains(m)) {
             corrupt_delivered += 1;
         }
-        if let (Some(slot), Message::MotionTarget(mt)) = (got.get_mut(seq as usize), m) {
-            if slot.is_none() {
-                *slot = Some((*t, *mt, fitted));
-            }
+        if let (Some(slot), Message::MotionTarget(mt)) = (got.get_mut(seq as usize), m)
+            && slot.is_none()
+        {
+            *slot = Some((*t, *mt, fitted));
         }
     }
     let mut sq = 0.0f64;
@@ -467,7 +472,9 @@ pub fn run_cell(
         };
         if let Some(c) = cur {
             let e: f64 = (0..3)
-                .map(|k| (f64::from(c.pose.position[k]) - f64::from(truth.pose.position[k])).powi(2))
+                .map(|k| {
+                    (f64::from(c.pose.position[k]) - f64::from(truth.pose.position[k])).powi(2)
+                })
                 .sum::<f64>()
                 .sqrt()
                 * 1000.0;
@@ -479,7 +486,8 @@ pub fn run_cell(
     delays.sort_by(f64::total_cmp);
     let sa = p.a.stats();
     let sb = p.b.stats();
-    let bits = |s: &crate::Stats| (s.bytes_sent + s.frames_sent * IPV4_UDP_HEADER as u64) as f64 * 8.0;
+    let bits =
+        |s: &crate::Stats| (s.bytes_sent + s.frames_sent * IPV4_UDP_HEADER as u64) as f64 * 8.0;
     let motion_wire_bps = bits(&sa) / duration_s;
     let state_wire_bps = bits(&sb) / duration_s;
     let wire_bps = motion_wire_bps + state_wire_bps;
@@ -490,7 +498,11 @@ pub fn run_cell(
         loss: imp.params.loss,
         corrupt: imp.params.corrupt,
         burst: imp.params.burst.max(1.0),
-        rms_mm: if count > 0 { (sq / count as f64).sqrt() } else { 0.0 },
+        rms_mm: if count > 0 {
+            (sq / count as f64).sqrt()
+        } else {
+            0.0
+        },
         max_mm,
         delay_p50_ms: percentile(&delays, 0.5),
         delay_p99_ms: percentile(&delays, 0.99),
@@ -504,7 +516,11 @@ pub fn run_cell(
         motion_wire_bps,
         state_wire_bps,
         payload_bps,
-        overhead: if payload_bps > 0.0 { wire_bps / payload_bps - 1.0 } else { 0.0 },
+        overhead: if payload_bps > 0.0 {
+            wire_bps / payload_bps - 1.0
+        } else {
+            0.0
+        },
     };
     (row, extra)
 }
@@ -653,7 +669,7 @@ pub fn check_goals(report: &LinkBenchReport) -> Vec<GoalCheck> {
         let period_ms = 1000.0 / RATE_HZ;
         let bound = f64::from(report.n0 + 1) * period_ms;
         out.push(GoalCheck {
-            name: format!("bursts <= n0 at 10%: rule1 RMS 4x below hold, <= linear, p99 delay <= (n0+1) periods"),
+            name: "bursts <= n0 at 10%: rule1 RMS 4x below hold, <= linear, p99 delay <= (n0+1) periods".to_string(),
             pass: r1.rms_mm * 4.0 <= h.rms_mm && r1.rms_mm <= l.rms_mm * 1.0001 && r1.delay_p99_ms <= bound,
             detail: format!(
                 "rule1 {:.3} mm, hold {:.3} mm ({:.1}x), linear {:.3} mm; p99 {:.1} ms vs {:.1} ms",
@@ -669,8 +685,15 @@ pub fn check_goals(report: &LinkBenchReport) -> Vec<GoalCheck> {
     let mut p99_ok = true;
     let mut rms_ok = true;
     let mut detail = Vec::new();
-    for r in report.rows.iter().filter(|r| r.strategy == "recommended" && r.loss > 0.0) {
-        if let (Some(t), Some(h)) = (find("retransmit-all", &r.impairment), find("hold", &r.impairment)) {
+    for r in report
+        .rows
+        .iter()
+        .filter(|r| r.strategy == "recommended" && r.loss > 0.0)
+    {
+        if let (Some(t), Some(h)) = (
+            find("retransmit-all", &r.impairment),
+            find("hold", &r.impairment),
+        ) {
             p99_ok &= r.delay_p99_ms < t.delay_p99_ms;
             rms_ok &= r.rms_mm < h.rms_mm;
             detail.push(format!(
@@ -771,8 +794,9 @@ pub fn run_corruption_soak(cfg: &CorruptionSoakConfig) -> CorruptionSoakReport {
     while p.ab.counters().offered + p.ba.counters().offered < cfg.frames {
         let t = Time((f64::from(i) * 1e6 / RATE_HZ) as u64);
         p.drive_until(t);
-        let _ = p.a.send(channel::MOTION, Message::MotionTarget(reference_target(i)));
-        if i % 9 == 0 {
+        let _ =
+            p.a.send(channel::MOTION, Message::MotionTarget(reference_target(i)));
+        if i.is_multiple_of(9) {
             let m = Message::SpeechText(SpeechText {
                 time_us: t.0,
                 text: format!("move {} mm left", i / 9),
@@ -785,8 +809,9 @@ pub fn run_corruption_soak(cfg: &CorruptionSoakConfig) -> CorruptionSoakReport {
                 next_cmd += 1;
             }
         }
-        if i % 3 == 0 {
-            let _ = p.b.send(channel::STATE, Message::RobotState(robot_state(i / 3)));
+        if i.is_multiple_of(3) {
+            let _ =
+                p.b.send(channel::STATE, Message::RobotState(robot_state(i / 3)));
         }
         p.flush();
         for (_, bytes, _) in p.ab_fates.drain(..) {
@@ -799,29 +824,22 @@ pub fn run_corruption_soak(cfg: &CorruptionSoakConfig) -> CorruptionSoakReport {
                 }
             }
         }
-        for (_, e) in p.b_events.drain(..) {
-            if let Event::Message {
-                channel: ch,
-                seq,
-                message,
-            } = e
-            {
-                delivered += 1;
-                let ok = match ch {
-                    channel::MOTION => acceptable.get(&seq).is_some_and(|v| v.contains(&message)),
-                    channel::COMMAND => commands.remove(&seq).is_some_and(|m| m == message),
-                    _ => true,
-                };
-                bad += u64::from(!ok);
-            }
-        }
+        let (d, b) = check_soak_events(&mut p, &acceptable, &mut commands);
+        delivered += d;
+        bad += b;
         p.a_events.clear();
-        if i % 1024 == 0 {
+        if i.is_multiple_of(1024) {
             let keep = i.saturating_sub(2048);
             acceptable = acceptable.split_off(&keep);
         }
         i = i.wrapping_add(1);
     }
+    // Let everything in flight land, and check it too.
+    let end = p.now.plus(2_000_000);
+    p.drive_until(end);
+    let (d, b) = check_soak_events(&mut p, &acceptable, &mut commands);
+    delivered += d;
+    bad += b;
     CorruptionSoakReport {
         frames: p.ab.counters().offered + p.ba.counters().offered,
         corrupted: p.ab.counters().corrupted + p.ba.counters().corrupted,
@@ -832,6 +850,31 @@ pub fn run_corruption_soak(cfg: &CorruptionSoakConfig) -> CorruptionSoakReport {
         delivered,
         corrupt_delivered: bad,
     }
+}
+
+fn check_soak_events(
+    p: &mut Pair,
+    acceptable: &BTreeMap<u32, Vec<Message>>,
+    commands: &mut BTreeMap<u32, Message>,
+) -> (u64, u64) {
+    let (mut delivered, mut bad) = (0u64, 0u64);
+    for (_, e) in p.b_events.drain(..) {
+        if let Event::Message {
+            channel: ch,
+            seq,
+            message,
+        } = e
+        {
+            delivered += 1;
+            let ok = match ch {
+                channel::MOTION => acceptable.get(&seq).is_some_and(|v| v.contains(&message)),
+                channel::COMMAND => commands.remove(&seq).is_some_and(|m| m == message),
+                _ => true,
+            };
+            bad += u64::from(!ok);
+        }
+    }
+    (delivered, bad)
 }
 
 /// Configuration of the reliable soak.
@@ -928,7 +971,15 @@ pub fn run_reliable_soak(cfg: &ReliableSoakConfig) -> ReliableSoakReport {
     wrong += p
         .b_events
         .iter()
-        .filter(|(_, e)| matches!(e, Event::Message { channel: channel::COMMAND, .. }))
+        .filter(|(_, e)| {
+            matches!(
+                e,
+                Event::Message {
+                    channel: channel::COMMAND,
+                    ..
+                }
+            )
+        })
         .count() as u64;
     ReliableSoakReport {
         sent: u64::from(sent),

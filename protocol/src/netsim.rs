@@ -21,7 +21,8 @@
 //!    Gilbert-Elliott chain whose bad state loses every packet, with mean burst length
 //!    `burst` and stationary loss `loss` (mean good run `burst (1 - loss) / loss`);
 //!    `max_burst > 0` caps a burst's length.
-//! 3. Corruption: with probability `corrupt` a packet has 1 to 3 random bits flipped.
+//! 3. Corruption: with probability `corrupt` a packet has 1 to 3 distinct random bits
+//!    flipped.
 //! 4. Delay: `delay_ms` plus a uniform `[0, jitter_ms]`, delivered in FIFO order, except
 //!    that with probability `reorder` a packet is held back a further 1 to
 //!    `max(jitter_ms, 10)` ms and may be overtaken.
@@ -468,9 +469,16 @@ impl Link {
         }
         if corrupt && !packet.is_empty() {
             self.counters.corrupted += 1;
-            let flips = 1 + self.rng.below(3);
-            for _ in 0..flips {
-                let bit = self.rng.below(packet.len() as u64 * 8);
+            // 1 to 3 distinct bits, so a corrupted packet always differs.
+            let flips = 1 + self.rng.below(3) as usize;
+            let nbits = packet.len() as u64 * 8;
+            let mut bits = [u64::MAX; 3];
+            for k in 0..flips.min(nbits as usize) {
+                let mut bit = self.rng.below(nbits);
+                while bits[..k].contains(&bit) {
+                    bit = self.rng.below(nbits);
+                }
+                bits[k] = bit;
                 packet[(bit / 8) as usize] ^= 1 << (bit % 8);
             }
         }
