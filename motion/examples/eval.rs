@@ -98,6 +98,14 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             );
         }
         "synth" => {
+            let r = eval_synthetic(1)?;
+            println!("{}", serde_json::to_string(&r.rows)?);
+            println!("{}", serde_json::to_string(&r.forecast_from_start)?);
+            println!("{}", serde_json::to_string(&r.forecast_rolling)?);
+            println!(
+                "shock on dim 1 (+80%): peak {:?} settle_frames {:?}",
+                r.shock.peak, r.shock.settle_frames
+            );
             let train = generate(
                 &SynthParams {
                     persons: 8,
@@ -116,8 +124,6 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             )?;
             let mut params = EvalParams::for_synth();
             tweak(&mut params);
-            let rows = evaluate(&train, &test, &params)?;
-            println!("{}", serde_json::to_string(&rows)?);
             deferred(&params, &train, &test)?;
             let ls_only = ForecastParams {
                 gom: GomParams {
@@ -130,35 +136,6 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             println!(
                 "least squares only: {}",
                 serde_json::to_string(&forecast_eval(&train, &test, &ls_only)?[0])?
-            );
-            let fr = forecast_eval(&train, &test, &ForecastParams::default())?;
-            println!("{}", serde_json::to_string(&fr)?);
-            let rolling = ForecastParams {
-                origin_stride: 5,
-                ..ForecastParams::default()
-            };
-            println!(
-                "{}",
-                serde_json::to_string(&forecast_eval(&train, &test, &rolling)?)?
-            );
-            // Shock sensitivity: swipe_left GOM, palm y of the two initial frames +80 %.
-            let swipes: Vec<_> = (0..train.len())
-                .filter(|&i| train.labels[i] == 0)
-                .map(|i| train.series[i].clone())
-                .collect();
-            let p = ForecastParams::default().gom.fit(&swipes)?.predictor();
-            let x = &test.series[0];
-            let r = shock_response(
-                &p,
-                &x.row(0).iter().copied().collect::<Vec<_>>(),
-                &x.row(1).iter().copied().collect::<Vec<_>>(),
-                1,
-                0.8,
-                30,
-            )?;
-            println!(
-                "shock on dim 1 (+80%): peak {:?} settle_frames {:?}",
-                r.peak, r.settle_frames
             );
         }
         other => return Err(format!("unknown format {other}").into()),

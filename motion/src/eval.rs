@@ -250,6 +250,67 @@ pub fn eval_point_history(text: &str, labels_text: &str) -> Result<PointHistoryR
     })
 }
 
+/// Result of [`eval_synthetic`].
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SyntheticReport {
+    /// Recognition rows on held-out synthetic people.
+    pub rows: Vec<EvalRow>,
+    /// One-second forecasts from the first two frames of each test gesture.
+    pub forecast_from_start: Vec<ForecastRow>,
+    /// One-second forecasts from every fifth frame (two observed frames each).
+    pub forecast_rolling: Vec<ForecastRow>,
+    /// Shock sensitivity of the `swipe_left` model: palm y of the two initial frames +80 %.
+    pub shock: crate::forecast::ShockResponse,
+}
+
+/// Recognition and forecasting on synthetic teleoperation gestures: trains on 8 people × 3
+/// repetitions (seed `seed`), tests on 4 other people × 3 repetitions (seed `seed + 1`), 30 Hz.
+pub fn eval_synthetic(seed: u64) -> Result<SyntheticReport> {
+    use crate::synth::{SynthParams, generate};
+    let train = generate(
+        &SynthParams {
+            persons: 8,
+            reps: 3,
+            ..SynthParams::default()
+        },
+        seed,
+    )?;
+    let test = generate(
+        &SynthParams {
+            persons: 4,
+            reps: 3,
+            ..SynthParams::default()
+        },
+        seed.wrapping_add(1),
+    )?;
+    let rows = evaluate(&train, &test, &EvalParams::for_synth())?;
+    let fp = ForecastParams::default();
+    let forecast_from_start = forecast_eval(&train, &test, &fp)?;
+    let forecast_rolling = forecast_eval(
+        &train,
+        &test,
+        &ForecastParams {
+            origin_stride: 5,
+            ..fp.clone()
+        },
+    )?;
+    let swipes: Vec<DMatrix<f64>> = (0..train.len())
+        .filter(|&i| train.labels[i] == 0)
+        .map(|i| train.series[i].clone())
+        .collect();
+    let p = fp.gom.fit(&swipes)?.predictor();
+    let x = &test.series[0];
+    let r0: Vec<f64> = x.row(0).iter().copied().collect();
+    let r1: Vec<f64> = x.row(1).iter().copied().collect();
+    let shock = crate::forecast::shock_response(&p, &r0, &r1, 1, 0.8, fp.horizon)?;
+    Ok(SyntheticReport {
+        rows,
+        forecast_from_start,
+        forecast_rolling,
+        shock,
+    })
+}
+
 /// Parameters of [`forecast_eval`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct ForecastParams {

@@ -22,6 +22,17 @@
 //! "Human movement representation on multivariate time series for recognition of professional
 //! gestures and forecasting their trajectories", 2020): equations (2)-(10) in [`gom`], (11)-(13)
 //! in [`hybrid`], Table 8's measures in [`forecast`].
+//!
+//! ## Entry points for the server
+//!
+//! * `farhand eval gesture --format ts`: [`eval_ts`]`(train_text, test_text)`;
+//!   `--format mediapipe-history`: [`eval_point_history`]`(csv_text, labels_text)`; both give
+//!   rows serialising as `{"method", "accuracy", "macro_f1", "confusion"}` ([`EvalRow`]).
+//!   Synthetic gestures: [`eval_synthetic`]`(seed)`.
+//! * Recognition: [`HmmSsParams`]`::fit(&Dataset)` → [`HmmSsClassifier`] (`score`, `predict`,
+//!   `stream().update(frame)` for answers before the gesture completes).
+//! * Forecasting: [`GomParams`]`::fit(&sequences)` → [`Gom`]`::predictor()` → [`Ar2Predictor`]
+//!   (plain numbers: `a1`, `a2`, `c`; `predict_next(prev2, prev1)`, `forecast(prev2, prev1, n)`).
 
 #![warn(missing_docs)]
 // Numeric kernels index several arrays with one loop variable; iterator chains would hide the maths.
@@ -41,8 +52,8 @@ pub use data::{Dataset, parse_labels, parse_point_history, parse_ts};
 pub use dtw::DtwParams;
 pub use error::{MotionError, Result};
 pub use eval::{
-    EvalParams, EvalRow, ForecastParams, ForecastRow, PointHistoryReport, eval_point_history,
-    eval_ts, evaluate, forecast_eval, metrics,
+    EvalParams, EvalRow, ForecastParams, ForecastRow, PointHistoryReport, SyntheticReport,
+    eval_point_history, eval_synthetic, eval_ts, evaluate, forecast_eval, metrics,
 };
 pub use forecast::{ShockResponse, TheilStats, shock_response, theil};
 pub use gom::{Ar2Predictor, CrossTerms, Gom, GomParams};
