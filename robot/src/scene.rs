@@ -158,6 +158,8 @@ pub enum ToolPart {
     Peg,
     /// The gripper body between flange and fingers.
     Gripper,
+    /// A flat object held instead of the peg (experiment 3).
+    Object,
 }
 
 impl std::fmt::Display for ToolPart {
@@ -165,6 +167,7 @@ impl std::fmt::Display for ToolPart {
         f.write_str(match self {
             ToolPart::Peg => "peg",
             ToolPart::Gripper => "gripper",
+            ToolPart::Object => "held object",
         })
     }
 }
@@ -185,6 +188,11 @@ pub struct Contact {
 }
 
 /// Collision geometry of the tool, in the TCP frame (z along the peg, pointing out of the tool).
+///
+/// By default the gripper holds the 15 mm peg of experiment 2 (its tip is the TCP). For
+/// experiment 3, [`ToolGeometry::holding`] replaces the peg by a flat object (triangle, circle,
+/// star or square plate) gripped flat, its bottom face at the TCP, its outline's +x vertex along
+/// TCP x.
 #[derive(Debug, Clone)]
 pub struct ToolGeometry {
     /// Peg radius (m).
@@ -195,7 +203,9 @@ pub struct ToolGeometry {
     pub gripper_half_extents: [f64; 3],
     /// Gripper body centre on the TCP z axis (m, negative: behind the tip).
     pub gripper_centre_z: f64,
-    peg: SharedShape,
+    /// The held object instead of the peg: shape and thickness (m).
+    pub held: Option<(CutoutShape, f64)>,
+    tip: SharedShape,
     body: SharedShape,
 }
 
@@ -204,6 +214,14 @@ impl Default for ToolGeometry {
     fn default() -> Self {
         Self::new(0.0075, 0.07, [0.04, 0.025, 0.03], -0.08)
     }
+}
+
+fn prism(poly: &[[f64; 2]], z0: f64, z1: f64) -> Option<SharedShape> {
+    let pts: Vec<Vector> = poly
+        .iter()
+        .flat_map(|p| [Vector::new(p[0], p[1], z0), Vector::new(p[0], p[1], z1)])
+        .collect();
+    SharedShape::convex_hull(&pts)
 }
 
 impl ToolGeometry {
@@ -220,20 +238,84 @@ impl ToolGeometry {
             peg_length,
             gripper_half_extents,
             gripper_centre_z,
-            peg: SharedShape::cylinder(peg_length / 2.0, peg_radius),
+            held: None,
+            tip: SharedShape::cylinder(peg_length / 2.0, peg_radius),
             body: SharedShape::cuboid(hx, hy, hz),
         }
     }
 
+    /// The default gripper holding a flat object of `shape` and `thickness` (m) instead of the
+    /// peg (the paper's objects: triangle circumradius 50 mm, circle r = 40 mm, star
+    /// circumradius 70 mm, square side 40 mm).
+    pub fn holding(shape: CutoutShape, thickness: f64) -> Result<Self, SceneError> {
+        let bad = |r: &str| SceneError::Invalid {
+            plate: "held object".into(),
+            reason: r.into(),
+        };
+        let r = shape.radius();
+        if !(r.is_finite() && r > 0.0 && r < 0.5 && thickness.is_finite() && thickness > 0.0) {
+            return Err(bad(
+                "size and thickness must be finite, positive and below 0.5 m",
+            ));
+        }
+        if let CutoutShape::Star {
+            outer_radius,
+            inner_radius,
+        } = shape
+            && !(inner_radius > 0.0 && inner_radius < outer_radius)
+        {
+            return Err(bad("star inner radius must be in (0, outer radius)"));
+        }
+        let outline = shape.outline();
+        let (z0, z1) = (-thickness, 0.0);
+        let tip = match shape {
+            CutoutShape::Star { .. } => {
+                // convex split: the inner pentagon plus one triangle per point
+                let inner: Vec<[f64; 2]> = outline.iter().skip(1).step_by(2).copied().collect();
+                let mut parts = vec![(
+                    Pose::identity(),
+                    prism(&inner, z0, z1).ok_or_else(|| bad("degenerate"))?,
+                )];
+                for k in 0..5 {
+                    let tri = [
+                        outline[2 * k],
+                        outline[(2 * k + 1) % 10],
+                        outline[(2 * k + 9) % 10],
+                    ];
+                    parts.push((
+                        Pose::identity(),
+                        prism(&tri, z0, z1).ok_or_else(|| bad("degenerate"))?,
+                    ));
+                }
+                SharedShape::compound(parts)
+            }
+            _ => prism(&outline, z0, z1).ok_or_else(|| bad("degenerate"))?,
+        };
+        Ok(Self {
+            held: Some((shape, thickness)),
+            tip,
+            ..Self::default()
+        })
+    }
+
     /// Pose of each part's shape given the TCP pose (parry's cylinder axis is y).
     fn parts(&self, tcp: &Isometry3<f64>) -> [(ToolPart, Pose, &SharedShape); 2] {
-        let peg_local = Isometry3::from_parts(
-            Translation3::new(0.0, 0.0, -self.peg_length / 2.0),
-            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2),
-        );
         let body_local = Isometry3::translation(0.0, 0.0, self.gripper_centre_z);
+        let tip = match self.held {
+            Some(_) => (ToolPart::Object, to_pose(tcp), &self.tip),
+            None => {
+                let peg_local = Isometry3::from_parts(
+                    Translation3::new(0.0, 0.0, -self.peg_length / 2.0),
+                    UnitQuaternion::from_axis_angle(
+                        &Vector3::x_axis(),
+                        std::f64::consts::FRAC_PI_2,
+                    ),
+                );
+                (ToolPart::Peg, to_pose(&(tcp * peg_local)), &self.tip)
+            }
+        };
         [
-            (ToolPart::Peg, to_pose(&(tcp * peg_local)), &self.peg),
+            tip,
             (ToolPart::Gripper, to_pose(&(tcp * body_local)), &self.body),
         ]
     }
@@ -822,6 +904,64 @@ mod tests {
         // the solid part between circle and star
         let [x, y, z] = s.plates()[0].to_base([0.09, 0.0], 0.0);
         assert!(!s.contacts(&tool, &down_at([x, y, z - 0.002])).is_empty());
+    }
+
+    #[test]
+    fn held_objects_fit_their_cut_outs_only_when_aligned() {
+        let s = Scene::shapes_plate();
+        let plate = &s.plates()[0];
+        let objects = [
+            (
+                "triangle",
+                CutoutShape::Triangle { circumradius: 0.05 },
+                0.5,
+            ),
+            ("circle", CutoutShape::Round { diameter: 0.08 }, f64::NAN),
+            (
+                "star",
+                CutoutShape::Star {
+                    outer_radius: 0.07,
+                    inner_radius: 0.382 * 0.07,
+                },
+                0.3,
+            ),
+            ("square", CutoutShape::Square { side: 0.04 }, 0.4),
+        ];
+        for (name, shape, off) in objects {
+            let tool = ToolGeometry::holding(shape, 0.008).unwrap();
+            let [x, y, z] = plate.cutout_centre(name).unwrap();
+            // tool down (TCP x along base -x), turned half a turn: outlines line up with the plate
+            let at = |yaw: f64| {
+                Isometry3::from_parts(
+                    Translation3::new(x, y, z - 0.005),
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI + yaw)
+                        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI),
+                )
+            };
+            assert!(
+                s.contacts(&tool, &at(0.0)).is_empty(),
+                "{name} aligned: {:?}",
+                s.contacts(&tool, &at(0.0))
+            );
+            if off.is_finite() {
+                let c = s.contacts(&tool, &at(off));
+                assert!(
+                    c.iter().any(|c| c.part == ToolPart::Object),
+                    "{name} turned {off} rad"
+                );
+            }
+        }
+        // the triangle (circumradius 50 mm) does not go through the circle's 41 mm hole
+        let tool = ToolGeometry::holding(objects[0].1, 0.008).unwrap();
+        let [x, y, z] = plate.cutout_centre("circle").unwrap();
+        let down = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI);
+        let pose = Isometry3::from_parts(Translation3::new(x, y, z - 0.005), down);
+        assert!(
+            s.contacts(&tool, &pose)
+                .iter()
+                .any(|c| c.part == ToolPart::Object)
+        );
+        assert!(ToolGeometry::holding(CutoutShape::Square { side: f64::NAN }, 0.01).is_err());
     }
 
     #[test]

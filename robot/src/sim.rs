@@ -400,6 +400,18 @@ impl SimArm {
         self.tcp
     }
 
+    /// Replace the tool geometry (e.g. [`ToolGeometry::holding`] an experiment-3 object).
+    pub fn set_tool(&mut self, tool: ToolGeometry) {
+        self.p.tool = tool;
+        self.contacts = self.scene.contacts(&self.p.tool, &self.tcp);
+    }
+
+    /// Replace the task scene (e.g. [`Scene::shapes_plate`]).
+    pub fn set_scene(&mut self, scene: Scene) {
+        self.scene = scene;
+        self.contacts = self.scene.contacts(&self.p.tool, &self.tcp);
+    }
+
     /// Tell the arm whether the operator's stream is fresh (dead-man input). While not fresh the
     /// arm holds and reports `deadman_hold`. Starts fresh.
     pub fn set_operator_fresh(&mut self, fresh: bool) {

@@ -518,3 +518,44 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn shaped_object_goes_in_only_when_turned_to_match() {
+    use farhand_robot::scene::CutoutShape;
+    for (turn, expect_stop) in [
+        (std::f64::consts::PI, false),
+        (std::f64::consts::PI + 0.5, true),
+    ] {
+        let mut arm = SimArm::farhand_default();
+        arm.set_scene(Scene::shapes_plate());
+        let tri = CutoutShape::Triangle { circumradius: 0.05 };
+        arm.set_tool(farhand_robot::ToolGeometry::holding(tri, 0.008).unwrap());
+        let hole = arm.scene().plates()[0].cutout_centre("triangle").unwrap();
+        over(&mut arm, [hole[0], hole[1], hole[2] + 0.02]);
+        // the home orientation has TCP x along base -x: half a turn lines the triangle up
+        arm.command(Command::Rotate {
+            axis: [0.0, 0.0, 1.0],
+            angle: turn,
+        })
+        .unwrap();
+        run_until_settled(&mut arm, 10.0);
+        arm.command(Command::MoveBy {
+            delta: [0.0, 0.0, -0.025],
+        })
+        .unwrap();
+        run(&mut arm, 2.0);
+        let s = arm.status();
+        assert_eq!(
+            s.flags.protective_stop, expect_stop,
+            "turn {turn}: {:?}",
+            s.last_error
+        );
+        if expect_stop {
+            assert!(
+                matches!(s.last_error, Some(SimError::Collision { ref part, .. }) if part == "held object")
+            );
+        } else {
+            assert!((pos(&arm).z - (hole[2] - 0.005)).abs() < 1e-3);
+        }
+    }
+}
