@@ -18,6 +18,20 @@
 //! - [`message`]: [`Message`] and its kinds: hand frames, motion targets, instructions,
 //!   transcripts, gestures, robot state, feedback and session control.
 //! - [`channel`]: the well-known channel ids and their delivery policies.
+//! - [`session`]: the sans-IO [`Session`] (reliable, gap-fitted and latest-wins channels,
+//!   acks, NACKs, retransmission, sample bundles); its module docs state the calling
+//!   contract: `handle_input(now, bytes)`, `send`, drain `poll_transmit(now)` and
+//!   `poll_event()`, arm `poll_timeout()`, call `handle_timeout(now)`.
+//! - [`fit`]: gap fitting behind [`fit::GapFitter`] (hold-last, linear, cubic Hermite,
+//!   AR(2); slerp / squad for orientations).
+//! - [`netsim`]: the seeded link simulator ([`netsim::Link`], [`netsim::LinkParams`], presets).
+//! - [`pair`]: two sessions and a simulated link driven in virtual time (tests, benches).
+//! - [`linkbench`]: `farhand bench link` and the corruption / reliability soaks.
+//!
+//! ```text
+//!   app --send--> Session --poll_transmit--> bytes ==(socket or netsim::Link)==> bytes
+//!   app <--poll_event-- Session <--handle_input-- ...        (time always an argument)
+//! ```
 //!
 //! The byte-level specification another team can implement from is `docs/PROTOCOL.md`.
 #![warn(missing_docs)]

@@ -206,25 +206,31 @@ impl LinkParams {
 }
 
 /// A link given either as a preset name or as explicit parameters, e.g. the REST body
-/// `{"preset":"paper"}` or `{"loss":0.1,"delay_ms":50}`. A preset may be combined with
-/// overrides: `{"preset":"paper","loss":0.05}` is not accepted; send the full object.
+/// `{"preset":"paper"}` or `{"loss":0.1,"delay_ms":50}` (missing fields take the perfect
+/// link's values). A preset combined with fields (`{"preset":"paper","loss":0.05}`) is
+/// rejected rather than silently half-applied.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum LinkSpec {
     /// A named preset.
-    Preset {
-        /// One of [`PRESETS`].
-        preset: String,
-    },
+    Preset(PresetName),
     /// Explicit parameters.
     Params(LinkParams),
+}
+
+/// `{"preset": name}`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PresetName {
+    /// One of [`PRESETS`].
+    pub preset: String,
 }
 
 impl LinkSpec {
     /// The checked parameters.
     pub fn resolve(&self) -> Result<LinkParams, NetsimError> {
         match self {
-            LinkSpec::Preset { preset } => LinkParams::preset(preset),
+            LinkSpec::Preset(p) => LinkParams::preset(&p.preset),
             LinkSpec::Params(p) => p.clone().check(),
         }
     }
@@ -653,10 +659,13 @@ mod tests {
             LinkParams::preset(name).unwrap().check().unwrap();
         }
         assert!(LinkParams::preset("moon").is_err());
-        let s = LinkSpec::Preset {
-            preset: "paper".into(),
-        };
+        let s: LinkSpec = serde_json::from_str(r#"{"preset":"paper"}"#).unwrap();
         assert_eq!(s.resolve().unwrap().rate_bps, 45_000.0);
+        let s: LinkSpec = serde_json::from_str(r#"{"loss":0.1,"delay_ms":50}"#).unwrap();
+        let p = s.resolve().unwrap();
+        assert_eq!((p.loss, p.delay_ms, p.rate_bps), (0.1, 50.0, 0.0));
+        assert!(serde_json::from_str::<LinkSpec>(r#"{"preset":"paper","loss":0.1}"#).is_err());
+        assert!(serde_json::from_str::<LinkSpec>(r#"{"lossy":0.1}"#).is_err());
         let bad = LinkParams {
             loss: 1.5,
             ..LinkParams::default()

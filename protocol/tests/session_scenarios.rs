@@ -326,4 +326,20 @@ fn garbage_never_panics() {
     }
     while s.poll_transmit(Time(5000)).is_some() {}
     assert_eq!(s.stats().corrupt + s.stats().invalid, 2000);
+    // Valid frames with extreme sequence numbers on every channel.
+    for ch in 0..=6u8 {
+        for seq in [u32::MAX, u32::MAX - 1, u32::MAX - 40, 0, 1 << 31] {
+            let mut f = farhand_protocol::Frame::new(ch, seq, target(seq % 1000));
+            f.ack = Some(farhand_protocol::AckFields {
+                channel: ch,
+                cumulative: seq,
+                bits: u32::MAX,
+            });
+            s.handle_input(Time(6000), &f.to_bytes());
+            while s.poll_transmit(Time(6000)).is_some() {}
+            while s.poll_event().is_some() {}
+        }
+    }
+    s.handle_timeout(Time(60_000_000));
+    while s.poll_transmit(Time(60_000_000)).is_some() {}
 }

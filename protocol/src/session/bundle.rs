@@ -247,3 +247,85 @@ pub(crate) fn decode(payload: &[u8]) -> Result<(u32, Vec<Message>), Malformed> {
     }
     Ok((first_seq, out))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::message::{Hand, HandFrame};
+
+    fn mt(i: u32, jump: bool) -> Message {
+        let x = f64::from(i) * 0.001 + if jump { 0.5 } else { 0.0 };
+        Message::MotionTarget(MotionTarget {
+            time_us: u64::from(i) * 11_111,
+            pose: Pose {
+                position: [x as f32, 0.1, -0.2],
+                orientation: normalize_quat([0.0, 0.0, (x * 0.5).sin() as f32, 1.0]),
+            },
+            gripper: 0.3,
+        })
+    }
+
+    #[test]
+    fn motion_bundles_round_trip_within_the_quantum() {
+        // Sample 5 jumps by 0.5 m: it is escaped as a full sample.
+        let msgs: Vec<Message> = (0..12).map(|i| mt(i, i >= 5)).collect();
+        let refs: Vec<&Message> = msgs.iter().collect();
+        let mut out = Vec::new();
+        assert_eq!(encode(100, &refs, 1200, &mut out), 12);
+        assert!(
+            out.len() < 12 * 19,
+            "delta coding saves space: {} bytes",
+            out.len()
+        );
+        let (first, got) = decode(&out).unwrap();
+        assert_eq!(first, 100);
+        assert_eq!(got.len(), 12);
+        for (g, m) in got.iter().zip(&msgs) {
+            let (Message::MotionTarget(g), Message::MotionTarget(m)) = (g, m) else {
+                panic!("kind changed")
+            };
+            for k in 0..3 {
+                assert!((g.pose.position[k] - m.pose.position[k]).abs() <= 1.01e-4);
+            }
+            assert!(g.time_us.abs_diff(m.time_us) <= 50);
+            let dot: f32 = (0..4)
+                .map(|k| g.pose.orientation[k] * m.pose.orientation[k])
+                .sum();
+            assert!(dot.abs() > 0.9999);
+        }
+    }
+
+    #[test]
+    fn other_kinds_use_the_plain_encoding_and_respect_the_size_limit() {
+        let h = Message::HandFrame(HandFrame {
+            hand: Hand::Left,
+            time_us: 5,
+            confidence: 1.0,
+            palm: Pose::default(),
+            joints: Some(Box::new([[0.01; 3]; crate::message::HAND_JOINTS])),
+        });
+        let msgs = vec![h; 10];
+        let refs: Vec<&Message> = msgs.iter().collect();
+        let mut out = Vec::new();
+        let n = encode(7, &refs, 600, &mut out);
+        assert_eq!(n, 3, "172-byte hand frames: three fit in 600 bytes");
+        assert!(out.len() <= 600);
+        let (_, got) = decode(&out).unwrap();
+        assert_eq!(got, msgs[..3].to_vec());
+    }
+
+    #[test]
+    fn malformed_bundles_are_errors() {
+        let msgs: Vec<Message> = (0..4).map(|i| mt(i, false)).collect();
+        let refs: Vec<&Message> = msgs.iter().collect();
+        let mut out = Vec::new();
+        encode(u32::MAX - 1, &refs, 1200, &mut out);
+        assert_eq!(decode(&out), Err(Malformed::TooLong), "sequence would wrap");
+        for cut in 0..out.len() {
+            assert!(decode(&out[..cut]).is_err());
+        }
+        let mut bad = out.clone();
+        bad[4] = 0;
+        assert!(decode(&bad).is_err());
+    }
+}

@@ -605,6 +605,8 @@ pub struct Session {
 }
 
 const NONE: u8 = 0xFF;
+/// Largest sample sequence a fit channel accepts.
+const MAX_SAMPLE_SEQ: u32 = u32::MAX - 0x0010_0000;
 
 fn ts32(now: Time) -> u32 {
     (now.0 & 0xFFFF_FFFF) as u32
@@ -1003,7 +1005,7 @@ impl Session {
                         message: m,
                     });
                     self.stats.delivered += 1;
-                    rx.next += 1;
+                    rx.next = rx.next.saturating_add(1);
                 }
                 let n = rx.next;
                 rx.nacked.retain(|s, _| *s >= n);
@@ -1039,6 +1041,11 @@ impl Session {
         let Chan::Fit { rx, .. } = &mut self.chans[i] else {
             return;
         };
+        if seq > MAX_SAMPLE_SEQ {
+            // Only a broken or hostile peer gets here; keep the arithmetic far from wrapping.
+            self.stats.invalid += 1;
+            return;
+        }
         rx.ack_dirty = true;
         rx.dirty = true;
         let next = *rx.next.get_or_insert(seq);
