@@ -208,7 +208,6 @@ impl GomParams {
         let mut xty = DVector::<f64>::zeros(k);
         let mut row = vec![0.0; k];
         let mut n = 0usize;
-        let mut yy = 0.0;
         for s in seqs {
             for t in 2..s.nrows() {
                 for (i, &d) in regs.iter().enumerate() {
@@ -224,7 +223,6 @@ impl GomParams {
                         xtx[(a, b)] += row[a] * row[b];
                     }
                 }
-                yy += y * y;
                 n += 1;
             }
         }
@@ -239,7 +237,7 @@ impl GomParams {
                 .solve(&xty, 1e-12)
                 .map_err(|e| MotionError::Numerical(format!("least squares failed: {e}")))?,
         };
-        // Residual variance: (y'y - 2 b'X'y + b'X'X b) / n, recomputed directly for accuracy.
+        // Residual variance from the residuals themselves.
         let mut rss = 0.0;
         for s in seqs {
             for t in 2..s.nrows() {
@@ -251,7 +249,6 @@ impl GomParams {
                 rss += e * e;
             }
         }
-        let _ = yy;
         let q = (rss / n.max(1) as f64).max(1e-14);
         Ok(Equation {
             regressors: regs.to_vec(),

@@ -100,8 +100,8 @@ struct Person {
 }
 
 /// Palm path and fingertip offset (local frame, relative to the origin) of gesture `g` at
-/// phase `u` ∈ [0, 1] of a gesture lasting `dur` seconds.
-fn pose(g: usize, u: f64, dur: f64, amp: f64, hand: f64) -> ([f64; 3], [f64; 3]) {
+/// phase `u` ∈ [0, 1].
+fn pose(g: usize, u: f64, amp: f64, hand: f64) -> ([f64; 3], [f64; 3]) {
     use core::f64::consts::PI;
     let s = mj(u);
     // Fingertip offset: pointing up, rotated about x (toward the user, +z) by `curl` and about
@@ -144,7 +144,6 @@ fn pose(g: usize, u: f64, dur: f64, amp: f64, hand: f64) -> ([f64; 3], [f64; 3])
             let cycles = 2.5;
             let ph = 2.0 * PI * cycles * u;
             let env = (4.0 * u).min(4.0 * (1.0 - u)).min(1.0);
-            let _ = dur;
             (
                 [0.08 * amp * env * ph.sin(), 0.0, 0.0],
                 finger(0.0, 0.35 * env * (ph + 0.5).sin()),
@@ -202,7 +201,7 @@ pub fn generate(params: &SynthParams, seed: u64) -> Result<Dataset> {
                 let mut x = DMatrix::<f64>::zeros(n, 6);
                 for t in 0..n {
                     let u = (t as f64 / (n_move - 1).max(1) as f64).min(1.0);
-                    let (p, f) = pose(g, u, dur, amp, person.hand);
+                    let (p, f) = pose(g, u, amp, person.hand);
                     for (k, v) in [p, [p[0] + f[0], p[1] + f[1], p[2] + f[2]]]
                         .iter()
                         .enumerate()
