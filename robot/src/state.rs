@@ -218,6 +218,31 @@ pub struct StatusFlags {
     pub deadman_hold: bool,
 }
 
+impl StatusFlags {
+    /// One word for the most important condition, in priority order: `estop`,
+    /// `protective_stop`, `paused`, `deadman_hold`, `collision`, `following`, `moving`, `idle`
+    /// (for the API's robot `status` field).
+    pub fn label(&self) -> &'static str {
+        if self.estop {
+            "estop"
+        } else if self.protective_stop {
+            "protective_stop"
+        } else if self.paused {
+            "paused"
+        } else if self.deadman_hold {
+            "deadman_hold"
+        } else if self.collision {
+            "collision"
+        } else if self.following {
+            "following"
+        } else if self.moving {
+            "moving"
+        } else {
+            "idle"
+        }
+    }
+}
+
 /// A snapshot of the arm, for the robot-state channel, the API and the renderer.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct RobotStatus {
@@ -267,6 +292,19 @@ mod tests {
                 .is_none()
         );
         assert!(Pose::new([0.0; 3], [0.0; 4]).to_isometry().is_none());
+    }
+
+    #[test]
+    fn status_label_priority() {
+        let mut f = StatusFlags::default();
+        assert_eq!(f.label(), "idle");
+        f.moving = true;
+        f.following = true;
+        assert_eq!(f.label(), "following");
+        f.deadman_hold = true;
+        assert_eq!(f.label(), "deadman_hold");
+        f.estop = true;
+        assert_eq!(f.label(), "estop");
     }
 
     #[test]
