@@ -30,6 +30,17 @@ pub enum Command {
     /// Work with protocol frames.
     #[command(subcommand)]
     Frame(cmd::frame::FrameCommand),
+    /// Benchmarks behind the project's figures (link recovery, hand filters).
+    #[command(subcommand)]
+    Bench(cmd::bench::BenchCommand),
+    /// Evaluations on data sets (filters, gestures, instructions).
+    #[command(subcommand)]
+    Eval(cmd::eval::EvalCommand),
+    /// Train the committed models (intent classifier, gesture LSTMs).
+    #[command(subcommand)]
+    Train(cmd::train::TrainCommand),
+    /// Turn an utterance (and a pointing gesture) into an instruction.
+    Intent(cmd::intent::IntentArgs),
 }
 
 /// Runs a parsed command line and returns the process exit code.
@@ -39,6 +50,10 @@ pub fn run(cli: Cli) -> ExitCode {
         Some(Command::Serve(a)) => cmd::serve::run(a),
         Some(Command::Robot(a)) => cmd::robot::run(a),
         Some(Command::Frame(c)) => cmd::frame::run(c),
+        Some(Command::Bench(c)) => cmd::bench::run(c),
+        Some(Command::Eval(c)) => cmd::eval::run(c),
+        Some(Command::Train(c)) => cmd::train::run(c),
+        Some(Command::Intent(a)) => cmd::intent::run(a),
     };
     match result {
         Ok(code) => code,
