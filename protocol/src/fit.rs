@@ -260,27 +260,28 @@ impl GapFitter for Ar2 {
             return Linear.fill(before, after, times, out);
         }
         let (b2, b1) = (&before[n - 2], &before[n - 1]);
-        let fwd = self.run(
-            b2.p,
-            b1.p,
-            &times.iter().map(|t| t - b1.t).collect::<Vec<_>>(),
-        );
+        let mut offsets: Vec<f64> = times.iter().map(|t| t - b1.t).collect();
+        if let Some(a) = after.first() {
+            offsets.push(a.t - b1.t);
+        }
+        let fwd = self.run(b2.p, b1.p, &offsets);
         if after.len() < 2 {
-            let q = after.first().map(|a| a.q);
             for (i, &t) in times.iter().enumerate() {
-                let (qq, g) = match (q, after.first()) {
-                    (Some(q), Some(a)) => {
+                let (p, q, g) = match after.first() {
+                    // One sample after: the forecast, with its miss at that sample
+                    // corrected linearly across the gap (a bridge).
+                    Some(a) => {
                         let f = frac(b1.t, a.t, t);
-                        (slerp(b1.q, q, f), b1.g + (a.g - b1.g) * f)
+                        let miss = [0, 1, 2].map(|k| a.p[k] - fwd[times.len()][k]);
+                        (
+                            [0, 1, 2].map(|k| fwd[i][k] + f * miss[k]),
+                            slerp(b1.q, a.q, f),
+                            b1.g + (a.g - b1.g) * f,
+                        )
                     }
-                    _ => (b1.q, b1.g),
+                    None => (fwd[i], b1.q, b1.g),
                 };
-                let p = match after.first() {
-                    // One sample after: blend the forecast into it.
-                    Some(a) => lerp3(fwd[i], a.p, frac(b1.t, a.t, t)),
-                    None => fwd[i],
-                };
-                out.push(Sample { t, p, q: qq, g });
+                out.push(Sample { t, p, q, g });
             }
             return;
         }
@@ -490,6 +491,21 @@ mod tests {
         let mut out = Vec::new();
         Ar2::constant_velocity(1.0).fill(&[s(0.0, 0.0), s(1.0, 1.0)], &[], &[2.0, 3.0], &mut out);
         assert!((out[1].p[0] - 3.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn ar2_bridges_to_a_single_sample_after_the_gap() {
+        let mut out = Vec::new();
+        let before = [s(0.0, 0.0), s(1.0, 1.0)];
+        Ar2::constant_velocity(1.0).fill(&before, &[s(4.0, 4.0)], &[2.0, 3.0], &mut out);
+        assert!(
+            (out[0].p[0] - 2.0).abs() < 1e-9 && (out[1].p[0] - 3.0).abs() < 1e-9,
+            "{out:?}"
+        );
+        // A miss at the far end is spread linearly.
+        out.clear();
+        Ar2::constant_velocity(1.0).fill(&before, &[s(4.0, 7.0)], &[2.0, 3.0], &mut out);
+        assert!((out[0].p[0] - 3.0).abs() < 1e-9, "{out:?}");
     }
 
     #[test]

@@ -191,6 +191,82 @@ impl Default for LinkBenchConfig {
     }
 }
 
+/// Command-line style overrides of `farhand bench link` (`--preset`, `--loss`, `--burst`,
+/// `--corrupt`, `--n0`, `--seed`, `--duration`). `None` keeps the default.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct LinkBenchFlags {
+    /// Run only this preset (one impairment row).
+    pub preset: Option<String>,
+    /// Run only this loss fraction (on the 50 ms link, or on the preset).
+    pub loss: Option<f64>,
+    /// Mean burst length for `loss`.
+    pub burst: Option<f64>,
+    /// Corruption fraction.
+    pub corrupt: Option<f64>,
+    /// Rule 1 threshold.
+    pub n0: Option<u32>,
+    /// Seed.
+    pub seed: Option<u64>,
+    /// Seconds per run.
+    pub duration_s: Option<f64>,
+}
+
+impl LinkBenchConfig {
+    /// The default table, or a single custom impairment when any of `preset`, `loss`,
+    /// `burst`, `corrupt` is given.
+    pub fn from_flags(f: &LinkBenchFlags) -> Result<LinkBenchConfig, crate::netsim::NetsimError> {
+        let mut cfg = LinkBenchConfig::default();
+        if let Some(n0) = f.n0 {
+            cfg.n0 = n0;
+            cfg.impairments = default_impairments(n0);
+        }
+        if let Some(s) = f.seed {
+            cfg.seed = s;
+        }
+        if let Some(d) = f.duration_s {
+            if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
+                return Err(crate::netsim::NetsimError::OutOfRange {
+                    name: "duration",
+                    value: d,
+                    range: "0 < duration <= 86400 s",
+                });
+            }
+            cfg.duration_s = d;
+        }
+        if f.preset.is_some() || f.loss.is_some() || f.burst.is_some() || f.corrupt.is_some() {
+            let mut p = match &f.preset {
+                Some(name) => LinkParams::preset(name)?,
+                None => LinkParams {
+                    delay_ms: 50.0,
+                    ..LinkParams::default()
+                },
+            };
+            if let Some(l) = f.loss {
+                p.loss = l;
+            }
+            if let Some(b) = f.burst {
+                p.burst = b;
+            }
+            if let Some(c) = f.corrupt {
+                p.corrupt = c;
+            }
+            let p = p.check()?;
+            let label = match &f.preset {
+                Some(name) => name.clone(),
+                None => "custom".into(),
+            };
+            let label = format!(
+                "{label} loss {}% burst {} corrupt {}%",
+                p.loss * 100.0,
+                p.burst.max(1.0),
+                p.corrupt * 100.0
+            );
+            cfg.impairments = vec![Impairment { label, params: p }];
+        }
+        Ok(cfg)
+    }
+}
+
 /// One result row; the field names are the stable JSON of `farhand bench link --json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LinkBenchRow {

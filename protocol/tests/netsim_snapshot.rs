@@ -135,3 +135,36 @@ fn corruption_soak_delivers_nothing_corrupted() {
     // CRC32 catches every 1-3 bit flip: each corrupted frame is rejected.
     assert_eq!(r.rejected, r.corrupted);
 }
+
+#[test]
+fn bench_flags_select_one_row() {
+    use farhand_protocol::linkbench::LinkBenchFlags;
+    let cfg = LinkBenchConfig::from_flags(&LinkBenchFlags {
+        preset: Some("paper".into()),
+        loss: Some(0.05),
+        n0: Some(6),
+        duration_s: Some(3.0),
+        ..LinkBenchFlags::default()
+    })
+    .unwrap();
+    assert_eq!(cfg.impairments.len(), 1);
+    assert_eq!(cfg.impairments[0].params.loss, 0.05);
+    assert_eq!(cfg.impairments[0].params.rate_bps, 45_000.0);
+    assert_eq!(cfg.n0, 6);
+    let r = run_link_bench(&cfg);
+    assert_eq!(r.rows.len(), Strategy::ALL.len() + 1);
+    assert!(
+        LinkBenchConfig::from_flags(&LinkBenchFlags {
+            preset: Some("moon".into()),
+            ..LinkBenchFlags::default()
+        })
+        .is_err()
+    );
+    assert!(
+        LinkBenchConfig::from_flags(&LinkBenchFlags {
+            loss: Some(2.0),
+            ..LinkBenchFlags::default()
+        })
+        .is_err()
+    );
+}

@@ -343,3 +343,69 @@ fn garbage_never_panics() {
     s.handle_timeout(Time(60_000_000));
     while s.poll_transmit(Time(60_000_000)).is_some() {}
 }
+
+#[test]
+fn hand_frames_are_fitted_with_their_joints_by_the_ar2_predictor() {
+    use farhand_protocol::fit::{Ar2, FitMethod};
+    use farhand_protocol::message::{HAND_JOINTS, Hand, HandFrame};
+    let mut f = FitConfig::rule1(3);
+    f.method = FitMethod::Ar2(Ar2::constant_velocity(1.0 / 90.0));
+    let cfg = SessionConfig::farhand().with_channel(channel::HAND, Policy::Fit(f));
+    let mut p = pair(cfg, LinkParams::default(), LinkParams::default(), 2);
+    let hand = |i: u32| {
+        let x = 0.001 * f32::from(i as u16);
+        Message::HandFrame(HandFrame {
+            hand: Hand::Right,
+            time_us: u64::from(i) * 11_111,
+            confidence: 1.0,
+            palm: Pose {
+                position: [x, 0.0, 0.3],
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+            joints: Some(Box::new([[x + 0.01, 0.02, 0.3]; HAND_JOINTS])),
+        })
+    };
+    for i in 0..20u32 {
+        let t = Time(u64::from(i) * 11_111);
+        p.drive_until(t);
+        p.a.send(channel::HAND, hand(i)).unwrap();
+        while let Some(b) = p.a.poll_transmit(t) {
+            let seq = u32::from_le_bytes(b[6..10].try_into().unwrap());
+            if !(b[4] == channel::HAND && (8..10).contains(&seq)) {
+                p.ab.send(t, b);
+            }
+        }
+    }
+    p.drive_until(Time::from_ms(1_000));
+    let fitted: Vec<(u32, Message)> = p
+        .b_events
+        .iter()
+        .filter_map(|(_, e)| match e {
+            Event::Fitted {
+                channel: 3,
+                seq,
+                message,
+            } => Some((*seq, message.clone())),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(fitted.iter().map(|f| f.0).collect::<Vec<_>>(), [8, 9]);
+    for (seq, m) in fitted {
+        let Message::HandFrame(h) = m else {
+            panic!("not a hand frame")
+        };
+        let x = 0.001 * seq as f32;
+        assert!(
+            (h.palm.position[0] - x).abs() < 2e-4,
+            "{} vs {x}",
+            h.palm.position[0]
+        );
+        let j = h.joints.expect("joints carried along");
+        assert!((j[0][0] - (x + 0.01)).abs() < 3e-4);
+        assert_eq!(h.hand, Hand::Right);
+    }
+    let ls = p.b.link_stats(0.0);
+    assert_eq!(ls.fitted, 2);
+    assert!(ls.loss > 0.05 && ls.loss < 0.15);
+    assert!(p.b.last_input().is_some());
+}

@@ -599,6 +599,7 @@ pub struct Session {
     events: VecDeque<Event>,
     nacks: VecDeque<(u8, Vec<u32>)>,
     now: Time,
+    last_input: Option<Time>,
     stats: Stats,
     ack_rr: usize,
     tx_rr: usize,
@@ -743,6 +744,7 @@ impl Session {
             events: VecDeque::new(),
             nacks: VecDeque::new(),
             now: Time::ZERO,
+            last_input: None,
             stats: Stats::default(),
             ack_rr: 0,
             tx_rr: 0,
@@ -766,6 +768,32 @@ impl Session {
     /// The latest time the session was given.
     pub fn now(&self) -> Time {
         self.now
+    }
+
+    /// When the last datagram arrived (valid or not), for idle timeouts.
+    pub fn last_input(&self) -> Option<Time> {
+        self.last_input
+    }
+
+    /// The counters as a [`LinkStats`](crate::message::LinkStats) message for the stats
+    /// channel. `loss` is the fraction of fit samples that did not arrive as sent (fitted
+    /// or skipped); `wire_bps` is the caller's measurement over its reporting interval.
+    pub fn link_stats(&self, wire_bps: f32) -> crate::message::LinkStats {
+        let s = &self.stats;
+        let missing = s.fitted + s.skipped;
+        let total = missing + s.delivered;
+        crate::message::LinkStats {
+            rtt_ms: self.rtt.srtt.map_or(0.0, |r| r as f32 / 1000.0),
+            loss: if total > 0 {
+                missing as f32 / total as f32
+            } else {
+                0.0
+            },
+            wire_bps,
+            fitted: u32::try_from(s.fitted).unwrap_or(u32::MAX),
+            retransmitted: u32::try_from(s.retransmissions).unwrap_or(u32::MAX),
+            corrupt: u32::try_from(s.corrupt).unwrap_or(u32::MAX),
+        }
     }
 
     fn chan_index(&self, channel: u8) -> Option<usize> {
@@ -913,6 +941,7 @@ impl Session {
     /// Handles one received datagram.
     pub fn handle_input(&mut self, now: Time, bytes: &[u8]) {
         self.advance(now);
+        self.last_input = Some(self.now);
         self.stats.frames_received += 1;
         self.stats.bytes_received += bytes.len() as u64;
         let view = match FrameView::new_checked(bytes) {
