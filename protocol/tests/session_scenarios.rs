@@ -409,3 +409,55 @@ fn hand_frames_are_fitted_with_their_joints_by_the_ar2_predictor() {
     assert!(ls.loss > 0.05 && ls.loss < 0.15);
     assert!(p.b.last_input().is_some());
 }
+
+#[test]
+fn a_stalled_reliable_channel_never_delays_motion() {
+    let link = LinkParams {
+        delay_ms: 20.0,
+        ..LinkParams::default()
+    };
+    let mut p = pair(SessionConfig::farhand(), link.clone(), link, 4);
+    let mut arrival = std::collections::BTreeMap::new();
+    for i in 0..270u32 {
+        let t = Time((u64::from(i) * 1_000_000) / 90);
+        p.drive_until(t);
+        p.a.send(channel::MOTION, target(i)).unwrap();
+        if i % 10 == 0 {
+            p.a.send(channel::COMMAND, speech(u64::from(i))).unwrap();
+        }
+        while let Some(b) = p.a.poll_transmit(t) {
+            // Every command frame of the first two seconds is lost.
+            if b[4] == channel::COMMAND && b[3] != 0x00 && t < Time::from_ms(2_000) {
+                continue;
+            }
+            if b[4] == channel::MOTION {
+                arrival.insert(u32::from_le_bytes(b[6..10].try_into().unwrap()), t);
+            }
+            p.ab.send(t, b);
+        }
+    }
+    p.drive_until(Time::from_ms(8_000));
+    // Motion: every sample delivered, none later than batching + link delay.
+    let mut n = 0;
+    for (t, e) in &p.b_events {
+        if let Event::Message {
+            channel: channel::MOTION,
+            seq,
+            ..
+        } = e
+        {
+            n += 1;
+            let sent = arrival.range(*seq..).next().map(|(_, t)| *t).unwrap();
+            assert!(
+                t.since(sent) <= 21_000,
+                "sample {seq} delayed {} us",
+                t.since(sent)
+            );
+        }
+    }
+    assert_eq!(n, 270);
+    // Commands: all delivered in order once the channel recovers.
+    let got = received(&p.b_events, channel::COMMAND);
+    assert_eq!(got.len(), 27);
+    assert!(p.a.stats().retransmissions > 0);
+}
