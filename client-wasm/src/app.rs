@@ -1,0 +1,758 @@
+//! The client's state without the browser: connection, hands, commands, calibration, what
+//! the page shows. The wasm layer feeds it events and draws [`App::scene`].
+//!
+//! ```text
+//!   tick(now) --> Link timers, server messages --> robot state / feedback / gesture / calib result
+//!   hand_frame(now, HandFrame) --> commanded path, calibration dwell, cue, RateGate --> HAND
+//!   say(now, Transcript) --> Transcripts --> SpeechText on COMMAND
+//!   desktop: keys + mouse move the hand on a plane; a replay drives it from a recording
+//! ```
+
+use std::collections::VecDeque;
+
+use farhand_protocol::Message;
+use farhand_protocol::channel;
+use farhand_protocol::message::{Feedback, Hand, HandFrame, Instruction, RobotState};
+use glam::{Vec2, Vec3};
+
+use crate::arm::ArmModel;
+use crate::calib::{CalibState, Calibration};
+use crate::camera::{Orbit, on_plane};
+use crate::hand::{self, Cue, RateGate, Replay};
+use crate::link::{Link, LinkConfig, LinkEvent, Phase};
+use crate::scene::{self, Instance, Placement, SceneInput};
+use crate::transcript::{Transcript, TranscriptError, Transcripts};
+
+/// Display mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Mode {
+    /// A canvas with an orbit camera.
+    #[serde(rename = "desktop")]
+    Desktop,
+    /// WebXR immersive VR.
+    #[serde(rename = "immersive-vr")]
+    ImmersiveVr,
+    /// WebXR immersive AR.
+    #[serde(rename = "immersive-ar")]
+    ImmersiveAr,
+}
+
+impl Mode {
+    /// From the page's name.
+    pub fn parse(s: &str) -> Option<Mode> {
+        match s {
+            "desktop" => Some(Mode::Desktop),
+            "immersive-vr" => Some(Mode::ImmersiveVr),
+            "immersive-ar" => Some(Mode::ImmersiveAr),
+            _ => None,
+        }
+    }
+}
+
+/// Points kept per path.
+pub const PATH_POINTS: usize = 600;
+/// RTT above which the forecast ghost is drawn.
+pub const GHOST_RTT_MS: f32 = 80.0;
+/// Hand frames per second sent per hand.
+pub const HAND_RATE_HZ: f32 = 60.0;
+/// Desktop hand speed under the keyboard, metres per second.
+pub const KEY_SPEED: f32 = 0.25;
+
+/// Link figures as `window.farhand.status().link` shows them.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct LinkView {
+    /// Round-trip time, ms (server's estimate; the handshake's until the first report).
+    pub rtt_ms: Option<f32>,
+    /// Loss fraction the server sees.
+    pub loss: Option<f32>,
+    /// Hand frames the server fitted across gaps.
+    pub fitted: u32,
+    /// Frames retransmitted.
+    pub retransmitted: u32,
+    /// Wire rate, bits per second.
+    pub wire_bps: Option<f32>,
+    /// Sockets opened.
+    pub connects: u32,
+    /// Claims resumed after a reconnect.
+    pub resumes: u32,
+    /// Link phase.
+    pub phase: Option<Phase>,
+}
+
+/// The fused instruction as shown.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FeedbackView {
+    /// What the server heard.
+    pub heard: String,
+    /// The gesture it fused, if any.
+    pub gesture: Option<String>,
+    /// Whether an instruction came out.
+    pub understood: bool,
+    /// `[op, dir, val, unit]`, or "not understood".
+    pub text: String,
+    /// Confidence.
+    pub confidence: f32,
+}
+
+/// Everything the page shows; `window.farhand.status()`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Status {
+    /// Session ready and robot claimed.
+    pub connected: bool,
+    /// Display mode.
+    pub mode: Mode,
+    /// The claimed robot.
+    pub robot: Option<String>,
+    /// Link figures.
+    pub link: LinkView,
+    /// Last transcript sent.
+    pub heard: Option<String>,
+    /// Last gesture the server reported, with confidence.
+    pub gesture: Option<(String, f32)>,
+    /// Last fused instruction.
+    pub feedback: Option<FeedbackView>,
+    /// Local hand cue.
+    pub cue: Option<Cue>,
+    /// Calibration flow state.
+    pub calibration: CalibState,
+    /// Robot end-effector in its base frame, millimetres.
+    pub ee_mm: Option<[f32; 3]>,
+    /// Robot status flags as names.
+    pub robot_flags: Vec<&'static str>,
+    /// Hand frames sent.
+    pub hand_frames_sent: u64,
+    /// Desktop hand driving on.
+    pub driving: bool,
+    /// A replay is running.
+    pub replaying: bool,
+    /// Last error shown to the operator.
+    pub error: Option<String>,
+}
+
+/// `[op, dir, val, unit]` as text.
+pub fn describe(i: &Instruction) -> String {
+    let dir = match i.dir {
+        None => "-".to_owned(),
+        Some(farhand_protocol::message::Direction::Named(d)) => d.name().to_owned(),
+        Some(farhand_protocol::message::Direction::Vector(v)) => {
+            format!("({:.2}, {:.2}, {:.2})", v[0], v[1], v[2])
+        }
+    };
+    let val = i.val.map_or("-".to_owned(), |v| format!("{v}"));
+    let unit = i.unit.map_or("-", |u| u.name());
+    format!("[{}, {dir}, {val}, {unit}]", i.op.name())
+}
+
+/// The desktop hand.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct DesktopHand {
+    pos: Vec3,
+    pinch: bool,
+    driving: bool,
+    keys: [bool; 6],
+}
+
+/// The client.
+#[derive(Debug)]
+pub struct App {
+    link: Link,
+    mode: Mode,
+    transcripts: Transcripts,
+    calib: Calibration,
+    arm: ArmModel,
+    placement: Placement,
+    robot: Option<RobotState>,
+    actual: VecDeque<Vec3>,
+    commanded: VecDeque<(u64, Vec3)>,
+    hands: [Option<HandFrame>; 2],
+    gate: RateGate,
+    heard: Option<String>,
+    gesture: Option<(String, f32)>,
+    feedback: Option<Feedback>,
+    cue: Option<Cue>,
+    desktop: DesktopHand,
+    replay: Option<(Replay, u64)>,
+    last_tick: Option<u64>,
+    hand_frames_sent: u64,
+    error: Option<String>,
+    close_requests: VecDeque<String>,
+    /// The desktop camera.
+    pub orbit: Orbit,
+    /// Draw the tracked hands (defaults: on in VR and desktop, off in AR).
+    pub show_hands: bool,
+    /// Stream the left hand too. Off by default: the server drives the arm from every hand
+    /// frame it receives, so only the right (driving) hand is streamed unless asked.
+    pub stream_left: bool,
+}
+
+impl App {
+    /// A client that will connect at `now_us`.
+    pub fn new(cfg: LinkConfig, mode: Mode, now_us: u64) -> Result<Self, crate::arm::ArmError> {
+        let placement = Placement::default();
+        Ok(App {
+            link: Link::new(cfg, now_us),
+            mode,
+            transcripts: Transcripts::new(),
+            calib: Calibration::default(),
+            arm: ArmModel::farhand_arm()?,
+            placement,
+            robot: None,
+            actual: VecDeque::new(),
+            commanded: VecDeque::new(),
+            hands: [None, None],
+            gate: RateGate::new(HAND_RATE_HZ),
+            heard: None,
+            gesture: None,
+            feedback: None,
+            cue: None,
+            desktop: DesktopHand {
+                pos: placement.to_client(Vec3::new(0.45, 0.0, 0.30)),
+                pinch: false,
+                driving: false,
+                keys: [false; 6],
+            },
+            replay: None,
+            last_tick: None,
+            hand_frames_sent: 0,
+            error: None,
+            close_requests: VecDeque::new(),
+            orbit: Orbit::default(),
+            show_hands: mode != Mode::ImmersiveAr,
+            stream_left: false,
+        })
+    }
+
+    /// The connection (the shim drives its socket from here).
+    pub fn link(&mut self) -> &mut Link {
+        &mut self.link
+    }
+
+    /// A socket close the shim should perform, if any.
+    pub fn take_close_request(&mut self) -> Option<String> {
+        self.close_requests.pop_front()
+    }
+
+    /// The display mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    /// Switches the display mode (entering or leaving XR).
+    pub fn set_mode(&mut self, mode: Mode) {
+        self.mode = mode;
+        self.show_hands = mode != Mode::ImmersiveAr;
+    }
+
+    /// Timers and server messages; call every animation frame.
+    pub fn tick(&mut self, now_us: u64) {
+        let dt = self
+            .last_tick
+            .map_or(0.0, |t| now_us.saturating_sub(t) as f32 / 1e6)
+            .min(0.1);
+        self.last_tick = Some(now_us);
+        self.link.handle_timeout(now_us);
+        while let Some(ev) = self.link.poll_event() {
+            match ev {
+                LinkEvent::Message(m) => self.on_message(m),
+                LinkEvent::Ready { .. } => self.error = None,
+                LinkEvent::ClaimRefused(r) => self.error = Some(format!("claim refused: {r}")),
+                LinkEvent::Bye(reason, text) => {
+                    self.error = Some(format!("server closed: {} {text}", reason.name()));
+                }
+                LinkEvent::CloseSocket(why) => self.close_requests.push_back(why),
+                LinkEvent::BadFrame(e) => self.error = Some(format!("bad frame: {e}")),
+            }
+        }
+        if self.mode == Mode::Desktop {
+            self.desktop_tick(now_us, dt);
+        }
+    }
+
+    fn on_message(&mut self, m: Message) {
+        match m {
+            Message::RobotState(s) => {
+                let ee = Vec3::from_array(s.ee.position);
+                if self.actual.back().is_none_or(|p| p.distance(ee) > 0.002) {
+                    if self.actual.len() == PATH_POINTS {
+                        self.actual.pop_front();
+                    }
+                    self.actual.push_back(ee);
+                }
+                self.robot = Some(s);
+            }
+            Message::Feedback(f) => self.feedback = Some(f),
+            Message::GestureText(g) => self.gesture = Some((g.label, g.confidence)),
+            Message::CalibrationResult(r) => {
+                if let Some(p) =
+                    Placement::from_client_to_robot(r.rotation, r.translation).filter(|_| r.ok)
+                {
+                    self.placement = p;
+                }
+                self.calib.on_result(r);
+            }
+            _ => {}
+        }
+    }
+
+    /// A transcript from speech, the text box or `farhand.say`.
+    pub fn say(&mut self, now_us: u64, t: Transcript) -> Result<(), TranscriptError> {
+        let msg = self.transcripts.accept(t, now_us)?;
+        if msg.is_final {
+            self.heard = Some(msg.text.clone());
+        }
+        self.link
+            .send(now_us, channel::COMMAND, Message::SpeechText(msg));
+        Ok(())
+    }
+
+    /// A tracked hand (XR, desktop or replay), client space.
+    pub fn hand_frame(&mut self, now_us: u64, f: HandFrame) {
+        let slot = usize::from(f.hand == Hand::Right);
+        if let Some(j) = f.joints.as_ref().filter(|_| f.hand == Hand::Right) {
+            self.cue = Some(hand::cue(j));
+            let tip = j[hand::INDEX_TIP];
+            if let Some(s) = self.calib.fingertip(now_us, tip) {
+                self.link
+                    .send(now_us, channel::COMMAND, Message::CalibrationSample(s));
+            }
+        }
+        if f.hand == Hand::Right && self.link.is_ready() {
+            let p = self.placement.to_base(Vec3::from_array(f.palm.position));
+            if self
+                .commanded
+                .back()
+                .is_none_or(|(_, q)| q.distance(p) > 0.002)
+            {
+                if self.commanded.len() == PATH_POINTS {
+                    self.commanded.pop_front();
+                }
+                self.commanded.push_back((now_us, p));
+            }
+        }
+        let streamed = f.hand == Hand::Right || self.stream_left;
+        if streamed && self.link.is_ready() && self.gate.admit(f.hand, now_us) {
+            self.hand_frames_sent += 1;
+            self.link
+                .send(now_us, channel::HAND, Message::HandFrame(f.clone()));
+        }
+        self.hands[slot] = Some(f);
+    }
+
+    /// Forgets a hand that lost tracking.
+    pub fn hand_lost(&mut self, hand: Hand) {
+        self.hands[usize::from(hand == Hand::Right)] = None;
+    }
+
+    /// Starts the calibration flow.
+    pub fn calibrate(&mut self) {
+        self.calib.start();
+    }
+
+    /// Records the current calibration point at the right index fingertip.
+    pub fn calibrate_record(&mut self, now_us: u64) -> bool {
+        let tip = self.hands[1]
+            .as_ref()
+            .and_then(|h| h.joints.as_ref())
+            .map(|j| j[hand::INDEX_TIP]);
+        match tip.and_then(|t| self.calib.record(now_us, t)) {
+            Some(s) => {
+                self.link
+                    .send(now_us, channel::COMMAND, Message::CalibrationSample(s));
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Starts replaying a recording from `now_us`.
+    pub fn start_replay(&mut self, now_us: u64, r: Replay) {
+        self.replay = Some((r, now_us));
+        self.desktop.driving = false;
+    }
+
+    /// Stops a replay.
+    pub fn stop_replay(&mut self) {
+        self.replay = None;
+    }
+
+    /// Desktop: a key went down or up (`KeyboardEvent.code`). Returns whether it was used.
+    pub fn key(&mut self, code: &str, down: bool) -> bool {
+        let idx = match code {
+            "KeyA" => 0,
+            "KeyD" => 1,
+            "KeyW" => 2,
+            "KeyS" => 3,
+            "KeyE" => 4,
+            "KeyQ" => 5,
+            "Space" => {
+                self.desktop.pinch = down;
+                return true;
+            }
+            "KeyH" if down => {
+                self.desktop.driving = !self.desktop.driving;
+                return true;
+            }
+            _ => return false,
+        };
+        self.desktop.keys[idx] = down;
+        if down {
+            self.desktop.driving = true;
+            self.replay = None;
+        }
+        true
+    }
+
+    /// Desktop: turns hand driving on or off.
+    pub fn set_driving(&mut self, on: bool) {
+        self.desktop.driving = on;
+    }
+
+    /// Desktop: the mouse at pixel `p` of a `size` canvas with the hand modifier held:
+    /// the hand goes where the ray meets its horizontal plane.
+    pub fn mouse_hand(&mut self, p: Vec2, size: Vec2) {
+        let (o, d) = self.orbit.ray(p, size);
+        if let Some(hit) = on_plane(o, d, self.desktop.pos.y) {
+            self.desktop.pos = hit;
+            self.desktop.driving = true;
+            self.replay = None;
+        }
+    }
+
+    fn desktop_tick(&mut self, now_us: u64, dt: f32) {
+        if let Some((r, start)) = &self.replay {
+            let t = now_us.saturating_sub(*start);
+            let palm = r.palm_at(t);
+            let done = t > r.duration_us();
+            let f = hand::synthetic_hand(now_us, palm, false);
+            self.hand_frame(now_us, f);
+            if done {
+                self.replay = None;
+            }
+            return;
+        }
+        let k = self.desktop.keys;
+        let axis = |a: bool, b: bool| f32::from(u8::from(b)) - f32::from(u8::from(a));
+        let v = Vec3::new(axis(k[0], k[1]), axis(k[5], k[4]), axis(k[2], k[3]));
+        // Keys move in the camera's ground frame: W away from the camera.
+        let (s, c) = self.orbit.yaw.sin_cos();
+        let world = Vec3::new(v.x * c + v.z * s, v.y, -v.x * s + v.z * c);
+        self.desktop.pos += world * KEY_SPEED * dt;
+        self.desktop.pos.y = self.desktop.pos.y.clamp(0.0, 2.5);
+        if self.desktop.driving {
+            let f = hand::synthetic_hand(now_us, self.desktop.pos.to_array(), self.desktop.pinch);
+            self.hand_frame(now_us, f);
+        }
+    }
+
+    /// The instances to draw this frame.
+    pub fn scene(&self, out: &mut Vec<Instance>) {
+        let joints = self.robot.as_ref().map_or(&[][..], |r| &r.joints[..]);
+        let hands: Vec<[[f32; 3]; 25]> = self
+            .hands
+            .iter()
+            .flatten()
+            .filter_map(|h| h.joints.as_deref().copied())
+            .collect();
+        let commanded: Vec<Vec3> = self.commanded.iter().map(|c| c.1).collect();
+        let actual: Vec<Vec3> = self.actual.iter().copied().collect();
+        let rtt = self.rtt_ms().unwrap_or(0.0);
+        let recent: Vec<(u64, Vec3)> = self.commanded.iter().rev().take(2).rev().copied().collect();
+        let ghost = (rtt > GHOST_RTT_MS)
+            .then(|| scene::forecast(&recent, (rtt * 1000.0) as u64, 0.2))
+            .flatten();
+        let input = SceneInput {
+            arm: &self.arm,
+            joints,
+            placement: &self.placement,
+            hands: &hands,
+            show_hands: self.show_hands,
+            commanded: &commanded,
+            actual: &actual,
+            ghost,
+            tool_collision: self.robot.as_ref().is_some_and(|r| r.flags.collision),
+            show_room: self.mode != Mode::ImmersiveAr,
+        };
+        scene::build(&input, out);
+    }
+
+    fn rtt_ms(&self) -> Option<f32> {
+        let st = self.link.status();
+        st.server.map(|s| s.rtt_ms).or(st.handshake_rtt_ms)
+    }
+
+    /// What the page shows.
+    pub fn status(&self) -> Status {
+        let st = self.link.status();
+        let flags = self.robot.as_ref().map_or(Vec::new(), |r| {
+            let f = r.flags;
+            [
+                (f.moving, "moving"),
+                (f.holding, "holding"),
+                (f.collision, "collision"),
+                (f.estop, "estop"),
+                (f.paused, "paused"),
+                (f.following, "following"),
+                (f.deadman, "deadman"),
+                (f.error, "error"),
+            ]
+            .into_iter()
+            .filter_map(|(on, n)| on.then_some(n))
+            .collect()
+        });
+        Status {
+            connected: st.connected,
+            mode: self.mode,
+            robot: st.robot.clone(),
+            link: LinkView {
+                rtt_ms: self.rtt_ms(),
+                loss: st.server.as_ref().map(|s| s.loss),
+                fitted: st.server.as_ref().map_or(0, |s| s.fitted),
+                retransmitted: st.server.as_ref().map_or(0, |s| s.retransmitted),
+                wire_bps: st.server.as_ref().map(|s| s.wire_bps),
+                connects: st.connects,
+                resumes: st.resumes,
+                phase: st.phase,
+            },
+            heard: self.heard.clone(),
+            gesture: self.gesture.clone(),
+            feedback: self.feedback.as_ref().map(|f| FeedbackView {
+                heard: f.heard.clone(),
+                gesture: f.gesture.clone(),
+                understood: f.understood,
+                text: match (&f.instruction, f.understood) {
+                    (Some(i), true) => describe(i),
+                    _ if f.reason.is_empty() => "not understood".to_owned(),
+                    _ => format!("not understood: {}", f.reason),
+                },
+                confidence: f.confidence,
+            }),
+            cue: self.cue,
+            calibration: self.calib.state().clone(),
+            ee_mm: self
+                .robot
+                .as_ref()
+                .map(|r| r.ee.position.map(|c| c * 1000.0)),
+            robot_flags: flags,
+            hand_frames_sent: self.hand_frames_sent,
+            driving: self.desktop.driving,
+            replaying: self.replay.is_some(),
+            error: self.error.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use farhand_protocol::Frame;
+    use farhand_protocol::message::{
+        ClaimResult, Direction, NamedDir, Op, Pose, StatusFlags, TranscriptSource, Unit, Welcome,
+    };
+
+    fn ready_app() -> App {
+        let cfg = LinkConfig {
+            token: "t".into(),
+            name: "op".into(),
+            robot_id: "sim-1".into(),
+        };
+        let mut app = App::new(cfg, Mode::Desktop, 0).unwrap();
+        assert!(app.link().wants_socket(0));
+        app.link().on_open(0);
+        let w = Message::Welcome(Welcome {
+            version: 1,
+            session_id: 3,
+            server_time_us: 0,
+            robot: None,
+        });
+        app.link().on_bytes(1, &Frame::new(0, 0, w).to_bytes());
+        let c = Message::ClaimResult(ClaimResult {
+            robot_id: "sim-1".into(),
+            granted: true,
+            controller: true,
+            reason: String::new(),
+        });
+        app.link().on_bytes(2, &Frame::new(0, 1, c).to_bytes());
+        app.tick(3);
+        while app.link().poll_transmit().is_some() {}
+        app
+    }
+
+    fn drain(app: &mut App) -> Vec<Frame> {
+        std::iter::from_fn(|| app.link().poll_transmit())
+            .map(|b| Frame::decode(&b).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn typed_command_goes_out_and_feedback_is_shown() {
+        let mut app = ready_app();
+        app.say(
+            10,
+            Transcript {
+                text: "move 10 cm left".into(),
+                is_final: true,
+                source: TranscriptSource::Typed,
+                confidence: 1.0,
+            },
+        )
+        .unwrap();
+        let f = drain(&mut app);
+        assert!(matches!(&f[0].message, Message::SpeechText(s) if s.text == "move 10 cm left"));
+        assert_eq!(f[0].channel, channel::COMMAND);
+        let fb = Feedback {
+            time_us: 0,
+            heard: "move 10 cm left".into(),
+            gesture: None,
+            understood: true,
+            instruction: Some(Instruction::move_by(
+                Direction::Named(NamedDir::Left),
+                10.0,
+                Unit::Cm,
+            )),
+            reason: String::new(),
+            confidence: 0.93,
+        };
+        app.link()
+            .on_bytes(20, &Frame::new(1, 0, Message::Feedback(fb)).to_bytes());
+        app.tick(21);
+        let st = app.status();
+        assert!(st.connected);
+        assert_eq!(st.robot.as_deref(), Some("sim-1"));
+        assert_eq!(st.heard.as_deref(), Some("move 10 cm left"));
+        let fv = st.feedback.unwrap();
+        assert_eq!(fv.text, "[move, left, 10, cm]");
+        assert_eq!(fv.confidence, 0.93);
+    }
+
+    #[test]
+    fn not_understood_is_said_so() {
+        let mut app = ready_app();
+        let fb = Feedback {
+            time_us: 0,
+            heard: "blah".into(),
+            gesture: None,
+            understood: false,
+            instruction: None,
+            reason: String::new(),
+            confidence: 0.2,
+        };
+        app.link()
+            .on_bytes(20, &Frame::new(1, 0, Message::Feedback(fb)).to_bytes());
+        app.tick(21);
+        assert_eq!(app.status().feedback.unwrap().text, "not understood");
+        assert_eq!(describe(&Instruction::simple(Op::Stop)), "[stop, -, -, -]");
+    }
+
+    #[test]
+    fn robot_state_updates_pose_path_and_flags() {
+        let mut app = ready_app();
+        for (k, y) in [0.0f32, 0.05, 0.10].iter().enumerate() {
+            let s = RobotState {
+                time_us: k as u64,
+                joints: vec![0.1; 6],
+                ee: Pose {
+                    position: [0.45, *y, 0.3],
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                },
+                gripper: 1.0,
+                flags: StatusFlags {
+                    following: true,
+                    ..Default::default()
+                },
+            };
+            app.link().on_bytes(
+                30,
+                &Frame::new(4, k as u32, Message::RobotState(s)).to_bytes(),
+            );
+        }
+        app.tick(31);
+        let st = app.status();
+        let ee = st.ee_mm.unwrap();
+        assert!((ee[1] - 100.0).abs() < 0.2);
+        assert_eq!(st.robot_flags, vec!["following"]);
+        let mut out = Vec::new();
+        app.scene(&mut out);
+        let actual = out
+            .iter()
+            .filter(|i| i.color == crate::scene::colors::ACTUAL)
+            .count();
+        assert_eq!(actual, 2);
+    }
+
+    #[test]
+    fn desktop_keys_drive_the_hand_and_stream_hand_frames() {
+        let mut app = ready_app();
+        app.tick(1_000_000);
+        assert!(
+            drain(&mut app).iter().all(|f| f.channel != channel::HAND),
+            "idle hand is silent"
+        );
+        let before = app.desktop.pos;
+        app.key("KeyA", true);
+        for i in 1..=30 {
+            app.tick(1_000_000 + i * 16_667);
+        }
+        app.key("KeyA", false);
+        let after = app.desktop.pos;
+        assert!(after.distance(before) > 0.1, "{before} -> {after}");
+        let hands = drain(&mut app)
+            .into_iter()
+            .filter(|f| f.channel == channel::HAND)
+            .count();
+        assert!((25..=31).contains(&hands), "{hands}");
+        assert!(app.status().driving);
+        let mut out = Vec::new();
+        app.scene(&mut out);
+        assert!(
+            out.iter()
+                .any(|i| i.color == crate::scene::colors::COMMANDED)
+        );
+    }
+
+    #[test]
+    fn replay_drives_the_hand_then_stops() {
+        let mut app = ready_app();
+        let r = Replay::parse("0,0,1.0,-0.8\n0.5,0.1,1.0,-0.8\n").unwrap();
+        app.start_replay(0, r);
+        app.tick(250_000);
+        let palm = app.hands[1].as_ref().unwrap().palm.position;
+        // synthetic hand palm sits a little ahead of the given point; x follows the replay
+        assert!((palm[0] - 0.05).abs() < 0.02, "{palm:?}");
+        assert!(app.status().replaying);
+        app.tick(700_000);
+        assert!(!app.status().replaying);
+    }
+
+    #[test]
+    fn calibration_by_record_sends_four_samples() {
+        let mut app = ready_app();
+        app.calibrate();
+        assert!(!app.calibrate_record(0), "no hand yet");
+        for k in 0..4 {
+            let f = hand::synthetic_hand(k, [k as f32 * 0.1, 1.0, -0.5], false);
+            app.hand_frame(k, f);
+            assert!(app.calibrate_record(k));
+        }
+        let samples: Vec<_> = drain(&mut app)
+            .into_iter()
+            .filter_map(|f| match f.message {
+                Message::CalibrationSample(s) => Some(s),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(samples.len(), 4);
+        assert_eq!(app.status().calibration, CalibState::Waiting);
+    }
+
+    #[test]
+    fn modes_parse_and_ar_hides_hands() {
+        assert_eq!(Mode::parse("immersive-ar"), Some(Mode::ImmersiveAr));
+        assert_eq!(Mode::parse("vr"), None);
+        let mut app = ready_app();
+        app.set_mode(Mode::ImmersiveAr);
+        assert!(!app.show_hands);
+        let json = serde_json::to_value(app.status()).unwrap();
+        assert_eq!(json["mode"], "immersive-ar");
+        assert!(json["link"].get("rtt_ms").is_some());
+    }
+}

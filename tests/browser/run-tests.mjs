@@ -1,0 +1,194 @@
+// Browser end-to-end tests of the operator page against a running `farhand serve`.
+//
+//   node run-tests.mjs --base http://127.0.0.1:PORT --token TOKEN [--only desktop,typed,vr,ar,reconnect]
+//
+// The page is loaded through a small TCP proxy (proxy.mjs) so a test can drop the client's
+// sockets the way a flaky link or a restarting server would. Robot state is read from the
+// server's REST API (GET /api/robots). Screenshots go to artifacts/ at the repository root.
+import { launch, open, screenshot, robotPixels, sleep, until } from './lib.mjs';
+import { startProxy } from './proxy.mjs';
+
+const args = Object.fromEntries(process.argv.slice(2).reduce((acc, a, i, all) => {
+  if (a.startsWith('--')) acc.push([a.slice(2), all[i + 1]]);
+  return acc;
+}, []));
+const BASE = args.base;
+const TOKEN = args.token || '';
+const ONLY = args.only ? args.only.split(',') : null;
+const ROBOT = 'sim-1';
+if (!BASE) { console.error('usage: node run-tests.mjs --base URL --token T'); process.exit(2); }
+
+// Tolerances, stated once.
+const MOVE_TOL_MM = 2; // typed "move 10 cm left": 100 +- 2 mm
+const FOLLOW_TOL_MM = 15; // hand path vs robot path under follow
+
+async function robot() {
+  const r = await fetch(`${BASE}/api/robots`);
+  if (!r.ok) throw new Error(`GET /api/robots: ${r.status}`);
+  const list = await r.json();
+  const me = list.find((x) => x.id === ROBOT);
+  if (!me) throw new Error(`robot ${ROBOT} not in ${JSON.stringify(list)}`);
+  return me;
+}
+
+// Waits until the end-effector has not moved more than 0.3 mm for `quietMs`.
+async function settled(quietMs = 800, timeoutMs = 20000) {
+  const end = Date.now() + timeoutMs;
+  let last = (await robot()).ee_mm;
+  let since = Date.now();
+  while (Date.now() < end) {
+    await sleep(100);
+    const now = (await robot()).ee_mm;
+    const d = Math.hypot(now[0] - last[0], now[1] - last[1], now[2] - last[2]);
+    if (d > 0.3) { since = Date.now(); last = now; } else if (Date.now() - since >= quietMs) return now;
+  }
+  throw new Error('robot did not settle');
+}
+
+function check(cond, msg) { if (!cond) throw new Error(msg); }
+
+const proxy = await startProxy(new URL(BASE));
+const PAGE = `http://127.0.0.1:${proxy.port}/`;
+const q = (extra = '') => `${PAGE}?token=${encodeURIComponent(TOKEN)}${extra}`;
+
+const { context, close } = await launch();
+const results = [];
+async function test(name, fn) {
+  if (ONLY && !ONLY.includes(name)) return;
+  const t0 = Date.now();
+  try {
+    const detail = await fn();
+    results.push({ name, ok: true, ms: Date.now() - t0, detail });
+    console.log(`ok   ${name} (${Date.now() - t0} ms) ${detail || ''}`);
+  } catch (e) {
+    results.push({ name, ok: false, ms: Date.now() - t0, error: String(e.stack || e) });
+    console.log(`FAIL ${name}: ${e.stack || e}`);
+  }
+}
+
+async function connectedPage(url) {
+  const { page, errors } = await open(context, url);
+  await until('the client to connect and claim the robot', () => page.evaluate(() => window.farhand.status().connected), 30000);
+  return { page, errors };
+}
+
+await test('desktop', async () => {
+  const { page, errors } = await connectedPage(q());
+  await until('robot state on the page', () => page.evaluate(() => window.farhand.status().ee_mm !== null), 10000);
+  await sleep(500);
+  const { file, png } = await screenshot(page, 'desktop.png');
+  // The robot stands in the middle of the default view.
+  const [n] = await robotPixels(page, png, [[0.25, 0.05, 0.75, 0.8]]);
+  const s = await page.evaluate(() => window.farhand.status());
+  await page.close();
+  check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
+  check(n > 2000, `only ${n} robot-coloured pixels in the robot's region of ${file}`);
+  check(s.mode === 'desktop' && s.robot === ROBOT, `status ${JSON.stringify(s)}`);
+  check(s.link.rtt_ms !== null, 'no RTT shown');
+  return `${n} robot pixels, rtt ${s.link.rtt_ms.toFixed(1)} ms, ${file}`;
+});
+
+await test('typed', async () => {
+  const { page, errors } = await connectedPage(q());
+  const before = await settled();
+  // The text box path (source "typed"), exactly as an operator would type it.
+  await page.fill('#say-text', 'move 10 cm left');
+  await page.press('#say-text', 'Enter');
+  const fb = await until('feedback for the command', () => page.evaluate(() => window.farhand.status().feedback), 15000);
+  const after = await until('the robot to move', async () => {
+    const r = (await robot()).ee_mm;
+    return Math.abs(r[1] - before[1]) > 50 ? r : null;
+  }, 15000).then(() => settled());
+  await screenshot(page, 'desktop-after-move.png');
+  await page.close();
+  const d = after.map((c, i) => c - before[i]);
+  check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
+  check(fb.understood, `not understood: ${JSON.stringify(fb)}`);
+  // Robot base frame (REP 103): +y is the robot's left.
+  check(Math.abs(d[1] - 100) <= MOVE_TOL_MM, `moved ${d[1].toFixed(2)} mm left, expected 100 +- ${MOVE_TOL_MM}`);
+  check(Math.abs(d[0]) <= MOVE_TOL_MM && Math.abs(d[2]) <= MOVE_TOL_MM, `off-axis motion ${d.map((c) => c.toFixed(2))}`);
+  return `instruction ${fb.text}, moved [${d.map((c) => c.toFixed(2)).join(', ')}] mm`;
+});
+
+// Immersive session through IWER: both eyes render, the right hand moves along a path and
+// the robot follows (server state via the API).
+async function immersive(mode, shot) {
+  const { page, errors } = await connectedPage(q('&emulate=quest3'));
+  // Head behind and above the robot so both eyes see it; right hand at the registration anchor.
+  await page.evaluate(async () => {
+    const d = window.farhand.emulator;
+    d.position.set(0.0, 1.55, 0.9);
+    await d.remote.dispatch('set_transform', { device: 'hand-right', position: { x: 0.0, y: 1.2, z: -0.4 } });
+    await d.remote.dispatch('set_transform', { device: 'hand-left', position: { x: -0.4, y: 1.0, z: -0.2 } });
+  });
+  await page.evaluate((m) => window.farhand.enterXR(m), mode);
+  const xr = await until('XR frames in both eyes', () => page.evaluate(() => {
+    const s = window.farhand.status();
+    return s.xr && s.xr.frames > 30 && s.xr.views === 2 ? s.xr : null;
+  }), 20000);
+  check(xr.viewports[0][0] !== xr.viewports[1][0], `eyes share a viewport: ${JSON.stringify(xr.viewports)}`);
+  const { file, png } = await screenshot(page, shot);
+  const [left, right] = await robotPixels(page, png, [[0, 0, 0.5, 1], [0.5, 0, 1, 1]]);
+  check(left > 300 && right > 300, `robot pixels per eye: left ${left}, right ${right} (${file})`);
+  // Follow mode, then the hand path.
+  await page.evaluate(() => window.farhand.say('follow'));
+  await until('follow mode', async () => (await robot()).status === 'following', 10000);
+  const start = await settled(600);
+  const path = [];
+  for (let i = 1; i <= 20; i++) path.push({ x: 0.005 * i, y: 1.2 + 0.0025 * i, z: -0.4 });
+  for (const p of path) {
+    await page.evaluate((pos) => window.farhand.emulator.remote.dispatch('set_transform', { device: 'hand-right', position: pos }), p);
+    await sleep(50);
+  }
+  const end = await settled(600);
+  await screenshot(page, shot.replace('.png', '-after-follow.png'));
+  const sent = await page.evaluate(() => window.farhand.status().hand_frames_sent);
+  await page.evaluate(() => window.farhand.say('stop_follow'));
+  await page.evaluate(() => window.farhand.exitXR());
+  await page.close();
+  // Hand moved +10 cm in client x (operator's right) and +5 cm up: the robot's -y and +z.
+  const d = end.map((c, i) => c - start[i]);
+  const expect = [0, -100, 50];
+  const err = Math.hypot(d[0] - expect[0], d[1] - expect[1], d[2] - expect[2]);
+  check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
+  check(err <= FOLLOW_TOL_MM, `robot moved [${d.map((c) => c.toFixed(1))}] mm, expected [${expect}] +- ${FOLLOW_TOL_MM} mm`);
+  return `eyes ${left}/${right} robot px, ${sent} hand frames, robot moved [${d.map((c) => c.toFixed(1)).join(', ')}] mm (error ${err.toFixed(1)} mm), ${file}`;
+}
+
+await test('vr', () => immersive('immersive-vr', 'immersive-vr.png'));
+await test('ar', () => immersive('immersive-ar', 'immersive-ar.png'));
+
+await test('reconnect', async () => {
+  const { page, errors } = await connectedPage(q());
+  const s0 = await page.evaluate(() => window.farhand.status());
+  // Keep a command stream going, then cut every socket mid-stream.
+  await page.evaluate(() => window.farhand.client.set_driving(true));
+  await sleep(500);
+  const dropped = proxy.dropAll();
+  check(dropped > 0, 'no socket to drop');
+  await until('the page to notice the drop', () => page.evaluate(() => !window.farhand.status().connected), 5000, 20);
+  const s1 = await until('reconnect and resumed claim', () => page.evaluate(() => {
+    const s = window.farhand.status();
+    return s.connected && s.link.connects >= 2 ? s : null;
+  }), 20000);
+  await page.evaluate(() => window.farhand.client.set_driving(false));
+  // The claim survived: still our robot, and typed commands still reach it.
+  const fbBefore = await page.evaluate(() => window.farhand.status().feedback);
+  await page.evaluate(() => window.farhand.say('stop'));
+  const fb = await until('feedback after reconnect', () => page.evaluate((prev) => {
+    const f = window.farhand.status().feedback;
+    return f && JSON.stringify(f) !== JSON.stringify(prev) ? f : null;
+  }, fbBefore), 10000);
+  await screenshot(page, 'reconnect.png');
+  await page.close();
+  const sockErrors = errors.filter((e) => !/WebSocket/.test(e));
+  check(sockErrors.length === 0, `console errors: ${JSON.stringify(sockErrors)}`);
+  check(s1.robot === ROBOT, `robot after reconnect: ${s1.robot}`);
+  return `connects ${s0.link.connects} -> ${s1.link.connects}, resumed ${s1.link.resumes}, feedback "${fb.text}"`;
+});
+
+await close();
+proxy.close();
+const failed = results.filter((r) => !r.ok);
+console.log(`${results.length - failed.length}/${results.length} browser tests passed`);
+process.exit(failed.length ? 1 : 0);

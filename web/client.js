@@ -1,0 +1,293 @@
+// Farhand operator page: the thin shim between the browser and the wasm client.
+// It owns the I/O the wasm cannot: the WebSocket, the WebXR session and its frame loop,
+// Web Speech, the DOM. All decisions (handshake, resume, backoff, hand frames, transcripts,
+// calibration, the scene) are made in Rust (client-wasm); this file only moves data.
+//
+// Page API: window.farhand.say(text), .status(), .enterXR(mode), .exitXR(), and with
+// ?emulate=quest3 also .emulator (the IWER XRDevice).
+
+import init, { Client } from './pkg/farhand_client.js';
+
+const params = new URLSearchParams(location.search);
+const token = params.get('token') || '';
+const robotId = params.get('robot') || 'sim-1';
+const startMode = params.get('mode') || 'desktop';
+const emulate = params.get('emulate');
+const $ = (id) => document.getElementById(id);
+const now = () => performance.now();
+
+const JOINTS = [
+  'wrist', 'thumb-metacarpal', 'thumb-phalanx-proximal', 'thumb-phalanx-distal', 'thumb-tip',
+  'index-finger-metacarpal', 'index-finger-phalanx-proximal', 'index-finger-phalanx-intermediate',
+  'index-finger-phalanx-distal', 'index-finger-tip',
+  'middle-finger-metacarpal', 'middle-finger-phalanx-proximal', 'middle-finger-phalanx-intermediate',
+  'middle-finger-phalanx-distal', 'middle-finger-tip',
+  'ring-finger-metacarpal', 'ring-finger-phalanx-proximal', 'ring-finger-phalanx-intermediate',
+  'ring-finger-phalanx-distal', 'ring-finger-tip',
+  'pinky-finger-metacarpal', 'pinky-finger-phalanx-proximal', 'pinky-finger-phalanx-intermediate',
+  'pinky-finger-phalanx-distal', 'pinky-finger-tip',
+];
+
+let emulator = null;
+if (emulate === 'quest3') {
+  // IWER emulates a Quest 3 with hand tracking; force-install over Chromium's native navigator.xr.
+  const iwer = await import('./vendor/iwer.module.js');
+  emulator = new iwer.XRDevice(iwer.metaQuest3);
+  emulator.stereoEnabled = true;
+  emulator.primaryInputMode = 'hand';
+  emulator.installRuntime({ forceInstall: true });
+}
+
+const canvas = $('scene');
+function fitCanvas() {
+  const dpr = Math.min(window.devicePixelRatio || 1, 2);
+  const w = Math.max(1, Math.round(canvas.clientWidth * dpr));
+  const h = Math.max(1, Math.round(canvas.clientHeight * dpr));
+  if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
+}
+fitCanvas();
+// The WebGL2 context must be XR-compatible before wgpu adopts it.
+const gl = canvas.getContext('webgl2', { xrCompatible: true, antialias: false, alpha: true, premultipliedAlpha: true });
+if (!gl) throw new Error('WebGL2 is not available');
+
+await init();
+const client = await Client.create(canvas, JSON.stringify({ token, robot: robotId, name: 'operator', mode: 'desktop', both_hands: params.get('hands') === 'both' }), now());
+console.info(`farhand client on ${client.adapter()}`);
+
+// ---- connection: the socket is I/O only; Link (Rust) decides when to open and what to send.
+let ws = null;
+const wsUrl = `${location.protocol === 'https:' ? 'wss' : 'ws'}://${location.host}/ws/operator${token ? `?token=${encodeURIComponent(token)}` : ''}`;
+function flush() {
+  if (!ws || ws.readyState !== WebSocket.OPEN) return;
+  for (let b = client.poll_transmit(); b !== undefined; b = client.poll_transmit()) ws.send(b);
+}
+function pump() {
+  client.tick(now());
+  for (let why = client.take_close_request(); why !== undefined; why = client.take_close_request()) {
+    if (ws) { ws.onclose = null; ws.close(1000, why.slice(0, 100)); ws = null; }
+  }
+  if (!ws && client.wants_socket(now())) {
+    const s = new WebSocket(wsUrl);
+    s.binaryType = 'arraybuffer';
+    s.onopen = () => { client.on_open(now()); flush(); };
+    s.onmessage = (ev) => {
+      if (ev.data instanceof ArrayBuffer) client.on_bytes(now(), new Uint8Array(ev.data));
+    };
+    s.onclose = () => { if (ws === s) { ws = null; client.on_close(now()); } };
+    s.onerror = () => {};
+    ws = s;
+  }
+  flush();
+}
+setInterval(pump, 100);
+
+// ---- transcripts: speech, the text box and farhand.say share one path.
+function transcript(text, final, source, confidence = 1) {
+  try {
+    client.say(now(), JSON.stringify({ text, final, source, confidence }));
+    flush();
+    return true;
+  } catch (e) {
+    return false;
+  }
+}
+$('say-form').addEventListener('submit', (ev) => {
+  ev.preventDefault();
+  const t = $('say-text').value;
+  if (transcript(t, true, 'typed')) $('say-text').value = '';
+});
+const SR = window.SpeechRecognition || window.webkitSpeechRecognition;
+if (SR) {
+  let rec = null;
+  $('mic').hidden = false;
+  $('mic').addEventListener('click', () => {
+    if (rec) { rec.stop(); return; }
+    rec = new SR();
+    rec.continuous = true;
+    rec.interimResults = true;
+    rec.onresult = (ev) => {
+      for (let i = ev.resultIndex; i < ev.results.length; i++) {
+        const r = ev.results[i];
+        transcript(r[0].transcript, r.isFinal, 'speech', r[0].confidence || 0);
+      }
+    };
+    rec.onerror = (ev) => { $('error').textContent = `speech: ${ev.error} (use the text box)`; };
+    rec.onend = () => { rec = null; $('mic').classList.remove('on'); };
+    rec.start();
+    $('mic').classList.add('on');
+  });
+}
+
+// ---- desktop input
+let dragging = null;
+canvas.addEventListener('pointerdown', (ev) => { dragging = { x: ev.clientX, y: ev.clientY }; canvas.setPointerCapture(ev.pointerId); canvas.focus(); });
+canvas.addEventListener('pointerup', (ev) => { dragging = null; canvas.releasePointerCapture(ev.pointerId); });
+canvas.addEventListener('pointermove', (ev) => {
+  if (ev.shiftKey) {
+    const r = canvas.getBoundingClientRect();
+    client.mouse_hand(ev.clientX - r.left, ev.clientY - r.top, r.width, r.height);
+  } else if (dragging) {
+    client.drag(ev.clientX - dragging.x, ev.clientY - dragging.y);
+    dragging = { x: ev.clientX, y: ev.clientY };
+  }
+});
+canvas.addEventListener('wheel', (ev) => { ev.preventDefault(); client.wheel(ev.deltaY); }, { passive: false });
+const typing = () => document.activeElement && document.activeElement.tagName === 'INPUT';
+window.addEventListener('keydown', (ev) => { if (!typing() && client.key(ev.code, true)) ev.preventDefault(); });
+window.addEventListener('keyup', (ev) => { if (!typing()) client.key(ev.code, false); });
+$('drive').addEventListener('click', () => { client.set_driving(!JSON.parse(client.status()).driving); });
+$('calibrate').addEventListener('click', () => client.calibrate());
+$('record').addEventListener('click', () => { client.calibrate_record(now()); flush(); });
+$('replay').addEventListener('change', async (ev) => {
+  const f = ev.target.files[0];
+  if (!f) return;
+  try { client.replay(now(), await f.text()); } catch (e) { $('error').textContent = `replay: ${e}`; }
+  ev.target.value = '';
+});
+
+// ---- frame loops: desktop (window rAF) and XR (session rAF), one renderer.
+let xr = null; // { session, space, layer, frames, views, viewports }
+let desktopFrames = 0;
+function desktopLoop() {
+  if (xr) return;
+  fitCanvas();
+  pump();
+  try { client.render_desktop(canvas.width, canvas.height); desktopFrames++; } catch (e) { console.warn(String(e)); }
+  requestAnimationFrame(desktopLoop);
+}
+
+function jointArray(frame, hand, space) {
+  const out = new Float32Array(25 * 8);
+  for (let i = 0; i < 25; i++) {
+    const joint = hand.get(JOINTS[i]);
+    const pose = joint && frame.getJointPose(joint, space);
+    if (!pose) return new Float32Array(0);
+    const p = pose.transform.position, q = pose.transform.orientation;
+    out.set([p.x, p.y, p.z, q.x, q.y, q.z, q.w, pose.radius || 0.01], i * 8);
+  }
+  return out;
+}
+
+function xrLoop(t, frame) {
+  if (!xr) return;
+  const { session, space, layer } = xr;
+  session.requestAnimationFrame(xrLoop);
+  const pose = frame.getViewerPose(space);
+  if (!pose) return;
+  const w = layer.framebufferWidth, h = layer.framebufferHeight;
+  if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
+  const views = new Float32Array(pose.views.length * 36);
+  const viewports = [];
+  pose.views.forEach((v, i) => {
+    const vp = layer.getViewport(v);
+    viewports.push([vp.x, vp.y, vp.width, vp.height]);
+    views.set([vp.x, vp.y, vp.width, vp.height], i * 36);
+    views.set(v.projectionMatrix, i * 36 + 4);
+    views.set(v.transform.inverse.matrix, i * 36 + 20);
+  });
+  let left = new Float32Array(0), right = new Float32Array(0);
+  for (const src of session.inputSources) {
+    if (!src.hand) continue;
+    const a = jointArray(frame, src.hand, space);
+    if (src.handedness === 'left') left = a; else if (src.handedness === 'right') right = a;
+  }
+  pump();
+  try {
+    client.xr_frame(now(), w, h, views, left, right);
+    xr.frames++;
+    xr.views = pose.views.length;
+    xr.viewports = viewports;
+  } catch (e) { console.warn(String(e)); return; }
+  flush();
+  // A real headset gives an opaque framebuffer: copy the canvas image into it. (Under IWER
+  // and inline sessions the framebuffer is null and the canvas itself is shown.)
+  if (layer.framebuffer) {
+    gl.bindFramebuffer(gl.READ_FRAMEBUFFER, null);
+    gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, layer.framebuffer);
+    gl.blitFramebuffer(0, 0, w, h, 0, 0, w, h, gl.COLOR_BUFFER_BIT, gl.NEAREST);
+    gl.bindFramebuffer(gl.READ_FRAMEBUFFER, null);
+    gl.bindFramebuffer(gl.DRAW_FRAMEBUFFER, null);
+  }
+}
+
+async function enterXR(mode) {
+  if (xr) return true;
+  if (!navigator.xr) throw new Error('WebXR is not available');
+  if (!(await navigator.xr.isSessionSupported(mode))) throw new Error(`${mode} is not supported`);
+  const session = await navigator.xr.requestSession(mode, {
+    requiredFeatures: ['hand-tracking'],
+    optionalFeatures: ['local-floor'],
+  });
+  let space;
+  try { space = await session.requestReferenceSpace('local-floor'); } catch { space = await session.requestReferenceSpace('local'); }
+  await gl.makeXRCompatible();
+  const layer = new XRWebGLLayer(session, gl, { antialias: false, depth: false, alpha: mode === 'immersive-ar' });
+  session.updateRenderState({ baseLayer: layer });
+  client.set_mode(mode);
+  xr = { session, space, layer, frames: 0, views: 0, viewports: [] };
+  session.addEventListener('end', () => {
+    xr = null;
+    client.set_mode('desktop');
+    fitCanvas();
+    requestAnimationFrame(desktopLoop);
+  });
+  session.requestAnimationFrame(xrLoop);
+  return true;
+}
+
+async function setupXRButtons() {
+  if (!navigator.xr) return;
+  for (const [id, mode] of [['enter-vr', 'immersive-vr'], ['enter-ar', 'immersive-ar']]) {
+    try {
+      if (await navigator.xr.isSessionSupported(mode)) {
+        $(id).hidden = false;
+        $(id).addEventListener('click', () => enterXR(mode).catch((e) => { $('error').textContent = String(e); }));
+      }
+    } catch { /* not supported */ }
+  }
+}
+
+// ---- status panel
+function status() {
+  const s = JSON.parse(client.status());
+  s.frames = client.frames();
+  s.xr = xr ? { frames: xr.frames, views: xr.views, viewports: xr.viewports } : null;
+  return s;
+}
+function fmt(v, digits, unit = '') { return v === null || v === undefined ? '–' : `${v.toFixed(digits)}${unit}`; }
+function showStatus() {
+  const s = status();
+  $('conn-dot').classList.toggle('ok', s.connected);
+  $('conn-text').textContent = s.connected ? `connected · ${s.mode}` : `${s.link.phase || 'offline'} · ${s.mode}`;
+  const l = s.link;
+  $('link').textContent = `rtt ${fmt(l.rtt_ms, 1, ' ms')} · loss ${l.loss == null ? '–' : (100 * l.loss).toFixed(1) + ' %'} · fitted ${l.fitted} · retransmitted ${l.retransmitted} · reconnects ${Math.max(0, l.connects - 1)}`;
+  const ee = s.ee_mm ? s.ee_mm.map((c) => c.toFixed(0)).join(', ') : '–';
+  $('robot').textContent = `robot ${s.robot || robotId} · tool [${ee}] mm ${s.robot_flags.join(' ')}`;
+  $('heard').textContent = s.heard || '–';
+  $('gesture').textContent = s.gesture ? `${s.gesture[0]} (${(100 * s.gesture[1]).toFixed(0)} %)` : '–';
+  const fb = s.feedback;
+  $('instruction').textContent = fb ? (fb.understood ? `${fb.text} (${(100 * fb.confidence).toFixed(0)} %)` : fb.text) : '–';
+  $('instruction').classList.toggle('bad', !!fb && !fb.understood);
+  const c = s.calibration;
+  $('calib').textContent = 'calibration: ' + (c.state === 'touching' ? `touch corner ${c.index + 1} of 4 with the right index fingertip and hold still`
+    : c.state === 'waiting' ? 'solving…'
+    : c.state === 'done' ? (c.result.ok ? `done, residual ${c.result.residual_mm.toFixed(1)} mm over ${c.result.points} points` : `failed: ${c.result.reason}`)
+    : '–');
+  $('cue').textContent = s.cue ? `hand: ${s.cue}` : '';
+  $('drive').classList.toggle('on', s.driving);
+  $('error').textContent = s.error || '';
+}
+setInterval(showStatus, 200);
+
+window.farhand = {
+  say: (text) => transcript(String(text), true, 'test'),
+  status,
+  enterXR,
+  exitXR: async () => { if (xr) await xr.session.end(); },
+  emulator,
+  client,
+};
+
+await setupXRButtons();
+requestAnimationFrame(desktopLoop);
+if (startMode !== 'desktop') enterXR(startMode).catch((e) => { $('error').textContent = String(e); });
