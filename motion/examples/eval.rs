@@ -5,7 +5,10 @@
 //! cargo run --release -p farhand-motion --example eval -- mediapipe-history ../shared/data/mediapipe-hand-gestures/point_history.csv
 //! cargo run --release -p farhand-motion --example eval -- synth
 //! ```
-//! Prints JSON. Skips with a message when the data folder is absent.
+//! Prints JSON. Skips with a message when the data folder is absent. `mediapipe-history` takes
+//! an optional split (`blocked`, the default, or the leaky `random`); experiments can override
+//! the recogniser with `POST=perframe|joint`, `SS=one|sim|std`, `TOPO=ergodic`, `FEAT=raw|rel`,
+//! `NOTURN=1`, `FLOOR=<relative variance floor>`; `SEED` picks the synthetic seed.
 use std::path::Path;
 
 use farhand_motion::*;
@@ -98,7 +101,11 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             );
         }
         "synth" => {
-            let r = eval_synthetic(1)?;
+            let seed: u64 = std::env::var("SEED")
+                .ok()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(1);
+            let r = eval_synthetic(seed)?;
             println!("{}", serde_json::to_string(&r.rows)?);
             println!("{}", serde_json::to_string(&r.forecast_from_start)?);
             println!("{}", serde_json::to_string(&r.forecast_rolling)?);
