@@ -114,9 +114,20 @@ impl Pair {
         }
     }
 
-    /// Runs until nothing is pending or `limit` is reached.
+    /// Runs until nothing is pending (no timer armed, nothing in flight) or the next
+    /// event lies beyond `limit`; the clock stays at the last event.
     pub fn drive(&mut self, limit: Time) {
-        self.drive_until(limit);
+        self.flush();
+        while let Some(t) = self.next_event() {
+            if t > limit || t < self.now {
+                break;
+            }
+            let before = self.now;
+            self.drive_until(t);
+            if self.now == before && self.next_event() == Some(t) {
+                break;
+            }
+        }
     }
 
     fn step(&mut self, t: Time) {

@@ -119,10 +119,16 @@ fn a_full_reliable_buffer_pushes_back_and_drains_after_acks() {
             buffered: 4
         })
     ));
-    p.drive_until(Time::from_ms(100));
+    p.drive(Time::from_ms(10_000));
+    assert!(
+        p.now < Time::from_ms(100),
+        "idle after the acks: {:?}",
+        p.now
+    );
     p.a.send(channel::COMMAND, speech(4)).unwrap();
-    p.drive_until(Time::from_ms(200));
+    p.drive(Time::from_ms(10_000));
     assert_eq!(received(&p.b_events, channel::COMMAND).len(), 5);
+    assert_eq!(p.next_event(), None);
 }
 
 #[test]

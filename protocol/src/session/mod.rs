@@ -1138,6 +1138,8 @@ impl Session {
             // NACK every missing sample up to the newest held one (not only the first
             // gap), so that gaps recover in parallel, each at most once per RTT.
             let last = rx.buf.keys().next_back().copied().unwrap_or(b);
+            // Bounded scan: never further than the hold buffer could reach.
+            let last = last.min(next.saturating_add(cfg.max_held as u32 + 64));
             let mut seqs = Vec::new();
             let mut renack: Option<Time> = None;
             for s in next..last {
