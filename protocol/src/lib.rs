@@ -38,8 +38,8 @@
 
 pub mod channel;
 pub mod fit;
-pub mod linkbench;
 pub mod frame;
+pub mod linkbench;
 pub mod message;
 pub mod netsim;
 pub mod pair;
