@@ -836,6 +836,11 @@ const STOP: &[&str] = &[
     "stop that",
     "everything stop",
     "hard stop",
+    "stop don't move",
+    "stop do not move",
+    "stop, don't do that",
+    "stop stop don't move",
+    "halt, don't move",
 ];
 
 const HOME: &[&str] = &[
@@ -1535,8 +1540,99 @@ fn noise(r: &mut SplitMix64, s: &str) -> String {
     s
 }
 
+/// Things on a table (tasks with objects are not instructions of this model).
+const THINGS: &[&str] = &[
+    "cup",
+    "red block",
+    "box",
+    "plate",
+    "bottle",
+    "peg",
+    "hole",
+    "table",
+    "screwdriver",
+    "ball",
+    "blue one",
+    "green cube",
+    "tray",
+    "bin",
+    "the other side",
+    "shelf",
+];
+const PAST_SUBJECTS: &[&str] = &[
+    "he",
+    "she",
+    "they",
+    "we",
+    "i",
+    "it",
+    "the robot",
+    "the arm",
+    "my colleague",
+    "you",
+];
+const PAST_MOVES: &[&str] = &[
+    "moved",
+    "went",
+    "shifted",
+    "slid",
+    "pushed",
+    "dropped",
+    "lifted",
+    "was",
+    "got",
+    "has moved",
+    "had gone",
+    "drifted",
+    "jumped",
+];
+const PAST_TURNS: &[&str] = &[
+    "rotated",
+    "turned",
+    "twisted",
+    "spun",
+    "has rotated",
+    "was turned",
+];
+
 fn ood(r: &mut SplitMix64) -> String {
-    match r.below(10) {
+    match r.below(13) {
+        10 => {
+            // narration with slots: "he moved five centimetres left"
+            if r.chance(0.6) {
+                format!(
+                    "{} {} {} {}",
+                    r.pick(PAST_SUBJECTS),
+                    r.pick(PAST_MOVES),
+                    distance(r),
+                    direction(r)
+                )
+            } else {
+                format!(
+                    "{} {} {} {}",
+                    r.pick(PAST_SUBJECTS),
+                    r.pick(PAST_TURNS),
+                    angle(r),
+                    sense(r)
+                )
+            }
+        }
+        11 | 12 => {
+            // object-directed tasks this model does not handle
+            let t = r.pick(THINGS);
+            let u = r.pick(THINGS);
+            match r.below(6) {
+                0 => format!(
+                    "{} to the {t}",
+                    r.pick(&["move", "go", "move over", "head", "drive", "get"])
+                ),
+                1 => format!("pick up the {t}"),
+                2 => format!("put the {t} on the {u}"),
+                3 => format!("place it in the {t}"),
+                4 => format!("bring me the {t}"),
+                _ => format!("{} towards the {t}", r.pick(&["move", "go", "reach"])),
+            }
+        }
         0..=3 => (r.pick(OOD_SENTENCES)).to_string(),
         4 | 5 => format!(
             "{} {} {}",
@@ -1652,7 +1748,37 @@ pub fn generate(p: &CorpusParams) -> Vec<Example> {
             }
             k => {
                 let (label, list) = fixed[k - 3];
-                let s = (r.pick(list)).to_string();
+                let mut s = r.pick(list).to_string();
+                // objects: "grab the cup", "send the robot home"
+                if (label == "close" || label == "open") && r.chance(0.25) {
+                    let v = if label == "close" {
+                        r.pick(&[
+                            "grab the",
+                            "grip the",
+                            "grasp the",
+                            "close on the",
+                            "take hold of the",
+                            "clamp the",
+                        ])
+                    } else {
+                        r.pick(&[
+                            "release the",
+                            "let go of the",
+                            "drop the",
+                            "open and release the",
+                        ])
+                    };
+                    s = format!("{v} {}", r.pick(THINGS));
+                } else if r.chance(0.3) && (s.ends_with(" it") || s.contains(" it ")) {
+                    let o = r.pick(&[
+                        "the robot",
+                        "the arm",
+                        "the gripper",
+                        "the tool",
+                        "the robot arm",
+                    ]);
+                    s = s.replacen(" it", &format!(" {o}"), 1);
+                }
                 let s = noise(&mut r, &s);
                 push(s, label);
             }

@@ -165,9 +165,7 @@ pub fn gesture_command(params: &FusionParams, g: &GestureText) -> Option<Op> {
     if g.confidence < params.min_command_confidence || g.end_us < g.start_us {
         return None;
     }
-    if params.palm_labels.contains(&g.label)
-        && g.end_us - g.start_us >= params.palm_hold_us
-    {
+    if params.palm_labels.contains(&g.label) && g.end_us - g.start_us >= params.palm_hold_us {
         return Some(Op::Pause);
     }
     if params.fist_labels.contains(&g.label) {

@@ -203,6 +203,11 @@ impl Model {
         Ok(())
     }
 
+    /// Calibrated probabilities of every class (in [`class_names`] order).
+    pub fn probabilities(&self, features: &[String]) -> Vec<f64> {
+        self.maxent.predict_proba(&self.tfidf.transform(features))
+    }
+
     /// Classifies classifier features (from [`crate::slots::Analysis::features`]).
     pub fn classify(&self, features: &[String]) -> Classification {
         let (row, known) = self.tfidf.transform_counted(features);

@@ -61,8 +61,6 @@ const FILLERS: &[&str] = &[
     "cheers",
     "mate",
     "buddy",
-    "robot",
-    "arm",
     "sir",
 ];
 
@@ -211,6 +209,10 @@ const WORDS: &[(&str, &str)] = &[
     ("backwards", "back"),
     ("rearward", "back"),
     ("rearwards", "back"),
+    ("leftward", "left"),
+    ("leftwards", "left"),
+    ("rightward", "right"),
+    ("rightwards", "right"),
     ("upward", "up"),
     ("upwards", "up"),
     ("downward", "down"),

@@ -2,7 +2,7 @@
 //! classifier's decision, the rejection rules and the slots each op needs.
 //!
 //! ```text
-//!  text ─> slots::analyse ─> nothing heard / no known words / question ────────────> rejected
+//!  text ─> slots::analyse ─> nothing heard / too few known words / question ───────> rejected
 //!                │           classify: ood, or confidence < min_confidence ─────────> rejected
 //!                │           cut-off or negated sentence (unless stop/pause) ───────> rejected
 //!                ▼
@@ -22,6 +22,9 @@ use serde::{Deserialize, Serialize};
 use crate::IntentError;
 use crate::model::Model;
 use crate::slots::{Analysis, Limits, analyse, fmt_val};
+
+/// Words that stop the robot even when the classifier is unsure (see [`IntentParser::parse`]).
+pub const STOP_WORDS: &[&str] = &["stop", "halt", "freeze", "abort", "emergency", "estop"];
 
 /// The reason given when a deictic command gets no pointing gesture.
 pub const WHICH_DIRECTION: &str = "which direction? point while you speak";
@@ -126,6 +129,8 @@ impl IntentResult {
 pub struct ParseParams {
     /// Lowest calibrated confidence accepted.
     pub min_confidence: f64,
+    /// Smallest share of the utterance's words (classifier tokens) the vocabulary must know.
+    pub min_known_fraction: f64,
     /// Safety limits.
     pub limits: Limits,
 }
@@ -134,6 +139,7 @@ impl Default for ParseParams {
     fn default() -> Self {
         ParseParams {
             min_confidence: 0.6,
+            min_known_fraction: 0.5,
             limits: Limits::default(),
         }
     }
@@ -142,9 +148,11 @@ impl Default for ParseParams {
 impl ParseParams {
     /// Checks the parameters.
     pub fn check(&self) -> Result<(), IntentError> {
-        if !(0.0..=1.0).contains(&self.min_confidence) {
+        if !(0.0..=1.0).contains(&self.min_confidence)
+            || !(0.0..=1.0).contains(&self.min_known_fraction)
+        {
             return Err(IntentError::InvalidParam(
-                "min_confidence must be in [0, 1]".into(),
+                "min_confidence and min_known_fraction must be in [0, 1]".into(),
             ));
         }
         self.limits.check()
@@ -246,6 +254,11 @@ impl IntentParser {
     }
 
     /// Parses one utterance with an optional simultaneous pointing direction.
+    ///
+    /// Rejections come first (nothing heard, no known words, a question, out of domain, low
+    /// confidence, cut off, negated, missing or conflicting slots, beyond the limits) with one
+    /// exception: an utterance with a word of [`STOP_WORDS`] that the classifier is unsure of
+    /// becomes `stop` (with the classifier's probability of `stop` as its confidence).
     pub fn parse(&self, text: &str, pointing: Option<[f32; 3]>) -> IntentResult {
         match self.analyse_text(text) {
             Outcome::Ready(r) => r,
@@ -263,12 +276,40 @@ impl IntentParser {
         if c.known_ngrams == 0 {
             return Ready(IntentResult::rejected(None, 0.0, "no words I know"));
         }
+        let known = a
+            .features
+            .iter()
+            .filter(|f| self.model.tfidf.index_of(f).is_some())
+            .count();
+        if (known as f64) < self.params.min_known_fraction * a.features.len() as f64 {
+            return Ready(IntentResult::rejected(
+                None,
+                p,
+                "I only understood part of that",
+            ));
+        }
         if a.question {
             return Ready(IntentResult::rejected(
                 None,
                 p,
                 "that sounds like a question, not a command",
             ));
+        }
+        // Safety net: an unsure or out-of-domain reading that still says "stop" (or "halt",
+        // "freeze", "abort", "emergency") as a word of its own stops the robot. A false stop is
+        // harmless; a missed one is not.
+        let unsure = c.op.is_none() || p < self.params.min_confidence;
+        if unsure && a.words.iter().any(|w| STOP_WORDS.contains(&w.as_str())) {
+            let p_stop = self.model.probabilities(&a.features)[Op::Stop as usize - 1];
+            return Ready(IntentResult {
+                understood: true,
+                op: Some(Op::Stop),
+                dir: None,
+                val: None,
+                unit: None,
+                confidence: p_stop as f32,
+                reason: None,
+            });
         }
         let Some(op) = c.op else {
             return Ready(IntentResult::rejected(None, p, "not a robot command"));

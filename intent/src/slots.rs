@@ -63,9 +63,11 @@ fn dir_of(w: &str) -> Option<(NamedDir, bool)> {
         "up" | "higher" => (NamedDir::Up, false),
         "raise" | "lift" | "elevate" => (NamedDir::Up, true),
         "down" => (NamedDir::Down, false),
-        "lower" => (NamedDir::Down, true),
+        "lower" | "drop" | "descend" => (NamedDir::Down, true),
         "forward" | "forth" | "front" => (NamedDir::Forward, false),
+        "advance" => (NamedDir::Forward, true),
         "back" | "rear" => (NamedDir::Back, false),
+        "retract" | "withdraw" => (NamedDir::Back, true),
         _ => return None,
     })
 }
@@ -117,8 +119,8 @@ const DEICTIC: &[&[&str]] = &[
 /// Words a sentence does not end with unless it was cut off.
 const DANGLING: &[&str] = &[
     "the", "a", "an", "to", "by", "in", "of", "into", "toward", "about", "and", "or", "my", "your",
-    "some", "with", "at", "from", "but", "around", "its", "is", "are", "please", "move", "rotate",
-    "turn", "go", "very", "then", "than", "point", "minus", "like", "so",
+    "some", "with", "at", "from", "but", "around", "its", "is", "are", "very", "then", "than",
+    "minus",
 ];
 
 /// Words that make a sentence a question when they start it.
@@ -476,6 +478,13 @@ mod tests {
         assert_eq!(analyse("slow down a bit").dirs, vec![]);
         assert_eq!(analyse("raise it 2 cm").dirs, vec![NamedDir::Up]);
         assert_eq!(analyse("lower the speed").dirs, vec![]);
+        assert_eq!(analyse("advance 2 cm").dirs, vec![NamedDir::Forward]);
+        assert_eq!(analyse("retract 2 cm").dirs, vec![NamedDir::Back]);
+        assert_eq!(analyse("drop one centimetre").dirs, vec![NamedDir::Down]);
+        assert_eq!(
+            analyse("ten centimetres rightwards").dirs,
+            vec![NamedDir::Right]
+        );
         assert_eq!(analyse("turn anticlockwise").rots, vec![NamedDir::Ccw]);
         let d = analyse("move 5 cm in this direction");
         assert_eq!(d.deictic, Some(3));
@@ -495,6 +504,8 @@ mod tests {
         assert!(analyse("never open the gripper").negated);
         assert!(analyse("move it to the").incomplete);
         assert!(analyse("rotate by").incomplete);
+        assert!(!analyse("undo the last move").incomplete);
+        assert!(!analyse("calibrate the robot").incomplete);
         assert!(!analyse("move it 5 cm that way").incomplete);
         assert!(analyse("move a bit left").vague);
         assert_eq!(analyse("move left five").bare_numbers, vec![5.0]);

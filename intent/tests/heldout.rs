@@ -1,0 +1,51 @@
+//! The committed model on the committed held-out split (data/heldout.jsonl), which was written
+//! separately from the training templates, must meet the project's goals.
+
+use farhand_intent::{IntentParser, eval_jsonl};
+
+#[test]
+fn heldout_meets_the_goals() {
+    let p = IntentParser::default();
+    let r = eval_jsonl(&p, include_str!("../data/heldout.jsonl")).unwrap();
+    let fails: Vec<String> = r
+        .failures
+        .iter()
+        .map(|f| format!("line {}: {:?} -> {}", f.line, f.speech, f.got.describe()))
+        .collect();
+    assert!(r.lines >= 300, "{} lines", r.lines);
+    assert!(r.in_domain >= 200 && r.out_of_domain >= 80 && r.refusals >= 20);
+    assert!(
+        r.exact_match >= 0.97,
+        "exact match {:.4}\n{}",
+        r.exact_match,
+        fails.join("\n")
+    );
+    assert!(
+        r.ood_rejection >= 0.95,
+        "OOD rejection {:.4}\n{}",
+        r.ood_rejection,
+        fails.join("\n")
+    );
+    assert!(
+        r.refusal_rate >= 0.95,
+        "refusals {:.4}\n{}",
+        r.refusal_rate,
+        fails.join("\n")
+    );
+    // nothing that should have been refused may reach the robot
+    assert_eq!(r.false_accepts, 0, "{}", fails.join("\n"));
+    let total: u32 = r.confusion.iter().flatten().sum();
+    assert_eq!(total as usize, r.lines);
+}
+
+#[test]
+fn embedded_model_is_valid_and_trained_on_the_committed_corpus() {
+    let p = IntentParser::default();
+    let m = p.model();
+    m.check().unwrap();
+    let corpus = farhand_intent::model::parse_corpus(include_str!("../data/train.jsonl")).unwrap();
+    assert_eq!(m.stats.n_train + m.stats.n_validation, corpus.len());
+    // the committed corpus is the generator's output for the default parameters
+    let generated = farhand_intent::corpus::generate(&Default::default());
+    assert_eq!(generated, corpus);
+}

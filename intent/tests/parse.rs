@@ -1,0 +1,161 @@
+//! End-to-end parsing with the committed model: slots, conversions, rejection, JSON shape and
+//! conversion to protocol messages.
+
+use farhand_intent::{IntentParser, intent_jsonl};
+use farhand_protocol::message::{Direction, NamedDir, Op, Source, Unit};
+
+fn p() -> IntentParser {
+    IntentParser::default()
+}
+
+#[test]
+fn table_1_examples() {
+    let p = p();
+    let r = p.parse("Pause", None);
+    assert!(r.understood && r.op == Some(Op::Pause) && r.val.is_none());
+    let r = p.parse("Move 10 cm in the left", None);
+    assert_eq!(
+        (r.op, r.dir, r.val, r.unit),
+        (
+            Some(Op::Move),
+            Some(Direction::Named(NamedDir::Left)),
+            Some(10.0),
+            Some(Unit::Cm)
+        )
+    );
+    let r = p.parse("Move 5 cm in this direction", Some([0.0, 3.0, 4.0]));
+    assert!(r.understood);
+    assert_eq!(r.dir, Some(Direction::Vector([0.0, 0.6, 0.8])));
+    let r = p.parse("Follow my hand", None);
+    assert!(r.understood && r.op == Some(Op::Follow));
+}
+
+#[test]
+fn messy_speech() {
+    let p = p();
+    let r = p.parse("uh, could you move it like ten centimetres left", None);
+    assert!(r.understood);
+    assert_eq!(
+        (r.dir, r.val, r.unit),
+        (
+            Some(Direction::Named(NamedDir::Left)),
+            Some(10.0),
+            Some(Unit::Cm)
+        )
+    );
+    let r = p.parse("move it write for sent a meters", None);
+    assert_eq!(
+        (r.dir, r.val, r.unit),
+        (
+            Some(Direction::Named(NamedDir::Right)),
+            Some(4.0),
+            Some(Unit::Cm)
+        )
+    );
+    let r = p.parse("lift it half a foot", None);
+    assert_eq!(
+        (r.dir, r.val, r.unit),
+        (
+            Some(Direction::Named(NamedDir::Up)),
+            Some(6.0),
+            Some(Unit::In)
+        )
+    );
+    let r = p.parse("give it a quarter turn anticlockwise", None);
+    assert_eq!(
+        (r.op, r.dir, r.val),
+        (
+            Some(Op::Rotate),
+            Some(Direction::Named(NamedDir::Ccw)),
+            Some(90.0)
+        )
+    );
+}
+
+#[test]
+fn never_guesses() {
+    let p = p();
+    for (text, why) in [
+        ("move it 3 metres forward", "beyond"),
+        ("rotate 200 degrees clockwise", "beyond"),
+        ("move 5 cm this way", "which direction"),
+        ("move left", "how far"),
+        ("move left five", "what?"),
+        ("rotate 30 degrees", "which way"),
+        ("what is the weather like", "question"),
+        ("do not move left 5 cm", "negated"),
+        ("move it 5 cm to the", "cut off"),
+        ("", "nothing"),
+        ("zxqv blorp", "no words"),
+    ] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?} was understood");
+        let reason = r.reason.clone().unwrap_or_default();
+        assert!(
+            reason.contains(why),
+            "{text:?}: reason {reason:?}, wanted {why:?}"
+        );
+        assert!(r.to_instruction(Source::Speech).is_none());
+    }
+    // a safety command stays a command even when cut off or negated
+    assert!(p.parse("stop, do not move", None).understood);
+}
+
+#[test]
+fn json_names_and_protocol_conversion() {
+    let p = p();
+    let r = p.parse("move 10 cm to the left", None);
+    let j = serde_json::to_value(&r).unwrap();
+    assert_eq!(j["understood"], true);
+    assert_eq!(j["op"], "move");
+    assert_eq!(j["dir"], "left");
+    assert_eq!(j["val"], 10.0);
+    assert_eq!(j["unit"], "cm");
+    assert!(j["reason"].is_null());
+    assert!(j["confidence"].as_f64().unwrap() > 0.6);
+    let keys: Vec<&String> = j.as_object().unwrap().keys().collect();
+    assert_eq!(keys.len(), 7);
+    let v = serde_json::to_value(p.parse("move 2 cm that way", Some([1.0, 0.0, 0.0]))).unwrap();
+    assert_eq!(v["dir"], serde_json::json!([1.0, 0.0, 0.0]));
+    let s = serde_json::to_value(p.parse("stop", None)).unwrap();
+    assert!(s["dir"].is_null() && s["val"].is_null() && s["unit"].is_null());
+
+    let ins = r.to_instruction(Source::Speech).unwrap();
+    assert_eq!(ins.op, Op::Move);
+    assert_eq!(ins.dir, Some(Direction::Named(NamedDir::Left)));
+    assert_eq!(
+        (ins.val, ins.unit, ins.source),
+        (Some(10.0), Some(Unit::Cm), Source::Speech)
+    );
+    let fb = r.to_feedback(42, "move 10 cm to the left", None, Source::Speech);
+    assert!(fb.understood && fb.instruction == Some(ins) && fb.reason == "move 10 cm left");
+    let bad = p.parse("move it 3 metres forward", None);
+    let fb = bad.to_feedback(43, "move it 3 metres forward", None, Source::Speech);
+    assert!(!fb.understood && fb.instruction.is_none() && fb.reason.contains("0.5 m"));
+}
+
+#[test]
+fn jsonl_lines() {
+    let p = p();
+    let out = intent_jsonl(
+        &p,
+        "{\"speech\": \"move 5 cm this way\", \"gesture\": {\"kind\": \"point\", \"dir\": [0, 0, 2]}}\n\
+         \n\
+         {\"speech\": null, \"gesture\": {\"kind\": \"fist\"}}\n\
+         not json\n",
+    );
+    let lines: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3);
+    assert_eq!(lines[0]["dir"], serde_json::json!([0.0, 0.0, 1.0]));
+    assert_eq!(lines[1]["op"], "close");
+    assert_eq!(lines[2]["understood"], false);
+    assert!(
+        lines[2]["reason"]
+            .as_str()
+            .unwrap()
+            .starts_with("bad input line")
+    );
+}
