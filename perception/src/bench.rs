@@ -25,7 +25,7 @@
 //! `ns_per_update` — wall time per update from the caller's clock on the fast stream.
 //! The `particle` row is the paper's combination (UKF position, particle-filter
 //! orientation; its cost is the particle filter's alone); `pipeline` is the whole
-//! [`OperatorPipeline`](crate::pipeline::OperatorPipeline) (gates, hold and blend on track
+//! [`crate::pipeline::OperatorPipeline`] (gates, hold and blend on track
 //! loss, head-motion test).
 
 use nalgebra::{UnitQuaternion, Vector3};
@@ -360,7 +360,7 @@ fn task_trajectory(rng: &mut SeededRng, speed: f64, duration: f64) -> Trajectory
             0 | 2 => {
                 // semicircle r = 100 mm, forward then back
                 let r = 0.1;
-                let (c, a0, a1) = if k % 4 == 0 {
+                let (c, a0, a1) = if k.is_multiple_of(4) {
                     (p + Vector3::new(r, 0.0, 0.0), core::f64::consts::PI, 0.0)
                 } else {
                     (p - Vector3::new(r, 0.0, 0.0), 0.0, core::f64::consts::PI)
@@ -1275,113 +1275,96 @@ mod tuning {
 }
 
 #[cfg(test)]
-mod diag {
+mod tune_pf {
     use super::*;
+    fn env(name: &str, d: f64) -> Vec<f64> {
+        std::env::var(name)
+            .ok()
+            .map(|s| s.split(',').map(|x| x.parse().unwrap()).collect())
+            .unwrap_or(vec![d])
+    }
     #[test]
     #[ignore]
-    fn tune_diag_fast() {
+    fn tune_head() {
+        let cfg = FilterBenchConfig {
+            duration_s: 120.0,
+            ..FilterBenchConfig::default()
+        };
+        for w in env("HW", 0.3) {
+            for th in env("HT", 0.5) {
+                for sp in env("HS", 0.05) {
+                    for mh in env("HM", 0.05) {
+                        let p = HeadMotionParams {
+                            window_s: w,
+                            r2_threshold: th,
+                            velocity_span_s: sp,
+                            min_head_speed: mh,
+                            ..HeadMotionParams::headset_velocity()
+                        };
+                        let r = head_motion_rates(&cfg, &p, 77).unwrap();
+                        let p2 = HeadMotionParams {
+                            window_s: w,
+                            velocity_span_s: sp,
+                            ..HeadMotionParams::hand_velocity()
+                        };
+                        let r2 = head_motion_rates(&cfg, &p2, 78).unwrap();
+                        println!(
+                            "w {w} th {th} span {sp} mh {mh}: headset caught {:.3} ep-flag {:.3} false {:.4} delay {:.0} | paper caught {:.3} false {:.4} delay {:.0}",
+                            r.caught_rate,
+                            r.episode_samples_flagged,
+                            r.false_flag_rate,
+                            r.median_delay_ms,
+                            r2.caught_rate,
+                            r2.false_flag_rate,
+                            r2.median_delay_ms
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    #[ignore]
+    fn tune_particle() {
         let cfg = FilterBenchConfig {
             duration_s: 30.0,
             ..FilterBenchConfig::default()
         };
         let streams = make_streams(&cfg);
-        let (tr, d) = &streams[2];
-        let p = UkfParams {
-            jerk_density: 1e-3,
-            maneuver_gain: 10000.0,
-            maneuver_tau_s: 0.03,
-            ..bench_ukf_params()
-        };
-        let mut f = p.check().unwrap();
-        let mut worst = Vec::new();
-        {
-            let mut g = p.check().unwrap();
-            for m in d.iter().take(210) {
-                let u = g.update(m.t, &m.p).unwrap();
-                if m.t < 3.0 && m.t > 1.9 {
-                    println!(
-                        "t {:.3} acc {} d2 {:.1} err {:.2} v {:.3} a {:.2}",
-                        m.t,
-                        u.accepted,
-                        u.mahalanobis2,
-                        (g.position() - tr.eval(m.t).0).norm() * 1000.0,
-                        g.velocity().norm(),
-                        g.state()[2]
-                    );
-                }
-            }
+        for (tr, d) in &streams {
+            let m = metrics(tr, d, &run_candidate(&Candidate::Raw, d).unwrap());
+            print!("raw {:.3} ", orient_deg(&m.sums).unwrap());
         }
-        for (i, m) in d.iter().enumerate() {
-            let u = f.update(m.t, &m.p);
-            let e = (f.position() - tr.eval(m.t).0).norm() * 1000.0;
-            let ph = tr.phase(m.t);
-            worst.push((
-                e,
-                i,
-                m.t,
-                m.corrupt,
-                format!("{:?}", u.map(|u| (u.accepted, u.mahalanobis2))),
-                ph,
-            ));
-        }
-        {
-            let p0 = UkfParams {
-                jerk_density: 1e-4,
-                maneuver_gain: 0.0,
-                ..bench_ukf_params()
-            };
-            let out = run_candidate(&Candidate::Ukf(p0), d).unwrap();
-            let mut cur = usize::MAX;
-            let mut pts: Vec<(f64, Vector3<f64>)> = Vec::new();
-            for (m, o) in d.iter().zip(&out) {
-                let (seg, rest, since) = tr.phase(m.t);
-                if seg != cur {
-                    if pts.len() > 10 {
-                        let mean = pts.iter().map(|p| p.1).sum::<Vector3<f64>>() / pts.len() as f64;
-                        let j = (pts.iter().map(|p| (p.1 - mean).norm_squared()).sum::<f64>()
-                            / pts.len() as f64)
-                            .sqrt()
-                            * 1000.0;
-                        let first = (pts[0].1 - mean).norm() * 1000.0;
-                        let last = (pts[pts.len() - 1].1 - mean).norm() * 1000.0;
-                        println!(
-                            "seg {cur} n {} jit {j:.4} first {first:.3} last {last:.3} t0 {:.2}",
-                            pts.len(),
-                            pts[0].0
-                        );
+        println!();
+        for ps in env("PS", 0.15) {
+            for pm in env("PM", 0.02) {
+                for pp in env("PP", 0.03) {
+                    for pg in env("PG", 9.0) {
+                        let p = ParticleParams {
+                            process_std: ps,
+                            measurement_std_rad: pm,
+                            period_s: pp,
+                            omega_gain: pg,
+                            ..ParticleParams::default()
+                        };
+                        let mut line = format!("ps {ps} pm {pm} pp {pp} pg {pg}:");
+                        for (tr, d) in &streams {
+                            let m = metrics(
+                                tr,
+                                d,
+                                &run_candidate(
+                                    &Candidate::Particle(bench_ukf_params(), p.clone()),
+                                    d,
+                                )
+                                .unwrap(),
+                            );
+                            line += &format!(" {:.3}", orient_deg(&m.sums).unwrap());
+                        }
+                        println!("{line}");
                     }
-                    pts.clear();
-                    cur = seg;
-                }
-                if rest && since >= SETTLE_S && !m.corrupt {
-                    pts.push((m.t, o.0));
                 }
             }
-        }
-        let clean: Vec<f64> = worst.iter().filter(|w| !w.3).map(|w| w.0).collect();
-        println!(
-            "direct rms {:.3} n {}",
-            (clean.iter().map(|e| e * e).sum::<f64>() / clean.len() as f64).sqrt(),
-            clean.len()
-        );
-        let out = run_candidate(&Candidate::Ukf(p.clone()), d).unwrap();
-        let m = metrics(tr, d, &out);
-        println!("metrics rms {:.3}", rms_mm(&m.sums));
-        let mut g = GatedUkf::new(&p).unwrap();
-        for (i, m) in d.iter().enumerate() {
-            let before = g.rejects;
-            let o = g.step(m.t, &m.p).unwrap();
-            let e = (o - tr.eval(m.t).0).norm() * 1000.0;
-            if e > 5.0 {
-                println!(
-                    "{i} t {:.3} rejects {} corrupt {} err {:.2}",
-                    m.t, g.rejects, m.corrupt, e
-                );
-            }
-        }
-        worst.sort_by(|a, b| b.0.total_cmp(&a.0));
-        for w in worst.iter().take(15) {
-            println!("{w:?}");
         }
     }
 }

@@ -25,8 +25,9 @@
 //!   Head motion then shows up only where that compensation is imperfect (latency between
 //!   the head pose and the hand pose, or drift of the hand tracker), and such an error moves
 //!   *with the head*. The reference is the headset's velocity `v_hd`; the tracker velocity
-//!   is regressed on it (`v_l ≈ g v_hd`, least squares through the origin) and
-//!   `R^2 = 1 - SS_res / SS_tot` with `SS_res = sum |v_l - g v_hd|^2`. A *high* R^2 while
+//!   is regressed on it within the window, both centred on their window means (the hand's
+//!   own smooth motion mostly sits in the mean): `v_l - mean ≈ g (v_hd - mean)`, and
+//!   `R^2 = 1 - SS_res / SS_tot` with `SS_res = sum |(v_l - mean) - g (v_hd - mean)|^2`. A *high* R^2 while
 //!   the head is moving (`min_head_speed`) means the "hand" motion is tracker error coupled
 //!   to the head: the window is flagged and `v_l - g v_hd` (the part not explained by the
 //!   head) is the substitute. A real hand motion that happens to copy the head's (walking
@@ -89,8 +90,8 @@ impl HeadMotionParams {
         Self {
             reference: HeadMotionReference::HeadsetVelocity,
             window_s: 0.3,
-            velocity_span_s: 0.05,
-            r2_threshold: 0.5,
+            velocity_span_s: 0.1,
+            r2_threshold: 0.25,
             min_residual_speed: 0.0,
             min_head_speed: 0.05,
             min_samples: 8,
@@ -181,10 +182,10 @@ impl HeadMotionDetector {
                 what: "head-motion input",
             });
         }
-        if let Some(l) = self.last_t {
-            if t < l {
-                return Err(PerceptionError::TimeWentBackwards { t, last: l });
-            }
+        if let Some(l) = self.last_t
+            && t < l
+        {
+            return Err(PerceptionError::TimeWentBackwards { t, last: l });
         }
         self.last_t = Some(t);
         let span = self.params.velocity_span_s;
@@ -252,22 +253,35 @@ impl HeadMotionDetector {
                 }
             }
             HeadMotionReference::HeadsetVelocity => {
-                let srr: f64 = self.pairs.iter().map(|p| p.vr.norm_squared()).sum();
-                let slr: f64 = self.pairs.iter().map(|p| p.vl.dot(&p.vr)).sum();
-                let rms_head = (srr / nf).sqrt();
+                // Centred regression: the window means carry most of the hand's own
+                // (smooth) motion, the variation is where head-coupled drift shows.
+                let mean_r = self.pairs.iter().map(|p| p.vr).sum::<Vector3<f64>>() / nf;
+                let srr: f64 = self
+                    .pairs
+                    .iter()
+                    .map(|p| (p.vr - mean_r).norm_squared())
+                    .sum();
+                let slr: f64 = self
+                    .pairs
+                    .iter()
+                    .map(|p| (p.vl - mean_l).dot(&(p.vr - mean_r)))
+                    .sum();
+                let rms_head =
+                    (self.pairs.iter().map(|p| p.vr.norm_squared()).sum::<f64>() / nf).sqrt();
                 let g = if srr > 0.0 { slr / srr } else { 0.0 };
                 let ss_res: f64 = self
                     .pairs
                     .iter()
-                    .map(|p| (p.vl - p.vr * g).norm_squared())
+                    .map(|p| ((p.vl - mean_l) - (p.vr - mean_r) * g).norm_squared())
                     .sum();
                 let r2 = if ss_tot > 0.0 {
                     1.0 - ss_res / ss_tot
                 } else {
                     0.0
                 };
-                let flagged =
-                    rms_head > self.params.min_head_speed && r2 > self.params.r2_threshold;
+                let flagged = rms_head > self.params.min_head_speed
+                    && r2 > self.params.r2_threshold
+                    && g > 0.0;
                 HeadMotionState {
                     flagged,
                     r2: Some(r2),

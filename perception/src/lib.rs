@@ -24,7 +24,7 @@
 //! does no I/O, reads no clock (the benchmark takes a clock closure from the caller) and
 //! builds for `wasm32-unknown-unknown`. Every algorithm follows `Params -> check() ->
 //! filter`; bad parameters and bad input return [`PerceptionError`], never a panic.
-//! Linear algebra is `nalgebra` (Cholesky, SVD); randomness is a seeded ChaCha8.
+//! Linear algebra is `nalgebra` (Cholesky, SVD); randomness is a seeded xoshiro256++.
 
 #![warn(missing_docs)]
 

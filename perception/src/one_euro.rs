@@ -88,10 +88,10 @@ fn check_time(t: f64, last: Option<f64>) -> Result<()> {
     if !t.is_finite() {
         return Err(PerceptionError::NonFinite { what: "time" });
     }
-    if let Some(l) = last {
-        if t < l {
-            return Err(PerceptionError::TimeWentBackwards { t, last: l });
-        }
+    if let Some(l) = last
+        && t < l
+    {
+        return Err(PerceptionError::TimeWentBackwards { t, last: l });
     }
     Ok(())
 }

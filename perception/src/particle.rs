@@ -2,7 +2,8 @@
 //!
 //! Each particle is a unit quaternion (eq 32). Between evidence periods the particles are
 //! propagated by the angular velocity with eq 34 (body-frame rate, first order, then
-//! renormalised) plus a small random rotation (process noise). Over each period
+//! renormalised); the process noise is a small random rotation applied when resampling
+//! (roughening). Over each period
 //! `Delta T_s` every particle accumulates a discrepancy `D_s^i` (eq 36); at the end of the
 //! period the weights are eq 37, `w ∝ exp(-(D - min D)^2 / (2 sigma(D)^2))`, and the
 //! particles are resampled (systematic resampling).
@@ -19,8 +20,8 @@
 //! filter's estimate and the measured orientation (an alpha-beta step on the sphere, gain
 //! `omega_gain`). Initialisation uses the factored-quaternion conversion of eq 31 from
 //! the measured Euler angles; when the hand is slow (|omega| below `slow_speed_rad_s`) and
-//! the estimate stays more than `reinit_angle_rad` away from the measurement for a whole
-//! period, the cloud is re-initialised the same way (the paper: FQA is right for slow
+//! the estimate stays more than `reinit_angle_rad` away from the measurement for 0.25 s,
+//! the cloud is re-initialised the same way (the paper: FQA is right for slow
 //! motion).
 //!
 //! ```text
@@ -34,6 +35,10 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use crate::error::{PerceptionError, Result, check_positive, check_range, param};
 use crate::quat;
 use crate::rng::SeededRng;
+
+/// How long (s) the estimate must stay far from a slow hand's measurement before the
+/// cloud is re-initialised from it (longer than any tracker glitch).
+const REINIT_AFTER_S: f64 = 0.25;
 
 /// Largest particle count accepted.
 pub const PARTICLE_MAX: usize = 100_000;
@@ -102,9 +107,9 @@ impl Default for ParticleParams {
             process_std: 0.15,
             measurement_std_rad: 0.02,
             position_std_m: 0.002,
-            period_s: 0.03,
+            period_s: 0.01,
             init_spread_rad: 0.03,
-            omega_gain: 9.0,
+            omega_gain: 0.5,
             slow_speed_rad_s: 0.3,
             reinit_angle_rad: 0.35,
             gravity: [0.0, -9.81, 0.0],
@@ -148,7 +153,9 @@ impl ParticleParams {
             period_start: 0.0,
             period_frames: 0,
             far_frames: 0,
+            far_since: 0.0,
             period_has_position: false,
+            last_kf: None,
             resamples: 0,
             reinits: 0,
         })
@@ -195,7 +202,9 @@ pub struct ParticleFilter {
     period_start: f64,
     period_frames: u32,
     far_frames: u32,
+    far_since: f64,
     period_has_position: bool,
+    last_kf: Option<(Vector3<f64>, Vector3<f64>)>,
     resamples: u64,
     reinits: u64,
 }
@@ -272,7 +281,7 @@ impl ParticleFilter {
         let min = self.d.iter().cloned().fold(f64::INFINITY, f64::min);
         let mean = self.d.iter().sum::<f64>() / n;
         let var = self.d.iter().map(|d| (d - mean) * (d - mean)).sum::<f64>() / n;
-        if !(var > 1e-300) || !min.is_finite() {
+        if var.is_nan() || var <= 1e-300 || !min.is_finite() {
             self.w.iter_mut().for_each(|w| *w = 1.0 / n);
             return;
         }
@@ -282,7 +291,7 @@ impl ParticleFilter {
             *w = (-(e * e) / (2.0 * var)).exp();
             sum += *w;
         }
-        if !(sum > 0.0) || !sum.is_finite() {
+        if sum.is_nan() || sum <= 0.0 || !sum.is_finite() {
             self.w.iter_mut().for_each(|w| *w = 1.0 / n);
             return;
         }
@@ -305,19 +314,36 @@ impl ParticleFilter {
         quat::normalize_or_identity(sum)
     }
 
-    fn resample(&mut self) {
+    fn resample(&mut self, elapsed: f64) {
         let n = self.q.len();
         self.scratch.clear();
         let step = 1.0 / n as f64;
         let mut u = self.rng.uniform() * step;
         let mut c = self.w[0];
         let mut i = 0;
+        // roughening: the process noise accumulated over the period, small-angle form
+        let h = 0.5 * self.params.process_std * elapsed.max(0.0).sqrt();
         for _ in 0..n {
             while u > c && i + 1 < n {
                 i += 1;
                 c += self.w[i];
             }
-            self.scratch.push(self.q[i]);
+            let q = self.q[i];
+            if h > 0.0 {
+                // uniform kernel with the same variance as N(0, h^2): three cheap draws,
+                // no logarithm (the kernel shape of a regularised filter is free)
+                let a = h * 3f64.sqrt();
+                let r = Quaternion::new(
+                    1.0,
+                    self.rng.range(-a, a),
+                    self.rng.range(-a, a),
+                    self.rng.range(-a, a),
+                );
+                self.scratch
+                    .push(quat::normalize_or_identity(q.into_inner() * r));
+            } else {
+                self.scratch.push(q);
+            }
             u += step;
         }
         core::mem::swap(&mut self.q, &mut self.scratch);
@@ -333,37 +359,33 @@ impl ParticleFilter {
         if !t.is_finite() {
             return Err(PerceptionError::NonFinite { what: "time" });
         }
-        if let Some(q) = &input.measured {
-            if !quat::is_finite(q) {
-                return Err(PerceptionError::NonFinite {
-                    what: "orientation",
-                });
-            }
+        if let Some(q) = &input.measured
+            && !quat::is_finite(q)
+        {
+            return Err(PerceptionError::NonFinite {
+                what: "orientation",
+            });
         }
-        if let Some(w) = &input.angular_velocity {
-            if !quat::vec_finite(w) {
-                return Err(PerceptionError::NonFinite {
-                    what: "angular velocity",
-                });
-            }
+        if let Some(w) = &input.angular_velocity
+            && !quat::vec_finite(w)
+        {
+            return Err(PerceptionError::NonFinite {
+                what: "angular velocity",
+            });
         }
-        if let Some(imu) = &input.imu {
-            if !(quat::vec_finite(&imu.body_accel)
+        if let Some(imu) = &input.imu
+            && !(quat::vec_finite(&imu.body_accel)
                 && quat::vec_finite(&imu.kf_position)
                 && quat::vec_finite(&imu.kf_velocity))
-            {
-                return Err(PerceptionError::NonFinite {
-                    what: "imu evidence",
-                });
-            }
+        {
+            return Err(PerceptionError::NonFinite {
+                what: "imu evidence",
+            });
         }
         let Some(t0) = self.last_t else {
             if let Some(q) = input.measured {
                 self.initialize(t, &q)?;
-                if let Some(imu) = &input.imu {
-                    self.pos.iter_mut().for_each(|p| *p = imu.kf_position);
-                    self.vel.iter_mut().for_each(|v| *v = imu.kf_velocity);
-                }
+                self.last_kf = input.imu.map(|i| (i.kf_position, i.kf_velocity));
             }
             return Ok(self.estimate);
         };
@@ -375,24 +397,11 @@ impl ParticleFilter {
 
         // Rate for eq 34.
         let omega = input.angular_velocity.unwrap_or(self.omega);
-        // Propagate (eq 34) with process noise.
-        let sigma = self.params.process_std * dt.sqrt();
+        // Propagate (eq 34). Process noise is applied as roughening at each resampling
+        // (a regularised particle filter), which costs a third of the random draws.
         if dt > 0.0 {
             for qi in self.q.iter_mut() {
-                let q = propagate_quaternion(qi, &omega, dt);
-                if sigma > 0.0 {
-                    // small-angle random rotation exp(r) ~ (1, r/2), normalised below
-                    let h = 0.5 * sigma;
-                    let r = Quaternion::new(
-                        1.0,
-                        self.rng.normal() * h,
-                        self.rng.normal() * h,
-                        self.rng.normal() * h,
-                    );
-                    *qi = quat::normalize_or_identity(q.into_inner() * r);
-                } else {
-                    *qi = q;
-                }
+                *qi = propagate_quaternion(qi, &omega, dt);
             }
         }
         let predicted = propagate_quaternion(&self.estimate, &omega, dt);
@@ -407,11 +416,15 @@ impl ParticleFilter {
             }
         }
         if let Some(imu) = &input.imu {
-            if !self.period_has_position {
-                self.pos.iter_mut().for_each(|p| *p = imu.kf_position);
-                self.vel.iter_mut().for_each(|v| *v = imu.kf_velocity);
+            // Each period dead-reckons from the Kalman state at its start (eq 35-36).
+            if !self.period_has_position
+                && let Some((p, v)) = self.last_kf
+            {
+                self.pos.iter_mut().for_each(|x| *x = p);
+                self.vel.iter_mut().for_each(|x| *x = v);
                 self.period_has_position = true;
-            } else if dt > 0.0 {
+            }
+            if self.period_has_position && dt > 0.0 {
                 let g = Vector3::from(self.params.gravity);
                 let k = 1.0 / (self.params.position_std_m * self.params.position_std_m);
                 for i in 0..self.q.len() {
@@ -421,17 +434,20 @@ impl ParticleFilter {
                     self.d[i] += (self.pos[i] - imu.kf_position).norm_squared() * k;
                 }
             }
+            self.last_kf = Some((imu.kf_position, imu.kf_velocity));
+        } else {
+            self.last_kf = None;
         }
         self.period_frames += 1;
         self.weights_from_d();
         let est = self.mean();
 
         // Rate from the innovation when no gyro is given (alpha-beta step on the sphere).
-        if let (None, Some(z)) = (input.angular_velocity, &input.measured) {
-            if dt > 0.0 {
-                let r = quat::rotvec_between(&predicted, z);
-                self.omega += r * self.params.omega_gain.min(1.0 / dt);
-            }
+        if let (None, Some(z)) = (input.angular_velocity, &input.measured)
+            && dt > 0.0
+        {
+            let r = quat::rotvec_between(&predicted, z);
+            self.omega += r * self.params.omega_gain.min(1.0 / dt);
         }
         self.estimate = est;
 
@@ -440,18 +456,21 @@ impl ParticleFilter {
             if self.omega.norm() < self.params.slow_speed_rad_s
                 && quat::angle_between(&est, &z) > self.params.reinit_angle_rad
             {
+                if self.far_frames == 0 {
+                    self.far_since = t;
+                }
                 self.far_frames += 1;
             } else {
                 self.far_frames = 0;
             }
-            if self.far_frames as f64 * dt.max(1e-3) > self.params.period_s && self.far_frames > 2 {
+            if t - self.far_since > REINIT_AFTER_S && self.far_frames > 2 {
                 self.initialize(t, &z)?;
                 return Ok(self.estimate);
             }
         }
 
         if t - self.period_start >= self.params.period_s {
-            self.resample();
+            self.resample(t - self.period_start);
             self.period_start = t;
             self.period_frames = 0;
             self.period_has_position = false;

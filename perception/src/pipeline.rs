@@ -142,7 +142,7 @@ impl Default for PipelineParams {
             min_confidence: 0.3,
             coast_after_s: 0.05,
             lost_after_s: 0.5,
-            reacquire_blend_s: 0.25,
+            reacquire_blend_s: 0.15,
             max_consecutive_rejects: 8,
             orientation_gate_rad: 1.0,
         }
@@ -232,10 +232,10 @@ impl OperatorPipeline {
         if !t.is_finite() {
             return Err(PerceptionError::NonFinite { what: "time" });
         }
-        if let Some(l) = self.last_t {
-            if t < l {
-                return Err(PerceptionError::TimeWentBackwards { t, last: l });
-            }
+        if let Some(l) = self.last_t
+            && t < l
+        {
+            return Err(PerceptionError::TimeWentBackwards { t, last: l });
         }
         Ok(())
     }
@@ -282,14 +282,14 @@ impl OperatorPipeline {
         if let Some(h) = self.head.as_mut() {
             h.reset();
         }
-        if let Some((p, q)) = self.held {
-            if self.params.reacquire_blend_s > 0.0 {
-                self.blend = Some(Blend {
-                    start_t: s.t,
-                    from_p: p,
-                    from_q: q,
-                });
-            }
+        if let Some((p, q)) = self.held
+            && self.params.reacquire_blend_s > 0.0
+        {
+            self.blend = Some(Blend {
+                start_t: s.t,
+                from_p: p,
+                from_q: q,
+            });
         }
         self.rejects = 0;
         self.orient_rejects = 0;
@@ -329,14 +329,16 @@ impl OperatorPipeline {
         };
         let mut head_r2 = None;
         let was_coasting = gap.is_some_and(|g| g > self.params.coast_after_s);
-        if was_coasting && !lost && self.params.reacquire_blend_s > 0.0 {
-            if let Some((p, q)) = self.held {
-                self.blend = Some(Blend {
-                    start_t: t,
-                    from_p: p,
-                    from_q: q,
-                });
-            }
+        if was_coasting
+            && !lost
+            && self.params.reacquire_blend_s > 0.0
+            && let Some((p, q)) = self.held
+        {
+            self.blend = Some(Blend {
+                start_t: t,
+                from_p: p,
+                from_q: q,
+            });
         }
         if lost {
             self.reinitialize(&s_norm)?;

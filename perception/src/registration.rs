@@ -85,7 +85,7 @@ pub fn register_rigid(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> Result<Regi
     let cd = dst.iter().sum::<Vector3<f64>>() / nf;
     for (which, pts, c) in [("source", src, &cs), ("target", dst, &cd)] {
         let ratio = spread_ratio(pts, c)?;
-        if !(ratio > COLLINEAR_RATIO) {
+        if ratio.is_nan() || ratio <= COLLINEAR_RATIO {
             return Err(PerceptionError::Degenerate { which, ratio });
         }
     }

@@ -1,21 +1,21 @@
-//! Seeded, deterministic random numbers (ChaCha8 from `rand_chacha`; no OS entropy, so it
-//! builds for wasm32 without `getrandom`). Gaussian samples use the Box-Muller transform,
+//! Seeded, deterministic random numbers (xoshiro256++ from `rand`, a fixed, documented
+//! algorithm; no OS entropy, so it builds for wasm32 without `getrandom`). Gaussian samples use Marsaglia's polar method,
 //! written here to avoid pulling in `rand_distr` for one function.
 
+use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 
 /// A seeded generator with uniform and Gaussian draws.
 #[derive(Debug, Clone)]
 pub(crate) struct SeededRng {
-    inner: ChaCha8Rng,
+    inner: Xoshiro256PlusPlus,
     spare: Option<f64>,
 }
 
 impl SeededRng {
     pub(crate) fn new(seed: u64) -> Self {
         Self {
-            inner: ChaCha8Rng::seed_from_u64(seed),
+            inner: Xoshiro256PlusPlus::seed_from_u64(seed),
             spare: None,
         }
     }
@@ -35,12 +35,16 @@ impl SeededRng {
         if let Some(s) = self.spare.take() {
             return s;
         }
-        // 1 - u is in (0, 1], so ln never sees 0.
-        let u1 = 1.0 - self.uniform();
-        let u2 = self.uniform();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let (s, c) = (core::f64::consts::TAU * u2).sin_cos();
-        self.spare = Some(r * s);
-        r * c
+        // Marsaglia's polar method: no trigonometry, one ln and one sqrt per pair.
+        loop {
+            let u = 2.0 * self.uniform() - 1.0;
+            let v = 2.0 * self.uniform() - 1.0;
+            let s = u * u + v * v;
+            if s > 0.0 && s < 1.0 {
+                let f = (-2.0 * s.ln() / s).sqrt();
+                self.spare = Some(v * f);
+                return u * f;
+            }
+        }
     }
 }

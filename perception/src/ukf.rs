@@ -448,14 +448,14 @@ impl Ukf {
         };
         let e = z - y_mean;
         let d2 = e.dot(&chol.solve(&e));
-        if let Some(g) = gate {
-            if d2.is_nan() || (d2 > g && e.norm() >= self.params.gate_min_distance_m) {
-                return UkfUpdate {
-                    accepted: false,
-                    mahalanobis2: d2,
-                    reinitialized: false,
-                };
-            }
+        if let Some(g) = gate
+            && (d2.is_nan() || (d2 > g && e.norm() >= self.params.gate_min_distance_m))
+        {
+            return UkfUpdate {
+                accepted: false,
+                mahalanobis2: d2,
+                reinitialized: false,
+            };
         }
         // K = Pxy Pyy^-1, via the factor: K' = Pyy^-1 Pxy'.
         let k = chol.solve(&pxy.transpose()).transpose();

@@ -1,0 +1,357 @@
+//! Behaviour of the filters, the head-motion test and the pipeline, as scripts.
+
+use farhand_perception::{
+    FingertipKfParams, HeadMotionParams, ImuEvidence, OrientationInput, PalmSample, ParticleParams,
+    PerceptionError, PipelineParams, TrackState, UkfParams, propagate_quaternion,
+    quaternion_from_euler,
+};
+use nalgebra::{UnitQuaternion, Vector3};
+
+const DT: f64 = 1.0 / 90.0;
+
+#[test]
+fn bad_params_are_rejected() {
+    assert!(
+        UkfParams {
+            alpha: 0.0,
+            ..UkfParams::default()
+        }
+        .check()
+        .is_err()
+    );
+    assert!(
+        UkfParams {
+            kappa: -9.0,
+            ..UkfParams::default()
+        }
+        .check()
+        .is_err()
+    );
+    assert!(
+        UkfParams {
+            measurement_std_m: f64::NAN,
+            ..UkfParams::default()
+        }
+        .check()
+        .is_err()
+    );
+    assert!(
+        ParticleParams {
+            particles: 1,
+            ..ParticleParams::default()
+        }
+        .check()
+        .is_err()
+    );
+    assert!(
+        FingertipKfParams {
+            alpha: 1.5,
+            ..FingertipKfParams::default()
+        }
+        .check()
+        .is_err()
+    );
+    assert!(
+        PipelineParams {
+            lost_after_s: 0.01,
+            ..PipelineParams::default()
+        }
+        .check()
+        .is_err()
+    );
+    let e = UkfParams {
+        alpha: 2.0,
+        ..UkfParams::default()
+    }
+    .check()
+    .unwrap_err();
+    assert!(e.to_string().contains("alpha"));
+}
+
+#[test]
+fn ukf_tracks_a_ramp_and_rejects_a_jump() {
+    let mut f = UkfParams::default().check().unwrap();
+    let v = Vector3::new(0.2, 0.0, -0.1);
+    for k in 0..90 {
+        let t = k as f64 * DT;
+        f.update(t, &(v * t)).unwrap();
+    }
+    let t = 90.0 * DT;
+    assert!((f.velocity() - v).norm() < 1e-3);
+    // a 5 cm glitch is gated and the estimate stays on the ramp
+    let up = f
+        .update(t, &(v * t + Vector3::new(0.05, 0.0, 0.0)))
+        .unwrap();
+    assert!(!up.accepted);
+    assert!((f.position() - v * t).norm() < 1e-3);
+    // time going backwards is an error, not a panic
+    assert!(matches!(
+        f.update(t - 1.0, &Vector3::zeros()),
+        Err(PerceptionError::TimeWentBackwards { .. })
+    ));
+    // a long gap re-initialises at the measurement instead of extrapolating
+    let up = f.update(t + 1.0, &Vector3::new(1.0, 1.0, 1.0)).unwrap();
+    assert!(up.reinitialized);
+    assert!((f.position() - Vector3::new(1.0, 1.0, 1.0)).norm() < 1e-12);
+}
+
+#[test]
+fn ukf_guards_its_cholesky_factor() {
+    // A near-singular start (tiny initial spreads) must not break the filter.
+    let mut f = UkfParams {
+        initial_velocity_std: 1e-30,
+        initial_acceleration_std: 1e-30,
+        measurement_std_m: 1e-12,
+        jerk_density: 1e-30,
+        gate_chi2: None,
+        maneuver_gain: 0.0,
+        ..UkfParams::default()
+    }
+    .check()
+    .unwrap();
+    for k in 0..50 {
+        let t = k as f64 * DT;
+        f.update(t, &Vector3::new(k as f64 * 1e-3, 0.0, 0.0))
+            .unwrap();
+        assert!(f.state().iter().all(|x| x.is_finite()));
+    }
+    let c = f.covariance();
+    assert!((c - c.transpose()).amax() == 0.0);
+}
+
+#[test]
+fn fingertip_kf_velocity_decays_with_alpha() {
+    let mut f = FingertipKfParams {
+        alpha: 0.9,
+        ..FingertipKfParams::default()
+    }
+    .check()
+    .unwrap();
+    for k in 0..60 {
+        let t = k as f64 * DT;
+        f.update(t, &Vector3::new(0.3 * t, 0.0, 0.0)).unwrap();
+    }
+    let v = f.velocity().x;
+    assert!(v > 0.1 && v < 0.35, "velocity {v}");
+    // then the hand stops: the estimate settles at the stop
+    for k in 60..240 {
+        let t = k as f64 * DT;
+        f.update(t, &Vector3::new(0.3 * 59.0 * DT, 0.0, 0.0))
+            .unwrap();
+    }
+    assert!(f.velocity().norm() < 1e-3);
+}
+
+#[test]
+fn euler_conversion_matches_eq_31_and_propagation_eq_34() {
+    for (r, p, y) in [(0.1, 0.2, 0.3), (-1.0, 0.5, 2.5), (3.0, -1.2, -2.0)] {
+        let a = quaternion_from_euler(r, p, y);
+        let b = UnitQuaternion::from_euler_angles(r, p, y);
+        assert!(a.angle_to(&b) < 1e-12);
+    }
+    // eq 34 over many small steps approaches the exact rotation
+    let w = Vector3::new(0.5, -1.0, 2.0);
+    let mut q = UnitQuaternion::identity();
+    for _ in 0..1000 {
+        q = propagate_quaternion(&q, &w, 0.001);
+    }
+    let exact = UnitQuaternion::from_scaled_axis(w * 1.0);
+    assert!(q.angle_to(&exact) < 1e-3, "{}", q.angle_to(&exact));
+}
+
+#[test]
+fn particle_filter_follows_a_turning_hand() {
+    let mut pf = ParticleParams::default().check().unwrap();
+    let w = Vector3::new(0.0, 0.0, 1.0); // 57 deg/s about z
+    let mut err = 0.0;
+    let n = 180;
+    for k in 0..n {
+        let t = k as f64 * DT;
+        let truth = UnitQuaternion::from_scaled_axis(w * t);
+        let e = pf
+            .update(
+                t,
+                &OrientationInput {
+                    measured: Some(truth),
+                    ..OrientationInput::default()
+                },
+            )
+            .unwrap();
+        if k > 90 {
+            err += e.angle_to(&truth).powi(2);
+        }
+    }
+    let rms = (err / 89.0).sqrt().to_degrees();
+    assert!(rms < 1.0, "rms {rms} deg");
+    assert!(pf.resamples() > 100);
+}
+
+#[test]
+fn particle_filter_finds_tilt_from_imu_evidence_alone() {
+    // Eq 35-37: a still hand, tilted 25 deg; only the palm accelerometer is given.
+    let g = Vector3::new(0.0, -9.81, 0.0);
+    let truth = UnitQuaternion::from_euler_angles(0.44, 0.0, 0.1);
+    let body_accel = truth.inverse() * (-g); // specific force of a still hand
+    let mut pf = ParticleParams {
+        init_spread_rad: 0.5,
+        process_std: 0.3,
+        period_s: 0.1,
+        ..ParticleParams::default()
+    }
+    .check()
+    .unwrap();
+    pf.initialize(0.0, &UnitQuaternion::identity()).unwrap();
+    let up = Vector3::new(0.0, 1.0, 0.0);
+    let tilt_err = |q: &UnitQuaternion<f64>| {
+        (q.inverse() * up)
+            .angle(&(truth.inverse() * up))
+            .to_degrees()
+    };
+    let before = tilt_err(&pf.estimate());
+    for k in 1..=360 {
+        let t = k as f64 * DT;
+        let imu = ImuEvidence {
+            body_accel,
+            kf_position: Vector3::new(0.0, 1.0, -0.3),
+            kf_velocity: Vector3::zeros(),
+        };
+        pf.update(
+            t,
+            &OrientationInput {
+                measured: None,
+                angular_velocity: Some(Vector3::zeros()),
+                imu: Some(imu),
+            },
+        )
+        .unwrap();
+    }
+    let after = tilt_err(&pf.estimate());
+    assert!(before > 20.0);
+    assert!(after < 5.0, "tilt error {after} deg (was {before})");
+}
+
+#[test]
+fn head_motion_paper_mode_flags_head_induced_motion_only() {
+    let mut det = HeadMotionParams::hand_velocity().check().unwrap();
+    // hand moving, tracker agrees with the IMU: not flagged
+    let v = Vector3::new(0.2, 0.0, 0.0);
+    let mut flagged = 0;
+    for k in 0..90 {
+        let t = k as f64 * DT;
+        let s = det.push(t, &(v * t), &v).unwrap();
+        flagged += s.flagged as u32;
+    }
+    assert_eq!(flagged, 0);
+    // hand still, head moves: the tracker sees motion the IMU does not
+    let mut det = HeadMotionParams::hand_velocity().check().unwrap();
+    let mut last = None;
+    for k in 0..90 {
+        let t = k as f64 * DT;
+        last = Some(
+            det.push(t, &(Vector3::new(-0.3, 0.0, 0.1) * t), &Vector3::zeros())
+                .unwrap(),
+        );
+    }
+    let s = last.unwrap();
+    assert!(s.flagged);
+    assert!(s.r2.unwrap() < 0.5);
+    assert_eq!(s.substitute_velocity, Some([0.0, 0.0, 0.0]));
+}
+
+#[test]
+fn head_motion_webxr_mode_flags_drift_that_moves_with_the_head() {
+    let mut det = HeadMotionParams::headset_velocity().check().unwrap();
+    let mut flagged_still = 0;
+    let mut flagged_moving = 0;
+    let mut drift = Vector3::zeros();
+    for k in 0..270 {
+        let t = k as f64 * DT;
+        // head: still for 1 s, then a 1 s sideways bump, then still
+        let vh = if (1.0..2.0).contains(&t) {
+            Vector3::new(0.4, 0.0, 0.1) * (std::f64::consts::PI * (t - 1.0)).sin().powi(2)
+        } else {
+            Vector3::zeros()
+        };
+        drift += vh * 0.2 * DT;
+        let s = det
+            .push(t, &(Vector3::new(0.0, 1.0, -0.4) + drift), &vh)
+            .unwrap();
+        if (1.0..2.0).contains(&t) {
+            flagged_moving += s.flagged as u32;
+        } else if t < 1.0 {
+            flagged_still += s.flagged as u32;
+        }
+    }
+    assert_eq!(flagged_still, 0);
+    assert!(flagged_moving > 20, "{flagged_moving}");
+}
+
+fn still_pipeline_at(p: Vector3<f64>, until: f64) -> (farhand_perception::OperatorPipeline, f64) {
+    let mut pipe = PipelineParams::default().check().unwrap();
+    let q = UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3);
+    let mut t = 0.0;
+    while t < until {
+        pipe.push(&PalmSample::new(t, p, q)).unwrap();
+        t += DT;
+    }
+    (pipe, t)
+}
+
+#[test]
+fn hand_leaving_view_holds_then_blends_without_a_jump() {
+    let p0 = Vector3::new(0.0, 1.0, -0.4);
+    let (mut pipe, mut t) = still_pipeline_at(p0, 1.0);
+    let held = pipe.poll(t).unwrap().position;
+    // no samples for 1 s: coasting, then lost; the pose is held
+    let o = pipe.poll(t + 0.1).unwrap();
+    assert_eq!(o.state, TrackState::Coasting);
+    assert!((o.position - held).norm() < 1e-12);
+    let o = pipe.poll(t + 1.0).unwrap();
+    assert_eq!(o.state, TrackState::Lost);
+    assert!((o.position - held).norm() < 1e-12);
+    t += 1.0;
+    // re-acquired 20 cm away: the output starts at the held pose and blends over
+    let p1 = p0 + Vector3::new(0.2, 0.0, 0.0);
+    let q = UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3);
+    let mut prev = held;
+    let mut max_step = 0.0f64;
+    let mut first = true;
+    for _ in 0..60 {
+        t += DT;
+        let o = pipe.push(&PalmSample::new(t, p1, q)).unwrap();
+        if first {
+            assert!(o.flags.reinitialized);
+            first = false;
+        }
+        max_step = max_step.max((o.position - prev).norm());
+        prev = o.position;
+    }
+    assert!((prev - p1).norm() < 1e-6, "did not reach the new pose");
+    // 0.2 m over a 0.15 s smoothstep at 90 Hz: at most about 3 cm per frame, never 20 cm
+    assert!(max_step < 0.035, "largest step {max_step}");
+}
+
+#[test]
+fn a_single_glitch_does_not_move_the_output() {
+    let p0 = Vector3::new(0.0, 1.0, -0.4);
+    let (mut pipe, t) = still_pipeline_at(p0, 1.0);
+    let q = UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3);
+    let o = pipe
+        .push(&PalmSample::new(t, p0 + Vector3::new(0.0, 0.06, 0.0), q))
+        .unwrap();
+    assert!(o.flags.rejected_jump);
+    assert!((o.position - p0).norm() < 1e-3);
+    let o = pipe.push(&PalmSample::new(t + DT, p0, q)).unwrap();
+    assert!((o.position - p0).norm() < 1e-3);
+    // a low-confidence sample counts as missing
+    let mut s = PalmSample::new(t + 2.0 * DT, p0 + Vector3::new(0.1, 0.0, 0.0), q);
+    s.confidence = 0.1;
+    let o = pipe.push(&s).unwrap();
+    assert!(o.flags.low_confidence);
+    assert!((o.position - p0).norm() < 1e-3);
+    // raw and filtered are both in the output
+    assert_eq!(o.raw.map(|r| r.position), Some(s.position));
+    // non-finite input is an error, not a panic
+    let bad = PalmSample::new(t + 3.0 * DT, Vector3::new(f64::NAN, 0.0, 0.0), q);
+    assert!(pipe.push(&bad).is_err());
+}

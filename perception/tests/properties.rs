@@ -1,0 +1,134 @@
+//! Property tests: no NaN on finite input, covariances symmetric positive definite,
+//! constant input converges to itself, quaternions stay unit.
+
+use farhand_perception::{
+    FingertipKfParams, MovingAverageParams, OneEuroParams, OrientationInput, PalmSample,
+    ParticleParams, PipelineParams, UkfParams,
+};
+use nalgebra::{Cholesky, UnitQuaternion, Vector3};
+use proptest::prelude::*;
+
+fn vec3() -> impl Strategy<Value = Vector3<f64>> {
+    (-5.0f64..5.0, -5.0f64..5.0, -5.0f64..5.0).prop_map(|(x, y, z)| Vector3::new(x, y, z))
+}
+
+fn quat() -> impl Strategy<Value = UnitQuaternion<f64>> {
+    (-4.0f64..4.0, -4.0f64..4.0, -4.0f64..4.0)
+        .prop_map(|(a, b, c)| UnitQuaternion::from_euler_angles(a, b, c))
+}
+
+/// (dt, position, orientation) steps; dt from 0 (duplicate stamp) to 0.2 s (a gap).
+fn steps() -> impl Strategy<Value = Vec<(f64, Vector3<f64>, UnitQuaternion<f64>)>> {
+    prop::collection::vec((0.0f64..0.2, vec3(), quat()), 1..60)
+}
+
+fn unit(q: &UnitQuaternion<f64>) -> bool {
+    (q.coords.norm() - 1.0).abs() < 1e-9 && q.coords.iter().all(|c| c.is_finite())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, failure_persistence: None, ..ProptestConfig::default() })]
+
+    #[test]
+    fn ukf_stays_finite_and_covariance_spd(s in steps()) {
+        let mut f = UkfParams::default().check().unwrap();
+        let mut t = 0.0;
+        for (dt, p, _) in s {
+            t += dt;
+            f.update(t, &p).unwrap();
+            prop_assert!(f.state().iter().all(|v| v.is_finite()));
+            let c = f.covariance();
+            prop_assert!((c - c.transpose()).amax() <= 1e-12 * c.amax().max(1e-300));
+            prop_assert!(Cholesky::new(c).is_some(), "covariance not positive definite");
+        }
+    }
+
+    #[test]
+    fn baselines_stay_finite(s in steps()) {
+        let mut kf = FingertipKfParams::default().check().unwrap();
+        let mut oe = OneEuroParams::default().check_vec3().unwrap();
+        let mut oq = OneEuroParams::default().check_quat().unwrap();
+        let mut ma = MovingAverageParams::default().check().unwrap();
+        let mut mq = MovingAverageParams::default().check_quat().unwrap();
+        let mut t = 0.0;
+        for (dt, p, q) in s {
+            t += dt;
+            prop_assert!(kf.update(t, &p).unwrap().iter().all(|v| v.is_finite()));
+            for ax in 0..3 {
+                let c = kf.axis_covariance(ax).unwrap();
+                prop_assert!((c[(0, 1)] - c[(1, 0)]).abs() <= 1e-15);
+                prop_assert!(Cholesky::new(c).is_some());
+            }
+            prop_assert!(oe.filter(t, &p).unwrap().iter().all(|v| v.is_finite()));
+            prop_assert!(unit(&oq.filter(t, &q).unwrap()));
+            prop_assert!(ma.filter(t, &p).unwrap().iter().all(|v| v.is_finite()));
+            prop_assert!(unit(&mq.filter(t, &q).unwrap()));
+        }
+    }
+
+    #[test]
+    fn particle_filter_quaternions_stay_unit(s in steps(), w in vec3()) {
+        let mut pf = ParticleParams { particles: 64, ..ParticleParams::default() }.check().unwrap();
+        let mut t = 0.0;
+        for (i, (dt, _, q)) in s.into_iter().enumerate() {
+            t += dt;
+            let input = OrientationInput {
+                measured: (i % 3 != 2).then_some(q),
+                angular_velocity: (i % 2 == 0).then_some(w),
+                imu: None,
+            };
+            let e = pf.update(t, &input).unwrap();
+            prop_assert!(unit(&e));
+            prop_assert!(pf.particles().iter().all(unit));
+        }
+    }
+
+    #[test]
+    fn pipeline_never_nan_and_unit(s in steps(), conf in prop::collection::vec(0.0f64..1.0, 60)) {
+        let mut p = PipelineParams { particle: ParticleParams { particles: 64, ..ParticleParams::default() }, ..PipelineParams::default() }
+            .check()
+            .unwrap();
+        let mut t = 0.0;
+        for (i, (dt, pos, q)) in s.into_iter().enumerate() {
+            t += dt;
+            let mut sample = PalmSample::new(t, pos, q);
+            sample.confidence = conf[i];
+            sample.head_position = Some(pos * 0.1);
+            let o = p.push(&sample).unwrap();
+            prop_assert!(o.position.iter().all(|v| v.is_finite()));
+            prop_assert!(o.velocity.iter().all(|v| v.is_finite()));
+            prop_assert!(unit(&o.orientation));
+            let o = p.poll(t).unwrap();
+            prop_assert!(unit(&o.orientation));
+        }
+    }
+
+    #[test]
+    fn constant_input_converges(p in vec3(), q in quat()) {
+        let mut ukf = UkfParams::default().check().unwrap();
+        let mut kf = FingertipKfParams::default().check().unwrap();
+        let mut oe = OneEuroParams::default().check_vec3().unwrap();
+        let mut oq = OneEuroParams::default().check_quat().unwrap();
+        let mut pf = ParticleParams { particles: 100, ..ParticleParams::default() }.check().unwrap();
+        let mut pipe = PipelineParams::default().check().unwrap();
+        let mut last = None;
+        for k in 0..180 {
+            let t = k as f64 / 90.0;
+            ukf.update(t, &p).unwrap();
+            kf.update(t, &p).unwrap();
+            oe.filter(t, &p).unwrap();
+            oq.filter(t, &q).unwrap();
+            pf.update(t, &OrientationInput { measured: Some(q), ..OrientationInput::default() }).unwrap();
+            last = Some(pipe.push(&PalmSample::new(t, p, q)).unwrap());
+        }
+        let t = 2.0;
+        prop_assert!((ukf.position() - p).norm() < 1e-9);
+        prop_assert!((kf.position() - p).norm() < 1e-9);
+        prop_assert!((oe.filter(t, &p).unwrap() - p).norm() < 1e-9);
+        prop_assert!(oq.filter(t, &q).unwrap().angle_to(&q) < 1e-6);
+        prop_assert!(pf.estimate().angle_to(&q) < 0.02, "pf {} rad off", pf.estimate().angle_to(&q));
+        let o = last.unwrap();
+        prop_assert!((o.position - p).norm() < 1e-9);
+        prop_assert!(o.orientation.angle_to(&q) < 0.02);
+    }
+}
