@@ -52,16 +52,20 @@ pub enum Strategy {
     Rule1Fec,
     /// Every gap waits for its retransmission, like TCP.
     RetransmitAll,
+    /// Rule 1 with batching and XOR parity over groups of three frames instead of
+    /// redundancy; gaps wait up to 120 ms for the parity frame.
+    Rule1Xor,
 }
 
 impl Strategy {
     /// Every strategy, in table order.
-    pub const ALL: [Strategy; 5] = [
+    pub const ALL: [Strategy; 6] = [
         Strategy::Hold,
         Strategy::Linear,
         Strategy::Rule1,
         Strategy::Rule1Fec,
         Strategy::RetransmitAll,
+        Strategy::Rule1Xor,
     ];
     /// The strategy the server uses by default.
     pub const RECOMMENDED: Strategy = Strategy::Rule1Fec;
@@ -74,6 +78,7 @@ impl Strategy {
             Strategy::Rule1 => "rule1",
             Strategy::Rule1Fec => "rule1-fec",
             Strategy::RetransmitAll => "retransmit-all",
+            Strategy::Rule1Xor => "rule1-xor",
         }
     }
 
@@ -91,6 +96,12 @@ impl Strategy {
             Strategy::Linear => any_gap(FitMethod::Linear),
             Strategy::Rule1 => FitConfig::rule1(n0),
             Strategy::Rule1Fec => FitConfig::for_link(n0, link),
+            Strategy::Rule1Xor => FitConfig {
+                redundancy: 0,
+                parity: 3,
+                long_gap: LongGap::Deadline { after_us: 120_000 },
+                ..FitConfig::recommended(n0)
+            },
             Strategy::RetransmitAll => FitConfig {
                 n0: 0,
                 max_gap: 65_536,
@@ -270,7 +281,8 @@ impl LinkBenchConfig {
 /// One result row; the field names are the stable JSON of `farhand bench link --json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LinkBenchRow {
-    /// Strategy name (`hold`, `linear`, `rule1`, `rule1-fec`, `retransmit-all`, `recommended`).
+    /// Strategy name (`hold`, `linear`, `rule1`, `rule1-fec`, `retransmit-all`, `rule1-xor`,
+    /// `recommended`).
     pub strategy: String,
     /// Impairment label.
     pub impairment: String,

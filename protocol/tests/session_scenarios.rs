@@ -467,3 +467,35 @@ fn a_stalled_reliable_channel_never_delays_motion() {
     assert_eq!(got.len(), 27);
     assert!(p.a.stats().retransmissions > 0);
 }
+
+#[test]
+fn xor_parity_rebuilds_one_lost_frame_per_group() {
+    let mut f = FitConfig::recommended(3);
+    f.redundancy = 0;
+    f.parity = 4;
+    // Frames end at samples 2, 5, 8, ...: drop one frame in the first group (rebuilt from
+    // parity, no NACK) and two in the third (parity cannot help: the 6-sample gap is
+    // NACKed and resent within the 100 ms deadline on this 10 ms link).
+    let p = run_fit(fit_cfg(f), 60, &[5, 26, 29], 10.0);
+    let a = p.a.stats();
+    let b = p.b.stats();
+    assert_eq!(b.fec_recovered, 1, "{b:?}");
+    assert_eq!(b.fitted, 0, "{b:?}");
+    assert_eq!(b.delivered, 60);
+    assert_eq!(b.nacks_sent, 1);
+    assert!(a.retransmissions >= 1);
+    let order: Vec<u32> = p
+        .b_events
+        .iter()
+        .filter_map(|(_, e)| match e {
+            Event::Message {
+                channel: 2, seq, ..
+            }
+            | Event::Fitted {
+                channel: 2, seq, ..
+            } => Some(*seq),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(order, (0..60).collect::<Vec<_>>());
+}

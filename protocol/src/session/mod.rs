@@ -64,8 +64,10 @@
 //! frames (reliable, latest) or samples (fit) per channel, 1.5 years of a 90 Hz stream.
 
 mod bundle;
+mod parity;
 
 pub use bundle::{BUNDLE_KIND, MAX_BUNDLE_SAMPLES};
+pub use parity::{MAX_PARITY_GROUP, PARITY_KIND};
 
 use crate::fit::{FitMethod, Sample};
 use crate::frame::{AckFields, FrameView, MAX_PAYLOAD, NO_ACK, field};
@@ -168,6 +170,10 @@ pub struct FitConfig {
     pub max_held: usize,
     /// Sent samples kept for retransmission on NACK.
     pub history: usize,
+    /// XOR parity: one parity frame after every `parity` bundles (0 = off, else 2..=16).
+    /// Every frame is then a bundle, even of one sample.
+    #[serde(default)]
+    pub parity: u8,
 }
 
 impl FitConfig {
@@ -184,6 +190,7 @@ impl FitConfig {
             redundancy: 0,
             max_held: 1024,
             history: 1024,
+            parity: 0,
         }
     }
 
@@ -201,6 +208,7 @@ impl FitConfig {
             redundancy: 6,
             max_held: 512,
             history: 512,
+            parity: 0,
         }
     }
 }
@@ -334,6 +342,9 @@ impl SessionConfig {
                     if f.max_held == 0 || f.max_held > 65_536 {
                         return bad("max_held must be in 1..=65536");
                     }
+                    if f.parity == 1 || usize::from(f.parity) > MAX_PARITY_GROUP {
+                        return bad("parity must be 0 or in 2..=16");
+                    }
                     if f.n0 > f.max_gap {
                         return bad("n0 must not exceed max_gap");
                     }
@@ -435,6 +446,8 @@ pub struct Stats {
     pub unknown_channel: u64,
     /// Duplicate or too-late frames and samples dropped.
     pub duplicates: u64,
+    /// Bundles rebuilt from XOR parity.
+    pub fec_recovered: u64,
     /// Latest-wins frames dropped because a newer one was already delivered.
     pub stale: u64,
     /// Messages delivered as received.
@@ -542,6 +555,8 @@ struct FitTx {
     pending_since: Option<Time>,
     history: VecDeque<Hist>,
     resend: BTreeSet<u32>,
+    parity_group: Vec<Vec<u8>>,
+    parity_ready: Option<Vec<u8>>,
 }
 
 #[derive(Debug, Default)]
@@ -554,6 +569,7 @@ struct FitRx {
     nacked: BTreeMap<u32, Time>,
     ack_dirty: bool,
     dirty: bool,
+    recent: BTreeMap<u32, Vec<u8>>,
 }
 
 #[derive(Debug, Default)]
@@ -687,6 +703,9 @@ fn from_sample(template: &Message, s: &Sample) -> Option<Message> {
 /// link; sessions do this internally.
 pub fn decode_datagram(bytes: &[u8]) -> Result<(u8, Vec<(u32, Message)>), FrameError> {
     let view = FrameView::new_checked(bytes)?;
+    if view.kind_byte() == PARITY_KIND {
+        return Ok((view.channel(), Vec::new()));
+    }
     if view.kind_byte() == BUNDLE_KIND {
         let (first, samples) =
             bundle::decode(view.payload()).map_err(|_| FrameError::UnknownKind(BUNDLE_KIND))?;
@@ -968,6 +987,14 @@ impl Session {
                     if let Some(i) = self.chan_index(channel)
                         && matches!(self.chans[i], Chan::Fit { .. })
                     {
+                        if let Chan::Fit { cfg, rx, .. } = &mut self.chans[i]
+                            && cfg.parity > 0
+                        {
+                            rx.recent.insert(first, view.payload().to_vec());
+                            while rx.recent.len() > 4 * MAX_PARITY_GROUP {
+                                rx.recent.pop_first();
+                            }
+                        }
                         for (k, m) in samples.into_iter().enumerate() {
                             self.on_sample(i, first + k as u32, m);
                         }
@@ -987,6 +1014,10 @@ impl Session {
             }
             return;
         }
+        if view.kind_byte() == PARITY_KIND {
+            self.on_parity(channel, view.payload());
+            return;
+        }
         let frame = match Frame::parse(&view) {
             Ok(f) => f,
             Err(error) => {
@@ -1003,6 +1034,55 @@ impl Session {
             }
             message => self.on_data(channel, seq, message),
         }
+    }
+
+    fn on_parity(&mut self, channel: u8, payload: &[u8]) {
+        let p = match parity::decode(payload) {
+            Ok(p) => p,
+            Err(reason) => {
+                self.stats.invalid += 1;
+                self.events.push_back(Event::Corrupt {
+                    error: FrameError::MalformedPayload {
+                        kind: Kind::Nack,
+                        reason,
+                    },
+                });
+                return;
+            }
+        };
+        let Some(i) = self.chan_index(channel) else {
+            self.stats.unknown_channel += 1;
+            return;
+        };
+        let Chan::Fit { rx, .. } = &mut self.chans[i] else {
+            self.stats.unknown_channel += 1;
+            return;
+        };
+        // Nothing to do when every member arrived.
+        if p.members.iter().all(|(s, _)| rx.recent.contains_key(s)) {
+            return;
+        }
+        let next = rx.next.unwrap_or(0);
+        let recent = &rx.recent;
+        let Some(bytes) = parity::recover(&p, |s, len| {
+            recent.get(&s).filter(|b| b.len() == len).map(Vec::as_slice)
+        }) else {
+            return;
+        };
+        let Ok((first, samples)) = bundle::decode(&bytes) else {
+            self.stats.invalid += 1;
+            return;
+        };
+        if u64::from(first) + samples.len() as u64 <= u64::from(next) {
+            // Too late: that part of the stream was already delivered or fitted.
+            return;
+        }
+        rx.recent.insert(first, bytes);
+        self.stats.fec_recovered += 1;
+        for (k, m) in samples.into_iter().enumerate() {
+            self.on_sample(i, first + k as u32, m);
+        }
+        self.process_fit(i);
     }
 
     fn on_data(&mut self, channel: u8, seq: u32, message: Message) {
@@ -1119,14 +1199,26 @@ impl Session {
                 Some((s, t)) if s == next => t,
                 _ => now,
             };
-            let resolve = n <= cfg.n0
+            // With XOR parity on a deadline, a gap waits (up to the deadline) for the
+            // parity frame that can rebuild it, even when it is short enough to fit.
+            let deadline_passed = match cfg.long_gap {
+                LongGap::Deadline { after_us } => since.plus(after_us) <= now,
+                _ => true,
+            };
+            let parity_wait = cfg.parity > 0
+                && matches!(cfg.long_gap, LongGap::Deadline { .. })
+                && !deadline_passed;
+            let resolve = (n <= cfg.n0 && !parity_wait)
                 || n > cfg.max_gap
                 || rx.buf.len() > cfg.max_held
                 || match cfg.long_gap {
                     LongGap::Fit => true,
                     LongGap::Hold => false,
-                    // A resend cannot beat the deadline when the RTT exceeds it: fit now.
-                    LongGap::Deadline { after_us } => since.plus(after_us) <= now || rtt > after_us,
+                    // A resend cannot beat the deadline when the RTT exceeds it: fit now
+                    // (unless parity may still rebuild the gap).
+                    LongGap::Deadline { after_us } => {
+                        deadline_passed || (rtt > after_us && cfg.parity == 0)
+                    }
                 };
             if resolve {
                 Self::fill_gap(cfg, rx, channel, next, b, &mut self.events, &mut self.stats);
@@ -1135,6 +1227,10 @@ impl Session {
                 continue;
             }
             rx.gap_since = Some((next, since));
+            if n <= cfg.n0 {
+                // Short gap held only for parity: no NACK.
+                break;
+            }
             // NACK every missing sample up to the newest held one (not only the first
             // gap), so that gaps recover in parallel, each at most once per RTT.
             let last = rx.buf.keys().next_back().copied().unwrap_or(b);
@@ -1585,10 +1681,16 @@ impl Session {
     }
 
     /// Emits samples `seqs` (consecutive, from history or fresh) as one frame.
-    fn fit_frame(&mut self, channel: u8, first: u32, msgs: &[&Message]) -> (Vec<u8>, usize) {
+    fn fit_frame(
+        &mut self,
+        channel: u8,
+        first: u32,
+        msgs: &[&Message],
+        force_bundle: bool,
+    ) -> (Vec<u8>, usize, Option<Vec<u8>>) {
         let ack = self.pick_ack();
         let now = self.now;
-        if msgs.len() == 1 {
+        if msgs.len() == 1 && !force_bundle {
             let f = Frame {
                 channel,
                 seq: first,
@@ -1596,7 +1698,7 @@ impl Session {
                 ack,
                 message: msgs[0].clone(),
             };
-            return (f.to_bytes(), 1);
+            return (f.to_bytes(), 1, None);
         }
         let mut payload = Vec::with_capacity(128);
         let taken = bundle::encode(first, msgs, MAX_PAYLOAD, &mut payload);
@@ -1604,6 +1706,7 @@ impl Session {
         (
             emit_raw(BUNDLE_KIND, channel, last, now, ack, &payload),
             taken,
+            Some(payload),
         )
     }
 
@@ -1640,7 +1743,7 @@ impl Session {
             (first, msgs)
         };
         let refs: Vec<&Message> = msgs.iter().collect();
-        let (bytes, taken) = self.fit_frame(channel, first, &refs);
+        let (bytes, taken, _) = self.fit_frame(channel, first, &refs, false);
         if let Chan::Fit { tx, .. } = &mut self.chans[i] {
             let front = tx.history.front().map_or(0, |h| h.seq);
             for s in first..first + taken as u32 {
@@ -1660,10 +1763,15 @@ impl Session {
     fn fit_new(&mut self, i: usize) -> Option<Vec<u8>> {
         let channel = self.ids[i];
         let now = self.now;
-        let (first, msgs, n_new) = {
+        let (first, msgs, n_new, parity) = {
             let Chan::Fit { cfg, tx, .. } = &mut self.chans[i] else {
                 return None;
             };
+            if let Some(p) = tx.parity_ready.take() {
+                let payload = p;
+                let ack = None;
+                return Some(emit_raw(PARITY_KIND, channel, 0, now, ack, &payload));
+            }
             let batch = usize::from(cfg.batch);
             let due = tx.pending.len() >= batch
                 || tx
@@ -1688,10 +1796,10 @@ impl Session {
             let first = first_new - red.len() as u32;
             let mut msgs = red;
             msgs.extend(tx.pending.iter().take(n_new).map(|(_, m)| m.clone()));
-            (first, msgs, n_new)
+            (first, msgs, n_new, cfg.parity)
         };
         let refs: Vec<&Message> = msgs.iter().collect();
-        let (bytes, taken) = self.fit_frame(channel, first, &refs);
+        let (bytes, taken, payload) = self.fit_frame(channel, first, &refs, parity > 0);
         let n_red = msgs.len() - n_new;
         let sent_new = taken.saturating_sub(n_red);
         if let Chan::Fit { cfg, tx, .. } = &mut self.chans[i] {
@@ -1715,6 +1823,13 @@ impl Session {
             } else {
                 Some(now)
             };
+            if let Some(p) = payload.filter(|_| parity > 0 && sent_new > 0) {
+                tx.parity_group.push(p);
+                if tx.parity_group.len() >= usize::from(parity) {
+                    tx.parity_ready = parity::encode(&tx.parity_group);
+                    tx.parity_group.clear();
+                }
+            }
         }
         if sent_new == 0 {
             // Nothing new fitted (an oversized sample): drop it rather than stall.
