@@ -49,7 +49,9 @@
 //!   ([`LongGap::Deadline`]), or it is fitted at once ([`LongGap::Fit`]). Gaps longer than
 //!   `max_gap` are never fitted: the receiver resumes from fresh data ([`Event::Skipped`]).
 //!   Senders may batch several samples per frame and repeat the previous `redundancy`
-//!   samples in every frame (quantized, delta-coded bundles, see [`BUNDLE_KIND`]).
+//!   samples in every frame (quantized, delta-coded bundles, see [`BUNDLE_KIND`]), and/or
+//!   follow every `parity` bundles with an XOR parity frame that rebuilds any one of them
+//!   ([`PARITY_KIND`]).
 //!   Full buffers drop the oldest samples.
 //! - [`Policy::Latest`]: newest wins: an older or duplicate frame is dropped; never
 //!   retransmitted; an unsent message is replaced by a newer one.
