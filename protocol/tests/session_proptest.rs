@@ -2,7 +2,7 @@
 //! between two sessions, checking the delivery invariants of every policy.
 
 use farhand_protocol::message::{MotionTarget, Pose, SpeechText, TranscriptSource};
-use farhand_protocol::session::{Event, Session, SessionConfig, Time};
+use farhand_protocol::session::{Event, FitConfig, Policy, Session, SessionConfig, Time};
 use farhand_protocol::{Message, channel};
 use proptest::prelude::*;
 
@@ -168,8 +168,17 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(64))]
 
     #[test]
-    fn invariants_hold_under_any_interleaving(ops in proptest::collection::vec(op(), 1..400)) {
-        let cfg = SessionConfig::farhand();
+    fn invariants_hold_under_any_interleaving(
+        ops in proptest::collection::vec(op(), 1..400),
+        variant in 0u8..3,
+    ) {
+        // The default channels, XOR parity instead of redundancy, or the paper's Rule 1.
+        let motion_cfg = match variant {
+            0 => FitConfig::recommended(3),
+            1 => FitConfig { redundancy: 0, parity: 3, ..FitConfig::recommended(3) },
+            _ => FitConfig::rule1(3),
+        };
+        let cfg = SessionConfig::farhand().with_channel(channel::MOTION, Policy::Fit(motion_cfg));
         let mut w = World {
             a: Session::new(cfg.clone()).unwrap(),
             b: Session::new(cfg).unwrap(),
