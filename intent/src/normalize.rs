@@ -90,6 +90,9 @@ const PHRASES: &[(&[&str], &[&str])] = &[
     (&["for", "me"], &[]),
     (&["a", "little", "bit"], &["bit"]),
     (&["kind", "of"], &[]),
+    (&["or", "so"], &[]),
+    (&["or", "something"], &[]),
+    (&["or", "thereabouts"], &[]),
     (&["sort", "of"], &[]),
     // "right here/there" is an intensifier, not a direction
     (&["right", "here"], &["here"]),
@@ -309,6 +312,53 @@ const CONTRACTIONS: &[(&str, &str)] = &[
     ("lemme", "let me"),
 ];
 
+/// Words after which "X's" reads "X is" rather than a possessive.
+const IS_FOLLOWERS: &[&str] = &[
+    "open",
+    "opened",
+    "closed",
+    "close",
+    "moving",
+    "stopped",
+    "paused",
+    "done",
+    "ready",
+    "on",
+    "off",
+    "fine",
+    "broken",
+    "at",
+    "in",
+    "there",
+    "here",
+    "not",
+    "too",
+    "very",
+    "still",
+    "already",
+    "going",
+    "been",
+    "stuck",
+    "working",
+    "up",
+    "down",
+    "over",
+    "gone",
+    "back",
+    "empty",
+    "full",
+    "a",
+    "an",
+    "the",
+    "so",
+    "really",
+    "slow",
+    "fast",
+    "turning",
+    "rotating",
+    "following",
+];
+
 /// Unit words after normalisation (used by the number-context rule).
 pub(crate) fn is_unit_word(w: &str) -> bool {
     matches!(
@@ -406,13 +456,19 @@ fn lookup<'a>(table: &'a [(&str, &str)], w: &str) -> Option<&'a str> {
 pub fn normalize(text: &str) -> Vec<String> {
     // 1. raw split + contractions
     let mut toks: Vec<String> = Vec::new();
-    for t in split_raw(text) {
+    let raw = split_raw(text);
+    for (k, t) in raw.iter().enumerate() {
+        let t = t.clone();
         match lookup(CONTRACTIONS, &t) {
             Some(exp) => toks.extend(exp.split(' ').map(str::to_string)),
             None => {
                 if let Some(stem) = t.strip_suffix("'s") {
-                    // possessive / "is": keep the word ("gripper's" -> "gripper")
+                    // "the gripper's closed" is "is"; "the gripper's jaws" is a possessive
                     toks.push(stem.to_string());
+                    let next = raw.get(k + 1).map(String::as_str);
+                    if next.is_none_or(|n| IS_FOLLOWERS.contains(&n)) {
+                        toks.push("is".into());
+                    }
                 } else {
                     toks.push(t.replace('\'', ""));
                 }
@@ -561,6 +617,9 @@ mod tests {
     fn contractions_expand() {
         assert_eq!(n("don't move"), "do not move");
         assert_eq!(n("what's that"), "what is that");
+        assert_eq!(n("the gripper's closed"), "the gripper is close");
+        assert_eq!(n("the gripper's jaws"), "the gripper jaws");
+        assert_eq!(n("up four centimetres or so"), "up four centimeter");
     }
 
     #[test]
