@@ -39,6 +39,8 @@ pub struct FusionParams {
     pub min_point_confidence: f32,
     /// Lowest confidence of a gesture-only command.
     pub min_command_confidence: f32,
+    /// Lowest speech-recogniser confidence of a transcript that is parsed at all.
+    pub min_speech_confidence: f32,
     /// How long an open palm must be held to pause, microseconds.
     pub palm_hold_us: u64,
     /// Labels of pointing gestures.
@@ -60,6 +62,7 @@ impl Default for FusionParams {
             word_us: 330_000,
             min_point_confidence: 0.5,
             min_command_confidence: 0.7,
+            min_speech_confidence: 0.3,
             palm_hold_us: 500_000,
             point_labels: vec!["point".into(), "pointing".into()],
             palm_labels: vec!["open_palm".into(), "palm".into(), "paper".into()],
@@ -85,6 +88,7 @@ impl FusionParams {
         }
         if !(0.0..=1.0).contains(&self.min_point_confidence)
             || !(0.0..=1.0).contains(&self.min_command_confidence)
+            || !(0.0..=1.0).contains(&self.min_speech_confidence)
         {
             return Err(IntentError::InvalidParam(
                 "confidences must be in [0, 1]".into(),
@@ -212,6 +216,21 @@ impl Fuser {
     /// Feeds a transcript. Interim (non-final) transcripts are ignored.
     pub fn push_speech(&mut self, s: &SpeechText) {
         if !s.is_final {
+            return;
+        }
+        if s.confidence.is_nan() || s.confidence < self.params.min_speech_confidence {
+            let c = if s.confidence.is_nan() {
+                0.0
+            } else {
+                f64::from(s.confidence)
+            };
+            self.emit(FusedOutput {
+                time_us: s.time_us,
+                heard: Some(s.text.clone()),
+                gesture: None,
+                source: Source::Speech,
+                result: IntentResult::rejected(None, c, "I did not hear that clearly"),
+            });
             return;
         }
         match self.parser.analyse_text(&s.text) {

@@ -124,6 +124,16 @@ fn gesture_only_commands_and_follow_state() {
     f.push_speech(&speech(9 * S, "stop following my hand"));
     assert_eq!(drain(&mut f, 10 * S)[0].result.op, Some(Op::StopFollow));
     assert!(!f.is_following());
+    // a transcript the recogniser itself doubts is not parsed
+    let mut doubtful = speech(10 * S + 500_000, "move 5 cm left");
+    doubtful.confidence = 0.1;
+    f.push_speech(&doubtful);
+    let out = drain(&mut f, 11 * S);
+    assert!(!out[0].result.understood);
+    assert_eq!(
+        out[0].result.reason.as_deref(),
+        Some("I did not hear that clearly")
+    );
     // interim transcripts are ignored
     let mut interim = speech(11 * S, "stop");
     interim.is_final = false;
