@@ -1,7 +1,8 @@
 //! Prints the feature-set comparison (the paper's Figs 10-11) as JSON: one model per feature set
 //! trained on synthetic players and scored on held-out players.
 //!
-//! `cargo run --release -p farhand-gesture --example report -- [--seed 0] [--sets all|singles|NAME,NAME]`
+//! `cargo run --release -p farhand-gesture --example report -- [--seed 0] [--sets all|singles|NAME,NAME]
+//!    [--train-players N] [--train-repeats N] [--epochs N]`
 //!
 //! With `--game`, plays the finger-guessing game with the committed model against the held-out
 //! synthetic players instead and prints that report.
@@ -15,6 +16,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut seed = 0u64;
     let mut sets = FeatureSet::all_combinations();
     let mut game = false;
+    let mut experiment = SynthExperiment::default();
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
@@ -34,13 +36,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 };
             }
             "--game" => game = true,
+            "--train-players" => {
+                experiment.train_players = args
+                    .next()
+                    .ok_or("--train-players needs a value")?
+                    .parse()?
+            }
+            "--train-repeats" => {
+                experiment.train_repeats = args
+                    .next()
+                    .ok_or("--train-repeats needs a value")?
+                    .parse()?
+            }
+            "--epochs" => {
+                experiment.lstm.epochs = args.next().ok_or("--epochs needs a value")?.parse()?
+            }
             other => return Err(format!("unknown argument {other}").into()),
         }
     }
-    let experiment = SynthExperiment {
-        seed,
-        ..SynthExperiment::default()
-    };
+    experiment.seed = seed;
     if game {
         let r = game_report(&bundled_hand_model()?, &experiment, &GameParams::default())?;
         println!("{}", serde_json::to_string_pretty(&r)?);

@@ -10,7 +10,8 @@
 //!   [`LstmParams::seed`]; candle's own initialisers use an unseeded generator, so every variable
 //!   is overwritten before the first step. Same seed and data, same model bytes.
 //! * [`LstmModel`] runs inference in plain `f32` loops over the trained weights: one step is
-//!   `4H x (D + H)` multiply-adds, and this avoids candle's per-operation allocations in the
+//!   `4H x (D + H)` multiply-adds over `[W_ih | W_hh]` rows (the recurrent half skipped on the
+//!   first step, where h = 0), and this avoids candle's per-operation allocations in the
 //!   per-frame path. A unit test checks it against candle's `LSTM::step` on the same weights.
 //! * [`LstmModel::to_bytes`] writes a safetensors file (tensors `input_mean`, `input_std`,
 //!   `lstm.weight_ih` `[4H, D]`, `lstm.weight_hh` `[4H, H]`, `lstm.bias` `[4H]` (= b_ih + b_hh),
@@ -159,6 +160,8 @@ pub struct LstmModel {
     std: Vec<f32>,
     w_ih: Vec<f32>,
     w_hh: Vec<f32>,
+    /// `[W_ih | W_hh]` row by row (`4H x (D + H)`), the layout the step reads.
+    w_cat: Vec<f32>,
     bias: Vec<f32>,
     w_out: Vec<f32>,
     b_out: Vec<f32>,
@@ -172,7 +175,10 @@ pub struct LstmState {
     /// Cell `c`.
     pub c: Vec<f32>,
     gates: Vec<f32>,
-    x: Vec<f32>,
+    /// `[normalised x | h_{t-1}]`.
+    xh: Vec<f32>,
+    /// No step taken yet (h = 0, so the recurrent product is skipped).
+    fresh: bool,
 }
 
 #[inline]
@@ -196,6 +202,21 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 #[inline]
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
+}
+
+/// `tanh` through one `exp` (faster than `f32::tanh`; within 1e-6 of it).
+#[inline]
+fn tanh(x: f32) -> f32 {
+    2.0 * sigmoid(2.0 * x) - 1.0
+}
+
+fn concat_rows(w_ih: &[f32], w_hh: &[f32], d: usize, h: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(w_ih.len() + w_hh.len());
+    for (a, b) in w_ih.chunks_exact(d).zip(w_hh.chunks_exact(h)) {
+        out.extend_from_slice(a);
+        out.extend_from_slice(b);
+    }
+    out
 }
 
 fn softmax(logits: &mut [f32]) {
@@ -228,7 +249,8 @@ impl LstmModel {
             h: vec![0.0; h],
             c: vec![0.0; h],
             gates: vec![0.0; 4 * h],
-            x: vec![0.0; self.meta.dim],
+            xh: vec![0.0; self.meta.dim + h],
+            fresh: true,
         }
     }
 
@@ -248,33 +270,34 @@ impl LstmModel {
         if state.h.len() != h
             || state.c.len() != h
             || state.gates.len() != 4 * h
-            || state.x.len() != d
+            || state.xh.len() != d + h
         {
             return Err(GestureError::Data(
                 "state does not belong to this model".into(),
             ));
         }
-        for ((x, f), (m, s)) in state
-            .x
+        for ((x, f), (m, s)) in state.xh[..d]
             .iter_mut()
             .zip(frame)
             .zip(self.mean.iter().zip(&self.inv_std))
         {
             *x = (f - m) * s;
         }
-        for r in 0..4 * h {
-            state.gates[r] = self.bias[r]
-                + dot(&self.w_ih[r * d..(r + 1) * d], &state.x)
-                + dot(&self.w_hh[r * h..(r + 1) * h], &state.h);
+        state.xh[d..].copy_from_slice(&state.h);
+        let row = d + h;
+        let used = if state.fresh { d } else { row };
+        for (r, g) in state.gates.iter_mut().enumerate() {
+            *g = self.bias[r] + dot(&self.w_cat[r * row..r * row + used], &state.xh[..used]);
         }
         for k in 0..h {
             let i = sigmoid(state.gates[k]);
             let f = sigmoid(state.gates[h + k]);
-            let g = state.gates[2 * h + k].tanh();
+            let g = tanh(state.gates[2 * h + k]);
             let o = sigmoid(state.gates[3 * h + k]);
             state.c[k] = f * state.c[k] + i * g;
-            state.h[k] = o * state.c[k].tanh();
+            state.h[k] = o * tanh(state.c[k]);
         }
+        state.fresh = false;
         Ok(())
     }
 
@@ -389,12 +412,15 @@ impl LstmModel {
         if std.iter().any(|&s| s <= 0.0) {
             return Err(bad("input_std must be positive".into()));
         }
+        let w_ih = get("lstm.weight_ih", &[4 * h, d])?;
+        let w_hh = get("lstm.weight_hh", &[4 * h, h])?;
         Ok(LstmModel {
             mean: get("input_mean", &[d])?,
             inv_std: std.iter().map(|s| 1.0 / s).collect(),
             std,
-            w_ih: get("lstm.weight_ih", &[4 * h, d])?,
-            w_hh: get("lstm.weight_hh", &[4 * h, h])?,
+            w_cat: concat_rows(&w_ih, &w_hh, d, h),
+            w_ih,
+            w_hh,
             bias: get("lstm.bias", &[4 * h])?,
             w_out: get("head.weight", &[c, h])?,
             b_out: get("head.bias", &[c])?,
@@ -554,6 +580,8 @@ pub fn fit(
         Ok(v.as_tensor().flatten_all()?.to_vec1::<f32>()?)
     };
     let b_ih = take("lstm.bias_ih_l0")?;
+    let w_ih = take("lstm.weight_ih_l0")?;
+    let w_hh = take("lstm.weight_hh_l0")?;
     let b_hh = take("lstm.bias_hh_l0")?;
     let model = LstmModel {
         meta: ModelMeta {
@@ -568,8 +596,9 @@ pub fn fit(
         inv_std: std.iter().map(|s| 1.0 / s).collect(),
         mean,
         std,
-        w_ih: take("lstm.weight_ih_l0")?,
-        w_hh: take("lstm.weight_hh_l0")?,
+        w_cat: concat_rows(&w_ih, &w_hh, d, h),
+        w_ih,
+        w_hh,
         bias: b_ih.iter().zip(&b_hh).map(|(a, b)| a + b).collect(),
         w_out: take("head.weight")?,
         b_out: take("head.bias")?,

@@ -66,12 +66,15 @@ impl Default for SynthExperiment {
     fn default() -> Self {
         SynthExperiment {
             seed: 0,
-            train_players: 10,
+            train_players: 24,
             test_players: 5,
             train_repeats: 8,
             test_repeats: 4,
             window: WindowParams::default(),
-            lstm: LstmParams::default(),
+            lstm: LstmParams {
+                epochs: 20,
+                ..LstmParams::default()
+            },
         }
     }
 }
@@ -244,10 +247,15 @@ pub struct FeatureSetRow {
     pub accuracy: f64,
     /// Held-out macro F1 at completion.
     pub macro_f1: f64,
+    /// Held-out accuracy at completion over the paper's three classes only (rock, paper and
+    /// scissors throws; a prediction of any of the five classes counts).
+    pub rps_accuracy: f64,
     /// Mean earliest fraction of the transition from which the prediction stays right.
     pub mean_first_correct_fraction: f64,
     /// Accuracy on the training windows.
     pub train_accuracy: f64,
+    /// Held-out confusion at completion, `[true][predicted]` in [`Shape`] order.
+    pub confusion: Vec<Vec<u32>>,
 }
 
 /// The feature-set comparison.
@@ -259,6 +267,25 @@ pub struct FeatureSetReport {
     pub test_transitions: usize,
     /// One row per feature set.
     pub rows: Vec<FeatureSetRow>,
+}
+
+/// Accuracy over the rows of rock, paper and scissors of a [`Shape`]-ordered confusion matrix.
+pub fn rps_accuracy(confusion: &[Vec<u32>]) -> f64 {
+    let rows = [Shape::Rock, Shape::Paper, Shape::Scissors].map(Shape::index);
+    let total: u32 = rows
+        .iter()
+        .filter_map(|&r| confusion.get(r))
+        .flatten()
+        .sum();
+    let right: u32 = rows
+        .iter()
+        .filter_map(|&r| confusion.get(r).and_then(|row| row.get(r)))
+        .sum();
+    if total == 0 {
+        0.0
+    } else {
+        f64::from(right) / f64::from(total)
+    }
 }
 
 /// Trains and evaluates one model per feature set (deterministic given the experiment).
@@ -281,8 +308,10 @@ pub fn feature_set_report(
             dim: set.dim(),
             accuracy: curve.completion.accuracy,
             macro_f1: curve.completion.macro_f1,
+            rps_accuracy: rps_accuracy(&curve.completion.confusion),
             mean_first_correct_fraction: curve.mean_first_correct_fraction,
             train_accuracy: metrics.train_accuracy,
+            confusion: curve.completion.confusion,
         });
     }
     Ok(FeatureSetReport {
@@ -402,8 +431,12 @@ pub struct GameReport {
     pub draws: usize,
     /// Void rounds (no settled rock, paper or scissors).
     pub void: usize,
-    /// Rounds where the robot committed before the operator's hand had settled.
+    /// Rounds the game itself flagged `early` (committed before the classifier was sure of the
+    /// operator's final shape).
     pub early: usize,
+    /// Paper and scissors throws the robot committed on before the frame that completes the
+    /// transition (ground truth from the generator).
+    pub committed_before_completion: usize,
     /// Paper and scissors throws committed on, and the mean fraction of their transition seen
     /// at the commit (rock throws are answered at the shoot beat instead).
     pub moving_throws: usize,
@@ -445,6 +478,7 @@ pub fn game_report(
         draws: 0,
         void: 0,
         early: 0,
+        committed_before_completion: 0,
         moving_throws: 0,
         mean_commit_fraction: 0.0,
     };
@@ -485,6 +519,7 @@ pub fn game_report(
             && done.predicted != Shape::Rock
         {
             r.moving_throws += 1;
+            r.committed_before_completion += usize::from(i < trial.completion_frame());
             frac_sum += f64::from(trial.progress_at(i));
         }
     }
@@ -530,6 +565,14 @@ mod tests {
         // even a tiny model beats chance (0.2) on the angle features
         assert!(r.rows[1].train_accuracy > 0.4, "{:?}", r.rows[1]);
         assert!(feature_set_report(&tiny(), &[]).is_err());
+        let c = vec![
+            vec![9, 1, 0, 0, 0],
+            vec![0, 10, 0, 0, 0],
+            vec![0, 0, 10, 0, 0],
+            vec![0, 0, 0, 1, 9],
+            vec![5; 5],
+        ];
+        assert!((rps_accuracy(&c) - 29.0 / 30.0).abs() < 1e-12);
     }
 
     #[test]
@@ -585,5 +628,6 @@ mod tests {
         // the committed model wins most rounds against an unseen player
         assert!(r.robot_wins >= 6, "{r:?}");
         assert!((0.0..=1.0).contains(&r.mean_commit_fraction));
+        assert!(r.committed_before_completion <= r.moving_throws);
     }
 }
