@@ -28,7 +28,15 @@
 //! The crate is pure: no files, no clock (times are arguments), no printing. A command it is
 //! unsure of is never understood: out-of-domain text, low calibrated confidence, questions,
 //! negations, cut-off sentences, missing or conflicting slots and values beyond the safety limits
-//! all come back as `understood: false` with a short reason.
+//! all come back as `understood: false` with a short reason. The one deliberate exception leans
+//! the safe way: an unsure utterance that says "stop" (or "halt", "freeze", "abort", "emergency")
+//! as a word of its own becomes `stop`.
+//!
+//! Data and model: `data/train.jsonl` is [`corpus::generate`] with default parameters (templates
+//! plus `data/handwritten.tsv`); `models/intent.json` is [`train`] on it with default parameters
+//! (`cargo run --release -p farhand-intent --example train` rewrites both, bit for bit);
+//! [`IntentParser::default`] embeds that model at compile time. `data/heldout.jsonl` and
+//! `data/heldout_blind.jsonl` are evaluation splits written separately from the templates.
 
 #![warn(missing_docs)]
 

@@ -159,3 +159,80 @@ fn jsonl_lines() {
             .starts_with("bad input line")
     );
 }
+
+#[test]
+fn arbitrary_text_never_panics_and_never_exceeds_the_limits() {
+    use farhand_intent::corpus::SplitMix64;
+    let p = p();
+    let words = [
+        "move",
+        "10",
+        "cm",
+        "left",
+        "rotate",
+        "999999999999",
+        "1e309",
+        "point",
+        "and",
+        "a",
+        "half",
+        "degrees",
+        "this",
+        "way",
+        "stop",
+        "é",
+        "日本",
+        "-",
+        ".",
+        "'s",
+        "don't",
+        "°",
+        "%",
+        "inch",
+        "minus",
+        "hundred",
+        "thousand",
+        "there",
+        "?",
+        "meter",
+        "turn",
+        "clockwise",
+        "up",
+        "foot",
+    ];
+    let mut r = SplitMix64::new(99);
+    for _ in 0..3000 {
+        let n = r.below(14);
+        let mut s = String::new();
+        for _ in 0..n {
+            s.push_str(r.pick(&words));
+            if r.chance(0.8) {
+                s.push(' ');
+            }
+        }
+        let res = p.parse(
+            &s,
+            if r.chance(0.5) {
+                Some([0.0, 0.0, 0.0])
+            } else {
+                Some([1.0, 2.0, 2.0])
+            },
+        );
+        assert!((0.0..=1.0).contains(&res.confidence), "{s:?}");
+        if res.understood {
+            if let (Some(v), Some(u)) = (res.val, res.unit) {
+                let si = f64::from(v) * u.to_si();
+                if u == Unit::Deg {
+                    assert!(v > 0.0 && v <= 180.0, "{s:?} -> {v} deg");
+                } else {
+                    assert!(si > 0.0 && si <= 0.5 + 1e-9, "{s:?} -> {si} m");
+                }
+            }
+        } else {
+            assert!(res.reason.is_some(), "{s:?}");
+        }
+    }
+    // very long input is bounded
+    let long = "move ten centimetres left ".repeat(2000);
+    let _ = p.parse(&long, None);
+}
