@@ -234,7 +234,7 @@ pub async fn put_link(
     let params = if value.get("preset").is_some() {
         let p: PresetBody = serde_json::from_value(value)
             .map_err(|e| ApiError::bad(format!("invalid preset body: {e}")))?;
-        LinkParams::preset(&p.preset).ok_or_else(|| {
+        crate::link::preset(&p.preset).map_err(|_| {
             ApiError::bad(format!(
                 "unknown preset {:?} (known: {})",
                 p.preset,
@@ -244,10 +244,9 @@ pub async fn put_link(
     } else {
         let p: LinkParams = serde_json::from_value(value)
             .map_err(|e| ApiError::bad(format!("invalid link parameters: {e}")))?;
-        p.check().map_err(ApiError::bad)?;
-        p
+        p.check().map_err(|e| ApiError::bad(e.to_string()))?
     };
-    hub.set_link(leg, params);
+    hub.set_link(leg, params.clone());
     Ok(Json(serde_json::json!({ "leg": leg.name(), "params": params })).into_response())
 }
 

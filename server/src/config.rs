@@ -148,7 +148,7 @@ impl ServerConfig {
             ("link_operator", &self.link_operator),
             ("link_robot", &self.link_robot),
         ] {
-            if crate::link::LinkParams::preset(p).is_none() {
+            if crate::link::preset(p).is_err() {
                 return bad(format!(
                     "{leg}: unknown preset {p:?} (known: {})",
                     crate::link::PRESETS.join(", ")

@@ -244,20 +244,24 @@ struct Legs {
 impl Legs {
     fn new(hub: &Hub, leg: Leg, seed: u64) -> Self {
         let watch = hub.link_watch(leg);
-        let p = *watch.borrow();
+        let p = watch.borrow().clone();
         Legs {
             leg,
             watch,
-            inbound: Impairment::new(p, seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 1),
-            outbound: Impairment::new(p, seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 2),
+            inbound: Impairment::new(
+                p.clone(),
+                seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 1,
+                hub.epoch,
+            ),
+            outbound: Impairment::new(p, seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 2, hub.epoch),
             reported: Default::default(),
         }
     }
 
     fn refresh(&mut self) {
         if self.watch.has_changed().unwrap_or(false) {
-            let p = *self.watch.borrow_and_update();
-            self.inbound.set_params(p);
+            let p = self.watch.borrow_and_update().clone();
+            self.inbound.set_params(p.clone());
             self.outbound.set_params(p);
         }
     }
@@ -397,6 +401,7 @@ async fn drive<I: PeerIo>(
     leg: Leg,
 ) -> Option<(ByeReason, String)> {
     let mut legs = Legs::new(hub, leg, session);
+    let lossy = io.transport() == "udp";
     let mut limit = RateLimit::new(
         hub.config.max_msgs_per_sec,
         hub.config.max_msgs_burst,
@@ -465,8 +470,9 @@ async fn drive<I: PeerIo>(
                         hub.config.max_msgs_per_sec, hub.config.max_msgs_burst
                     )));
                 }
+                legs.refresh();
                 if let Some(b) = legs.inbound.submit(now, bytes)
-                    && let Flow::Bye(r, t) = handle_bytes(hub, session, role, &mut op, &legs, &mut tally, b, now)
+                    && let Flow::Bye(r, t) = handle_bytes(hub, session, role, &mut op, &legs, &mut tally, b, now, lossy)
                 {
                     return Some((r, t));
                 }
@@ -474,7 +480,7 @@ async fn drive<I: PeerIo>(
             _ = async { sleep_until(due.unwrap_or_else(Instant::now)).await }, if due.is_some() => {
                 let now = Instant::now();
                 while let Some(b) = legs.inbound.pop_ready(now) {
-                    if let Flow::Bye(r, t) = handle_bytes(hub, session, role, &mut op, &legs, &mut tally, b, now) {
+                    if let Flow::Bye(r, t) = handle_bytes(hub, session, role, &mut op, &legs, &mut tally, b, now, lossy) {
                         return Some((r, t));
                     }
                 }
@@ -559,6 +565,7 @@ async fn send_out<I: PeerIo>(
             message,
             ingress: ing,
         } => {
+            legs.refresh();
             let bytes = seqs.frame(hub, channel, message);
             if let Some(t) = ing {
                 let len = bytes.len();
@@ -585,6 +592,7 @@ fn handle_bytes(
     tally: &mut Tally,
     bytes: Vec<u8>,
     now: Instant,
+    lossy: bool,
 ) -> Flow {
     hub.metrics
         .frame_in(bytes.get(4).copied().unwrap_or(255), bytes.len());
@@ -600,8 +608,11 @@ fn handle_bytes(
         Err(e) => {
             hub.metrics.frame_error(e.name());
             tally.bad = tally.bad.saturating_add(1);
-            let noisy = legs.inbound.params().corrupt > 0.0;
-            if noisy && matches!(e, FrameError::CrcMismatch { .. }) {
+            // Datagrams meet real line noise; a simulated corrupting leg makes noise too.
+            if lossy
+                || (legs.inbound.params().corrupt > 0.0
+                    && matches!(e, FrameError::CrcMismatch { .. }))
+            {
                 return Flow::Continue;
             }
             return Flow::Bye(bye_for(&e), format!("bad frame ({}): {e}", e.name()));

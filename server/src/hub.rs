@@ -310,8 +310,8 @@ pub struct Hub {
 impl Hub {
     /// A hub for `config` with `token`.
     pub fn new(config: ServerConfig, token: String) -> Arc<Hub> {
-        let op = LinkParams::preset(&config.link_operator).unwrap_or_default();
-        let rb = LinkParams::preset(&config.link_robot).unwrap_or_default();
+        let op = crate::link::preset(&config.link_operator).unwrap_or_default();
+        let rb = crate::link::preset(&config.link_robot).unwrap_or_default();
         Arc::new(Hub {
             config,
             token,
@@ -350,13 +350,14 @@ impl Hub {
 
     /// A leg's parameters.
     pub fn link(&self, leg: Leg) -> LinkParams {
-        *self.links[leg.index()].borrow()
+        self.links[leg.index()].borrow().clone()
     }
 
     /// Sets a leg's parameters (applies live to every connection on the leg).
     pub fn set_link(&self, leg: Leg, params: LinkParams) {
+        let json = serde_json::json!({"type": "link", "leg": leg.name(), "params": &params});
         self.links[leg.index()].send_replace(params);
-        self.event(&serde_json::json!({"type": "link", "leg": leg.name(), "params": params}));
+        self.event(&json);
     }
 
     /// Subscribes to dashboard events (JSON text).

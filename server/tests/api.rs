@@ -1,0 +1,277 @@
+//! The REST API through `app(hub)` with `tower::ServiceExt::oneshot`.
+
+mod common;
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use farhand_server::hub::Hub;
+use farhand_server::link::Leg;
+use farhand_server::server::app;
+use tower::ServiceExt;
+
+async fn call(
+    hub: &std::sync::Arc<Hub>,
+    method: &str,
+    uri: &str,
+    token: Option<&str>,
+    body: &str,
+) -> (StatusCode, serde_json::Value, String) {
+    let mut req = Request::builder().method(method).uri(uri);
+    if let Some(t) = token {
+        req = req.header("authorization", format!("Bearer {t}"));
+    }
+    let resp = app(hub.clone())
+        .oneshot(req.body(Body::from(body.to_string())).unwrap())
+        .await
+        .unwrap();
+    let status = resp.status();
+    let bytes = axum::body::to_bytes(resp.into_body(), 1 << 20)
+        .await
+        .unwrap();
+    let text = String::from_utf8_lossy(&bytes).to_string();
+    let json = serde_json::from_str(&text).unwrap_or(serde_json::Value::Null);
+    (status, json, text)
+}
+
+fn hub() -> std::sync::Arc<Hub> {
+    Hub::new(common::config(false), common::TOKEN.into())
+}
+
+fn error_of(v: &serde_json::Value) -> &str {
+    v["error"]
+        .as_str()
+        .unwrap_or_else(|| panic!("no error field in {v}"))
+}
+
+#[tokio::test]
+async fn health_version_sessions_robots() {
+    let h = hub();
+    let (s, v, _) = call(&h, "GET", "/api/health", None, "").await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(v["status"], "ok");
+    assert_eq!(v["version"], env!("CARGO_PKG_VERSION"));
+    let (s, v, _) = call(&h, "GET", "/api/version", None, "").await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(v["protocol_version"], 1);
+    let (_, v, _) = call(&h, "GET", "/api/robots", None, "").await;
+    assert_eq!(v, serde_json::json!([]));
+    let (_, v, _) = call(&h, "GET", "/api/sessions", None, "").await;
+    assert_eq!(v, serde_json::json!([]));
+    let (s, v, _) = call(&h, "GET", "/api/robots/nope", None, "").await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    assert!(error_of(&v).contains("nope"));
+    let (s, v, _) = call(&h, "GET", "/api/whatever", None, "").await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    assert_eq!(error_of(&v), "no such endpoint");
+}
+
+#[tokio::test]
+async fn link_get_and_put() {
+    let h = hub();
+    let (s, v, _) = call(&h, "GET", "/api/link", None, "").await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(v["operator"]["loss"], 0.0);
+    assert_eq!(v["operator"]["delay_ms"], 0.5, "the lan preset at start");
+    assert!(
+        v["presets"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|p| p == "paper")
+    );
+
+    let (s, v, _) = call(
+        &h,
+        "PUT",
+        "/api/link/robot",
+        Some(common::TOKEN),
+        r#"{"preset":"paper"}"#,
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK, "{v}");
+    assert_eq!(v["params"]["rate_bps"], 45000.0);
+    assert_eq!(h.link(Leg::Robot).rate_bps, 45000.0);
+    assert_eq!(
+        h.link(Leg::Operator),
+        farhand_server::link::preset("lan").unwrap()
+    );
+
+    let (s, _, _) = call(
+        &h,
+        "PUT",
+        "/api/link/operator",
+        Some(common::TOKEN),
+        r#"{"loss":0.1,"delay_ms":20}"#,
+    )
+    .await;
+    assert_eq!(s, StatusCode::OK);
+    assert_eq!(h.link(Leg::Operator).loss, 0.1);
+    assert_eq!(h.link(Leg::Operator).delay_ms, 20.0);
+    assert_eq!(h.link(Leg::Operator).corrupt, 0.0);
+
+    // Bad input: each a 4xx with a JSON error, and nothing changed.
+    for (uri, token, body, status, needle) in [
+        (
+            "/api/link/robot",
+            None,
+            r#"{"preset":"lan"}"#,
+            StatusCode::UNAUTHORIZED,
+            "token",
+        ),
+        (
+            "/api/link/robot",
+            Some("wrong"),
+            r#"{"preset":"lan"}"#,
+            StatusCode::UNAUTHORIZED,
+            "wrong token",
+        ),
+        (
+            "/api/link/moon",
+            Some(common::TOKEN),
+            r#"{"preset":"lan"}"#,
+            StatusCode::NOT_FOUND,
+            "unknown leg",
+        ),
+        (
+            "/api/link/robot",
+            Some(common::TOKEN),
+            r#"{"preset":"mars"}"#,
+            StatusCode::BAD_REQUEST,
+            "unknown preset",
+        ),
+        (
+            "/api/link/robot",
+            Some(common::TOKEN),
+            r#"{"loss":2}"#,
+            StatusCode::BAD_REQUEST,
+            "loss",
+        ),
+        (
+            "/api/link/robot",
+            Some(common::TOKEN),
+            r#"{"los":0.1}"#,
+            StatusCode::BAD_REQUEST,
+            "los",
+        ),
+        (
+            "/api/link/robot",
+            Some(common::TOKEN),
+            r#"{"loss":"#,
+            StatusCode::BAD_REQUEST,
+            "invalid JSON",
+        ),
+        (
+            "/api/link/robot",
+            Some(common::TOKEN),
+            "\u{0}\u{1}garbage",
+            StatusCode::BAD_REQUEST,
+            "invalid JSON",
+        ),
+    ] {
+        let (s, v, _) = call(&h, "PUT", uri, token, body).await;
+        assert_eq!(s, status, "{uri} {body}: {v}");
+        assert!(error_of(&v).contains(needle), "{uri} {body}: {v}");
+    }
+    assert_eq!(h.link(Leg::Robot).rate_bps, 45000.0);
+    let big = format!("{{\"preset\":\"{}\"}}", "x".repeat(40_000));
+    let (s, _, _) = call(&h, "PUT", "/api/link/robot", Some(common::TOKEN), &big).await;
+    assert_eq!(s, StatusCode::PAYLOAD_TOO_LARGE);
+}
+
+#[tokio::test]
+async fn instruction_errors() {
+    let h = hub();
+    let t = Some(common::TOKEN);
+    for (body, token, status, needle) in [
+        (
+            r#"{"text":"pause"}"#,
+            None,
+            StatusCode::UNAUTHORIZED,
+            "token",
+        ),
+        (
+            r#"{"text":"pause"}"#,
+            t,
+            StatusCode::NOT_FOUND,
+            "unknown robot",
+        ),
+        (
+            r#"{"text":"dance please"}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "unknown command",
+        ),
+        (
+            r#"{"op":"move","dir":"left","source":"api","confidence":1}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "value",
+        ),
+        (
+            r#"{"op":"teleport","source":"api","confidence":1}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "invalid JSON",
+        ),
+        ("not json", t, StatusCode::BAD_REQUEST, "invalid JSON"),
+        ("", t, StatusCode::BAD_REQUEST, "invalid JSON"),
+    ] {
+        let (s, v, _) = call(&h, "POST", "/api/robots/sim-1/instruction", token, body).await;
+        assert_eq!(s, status, "{body}: {v}");
+        assert!(error_of(&v).contains(needle), "{body}: {v}");
+    }
+}
+
+#[tokio::test]
+async fn metrics_text() {
+    let h = hub();
+    h.metrics.frame_in(3, 50);
+    h.metrics.frame_error("crc_mismatch");
+    let (s, _, text) = call(&h, "GET", "/metrics", None, "").await;
+    assert_eq!(s, StatusCode::OK);
+    for series in [
+        "farhand_frames_in_total{channel=\"hand\"} 1",
+        "farhand_frames_out_total{channel=\"motion\"} 0",
+        "farhand_crc_failures_total 1",
+        "farhand_retransmissions_total 0",
+        "farhand_fitted_samples_total 0",
+        "farhand_relay_latency_seconds_count 0",
+        "# TYPE farhand_queue_depth gauge",
+        "# TYPE farhand_rtt_seconds gauge",
+    ] {
+        assert!(text.contains(series), "missing {series}");
+    }
+    // The 4xx counter counts API errors.
+    call(&h, "GET", "/api/robots/none", None, "").await;
+    let (_, _, text) = call(&h, "GET", "/metrics", None, "").await;
+    assert!(text.contains("farhand_http_client_errors_total 1"));
+}
+
+#[tokio::test]
+async fn static_files_are_served() {
+    let dir = std::env::temp_dir().join(format!("farhand-web-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("index.html"), "<h1>client</h1>").unwrap();
+    std::fs::write(dir.join("dashboard.html"), "<h1>dash</h1>").unwrap();
+    let h = Hub::new(
+        farhand_server::config::ServerConfig {
+            web_dir: dir.clone(),
+            ..common::config(false)
+        },
+        common::TOKEN.into(),
+    );
+    let (s, _, text) = call(&h, "GET", "/", None, "").await;
+    assert_eq!(s, StatusCode::OK);
+    assert!(text.contains("client"));
+    let (_, _, text) = call(&h, "GET", "/dashboard.html", None, "").await;
+    assert!(text.contains("dash"));
+    let (s, _, _) = call(&h, "GET", "/missing.js", None, "").await;
+    assert_eq!(s, StatusCode::NOT_FOUND);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn repository_web_dir_has_the_dashboard() {
+    let d = farhand_server::config::default_web_dir();
+    assert!(d.join("dashboard.html").is_file(), "{}", d.display());
+}

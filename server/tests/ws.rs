@@ -1,0 +1,550 @@
+//! WebSocket and UDP endpoints over real sockets: handshake, claims, routing, bad input,
+//! limits, shutdown. Each bad-input case also checks that a well-behaved operator on the
+//! same server keeps receiving robot state.
+
+mod common;
+
+use std::time::Duration;
+
+use common::{Peer, TOKEN, operator};
+use farhand_protocol::message::{ByeReason, Claim, Hello, Instruction, Op, RobotState, Role};
+use farhand_protocol::{Frame, Message, channel};
+use futures_util::SinkExt;
+use tokio_tungstenite::tungstenite::Message as WsMessage;
+
+fn hello_bytes(role: Role, token: &str, name: &str) -> Vec<u8> {
+    Frame::new(
+        channel::CONTROL,
+        0,
+        Message::Hello(Hello {
+            version: 1,
+            role,
+            token: token.into(),
+            name: name.into(),
+            resume: None,
+        }),
+    )
+    .to_bytes()
+}
+
+async fn still_served(p: &mut Peer) {
+    assert!(
+        p.wait_for(2.0, |m| matches!(m, Message::RobotState(_)))
+            .await
+            .is_some(),
+        "the well-behaved operator stopped getting robot state"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn claim_watch_and_state_fan_out() {
+    let s = common::start(common::config(true)).await;
+    s.wait_robot("sim-1").await;
+    let mut a = operator(&s, "sim-1").await;
+    match a
+        .wait_for(2.0, |m| matches!(m, Message::ClaimResult(_)))
+        .await
+    {
+        Some(Message::ClaimResult(r)) => assert!(r.granted && r.controller, "{r:?}"),
+        m => panic!("{m:?}"),
+    }
+    let mut b = operator(&s, "sim-1").await;
+    match b
+        .wait_for(2.0, |m| matches!(m, Message::ClaimResult(_)))
+        .await
+    {
+        Some(Message::ClaimResult(r)) => {
+            assert!(!r.granted && !r.controller);
+            assert!(r.reason.contains("controlled by"), "{}", r.reason);
+        }
+        m => panic!("{m:?}"),
+    }
+    still_served(&mut a).await;
+    still_served(&mut b).await;
+    // Unknown robot.
+    b.send(
+        channel::CONTROL,
+        Message::Claim(Claim {
+            robot_id: "nope".into(),
+            watch: false,
+        }),
+    )
+    .await;
+    match b
+        .wait_for(2.0, |m| matches!(m, Message::ClaimResult(_)))
+        .await
+    {
+        Some(Message::ClaimResult(r)) => assert!(!r.granted && r.reason.contains("unknown robot")),
+        m => panic!("{m:?}"),
+    }
+    // A watcher cannot move the robot; its instruction gets a feedback saying so.
+    b.send(
+        channel::CONTROL,
+        Message::Claim(Claim {
+            robot_id: "sim-1".into(),
+            watch: true,
+        }),
+    )
+    .await;
+    b.send(
+        channel::COMMAND,
+        Message::Instruction(Instruction::simple(Op::Home)),
+    )
+    .await;
+    match b.wait_for(2.0, |m| matches!(m, Message::Feedback(_))).await {
+        Some(Message::Feedback(f)) => assert!(
+            !f.understood && f.reason.contains("not the controller"),
+            "{f:?}"
+        ),
+        m => panic!("{m:?}"),
+    }
+    // Speech with a canonical command from the controller is understood and executed.
+    a.send(
+        channel::COMMAND,
+        Message::SpeechText(farhand_protocol::message::SpeechText {
+            time_us: 1,
+            text: "move 2 cm up".into(),
+            is_final: true,
+            source: farhand_protocol::message::TranscriptSource::Typed,
+            confidence: 1.0,
+        }),
+    )
+    .await;
+    match a.wait_for(2.0, |m| matches!(m, Message::Feedback(_))).await {
+        Some(Message::Feedback(f)) => assert!(f.understood, "{f:?}"),
+        m => panic!("{m:?}"),
+    }
+    let z0 = s.hub.robot_latest("sim-1").unwrap().ee.position[2];
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let z1 = s.hub.robot_latest("sim-1").unwrap().ee.position[2];
+    assert!((z1 - z0 - 0.02).abs() < 0.002, "moved {} m", z1 - z0);
+    // Sessions are listed with their roles.
+    let sessions = s.hub.sessions();
+    assert_eq!(sessions.iter().filter(|x| x.role == "operator").count(), 2);
+    assert!(
+        sessions
+            .iter()
+            .any(|x| x.role == "robot" && x.name == "sim-1")
+    );
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_gets_a_bye_and_others_are_unaffected() {
+    let s = common::start(common::config(true)).await;
+    s.wait_robot("sim-1").await;
+    let mut good = operator(&s, "sim-1").await;
+    still_served(&mut good).await;
+
+    let valid = hello_bytes(Role::Operator, TOKEN, "x");
+    let mut bad_crc = valid.clone();
+    *bad_crc.last_mut().unwrap() ^= 0xFF;
+    let mut bad_version = valid.clone();
+    bad_version[2] = 9;
+    let cases: Vec<(&str, &str, Vec<u8>, ByeReason, &str)> = vec![
+        (
+            "garbage",
+            "/ws/operator",
+            b"hello world, not a frame at all!".to_vec(),
+            ByeReason::ProtocolError,
+            "bad_magic",
+        ),
+        (
+            "truncated",
+            "/ws/operator",
+            valid[..20].to_vec(),
+            ByeReason::ProtocolError,
+            "too_short",
+        ),
+        (
+            "truncated payload",
+            "/ws/operator",
+            valid[..valid.len() - 6].to_vec(),
+            ByeReason::ProtocolError,
+            "length",
+        ),
+        (
+            "bad crc",
+            "/ws/operator",
+            bad_crc,
+            ByeReason::ProtocolError,
+            "crc",
+        ),
+        (
+            "wrong version",
+            "/ws/operator",
+            bad_version,
+            ByeReason::BadVersion,
+            "version",
+        ),
+        (
+            "wrong token",
+            "/ws/operator",
+            hello_bytes(Role::Operator, "nope", "x"),
+            ByeReason::BadToken,
+            "token",
+        ),
+        (
+            "empty token",
+            "/ws/robot",
+            hello_bytes(Role::Robot, "", "r"),
+            ByeReason::BadToken,
+            "token",
+        ),
+        (
+            "wrong role",
+            "/ws/operator",
+            hello_bytes(Role::Robot, TOKEN, "x"),
+            ByeReason::ProtocolError,
+            "role",
+        ),
+        (
+            "bad robot id",
+            "/ws/robot",
+            hello_bytes(Role::Robot, TOKEN, "no spaces allowed"),
+            ByeReason::ProtocolError,
+            "robot id",
+        ),
+        (
+            "oversized",
+            "/ws/operator",
+            vec![0x46; 5000],
+            ByeReason::ProtocolError,
+            "exceeds",
+        ),
+        (
+            "not a hello",
+            "/ws/operator",
+            Frame::new(channel::CONTROL, 0, Message::Heartbeat).to_bytes(),
+            ByeReason::ProtocolError,
+            "expected hello",
+        ),
+    ];
+    for (name, path, bytes, reason, needle) in cases {
+        let mut p = Peer::connect(&s.url(path)).await;
+        p.send_raw(bytes).await;
+        let (r, text) = p.expect_bye().await;
+        assert_eq!(r, reason, "{name}: {text}");
+        assert!(text.to_lowercase().contains(needle), "{name}: {text}");
+        still_served(&mut good).await;
+    }
+
+    // A text message instead of frames.
+    let mut p = Peer::connect(&s.url("/ws/operator")).await;
+    p.ws.send(WsMessage::Text("{\"type\":\"hello\"}".into()))
+        .await
+        .unwrap();
+    let (r, text) = p.expect_bye().await;
+    assert_eq!(r, ByeReason::ProtocolError);
+    assert!(text.contains("text message"));
+
+    // Garbage after a good handshake.
+    let mut p = Peer::connect(&s.url("/ws/operator")).await;
+    assert!(matches!(
+        p.hello(Role::Operator, TOKEN, "y").await,
+        Message::Welcome(_)
+    ));
+    p.send_raw(vec![1, 2, 3, 4, 5]).await;
+    assert_eq!(p.expect_bye().await.0, ByeReason::ProtocolError);
+    still_served(&mut good).await;
+
+    // A robot-only message from an operator.
+    let mut p = Peer::connect(&s.url("/ws/operator")).await;
+    assert!(matches!(
+        p.hello(Role::Operator, TOKEN, "z").await,
+        Message::Welcome(_)
+    ));
+    p.send(
+        channel::STATE,
+        Message::RobotState(s.hub.robot_latest("sim-1").unwrap()),
+    )
+    .await;
+    let (r, text) = p.expect_bye().await;
+    assert_eq!(r, ByeReason::ProtocolError);
+    assert!(text.contains("unexpected"), "{text}");
+
+    // Flood: far above the frame rate limit.
+    let mut p = Peer::connect(&s.url("/ws/operator")).await;
+    assert!(matches!(
+        p.hello(Role::Operator, TOKEN, "flood").await,
+        Message::Welcome(_)
+    ));
+    let hb = Frame::new(channel::CONTROL, 1, Message::Heartbeat).to_bytes();
+    for _ in 0..2000 {
+        if !p.send_raw(hb.clone()).await {
+            break;
+        }
+    }
+    let (r, text) = p.expect_bye().await;
+    assert_eq!(r, ByeReason::Flood, "{text}");
+    still_served(&mut good).await;
+
+    // Wrong token or Origin on the upgrade: HTTP refusals.
+    for (url, origin, code) in [
+        (format!("{}?token=wrong", s.url("/ws/operator")), None, 401),
+        (s.url("/ws/operator"), Some("http://evil.example"), 403),
+        (s.url("/ws/robot"), Some("http://evil.example"), 403),
+        (s.url("/ws/dashboard"), Some("http://evil.example"), 403),
+    ] {
+        match common::connect_raw(&url, origin).await {
+            Err(tokio_tungstenite::tungstenite::Error::Http(resp)) => {
+                assert_eq!(resp.status().as_u16(), code, "{url}");
+                let body = resp
+                    .body()
+                    .as_ref()
+                    .map(|b| String::from_utf8_lossy(b).to_string())
+                    .unwrap_or_default();
+                assert!(body.contains("\"error\""), "{body}");
+            }
+            other => panic!("{url}: expected HTTP {code}, got {other:?}"),
+        }
+    }
+    // Same-origin and a valid query token are accepted (the Hello token may then be empty).
+    let origin = format!("http://{}", s.addr);
+    let ws = common::connect_raw(
+        &format!("{}?token={TOKEN}", s.url("/ws/operator")),
+        Some(&origin),
+    )
+    .await
+    .unwrap();
+    let mut p = Peer::from_ws(ws);
+    assert!(matches!(
+        p.hello(Role::Operator, "", "same-origin").await,
+        Message::Welcome(_)
+    ));
+
+    still_served(&mut good).await;
+    let m = s.hub.metrics.render(&[]);
+    assert!(
+        m.contains("farhand_frame_errors_total{reason=\"crc_mismatch\"} 1"),
+        "crc not counted"
+    );
+    assert!(s.hub.metrics.byes(ByeReason::Flood) >= 1);
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connection_limit_and_resume() {
+    let mut cfg = common::config(false);
+    cfg.max_connections = 2;
+    let s = common::start(cfg).await;
+    let mut a = Peer::connect(&s.url("/ws/operator")).await;
+    let Message::Welcome(w) = a.hello(Role::Operator, TOKEN, "a").await else {
+        panic!()
+    };
+    let mut b = Peer::connect(&s.url("/ws/operator")).await;
+    assert!(matches!(
+        b.hello(Role::Operator, TOKEN, "b").await,
+        Message::Welcome(_)
+    ));
+    let mut c = Peer::connect(&s.url("/ws/operator")).await;
+    let (r, _) = c.expect_bye().await;
+    assert_eq!(r, ByeReason::TooMany);
+
+    // A robot joins once a slot frees; a resumed operator gets its claim back.
+    drop(b);
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let mut robot = Peer::connect(&s.url("/ws/robot")).await;
+    assert!(matches!(
+        robot.hello(Role::Robot, TOKEN, "arm-7").await,
+        Message::Welcome(_)
+    ));
+    a.send(
+        channel::CONTROL,
+        Message::Claim(Claim {
+            robot_id: "arm-7".into(),
+            watch: false,
+        }),
+    )
+    .await;
+    assert!(
+        a.wait_for(
+            2.0,
+            |m| matches!(m, Message::ClaimResult(r) if r.controller)
+        )
+        .await
+        .is_some()
+    );
+    drop(a);
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let mut a2 = Peer::connect(&s.url("/ws/operator")).await;
+    a2.send(
+        channel::CONTROL,
+        Message::Hello(Hello {
+            version: 1,
+            role: Role::Operator,
+            token: TOKEN.into(),
+            name: "a".into(),
+            resume: Some(w.session_id),
+        }),
+    )
+    .await;
+    match a2.recv(5.0).await.unwrap().message {
+        Message::Welcome(w2) => {
+            assert_eq!(w2.session_id, w.session_id);
+            assert_eq!(w2.robot.as_deref(), Some("arm-7"));
+        }
+        m => panic!("{m:?}"),
+    }
+    // The robot's state reaches the resumed controller.
+    let st = RobotState {
+        time_us: 5,
+        joints: vec![0.1; 6],
+        ee: Default::default(),
+        gripper: 1.0,
+        flags: Default::default(),
+    };
+    robot
+        .send(channel::STATE, Message::RobotState(st.clone()))
+        .await;
+    match a2
+        .wait_for(2.0, |m| matches!(m, Message::RobotState(_)))
+        .await
+    {
+        Some(Message::RobotState(got)) => assert_eq!(got.time_us, 5),
+        m => panic!("{m:?}"),
+    }
+    // Instructions from the API reach the robot; stop goes first (urgent lane).
+    s.hub
+        .send_instruction("arm-7", Instruction::simple(Op::Home), None)
+        .unwrap();
+    s.hub
+        .send_instruction("arm-7", Instruction::simple(Op::Stop), None)
+        .unwrap();
+    let mut ops = Vec::new();
+    while ops.len() < 2 {
+        match robot.recv(2.0).await.map(|f| f.message) {
+            Some(Message::Instruction(i)) => ops.push(i.op),
+            Some(_) => {}
+            None => panic!("robot got {ops:?}"),
+        }
+    }
+    assert_eq!(ops, vec![Op::Stop, Op::Home]);
+    s.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_tells_robots_to_hold_and_closes_sessions() {
+    let s = common::start(common::config(false)).await;
+    let mut robot = Peer::connect(&s.url("/ws/robot")).await;
+    assert!(matches!(
+        robot.hello(Role::Robot, TOKEN, "arm-1").await,
+        Message::Welcome(_)
+    ));
+    let mut op = Peer::connect(&s.url("/ws/operator")).await;
+    assert!(matches!(
+        op.hello(Role::Operator, TOKEN, "o").await,
+        Message::Welcome(_)
+    ));
+    let server = tokio::spawn(s.shutdown());
+    let first = robot.recv(5.0).await.unwrap().message;
+    assert!(
+        matches!(first, Message::Instruction(ref i) if i.op == Op::Pause),
+        "{first:?}"
+    );
+    assert_eq!(robot.expect_bye().await.0, ByeReason::Shutdown);
+    assert_eq!(op.expect_bye().await.0, ByeReason::Shutdown);
+    server.await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn udp_robot_transport() {
+    let mut cfg = common::config(false);
+    cfg.udp = Some("127.0.0.1:0".parse().unwrap());
+    let s = common::start(cfg).await;
+    let server_udp = s.udp.unwrap();
+    let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let mut buf = vec![0u8; 2048];
+    async fn recv(sock: &tokio::net::UdpSocket, buf: &mut [u8]) -> Message {
+        let n = tokio::time::timeout(Duration::from_secs(3), sock.recv(buf))
+            .await
+            .expect("datagram")
+            .unwrap();
+        Frame::decode(&buf[..n]).unwrap().message
+    }
+    sock.connect(server_udp).await.unwrap();
+    // Garbage first: dropped by the handshake with a bye.
+    sock.send(b"garbage").await.unwrap();
+    assert!(matches!(
+        recv(&sock, &mut buf).await,
+        Message::Bye {
+            reason: ByeReason::ProtocolError,
+            ..
+        }
+    ));
+    // A fresh socket: hello, welcome, state.
+    let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    sock.connect(server_udp).await.unwrap();
+    sock.send(&hello_bytes(Role::Robot, TOKEN, "udp-1"))
+        .await
+        .unwrap();
+    assert!(matches!(recv(&sock, &mut buf).await, Message::Welcome(_)));
+    let st = RobotState {
+        time_us: 9,
+        joints: vec![0.0; 6],
+        ee: Default::default(),
+        gripper: 0.5,
+        flags: Default::default(),
+    };
+    sock.send(&Frame::new(channel::STATE, 0, Message::RobotState(st)).to_bytes())
+        .await
+        .unwrap();
+    // Line noise on UDP is counted and dropped, the session lives on.
+    sock.send(&[0x46, 0x48, 1, 2, 3]).await.unwrap();
+    let mut bad = Frame::new(channel::STATE, 1, Message::Heartbeat).to_bytes();
+    bad[8] ^= 1;
+    sock.send(&bad).await.unwrap();
+    let mut op = operator(&s, "udp-1").await;
+    assert!(
+        op.wait_for(
+            2.0,
+            |m| matches!(m, Message::ClaimResult(r) if r.controller)
+        )
+        .await
+        .is_some()
+    );
+    let st = RobotState {
+        time_us: 10,
+        joints: vec![0.0; 6],
+        ee: Default::default(),
+        gripper: 0.5,
+        flags: Default::default(),
+    };
+    sock.send(&Frame::new(channel::STATE, 2, Message::RobotState(st)).to_bytes())
+        .await
+        .unwrap();
+    match op
+        .wait_for(2.0, |m| matches!(m, Message::RobotState(_)))
+        .await
+    {
+        Some(Message::RobotState(r)) => assert_eq!(r.time_us, 10),
+        m => panic!("{m:?}"),
+    }
+    assert_eq!(s.hub.robots()[0].id, "udp-1");
+    // Instructions reach the UDP robot.
+    s.hub
+        .send_instruction("udp-1", Instruction::simple(Op::Open), None)
+        .unwrap();
+    loop {
+        if let Message::Instruction(i) = recv(&sock, &mut buf).await {
+            assert_eq!(i.op, Op::Open);
+            break;
+        }
+    }
+    assert!(s.hub.metrics.frame_errors("crc_mismatch") >= 1);
+    // A wrong token over UDP.
+    let sock2 = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    sock2.connect(server_udp).await.unwrap();
+    sock2
+        .send(&hello_bytes(Role::Robot, "bad", "udp-2"))
+        .await
+        .unwrap();
+    assert!(matches!(
+        recv(&sock2, &mut buf).await,
+        Message::Bye {
+            reason: ByeReason::BadToken,
+            ..
+        }
+    ));
+    s.shutdown().await;
+}

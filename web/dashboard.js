@@ -1,0 +1,153 @@
+// Farhand operator dashboard: live robots, sessions, link impairment and metrics from
+// /ws/dashboard (JSON events), link presets and robot commands through the REST API.
+"use strict";
+const token = new URLSearchParams(location.search).get("token") || "";
+const PRESETS = ["lan", "wifi", "cellular", "satellite", "paper"];
+const robots = new Map();
+let link = {};
+let sessions = [];
+
+const $ = (sel) => document.querySelector(sel);
+const esc = (s) => String(s).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" }[c]));
+const fmt = (v, d = 1) => (typeof v === "number" ? v.toFixed(d) : "-");
+
+function statusOf(f) {
+  if (!f) return "connecting";
+  if (f.estop) return "estop";
+  if (f.deadman) return "deadman";
+  if (f.paused) return "paused";
+  if (f.error) return "error";
+  if (f.collision) return "collision";
+  if (f.following) return "following";
+  if (f.moving) return "moving";
+  return "idle";
+}
+
+async function api(method, path, body) {
+  const headers = { "content-type": "application/json" };
+  if (token) headers.authorization = "Bearer " + token;
+  const r = await fetch(path, { method, headers, body: body ? JSON.stringify(body) : undefined });
+  const j = await r.json().catch(() => ({}));
+  if (!r.ok) throw new Error(j.error || r.statusText);
+  return j;
+}
+
+function renderRobots() {
+  const rows = [];
+  for (const [id, r] of robots) {
+    const st = r.status || statusOf(r.flags);
+    const cls = st === "estop" || st === "error" || st === "collision" ? "bad" : st === "deadman" || st === "paused" ? "warn" : "ok";
+    const joints = (r.joints || []).map((j) => fmt((j * 180) / Math.PI, 1)).join(", ");
+    const ee = r.ee_mm || (r.ee ? r.ee.position.map((v) => v * 1000) : null);
+    const cmds = ["follow", "pause", "resume", "stop", "home", "open", "close"]
+      .map((c) => `<button data-robot="${esc(id)}" data-cmd="${c}">${c}</button>`).join("");
+    rows.push(`<tr><td>${esc(id)}</td><td><span class="pill ${cls}">${esc(st)}</span></td><td>${joints}</td>` +
+      `<td>${ee ? ee.map((v) => fmt(v, 1)).join(", ") : "-"}</td><td>${fmt(r.gripper, 2)}</td>` +
+      `<td>${r.controller ?? "-"}</td><td>${cmds}</td></tr>`);
+  }
+  $("#robots tbody").innerHTML = rows.join("") || `<tr><td colspan="7">no robots connected</td></tr>`;
+}
+
+function renderLink() {
+  const html = ["operator", "robot"].map((leg) => {
+    const p = link[leg] || {};
+    const active = PRESETS.find((name) => link.presetOf && link.presetOf[leg] === name);
+    const btns = PRESETS.map((name) => `<button data-leg="${leg}" data-preset="${name}" class="${active === name ? "active" : ""}">${name}</button>`).join("");
+    const desc = `loss ${fmt((p.loss || 0) * 100, 1)}% burst ${fmt(p.burst, 1)} corrupt ${fmt((p.corrupt || 0) * 100, 1)}% ` +
+      `delay ${fmt(p.delay_ms, 0)}±${fmt(p.jitter_ms, 0)} ms reorder ${fmt((p.reorder || 0) * 100, 1)}% dup ${fmt((p.duplicate || 0) * 100, 1)}% ` +
+      `rate ${p.rate_bps ? fmt(p.rate_bps / 1000, 0) + " kb/s" : "unlimited"}`;
+    return `<div class="leg"><b>${leg}</b> ${btns} <code>${desc}</code></div>`;
+  }).join("");
+  $("#legs").innerHTML = html;
+}
+
+function renderSessions() {
+  $("#sessions tbody").innerHTML = sessions.map((s) =>
+    `<tr><td>${s.id}</td><td>${esc(s.role)}</td><td>${esc(s.name)}</td><td>${esc(s.transport)}</td><td>${esc(s.remote)}</td>` +
+    `<td>${esc(s.robot ?? "-")}</td><td>${s.controller ? "yes" : ""}</td><td>${s.queue_depth}</td><td>${fmt(s.age_s, 0)}</td></tr>`).join("");
+}
+
+function renderMetrics(m) {
+  const fin = m.frames_in || {};
+  const rows = [
+    ["frames in (hand / state / command)", `${fin.hand ?? 0} / ${fin.state ?? 0} / ${fin.command ?? 0}`],
+    ["motion targets to robots", m.motion_targets],
+    ["instructions", m.instructions],
+    ["CRC failures", m.crc_failures],
+    ["relay latency p50 / p99 (bucket upper bound)", `${m.relay_latency_p50_le_s != null ? fmt(m.relay_latency_p50_le_s * 1e6, 0) + " µs" : "-"} / ${m.relay_latency_p99_le_s != null ? fmt(m.relay_latency_p99_le_s * 1e6, 0) + " µs" : "-"}`],
+    ["connections", m.connections],
+  ];
+  $("#metrics tbody").innerHTML = rows.map(([k, v]) => `<tr><th>${k}</th><td>${esc(v)}</td></tr>`).join("");
+}
+
+function logEvent(e) {
+  const el = $("#events");
+  el.textContent = (new Date().toLocaleTimeString() + " " + JSON.stringify(e) + "\n" + el.textContent).slice(0, 20000);
+}
+
+function guessPresets() {
+  // Mark the preset whose fields equal the leg's parameters.
+  link.presetOf = link.presetOf || {};
+}
+
+function onEvent(e) {
+  switch (e.type) {
+    case "snapshot":
+      robots.clear();
+      for (const r of e.robots) robots.set(r.id, r);
+      sessions = e.sessions;
+      link = e.link;
+      guessPresets();
+      renderRobots(); renderLink(); renderSessions();
+      break;
+    case "robot_state": {
+      const prev = robots.get(e.robot) || {};
+      robots.set(e.robot, { ...prev, ...e, ee_mm: e.ee.position.map((v) => v * 1000) });
+      renderRobots();
+      break;
+    }
+    case "metrics":
+      sessions = e.sessions || sessions;
+      renderMetrics(e); renderSessions();
+      break;
+    case "link":
+      link[e.leg] = e.params;
+      renderLink(); logEvent(e);
+      break;
+    case "session_close":
+      for (const [id, r] of robots) if (r.session === e.session) robots.delete(id);
+      renderRobots(); logEvent(e);
+      break;
+    default:
+      logEvent(e);
+  }
+}
+
+function connect() {
+  const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws/dashboard");
+  ws.onopen = () => { $("#conn").textContent = "live"; $("#conn").className = "pill ok"; };
+  ws.onmessage = (m) => { try { onEvent(JSON.parse(m.data)); } catch (err) { logEvent({ error: String(err) }); } };
+  ws.onclose = () => {
+    $("#conn").textContent = "disconnected"; $("#conn").className = "pill bad";
+    setTimeout(connect, 1000);
+  };
+}
+
+document.addEventListener("click", async (ev) => {
+  const b = ev.target.closest("button");
+  if (!b) return;
+  $("#link-error").textContent = "";
+  try {
+    if (b.dataset.leg) {
+      await api("PUT", `/api/link/${b.dataset.leg}`, { preset: b.dataset.preset });
+      link.presetOf = { ...(link.presetOf || {}), [b.dataset.leg]: b.dataset.preset };
+      renderLink();
+    } else if (b.dataset.cmd) {
+      await api("POST", `/api/robots/${encodeURIComponent(b.dataset.robot)}/instruction`, { text: b.dataset.cmd });
+    }
+  } catch (err) {
+    $("#link-error").textContent = String(err.message || err);
+  }
+});
+
+connect();
