@@ -6,7 +6,15 @@
 //! ```
 //!
 //! The function returns the files' names and bytes; the caller writes them (into
-//! `gesture/models/`). Same seed and same CSV text, same bytes.
+//! `gesture/models/`). Same seed and same CSV text, same bytes. The committed files were made,
+//! from the workspace root, by
+//!
+//! ```text
+//! cargo run --release -p farhand-gesture --example train -- --seed 0 \
+//!     --keypoint ../shared/data/mediapipe-hand-gestures/keypoint.csv --out gesture/models
+//! ```
+//!
+//! which calls [`train_gesture`] and also writes `train-report.json` (the [`TrainReport`]).
 
 use crate::GestureError;
 use crate::features::FeatureSet;
