@@ -3,7 +3,7 @@
 //!
 //! Data (seeded): the paper's task paths — a semicircle of radius 100 mm and a 110 x 140 mm
 //! rectangle, traced with minimum-jerk profiles (stopping at the corners, as people do) —
-//! at slow, medium and fast mean speeds, with rests in between; the palm turns while it
+//! at slow, medium and fast mean speeds (0.05, 0.10, 0.20 m/s by default), with rests in between; the palm turns while it
 //! moves. Samples arrive at about 90 Hz with timing jitter. Tracker noise is Gaussian per
 //! axis, 0.2 mm at rest and 0.4 mm in motion (the Leap Motion figures the gesture paper
 //! cites), orientation noise 0.5 deg / 1.5 deg; occasional jumps (2-8 cm, 1-3 frames, with a
@@ -20,7 +20,7 @@
 //! sample that is not itself a corrupted (jump) sample, so a filter disturbed by a jump is
 //! still charged for its aftermath; `lag_ms` — the shift maximising the normalised
 //! cross-correlation between the output and the (analytic) true path over the moving
-//! segments, refined to 0.05 ms; `jitter_mm` — RMS deviation of the output from its own
+//! segments, on a 2 ms grid refined to 0.1 ms; `jitter_mm` — RMS deviation of the output from its own
 //! mean within each rest, after 0.3 s of settling; `orient_deg` — RMS orientation error;
 //! `ns_per_update` — wall time per update from the caller's clock on the fast stream.
 //! The `particle` row is the paper's combination (UKF position, particle-filter
@@ -72,6 +72,10 @@ pub struct FilterBenchConfig {
     pub particles: usize,
     /// Registration trials (30 x 20 cm target, 1 mm noise).
     pub registration_trials: usize,
+    /// One Euro sweep: minimum cutoffs (Hz).
+    pub one_euro_min_cutoffs: Vec<f64>,
+    /// One Euro sweep: betas (Hz per m/s).
+    pub one_euro_betas: Vec<f64>,
 }
 
 impl Default for FilterBenchConfig {
@@ -90,6 +94,8 @@ impl Default for FilterBenchConfig {
             timing_repeats: 5,
             particles: 500,
             registration_trials: 500,
+            one_euro_min_cutoffs: vec![0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0],
+            one_euro_betas: vec![0.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 300.0],
         }
     }
 }
@@ -111,6 +117,21 @@ impl FilterBenchConfig {
         check_range("dropout_rate_hz", self.dropout_rate_hz, 0.0, 1.0)?;
         if self.timing_repeats == 0 || self.timing_repeats > 1000 {
             return Err(param("timing_repeats", "must be in 1..=1000"));
+        }
+        if self.one_euro_min_cutoffs.is_empty()
+            || self.one_euro_betas.is_empty()
+            || self.one_euro_min_cutoffs.len() * self.one_euro_betas.len() > 400
+        {
+            return Err(param(
+                "one_euro_min_cutoffs",
+                "the sweep needs 1..=400 (min_cutoff, beta) pairs",
+            ));
+        }
+        for &m in &self.one_euro_min_cutoffs {
+            check_positive("one_euro_min_cutoffs", m)?;
+        }
+        for &b in &self.one_euro_betas {
+            check_range("one_euro_betas", b, 0.0, 1e6)?;
         }
         if self.registration_trials == 0 || self.registration_trials > 100_000 {
             return Err(param("registration_trials", "must be in 1..=100000"));
@@ -730,6 +751,10 @@ struct Metrics {
 const SETTLE_S: f64 = 0.5;
 
 fn metrics(traj: &Trajectory, data: &[Meas], out: &Outputs) -> Metrics {
+    metrics_opt(traj, data, out, true)
+}
+
+fn metrics_opt(traj: &Trajectory, data: &[Meas], out: &Outputs, with_lag: bool) -> Metrics {
     let mut s = Sums::default();
     // rms + orientation
     for (m, (p, q)) in data.iter().zip(out) {
@@ -778,7 +803,11 @@ fn metrics(traj: &Trajectory, data: &[Meas], out: &Outputs) -> Metrics {
     }
     Metrics {
         sums: s,
-        lag_ms: lag_ms(traj, data, out),
+        lag_ms: if with_lag {
+            lag_ms(traj, data, out)
+        } else {
+            f64::NAN
+        },
     }
 }
 
@@ -834,16 +863,16 @@ fn lag_ms(traj: &Trajectory, data: &[Meas], out: &Outputs) -> f64 {
         if c > best.0 {
             best = (c, tau);
         }
-        tau += 0.001;
+        tau += 0.002;
     }
     let centre = best.1;
-    let mut tau = centre - 0.001;
-    while tau <= centre + 0.001 + 1e-12 {
+    let mut tau = centre - 0.002;
+    while tau <= centre + 0.002 + 1e-12 {
         let c = xcorr(traj, &groups, tau);
         if c > best.0 {
             best = (c, tau);
         }
-        tau += 0.00005;
+        tau += 0.0001;
     }
     best.1 * 1000.0
 }
@@ -1002,8 +1031,8 @@ pub fn run_filter_bench(
 
     // One Euro sweep on positions.
     let mut sweep = Vec::new();
-    for &mc in &[0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0] {
-        for &beta in &[0.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 300.0] {
+    for &mc in &cfg.one_euro_min_cutoffs {
+        for &beta in &cfg.one_euro_betas {
             let p = OneEuroParams {
                 min_cutoff_hz: mc,
                 beta,
@@ -1041,7 +1070,7 @@ pub fn run_filter_bench(
     // Orientation One Euro: small sweep on the medium stream, lowest orientation error.
     let mut best_q = (f64::INFINITY, OneEuroParams::default());
     for &mc in &[0.5, 1.0, 2.0, 4.0] {
-        for &beta in &[0.0, 0.3, 1.0, 3.0] {
+        for &beta in &[0.0, 0.3, 1.0] {
             let pq = OneEuroParams {
                 min_cutoff_hz: mc,
                 beta,
@@ -1050,7 +1079,7 @@ pub fn run_filter_bench(
             };
             let (traj, data) = &streams[1];
             let out = run_candidate(&Candidate::OneEuro(one_euro_pos, pq), data)?;
-            let m = metrics(traj, data, &out);
+            let m = metrics_opt(traj, data, &out, false);
             let e = orient_deg(&m.sums).unwrap_or(f64::INFINITY);
             if e < best_q.0 {
                 best_q = (e, pq);

@@ -5,8 +5,9 @@
 //! position at constant velocity from the last two accepted samples and rejects a sample
 //! farther than `threshold_m + max_accel * dt^2 / 2` from it. A displacement that persists
 //! for `max_consecutive` samples is a real relocation and is accepted (the caller should
-//! then re-initialise or blend). The UKF has its own Mahalanobis gate; this one puts the
-//! baselines on the same footing.
+//! then re-initialise or blend). Right after a reset, a disagreeing second sample replaces
+//! the first (which may have been the glitch). The UKF has its own Mahalanobis gate; this
+//! one puts the baselines on the same footing.
 //!
 //! ```text
 //!  z_k --> |z_k - (p1 + v dt)| > threshold + a_max dt^2/2 ?  --yes--> reject (count)
@@ -112,6 +113,13 @@ impl JumpGate {
         let pred = p1 + v * dt;
         let limit = self.p.threshold_m + 0.5 * self.p.max_accel * dt * dt;
         if (z - pred).norm() > limit {
+            if self.prev.is_none() {
+                // only one sample since the last reset: it may have been the glitch, so
+                // the newer sample replaces it
+                self.last = Some((t, *z));
+                self.rejects = 0;
+                return Ok(GateDecision::Relocate);
+            }
             self.rejects += 1;
             if self.rejects >= self.p.max_consecutive {
                 self.reset();

@@ -23,6 +23,11 @@
 //! growing size is added to the diagonal; if that fails too, the covariance is reset to its
 //! diagonal (counted in [`Ukf::cholesky_repairs`]).
 //!
+//! Jumps: an innovation beyond the chi-square gate (and at least `gate_min_distance_m`
+//! long) is rejected. A track younger than three updates that disagrees with the next
+//! sample restarts on it instead (it was probably started on a glitch), and a measurement
+//! after a gap longer than `reinit_gap_s` re-initialises the filter.
+//!
 //! Adaptivity (`maneuver_gain`, an innovation-driven adaptive process noise): the jerk
 //! density is scaled up by the recent excess of the normalised innovation, with a fast
 //! attack and a slow release, so the filter follows fast moves closely and smooths hard
@@ -153,6 +158,7 @@ impl UkfParams {
             cholesky_repairs: 0,
             maneuver: 0.0,
             zupt_active: false,
+            updates_since_init: 0,
         })
     }
 }
@@ -182,7 +188,11 @@ pub struct Ukf {
     cholesky_repairs: u64,
     maneuver: f64,
     zupt_active: bool,
+    updates_since_init: u32,
 }
+
+/// Updates after (re-)initialisation during which a gated sample restarts the track.
+const YOUNG_TRACK_UPDATES: u32 = 3;
 
 /// Symmetrises in place.
 fn symmetrize(p: &mut Cov) {
@@ -299,6 +309,7 @@ impl Ukf {
         }
         self.last_t = Some(t);
         self.maneuver = 0.0;
+        self.updates_since_init = 0;
         Ok(())
     }
 
@@ -494,6 +505,17 @@ impl Ukf {
         self.predict(t)?;
         let r = self.params.measurement_std_m.powi(2);
         let out = self.measure(z, r, position_of, self.params.gate_chi2);
+        if !out.accepted && self.updates_since_init < YOUNG_TRACK_UPDATES {
+            // A young track disagreeing with the next samples was most likely started on a
+            // glitch: restart on the newer sample rather than rejecting the real hand.
+            self.initialize(t, z)?;
+            return Ok(UkfUpdate {
+                accepted: true,
+                mahalanobis2: out.mahalanobis2,
+                reinitialized: true,
+            });
+        }
+        self.updates_since_init = self.updates_since_init.saturating_add(1);
         if out.accepted && self.params.maneuver_gain > 0.0 && dt > 0.0 {
             // Normalised innovation per dof has mean 1 under the model; the excess over the
             // threshold raises the manoeuvre level at once, which then decays with

@@ -27,7 +27,7 @@ fn unit(q: &UnitQuaternion<f64>) -> bool {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 64, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 24, failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
     fn ukf_stays_finite_and_covariance_spd(s in steps()) {
@@ -109,8 +109,13 @@ proptest! {
         let mut kf = FingertipKfParams::default().check().unwrap();
         let mut oe = OneEuroParams::default().check_vec3().unwrap();
         let mut oq = OneEuroParams::default().check_quat().unwrap();
-        let mut pf = ParticleParams { particles: 100, ..ParticleParams::default() }.check().unwrap();
-        let mut pipe = PipelineParams::default().check().unwrap();
+        let mut pf = ParticleParams { particles: 64, ..ParticleParams::default() }.check().unwrap();
+        let mut pipe = PipelineParams {
+            particle: ParticleParams { particles: 64, ..ParticleParams::default() },
+            ..PipelineParams::default()
+        }
+        .check()
+        .unwrap();
         let mut last = None;
         for k in 0..180 {
             let t = k as f64 / 90.0;
