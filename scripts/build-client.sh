@@ -39,7 +39,7 @@ CARGO_TARGET_DIR="$TARGET_DIR" cargo build "${flags[@]}" --target wasm32-unknown
 WASM="$TARGET_DIR/wasm32-unknown-unknown/$PROFILE/farhand_client.wasm"
 
 rm -rf "$ROOT/web/pkg"
-"$WB" --target web --no-typescript --out-dir "$ROOT/web/pkg" "$WASM"
+"$WB" --target web --no-typescript --remove-name-section --remove-producers-section --out-dir "$ROOT/web/pkg" "$WASM"
 
 if [ ! -f "$ROOT/tests/browser/node_modules/iwer/build/iwer.module.js" ]; then
   log "installing browser test packages (npm ci)"

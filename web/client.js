@@ -80,6 +80,12 @@ function pump() {
   flush();
 }
 setInterval(pump, 100);
+// Leaving the page releases the robot at once (instead of after the server's resume grace).
+window.addEventListener('pagehide', () => {
+  client.goodbye(now());
+  flush();
+  if (ws) { ws.onclose = null; ws.close(1000, 'page closed'); ws = null; }
+});
 
 // ---- transcripts: speech, the text box and farhand.say share one path.
 function transcript(text, final, source, confidence = 1) {
@@ -224,9 +230,11 @@ async function enterXR(mode) {
   const layer = new XRWebGLLayer(session, gl, { antialias: false, depth: false, alpha: mode === 'immersive-ar' });
   session.updateRenderState({ baseLayer: layer });
   client.set_mode(mode);
+  document.body.classList.add('in-xr');
   xr = { session, space, layer, frames: 0, views: 0, viewports: [] };
   session.addEventListener('end', () => {
     xr = null;
+    document.body.classList.remove('in-xr');
     client.set_mode('desktop');
     fitCanvas();
     requestAnimationFrame(desktopLoop);
@@ -258,7 +266,7 @@ function fmt(v, digits, unit = '') { return v === null || v === undefined ? '–
 function showStatus() {
   const s = status();
   $('conn-dot').classList.toggle('ok', s.connected);
-  $('conn-text').textContent = s.connected ? `connected · ${s.mode}` : `${s.link.phase || 'offline'} · ${s.mode}`;
+  $('conn-text').textContent = s.connected ? `${s.controller ? 'connected' : 'watching (another session controls the robot)'} · ${s.mode}` : `${s.link.phase || 'offline'} · ${s.mode}`;
   const l = s.link;
   $('link').textContent = `rtt ${fmt(l.rtt_ms, 1, ' ms')} · loss ${l.loss == null ? '–' : (100 * l.loss).toFixed(1) + ' %'} · fitted ${l.fitted} · retransmitted ${l.retransmitted} · reconnects ${Math.max(0, l.connects - 1)}`;
   const ee = s.ee_mm ? s.ee_mm.map((c) => c.toFixed(0)).join(', ') : '–';

@@ -103,6 +103,8 @@ pub struct Status {
     pub mode: Mode,
     /// The claimed robot.
     pub robot: Option<String>,
+    /// This session controls the robot (false: watching while another session controls it).
+    pub controller: bool,
     /// Link figures.
     pub link: LinkView,
     /// Last transcript sent.
@@ -503,6 +505,7 @@ impl App {
             connected: st.connected,
             mode: self.mode,
             robot: st.robot.clone(),
+            controller: st.controller,
             link: LinkView {
                 rtt_ms: self.rtt_ms(),
                 loss: st.server.as_ref().map(|s| s.loss),

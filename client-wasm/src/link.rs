@@ -34,6 +34,8 @@ pub const BACKOFF_MIN_US: u64 = 250_000;
 pub const BACKOFF_MAX_US: u64 = 8_000_000;
 /// Heartbeat interval on an idle link.
 pub const HEARTBEAT_US: u64 = 1_000_000;
+/// Interval between claim attempts while another session controls the robot.
+pub const RECLAIM_US: u64 = 2_000_000;
 /// Time allowed from socket open to a ready session before the socket is dropped.
 pub const HANDSHAKE_TIMEOUT_US: u64 = 5_000_000;
 
@@ -64,6 +66,8 @@ pub enum Phase {
     Ready,
     /// The server refused us for good (bad token, version); no reconnects.
     Refused,
+    /// The page said goodbye; no reconnects.
+    Closed,
 }
 
 /// Something the page should know about.
@@ -95,6 +99,9 @@ pub struct LinkStatus {
     pub connected: bool,
     /// Claimed robot, once granted.
     pub robot: Option<String>,
+    /// This session controls the robot (granted claims may only watch while another
+    /// session holds control).
+    pub controller: bool,
     /// Server-reported link figures (latest `LinkStats`).
     pub server: Option<LinkStats>,
     /// Round trip of the last handshake, milliseconds.
@@ -122,6 +129,8 @@ pub struct Link {
     last_sent: u64,
     session: Option<u64>,
     robot: Option<String>,
+    controller: bool,
+    last_claim: u64,
     next_seq: [u32; 256],
     recv_next: [u32; 256],
     last_reliable_in: Option<u8>,
@@ -147,6 +156,8 @@ impl Link {
             last_sent: 0,
             session: None,
             robot: None,
+            controller: false,
+            last_claim: 0,
             next_seq: [0; 256],
             recv_next: [0; 256],
             last_reliable_in: None,
@@ -199,9 +210,10 @@ impl Link {
     /// The socket closed (by either side): schedule a reconnect with exponential backoff.
     pub fn on_close(&mut self, now_us: u64) {
         self.out.clear();
-        if self.phase == Phase::Refused {
+        if matches!(self.phase, Phase::Refused | Phase::Closed) {
             return;
         }
+        self.controller = false;
         // A session that reached Ready resets the backoff; failures in a row double it.
         if self.phase == Phase::Ready {
             self.backoff = BACKOFF_MIN_US;
@@ -244,6 +256,11 @@ impl Link {
                     .push_back(LinkEvent::CloseSocket("handshake timed out".into()));
                 self.on_close(now_us);
             }
+            Phase::Ready
+                if !self.controller && now_us.saturating_sub(self.last_claim) >= RECLAIM_US =>
+            {
+                self.send_claim(now_us);
+            }
             Phase::Ready if now_us.saturating_sub(self.last_sent) >= HEARTBEAT_US => {
                 self.emit(now_us, channel::CONTROL, Message::Heartbeat);
             }
@@ -273,7 +290,8 @@ impl Link {
             Message::Welcome(w) if self.phase == Phase::Handshake => {
                 self.status.handshake_rtt_ms =
                     Some(now_us.saturating_sub(self.opened_at) as f32 / 1000.0);
-                let resumed = self.session == Some(w.session_id)
+                // Welcome names the robot only when a resumed session still holds its claim.
+                let resumed = self.session.is_some()
                     && w.robot.as_deref() == Some(self.cfg.robot_id.as_str());
                 self.session = Some(w.session_id);
                 if resumed {
@@ -281,17 +299,19 @@ impl Link {
                     self.become_ready(now_us, true);
                 } else {
                     self.phase = Phase::Claiming;
-                    let claim = Message::Claim(Claim {
-                        robot_id: self.cfg.robot_id.clone(),
-                        watch: false,
-                    });
-                    self.emit(now_us, channel::CONTROL, claim);
+                    self.send_claim(now_us);
                 }
+            }
+            Message::ClaimResult(r) if self.phase == Phase::Ready => {
+                self.controller = r.granted && r.controller;
+                self.events
+                    .push_back(LinkEvent::Message(Message::ClaimResult(r)));
             }
             Message::ClaimResult(r) if self.phase == Phase::Claiming => {
                 if r.granted {
                     self.robot = Some(r.robot_id.clone());
                     self.become_ready(now_us, false);
+                    self.controller = r.controller;
                 } else {
                     self.events
                         .push_back(LinkEvent::ClaimRefused(r.reason.clone()));
@@ -329,8 +349,34 @@ impl Link {
         }
     }
 
+    fn send_claim(&mut self, now_us: u64) {
+        self.last_claim = now_us;
+        let claim = Message::Claim(Claim {
+            robot_id: self.cfg.robot_id.clone(),
+            watch: false,
+        });
+        self.emit(now_us, channel::CONTROL, claim);
+    }
+
+    /// The page is going away: say Bye so the server releases the claim now rather than
+    /// after its resume grace. No reconnects afterwards.
+    pub fn goodbye(&mut self, now_us: u64) {
+        if matches!(
+            self.phase,
+            Phase::Handshake | Phase::Claiming | Phase::Ready
+        ) {
+            let bye = Message::Bye {
+                reason: ByeReason::Normal,
+                text: "page closed".into(),
+            };
+            self.emit(now_us, channel::CONTROL, bye);
+        }
+        self.phase = Phase::Closed;
+    }
+
     fn become_ready(&mut self, now_us: u64, resumed: bool) {
         self.phase = Phase::Ready;
+        self.controller = true;
         self.robot = Some(self.cfg.robot_id.clone());
         self.backoff = BACKOFF_MIN_US;
         self.events.push_back(LinkEvent::Ready { resumed });
@@ -375,6 +421,7 @@ impl Link {
             phase: Some(self.phase),
             connected: self.phase == Phase::Ready,
             robot: self.robot.clone().filter(|_| self.phase == Phase::Ready),
+            controller: self.controller && self.phase == Phase::Ready,
             ..self.status.clone()
         }
     }
@@ -584,6 +631,52 @@ mod tests {
         link.handle_timeout(HANDSHAKE_TIMEOUT_US + 1);
         assert!(matches!(link.poll_event(), Some(LinkEvent::CloseSocket(_))));
         assert_eq!(link.phase(), Phase::Waiting);
+    }
+
+    #[test]
+    fn watching_session_reclaims_until_it_controls() {
+        let mut link = Link::new(cfg(), 0);
+        link.wants_socket(0);
+        link.on_open(0);
+        link.on_bytes(1, &server(channel::CONTROL, 0, welcome(5, None)));
+        let watch = Message::ClaimResult(ClaimResult {
+            robot_id: "sim-1".into(),
+            granted: true,
+            controller: false,
+            reason: "controlled by session 2".into(),
+        });
+        link.on_bytes(2, &server(channel::CONTROL, 1, watch));
+        sent(&mut link);
+        assert!(link.status().connected && !link.status().controller);
+        link.handle_timeout(RECLAIM_US / 2);
+        assert!(sent(&mut link).is_empty());
+        link.handle_timeout(RECLAIM_US + 1);
+        assert!(matches!(sent(&mut link)[0].message, Message::Claim(_)));
+        link.on_bytes(RECLAIM_US + 5, &server(channel::CONTROL, 2, granted()));
+        assert!(link.status().controller);
+        link.handle_timeout(3 * RECLAIM_US);
+        assert!(
+            sent(&mut link)
+                .iter()
+                .all(|f| !matches!(f.message, Message::Claim(_)))
+        );
+    }
+
+    #[test]
+    fn goodbye_says_bye_and_stops_reconnecting() {
+        let mut link = Link::new(cfg(), 0);
+        connect(&mut link, 0, 1);
+        sent(&mut link);
+        link.goodbye(10);
+        assert!(matches!(
+            sent(&mut link)[0].message,
+            Message::Bye {
+                reason: ByeReason::Normal,
+                ..
+            }
+        ));
+        link.on_close(11);
+        assert_eq!(link.reconnect_at(), None);
     }
 
     #[test]

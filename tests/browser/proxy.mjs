@@ -2,7 +2,7 @@
 // them all at once (what a lost link or a restarting server does to a WebSocket).
 import net from 'node:net';
 
-export function startProxy(target) {
+export function startProxy(target, port = 0) {
   const sockets = new Set();
   const server = net.createServer((client) => {
     const upstream = net.connect(Number(target.port), target.hostname);
@@ -15,7 +15,7 @@ export function startProxy(target) {
     client.on('close', end); upstream.on('close', end);
   });
   return new Promise((resolve) => {
-    server.listen(0, '127.0.0.1', () => {
+    server.listen(port, '127.0.0.1', () => {
       resolve({
         port: server.address().port,
         // Destroys every open connection; returns how many there were.

@@ -31,6 +31,20 @@ async function robot() {
   return me;
 }
 
+// Puts the robot back in a known state (out of any e-stop, at home) through the REST API.
+async function reset() {
+  for (const text of ['stop_follow', 'resume', 'home']) {
+    const r = await fetch(`${BASE}/api/robots/${ROBOT}/instruction`, {
+      method: 'POST',
+      headers: { 'content-type': 'application/json', authorization: `Bearer ${TOKEN}` },
+      body: JSON.stringify({ text }),
+    });
+    if (!r.ok) throw new Error(`POST instruction ${text}: ${r.status} ${await r.text()}`);
+  }
+  await sleep(300);
+  await settled();
+}
+
 // Waits until the end-effector has not moved more than 0.3 mm for `quietMs`.
 async function settled(quietMs = 800, timeoutMs = 20000) {
   const end = Date.now() + timeoutMs;
@@ -47,7 +61,7 @@ async function settled(quietMs = 800, timeoutMs = 20000) {
 
 function check(cond, msg) { if (!cond) throw new Error(msg); }
 
-const proxy = await startProxy(new URL(BASE));
+const proxy = await startProxy(new URL(BASE), Number(args['proxy-port'] || 0));
 const PAGE = `http://127.0.0.1:${proxy.port}/`;
 const q = (extra = '') => `${PAGE}?token=${encodeURIComponent(TOKEN)}${extra}`;
 
@@ -68,7 +82,7 @@ async function test(name, fn) {
 
 async function connectedPage(url) {
   const { page, errors } = await open(context, url);
-  await until('the client to connect and claim the robot', () => page.evaluate(() => window.farhand.status().connected), 30000);
+  await until('the client to connect and control the robot', () => page.evaluate(() => { const s = window.farhand.status(); return s.connected && s.controller; }), 30000);
   return { page, errors };
 }
 
@@ -89,6 +103,7 @@ await test('desktop', async () => {
 });
 
 await test('typed', async () => {
+  await reset();
   const { page, errors } = await connectedPage(q());
   const before = await settled();
   // The text box path (source "typed"), exactly as an operator would type it.
@@ -98,7 +113,9 @@ await test('typed', async () => {
   const after = await until('the robot to move', async () => {
     const r = (await robot()).ee_mm;
     return Math.abs(r[1] - before[1]) > 50 ? r : null;
-  }, 15000).then(() => settled());
+  }, 15000).catch(async (e) => {
+    throw new Error(`${e.message}; feedback ${JSON.stringify(fb)}; robot ${JSON.stringify(await robot())}; page ${JSON.stringify(await page.evaluate(() => window.farhand.status()))}`);
+  }).then(() => settled());
   await screenshot(page, 'desktop-after-move.png');
   await page.close();
   const d = after.map((c, i) => c - before[i]);
@@ -113,15 +130,17 @@ await test('typed', async () => {
 // Immersive session through IWER: both eyes render, the right hand moves along a path and
 // the robot follows (server state via the API).
 async function immersive(mode, shot) {
+  await reset();
   const { page, errors } = await connectedPage(q('&emulate=quest3'));
-  // Head behind and above the robot so both eyes see it; right hand at the registration anchor.
+  // Head behind and above the robot so both eyes see it.
+  await page.evaluate(() => window.farhand.emulator.position.set(0.0, 1.55, 0.9));
+  await page.evaluate((m) => window.farhand.enterXR(m), mode);
+  // Right hand at the registration anchor (IWER moves hands only inside a session).
   await page.evaluate(async () => {
     const d = window.farhand.emulator;
-    d.position.set(0.0, 1.55, 0.9);
     await d.remote.dispatch('set_transform', { device: 'hand-right', position: { x: 0.0, y: 1.2, z: -0.4 } });
     await d.remote.dispatch('set_transform', { device: 'hand-left', position: { x: -0.4, y: 1.0, z: -0.2 } });
   });
-  await page.evaluate((m) => window.farhand.enterXR(m), mode);
   const xr = await until('XR frames in both eyes', () => page.evaluate(() => {
     const s = window.farhand.status();
     return s.xr && s.xr.frames > 30 && s.xr.views === 2 ? s.xr : null;
@@ -169,12 +188,12 @@ await test('reconnect', async () => {
   await until('the page to notice the drop', () => page.evaluate(() => !window.farhand.status().connected), 5000, 20);
   const s1 = await until('reconnect and resumed claim', () => page.evaluate(() => {
     const s = window.farhand.status();
-    return s.connected && s.link.connects >= 2 ? s : null;
+    return s.connected && s.controller && s.link.connects >= 2 ? s : null;
   }), 20000);
   await page.evaluate(() => window.farhand.client.set_driving(false));
   // The claim survived: still our robot, and typed commands still reach it.
   const fbBefore = await page.evaluate(() => window.farhand.status().feedback);
-  await page.evaluate(() => window.farhand.say('stop'));
+  await page.evaluate(() => window.farhand.say('stop_follow'));
   const fb = await until('feedback after reconnect', () => page.evaluate((prev) => {
     const f = window.farhand.status().feedback;
     return f && JSON.stringify(f) !== JSON.stringify(prev) ? f : null;

@@ -15,14 +15,22 @@ if [ ! -x "${CHROMIUM:-/usr/bin/chromium}" ]; then
   log "installing Debian chromium"
   apt-get update -qq && apt-get install -y -qq chromium
 fi
-log "building the server"
-(cd "$ROOT" && timeout 1800 cargo build --release -p farhand-server)
+if [ -n "${FARHAND_BIN:-}" ]; then
+  log "using server binary $FARHAND_BIN"
+else
+  log "building the server"
+  (cd "$ROOT" && timeout 1800 cargo build --release -p farhand-server)
+  FARHAND_BIN="$CARGO_TARGET_DIR/release/farhand"
+fi
 log "building the client"
 timeout 1800 "$ROOT/scripts/build-client.sh"
 [ -d "$HERE/node_modules/playwright-core" ] || (cd "$HERE" && npm ci --no-audit --no-fund)
 
+# The page is loaded through the tests' TCP proxy, so its origin is the proxy's address.
+PROXY_PORT=$(node -e "const s=require('net').createServer().listen(0,'127.0.0.1',()=>{console.log(s.address().port);s.close()})")
 LOG=$(mktemp)
-"$CARGO_TARGET_DIR/release/farhand" serve --addr 127.0.0.1:0 --token "$TOKEN" --web-dir "$ROOT/web" >"$LOG" 2>&1 &
+"$FARHAND_BIN" serve --addr 127.0.0.1:0 --token "$TOKEN" --web-dir "$ROOT/web" \
+  --allow-origin "http://127.0.0.1:$PROXY_PORT" >"$LOG" 2>&1 &
 SERVER=$!
 cleanup() { kill "$SERVER" 2>/dev/null || true; wait "$SERVER" 2>/dev/null || true; rm -f "$LOG"; }
 trap cleanup EXIT
@@ -37,4 +45,4 @@ done
 log "server at $BASE"
 for _ in $(seq 1 50); do curl -sf "$BASE/api/health" >/dev/null && break; sleep 0.2; done
 cd "$HERE"
-timeout 600 node run-tests.mjs --base "$BASE" --token "$TOKEN" "$@"
+timeout 600 node run-tests.mjs --base "$BASE" --token "$TOKEN" --proxy-port "$PROXY_PORT" "$@"

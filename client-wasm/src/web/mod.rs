@@ -130,6 +130,11 @@ impl Client {
         self.app.link().on_open(us(now_ms));
     }
 
+    /// The page is going away: queue a Bye (flush, then close the socket).
+    pub fn goodbye(&mut self, now_ms: f64) {
+        self.app.link().goodbye(us(now_ms));
+    }
+
     /// The socket closed.
     pub fn on_close(&mut self, now_ms: f64) {
         self.app.link().on_close(us(now_ms));
