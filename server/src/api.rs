@@ -18,7 +18,7 @@ use serde::Deserialize;
 
 use crate::hub::{Hub, RouteError};
 use crate::link::{Leg, LinkParams, PRESETS};
-use crate::pipeline::{describe, parse_canonical, validate_instruction};
+use crate::pipeline::{describe, validate_instruction};
 use crate::ws::{TokenQuery, presented_token};
 
 /// Largest request body accepted, bytes.
@@ -152,7 +152,8 @@ enum InstructionBody {
 }
 
 /// `POST /api/robots/{id}/instruction` with an Instruction as JSON or `{"text": "..."}`
-/// (exact canonical commands, see `pipeline::parse_canonical`).
+/// (parsed like speech by the instruction parser, `perceive::Understood`; a text it is
+/// unsure of is refused with 400 and the reason).
 pub async fn instruction(
     State(hub): State<Arc<Hub>>,
     Path(id): Path<String>,
@@ -172,7 +173,9 @@ pub async fn instruction(
         }
     })?;
     let instr = match parsed {
-        InstructionBody::Text { text } => parse_canonical(&text).map_err(ApiError::bad)?,
+        InstructionBody::Text { text } => crate::perceive::Understood::default()
+            .instruction(&text, None, farhand_protocol::message::Source::Api)
+            .map_err(ApiError::bad)?,
         InstructionBody::Instruction(i) => {
             validate_instruction(&i).map_err(ApiError::bad)?;
             i

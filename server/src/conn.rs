@@ -24,7 +24,8 @@ use tokio::time::{Instant, sleep_until};
 
 use crate::hub::{Hub, Outgoing, PeerRx, peer_queues};
 use crate::link::{Impairment, Leg};
-use crate::pipeline::{CanonicalCommands, IntentStage, OperatorPipeline, PassThrough, describe};
+use crate::perceive::{Perceived, Understood};
+use crate::pipeline::{IntentStage, OperatorPipeline, describe};
 
 /// What a transport hands the connection task.
 #[derive(Debug)]
@@ -416,8 +417,8 @@ async fn drive<I: PeerIo>(
         return Some((ByeReason::Shutdown, "server shutting down".into()));
     }
     let mut op = (role == Role::Operator).then(|| OperatorState {
-        pipeline: Box::new(PassThrough::default()),
-        intent: Box::new(CanonicalCommands),
+        pipeline: Box::new(Perceived::default()),
+        intent: Box::new(Understood::default()),
         last_gesture: None,
         hand_first_seq: None,
         hand_max_seq: 0,

@@ -199,7 +199,7 @@ async fn instruction_errors() {
             r#"{"text":"dance please"}"#,
             t,
             StatusCode::BAD_REQUEST,
-            "unknown command",
+            "not understood",
         ),
         (
             r#"{"op":"move","dir":"left","source":"api","confidence":1}"#,

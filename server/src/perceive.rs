@@ -1,0 +1,391 @@
+//! The full per-operator stages: perception filters, hand-shape recognition and the
+//! speech + gesture instruction parser, behind the traits of [`crate::pipeline`].
+//!
+//! ```text
+//!   HandFrame (client space) ── farhand_perception::OperatorPipeline (jump gate, UKF
+//!        │                        position, particle-filter orientation, track-lost hold)
+//!        │                     ── Registration (client -> robot base) ── MotionTarget
+//!        └─ 25 joints ──────── farhand_gesture::HandStream + bundled LSTM (T = 4 frames)
+//!                              ── stable shape for >= SHAPE_FRAMES predictions ── GestureText
+//!                                 (point: index-finger ray in the robot frame)
+//!
+//!   SpeechText (final) + recent GestureText ── farhand_intent::IntentParser
+//!        ── understood? Instruction (command channel) : Feedback "not understood: why"
+//! ```
+//!
+//! [`Perceived`] replaces the pass-through stage and [`Understood`] the canonical-command
+//! stage; the transports do not change. The hand filter runs on the client's capture
+//! times (`HandFrame::time_us`), so network jitter does not enter the filter's time steps;
+//! when those times go backwards (a client restart) the filter starts over.
+//!
+//! HandFrames carry no viewer pose, so the head-motion test has no independent velocity
+//! here: WebXR already reports joints in a world-fixed reference space, and the test only
+//! matters for trackers fixed to a moving head (see `farhand_perception::head_motion`).
+
+use std::sync::{Arc, OnceLock};
+
+use farhand_gesture::Shape;
+use farhand_gesture::features::Handedness;
+use farhand_gesture::lstm::LstmModel;
+use farhand_gesture::stream::HandStream;
+use farhand_intent::IntentParser;
+use farhand_perception::pipeline::{OperatorPipeline as Filter, PalmSample, PipelineParams};
+use farhand_protocol::message::{
+    CalibrationResult, CalibrationSample, Direction, GestureText, Hand, HandFrame, Instruction,
+    MotionTarget, Pose, Source, SpeechText,
+};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+
+use crate::pipeline::{
+    IntentStage, Interpretation, OperatorPipeline, PassThrough, PipelineOutput, Registration,
+    describe,
+};
+
+/// Consecutive agreeing shape predictions (at the model's 20 Hz) before a gesture is reported.
+pub const SHAPE_FRAMES: usize = 3;
+/// Lowest LSTM probability that counts as a prediction of a shape.
+pub const SHAPE_CONFIDENCE: f32 = 0.8;
+
+fn shape_model() -> Option<&'static LstmModel> {
+    static MODEL: OnceLock<Option<LstmModel>> = OnceLock::new();
+    MODEL
+        .get_or_init(|| match farhand_gesture::train::bundled_hand_model() {
+            Ok(m) => Some(m),
+            Err(e) => {
+                tracing::error!("bundled hand-shape model does not load: {e}; gestures are off");
+                None
+            }
+        })
+        .as_ref()
+}
+
+fn shared_parser() -> Arc<IntentParser> {
+    static PARSER: OnceLock<Arc<IntentParser>> = OnceLock::new();
+    PARSER
+        .get_or_init(|| Arc::new(IntentParser::default()))
+        .clone()
+}
+
+/// Gesture label on the wire for a hand shape (the names the intent fusion reads).
+pub fn shape_label(s: Shape) -> &'static str {
+    match s {
+        Shape::Rock => "fist",
+        Shape::Paper => "open_palm",
+        Shape::Scissors => "scissors",
+        Shape::Point => "point",
+        Shape::None => "none",
+    }
+}
+
+/// Filtered, recognising hand stage.
+pub struct Perceived {
+    filter: Filter,
+    params: PipelineParams,
+    last_t: Option<f64>,
+    /// Calibration and the pinch-driven gripper are the pass-through stage's.
+    base: PassThrough,
+    streams: [HandStream; 2],
+    /// Current candidate shape per hand: (shape, first time, count, confidence).
+    candidate: [Option<(Shape, f64, usize, f32)>; 2],
+    /// Last shape reported per hand.
+    reported: [Option<Shape>; 2],
+}
+
+impl std::fmt::Debug for Perceived {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Perceived")
+            .field("last_t", &self.last_t)
+            .field("reported", &self.reported)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Default for Perceived {
+    fn default() -> Self {
+        let params = PipelineParams::default();
+        let filter = params
+            .check()
+            .unwrap_or_else(|e| panic!("default perception parameters are invalid: {e}"));
+        Perceived {
+            filter,
+            params,
+            last_t: None,
+            base: PassThrough::default(),
+            streams: [
+                HandStream::new(Handedness::Left),
+                HandStream::new(Handedness::Right),
+            ],
+            candidate: [None, None],
+            reported: [None, None],
+        }
+    }
+}
+
+fn v3(p: [f32; 3]) -> Vector3<f64> {
+    Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]))
+}
+
+impl Perceived {
+    fn filter_palm(&mut self, frame: &HandFrame) -> Option<Pose> {
+        let t = frame.time_us as f64 * 1e-6;
+        if self.last_t.is_some_and(|last| t <= last) {
+            // A restarted client clock: start the filter over rather than refuse the hand.
+            self.filter = self.params.check().ok()?;
+        }
+        self.last_t = Some(t);
+        let q = frame.palm.orientation;
+        let q = UnitQuaternion::from_quaternion(Quaternion::new(
+            f64::from(q[3]),
+            f64::from(q[0]),
+            f64::from(q[1]),
+            f64::from(q[2]),
+        ));
+        let mut sample = PalmSample::new(t, v3(frame.palm.position), q);
+        sample.confidence = f64::from(frame.confidence);
+        let out = self.filter.push(&sample).ok()?;
+        let p = out.position;
+        let q = out.orientation;
+        Some(Pose {
+            position: [p.x as f32, p.y as f32, p.z as f32],
+            orientation: [q.i as f32, q.j as f32, q.k as f32, q.w as f32],
+        })
+    }
+
+    fn recognise(&mut self, frame: &HandFrame) -> Option<GestureText> {
+        let joints = frame.joints.as_ref()?;
+        let model = shape_model()?;
+        let h = usize::from(frame.hand == Hand::Right);
+        let t = frame.time_us as f64 * 1e-6;
+        let pred = match self.streams[h].push(model, t, joints) {
+            Ok(Some(p)) => p,
+            Ok(None) => return None,
+            Err(_) => {
+                self.streams[h].reset();
+                return None;
+            }
+        };
+        if pred.confidence < SHAPE_CONFIDENCE {
+            self.candidate[h] = None;
+            return None;
+        }
+        let c = match self.candidate[h] {
+            Some((s, t0, n, conf)) if s == pred.shape => (s, t0, n + 1, conf.min(pred.confidence)),
+            _ => (pred.shape, t, 1, pred.confidence),
+        };
+        self.candidate[h] = Some(c);
+        let (shape, t0, n, conf) = c;
+        if n < SHAPE_FRAMES || shape == Shape::None {
+            return None;
+        }
+        // Report a shape when it changes, and a pointing ray on every stable frame.
+        if self.reported[h] == Some(shape) && shape != Shape::Point {
+            return None;
+        }
+        self.reported[h] = Some(shape);
+        let dir = (shape == Shape::Point).then(|| {
+            // Index finger ray: proximal joint to tip, mapped into the robot frame.
+            let (a, b) = (v3(joints[6]), v3(joints[9]));
+            let d = self.base.registration().rotation * (b - a);
+            let n = d.norm().max(1e-9);
+            [(d.x / n) as f32, (d.y / n) as f32, (d.z / n) as f32]
+        });
+        Some(GestureText {
+            start_us: (t0 * 1e6) as u64,
+            end_us: frame.time_us,
+            label: shape_label(shape).to_owned(),
+            confidence: conf,
+            dir,
+        })
+    }
+}
+
+impl OperatorPipeline for Perceived {
+    fn on_hand(&mut self, frame: &HandFrame, now_us: u64) -> PipelineOutput {
+        let mut out = self.base.on_hand(frame, now_us);
+        let Some(filtered) = self.filter_palm(frame) else {
+            return out;
+        };
+        let reg = self.base.registration();
+        let p = reg.map_point(filtered.position);
+        let q = reg.map_orientation(filtered.orientation);
+        let gripper = out.target.map_or(1.0, |t| t.gripper);
+        out.filtered = Some(filtered);
+        out.target = Some(MotionTarget {
+            time_us: frame.time_us,
+            pose: Pose {
+                position: p.map(|v| v as f32),
+                orientation: q.map(|v| v as f32),
+            },
+            gripper: gripper.clamp(0.0, 1.0),
+        });
+        out.gesture = self.recognise(frame);
+        out
+    }
+
+    fn on_calibration(&mut self, sample: &CalibrationSample) -> Option<CalibrationResult> {
+        self.base.on_calibration(sample)
+    }
+
+    fn registration(&self) -> Registration {
+        self.base.registration()
+    }
+}
+
+/// The speech + gesture instruction stage: TF-IDF + maximum entropy, slots, safety limits
+/// and rejection (`farhand_intent`), with the latest pointing gesture bound to deictic words.
+#[derive(Clone)]
+pub struct Understood {
+    parser: Arc<IntentParser>,
+}
+
+impl std::fmt::Debug for Understood {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Understood").finish_non_exhaustive()
+    }
+}
+
+impl Default for Understood {
+    fn default() -> Self {
+        Understood {
+            parser: shared_parser(),
+        }
+    }
+}
+
+impl Understood {
+    /// Parses `text` (with an optional pointing ray in the robot frame) into an instruction
+    /// from `source`, or the reason it was not understood.
+    pub fn instruction(
+        &self,
+        text: &str,
+        pointing: Option<[f32; 3]>,
+        source: Source,
+    ) -> Result<Instruction, String> {
+        let result = self.parser.parse(text, pointing);
+        let source = if pointing.is_some() && matches!(result.dir, Some(Direction::Vector(_))) {
+            Source::Fused
+        } else {
+            source
+        };
+        match result.to_instruction(source) {
+            Some(i) if result.understood => Ok(i),
+            _ => Err(format!(
+                "not understood: {}",
+                result
+                    .reason
+                    .as_deref()
+                    .unwrap_or("no instruction recognised")
+            )),
+        }
+    }
+}
+
+impl IntentStage for Understood {
+    fn interpret(&mut self, speech: &SpeechText, gesture: Option<&GestureText>) -> Interpretation {
+        let pointing = gesture.filter(|g| g.label == "point").and_then(|g| g.dir);
+        match self.instruction(&speech.text, pointing, Source::Speech) {
+            Ok(i) => Interpretation {
+                reason: format!("understood: {}", describe(&i)),
+                instruction: Some(i),
+            },
+            Err(reason) => Interpretation {
+                instruction: None,
+                reason,
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use farhand_protocol::message::{Op, TranscriptSource};
+
+    fn speech(text: &str) -> SpeechText {
+        SpeechText {
+            time_us: 0,
+            text: text.into(),
+            is_final: true,
+            source: TranscriptSource::Typed,
+            confidence: 1.0,
+        }
+    }
+
+    #[test]
+    fn natural_speech_becomes_an_instruction() {
+        let mut u = Understood::default();
+        let i = u.interpret(
+            &speech("uh could you move it like ten centimetres to the left"),
+            None,
+        );
+        let ins = i.instruction.expect("understood");
+        assert_eq!(ins.op, Op::Move);
+        assert_eq!(ins.val, Some(10.0));
+    }
+
+    #[test]
+    fn chit_chat_and_missing_gestures_do_not_move_the_robot() {
+        let mut u = Understood::default();
+        let i = u.interpret(&speech("what a nice day it is"), None);
+        assert!(i.instruction.is_none());
+        assert!(i.reason.starts_with("not understood"), "{}", i.reason);
+        let i = u.interpret(&speech("move five centimetres that way"), None);
+        assert!(i.instruction.is_none(), "{:?}", i.instruction);
+    }
+
+    #[test]
+    fn a_pointing_gesture_gives_the_direction() {
+        let mut u = Understood::default();
+        let g = GestureText {
+            start_us: 0,
+            end_us: 1,
+            label: "point".into(),
+            confidence: 0.95,
+            dir: Some([0.0, 1.0, 0.0]),
+        };
+        let i = u.interpret(&speech("move 5 cm in this direction"), Some(&g));
+        let ins = i.instruction.expect("understood");
+        assert_eq!(ins.source, Source::Fused);
+        assert!(matches!(
+            ins.dir,
+            Some(farhand_protocol::message::Direction::Vector(_))
+        ));
+    }
+
+    #[test]
+    fn the_filter_smooths_a_jittery_palm_and_keeps_targets_in_the_robot_frame() {
+        let mut p = Perceived::default();
+        let mut last = None;
+        let mut spread = 0.0f32;
+        for k in 0..200u64 {
+            let jitter = if k % 2 == 0 { 0.0005 } else { -0.0005 };
+            let frame = HandFrame {
+                hand: Hand::Right,
+                time_us: 1_000_000 + k * 11_111,
+                confidence: 1.0,
+                palm: Pose {
+                    position: [jitter, 1.2, -0.4],
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                },
+                joints: None,
+            };
+            let out = p.on_hand(&frame, 0);
+            let t = out.target.expect("target");
+            if k > 100
+                && let Some(prev) = last
+            {
+                let d: [f32; 3] = t.pose.position;
+                let e: [f32; 3] = prev;
+                spread = spread.max((d[1] - e[1]).abs());
+            }
+            last = Some(t.pose.position);
+        }
+        // Raw alternation is 1 mm peak to peak along client x (robot y); filtered far less.
+        assert!(spread < 0.0005, "filtered step {spread} m");
+        let end = last.unwrap();
+        assert!(
+            (end[0] - 0.42).abs() < 0.002 && (end[2] - 0.25).abs() < 0.002,
+            "{end:?}"
+        );
+    }
+}
