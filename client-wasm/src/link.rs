@@ -290,17 +290,16 @@ impl Link {
             Message::Welcome(w) if self.phase == Phase::Handshake => {
                 self.status.handshake_rtt_ms =
                     Some(now_us.saturating_sub(self.opened_at) as f32 / 1000.0);
-                // Welcome names the robot only when a resumed session still holds its claim.
-                let resumed = self.session.is_some()
-                    && w.robot.as_deref() == Some(self.cfg.robot_id.as_str());
-                self.session = Some(w.session_id);
-                if resumed {
+                // Welcome names the robot when a resumed session still holds its claim. The
+                // claim is confirmed anyway (claiming again is idempotent for the holder), so
+                // a stale answer cannot leave the page believing it controls the robot.
+                if self.session.is_some() && w.robot.as_deref() == Some(self.cfg.robot_id.as_str())
+                {
                     self.status.resumes += 1;
-                    self.become_ready(now_us, true);
-                } else {
-                    self.phase = Phase::Claiming;
-                    self.send_claim(now_us);
                 }
+                self.session = Some(w.session_id);
+                self.phase = Phase::Claiming;
+                self.send_claim(now_us);
             }
             Message::ClaimResult(r) if self.phase == Phase::Ready => {
                 self.controller = r.granted && r.controller;
@@ -308,19 +307,15 @@ impl Link {
                     .push_back(LinkEvent::Message(Message::ClaimResult(r)));
             }
             Message::ClaimResult(r) if self.phase == Phase::Claiming => {
-                if r.granted {
-                    self.robot = Some(r.robot_id.clone());
-                    self.become_ready(now_us, false);
-                    self.controller = r.controller;
-                } else {
+                let resumed = self.status.resumes > 0 && self.status.connects > 1;
+                self.robot = Some(r.robot_id.clone());
+                self.become_ready(now_us, resumed);
+                // Refused or watch-only: stay connected (state still flows) and claim again
+                // every RECLAIM_US.
+                self.controller = r.granted && r.controller;
+                if !r.granted {
                     self.events
                         .push_back(LinkEvent::ClaimRefused(r.reason.clone()));
-                    // Stay connected (state still flows); try again after a backoff.
-                    self.events.push_back(LinkEvent::CloseSocket(format!(
-                        "claim refused: {}",
-                        r.reason
-                    )));
-                    self.on_close(now_us);
                 }
                 self.events
                     .push_back(LinkEvent::Message(Message::ClaimResult(r)));
@@ -573,12 +568,42 @@ mod tests {
             t + 500,
             &server(channel::CONTROL, 0, welcome(7, Some("sim-1"))),
         );
-        assert_eq!(link.phase(), Phase::Ready, "no second Claim needed");
-        assert!(sent(&mut link).is_empty());
         assert_eq!(link.status().resumes, 1);
+        assert_eq!(link.phase(), Phase::Claiming, "the claim is confirmed");
+        assert!(matches!(sent(&mut link)[0].message, Message::Claim(_)));
+        link.on_bytes(t + 600, &server(channel::CONTROL, 1, granted()));
+        assert_eq!(link.phase(), Phase::Ready);
+        assert!(link.status().controller);
+        assert!(matches!(
+            std::iter::from_fn(|| link.poll_event()).last(),
+            Some(LinkEvent::Message(Message::ClaimResult(_)))
+        ));
         // Ready again: the next failure starts from the minimum delay.
         link.on_close(t + 1_000);
         assert_eq!(link.reconnect_at(), Some(t + 1_000 + BACKOFF_MIN_US));
+    }
+
+    #[test]
+    fn refused_claim_stays_connected_and_retries() {
+        let mut link = Link::new(cfg(), 0);
+        link.wants_socket(0);
+        link.on_open(0);
+        link.on_bytes(1, &server(channel::CONTROL, 0, welcome(5, None)));
+        let no = Message::ClaimResult(ClaimResult {
+            robot_id: "sim-1".into(),
+            granted: false,
+            controller: false,
+            reason: "held by session 3".into(),
+        });
+        link.on_bytes(2, &server(channel::CONTROL, 1, no));
+        sent(&mut link);
+        assert!(link.status().connected && !link.status().controller);
+        assert!(
+            std::iter::from_fn(|| link.poll_event())
+                .any(|e| matches!(e, LinkEvent::ClaimRefused(_)))
+        );
+        link.handle_timeout(RECLAIM_US + 3);
+        assert!(matches!(sent(&mut link)[0].message, Message::Claim(_)));
     }
 
     #[test]

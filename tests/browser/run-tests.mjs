@@ -151,7 +151,9 @@ async function immersive(mode, shot) {
   check(left > 300 && right > 300, `robot pixels per eye: left ${left}, right ${right} (${file})`);
   // Follow mode, then the hand path.
   await page.evaluate(() => window.farhand.say('follow'));
-  await until('follow mode', async () => (await robot()).status === 'following', 10000);
+  await until('follow mode', async () => (await robot()).status === 'following', 10000).catch(async (e) => {
+    throw new Error(`${e.message}; robot ${JSON.stringify(await robot())}; page ${JSON.stringify(await page.evaluate(() => window.farhand.status()))}`);
+  });
   const start = await settled(600);
   const path = [];
   for (let i = 1; i <= 20; i++) path.push({ x: 0.005 * i, y: 1.2 + 0.0025 * i, z: -0.4 });
