@@ -87,61 +87,21 @@ impl Registration {
         [r.i, r.j, r.k, r.w]
     }
 
-    /// Solves the rigid transform from correspondences (client point, robot point) by the
-    /// Kabsch method (SVD of the cross-covariance). Needs three non-collinear points.
-    /// Returns the transform and the RMS residual in metres.
+    /// Solves the rigid transform from correspondences (client point, robot point) by
+    /// least squares (Kabsch/Umeyama, `farhand_perception::registration`). Needs three
+    /// non-collinear points. Returns the transform and the RMS residual in metres.
     pub fn solve(pairs: &[([f64; 3], [f64; 3])]) -> Result<(Registration, f64), String> {
-        if pairs.len() < 3 {
-            return Err(format!("need at least 3 points, have {}", pairs.len()));
-        }
-        if pairs
-            .iter()
-            .any(|(a, b)| a.iter().chain(b.iter()).any(|v| !v.is_finite()))
-        {
-            return Err("calibration points must be finite".into());
-        }
-        let n = pairs.len() as f64;
-        let ca = pairs
-            .iter()
-            .map(|(a, _)| Vector3::from(*a))
-            .sum::<Vector3<f64>>()
-            / n;
-        let cb = pairs
-            .iter()
-            .map(|(_, b)| Vector3::from(*b))
-            .sum::<Vector3<f64>>()
-            / n;
-        let mut h = Matrix3::zeros();
-        for (a, b) in pairs {
-            h += (Vector3::from(*a) - ca) * (Vector3::from(*b) - cb).transpose();
-        }
-        let svd = h.svd(true, true);
-        let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
-            return Err("SVD failed".into());
-        };
-        let mut s = svd.singular_values;
-        s.as_mut_slice().sort_by(|x, y| y.total_cmp(x));
-        if s[1] < 1e-6 * s[0].max(1e-12) || s[0] < 1e-9 {
-            return Err("calibration points are collinear or coincident".into());
-        }
-        let mut d = Matrix3::identity();
-        if (v_t.transpose() * u.transpose()).determinant() < 0.0 {
-            d[(2, 2)] = -1.0;
-        }
-        let r = v_t.transpose() * d * u.transpose();
-        let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
-        let translation = cb - rotation * ca;
-        let reg = Registration {
-            rotation,
-            translation,
-        };
-        let sq: f64 = pairs
-            .iter()
-            .map(|(a, b)| {
-                (rotation * Vector3::from(*a) + translation - Vector3::from(*b)).norm_squared()
-            })
-            .sum();
-        Ok((reg, (sq / n).sqrt()))
+        let src: Vec<Vector3<f64>> = pairs.iter().map(|(a, _)| Vector3::from(*a)).collect();
+        let dst: Vec<Vector3<f64>> = pairs.iter().map(|(_, b)| Vector3::from(*b)).collect();
+        let r = farhand_perception::registration::register_rigid(&src, &dst)
+            .map_err(|e| e.to_string())?;
+        Ok((
+            Registration {
+                rotation: r.transform.rotation,
+                translation: r.transform.translation.vector,
+            },
+            r.rms_residual_m,
+        ))
     }
 }
 
