@@ -1,0 +1,213 @@
+//! Relay latency: operator hand frame -> server pipeline + hub -> robot motion target,
+//! against a loopback WebSocket echo round trip measured in the same run (both are two
+//! WebSocket hops between tasks of one process). Run: `cargo bench -p farhand-server
+//! --bench relay` (add `-- --json` for JSON).
+
+use std::time::{Duration, Instant};
+
+use farhand_protocol::message::{
+    Claim, Hand, HandFrame, Hello, Pose, RobotState, Role, StatusFlags,
+};
+use farhand_protocol::{Frame, Message, channel};
+use farhand_server::config::ServerConfig;
+use farhand_server::hub::Hub;
+use futures_util::{SinkExt, StreamExt};
+use tokio_tungstenite::tungstenite::Message as WsMessage;
+
+const N: usize = 3000;
+const WARMUP: usize = 200;
+const GAP: Duration = Duration::from_micros(1500);
+
+fn pct(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+async fn echo_baseline() -> Vec<f64> {
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = l.local_addr().unwrap();
+    tokio::spawn(async move {
+        let (s, _) = l.accept().await.unwrap();
+        let mut cfg = tokio_tungstenite::tungstenite::protocol::WebSocketConfig::default();
+        cfg.read_buffer_size = 4096;
+        let mut ws = tokio_tungstenite::accept_async_with_config(s, Some(cfg))
+            .await
+            .unwrap();
+        while let Some(Ok(m)) = ws.next().await {
+            if m.is_binary() {
+                ws.send(m).await.unwrap();
+            }
+        }
+    });
+    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/"))
+        .await
+        .unwrap();
+    let payload = vec![7u8; 50];
+    let mut out = Vec::with_capacity(N);
+    for i in 0..N + WARMUP {
+        let t = Instant::now();
+        ws.send(WsMessage::Binary(payload.clone().into()))
+            .await
+            .unwrap();
+        let _ = ws.next().await.unwrap().unwrap();
+        if i >= WARMUP {
+            out.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        tokio::time::sleep(GAP).await;
+    }
+    out
+}
+
+fn frame(ch: u8, seq: u32, m: Message) -> WsMessage {
+    WsMessage::Binary(Frame::new(ch, seq, m).to_bytes().into())
+}
+
+fn hello(role: Role, name: &str) -> Message {
+    Message::Hello(Hello {
+        version: 1,
+        role,
+        token: "bench".into(),
+        name: name.into(),
+        resume: None,
+    })
+}
+
+async fn relay() -> Vec<f64> {
+    let cfg = ServerConfig {
+        addr: "127.0.0.1:0".parse().unwrap(),
+        sim_robot: false,
+        link_operator: "perfect".into(),
+        link_robot: "perfect".into(),
+        max_msgs_per_sec: 10_000.0,
+        max_msgs_burst: 10_000.0,
+        web_dir: std::env::temp_dir(),
+        ..ServerConfig::default()
+    };
+    let hub = Hub::new(cfg, "bench".into());
+    let (tcp, _) = farhand_server::server::bind(&hub).await.unwrap();
+    let addr = tcp.local_addr().unwrap();
+    tokio::spawn(farhand_server::server::run(
+        hub.clone(),
+        tcp,
+        None,
+        std::future::pending(),
+    ));
+    let (mut robot, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws/robot"))
+        .await
+        .unwrap();
+    robot
+        .send(frame(channel::CONTROL, 0, hello(Role::Robot, "bench-arm")))
+        .await
+        .unwrap();
+    let _welcome = robot.next().await.unwrap().unwrap();
+    let st = RobotState {
+        time_us: 0,
+        joints: vec![0.0; 6],
+        ee: Pose::default(),
+        gripper: 1.0,
+        flags: StatusFlags {
+            following: true,
+            ..StatusFlags::default()
+        },
+    };
+    robot
+        .send(frame(channel::STATE, 0, Message::RobotState(st)))
+        .await
+        .unwrap();
+    let (mut op, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws/operator"))
+        .await
+        .unwrap();
+    op.send(frame(
+        channel::CONTROL,
+        0,
+        hello(Role::Operator, "bench-op"),
+    ))
+    .await
+    .unwrap();
+    let _welcome = op.next().await.unwrap().unwrap();
+    op.send(frame(
+        channel::CONTROL,
+        1,
+        Message::Claim(Claim {
+            robot_id: "bench-arm".into(),
+            watch: false,
+        }),
+    ))
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    // The operator's incoming side (claim result, state, stats) is drained in the background.
+    let (mut op_tx, mut op_rx) = op.split();
+    tokio::spawn(async move { while op_rx.next().await.is_some() {} });
+    let mut out = Vec::with_capacity(N);
+    for i in 0..N + WARMUP {
+        let h = HandFrame {
+            hand: Hand::Right,
+            time_us: i as u64,
+            confidence: 1.0,
+            palm: Pose {
+                position: [0.0, 1.2, -0.4],
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+            joints: None,
+        };
+        let t = Instant::now();
+        op_tx
+            .send(frame(channel::HAND, i as u32, Message::HandFrame(h)))
+            .await
+            .unwrap();
+        loop {
+            let m = robot.next().await.unwrap().unwrap();
+            if let WsMessage::Binary(b) = m
+                && let Ok(Frame {
+                    message: Message::MotionTarget(mt),
+                    ..
+                }) = Frame::decode(&b)
+                && mt.time_us == i as u64
+            {
+                break;
+            }
+        }
+        if i >= WARMUP {
+            out.push(t.elapsed().as_secs_f64() * 1e6);
+        }
+        tokio::time::sleep(GAP).await;
+    }
+    out
+}
+
+fn main() {
+    let json = std::env::args().any(|a| a == "--json");
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let (mut echo, mut rel) = rt.block_on(async { (echo_baseline().await, relay().await) });
+    let (e50, e99) = (pct(&mut echo, 0.5), pct(&mut echo, 0.99));
+    let (r50, r99) = (pct(&mut rel, 0.5), pct(&mut rel, 0.99));
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "samples": N,
+                "echo_rtt_us": {"p50": e50, "p99": e99},
+                "relay_us": {"p50": r50, "p99": r99},
+                "ratio_p50": r50 / e50,
+                "ratio_p99": r99 / e99,
+            })
+        );
+    } else {
+        println!("{N} samples each, 50-byte echo vs hand frame -> motion target");
+        println!("{:<38} {:>9} {:>9}", "", "p50 (us)", "p99 (us)");
+        println!(
+            "{:<38} {:>9.0} {:>9.0}",
+            "loopback WS echo round trip", e50, e99
+        );
+        println!(
+            "{:<38} {:>9.0} {:>9.0}",
+            "relay operator -> server -> robot", r50, r99
+        );
+        println!("{:<38} {:>9.2} {:>9.2}", "ratio", r50 / e50, r99 / e99);
+    }
+}
