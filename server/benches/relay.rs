@@ -111,7 +111,7 @@ async fn relay() -> Vec<f64> {
         },
     };
     robot
-        .send(frame(channel::STATE, 0, Message::RobotState(st)))
+        .send(frame(channel::STATE, 0, Message::RobotState(st.clone())))
         .await
         .unwrap();
     let (mut op, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws/operator"))
@@ -151,13 +151,31 @@ async fn relay() -> Vec<f64> {
             },
             joints: None,
         };
+        if i % 100 == 0 {
+            // A robot reports state continuously; it also keeps the session alive.
+            let m = Message::RobotState(st.clone());
+            robot
+                .send(frame(channel::STATE, 1 + i as u32, m))
+                .await
+                .unwrap();
+        }
         let t = Instant::now();
         op_tx
             .send(frame(channel::HAND, i as u32, Message::HandFrame(h)))
             .await
             .unwrap();
         loop {
-            let m = robot.next().await.unwrap().unwrap();
+            let Some(Ok(m)) = robot.next().await else {
+                panic!("robot connection closed at sample {i}");
+            };
+            if let WsMessage::Binary(b) = &m
+                && let Ok(Frame {
+                    message: Message::Bye { reason, text },
+                    ..
+                }) = Frame::decode(b)
+            {
+                panic!("robot got bye at sample {i}: {reason} {text}");
+            }
             if let WsMessage::Binary(b) = m
                 && let Ok(Frame {
                     message: Message::MotionTarget(mt),
