@@ -35,7 +35,10 @@ log "cargo build ($PROFILE) for wasm32"
 cd "$ROOT"
 flags=()
 [ "$PROFILE" = release ] && flags+=(--release)
-CARGO_TARGET_DIR="$TARGET_DIR" cargo build "${flags[@]}" --target wasm32-unknown-unknown -p farhand-client
+# Size matters more than speed for a page fetched over slow links: optimise for size, no
+# debug info (the workspace's release profile keeps line tables for native profiling).
+CARGO_PROFILE_RELEASE_OPT_LEVEL=s CARGO_PROFILE_RELEASE_DEBUG=false \
+  CARGO_TARGET_DIR="$TARGET_DIR" cargo build "${flags[@]}" --target wasm32-unknown-unknown -p farhand-client
 WASM="$TARGET_DIR/wasm32-unknown-unknown/$PROFILE/farhand_client.wasm"
 
 rm -rf "$ROOT/web/pkg"
