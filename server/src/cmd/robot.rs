@@ -53,6 +53,7 @@ pub fn robot_url(connect: &str) -> Result<String> {
 
 /// Runs `farhand robot`.
 pub fn run(args: RobotArgs) -> Result<std::process::ExitCode> {
+    crate::cmd::serve::init_logging();
     if !crate::hub::valid_robot_id(&args.id) {
         bail!(
             "robot id {:?} must be 1-64 characters of [A-Za-z0-9_.-]",

@@ -112,6 +112,7 @@ impl ServeArgs {
 
 /// Runs `farhand serve`.
 pub fn run(args: ServeArgs) -> Result<std::process::ExitCode> {
+    init_logging();
     let config = args.to_config()?;
     let token = match &config.token {
         Some(t) => t.clone(),
@@ -145,4 +146,14 @@ pub fn run(args: ServeArgs) -> Result<std::process::ExitCode> {
         crate::server::run(hub, tcp, udp, shutdown).await
     })?;
     Ok(std::process::ExitCode::SUCCESS)
+}
+
+/// Logs to standard error; `RUST_LOG` filters (default `info`).
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
 }
