@@ -1,0 +1,285 @@
+//! A robot agent over UDP: the server crate's [`ArmDriver`] (the same arm driver the
+//! WebSocket agent runs) behind a real UDP socket, one protocol frame per datagram,
+//! with a log of everything it executed.
+//!
+//! ```text
+//!   UdpSocket --recv--> Frame::decode --ok--> ArmDriver::apply (Instruction, MotionTarget)
+//!                           | err --> bad_frames += 1 (never executed)
+//!   every control period --> ArmDriver::step --> Sample (ee, flags) into the log
+//!   at state_hz          --> RobotState (STATE) --send--> server (or the proxy)
+//! ```
+//!
+//! The handshake (Hello -> Welcome) should run over a clean link: the server answers a
+//! repeated Hello on an open session by closing it, so the tests switch impairment on
+//! after [`UdpRobot::connect`] returns.
+
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow, bail};
+use farhand_protocol::message::{Hello, Instruction, MotionTarget, Role};
+use farhand_protocol::{Frame, Message, channel};
+use farhand_server::agent::{ArmDriver, robot_state};
+use tokio::net::UdpSocket;
+use tokio::sync::watch;
+use tokio::time::Instant;
+
+/// Most samples kept in the log (100 Hz: ten minutes).
+pub const MAX_SAMPLES: usize = 60_000;
+/// Most instructions and targets kept in the log.
+pub const MAX_EVENTS: usize = 100_000;
+
+/// The arm at one control step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// When.
+    pub at: Instant,
+    /// End-effector position, metres, base frame.
+    pub ee: [f64; 3],
+    /// Following streamed targets.
+    pub following: bool,
+    /// Holding for a stale operator stream.
+    pub deadman: bool,
+    /// Moving.
+    pub moving: bool,
+}
+
+/// What the robot saw and did.
+#[derive(Debug, Default, Clone)]
+pub struct RobotLog {
+    /// Instructions handed to the arm, in execution order, with their frame sequence.
+    pub instructions: Vec<(Instant, u32, Instruction)>,
+    /// Motion targets handed to the arm.
+    pub targets: Vec<(Instant, MotionTarget)>,
+    /// One sample per control step.
+    pub samples: Vec<Sample>,
+    /// Datagrams received.
+    pub datagrams: u64,
+    /// Datagrams that failed to decode (counted, dropped, never executed).
+    pub bad_frames: u64,
+    /// Robot states sent.
+    pub states_sent: u64,
+    /// The server said bye.
+    pub bye: Option<String>,
+}
+
+/// How the UDP robot runs.
+#[derive(Debug, Clone)]
+pub struct UdpRobotConfig {
+    /// Where to send (the server's UDP address, or a proxy in front of it).
+    pub server: SocketAddr,
+    /// Access token.
+    pub token: String,
+    /// Robot id.
+    pub robot_id: String,
+    /// Dead-man timeout while following.
+    pub deadman: Duration,
+    /// Robot state rate, Hz.
+    pub state_hz: f64,
+}
+
+/// A running UDP robot; stops when dropped.
+#[derive(Debug)]
+pub struct UdpRobot {
+    log: Arc<Mutex<RobotLog>>,
+    stop: watch::Sender<bool>,
+    task: Option<tokio::task::JoinHandle<()>>,
+    /// The robot's local address.
+    pub local: SocketAddr,
+}
+
+fn lock(m: &Mutex<RobotLog>) -> MutexGuard<'_, RobotLog> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn encode(seqs: &mut [u32; 8], ch: u8, m: Message, epoch: Instant) -> Vec<u8> {
+    let s = &mut seqs[usize::from(ch).min(7)];
+    let mut f = Frame::new(ch, *s, m);
+    *s = s.wrapping_add(1);
+    f.timestamp_us = epoch.elapsed().as_micros() as u32;
+    f.to_bytes()
+}
+
+impl UdpRobot {
+    /// Connects (Hello until Welcome, at most 5 tries of 1 s) and starts the arm loop.
+    pub async fn connect(cfg: UdpRobotConfig) -> Result<UdpRobot> {
+        let bind: SocketAddr = if cfg.server.is_ipv4() {
+            SocketAddr::new(
+                if cfg.server.ip().is_loopback() {
+                    cfg.server.ip()
+                } else {
+                    [0, 0, 0, 0].into()
+                },
+                0,
+            )
+        } else {
+            SocketAddr::from(([0u16; 8], 0))
+        };
+        let sock = UdpSocket::bind(bind).await.context("bind robot socket")?;
+        sock.connect(cfg.server).await?;
+        let local = sock.local_addr()?;
+        let epoch = Instant::now();
+        let mut seqs = [0u32; 8];
+        let mut buf = vec![0u8; 4096];
+        let mut welcomed = false;
+        for _ in 0..5 {
+            let hello = Message::Hello(Hello {
+                version: farhand_protocol::VERSION,
+                role: Role::Robot,
+                token: cfg.token.clone(),
+                name: cfg.robot_id.clone(),
+                resume: None,
+            });
+            sock.send(&encode(&mut seqs, channel::CONTROL, hello, epoch))
+                .await?;
+            let deadline = Instant::now() + Duration::from_secs(1);
+            while let Ok(r) = tokio::time::timeout_at(deadline, sock.recv(&mut buf)).await {
+                let n = match r {
+                    Ok(n) => n,
+                    // ICMP port unreachable while the server is not up yet.
+                    Err(_) => break,
+                };
+                match Frame::decode(&buf[..n]).map(|f| f.message) {
+                    Ok(Message::Welcome(_)) => {
+                        welcomed = true;
+                        break;
+                    }
+                    Ok(Message::Bye { reason, text }) => bail!("refused: {reason}: {text}"),
+                    _ => {}
+                }
+            }
+            if welcomed {
+                break;
+            }
+        }
+        if !welcomed {
+            return Err(anyhow!("no welcome from {} after 5 hellos", cfg.server));
+        }
+        let log = Arc::new(Mutex::new(RobotLog::default()));
+        let (stop, stop_rx) = watch::channel(false);
+        let task = tokio::spawn(run(cfg, sock, seqs, epoch, log.clone(), stop_rx));
+        Ok(UdpRobot {
+            log,
+            stop,
+            task: Some(task),
+            local,
+        })
+    }
+
+    /// Reads the log.
+    pub fn log(&self) -> MutexGuard<'_, RobotLog> {
+        lock(&self.log)
+    }
+
+    /// A copy of the log (to inspect across awaits).
+    pub fn snapshot(&self) -> RobotLog {
+        self.log().clone()
+    }
+
+    /// The latest sample.
+    pub fn last(&self) -> Option<Sample> {
+        self.log().samples.last().copied()
+    }
+
+    /// Stops the robot.
+    pub async fn shutdown(mut self) {
+        let _ = self.stop.send(true);
+        if let Some(t) = self.task.take() {
+            let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
+        }
+    }
+}
+
+impl Drop for UdpRobot {
+    fn drop(&mut self) {
+        let _ = self.stop.send(true);
+        if let Some(t) = self.task.take() {
+            t.abort();
+        }
+    }
+}
+
+async fn run(
+    cfg: UdpRobotConfig,
+    sock: UdpSocket,
+    mut seqs: [u32; 8],
+    epoch: Instant,
+    log: Arc<Mutex<RobotLog>>,
+    mut stop: watch::Receiver<bool>,
+) {
+    let mut driver = ArmDriver::new(cfg.deadman);
+    let period = Duration::from_secs_f64(driver.arm.params().control_period());
+    let mut step = tokio::time::interval(period);
+    step.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    let state_period = Duration::from_secs_f64(1.0 / cfg.state_hz.clamp(1.0, 200.0));
+    let mut next_state = Instant::now();
+    let mut buf = vec![0u8; 4096];
+    loop {
+        tokio::select! {
+            biased;
+            _ = stop.changed() => return,
+            r = sock.recv(&mut buf) => {
+                let Ok(n) = r else { continue };
+                let now = Instant::now();
+                let mut l = lock(&log);
+                l.datagrams += 1;
+                match Frame::decode(&buf[..n]) {
+                    Err(_) => l.bad_frames += 1,
+                    Ok(f) => match f.message {
+                        Message::Instruction(i) => {
+                            if l.instructions.len() < MAX_EVENTS {
+                                l.instructions.push((now, f.seq, i.clone()));
+                            }
+                            drop(l);
+                            driver.apply(vec![Message::Instruction(i)], now);
+                        }
+                        Message::MotionTarget(t) => {
+                            if l.targets.len() < MAX_EVENTS {
+                                l.targets.push((now, t));
+                            }
+                            drop(l);
+                            driver.apply(vec![Message::MotionTarget(t)], now);
+                        }
+                        Message::Bye { text, .. } => {
+                            l.bye = Some(text);
+                            drop(l);
+                            driver.disconnected();
+                        }
+                        _ => {}
+                    },
+                }
+            }
+            _ = step.tick() => {
+                let now = Instant::now();
+                driver.step(now);
+                let s = driver.arm.status();
+                let send_state = {
+                    let mut l = lock(&log);
+                    if l.samples.len() < MAX_SAMPLES {
+                        l.samples.push(Sample {
+                            at: now,
+                            ee: s.ee.position,
+                            following: s.flags.following,
+                            deadman: s.flags.deadman_hold,
+                            moving: s.flags.moving,
+                        });
+                    }
+                    let due = now >= next_state;
+                    if due {
+                        l.states_sent += 1;
+                    }
+                    due
+                };
+                if send_state {
+                    next_state += state_period;
+                    if next_state < now {
+                        next_state = now + state_period;
+                    }
+                    let st = Message::RobotState(robot_state(&driver.arm));
+                    let _ = sock.send(&encode(&mut seqs, channel::STATE, st, epoch)).await;
+                }
+            }
+        }
+    }
+}

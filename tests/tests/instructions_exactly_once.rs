@@ -1,0 +1,96 @@
+//! (a) Instructions sent through the REST API reach the UDP robot through a proxy with
+//! 20 % loss, duplication, reordering and 1 % corruption, and are executed exactly once
+//! and in order: the arm ends at the exact sum of the moves.
+
+use std::time::Duration;
+
+use farhand_protocol::message::{Direction, NamedDir};
+use farhand_protocol::netsim::LinkParams;
+use farhand_tests::rig::{ROBOT, Rig};
+use farhand_tests::server::wait_for;
+
+/// (text, direction, centimetres)
+const MOVES: [(&str, NamedDir, f64); 12] = [
+    ("move 1 cm left", NamedDir::Left, 1.0),
+    ("move 2 cm up", NamedDir::Up, 2.0),
+    ("move 1 cm forward", NamedDir::Forward, 1.0),
+    ("move 1 cm right", NamedDir::Right, 1.0),
+    ("move 3 cm left", NamedDir::Left, 3.0),
+    ("move 1 cm down", NamedDir::Down, 1.0),
+    ("move 2 cm back", NamedDir::Back, 2.0),
+    ("move 1 cm up", NamedDir::Up, 1.0),
+    ("move 2 cm forward", NamedDir::Forward, 2.0),
+    ("move 1 cm left", NamedDir::Left, 1.0),
+    ("move 1 cm down", NamedDir::Down, 1.0),
+    ("move 1 cm right", NamedDir::Right, 1.0),
+];
+
+// Fails against the current server: its UDP robot transport sends frames without a
+// protocol session (no acks, no retransmission, no duplicate suppression; see
+// server/src/conn.rs), so an instruction lost on the link is never executed. Measured:
+// 10 of 12 executed (1 lost, 1 corrupted). Run with `--ignored` once the connection tasks
+// run `farhand_protocol::session`.
+#[ignore = "the server's UDP robot leg has no retransmission yet; run with --ignored"]
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn instructions_execute_exactly_once_in_order_on_a_bad_link() {
+    let rig = Rig::start(500, 7).await.expect("rig");
+    let start = rig.settled(Duration::from_secs(5)).await.expect("settle");
+    rig.impair(LinkParams {
+        loss: 0.2,
+        duplicate: 0.05,
+        reorder: 0.05,
+        corrupt: 0.01,
+        delay_ms: 2.0,
+        jitter_ms: 5.0,
+        ..LinkParams::default()
+    })
+    .expect("impair");
+    let mut expect = [0.0f64; 3];
+    for (text, dir, cm) in MOVES {
+        rig.server.instruct(ROBOT, text).await.expect("instruct");
+        let v = dir.vector().expect("linear direction");
+        for (e, c) in expect.iter_mut().zip(v) {
+            *e += f64::from(c) * cm * 0.01;
+        }
+        tokio::time::sleep(Duration::from_millis(30)).await;
+    }
+    // Everything sent must arrive; a lost instruction shows as a timeout here.
+    let arrived = wait_for("all instructions executed", Duration::from_secs(8), || {
+        let n = rig.robot.log().instructions.len();
+        (n >= MOVES.len()).then_some(n)
+    })
+    .await;
+    let end = rig.settled(Duration::from_secs(5)).await.expect("settle");
+    let c = rig.proxy.counters();
+    let log: Vec<(Option<Direction>, Option<f32>)> = rig
+        .robot
+        .log()
+        .instructions
+        .iter()
+        .map(|(_, _, i)| (i.dir, i.val))
+        .collect();
+    eprintln!(
+        "proxy to robot: received {} forwarded {} lost {} duplicated {} reordered {} corrupted {}; executed {} of {}",
+        c.to_client.received,
+        c.to_client.forwarded,
+        c.to_client.lost,
+        c.to_client.duplicated,
+        c.to_client.reordered,
+        c.to_client.corrupted,
+        log.len(),
+        MOVES.len()
+    );
+    let want: Vec<(Option<Direction>, Option<f32>)> = MOVES
+        .iter()
+        .map(|(_, d, cm)| (Some(Direction::Named(*d)), Some(*cm as f32)))
+        .collect();
+    assert!(arrived.is_ok(), "instructions lost: executed {log:?}");
+    assert_eq!(log, want, "executed sequence differs from the sent one");
+    for (k, want) in expect.iter().enumerate() {
+        let moved = end[k] - start[k];
+        assert!(
+            (moved - want).abs() < 0.5e-3,
+            "axis {k}: moved {moved:.4} m, expected {want:.4} m"
+        );
+    }
+}

@@ -1,0 +1,145 @@
+//! (b) A streamed hand trajectory (the paper's semicircle, r = 100 mm) reaches the UDP
+//! robot through 5 % loss in bursts of at most N0 = 3 packets, and the arm follows it
+//! within a stated tolerance.
+
+use std::time::Duration;
+
+use farhand_protocol::netsim::LinkParams;
+use farhand_server::pipeline::{DEFAULT_CLIENT_ANCHOR, Registration};
+use farhand_tests::operator::Operator;
+use farhand_tests::rig::{ROBOT, Rig};
+use farhand_tests::server::{TOKEN, wait_for};
+use tokio::time::{Instant, MissedTickBehavior, interval};
+
+/// Semicircle radius, metres.
+const R: f64 = 0.1;
+/// Hand frame rate, Hz.
+const HZ: f64 = 60.0;
+/// Time to trace the semicircle, seconds (about 105 mm/s, a human pace).
+const TRACE_S: f64 = 3.0;
+/// Largest loss burst (the paper's N0 for trajectory tracking).
+const N0: u32 = 3;
+/// Tolerated RMS distance of the tool from the path while tracing, metres.
+const RMS_TOL: f64 = 2e-3;
+/// Tolerated largest distance from the path while tracing, metres.
+const MAX_TOL: f64 = 8e-3;
+/// Tolerated distance from the final point after a short hold, metres.
+const END_TOL: f64 = 2e-3;
+
+fn palm(theta: f64) -> [f32; 3] {
+    let a = DEFAULT_CLIENT_ANCHOR;
+    [
+        (a[0] + R * theta.cos()) as f32,
+        (a[1] + R * theta.sin()) as f32,
+        a[2] as f32,
+    ]
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn semicircle_is_followed_at_five_percent_bursty_loss() {
+    let rig = Rig::start(500, 3).await.expect("rig");
+    let mut op = Operator::connect(rig.server.http, TOKEN, ROBOT)
+        .await
+        .expect("operator");
+    rig.server.instruct(ROBOT, "follow").await.expect("follow");
+    wait_for("follow mode", Duration::from_secs(3), || {
+        rig.robot.last().filter(|s| s.following)
+    })
+    .await
+    .expect("following");
+    let reg = Registration::default();
+    // The path in the robot frame, densely sampled.
+    let path: Vec<[f64; 3]> = (0..=2000)
+        .map(|i| reg.map_point(palm(std::f64::consts::PI * f64::from(i) / 2000.0)))
+        .collect();
+    rig.impair(LinkParams {
+        loss: 0.05,
+        burst: 2.0,
+        max_burst: N0,
+        ..LinkParams::default()
+    })
+    .expect("impair");
+    let t0 = Instant::now();
+    let us = |t: Instant| t.duration_since(t0).as_micros() as u64;
+    let mut tick = interval(Duration::from_secs_f64(1.0 / HZ));
+    tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    // Lead-in: hold at the start point until the arm is there (bounded).
+    let lead_in = (1.5 * HZ) as usize;
+    for _ in 0..lead_in {
+        tick.tick().await;
+        op.hand(palm(0.0), us(Instant::now())).await.expect("send");
+    }
+    let start_err = dist(rig.robot.last().expect("sample").ee, path[0]);
+    assert!(
+        start_err < 3e-3,
+        "arm not at the start point: {start_err} m"
+    );
+    let trace_start = Instant::now();
+    let n = (TRACE_S * HZ) as usize;
+    for i in 0..=n {
+        tick.tick().await;
+        let theta = std::f64::consts::PI * i as f64 / n as f64;
+        op.hand(palm(theta), us(Instant::now()))
+            .await
+            .expect("send");
+    }
+    let trace_end = Instant::now();
+    for _ in 0..(0.5 * HZ) as usize {
+        tick.tick().await;
+        op.hand(palm(std::f64::consts::PI), us(Instant::now()))
+            .await
+            .expect("send");
+    }
+    let log = rig.robot.snapshot();
+    let errs: Vec<f64> = log
+        .samples
+        .iter()
+        .filter(|s| s.at >= trace_start && s.at <= trace_end)
+        .map(|s| {
+            path.iter()
+                .map(|p| dist(s.ee, *p))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    let end_err = dist(log.samples.last().expect("sample").ee, path[path.len() - 1]);
+    let targets = log
+        .targets
+        .iter()
+        .filter(|(t, _)| *t >= trace_start && *t <= trace_end + Duration::from_millis(100))
+        .count();
+    let rms = (errs.iter().map(|e| e * e).sum::<f64>() / errs.len().max(1) as f64).sqrt();
+    let max = errs.iter().copied().fold(0.0, f64::max);
+    let c = rig.proxy.counters().to_client;
+    eprintln!(
+        "semicircle r=100 mm, {HZ} Hz, {TRACE_S} s, loss 5 % bursts <= {N0}: proxy lost {} of {} to the robot; \
+         targets during trace {targets} of {}; path error rms {:.2} mm max {:.2} mm over {} samples; end error {:.2} mm",
+        c.lost,
+        c.received,
+        n + 1,
+        rms * 1e3,
+        max * 1e3,
+        errs.len(),
+        end_err * 1e3
+    );
+    assert!(
+        c.lost > 0,
+        "the link lost nothing: the test did not test loss"
+    );
+    assert!(
+        errs.len() as f64 >= TRACE_S * 80.0,
+        "too few samples: {}",
+        errs.len()
+    );
+    assert!(rms <= RMS_TOL, "rms {rms} m");
+    assert!(max <= MAX_TOL, "max {max} m");
+    assert!(end_err <= END_TOL, "end {end_err} m");
+    assert!(
+        !rig.robot.last().expect("sample").deadman,
+        "dead-man tripped at 5 % loss"
+    );
+    op.close().await;
+}
