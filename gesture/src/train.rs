@@ -10,7 +10,7 @@
 //! from the workspace root, by
 //!
 //! ```text
-//! cargo run --release -p farhand-gesture --example train -- --seed 0 \
+//! cargo run --release -p farhand-gesture --example train_gesture -- --seed 0 \
 //!     --keypoint ../shared/data/mediapipe-hand-gestures/keypoint.csv --out gesture/models
 //! ```
 //!

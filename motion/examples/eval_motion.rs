@@ -1,9 +1,9 @@
 //! Measures recognition and forecasting on real data and on synthetic gestures.
 //!
 //! ```text
-//! cargo run --release -p farhand-motion --example eval -- ts ../shared/data/ucr-uea/BasicMotions
-//! cargo run --release -p farhand-motion --example eval -- mediapipe-history ../shared/data/mediapipe-hand-gestures/point_history.csv
-//! cargo run --release -p farhand-motion --example eval -- synth
+//! cargo run --release -p farhand-motion --example eval_motion -- ts ../shared/data/ucr-uea/BasicMotions
+//! cargo run --release -p farhand-motion --example eval_motion -- mediapipe-history ../shared/data/mediapipe-hand-gestures/point_history.csv
+//! cargo run --release -p farhand-motion --example eval_motion -- synth
 //! ```
 //! Prints JSON. Skips with a message when the data folder is absent. `mediapipe-history` takes
 //! an optional split (`blocked`, the default, or the leaky `random`); experiments can override

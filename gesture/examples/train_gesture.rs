@@ -1,6 +1,6 @@
 //! Trains the committed models: the same call `farhand train gesture --seed S` makes.
 //!
-//! `cargo run --release -p farhand-gesture --example train -- --seed 0 \
+//! `cargo run --release -p farhand-gesture --example train_gesture -- --seed 0 \
 //!    [--keypoint ../shared/data/mediapipe-hand-gestures/keypoint.csv] [--out gesture/models]`
 //!
 //! Writes the model files and `train-report.json` into the output folder.
