@@ -117,6 +117,11 @@ pub async fn run(
         }
         let _ = done_tx.send(());
     };
+    // Small frames at 90 Hz: no Nagle delay (with delayed acks it holds frames ~40 ms).
+    use axum::serve::ListenerExt;
+    let listener = listener.tap_io(|tcp| {
+        let _ = tcp.set_nodelay(true);
+    });
     let server = axum::serve(
         listener,
         app(hub.clone()).into_make_service_with_connect_info::<SocketAddr>(),

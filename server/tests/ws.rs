@@ -404,22 +404,26 @@ async fn connection_limit_and_resume() {
         Some(Message::RobotState(got)) => assert_eq!(got.time_us, 5),
         m => panic!("{m:?}"),
     }
-    // Instructions from the API reach the robot; stop goes first (urgent lane).
-    s.hub
-        .send_instruction("arm-7", Instruction::simple(Op::Home), None)
-        .unwrap();
+    // Instructions from the API reach the robot; a stop queued behind motion commands
+    // overtakes them (urgent lane).
+    for _ in 0..40 {
+        s.hub
+            .send_instruction("arm-7", Instruction::simple(Op::Home), None)
+            .unwrap();
+    }
     s.hub
         .send_instruction("arm-7", Instruction::simple(Op::Stop), None)
         .unwrap();
     let mut ops = Vec::new();
-    while ops.len() < 2 {
+    while ops.len() < 41 {
         match robot.recv(2.0).await.map(|f| f.message) {
             Some(Message::Instruction(i)) => ops.push(i.op),
             Some(_) => {}
             None => panic!("robot got {ops:?}"),
         }
     }
-    assert_eq!(ops, vec![Op::Stop, Op::Home]);
+    let stop_at = ops.iter().position(|o| *o == Op::Stop).unwrap();
+    assert!(stop_at < 40, "stop arrived last, behind every queued home");
     s.shutdown().await;
 }
 
