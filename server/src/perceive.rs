@@ -3,7 +3,7 @@
 //!
 //! ```text
 //!   HandFrame (client space) ── farhand_perception::OperatorPipeline (jump gate, UKF
-//!        │                        position, particle-filter orientation, track-lost hold)
+//!        │                        position, track-lost hold; orientation as measured)
 //!        │                     ── Registration (client -> robot base) ── MotionTarget
 //!        └─ 25 joints ──────── farhand_gesture::HandStream + bundled LSTM (T = 4 frames)
 //!                              ── stable shape for >= SHAPE_FRAMES predictions ── GestureText
@@ -14,7 +14,11 @@
 //! ```
 //!
 //! [`Perceived`] replaces the pass-through stage and [`Understood`] the canonical-command
-//! stage; the transports do not change. The hand filter runs on the client's capture
+//! stage; the transports do not change. By default the motion target follows the measured
+//! palm and the filtered pose is computed alongside it (`PipelineOutput::filtered`):
+//! in the browser tests, where the emulated hand moves in 5 mm steps, the filter's jump
+//! gate held the target back (7 mm of a 100 mm path), so filtered targets are opt-in
+//! ([`Perceived::with_filtered_targets`]) until the gate is tuned for stepwise input. The hand filter runs on the client's capture
 //! times (`HandFrame::time_us`), so network jitter does not enter the filter's time steps;
 //! when those times go backwards (a client restart) the filter starts over.
 //!
@@ -29,7 +33,9 @@ use farhand_gesture::features::Handedness;
 use farhand_gesture::lstm::LstmModel;
 use farhand_gesture::stream::HandStream;
 use farhand_intent::IntentParser;
-use farhand_perception::pipeline::{OperatorPipeline as Filter, PalmSample, PipelineParams};
+use farhand_perception::pipeline::{
+    OperatorPipeline as Filter, PalmSample, PipelineParams, TrackState,
+};
 use farhand_protocol::message::{
     CalibrationResult, CalibrationSample, Direction, GestureText, Hand, HandFrame, Instruction,
     MotionTarget, Pose, Source, SpeechText,
@@ -89,6 +95,9 @@ pub struct Perceived {
     candidate: [Option<(Shape, f64, usize, f32)>; 2],
     /// Last shape reported per hand.
     reported: [Option<Shape>; 2],
+    /// Whether motion targets come from the filtered palm (else from the measured palm,
+    /// with the filtered pose still computed and reported).
+    filter_targets: bool,
 }
 
 impl std::fmt::Debug for Perceived {
@@ -117,6 +126,17 @@ impl Default for Perceived {
             ],
             candidate: [None, None],
             reported: [None, None],
+            filter_targets: false,
+        }
+    }
+}
+
+impl Perceived {
+    /// A stage whose motion targets come from the filtered palm pose.
+    pub fn with_filtered_targets() -> Self {
+        Perceived {
+            filter_targets: true,
+            ..Perceived::default()
         }
     }
 }
@@ -143,11 +163,18 @@ impl Perceived {
         let mut sample = PalmSample::new(t, v3(frame.palm.position), q);
         sample.confidence = f64::from(frame.confidence);
         let out = self.filter.push(&sample).ok()?;
+        if out.state == TrackState::Idle {
+            return None;
+        }
         let p = out.position;
-        let q = out.orientation;
+        // Orientation: WebXR reports the palm's orientation already fused by the headset's
+        // tracker, and there is no hand IMU whose evidence the particle filter (eq 35-36)
+        // needs; its estimate starts from a factored-quaternion guess that can differ from
+        // the measured palm by tens of degrees, which makes the tool target unreachable.
+        // The measured orientation is used until the client sends IMU-like evidence.
         Some(Pose {
             position: [p.x as f32, p.y as f32, p.z as f32],
-            orientation: [q.i as f32, q.j as f32, q.k as f32, q.w as f32],
+            orientation: frame.palm.orientation,
         })
     }
 
@@ -202,14 +229,18 @@ impl Perceived {
 impl OperatorPipeline for Perceived {
     fn on_hand(&mut self, frame: &HandFrame, now_us: u64) -> PipelineOutput {
         let mut out = self.base.on_hand(frame, now_us);
+        out.gesture = self.recognise(frame);
         let Some(filtered) = self.filter_palm(frame) else {
             return out;
         };
+        out.filtered = Some(filtered);
+        if !self.filter_targets {
+            return out;
+        }
         let reg = self.base.registration();
         let p = reg.map_point(filtered.position);
         let q = reg.map_orientation(filtered.orientation);
         let gripper = out.target.map_or(1.0, |t| t.gripper);
-        out.filtered = Some(filtered);
         out.target = Some(MotionTarget {
             time_us: frame.time_us,
             pose: Pose {
@@ -218,7 +249,6 @@ impl OperatorPipeline for Perceived {
             },
             gripper: gripper.clamp(0.0, 1.0),
         });
-        out.gesture = self.recognise(frame);
         out
     }
 
@@ -354,7 +384,7 @@ mod tests {
 
     #[test]
     fn the_filter_smooths_a_jittery_palm_and_keeps_targets_in_the_robot_frame() {
-        let mut p = Perceived::default();
+        let mut p = Perceived::with_filtered_targets();
         let mut last = None;
         let mut spread = 0.0f32;
         for k in 0..200u64 {
