@@ -683,6 +683,19 @@ fn operator_message(
             }
             o.hand_count += 1;
             let out = o.pipeline.on_hand(&h, hub.now_us());
+            // Raw and filtered palm to dashboards at a tenth of the hand rate.
+            if o.hand_count.is_multiple_of(10)
+                && let Some(f) = out.filtered
+            {
+                hub.event(&serde_json::json!({
+                    "type": "palm",
+                    "session": session,
+                    "hand": h.hand,
+                    "time_us": h.time_us,
+                    "raw": h.palm,
+                    "filtered": f,
+                }));
+            }
             if let Some(g) = out.gesture {
                 o.last_gesture = Some(g.clone());
                 if let Some(tx) = hub_tx(hub, session) {
