@@ -4,8 +4,8 @@
 //! ```text
 //!   HandFrame (client space, metres, WebXR local-floor, y up)
 //!     -> OperatorPipeline::on_hand
-//!          [filter: pass-through today]  -> filtered palm pose (client space)
-//!          [gesture: none today]         -> optional GestureText
+//!          [filter]                      -> filtered palm pose (client space)
+//!          [gesture]                     -> optional GestureText
 //!          Registration (client -> robot base, REP 103)
 //!     -> MotionTarget (robot base frame) -> hub -> robot (while following)
 //!
@@ -13,10 +13,10 @@
 //!     -> IntentStage::interpret -> Instruction + Feedback
 //! ```
 //!
-//! Both stages are traits so the perception (filters, gestures) and intent (TF-IDF +
-//! maximum entropy) crates replace the defaults here without touching the transports:
-//! [`PassThrough`] relays the palm pose through the [`Registration`]; [`CanonicalCommands`]
-//! accepts only exact canonical commands (see [`parse_canonical`]).
+//! Both stages are traits so the transports do not know which filters, recognizers or
+//! parsers run: [`PassThrough`] relays the palm pose through the [`Registration`]; the
+//! stages the server uses (perception filter, hand-shape LSTM, the `farhand_intent`
+//! parser) are in [`crate::perceive`].
 //!
 //! Default registration (used until the client calibrates): the operator stands facing
 //! the same way as the robot, with the robot working in front of them; client `-z`
@@ -28,7 +28,7 @@
 
 use farhand_protocol::message::{
     CalibrationResult, CalibrationSample, Direction, GestureText, HandFrame, Instruction,
-    MotionTarget, NamedDir, Op, Pose, Source, SpeechText, Unit,
+    MotionTarget, Op, Pose, SpeechText, Unit,
 };
 use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
 
@@ -273,28 +273,6 @@ pub trait IntentStage: Send {
     fn interpret(&mut self, speech: &SpeechText, gesture: Option<&GestureText>) -> Interpretation;
 }
 
-/// Accepts exact canonical commands only (see [`parse_canonical`]).
-#[derive(Debug, Clone, Copy, Default)]
-pub struct CanonicalCommands;
-
-impl IntentStage for CanonicalCommands {
-    fn interpret(&mut self, speech: &SpeechText, _gesture: Option<&GestureText>) -> Interpretation {
-        match parse_canonical(&speech.text) {
-            Ok(mut i) => {
-                i.source = Source::Speech;
-                Interpretation {
-                    reason: format!("understood: {}", describe(&i)),
-                    instruction: Some(i),
-                }
-            }
-            Err(e) => Interpretation {
-                instruction: None,
-                reason: e,
-            },
-        }
-    }
-}
-
 /// A short human description of an instruction, e.g. `move left 10 cm`.
 pub fn describe(i: &Instruction) -> String {
     let mut s = i.op.name().to_string();
@@ -312,74 +290,6 @@ pub fn describe(i: &Instruction) -> String {
         }
     }
     s
-}
-
-/// Longest canonical command accepted, bytes.
-pub const MAX_COMMAND: usize = 200;
-
-/// Parses an exact canonical command: an instruction in its JSON form, or words
-/// `OP [DIR] [VALUE UNIT]` in any order after the op, with the canonical names of
-/// [`Op`], [`NamedDir`] and [`Unit`] (`stop`, `pause`, `follow`, `move left 10 cm`,
-/// `move 10 cm left`, `rotate cw 15 deg`, `half_open`). Case and surrounding space are
-/// ignored; nothing else is guessed.
-pub fn parse_canonical(text: &str) -> Result<Instruction, String> {
-    let t = text.trim();
-    if t.is_empty() {
-        return Err("empty command".into());
-    }
-    if t.len() > MAX_COMMAND {
-        return Err(format!("command longer than {MAX_COMMAND} bytes"));
-    }
-    if t.starts_with('{') {
-        let i: Instruction =
-            serde_json::from_str(t).map_err(|e| format!("not an instruction: {e}"))?;
-        validate_instruction(&i)?;
-        return Ok(i);
-    }
-    let lower = t.to_ascii_lowercase();
-    let mut words = lower.split_whitespace();
-    let op_word = words.next().unwrap_or_default();
-    let op: Op = op_word
-        .parse()
-        .map_err(|_| format!("unknown command {op_word:?}; canonical ops: {}", op_names()))?;
-    let mut instr = Instruction::simple(op);
-    let rest: Vec<&str> = words.collect();
-    let mut k = 0;
-    while k < rest.len() {
-        let w = rest[k];
-        if let Ok(d) = w.parse::<NamedDir>() {
-            if instr.dir.is_some() {
-                return Err(format!("two directions in {t:?}"));
-            }
-            instr.dir = Some(Direction::Named(d));
-            k += 1;
-        } else if let Ok(v) = w.parse::<f32>() {
-            if instr.val.is_some() {
-                return Err(format!("two values in {t:?}"));
-            }
-            let unit_word = rest
-                .get(k + 1)
-                .ok_or_else(|| format!("value {w} needs a unit (mm, cm, m, in, deg)"))?;
-            let u: Unit = unit_word
-                .parse()
-                .map_err(|_| format!("unknown unit {unit_word:?} (mm, cm, m, in, deg)"))?;
-            instr.val = Some(v);
-            instr.unit = Some(u);
-            k += 2;
-        } else {
-            return Err(format!("unexpected word {w:?} in {t:?}"));
-        }
-    }
-    validate_instruction(&instr)?;
-    Ok(instr)
-}
-
-fn op_names() -> String {
-    Op::ALL
-        .iter()
-        .map(|o| o.name())
-        .collect::<Vec<_>>()
-        .join(", ")
 }
 
 /// Checks that an instruction's parts fit its op.
@@ -469,33 +379,6 @@ mod tests {
                 .unwrap_err()
                 .contains("collinear")
         );
-    }
-
-    #[test]
-    fn canonical_commands() {
-        let i = parse_canonical("move 10 cm left").unwrap();
-        assert_eq!(i.op, Op::Move);
-        assert_eq!(i.dir, Some(Direction::Named(NamedDir::Left)));
-        assert_eq!((i.val, i.unit), (Some(10.0), Some(Unit::Cm)));
-        assert_eq!(parse_canonical("  PAUSE ").unwrap().op, Op::Pause);
-        assert_eq!(parse_canonical("rotate cw 15 deg").unwrap().op, Op::Rotate);
-        assert!(parse_canonical("move left").unwrap_err().contains("value"));
-        assert!(
-            parse_canonical("please move a bit")
-                .unwrap_err()
-                .contains("unknown command")
-        );
-        assert!(
-            parse_canonical("move 10 furlongs left")
-                .unwrap_err()
-                .contains("unit")
-        );
-        let j = parse_canonical(
-            r#"{"op":"move","dir":[0,1,0],"val":5,"unit":"mm","source":"api","confidence":1}"#,
-        )
-        .unwrap();
-        assert_eq!(j.val, Some(5.0));
-        assert!(parse_canonical("{not json").is_err());
     }
 
     #[test]
