@@ -22,6 +22,9 @@ use farhand_protocol::message::{
 use farhand_protocol::{Frame, FrameError, Message, VERSION, channel, frame::MAX_FRAME};
 use tokio::time::{Instant, sleep_until};
 
+/// Longest wait at shutdown for frames the simulated link still holds.
+const SHUTDOWN_FLUSH: std::time::Duration = std::time::Duration::from_secs(1);
+
 use crate::hub::{Hub, Outgoing, PeerRx, peer_queues};
 use crate::link::{Impairment, Leg};
 use crate::perceive::{Perceived, Understood};
@@ -433,6 +436,21 @@ async fn drive<I: PeerIo>(
         tokio::select! {
             biased;
             _ = shutdown.changed() => {
+                // Frames the simulated link still holds (a pause taken from the urgent
+                // queue a moment ago among them) go out before the bye, within a bound.
+                let deadline = Instant::now() + SHUTDOWN_FLUSH;
+                loop {
+                    let now = Instant::now();
+                    while let Some(b) = legs.outbound.pop_ready(now) {
+                        if write(hub, io, &mut tally, b, &mut out_ingress).await.is_err() {
+                            return None;
+                        }
+                    }
+                    match legs.outbound.next_due() {
+                        Some(t) if legs.outbound.held() > 0 && t <= deadline => sleep_until(t).await,
+                        _ => break,
+                    }
+                }
                 // Safety commands queued by the shutdown (robots: hold) go out first.
                 while let Ok(o) = rx.urgent.try_recv() {
                     if let Outgoing::Msg { channel, message, .. } = o {

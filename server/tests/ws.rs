@@ -441,7 +441,13 @@ async fn shutdown_tells_robots_to_hold_and_closes_sessions() {
         Message::Welcome(_)
     ));
     let server = tokio::spawn(s.shutdown());
-    let first = robot.recv(5.0).await.unwrap().message;
+    // Link statistics (1 Hz) may arrive first; the first instruction must be the pause.
+    let first = loop {
+        let m = robot.recv(5.0).await.unwrap().message;
+        if !matches!(m, Message::LinkStats(_) | Message::Heartbeat | Message::Ack) {
+            break m;
+        }
+    };
     assert!(
         matches!(first, Message::Instruction(ref i) if i.op == Op::Pause),
         "{first:?}"
