@@ -9,12 +9,16 @@ pub const CONTROL: u8 = 0;
 pub const COMMAND: u8 = 1;
 /// Motion targets to a robot: gap-fitted (Rule 1).
 pub const MOTION: u8 = 2;
-/// Hand frames from an operator: gap-fitted (Rule 1).
+/// Hand frames of the operator's right (steering) hand: gap-fitted (Rule 1).
 pub const HAND: u8 = 3;
 /// Robot state: latest wins.
 pub const STATE: u8 = 4;
-/// Link statistics: latest wins.
+/// Link statistics: latest wins. Live peers send one every second, which also keeps an
+/// otherwise idle session alive.
 pub const STATS: u8 = 5;
+/// Hand frames of the operator's left hand: gap-fitted, on a channel of its own so that a
+/// gap is never fitted between samples of two different hands.
+pub const HAND_LEFT: u8 = 6;
 
 /// A human name for a well-known channel id.
 pub fn name(id: u8) -> &'static str {
@@ -25,6 +29,7 @@ pub fn name(id: u8) -> &'static str {
         HAND => "hand",
         STATE => "state",
         STATS => "stats",
+        HAND_LEFT => "hand_left",
         _ => "other",
     }
 }

@@ -499,3 +499,52 @@ fn xor_parity_rebuilds_one_lost_frame_per_group() {
         .collect();
     assert_eq!(order, (0..60).collect::<Vec<_>>());
 }
+
+/// The live configuration: two lost frames in a row cost nothing (each frame repeats the
+/// previous three targets), and raising the batching mid-stream changes only the sender.
+#[test]
+fn live_config_recovers_short_losses_from_redundancy_and_rebatches_mid_stream() {
+    let mut p = pair(
+        SessionConfig::live(),
+        LinkParams::default(),
+        LinkParams::default(),
+        5,
+    );
+    let mut t = Time::ZERO;
+    let mut frames = 0;
+    for i in 0..180u32 {
+        t = Time((u64::from(i) * 1_000_000) / 90);
+        p.drive_until(t);
+        if i == 90 {
+            p.a.set_batching(channel::MOTION, 9, 120_000, 9).unwrap();
+        }
+        p.a.send(channel::MOTION, target(i)).unwrap();
+        while let Some(b) = p.a.poll_transmit(t) {
+            frames += 1;
+            // Lose frames 20 and 21 of the stream (the first half sends one per target).
+            if b[4] == channel::MOTION && (frames == 21 || frames == 22) {
+                continue;
+            }
+            p.ab.send(t, b);
+        }
+    }
+    p.drive_until(t.plus(2_000_000));
+    let got = received(&p.b_events, channel::MOTION);
+    let seqs: Vec<u32> = got.iter().map(|(s, _)| *s).collect();
+    assert_eq!(seqs, (0..180).collect::<Vec<_>>(), "every target, as sent");
+    assert_eq!(
+        p.b.stats().fitted,
+        0,
+        "recovered from redundancy, not fitted"
+    );
+    // 90 frames for the first half, about 10 for the second.
+    assert!(
+        frames < 105,
+        "{frames} frames: the second half was not batched"
+    );
+    assert!(
+        p.a.set_batching(channel::STATE, 2, 0, 0).is_err(),
+        "latest-wins channels have no batching"
+    );
+    assert!(p.a.set_batching(channel::MOTION, 60, 0, 9).is_err());
+}

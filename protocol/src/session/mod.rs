@@ -303,6 +303,33 @@ impl SessionConfig {
         }
     }
 
+    /// The channel map live peers (server, robot agents, the headset client) run over real
+    /// sockets: [`SessionConfig::farhand`] tuned for latency first. Motion targets go out
+    /// one per frame as soon as they exist, each frame repeating the previous three
+    /// (delta-coded, about 9 bytes each), so one or two lost frames cost nothing; hand
+    /// frames (up to 200 bytes with joints) go one per frame without redundancy and rely on
+    /// fitting and NACKs; the left hand has its own channel ([`channel::HAND_LEFT`]). A
+    /// sender on a slow link raises the batching with [`Session::set_batching`] (see
+    /// [`FitConfig::for_link`]).
+    pub fn live() -> SessionConfig {
+        let motion = FitConfig {
+            batch: 1,
+            max_batch_delay_us: 0,
+            redundancy: 3,
+            ..FitConfig::recommended(3)
+        };
+        let hand = FitConfig {
+            batch: 1,
+            max_batch_delay_us: 0,
+            redundancy: 0,
+            ..FitConfig::recommended(3)
+        };
+        SessionConfig::farhand()
+            .with_channel(channel::MOTION, Policy::Fit(motion))
+            .with_channel(channel::HAND, Policy::Fit(hand.clone()))
+            .with_channel(channel::HAND_LEFT, Policy::Fit(hand))
+    }
+
     /// This configuration with `channel` set to `policy`.
     pub fn with_channel(mut self, channel: u8, policy: Policy) -> SessionConfig {
         self.channels.insert(channel, policy);
@@ -866,6 +893,38 @@ impl Session {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// Changes how a fit channel batches what it sends: samples per frame, longest wait
+    /// for a batch, and previous samples repeated per frame. Only the sending side uses
+    /// these, so the peer needs no change; the receive side of the channel is untouched.
+    pub fn set_batching(
+        &mut self,
+        channel: u8,
+        batch: u8,
+        max_batch_delay_us: u64,
+        redundancy: u8,
+    ) -> Result<(), ConfigError> {
+        let bad = |what| ConfigError::OutOfRange { channel, what };
+        let i = self
+            .chan_index(channel)
+            .ok_or(bad("not a configured channel"))?;
+        let Chan::Fit { cfg, .. } = &mut self.chans[i] else {
+            return Err(bad("not a fit channel"));
+        };
+        if batch == 0 {
+            return Err(bad("batch must be at least 1"));
+        }
+        if usize::from(batch) + usize::from(redundancy) > MAX_BUNDLE_SAMPLES {
+            return Err(bad("batch + redundancy must be at most 64"));
+        }
+        if cfg.history < usize::from(redundancy) {
+            return Err(bad("history must be in redundancy..=65536"));
+        }
+        cfg.batch = batch;
+        cfg.max_batch_delay_us = max_batch_delay_us;
+        cfg.redundancy = redundancy;
         Ok(())
     }
 
