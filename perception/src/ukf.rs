@@ -28,23 +28,109 @@
 //! sample restarts on it instead (it was probably started on a glitch), and a measurement
 //! after a gap longer than `reinit_gap_s` re-initialises the filter.
 //!
-//! Adaptivity (`maneuver_gain`, an innovation-driven adaptive process noise): the jerk
-//! density is scaled up by the recent excess of the normalised innovation, with a fast
-//! attack and a slow release, so the filter follows fast moves closely and smooths hard
-//! once the hand has been still for a moment.
+//! Adaptive process noise. How much to trust the constant-acceleration model depends on
+//! the moment: a held hand is best averaged over seconds, the middle of a slow stroke over
+//! a few hundred milliseconds, the onset of a fast stroke hardly at all. No single jerk
+//! density fits (on the bench, the best fixed density per speed still leaves 0.47 / 0.61 /
+//! 0.73 of the raw error at slow / medium / fast). The default filter is therefore an
+//! interacting-multiple-model (IMM) bank of the paper's UKF (Blom and Bar-Shalom's IMM;
+//! [`UkfParams::modes`]): each mode is the same 9-state UKF with its own process noise,
+//!
+//! ```text
+//!   mode 0  constant position (held hand), R = (0.2 mm)^2    -- the tracker's noise at rest
+//!   mode 1  white jerk q = 1e-3 m^2/s^5,  R = (0.4 mm)^2      -- the tracker's noise in motion
+//!   mode 2  white jerk q = 0.1
+//!   mode 3  white jerk q = 5   (onsets, stops, fast strokes)
+//!
+//!   mu_i, (x_i, P_i) --mix with pi_ij(dt) = exp(-dt/tau_i) stay, else evenly--> (x0_j, P0_j)
+//!      --UKF time update per mode (sigma points, eq 19-25)--> (x_j-, P_j-)
+//!      --innovation per mode, gate on the best mode--> update per mode (eq 29-30)
+//!      --mu_j ~ c_j N(e_j; 0, S_j)--> output: moment-matched mixture (x, P)
+//! ```
+//!
+//! The mode probabilities schedule the gain causally, sample by sample: no look-ahead, no
+//! added lag. The measurement in the bank is the linear position selection, for which the
+//! unscented transform of eq 22-28 is exact; the bank computes those moments directly
+//! (`linear_innovation`) rather than drawing a second sigma set per mode. The time update
+//! keeps the sigma points, so a nonlinear transition (the paper's `M_H2W`) plugs in.
+//!
+//! The single-model filter ([`UkfParams::single_model`], the one compared with filterpy)
+//! keeps the older innovation-driven adaptivity (`maneuver_gain`: the jerk density scaled up
+//! by the recent excess of the normalised innovation, fast attack and slow release) and the
+//! zero-velocity update.
 
-use nalgebra::{Cholesky, SMatrix, SVector, Vector3};
+use nalgebra::{Cholesky, Const, SMatrix, SVector, Vector3};
 
 use crate::error::{PerceptionError, Result, check_positive, check_range, param};
 
 /// State dimension (eq 12).
 pub const UKF_STATE_DIM: usize = 9;
+/// Largest number of modes in the interacting-multiple-model bank.
+pub const UKF_MAX_MODES: usize = 6;
 const N: usize = UKF_STATE_DIM;
 const NSIG: usize = 2 * N + 1;
+const MAXM: usize = UKF_MAX_MODES;
 
 type State = SVector<f64, N>;
 type Cov = SMatrix<f64, N, N>;
 type Mat3 = SMatrix<f64, 3, 3>;
+
+/// Spread (m/s) the velocity keeps in a [`MotionModel::ConstantPosition`] mode, which pulls
+/// it to zero at every step.
+pub const HOLD_VELOCITY_STD: f64 = 0.001;
+/// Spread (m/s^2) the acceleration keeps in a [`MotionModel::ConstantPosition`] mode.
+pub const HOLD_ACCELERATION_STD: f64 = 0.05;
+
+/// Process model of one mode of the bank.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum MotionModel {
+    /// Eq 9/11 per axis, the acceleration a random walk driven by white jerk;
+    /// `process_density` is the jerk's spectral density (m^2/s^5).
+    ConstantAcceleration,
+    /// A held hand: the position a slow random walk (`process_density` in m^2/s), velocity
+    /// and acceleration pulled to zero at every step (spreads [`HOLD_VELOCITY_STD`],
+    /// [`HOLD_ACCELERATION_STD`]).
+    ConstantPosition,
+}
+
+/// One mode of the interacting-multiple-model bank: the paper's 9-state UKF with its own
+/// process noise (and measurement noise).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct UkfMode {
+    /// Process model.
+    pub model: MotionModel,
+    /// Process-noise spectral density (units depend on `model`).
+    pub process_density: f64,
+    /// Position measurement noise in this mode, per axis (m).
+    pub measurement_std_m: f64,
+    /// Mean time the hand stays in this mode (s): the mode switches with probability
+    /// `1 - exp(-dt / mean_sojourn_s)` per step, evenly to the other modes.
+    pub mean_sojourn_s: f64,
+}
+
+/// The default bank: a held hand (the tracker's noise at rest, 0.2 mm), smooth motion,
+/// brisk motion and onsets/stops (the tracker's noise in motion, 0.4 mm). Tuned on the
+/// filter bench (`bench::run_filter_bench`): a ladder of jerk densities three decades
+/// apart lets the mode probabilities schedule the gain within a movement.
+pub fn default_modes() -> Vec<UkfMode> {
+    let moving = |process_density: f64, mean_sojourn_s: f64| UkfMode {
+        model: MotionModel::ConstantAcceleration,
+        process_density,
+        measurement_std_m: 0.0004,
+        mean_sojourn_s,
+    };
+    vec![
+        UkfMode {
+            model: MotionModel::ConstantPosition,
+            process_density: 1e-9,
+            measurement_std_m: 0.0002,
+            mean_sojourn_s: 3.0,
+        },
+        moving(1e-3, 1.0),
+        moving(0.1, 0.5),
+        moving(5.0, 0.3),
+    ]
+}
 
 /// Parameters of [`Ukf`]. Start from [`UkfParams::default`] and call [`UkfParams::check`].
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -55,11 +141,13 @@ pub struct UkfParams {
     pub beta: f64,
     /// kappa (eq 20); `n + kappa` must be > 0.
     pub kappa: f64,
-    /// Position measurement noise, standard deviation per axis (m).
+    /// Position measurement noise, standard deviation per axis (m), of the single-model
+    /// filter; with a bank it is the initial position spread only.
     pub measurement_std_m: f64,
     /// Velocity measurement noise for [`Ukf::update_velocity`] (m/s).
     pub velocity_measurement_std: f64,
-    /// Spectral density of the white jerk driving the acceleration (m^2/s^5).
+    /// Spectral density of the white jerk driving the acceleration (m^2/s^5), single-model
+    /// filter only.
     pub jerk_density: f64,
     /// Initial velocity standard deviation (m/s).
     pub initial_velocity_std: f64,
@@ -67,23 +155,25 @@ pub struct UkfParams {
     pub initial_acceleration_std: f64,
     /// Innovation gate: a measurement whose squared Mahalanobis distance exceeds this is
     /// rejected as a jump (chi-square with 3 dof; 16.27 = 99.9 %). `None` disables the gate.
+    /// With a bank, the smallest distance over the modes counts.
     pub gate_chi2: Option<f64>,
     /// A measurement is only rejected if its innovation is also at least this long (m):
     /// an over-confident covariance must not make the filter refuse real motion.
     pub gate_min_distance_m: f64,
-    /// Adaptive process noise: the jerk density is multiplied by `1 + maneuver_gain * m`,
-    /// where `m` is the excess of the normalised innovation over `maneuver_threshold`,
-    /// taken at once when it rises and released with `maneuver_tau_s` (0 = off).
+    /// Adaptive process noise of the single-model filter: the jerk density is multiplied
+    /// by `1 + maneuver_gain * m`, where `m` is the excess of the normalised innovation
+    /// over `maneuver_threshold`, taken at once when it rises and released with
+    /// `maneuver_tau_s` (0 = off). Unused with a bank.
     pub maneuver_gain: f64,
     /// Normalised innovation per degree of freedom below which nothing counts as a
     /// manoeuvre (its mean is 1 under the model, so noise alone rarely exceeds 3).
     pub maneuver_threshold: f64,
     /// Release time constant (s) of the manoeuvre level used by `maneuver_gain`.
     pub maneuver_tau_s: f64,
-    /// Zero-velocity update: while no manoeuvre is detected and the estimated speed is
-    /// below this (m/s), a pseudo-measurement `v = 0` is fused after each position update,
-    /// so a still hand is averaged like a constant and the velocity and acceleration
-    /// states stop adding noise (0 = off).
+    /// Zero-velocity update of the single-model filter: while no manoeuvre is detected and
+    /// the estimated speed is below this (m/s), a pseudo-measurement `v = 0` is fused after
+    /// each position update (0 = off). Unused with a bank (its constant-position mode
+    /// plays this part).
     pub zupt_speed_m_s: f64,
     /// Standard deviation of the zero-velocity pseudo-measurement (m/s).
     pub zupt_velocity_std: f64,
@@ -92,6 +182,10 @@ pub struct UkfParams {
     /// gap (which runs away within a few hundred milliseconds). Plain `predict` calls over
     /// a longer gap are refused with an error.
     pub reinit_gap_s: f64,
+    /// Interacting-multiple-model bank (adaptive process noise): one UKF per mode, mixed
+    /// at every step by the modes' likelihoods. Empty: the single-model UKF with the
+    /// `maneuver_*` and `zupt_*` adaptivity.
+    pub modes: Vec<UkfMode>,
 }
 
 impl Default for UkfParams {
@@ -113,11 +207,21 @@ impl Default for UkfParams {
             zupt_speed_m_s: 0.01,
             zupt_velocity_std: 0.0002,
             reinit_gap_s: 0.1,
+            modes: default_modes(),
         }
     }
 }
 
 impl UkfParams {
+    /// The single-model UKF of the paper (no bank), with the innovation-driven adaptive
+    /// jerk noise and the zero-velocity update.
+    pub fn single_model() -> Self {
+        Self {
+            modes: Vec::new(),
+            ..Self::default()
+        }
+    }
+
     /// Validates the parameters and builds an uninitialised filter (it initialises on the
     /// first measurement, eq 17-18).
     pub fn check(&self) -> Result<Ukf> {
@@ -141,17 +245,28 @@ impl UkfParams {
         check_positive("reinit_gap_s", self.reinit_gap_s)?;
         check_range("zupt_speed_m_s", self.zupt_speed_m_s, 0.0, 10.0)?;
         check_positive("zupt_velocity_std", self.zupt_velocity_std)?;
+        if self.modes.len() > MAXM {
+            return Err(param("modes", format!("at most {MAXM} modes")));
+        }
+        for m in &self.modes {
+            check_range("modes.process_density", m.process_density, 1e-30, 1e9)?;
+            check_range("modes.measurement_std_m", m.measurement_std_m, 1e-12, 1.0)?;
+            check_range("modes.mean_sojourn_s", m.mean_sojourn_s, 1e-3, 1e6)?;
+        }
         let n = N as f64;
         let lambda = self.alpha * self.alpha * (n + self.kappa) - n;
         let wm0 = lambda / (n + lambda);
         let wc0 = wm0 + (1.0 - self.alpha * self.alpha + self.beta);
         let wi = 1.0 / (2.0 * (n + lambda));
+        let m = self.modes.len();
         Ok(Ukf {
             params: self.clone(),
-            lambda,
-            wm0,
-            wc0,
-            wi,
+            w: Weights {
+                lambda,
+                wm0,
+                wc0,
+                wi,
+            },
             x: State::zeros(),
             p: Cov::identity(),
             last_t: None,
@@ -159,6 +274,9 @@ impl UkfParams {
             maneuver: 0.0,
             zupt_active: false,
             updates_since_init: 0,
+            bank_x: vec![State::zeros(); m],
+            bank_p: vec![Cov::identity(); m],
+            mu: vec![1.0 / m.max(1) as f64; m],
         })
     }
 }
@@ -168,20 +286,38 @@ impl UkfParams {
 pub struct UkfUpdate {
     /// Whether the measurement was used (false: rejected by the innovation gate).
     pub accepted: bool,
-    /// Squared Mahalanobis distance of the innovation (0 for the initialising sample).
+    /// Squared Mahalanobis distance of the innovation (0 for the initialising sample; the
+    /// smallest over the modes with a bank).
     pub mahalanobis2: f64,
     /// The filter was (re-)initialised at this measurement (first sample or a long gap).
     pub reinitialized: bool,
 }
 
-/// The unscented Kalman filter; build it with [`UkfParams::check`].
-#[derive(Debug, Clone)]
-pub struct Ukf {
-    params: UkfParams,
+#[derive(Debug, Clone, Copy)]
+struct Weights {
     lambda: f64,
     wm0: f64,
     wc0: f64,
     wi: f64,
+}
+
+impl Weights {
+    fn of(&self, i: usize) -> (f64, f64) {
+        if i == 0 {
+            (self.wm0, self.wc0)
+        } else {
+            (self.wi, self.wi)
+        }
+    }
+}
+
+/// The unscented Kalman filter (a single model or an interacting-multiple-model bank);
+/// build it with [`UkfParams::check`].
+#[derive(Debug, Clone)]
+pub struct Ukf {
+    params: UkfParams,
+    w: Weights,
+    /// Combined state and covariance (the bank's mixture when there is a bank).
     x: State,
     p: Cov,
     last_t: Option<f64>,
@@ -189,6 +325,9 @@ pub struct Ukf {
     maneuver: f64,
     zupt_active: bool,
     updates_since_init: u32,
+    bank_x: Vec<State>,
+    bank_p: Vec<Cov>,
+    mu: Vec<f64>,
 }
 
 /// Updates after (re-)initialisation during which a gated sample restarts the track.
@@ -230,32 +369,52 @@ fn guarded_cholesky(p: &mut Cov) -> (Cov, bool) {
     (l, true)
 }
 
-fn transition(x: &State, dt: f64) -> State {
+fn transition(model: MotionModel, x: &State, dt: f64) -> State {
     let mut y = *x;
     for axis in 0..3 {
         let i = axis * 3;
         let (p, v, a) = (x[i], x[i + 1], x[i + 2]);
-        y[i] = p + v * dt + 0.5 * a * dt * dt;
-        y[i + 1] = v + a * dt;
-        y[i + 2] = a;
+        match model {
+            MotionModel::ConstantAcceleration => {
+                y[i] = p + v * dt + 0.5 * a * dt * dt;
+                y[i + 1] = v + a * dt;
+                y[i + 2] = a;
+            }
+            MotionModel::ConstantPosition => {
+                y[i] = p;
+                y[i + 1] = 0.0;
+                y[i + 2] = 0.0;
+            }
+        }
     }
     y
 }
 
-/// Continuous white-jerk process noise per axis, block diagonal.
-fn process_noise(dt: f64, q: f64) -> Cov {
-    let (d2, d3, d4, d5) = (dt * dt, dt * dt * dt, dt.powi(4), dt.powi(5));
-    let b = Mat3::new(
-        d5 / 20.0,
-        d4 / 8.0,
-        d3 / 6.0,
-        d4 / 8.0,
-        d3 / 3.0,
-        d2 / 2.0,
-        d3 / 6.0,
-        d2 / 2.0,
-        dt,
-    ) * q;
+/// Process noise over `dt`, block diagonal per axis: the continuous white-jerk model for
+/// constant acceleration, a position random walk (with velocity and acceleration held
+/// near zero) for constant position.
+fn process_noise(model: MotionModel, dt: f64, q: f64) -> Cov {
+    let b = match model {
+        MotionModel::ConstantAcceleration => {
+            let (d2, d3, d4, d5) = (dt * dt, dt * dt * dt, dt.powi(4), dt.powi(5));
+            Mat3::new(
+                d5 / 20.0,
+                d4 / 8.0,
+                d3 / 6.0,
+                d4 / 8.0,
+                d3 / 3.0,
+                d2 / 2.0,
+                d3 / 6.0,
+                d2 / 2.0,
+                dt,
+            ) * q
+        }
+        MotionModel::ConstantPosition => Mat3::from_diagonal(&Vector3::new(
+            q * dt,
+            HOLD_VELOCITY_STD * HOLD_VELOCITY_STD,
+            HOLD_ACCELERATION_STD * HOLD_ACCELERATION_STD,
+        )),
+    };
     let mut out = Cov::zeros();
     for axis in 0..3 {
         out.fixed_view_mut::<3, 3>(axis * 3, axis * 3).copy_from(&b);
@@ -269,6 +428,168 @@ fn position_of(x: &State) -> Vector3<f64> {
 
 fn velocity_of(x: &State) -> Vector3<f64> {
     Vector3::new(x[1], x[4], x[7])
+}
+
+/// Sigma points of (x, P) (eq 19-20); repairs P in place if its factor needs it.
+fn sigma_points(w: &Weights, x: &State, p: &mut Cov, repairs: &mut u64) -> [State; NSIG] {
+    let s = N as f64 + w.lambda;
+    let mut scaled = *p * s;
+    let (l, repaired) = guarded_cholesky(&mut scaled);
+    if repaired {
+        *repairs += 1;
+        *p = scaled / s;
+    }
+    let mut pts = [*x; NSIG];
+    for i in 0..N {
+        let col: State = l.column(i).into_owned();
+        pts[1 + i] = x + col;
+        pts[1 + N + i] = x - col;
+    }
+    pts
+}
+
+/// Unscented time update (eq 21, 23, 25) of (x, P) over `dt` with process noise `q`.
+fn ut_predict(
+    w: &Weights,
+    x: &mut State,
+    p: &mut Cov,
+    model: MotionModel,
+    dt: f64,
+    q: &Cov,
+    repairs: &mut u64,
+) {
+    let pts = sigma_points(w, x, p, repairs);
+    let prop: [State; NSIG] = core::array::from_fn(|i| transition(model, &pts[i], dt));
+    let mut mean = State::zeros();
+    for (i, s) in prop.iter().enumerate() {
+        mean += s * w.of(i).0;
+    }
+    let mut cov = *q;
+    for (i, s) in prop.iter().enumerate() {
+        let d = s - mean;
+        cov.ger(w.of(i).1, &d, &d, 1.0);
+    }
+    symmetrize(&mut cov);
+    *x = mean;
+    *p = cov;
+}
+
+/// Innovation of a 3-vector measurement (eq 22, 24, 26, 28).
+#[derive(Debug, Clone)]
+struct Innovation {
+    e: Vector3<f64>,
+    d2: f64,
+    log_det: f64,
+    pyy: Mat3,
+    chol: Cholesky<f64, Const<3>>,
+    pxy: SMatrix<f64, N, 3>,
+}
+
+impl Innovation {
+    /// Log-likelihood of the innovation up to the constant `-1.5 ln(2 pi)`.
+    fn log_likelihood(&self) -> f64 {
+        -0.5 * (self.d2 + self.log_det)
+    }
+}
+
+fn ut_innovation(
+    w: &Weights,
+    x: &State,
+    p: &mut Cov,
+    z: &Vector3<f64>,
+    r: f64,
+    h: fn(&State) -> Vector3<f64>,
+    repairs: &mut u64,
+) -> Option<Innovation> {
+    let pts = sigma_points(w, x, p, repairs);
+    let ys: [Vector3<f64>; NSIG] = core::array::from_fn(|i| h(&pts[i]));
+    let mut y_mean = Vector3::zeros();
+    for (i, y) in ys.iter().enumerate() {
+        y_mean += y * w.of(i).0;
+    }
+    let mut pyy = Mat3::identity() * r;
+    let mut pxy = SMatrix::<f64, N, 3>::zeros();
+    for i in 0..NSIG {
+        let wc = w.of(i).1;
+        let dy = ys[i] - y_mean;
+        let dx = pts[i] - x;
+        pyy += dy * dy.transpose() * wc;
+        pxy += dx * dy.transpose() * wc;
+    }
+    let t = pyy.transpose();
+    pyy = (pyy + t) * 0.5;
+    let Some(chol) = Cholesky::new(pyy) else {
+        *repairs += 1;
+        return None;
+    };
+    let e = z - y_mean;
+    let d2 = e.dot(&chol.solve(&e));
+    let l = chol.l();
+    let log_det = 2.0 * (l[(0, 0)].ln() + l[(1, 1)].ln() + l[(2, 2)].ln());
+    Some(Innovation {
+        e,
+        d2,
+        log_det,
+        pyy,
+        chol,
+        pxy,
+    })
+}
+
+/// Innovation of the position (`velocity == false`) or velocity selection `y = H x`.
+/// For this linear `h` the unscented transform of eq 22-28 is exact (the sigma points
+/// reproduce the mean and covariance, so `y = H x`, `Pyy = H P H' + R`, `Pxy = P H'`);
+/// the bank computes these moments directly instead of drawing a second sigma set for
+/// every mode (same numbers to rounding; a test compares both).
+fn linear_innovation(
+    x: &State,
+    p: &Cov,
+    z: &Vector3<f64>,
+    r: f64,
+    velocity: bool,
+    repairs: &mut u64,
+) -> Option<Innovation> {
+    let off = usize::from(velocity);
+    let idx = [off, 3 + off, 6 + off];
+    let mut pyy = Mat3::identity() * r;
+    let mut pxy = SMatrix::<f64, N, 3>::zeros();
+    for (b, &jb) in idx.iter().enumerate() {
+        for (a, &ja) in idx.iter().enumerate() {
+            pyy[(a, b)] += 0.5 * (p[(ja, jb)] + p[(jb, ja)]);
+        }
+        for i in 0..N {
+            pxy[(i, b)] = p[(i, jb)];
+        }
+    }
+    let Some(chol) = Cholesky::new(pyy) else {
+        *repairs += 1;
+        return None;
+    };
+    let e = z - Vector3::new(x[idx[0]], x[idx[1]], x[idx[2]]);
+    let d2 = e.dot(&chol.solve(&e));
+    let l = chol.l();
+    let log_det = 2.0 * (l[(0, 0)].ln() + l[(1, 1)].ln() + l[(2, 2)].ln());
+    Some(Innovation {
+        e,
+        d2,
+        log_det,
+        pyy,
+        chol,
+        pxy,
+    })
+}
+
+/// Measurement update (eq 29-30) with a computed innovation.
+fn ut_apply(x: &mut State, p: &mut Cov, inn: &Innovation) {
+    // K = Pxy Pyy^-1, via the factor: K' = Pyy^-1 Pxy'.
+    let k = inn.chol.solve(&inn.pxy.transpose()).transpose();
+    *x += k * inn.e;
+    *p -= k * inn.pyy * k.transpose();
+    symmetrize(p);
+}
+
+fn gated_out(gate: Option<f64>, d2: f64, e: &Vector3<f64>, min_distance: f64) -> bool {
+    gate.is_some_and(|g| d2.is_nan() || (d2 > g && e.norm() >= min_distance))
 }
 
 impl Ukf {
@@ -307,6 +628,12 @@ impl Ukf {
             self.p[(axis * 3 + 1, axis * 3 + 1)] = v;
             self.p[(axis * 3 + 2, axis * 3 + 2)] = a;
         }
+        let m = self.params.modes.len();
+        for j in 0..m {
+            self.bank_x[j] = self.x;
+            self.bank_p[j] = self.p;
+            self.mu[j] = 1.0 / m as f64;
+        }
         self.last_t = Some(t);
         self.maneuver = 0.0;
         self.updates_since_init = 0;
@@ -338,9 +665,16 @@ impl Ukf {
         self.last_t
     }
 
-    /// Current manoeuvre level (0 when the innovations look like noise).
+    /// Current manoeuvre level of the single-model filter (0 when the innovations look
+    /// like noise; always 0 with a bank, see [`Ukf::mode_probabilities`]).
     pub fn maneuver_level(&self) -> f64 {
         self.maneuver
+    }
+
+    /// Probabilities of the bank's modes, in the order of [`UkfParams::modes`] (empty for
+    /// the single-model filter).
+    pub fn mode_probabilities(&self) -> &[f64] {
+        &self.mu
     }
 
     /// Whether the last update applied the zero-velocity pseudo-measurement.
@@ -355,40 +689,51 @@ impl Ukf {
 
     /// Position extrapolated to time `t` without changing the filter.
     pub fn predict_position_at(&self, t: f64) -> Vector3<f64> {
-        match self.last_t {
-            Some(t0) if t > t0 => position_of(&transition(&self.x, t - t0)),
-            _ => self.position(),
+        let Some(t0) = self.last_t.filter(|t0| t > *t0) else {
+            return self.position();
+        };
+        let dt = t - t0;
+        if self.params.modes.is_empty() {
+            return position_of(&transition(MotionModel::ConstantAcceleration, &self.x, dt));
         }
-    }
-
-    fn sigma_points(&mut self) -> [State; NSIG] {
-        let mut scaled = self.p * (N as f64 + self.lambda);
-        let (l, repaired) = guarded_cholesky(&mut scaled);
-        if repaired {
-            self.cholesky_repairs += 1;
-            self.p = scaled / (N as f64 + self.lambda);
+        let mut p = Vector3::zeros();
+        for (j, m) in self.params.modes.iter().enumerate() {
+            p += position_of(&transition(m.model, &self.bank_x[j], dt)) * self.mu[j];
         }
-        let mut pts = [self.x; NSIG];
-        for i in 0..N {
-            let col: State = l.column(i).into_owned();
-            pts[1 + i] = self.x + col;
-            pts[1 + N + i] = self.x - col;
-        }
-        pts
-    }
-
-    fn weights(&self, i: usize) -> (f64, f64) {
-        if i == 0 {
-            (self.wm0, self.wc0)
-        } else {
-            (self.wi, self.wi)
-        }
+        p
     }
 
     /// Time update to `t` (eq 19-25). A `t` equal to the last time does nothing.
     pub fn predict(&mut self, t: f64) -> Result<()> {
-        let Some(t0) = self.last_t else {
+        let Some(dt) = self.check_predict(t)? else {
             return Ok(());
+        };
+        if self.params.modes.is_empty() {
+            let q = self.params.jerk_density * (1.0 + self.params.maneuver_gain * self.maneuver);
+            let qm = process_noise(MotionModel::ConstantAcceleration, dt, q);
+            ut_predict(
+                &self.w,
+                &mut self.x,
+                &mut self.p,
+                MotionModel::ConstantAcceleration,
+                dt,
+                &qm,
+                &mut self.cholesky_repairs,
+            );
+        } else {
+            let c = self.bank_predict(dt);
+            let m = self.params.modes.len();
+            self.mu[..m].copy_from_slice(&c[..m]);
+            self.combine();
+        }
+        self.last_t = Some(t);
+        Ok(())
+    }
+
+    /// Validates `t` for a time update; `None` when there is nothing to do.
+    fn check_predict(&self, t: f64) -> Result<Option<f64>> {
+        let Some(t0) = self.last_t else {
+            return Ok(None);
         };
         if !t.is_finite() {
             return Err(PerceptionError::NonFinite { what: "time" });
@@ -397,32 +742,169 @@ impl Ukf {
             return Err(PerceptionError::TimeWentBackwards { t, last: t0 });
         }
         let dt = t - t0;
-        if dt == 0.0 {
-            return Ok(());
-        }
         if dt > self.params.reinit_gap_s {
             return Err(param(
                 "reinit_gap_s",
                 format!("gap of {dt} s exceeds reinit_gap_s; re-initialise the filter"),
             ));
         }
-        let pts = self.sigma_points();
-        let prop: [State; NSIG] = core::array::from_fn(|i| transition(&pts[i], dt));
-        let mut mean = State::zeros();
-        for (i, s) in prop.iter().enumerate() {
-            mean += s * self.weights(i).0;
+        Ok(Some(dt))
+    }
+
+    /// IMM interaction (mixing) and per-mode time update over `dt`. Returns the predicted
+    /// mode probabilities.
+    // Index loops: several per-mode arrays are walked in step.
+    #[allow(clippy::needless_range_loop)]
+    fn bank_predict(&mut self, dt: f64) -> [f64; MAXM] {
+        let m = self.params.modes.len();
+        // pi_ij mu_i and the predicted mode probabilities c_j.
+        let mut wij = [[0.0f64; MAXM]; MAXM];
+        let mut c = [0.0f64; MAXM];
+        for i in 0..m {
+            let stay = if m == 1 {
+                1.0
+            } else {
+                (-dt / self.params.modes[i].mean_sojourn_s).exp()
+            };
+            let leave = (1.0 - stay) / (m.max(2) - 1) as f64;
+            for (j, cj) in c.iter_mut().enumerate().take(m) {
+                let pij = if i == j { stay } else { leave };
+                wij[i][j] = pij * self.mu[i];
+                *cj += wij[i][j];
+            }
         }
-        let q = self.params.jerk_density * (1.0 + self.params.maneuver_gain * self.maneuver);
-        let mut cov = process_noise(dt, q);
-        for (i, s) in prop.iter().enumerate() {
-            let d = s - mean;
-            cov += d * d.transpose() * self.weights(i).1;
+        let mut x0 = [State::zeros(); MAXM];
+        let mut p0 = [Cov::zeros(); MAXM];
+        for j in 0..m {
+            if c[j] <= 0.0 || !c[j].is_finite() {
+                x0[j] = self.bank_x[j];
+                p0[j] = self.bank_p[j];
+                continue;
+            }
+            for i in 0..m {
+                x0[j] += self.bank_x[i] * (wij[i][j] / c[j]);
+            }
+            for i in 0..m {
+                let d = self.bank_x[i] - x0[j];
+                let wm = wij[i][j] / c[j];
+                p0[j] += self.bank_p[i] * wm;
+                p0[j].ger(wm, &d, &d, 1.0);
+            }
         }
-        symmetrize(&mut cov);
-        self.x = mean;
-        self.p = cov;
-        self.last_t = Some(t);
-        Ok(())
+        for j in 0..m {
+            let mode = &self.params.modes[j];
+            let mut x = x0[j];
+            let mut p = p0[j];
+            symmetrize(&mut p);
+            if dt > 0.0 {
+                let q = process_noise(mode.model, dt, mode.process_density);
+                ut_predict(
+                    &self.w,
+                    &mut x,
+                    &mut p,
+                    mode.model,
+                    dt,
+                    &q,
+                    &mut self.cholesky_repairs,
+                );
+            }
+            self.bank_x[j] = x;
+            self.bank_p[j] = p;
+        }
+        c
+    }
+
+    /// Combined estimate of the bank (moment-matched mixture).
+    fn combine(&mut self) {
+        let m = self.params.modes.len();
+        let mut x = State::zeros();
+        for j in 0..m {
+            x += self.bank_x[j] * self.mu[j];
+        }
+        let mut p = Cov::zeros();
+        for j in 0..m {
+            let d = self.bank_x[j] - x;
+            p += self.bank_p[j] * self.mu[j];
+            p.ger(self.mu[j], &d, &d, 1.0);
+        }
+        symmetrize(&mut p);
+        self.x = x;
+        self.p = p;
+    }
+
+    /// Bank measurement update: per-mode innovations, gate on the best mode, per-mode
+    /// updates and mode probabilities from the likelihoods.
+    // Index loops: several per-mode arrays are walked in step.
+    #[allow(clippy::needless_range_loop)]
+    fn bank_measure(
+        &mut self,
+        c: &[f64; MAXM],
+        z: &Vector3<f64>,
+        velocity: bool,
+        gate: Option<f64>,
+    ) -> UkfUpdate {
+        let m = self.params.modes.len();
+        let mut inns: [Option<Innovation>; MAXM] = core::array::from_fn(|_| None);
+        let mut d2_min = f64::INFINITY;
+        let mut e_mix = Vector3::zeros();
+        for j in 0..m {
+            let r = if velocity {
+                self.params.velocity_measurement_std.powi(2)
+            } else {
+                self.params.modes[j].measurement_std_m.powi(2)
+            };
+            let inn = linear_innovation(
+                &self.bank_x[j],
+                &self.bank_p[j],
+                z,
+                r,
+                velocity,
+                &mut self.cholesky_repairs,
+            );
+            if let Some(inn) = &inn {
+                d2_min = d2_min.min(inn.d2);
+                e_mix += inn.e * c[j];
+            }
+            inns[j] = inn;
+        }
+        let rejected = inns.iter().take(m).all(Option::is_none)
+            || gated_out(gate, d2_min, &e_mix, self.params.gate_min_distance_m);
+        if rejected {
+            self.mu[..m].copy_from_slice(&c[..m]);
+            self.combine();
+            return UkfUpdate {
+                accepted: false,
+                mahalanobis2: d2_min,
+                reinitialized: false,
+            };
+        }
+        let mut ll = [f64::NEG_INFINITY; MAXM];
+        for j in 0..m {
+            if let Some(inn) = &inns[j] {
+                ut_apply(&mut self.bank_x[j], &mut self.bank_p[j], inn);
+                ll[j] = inn.log_likelihood();
+            }
+        }
+        let best = ll[..m].iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let mut total = 0.0;
+        let mut mu = [0.0f64; MAXM];
+        for j in 0..m {
+            mu[j] = c[j] * (ll[j] - best).exp();
+            total += mu[j];
+        }
+        if total > 0.0 && total.is_finite() {
+            for j in 0..m {
+                self.mu[j] = mu[j] / total;
+            }
+        } else {
+            self.mu[..m].copy_from_slice(&c[..m]);
+        }
+        self.combine();
+        UkfUpdate {
+            accepted: true,
+            mahalanobis2: d2_min,
+            reinitialized: false,
+        }
     }
 
     fn measure(
@@ -432,50 +914,32 @@ impl Ukf {
         h: fn(&State) -> Vector3<f64>,
         gate: Option<f64>,
     ) -> UkfUpdate {
-        let pts = self.sigma_points();
-        let ys: [Vector3<f64>; NSIG] = core::array::from_fn(|i| h(&pts[i]));
-        let mut y_mean = Vector3::zeros();
-        for (i, y) in ys.iter().enumerate() {
-            y_mean += y * self.weights(i).0;
-        }
-        let mut pyy = Mat3::identity() * r;
-        let mut pxy = SMatrix::<f64, N, 3>::zeros();
-        for i in 0..NSIG {
-            let wc = self.weights(i).1;
-            let dy = ys[i] - y_mean;
-            let dx = pts[i] - self.x;
-            pyy += dy * dy.transpose() * wc;
-            pxy += dx * dy.transpose() * wc;
-        }
-        let t = pyy.transpose();
-        pyy = (pyy + t) * 0.5;
-        let Some(chol) = Cholesky::new(pyy) else {
-            self.cholesky_repairs += 1;
+        let Some(inn) = ut_innovation(
+            &self.w,
+            &self.x,
+            &mut self.p,
+            z,
+            r,
+            h,
+            &mut self.cholesky_repairs,
+        ) else {
             return UkfUpdate {
                 accepted: false,
                 mahalanobis2: f64::INFINITY,
                 reinitialized: false,
             };
         };
-        let e = z - y_mean;
-        let d2 = e.dot(&chol.solve(&e));
-        if let Some(g) = gate
-            && (d2.is_nan() || (d2 > g && e.norm() >= self.params.gate_min_distance_m))
-        {
+        if gated_out(gate, inn.d2, &inn.e, self.params.gate_min_distance_m) {
             return UkfUpdate {
                 accepted: false,
-                mahalanobis2: d2,
+                mahalanobis2: inn.d2,
                 reinitialized: false,
             };
         }
-        // K = Pxy Pyy^-1, via the factor: K' = Pyy^-1 Pxy'.
-        let k = chol.solve(&pxy.transpose()).transpose();
-        self.x += k * e;
-        self.p -= k * pyy * k.transpose();
-        symmetrize(&mut self.p);
+        ut_apply(&mut self.x, &mut self.p, &inn);
         UkfUpdate {
             accepted: true,
-            mahalanobis2: d2,
+            mahalanobis2: inn.d2,
             reinitialized: false,
         }
     }
@@ -502,9 +966,18 @@ impl Ukf {
             });
         }
         let dt = gap.unwrap_or(0.0);
-        self.predict(t)?;
-        let r = self.params.measurement_std_m.powi(2);
-        let out = self.measure(z, r, position_of, self.params.gate_chi2);
+        let out = if self.params.modes.is_empty() {
+            self.predict(t)?;
+            let r = self.params.measurement_std_m.powi(2);
+            self.measure(z, r, position_of, self.params.gate_chi2)
+        } else {
+            if !t.is_finite() {
+                return Err(PerceptionError::NonFinite { what: "time" });
+            }
+            let c = self.bank_predict(dt);
+            self.last_t = Some(t);
+            self.bank_measure(&c, z, false, self.params.gate_chi2)
+        };
         if !out.accepted && self.updates_since_init < YOUNG_TRACK_UPDATES {
             // A young track disagreeing with the next samples was most likely started on a
             // glitch: restart on the newer sample rather than rejecting the real hand.
@@ -516,6 +989,10 @@ impl Ukf {
             });
         }
         self.updates_since_init = self.updates_since_init.saturating_add(1);
+        if !self.params.modes.is_empty() {
+            self.zupt_active = false;
+            return Ok(out);
+        }
         if out.accepted && self.params.maneuver_gain > 0.0 && dt > 0.0 {
             // Normalised innovation per dof has mean 1 under the model; the excess over the
             // threshold raises the manoeuvre level at once, which then decays with
@@ -552,8 +1029,20 @@ impl Ukf {
                 reinitialized: false,
             });
         }
-        self.predict(t)?;
-        let r = self.params.velocity_measurement_std.powi(2);
-        Ok(self.measure(v, r, velocity_of, None))
+        if self.params.modes.is_empty() {
+            self.predict(t)?;
+            let r = self.params.velocity_measurement_std.powi(2);
+            return Ok(self.measure(v, r, velocity_of, None));
+        }
+        let Some(dt) = self.check_predict(t)? else {
+            return Ok(UkfUpdate {
+                accepted: false,
+                mahalanobis2: 0.0,
+                reinitialized: false,
+            });
+        };
+        let c = self.bank_predict(dt);
+        self.last_t = Some(t);
+        Ok(self.bank_measure(&c, v, true, None))
     }
 }

@@ -42,7 +42,8 @@ fn ukf_matches_filterpy() {
             gate_chi2: None,
             maneuver_gain: 0.0,
             zupt_speed_m_s: 0.0,
-            ..UkfParams::default()
+            // filterpy's filter is the single-model UKF (no interacting-multiple-model bank)
+            ..UkfParams::single_model()
         };
         let mut ukf = params.check().expect("params");
         let ts: Vec<f64> = c["t"].as_array().expect("t").iter().map(num).collect();
