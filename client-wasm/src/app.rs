@@ -3,7 +3,8 @@
 //!
 //! ```text
 //!   tick(now) --> Link timers, server messages --> robot state / feedback / gesture / calib result
-//!   hand_frame(now, HandFrame) --> commanded path, calibration dwell, cue, RateGate --> HAND
+//!   hand_frame(now, HandFrame) --> commanded path, calibration dwell, cue, RateGate
+//!                                  --> HAND (right hand) / HAND_LEFT (left hand, when streamed)
 //!   say(now, Transcript) --> Transcripts --> SpeechText on COMMAND
 //!   desktop: keys + mouse move the hand on a plane; a replay drives it from a recording
 //! ```
@@ -58,10 +59,12 @@ pub const HAND_RATE_HZ: f32 = 60.0;
 /// Desktop hand speed under the keyboard, metres per second.
 pub const KEY_SPEED: f32 = 0.25;
 
-/// Link figures as `window.farhand.status().link` shows them.
+/// Link figures as `window.farhand.status().link` shows them: the server's view of the link
+/// (its latest report) and the client's own session figures (`client_*`).
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct LinkView {
-    /// Round-trip time, ms (server's estimate; the handshake's until the first report).
+    /// Round-trip time, ms: the server's estimate, else the client's own, else the
+    /// handshake's.
     pub rtt_ms: Option<f32>,
     /// Loss fraction the server sees.
     pub loss: Option<f32>,
@@ -77,6 +80,20 @@ pub struct LinkView {
     pub resumes: u32,
     /// Link phase.
     pub phase: Option<Phase>,
+    /// Round-trip time the client's session measured, ms.
+    pub client_rtt_ms: Option<f32>,
+    /// Frames the client sent again.
+    pub client_retransmitted: u64,
+    /// Samples from the server the client fitted across gaps.
+    pub client_fitted: u64,
+    /// Datagrams from the server the client dropped for a bad CRC.
+    pub client_corrupt: u64,
+    /// Duplicate frames from the server the client dropped.
+    pub client_duplicates: u64,
+    /// Datagrams from the server the client dropped as invalid (CRC or otherwise).
+    pub client_bad_frames: u64,
+    /// The client's sending rate, bits per second.
+    pub client_wire_bps: Option<f32>,
 }
 
 /// The fused instruction as shown.
@@ -334,8 +351,12 @@ impl App {
         let streamed = f.hand == Hand::Right || self.stream_left;
         if streamed && self.link.is_ready() && self.gate.admit(f.hand, now_us) {
             self.hand_frames_sent += 1;
-            self.link
-                .send(now_us, channel::HAND, Message::HandFrame(f.clone()));
+            // One channel per hand: the receiver fits gaps within one hand's stream.
+            let ch = match f.hand {
+                Hand::Right => channel::HAND,
+                Hand::Left => channel::HAND_LEFT,
+            };
+            self.link.send(now_us, ch, Message::HandFrame(f.clone()));
         }
         self.hands[slot] = Some(f);
     }
@@ -479,7 +500,11 @@ impl App {
 
     fn rtt_ms(&self) -> Option<f32> {
         let st = self.link.status();
-        st.server.map(|s| s.rtt_ms).or(st.handshake_rtt_ms)
+        st.server
+            .map(|s| s.rtt_ms)
+            .filter(|r| *r > 0.0)
+            .or(st.rtt_ms)
+            .or(st.handshake_rtt_ms)
     }
 
     /// What the page shows.
@@ -515,6 +540,13 @@ impl App {
                 connects: st.connects,
                 resumes: st.resumes,
                 phase: st.phase,
+                client_rtt_ms: st.rtt_ms,
+                client_retransmitted: st.retransmissions,
+                client_fitted: st.fitted,
+                client_corrupt: st.corrupt,
+                client_duplicates: st.duplicates,
+                client_bad_frames: st.bad_frames,
+                client_wire_bps: st.wire_bps,
             },
             heard: self.heard.clone(),
             gesture: self.gesture.clone(),
@@ -547,48 +579,81 @@ impl App {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use farhand_protocol::Frame;
     use farhand_protocol::message::{
         ClaimResult, Direction, NamedDir, Op, Pose, StatusFlags, TranscriptSource, Unit, Welcome,
     };
+    use farhand_protocol::session::{Session, SessionConfig, Time, decode_datagram};
 
-    fn ready_app() -> App {
+    /// A client connected to a server played by a protocol session of its own.
+    fn ready() -> (App, Session) {
         let cfg = LinkConfig {
             token: "t".into(),
             name: "op".into(),
             robot_id: "sim-1".into(),
         };
         let mut app = App::new(cfg, Mode::Desktop, 0).unwrap();
+        let mut srv = Session::new(SessionConfig::live()).unwrap();
         assert!(app.link().wants_socket(0));
         app.link().on_open(0);
+        while let Some(b) = app.link().poll_transmit() {
+            srv.handle_input(Time(0), &b);
+        }
         let w = Message::Welcome(Welcome {
             version: 1,
             session_id: 3,
             server_time_us: 0,
             robot: None,
         });
-        app.link().on_bytes(1, &Frame::new(0, 0, w).to_bytes());
+        serve(&mut app, &mut srv, 1, channel::CONTROL, w);
         let c = Message::ClaimResult(ClaimResult {
             robot_id: "sim-1".into(),
             granted: true,
             controller: true,
             reason: String::new(),
         });
-        app.link().on_bytes(2, &Frame::new(0, 1, c).to_bytes());
+        serve(&mut app, &mut srv, 2, channel::CONTROL, c);
         app.tick(3);
+        assert!(app.status().connected);
         while app.link().poll_transmit().is_some() {}
-        app
+        (app, srv)
     }
 
-    fn drain(app: &mut App) -> Vec<Frame> {
+    fn ready_app() -> App {
+        ready().0
+    }
+
+    /// The server sends `m` on `ch`; its datagrams reach the client.
+    fn serve(app: &mut App, srv: &mut Session, now: u64, ch: u8, m: Message) {
+        srv.handle_timeout(Time(now));
+        srv.send(ch, m).unwrap();
+        while let Some(b) = srv.poll_transmit(Time(now)) {
+            app.link().on_bytes(now, &b);
+        }
+    }
+
+    /// One message the client sent.
+    #[derive(Debug)]
+    struct Sent {
+        channel: u8,
+        message: Message,
+    }
+
+    /// Every message in the datagrams the client queued (bundles unpacked, bare acks left out).
+    fn drain(app: &mut App) -> Vec<Sent> {
         std::iter::from_fn(|| app.link().poll_transmit())
-            .map(|b| Frame::decode(&b).unwrap())
+            .flat_map(|b| {
+                let (channel, msgs) =
+                    decode_datagram(&b).expect("the client sends valid datagrams");
+                msgs.into_iter()
+                    .map(move |(_, message)| Sent { channel, message })
+            })
+            .filter(|s| !matches!(s.message, Message::Ack | Message::Nack(_)))
             .collect()
     }
 
     #[test]
     fn typed_command_goes_out_and_feedback_is_shown() {
-        let mut app = ready_app();
+        let (mut app, mut srv) = ready();
         app.say(
             10,
             Transcript {
@@ -615,8 +680,13 @@ mod tests {
             reason: String::new(),
             confidence: 0.93,
         };
-        app.link()
-            .on_bytes(20, &Frame::new(1, 0, Message::Feedback(fb)).to_bytes());
+        serve(
+            &mut app,
+            &mut srv,
+            20,
+            channel::COMMAND,
+            Message::Feedback(fb),
+        );
         app.tick(21);
         let st = app.status();
         assert!(st.connected);
@@ -629,7 +699,7 @@ mod tests {
 
     #[test]
     fn not_understood_is_said_so() {
-        let mut app = ready_app();
+        let (mut app, mut srv) = ready();
         let fb = Feedback {
             time_us: 0,
             heard: "blah".into(),
@@ -639,8 +709,13 @@ mod tests {
             reason: String::new(),
             confidence: 0.2,
         };
-        app.link()
-            .on_bytes(20, &Frame::new(1, 0, Message::Feedback(fb)).to_bytes());
+        serve(
+            &mut app,
+            &mut srv,
+            20,
+            channel::COMMAND,
+            Message::Feedback(fb),
+        );
         app.tick(21);
         assert_eq!(app.status().feedback.unwrap().text, "not understood");
         assert_eq!(describe(&Instruction::simple(Op::Stop)), "[stop, -, -, -]");
@@ -648,7 +723,7 @@ mod tests {
 
     #[test]
     fn robot_state_updates_pose_path_and_flags() {
-        let mut app = ready_app();
+        let (mut app, mut srv) = ready();
         for (k, y) in [0.0f32, 0.05, 0.10].iter().enumerate() {
             let s = RobotState {
                 time_us: k as u64,
@@ -663,15 +738,18 @@ mod tests {
                     ..Default::default()
                 },
             };
-            app.link().on_bytes(
-                30,
-                &Frame::new(4, k as u32, Message::RobotState(s)).to_bytes(),
+            serve(
+                &mut app,
+                &mut srv,
+                30 + k as u64,
+                channel::STATE,
+                Message::RobotState(s),
             );
         }
         app.tick(31);
         let st = app.status();
         let ee = st.ee_mm.unwrap();
-        assert!((ee[1] - 100.0).abs() < 0.2);
+        assert!((ee[1] - 100.0).abs() < 0.2, "{ee:?}");
         assert_eq!(st.robot_flags, vec!["following"]);
         let mut out = Vec::new();
         app.scene(&mut out);
@@ -757,5 +835,111 @@ mod tests {
         let json = serde_json::to_value(app.status()).unwrap();
         assert_eq!(json["mode"], "immersive-ar");
         assert!(json["link"].get("rtt_ms").is_some());
+    }
+
+    #[test]
+    fn each_hand_streams_on_its_own_channel() {
+        let mut app = ready_app();
+        let left = |t| HandFrame {
+            hand: Hand::Left,
+            ..hand::synthetic_hand(t, [-0.2, 1.0, -0.5], false)
+        };
+        for k in 0..10u64 {
+            let t = 100_000 + k * 20_000;
+            app.hand_frame(t, hand::synthetic_hand(t, [0.2, 1.0, -0.5], false));
+            app.hand_frame(t, left(t));
+        }
+        let sent = drain(&mut app);
+        assert!(
+            sent.iter()
+                .all(|s| !matches!(&s.message, Message::HandFrame(h) if h.hand == Hand::Left)),
+            "the left hand is not streamed unless asked"
+        );
+        app.stream_left = true;
+        for k in 10..20u64 {
+            let t = 100_000 + k * 20_000;
+            app.hand_frame(t, hand::synthetic_hand(t, [0.2, 1.0, -0.5], false));
+            app.hand_frame(t, left(t));
+        }
+        let hands: Vec<(u8, Hand)> = drain(&mut app)
+            .into_iter()
+            .filter_map(|s| match s.message {
+                Message::HandFrame(h) => Some((s.channel, h.hand)),
+                _ => None,
+            })
+            .collect();
+        let on = |ch| hands.iter().filter(|h| h.0 == ch).count();
+        assert_eq!(on(channel::HAND), 10, "{hands:?}");
+        assert_eq!(on(channel::HAND_LEFT), 10, "{hands:?}");
+        assert!(
+            hands
+                .iter()
+                .all(|&(ch, h)| (ch == channel::HAND) == (h == Hand::Right))
+        );
+    }
+
+    #[test]
+    fn link_figures_from_both_ends() {
+        let (mut app, mut srv) = ready();
+        let st = app.status();
+        assert_eq!(
+            st.link.client_rtt_ms,
+            Some(0.001),
+            "the Welcome acked the Hello after 1 us"
+        );
+        assert_eq!(
+            st.link.rtt_ms,
+            Some(0.001),
+            "the client's own until the server reports"
+        );
+        let theirs = farhand_protocol::message::LinkStats {
+            rtt_ms: 40.0,
+            loss: 0.02,
+            wire_bps: 8_000.0,
+            fitted: 4,
+            retransmitted: 2,
+            corrupt: 1,
+        };
+        serve(
+            &mut app,
+            &mut srv,
+            50,
+            channel::STATS,
+            Message::LinkStats(theirs),
+        );
+        app.tick(1_000_000);
+        let st = app.status();
+        assert_eq!(st.link.rtt_ms, Some(40.0));
+        assert_eq!((st.link.fitted, st.link.retransmitted), (4, 2));
+        assert_eq!(st.link.loss, Some(0.02));
+        assert!(
+            st.link.client_wire_bps.is_some_and(|b| b > 0.0),
+            "{:?}",
+            st.link
+        );
+        let json = serde_json::to_value(&st).unwrap();
+        for k in [
+            "rtt_ms",
+            "loss",
+            "fitted",
+            "retransmitted",
+            "wire_bps",
+            "connects",
+            "resumes",
+            "phase",
+            "client_rtt_ms",
+            "client_retransmitted",
+            "client_fitted",
+            "client_corrupt",
+            "client_duplicates",
+            "client_bad_frames",
+            "client_wire_bps",
+        ] {
+            assert!(
+                json["link"].get(k).is_some(),
+                "{k} missing from {}",
+                json["link"]
+            );
+        }
     }
 }
