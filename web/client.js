@@ -71,7 +71,11 @@ function pump() {
     s.binaryType = 'arraybuffer';
     s.onopen = () => { client.on_open(now()); flush(); };
     s.onmessage = (ev) => {
-      if (ev.data instanceof ArrayBuffer) client.on_bytes(now(), new Uint8Array(ev.data));
+      if (ev.data instanceof ArrayBuffer) {
+        client.on_bytes(now(), new Uint8Array(ev.data));
+        // Acks and answers (the claim after the welcome) go out at once, not on the next pump.
+        flush();
+      }
     };
     s.onclose = () => { if (ws === s) { ws = null; client.on_close(now()); } };
     s.onerror = () => {};

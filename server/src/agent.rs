@@ -1,7 +1,8 @@
 //! The robot agent: the simulated arm behind a real connection.
 //!
 //! ```text
-//!   WebSocket /ws/robot  <-- Hello(robot, id, token) / Welcome
+//!   WebSocket /ws/robot, one protocol session (crate::wire::Wire) per connection
+//!                        <-- Hello(robot, id, token) / Welcome
 //!     MotionTarget (MOTION)  --> SimArm::push_target   (while following; refreshes dead-man)
 //!     Instruction (COMMAND)  --> to_commands (units -> SI) --> SimArm::command
 //!                                stop/pause in a batch are applied before anything else
@@ -19,13 +20,16 @@ use anyhow::{Context, Result, anyhow, bail};
 use farhand_protocol::message::{
     Direction, Hello, Instruction, NamedDir, Op, Pose as WirePose, RobotState, Role, StatusFlags,
 };
-use farhand_protocol::{Frame, Message, channel};
+use farhand_protocol::session::Event;
+use farhand_protocol::{Message, channel};
 use farhand_robot::{Command, GripperCommand, Pose, SimArm};
 use futures_util::{FutureExt, SinkExt, StreamExt};
 use tokio::sync::watch;
 use tokio::time::Instant;
 use tokio_tungstenite::tungstenite::Message as WsMessage;
 use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
+
+use crate::wire::Wire;
 
 /// How the agent runs.
 #[derive(Debug, Clone)]
@@ -277,14 +281,6 @@ pub async fn run(cfg: AgentConfig, mut shutdown: watch::Receiver<bool>) -> Resul
     }
 }
 
-fn encode(seqs: &mut [u32; 8], channel: u8, message: Message, epoch: Instant) -> WsMessage {
-    let s = &mut seqs[usize::from(channel).min(7)];
-    let mut f = Frame::new(channel, *s, message);
-    *s = s.wrapping_add(1);
-    f.timestamp_us = epoch.elapsed().as_micros() as u32;
-    WsMessage::Binary(f.to_bytes().into())
-}
-
 async fn session(
     cfg: &AgentConfig,
     driver: &mut ArmDriver,
@@ -297,62 +293,68 @@ async fn session(
         tokio_tungstenite::connect_async_with_config(cfg.url.as_str(), Some(wscfg), true)
             .await
             .with_context(|| format!("cannot connect to {}", cfg.url))?;
-    let epoch = Instant::now();
-    let mut seqs = [0u32; 8];
-    let hello = Message::Hello(Hello {
-        version: farhand_protocol::VERSION,
-        role: Role::Robot,
-        token: cfg.token.clone(),
-        name: cfg.robot_id.clone(),
-        resume: None,
-    });
-    ws.send(encode(&mut seqs, channel::CONTROL, hello, epoch))
-        .await?;
-    let first = tokio::time::timeout(Duration::from_secs(5), ws.next())
-        .await
-        .map_err(|_| anyhow!("no welcome within 5 s"))?
-        .ok_or_else(|| anyhow!("closed before welcome"))??;
-    let WsMessage::Binary(b) = first else {
-        bail!("expected a binary welcome frame");
-    };
-    match Frame::decode(&b)?.message {
-        Message::Welcome(w) => {
-            tracing::info!(robot = %cfg.robot_id, session = w.session_id, "robot connected")
+    let mut wire = Wire::hello(
+        Instant::now(),
+        Hello {
+            version: farhand_protocol::VERSION,
+            role: Role::Robot,
+            token: cfg.token.clone(),
+            name: cfg.robot_id.clone(),
+            resume: None,
+        },
+    );
+    flush(&mut ws, &mut wire).await?;
+    // The welcome (or a bye), within 5 s.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    'welcome: loop {
+        let m = tokio::time::timeout_at(deadline, ws.next())
+            .await
+            .map_err(|_| anyhow!("no welcome within 5 s"))?
+            .ok_or_else(|| anyhow!("closed before welcome"))??;
+        let WsMessage::Binary(b) = m else { continue };
+        wire.input(&b);
+        for ev in wire.events() {
+            if let Event::Message { message, .. } = ev {
+                match message {
+                    Message::Welcome(w) => {
+                        tracing::info!(robot = %cfg.robot_id, session = w.session_id, "robot connected");
+                        break 'welcome;
+                    }
+                    Message::Bye { reason, text } => {
+                        bail!("refused by the server: {reason}: {text}")
+                    }
+                    m => bail!("expected welcome, got {:?}", m.kind()),
+                }
+            }
         }
-        Message::Bye { reason, text } => bail!("refused by the server: {reason}: {text}"),
-        m => bail!("expected welcome, got {:?}", m.kind()),
     }
+    flush(&mut ws, &mut wire).await?;
     let period = Duration::from_secs_f64(driver.arm.params().control_period());
     let mut step = tokio::time::interval(period);
     step.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let state_period = Duration::from_secs_f64(1.0 / cfg.state_hz.clamp(1.0, 200.0));
     let mut next_state = Instant::now();
+    let mut next_stats = Instant::now() + Duration::from_secs(1);
+    let mut sent_bytes = 0u64;
     loop {
+        let due = wire.deadline();
         tokio::select! {
             biased;
             m = ws.next() => {
                 let now = Instant::now();
-                let mut batch = Vec::new();
                 let mut item = m;
+                let mut bye = None;
+                let mut taken = 0;
                 loop {
+                    taken += 1;
                     match item {
                         None => return Ok(()),
                         Some(Err(e)) => return Err(e.into()),
-                        Some(Ok(WsMessage::Binary(b))) => match Frame::decode(&b) {
-                            Ok(f) => match f.message {
-                                Message::Bye { reason, text } => {
-                                    driver.apply(batch, now);
-                                    tracing::info!(%reason, %text, "server said bye");
-                                    return Ok(());
-                                }
-                                m => batch.push(m),
-                            },
-                            Err(e) => tracing::warn!(error = %e, "bad frame from the server"),
-                        },
+                        Some(Ok(WsMessage::Binary(b))) => wire.input(&b),
                         Some(Ok(WsMessage::Close(_))) => return Ok(()),
                         Some(Ok(_)) => {}
                     }
-                    if batch.len() >= 64 {
+                    if taken >= 64 {
                         break;
                     }
                     match ws.next().now_or_never() {
@@ -360,7 +362,30 @@ async fn session(
                         None => break,
                     }
                 }
+                let mut batch = Vec::new();
+                for ev in wire.events() {
+                    match ev {
+                        Event::Message { message: Message::Bye { reason, text }, .. } => {
+                            bye = Some((reason, text));
+                        }
+                        Event::Message { message, .. } | Event::Fitted { message, .. } => {
+                            batch.push(message)
+                        }
+                        Event::Corrupt { error } => tracing::warn!(error = %error, "bad frame from the server"),
+                        Event::Skipped { .. } => {}
+                    }
+                }
                 driver.apply(batch, now);
+                // Acks for what arrived.
+                sent_bytes += flush(&mut ws, &mut wire).await?;
+                if let Some((reason, text)) = bye {
+                    tracing::info!(%reason, %text, "server said bye");
+                    return Ok(());
+                }
+            }
+            _ = crate::wire::sleep_until_opt(due), if due.is_some() => {
+                wire.timeout();
+                sent_bytes += flush(&mut ws, &mut wire).await?;
             }
             _ = step.tick() => {
                 let now = Instant::now();
@@ -371,15 +396,39 @@ async fn session(
                         next_state = now + state_period;
                     }
                     let st = Message::RobotState(robot_state(&driver.arm));
-                    ws.send(encode(&mut seqs, channel::STATE, st, epoch)).await?;
+                    let _ = wire.send(channel::STATE, st);
                 }
+                if now >= next_stats {
+                    next_stats = now + Duration::from_secs(1);
+                    let ls = wire.session().link_stats((sent_bytes * 8) as f32);
+                    sent_bytes = 0;
+                    let _ = wire.send(channel::STATS, Message::LinkStats(ls));
+                }
+                sent_bytes += flush(&mut ws, &mut wire).await?;
             }
             _ = shutdown.changed() => {
                 let bye = Message::Bye { reason: farhand_protocol::message::ByeReason::Normal, text: "robot agent stopping".into() };
-                let _ = ws.send(encode(&mut seqs, channel::CONTROL, bye, epoch)).await;
+                let _ = wire.send(channel::CONTROL, bye);
+                let _ = flush(&mut ws, &mut wire).await;
                 let _ = ws.close(None).await;
                 return Ok(());
             }
         }
     }
+}
+
+/// Writes what the session has ready; the bytes written.
+async fn flush<S>(ws: &mut S, wire: &mut Wire) -> Result<u64>
+where
+    S: futures_util::Sink<WsMessage, Error = tokio_tungstenite::tungstenite::Error> + Unpin,
+{
+    let mut n = 0;
+    for b in wire.transmit() {
+        n += b.len() as u64;
+        ws.feed(WsMessage::Binary(b.into())).await?;
+    }
+    if n > 0 {
+        ws.flush().await?;
+    }
+    Ok(n)
 }

@@ -269,7 +269,15 @@ pub async fn metrics(State(hub): State<Arc<Hub>>) -> Response {
 /// A short metrics summary for dashboards.
 pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
     let m = &hub.metrics;
-    let names = ["control", "command", "motion", "hand", "state", "stats"];
+    let names = [
+        "control",
+        "command",
+        "motion",
+        "hand",
+        "state",
+        "stats",
+        "hand_left",
+    ];
     let frames_in: serde_json::Map<_, _> = names
         .iter()
         .enumerate()
@@ -279,6 +287,9 @@ pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
         "type": "metrics",
         "frames_in": frames_in,
         "crc_failures": m.frame_errors("crc_mismatch"),
+        "retransmissions": m.retransmissions.load(Relaxed),
+        "fitted_samples": m.fitted_samples.load(Relaxed),
+        "skipped_samples": m.skipped_samples.load(Relaxed),
         "motion_targets": m.motion_targets.load(Relaxed),
         "instructions": m.instructions.load(Relaxed),
         "relay_latency_count": m.relay_latency.count(),

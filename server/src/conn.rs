@@ -1,34 +1,45 @@
-//! One connection = one task: the only place a peer's frames meet a socket and a timer.
+//! One connection = one task: the only place a peer's protocol session meets a socket and
+//! a timer.
 //!
 //! ```text
-//!   socket --recv--> rate limit --> impairment (in) --> decode --> handle (by role) --> hub
-//!   hub --urgent/normal queues--> encode (seq per channel) --> impairment (out) --> socket
-//!   timers: hello deadline, idle deadline, 1 Hz link stats, impairment release times
+//!   socket --recv--> rate limit --> impairment (in) --> Session::handle_input
+//!                                     --> events (Message / Fitted) --> handle (by role) --> hub
+//!   hub --urgent/normal queues--> Session::send --> poll_transmit --> impairment (out) --> socket
+//!   timers: hello deadline, idle deadline, 1 Hz link stats, the session's poll_timeout
+//!           (retransmissions, acks, hold deadlines), impairment release times
 //! ```
 //!
 //! The task is generic over a [`PeerIo`] (WebSocket or UDP), so both transports share the
-//! handshake, the limits and the routing. Frames are exchanged directly (sequence numbers
-//! per channel, no retransmission); a frame that fails to decode closes a WebSocket peer
-//! with a protocol `Bye` (TCP does not corrupt, so it is a broken peer) unless the leg's
-//! simulated impairment corrupts frames, and is counted and dropped on UDP (line noise).
+//! handshake, the limits and the routing. Every connection runs one
+//! [`farhand_protocol::session::Session`] ([`SessionConfig::live`](farhand_protocol::session::SessionConfig::live)):
+//! control and command messages are retransmitted until acknowledged and delivered exactly
+//! once, in order; hand frames and motion targets are gap-fitted (Rule 1) and carry
+//! redundant copies; state is latest-wins. The peer's first frame must be its `Hello`, as
+//! frame 0 of the control channel. A frame that fails validation is counted and dropped
+//! on UDP (line noise) and on a leg whose simulated impairment corrupts frames; on a clean
+//! WebSocket (TCP does not corrupt) it closes the peer with a protocol `Bye`.
 
 use std::sync::Arc;
 use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 
 use farhand_protocol::message::{
-    ByeReason, Feedback, GestureText, Instruction, LinkStats, Op, Role, SpeechText, Welcome,
+    ByeReason, Feedback, GestureText, Instruction, Op, Role, SpeechText, Welcome,
 };
+use farhand_protocol::session::{Event, FitConfig, SendError};
 use farhand_protocol::{Frame, FrameError, Message, VERSION, channel, frame::MAX_FRAME};
 use tokio::time::{Instant, sleep_until};
 
-/// Longest wait at shutdown for frames the simulated link still holds.
-const SHUTDOWN_FLUSH: std::time::Duration = std::time::Duration::from_secs(1);
+/// Longest wait, after the bye to a well-behaved peer, for the peer to acknowledge what is
+/// still unacknowledged (a robot's last pause among it) and for frames the simulated link
+/// still holds.
+const LINGER: Duration = Duration::from_secs(1);
 
 use crate::hub::{Hub, Outgoing, PeerRx, peer_queues};
 use crate::link::{Impairment, Leg};
 use crate::perceive::{Perceived, Understood};
 use crate::pipeline::{IntentStage, OperatorPipeline, describe};
+use crate::wire::{Wire, earliest, sleep_until_opt};
 
 /// What a transport hands the connection task.
 #[derive(Debug)]
@@ -119,28 +130,7 @@ impl RateLimit {
     }
 }
 
-/// Sequence numbers per channel and frame encoding.
-#[derive(Debug)]
-struct Seqs([u32; 256]);
-
-impl Default for Seqs {
-    fn default() -> Self {
-        Seqs([0; 256])
-    }
-}
-
-impl Seqs {
-    fn frame(&mut self, hub: &Hub, channel: u8, message: Message) -> Vec<u8> {
-        let s = &mut self.0[usize::from(channel)];
-        let seq = *s;
-        *s = s.wrapping_add(1);
-        let mut f = Frame::new(channel, seq, message);
-        f.timestamp_us = hub.now_us() as u32;
-        f.to_bytes()
-    }
-}
-
-/// Sends a bye and closes (used before a session exists too).
+/// Sends a bye as a plain frame and closes: for peers refused before a session exists.
 pub async fn bye<I: PeerIo>(hub: &Hub, io: &mut I, reason: ByeReason, text: &str) {
     hub.metrics.bye(reason);
     let text = farhand_protocol::truncate_utf8(text, farhand_protocol::message::MAX_BYE_TEXT);
@@ -171,7 +161,7 @@ async fn handshake<I: PeerIo>(
     io: &mut I,
     endpoint: Role,
     preauth: Preauth,
-) -> Result<farhand_protocol::message::Hello, (ByeReason, String)> {
+) -> Result<(farhand_protocol::message::Hello, Vec<u8>), (ByeReason, String)> {
     let deadline = Instant::now() + Duration::from_millis(hub.config.hello_timeout_ms);
     let inbound = tokio::select! {
         m = io.recv() => m,
@@ -214,6 +204,15 @@ async fn handshake<I: PeerIo>(
             format!("expected hello, got {:?}", frame.message.kind()),
         ));
     };
+    if frame.channel != channel::CONTROL || frame.seq != 0 {
+        return Err((
+            ByeReason::ProtocolError,
+            format!(
+                "the hello must be frame 0 of the control channel (got channel {} seq {})",
+                frame.channel, frame.seq
+            ),
+        ));
+    }
     if hello.version < VERSION {
         return Err((
             ByeReason::BadVersion,
@@ -233,7 +232,7 @@ async fn handshake<I: PeerIo>(
     if !token_ok {
         return Err((ByeReason::BadToken, "missing or wrong token".into()));
     }
-    Ok(hello)
+    Ok((hello, bytes))
 }
 
 /// Per-direction impairment plus the leg's live parameters.
@@ -262,19 +261,19 @@ impl Legs {
         }
     }
 
-    fn refresh(&mut self) {
+    /// Picks up changed parameters; `true` when they changed.
+    fn refresh(&mut self) -> bool {
         if self.watch.has_changed().unwrap_or(false) {
             let p = self.watch.borrow_and_update().clone();
             self.inbound.set_params(p.clone());
             self.outbound.set_params(p);
+            return true;
         }
+        false
     }
 
     fn next_due(&self) -> Option<Instant> {
-        match (self.inbound.next_due(), self.outbound.next_due()) {
-            (Some(a), Some(b)) => Some(a.min(b)),
-            (a, b) => a.or(b),
-        }
+        earliest(self.inbound.next_due(), self.outbound.next_due())
     }
 
     fn report(&mut self, hub: &Hub) {
@@ -300,8 +299,6 @@ struct OperatorState {
     pipeline: Box<dyn OperatorPipeline>,
     intent: Box<dyn IntentStage>,
     last_gesture: Option<GestureText>,
-    hand_first_seq: Option<u32>,
-    hand_max_seq: u32,
     hand_count: u64,
 }
 
@@ -309,12 +306,141 @@ struct OperatorState {
 #[derive(Default)]
 struct Tally {
     bytes: u64,
-    bad: u32,
 }
 
 enum Flow {
     Continue,
     Bye(ByeReason, String),
+}
+
+/// The session of one connection with everything between it and the socket.
+struct Conn {
+    session: u64,
+    role: Role,
+    lossy: bool,
+    wire: Wire,
+    legs: Legs,
+    tally: Tally,
+    /// Sequence the session gives the next motion target, and the arrival times of the
+    /// operator input behind the targets not yet written (relay latency).
+    motion_seq: u32,
+    motion_ingress: std::collections::VecDeque<(u32, Instant)>,
+    reported: farhand_protocol::session::Stats,
+}
+
+impl Conn {
+    /// Applies changed link parameters: a robot leg slower than 200 kb/s gets larger
+    /// motion batches (the receiver needs no change).
+    fn refresh(&mut self) {
+        if self.legs.refresh() && self.role == Role::Robot {
+            let p = self.legs.watch.borrow().clone();
+            let c = FitConfig::live_motion(&p);
+            if let Err(e) = self.wire.session_mut().set_batching(
+                channel::MOTION,
+                c.batch,
+                c.max_batch_delay_us,
+                c.redundancy,
+            ) {
+                tracing::warn!(error = %e, "motion batching unchanged");
+            }
+        }
+    }
+
+    /// Queues a message for the peer.
+    fn queue(
+        &mut self,
+        channel: u8,
+        message: Message,
+        ingress: Option<Instant>,
+    ) -> Result<(), (ByeReason, String)> {
+        match self.wire.send(channel, message) {
+            Ok(()) => {
+                if channel == channel::MOTION {
+                    if let Some(t) = ingress {
+                        self.motion_ingress.push_back((self.motion_seq, t));
+                        while self.motion_ingress.len() > 512 {
+                            self.motion_ingress.pop_front();
+                        }
+                    }
+                    self.motion_seq = self.motion_seq.wrapping_add(1);
+                }
+                Ok(())
+            }
+            Err(e @ SendError::Backpressure { .. }) => Err((
+                ByeReason::Timeout,
+                format!("the peer does not acknowledge reliable data: {e}"),
+            )),
+            Err(e) => {
+                tracing::warn!(session = self.session, error = %e, "message not sent");
+                Ok(())
+            }
+        }
+    }
+
+    /// Writes what the session and the simulated link have ready. `Err` when the
+    /// transport is gone.
+    async fn pump<I: PeerIo>(&mut self, hub: &Hub, io: &mut I) -> Result<(), ()> {
+        self.refresh();
+        let now = Instant::now();
+        for b in self.wire.transmit() {
+            if let Some(b) = self.legs.outbound.submit(now, b) {
+                self.write(hub, io, b).await?;
+            }
+        }
+        while let Some(b) = self.legs.outbound.pop_ready(now) {
+            self.write(hub, io, b).await?;
+        }
+        Ok(())
+    }
+
+    async fn write<I: PeerIo>(&mut self, hub: &Hub, io: &mut I, bytes: Vec<u8>) -> Result<(), ()> {
+        let ch = bytes.get(4).copied().unwrap_or(255);
+        let len = bytes.len();
+        // The newest sample a motion frame carries is its header sequence (plain frames
+        // and bundles alike).
+        let newest = (ch == channel::MOTION)
+            .then(|| bytes.get(6..10).and_then(|b| b.try_into().ok()))
+            .flatten()
+            .map(u32::from_le_bytes);
+        io.send(bytes).await?;
+        hub.metrics.frame_out(ch, len);
+        self.tally.bytes += len as u64;
+        if let Some(newest) = newest {
+            while let Some(&(seq, t)) = self.motion_ingress.front() {
+                if seq.wrapping_sub(newest) < u32::MAX / 2 && seq != newest {
+                    break;
+                }
+                self.motion_ingress.pop_front();
+                hub.metrics.relay_latency.observe(t.elapsed());
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes the frames the simulated link still holds, waiting for them until
+    /// `deadline` at most.
+    async fn drain_link<I: PeerIo>(&mut self, hub: &Hub, io: &mut I, deadline: Instant) {
+        while self.legs.outbound.held() > 0 {
+            match self.legs.outbound.next_due() {
+                Some(t) if t <= deadline => sleep_until(t).await,
+                _ => return,
+            }
+            let now = Instant::now();
+            while let Some(b) = self.legs.outbound.pop_ready(now) {
+                if self.write(hub, io, b).await.is_err() {
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Adds the session's counters to the server metrics.
+    fn report(&mut self, hub: &Hub) {
+        let s = self.wire.stats();
+        hub.metrics.session(&s, &self.reported);
+        self.reported = s;
+        self.legs.report(hub);
+    }
 }
 
 /// Drives one connection from the first byte to the bye.
@@ -330,7 +456,7 @@ pub async fn run<I: PeerIo>(
     } else {
         Leg::Operator
     };
-    let hello = match handshake(&hub, &mut io, endpoint, preauth).await {
+    let (hello, hello_bytes) = match handshake(&hub, &mut io, endpoint, preauth).await {
         Ok(h) => h,
         Err((ByeReason::Normal, _)) => return,
         Err((reason, text)) => {
@@ -356,7 +482,24 @@ pub async fn run<I: PeerIo>(
     };
     let session = reg.session;
     tracing::info!(session, role = endpoint.name(), name = %hello.name, %remote, transport = io.transport(), "session open");
-    let mut seqs = Seqs::default();
+    let mut conn = Conn {
+        session,
+        role: endpoint,
+        lossy: io.transport() == "udp",
+        wire: Wire::new(hub.epoch),
+        legs: Legs::new(&hub, leg, session),
+        tally: Tally::default(),
+        motion_seq: 0,
+        motion_ingress: Default::default(),
+        reported: Default::default(),
+    };
+    // The hello opens the session's control channel (so a retransmitted copy is a
+    // duplicate); it was handled above.
+    conn.wire.input(&hello_bytes);
+    let _ = conn.wire.events();
+    conn.legs.refresh();
+    conn.legs.watch.mark_changed();
+    conn.refresh();
     let welcome = Message::Welcome(Welcome {
         version: VERSION,
         session_id: session,
@@ -367,45 +510,91 @@ pub async fn run<I: PeerIo>(
             None
         },
     });
-    let bytes = seqs.frame(&hub, channel::CONTROL, welcome);
-    hub.metrics.frame_out(channel::CONTROL, bytes.len());
-    if io.send(bytes).await.is_err() {
+    if conn.queue(channel::CONTROL, welcome, None).is_err()
+        || conn.pump(&hub, &mut io).await.is_err()
+    {
         hub.unregister(session);
         return;
     }
-    let reason = drive(&hub, &mut io, &mut rx, &mut seqs, session, endpoint, leg).await;
+    let reason = drive(&hub, &mut io, &mut rx, &mut conn).await;
     if let Some((reason, text)) = reason {
         tracing::info!(session, reason = reason.name(), %text, "session closed");
-        let bytes = seqs.frame(
-            &hub,
-            channel::CONTROL,
-            Message::Bye {
-                reason,
-                text: farhand_protocol::truncate_utf8(&text, 200).to_string(),
-            },
-        );
         hub.metrics.bye(reason);
-        hub.metrics.frame_out(channel::CONTROL, bytes.len());
-        let _ = io.send(bytes).await;
+        let bye = Message::Bye {
+            reason,
+            text: farhand_protocol::truncate_utf8(&text, 200).to_string(),
+        };
+        if conn.queue(channel::CONTROL, bye, None).is_ok() && conn.pump(&hub, &mut io).await.is_ok()
+        {
+            // A well-behaved peer gets its last reliable messages (the bye, a robot's
+            // pause) retransmitted until acknowledged, within a bound.
+            let well_behaved = matches!(
+                reason,
+                ByeReason::Normal
+                    | ByeReason::Shutdown
+                    | ByeReason::Replaced
+                    | ByeReason::UnknownRobot
+            );
+            if well_behaved {
+                linger(&hub, &mut io, &mut conn).await;
+            } else {
+                conn.drain_link(&hub, &mut io, Instant::now() + LINGER)
+                    .await;
+            }
+        }
+        conn.report(&hub);
         io.close().await;
     } else {
+        conn.report(&hub);
         tracing::info!(session, "peer closed");
     }
     hub.unregister(session);
 }
 
-#[allow(clippy::too_many_arguments)]
+/// After the bye: keeps the session running until the peer has acknowledged every
+/// reliable message and the simulated link is empty, or [`LINGER`] has passed.
+async fn linger<I: PeerIo>(hub: &Hub, io: &mut I, conn: &mut Conn) {
+    let deadline = Instant::now() + LINGER;
+    loop {
+        let settled = conn.wire.buffered(channel::CONTROL) == 0
+            && conn.wire.buffered(channel::COMMAND) == 0
+            && conn.legs.outbound.held() == 0;
+        if settled || Instant::now() >= deadline {
+            return;
+        }
+        let due = earliest(conn.wire.deadline(), conn.legs.next_due()).map(|t| t.min(deadline));
+        tokio::select! {
+            inbound = io.recv() => match inbound {
+                Inbound::Binary(b) => {
+                    let now = Instant::now();
+                    if let Some(b) = conn.legs.inbound.submit(now, b) {
+                        conn.wire.input(&b);
+                    }
+                    while let Some(b) = conn.legs.inbound.pop_ready(now) {
+                        conn.wire.input(&b);
+                    }
+                    // Everything but acks is ignored now.
+                    let _ = conn.wire.events();
+                }
+                Inbound::Closed => return,
+                _ => {}
+            },
+            _ = sleep_until(due.unwrap_or(deadline)) => conn.wire.timeout(),
+        }
+        if conn.pump(hub, io).await.is_err() {
+            return;
+        }
+    }
+}
+
 async fn drive<I: PeerIo>(
     hub: &Arc<Hub>,
     io: &mut I,
     rx: &mut PeerRx,
-    seqs: &mut Seqs,
-    session: u64,
-    role: Role,
-    leg: Leg,
+    conn: &mut Conn,
 ) -> Option<(ByeReason, String)> {
-    let mut legs = Legs::new(hub, leg, session);
-    let lossy = io.transport() == "udp";
+    let session = conn.session;
+    let role = conn.role;
     let mut limit = RateLimit::new(
         hub.config.max_msgs_per_sec,
         hub.config.max_msgs_burst,
@@ -423,50 +612,43 @@ async fn drive<I: PeerIo>(
         pipeline: Box::new(Perceived::default()),
         intent: Box::new(Understood::default()),
         last_gesture: None,
-        hand_first_seq: None,
-        hand_max_seq: 0,
         hand_count: 0,
     });
-    let mut tally = Tally::default();
-    // Outbound frames with the arrival time of what they relay, waiting for the link.
-    let mut out_ingress: std::collections::VecDeque<(usize, Instant)> = Default::default();
+    macro_rules! pump {
+        () => {
+            if conn.pump(hub, io).await.is_err() {
+                return None;
+            }
+        };
+    }
     loop {
-        legs.refresh();
-        let due = legs.next_due();
+        conn.refresh();
+        let due = earliest(conn.legs.next_due(), conn.wire.deadline());
         tokio::select! {
             biased;
             _ = shutdown.changed() => {
-                // Frames the simulated link still holds (a pause taken from the urgent
-                // queue a moment ago among them) go out before the bye, within a bound.
-                let deadline = Instant::now() + SHUTDOWN_FLUSH;
-                loop {
-                    let now = Instant::now();
-                    while let Some(b) = legs.outbound.pop_ready(now) {
-                        if write(hub, io, &mut tally, b, &mut out_ingress).await.is_err() {
-                            return None;
-                        }
-                    }
-                    match legs.outbound.next_due() {
-                        Some(t) if legs.outbound.held() > 0 && t <= deadline => sleep_until(t).await,
-                        _ => break,
-                    }
-                }
-                // Safety commands queued by the shutdown (robots: hold) go out first.
+                // Safety commands queued by the shutdown (robots: hold) go out before the
+                // bye; the linger after it retransmits them until acknowledged.
                 while let Ok(o) = rx.urgent.try_recv() {
-                    if let Outgoing::Msg { channel, message, .. } = o {
-                        let bytes = seqs.frame(hub, channel, message);
-                        hub.metrics.frame_out(channel, bytes.len());
-                        if io.send(bytes).await.is_err() {
-                            return None;
-                        }
+                    if let Outgoing::Msg { channel, message, ingress } = o
+                        && let Err(r) = conn.queue(channel, message, ingress)
+                    {
+                        return Some(r);
                     }
                 }
+                pump!();
                 return Some((ByeReason::Shutdown, "server shutting down".into()));
             }
             Some(o) = rx.urgent.recv() => {
-                if let Some(r) = send_out(hub, io, seqs, &mut legs, &mut tally, o, &mut out_ingress).await {
-                    return r;
+                match o {
+                    Outgoing::Close { reason, text } => return Some((reason, text)),
+                    Outgoing::Msg { channel, message, ingress } => {
+                        if let Err(r) = conn.queue(channel, message, ingress) {
+                            return Some(r);
+                        }
+                    }
                 }
+                pump!();
             }
             inbound = io.recv() => {
                 let now = Instant::now();
@@ -489,129 +671,67 @@ async fn drive<I: PeerIo>(
                         hub.config.max_msgs_per_sec, hub.config.max_msgs_burst
                     )));
                 }
-                legs.refresh();
-                if let Some(b) = legs.inbound.submit(now, bytes)
-                    && let Flow::Bye(r, t) = handle_bytes(hub, session, role, &mut op, &legs, &mut tally, b, now, lossy)
+                conn.refresh();
+                if let Some(b) = conn.legs.inbound.submit(now, bytes)
+                    && let Flow::Bye(r, t) = on_datagram(hub, conn, &mut op, b, now)
                 {
                     return Some((r, t));
                 }
+                pump!();
             }
-            _ = async { sleep_until(due.unwrap_or_else(Instant::now)).await }, if due.is_some() => {
+            _ = sleep_until_opt(due), if due.is_some() => {
                 let now = Instant::now();
-                while let Some(b) = legs.inbound.pop_ready(now) {
-                    if let Flow::Bye(r, t) = handle_bytes(hub, session, role, &mut op, &legs, &mut tally, b, now, lossy) {
+                while let Some(b) = conn.legs.inbound.pop_ready(now) {
+                    if let Flow::Bye(r, t) = on_datagram(hub, conn, &mut op, b, now) {
                         return Some((r, t));
                     }
                 }
-                while let Some(b) = legs.outbound.pop_ready(now) {
-                    if write(hub, io, &mut tally, b, &mut out_ingress).await.is_err() {
-                        return None;
-                    }
+                conn.wire.timeout();
+                if let Flow::Bye(r, t) = on_events(hub, conn, &mut op, now) {
+                    return Some((r, t));
                 }
+                pump!();
             }
             Some(o) = rx.normal.recv() => {
-                if let Some(r) = send_out(hub, io, seqs, &mut legs, &mut tally, o, &mut out_ingress).await {
-                    return r;
+                match o {
+                    Outgoing::Close { reason, text } => return Some((reason, text)),
+                    Outgoing::Msg { channel, message, ingress } => {
+                        if let Err(r) = conn.queue(channel, message, ingress) {
+                            return Some(r);
+                        }
+                    }
                 }
+                pump!();
             }
             _ = tick.tick() => {
-                legs.report(hub);
+                conn.report(hub);
                 if last_heard.elapsed() >= idle {
                     return Some((ByeReason::Timeout, format!("nothing heard for {} ms", idle.as_millis())));
                 }
-                if let Some(o) = &op {
-                    let span = o.hand_first_seq.map_or(0, |f| u64::from(o.hand_max_seq.wrapping_sub(f)) + 1);
-                    let loss = if span > 0 { 1.0 - (o.hand_count as f64 / span as f64).min(1.0) } else { 0.0 };
-                    let stats = LinkStats {
-                        rtt_ms: 0.0,
-                        loss: loss as f32,
-                        wire_bps: (tally.bytes * 8) as f32,
-                        fitted: 0,
-                        retransmitted: 0,
-                        corrupt: tally.bad,
-                    };
-                    tally.bytes = 0;
-                    let bytes = seqs.frame(hub, channel::STATS, Message::LinkStats(stats));
-                    if let Some(b) = legs.outbound.submit(Instant::now(), bytes)
-                        && write(hub, io, &mut tally, b, &mut out_ingress).await.is_err()
-                    {
-                        return None;
-                    }
+                if let Some(rtt) = conn.wire.session().srtt_us() {
+                    hub.set_rtt(session, Duration::from_micros(rtt));
                 }
+                // Every peer gets the link figures once a second (for operators: the
+                // page's link quality; for all: a keepalive).
+                let stats = conn.wire.session().link_stats((conn.tally.bytes * 8) as f32);
+                conn.tally.bytes = 0;
+                if let Err(r) = conn.queue(channel::STATS, Message::LinkStats(stats), None) {
+                    return Some(r);
+                }
+                pump!();
             }
         }
     }
 }
 
-async fn write<I: PeerIo>(
-    hub: &Hub,
-    io: &mut I,
-    tally: &mut Tally,
-    bytes: Vec<u8>,
-    ingress: &mut std::collections::VecDeque<(usize, Instant)>,
-) -> Result<(), ()> {
-    let ch = bytes.get(4).copied().unwrap_or(255);
-    let len = bytes.len();
-    let crc = u32::from_le_bytes(bytes[len - 4..].try_into().unwrap_or([0; 4]));
-    io.send(bytes).await?;
-    hub.metrics.frame_out(ch, len);
-    tally.bytes += len as u64;
-    // Match the relayed frame (by its CRC as an id) to its ingress time.
-    if let Some(pos) = ingress.iter().position(|(id, _)| *id == crc as usize)
-        && let Some((_, t)) = ingress.remove(pos)
-    {
-        hub.metrics.relay_latency.observe(t.elapsed());
-    }
-    while ingress.len() > 64 {
-        ingress.pop_front();
-    }
-    Ok(())
-}
-
-async fn send_out<I: PeerIo>(
-    hub: &Hub,
-    io: &mut I,
-    seqs: &mut Seqs,
-    legs: &mut Legs,
-    tally: &mut Tally,
-    o: Outgoing,
-    ingress: &mut std::collections::VecDeque<(usize, Instant)>,
-) -> Option<Option<(ByeReason, String)>> {
-    match o {
-        Outgoing::Close { reason, text } => Some(Some((reason, text))),
-        Outgoing::Msg {
-            channel,
-            message,
-            ingress: ing,
-        } => {
-            legs.refresh();
-            let bytes = seqs.frame(hub, channel, message);
-            if let Some(t) = ing {
-                let len = bytes.len();
-                let crc = u32::from_le_bytes(bytes[len - 4..].try_into().unwrap_or([0; 4]));
-                ingress.push_back((crc as usize, t));
-            }
-            if let Some(b) = legs.outbound.submit(Instant::now(), bytes)
-                && write(hub, io, tally, b, ingress).await.is_err()
-            {
-                return Some(None);
-            }
-            None
-        }
-    }
-}
-
-#[allow(clippy::too_many_arguments)]
-fn handle_bytes(
+/// One datagram from the peer (after the simulated link): into the session, then the
+/// events it produced.
+fn on_datagram(
     hub: &Arc<Hub>,
-    session: u64,
-    role: Role,
+    conn: &mut Conn,
     op: &mut Option<OperatorState>,
-    legs: &Legs,
-    tally: &mut Tally,
     bytes: Vec<u8>,
     now: Instant,
-    lossy: bool,
 ) -> Flow {
     hub.metrics
         .frame_in(bytes.get(4).copied().unwrap_or(255), bytes.len());
@@ -622,26 +742,83 @@ fn handle_bytes(
             format!("frame of {} bytes exceeds {MAX_FRAME}", bytes.len()),
         );
     }
-    let frame = match Frame::decode(&bytes) {
-        Ok(f) => f,
-        Err(e) => {
-            hub.metrics.frame_error(e.name());
-            tally.bad = tally.bad.saturating_add(1);
-            // Datagrams meet real line noise; a simulated corrupting leg makes noise too.
-            if lossy
-                || (legs.inbound.params().corrupt > 0.0
-                    && matches!(e, FrameError::CrcMismatch { .. }))
-            {
-                return Flow::Continue;
+    conn.wire.input(&bytes);
+    on_events(hub, conn, op, now)
+}
+
+/// Handles what the session delivered.
+fn on_events(
+    hub: &Arc<Hub>,
+    conn: &mut Conn,
+    op: &mut Option<OperatorState>,
+    now: Instant,
+) -> Flow {
+    for ev in conn.wire.events() {
+        let flow = match ev {
+            Event::Message {
+                channel: ch,
+                seq,
+                message,
             }
-            return Flow::Bye(bye_for(&e), format!("bad frame ({}): {e}", e.name()));
+            | Event::Fitted {
+                channel: ch,
+                seq,
+                message,
+            } => {
+                let measured = conn.wire.session().srtt_us().is_some();
+                on_message(
+                    hub,
+                    conn.session,
+                    conn.role,
+                    measured,
+                    op,
+                    ch,
+                    seq,
+                    message,
+                    now,
+                )
+            }
+            Event::Skipped { .. } => Flow::Continue,
+            Event::Corrupt { error } => {
+                hub.metrics.frame_error(error.name());
+                // Datagrams meet real line noise; a simulated corrupting leg makes noise too.
+                let noisy = conn.lossy
+                    || (conn.legs.inbound.params().corrupt > 0.0
+                        && matches!(error, FrameError::CrcMismatch { .. }));
+                if noisy {
+                    Flow::Continue
+                } else {
+                    Flow::Bye(
+                        bye_for(&error),
+                        format!("bad frame ({}): {error}", error.name()),
+                    )
+                }
+            }
+        };
+        if let Flow::Bye(..) = flow {
+            return flow;
         }
-    };
-    match (role, frame.message) {
-        (_, Message::Heartbeat | Message::Ack | Message::Nack(_)) => Flow::Continue,
+    }
+    Flow::Continue
+}
+
+#[allow(clippy::too_many_arguments)]
+fn on_message(
+    hub: &Arc<Hub>,
+    session: u64,
+    role: Role,
+    rtt_measured: bool,
+    op: &mut Option<OperatorState>,
+    ch: u8,
+    seq: u32,
+    message: Message,
+    now: Instant,
+) -> Flow {
+    match (role, message) {
         (_, Message::Bye { .. }) => Flow::Bye(ByeReason::Normal, "bye".into()),
         (_, Message::LinkStats(s)) => {
-            if s.rtt_ms.is_finite() && s.rtt_ms > 0.0 && s.rtt_ms < 600_000.0 {
+            // The peer's own measurement, until this session has one.
+            if !rtt_measured && s.rtt_ms.is_finite() && s.rtt_ms > 0.0 && s.rtt_ms < 600_000.0 {
                 hub.set_rtt(session, Duration::from_secs_f64(f64::from(s.rtt_ms) / 1e3));
             }
             Flow::Continue
@@ -651,7 +828,7 @@ fn handle_bytes(
             Flow::Continue
         }
         (Role::Operator, m) => match op {
-            Some(o) => operator_message(hub, session, o, m, frame.seq, now),
+            Some(o) => operator_message(hub, session, o, m, ch, seq, now),
             None => Flow::Continue,
         },
         (r, m) => Flow::Bye(
@@ -676,7 +853,8 @@ fn operator_message(
     session: u64,
     o: &mut OperatorState,
     m: Message,
-    seq: u32,
+    ch: u8,
+    _seq: u32,
     now: Instant,
 ) -> Flow {
     match m {
@@ -688,16 +866,13 @@ fn operator_message(
             Flow::Continue
         }
         Message::HandFrame(h) => {
-            match o.hand_first_seq {
-                None => {
-                    o.hand_first_seq = Some(seq);
-                    o.hand_max_seq = seq;
-                }
-                Some(_) => {
-                    if seq.wrapping_sub(o.hand_max_seq) < u32::MAX / 2 {
-                        o.hand_max_seq = seq;
-                    }
-                }
+            if ch != channel::HAND && ch != channel::HAND_LEFT {
+                return Flow::Bye(
+                    ByeReason::ProtocolError,
+                    format!(
+                        "hand frame on channel {ch}: hands go on channels 3 (right) and 6 (left)"
+                    ),
+                );
             }
             o.hand_count += 1;
             let out = o.pipeline.on_hand(&h, hub.now_us());

@@ -38,4 +38,5 @@ pub mod perceive;
 pub mod pipeline;
 pub mod server;
 pub mod udp;
+pub mod wire;
 pub mod ws;

@@ -5,7 +5,8 @@
 //! is small and fixed, and that crate brings a protobuf stack this server does not need.
 //!
 //! Series (all `farhand_*`): frames in/out per channel, frame errors per reason (CRC
-//! failures among them), byes sent per reason, retransmissions, fitted samples,
+//! failures among them), byes sent per reason, the protocol sessions' retransmissions,
+//! fitted and skipped samples, duplicates dropped and NACKs sent,
 //! simulated-link drops/corruptions/duplicates per leg, relay latency histogram (hand
 //! frame in -> motion target written to the robot's socket), RTT and queue depth per
 //! connection (from the hub), connections per role.
@@ -17,7 +18,7 @@ use std::time::Duration;
 use farhand_protocol::message::ByeReason;
 
 /// Channels with their own series (the well-known ones); others are counted as `other`.
-const CHANNELS: usize = 7;
+const CHANNELS: usize = 8;
 
 /// Frame decode error names, as `FrameError::name`.
 pub const FRAME_ERRORS: [&str; 10] = [
@@ -124,6 +125,12 @@ pub struct Metrics {
     pub retransmissions: AtomicU64,
     /// Samples filled by gap fitting.
     pub fitted_samples: AtomicU64,
+    /// Samples given up on (gaps too long to fit): the receiver resumed from fresh data.
+    pub skipped_samples: AtomicU64,
+    /// Duplicate or too-late frames and samples dropped by sessions.
+    pub duplicates: AtomicU64,
+    /// NACKs sent by sessions.
+    pub nacks_sent: AtomicU64,
     link_dropped: [AtomicU64; 2],
     link_corrupted: [AtomicU64; 2],
     link_duplicated: [AtomicU64; 2],
@@ -189,6 +196,25 @@ impl Metrics {
         self.byes[usize::from(reason as u8).min(self.byes.len() - 1)].load(Relaxed)
     }
 
+    /// Adds the growth of one session's counters since its last report.
+    pub fn session(
+        &self,
+        now: &farhand_protocol::session::Stats,
+        before: &farhand_protocol::session::Stats,
+    ) {
+        let d = |a: u64, b: u64| a.saturating_sub(b);
+        self.retransmissions
+            .fetch_add(d(now.retransmissions, before.retransmissions), Relaxed);
+        self.fitted_samples
+            .fetch_add(d(now.fitted, before.fitted), Relaxed);
+        self.skipped_samples
+            .fetch_add(d(now.skipped, before.skipped), Relaxed);
+        self.duplicates
+            .fetch_add(d(now.duplicates, before.duplicates), Relaxed);
+        self.nacks_sent
+            .fetch_add(d(now.nacks_sent, before.nacks_sent), Relaxed);
+    }
+
     /// Adds simulated-link counts of one leg.
     pub fn link(&self, leg: usize, dropped: u64, corrupted: u64, duplicated: u64) {
         self.link_dropped[leg].fetch_add(dropped, Relaxed);
@@ -200,7 +226,14 @@ impl Metrics {
     pub fn render(&self, conns: &[ConnGauge]) -> String {
         let mut o = String::with_capacity(8192);
         let names = [
-            "control", "command", "motion", "hand", "state", "stats", "other",
+            "control",
+            "command",
+            "motion",
+            "hand",
+            "state",
+            "stats",
+            "hand_left",
+            "other",
         ];
         for (metric, arr, help) in [
             (
@@ -259,6 +292,24 @@ impl Metrics {
             "farhand_fitted_samples_total",
             "Samples filled by gap fitting (Rule 1).",
             self.fitted_samples.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_skipped_samples_total",
+            "Samples never delivered (gaps too long to fit).",
+            self.skipped_samples.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_duplicates_total",
+            "Duplicate or too-late frames and samples dropped by protocol sessions.",
+            self.duplicates.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_nacks_sent_total",
+            "NACKs sent by protocol sessions.",
+            self.nacks_sent.load(Relaxed),
         );
         let _ = writeln!(
             o,

@@ -111,9 +111,12 @@ async fn idle_timeout_after_welcome() {
     assert!(matches!(next(&mut out).await, Message::Welcome(_)));
     let t0 = Instant::now();
     let mut stats = 0;
+    let mut welcomes = 0;
     loop {
         match next(&mut out).await {
             Message::LinkStats(_) => stats += 1,
+            // Retransmitted: this peer never acknowledges (RTO 1 s, doubling).
+            Message::Welcome(_) => welcomes += 1,
             Message::Bye { reason, .. } => {
                 assert_eq!(reason, ByeReason::Timeout);
                 break;
@@ -127,6 +130,10 @@ async fn idle_timeout_after_welcome() {
         "{waited:?}"
     );
     assert!(stats >= 13, "1 Hz link stats while idle: {stats}");
+    assert!(
+        (3..=4).contains(&welcomes),
+        "welcome resent at 1, 3, 7 (and 15) s: {welcomes}"
+    );
 }
 
 #[tokio::test(start_paused = true)]

@@ -1,4 +1,5 @@
-//! A scripted operator over a real WebSocket (`/ws/operator`): Hello, Claim, then hand
+//! A scripted operator over a real WebSocket (`/ws/operator`) with a protocol session (the
+//! server crate's [`Wire`], as the headset client runs one): Hello, Claim, then hand
 //! frames on the HAND channel, as the headset client sends them.
 //!
 //! ```text
@@ -14,8 +15,9 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use farhand_protocol::message::{Claim, ClaimResult, Hand, HandFrame, Hello, Pose, Role};
-use farhand_protocol::{Frame, Message, channel};
-use futures_util::stream::{SplitSink, SplitStream};
+use farhand_protocol::session::Event;
+use farhand_protocol::{Message, channel};
+use farhand_server::wire::{Wire, sleep_until_opt};
 use futures_util::{SinkExt, StreamExt};
 use tokio::net::TcpStream;
 use tokio::time::Instant;
@@ -40,30 +42,38 @@ pub struct OperatorInbox {
 /// A connected operator; closes when dropped.
 #[derive(Debug)]
 pub struct Operator {
-    sink: SplitSink<Ws, WsMessage>,
+    out: Option<tokio::sync::mpsc::Sender<Message>>,
     inbox: Arc<Mutex<OperatorInbox>>,
-    reader: tokio::task::JoinHandle<()>,
-    seqs: [u32; 8],
-    epoch: Instant,
+    task: Option<tokio::task::JoinHandle<()>>,
 }
 
-fn frame(seqs: &mut [u32; 8], ch: u8, m: Message, epoch: Instant) -> WsMessage {
-    let s = &mut seqs[usize::from(ch).min(7)];
-    let mut f = Frame::new(ch, *s, m);
-    *s = s.wrapping_add(1);
-    f.timestamp_us = epoch.elapsed().as_micros() as u32;
-    WsMessage::Binary(f.to_bytes().into())
+async fn flush(ws: &mut Ws, wire: &mut Wire) -> Result<()> {
+    for b in wire.transmit() {
+        ws.send(WsMessage::Binary(b.into())).await?;
+    }
+    Ok(())
 }
 
-async fn next_frame(stream: &mut SplitStream<Ws>) -> Result<Frame> {
+/// The next message the session delivers, within 5 s.
+async fn next_message(ws: &mut Ws, wire: &mut Wire) -> Result<Message> {
     let deadline = Instant::now() + Duration::from_secs(5);
     loop {
-        let m = tokio::time::timeout_at(deadline, stream.next())
-            .await
-            .map_err(|_| anyhow!("no frame from the server in 5 s"))?
-            .ok_or_else(|| anyhow!("server closed"))??;
-        if let WsMessage::Binary(b) = m {
-            return Ok(Frame::decode(&b)?);
+        for ev in wire.events() {
+            if let Event::Message { message, .. } = ev {
+                return Ok(message);
+            }
+        }
+        flush(ws, wire).await?;
+        let wake = wire.deadline().map_or(deadline, |t| t.min(deadline));
+        match tokio::time::timeout_at(wake, ws.next()).await {
+            Err(_) if wake >= deadline => bail!("no message from the server in 5 s"),
+            Err(_) => wire.timeout(),
+            Ok(None) => bail!("server closed"),
+            Ok(Some(m)) => {
+                if let WsMessage::Binary(b) = m? {
+                    wire.input(&b);
+                }
+            }
         }
     }
 }
@@ -72,22 +82,21 @@ impl Operator {
     /// Connects, says hello and claims `robot` as controller.
     pub async fn connect(http: SocketAddr, token: &str, robot: &str) -> Result<Operator> {
         let url = format!("ws://{http}/ws/operator?token={token}");
-        let (ws, _) = tokio_tungstenite::connect_async(url.as_str())
+        let (mut ws, _) = tokio_tungstenite::connect_async(url.as_str())
             .await
             .with_context(|| format!("connect {url}"))?;
-        let (mut sink, mut stream) = ws.split();
-        let epoch = Instant::now();
-        let mut seqs = [0u32; 8];
-        let hello = Message::Hello(Hello {
-            version: farhand_protocol::VERSION,
-            role: Role::Operator,
-            token: token.to_string(),
-            name: "scripted-operator".into(),
-            resume: None,
-        });
-        sink.send(frame(&mut seqs, channel::CONTROL, hello, epoch))
-            .await?;
-        match next_frame(&mut stream).await?.message {
+        let mut wire = Wire::hello(
+            Instant::now(),
+            Hello {
+                version: farhand_protocol::VERSION,
+                role: Role::Operator,
+                token: token.to_string(),
+                name: "scripted-operator".into(),
+                resume: None,
+            },
+        );
+        flush(&mut ws, &mut wire).await?;
+        match next_message(&mut ws, &mut wire).await? {
             Message::Welcome(_) => {}
             Message::Bye { reason, text } => bail!("refused: {reason}: {text}"),
             m => bail!("expected welcome, got {:?}", m.kind()),
@@ -96,10 +105,9 @@ impl Operator {
             robot_id: robot.to_string(),
             watch: false,
         });
-        sink.send(frame(&mut seqs, channel::CONTROL, claim, epoch))
-            .await?;
+        wire.send(channel::CONTROL, claim)?;
         let result = loop {
-            if let Message::ClaimResult(r) = next_frame(&mut stream).await?.message {
+            if let Message::ClaimResult(r) = next_message(&mut ws, &mut wire).await? {
                 break r;
             }
         };
@@ -110,27 +118,12 @@ impl Operator {
             claim: Some(result),
             ..OperatorInbox::default()
         }));
-        let ib = inbox.clone();
-        let reader = tokio::spawn(async move {
-            while let Some(Ok(m)) = stream.next().await {
-                let WsMessage::Binary(b) = m else { continue };
-                let Ok(f) = Frame::decode(&b) else { continue };
-                let mut i = ib.lock().unwrap_or_else(|e| e.into_inner());
-                i.frames += 1;
-                match f.message {
-                    Message::RobotState(_) => i.states += 1,
-                    Message::Feedback(_) => i.feedback += 1,
-                    Message::ClaimResult(r) => i.claim = Some(r),
-                    _ => {}
-                }
-            }
-        });
+        let (out, rx) = tokio::sync::mpsc::channel(1024);
+        let task = tokio::spawn(drive(ws, wire, rx, inbox.clone()));
         Ok(Operator {
-            sink,
+            out: Some(out),
             inbox,
-            reader,
-            seqs,
-            epoch,
+            task: Some(task),
         })
     }
 
@@ -147,9 +140,13 @@ impl Operator {
             },
             joints: None,
         });
-        let f = frame(&mut self.seqs, channel::HAND, h, self.epoch);
-        self.sink.send(f).await?;
-        Ok(())
+        match &self.out {
+            Some(out) => out
+                .send(h)
+                .await
+                .map_err(|_| anyhow!("operator connection closed")),
+            None => bail!("operator closed"),
+        }
     }
 
     /// A copy of what arrived so far.
@@ -159,13 +156,68 @@ impl Operator {
 
     /// Closes the connection.
     pub async fn close(mut self) {
-        let _ = self.sink.close().await;
-        self.reader.abort();
+        self.out = None;
+        if let Some(t) = self.task.take() {
+            let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
+        }
     }
 }
 
 impl Drop for Operator {
     fn drop(&mut self) {
-        self.reader.abort();
+        if let Some(t) = &self.task {
+            t.abort();
+        }
+    }
+}
+
+/// The connection task: hand frames in from [`Operator::hand`], everything the server
+/// sends into the inbox, the session's timers.
+async fn drive(
+    mut ws: Ws,
+    mut wire: Wire,
+    mut rx: tokio::sync::mpsc::Receiver<Message>,
+    inbox: Arc<Mutex<OperatorInbox>>,
+) {
+    let mut next_stats = Instant::now() + Duration::from_secs(1);
+    loop {
+        let due = wire.deadline();
+        tokio::select! {
+            m = rx.recv() => match m {
+                Some(m) => {
+                    let _ = wire.send(channel::HAND, m);
+                }
+                None => {
+                    let _ = ws.close(None).await;
+                    return;
+                }
+            },
+            m = ws.next() => match m {
+                Some(Ok(WsMessage::Binary(b))) => wire.input(&b),
+                Some(Ok(_)) => {}
+                _ => return,
+            },
+            _ = sleep_until_opt(due), if due.is_some() => wire.timeout(),
+            _ = tokio::time::sleep_until(next_stats) => {
+                next_stats += Duration::from_secs(1);
+                let ls = wire.session().link_stats(0.0);
+                let _ = wire.send(channel::STATS, Message::LinkStats(ls));
+            }
+        }
+        for ev in wire.events() {
+            if let Event::Message { message, .. } = ev {
+                let mut i = inbox.lock().unwrap_or_else(|e| e.into_inner());
+                i.frames += 1;
+                match message {
+                    Message::RobotState(_) => i.states += 1,
+                    Message::Feedback(_) => i.feedback += 1,
+                    Message::ClaimResult(r) => i.claim = Some(r),
+                    _ => {}
+                }
+            }
+        }
+        if flush(&mut ws, &mut wire).await.is_err() {
+            return;
+        }
     }
 }

@@ -1,17 +1,14 @@
 //! A robot agent over UDP: the server crate's [`ArmDriver`] (the same arm driver the
-//! WebSocket agent runs) behind a real UDP socket, one protocol frame per datagram,
-//! with a log of everything it executed.
+//! WebSocket agent runs) behind a real UDP socket and a protocol session (the server
+//! crate's [`Wire`], as every live peer runs), with a log of everything it executed.
 //!
 //! ```text
-//!   UdpSocket --recv--> Frame::decode --ok--> ArmDriver::apply (Instruction, MotionTarget)
-//!                           | err --> bad_frames += 1 (never executed)
+//!   UdpSocket --recv--> Session --Message/Fitted--> ArmDriver::apply (Instruction, MotionTarget)
+//!                          | Corrupt --> bad_frames += 1 (never executed)
 //!   every control period --> ArmDriver::step --> Sample (ee, flags) into the log
-//!   at state_hz          --> RobotState (STATE) --send--> server (or the proxy)
+//!   at state_hz          --> RobotState (STATE) --Session--> server (or the proxy)
+//!   session timers       --> retransmissions, acks
 //! ```
-//!
-//! The handshake (Hello -> Welcome) should run over a clean link: the server answers a
-//! repeated Hello on an open session by closing it, so the tests switch impairment on
-//! after [`UdpRobot::connect`] returns.
 
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -19,8 +16,10 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use farhand_protocol::message::{Hello, Instruction, MotionTarget, Role};
-use farhand_protocol::{Frame, Message, channel};
+use farhand_protocol::session::Event;
+use farhand_protocol::{Message, channel};
 use farhand_server::agent::{ArmDriver, robot_state};
+use farhand_server::wire::{Wire, sleep_until_opt};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 use tokio::time::Instant;
@@ -56,8 +55,10 @@ pub struct RobotLog {
     pub samples: Vec<Sample>,
     /// Datagrams received.
     pub datagrams: u64,
-    /// Datagrams that failed to decode (counted, dropped, never executed).
+    /// Datagrams that failed validation (counted, dropped, never executed).
     pub bad_frames: u64,
+    /// Motion targets the session fitted into gaps (among `targets`).
+    pub fitted: u64,
     /// Robot states sent.
     pub states_sent: u64,
     /// The server said bye.
@@ -93,14 +94,6 @@ fn lock(m: &Mutex<RobotLog>) -> MutexGuard<'_, RobotLog> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-fn encode(seqs: &mut [u32; 8], ch: u8, m: Message, epoch: Instant) -> Vec<u8> {
-    let s = &mut seqs[usize::from(ch).min(7)];
-    let mut f = Frame::new(ch, *s, m);
-    *s = s.wrapping_add(1);
-    f.timestamp_us = epoch.elapsed().as_micros() as u32;
-    f.to_bytes()
-}
-
 impl UdpRobot {
     /// Connects (Hello until Welcome, at most 5 tries of 1 s) and starts the arm loop.
     pub async fn connect(cfg: UdpRobotConfig) -> Result<UdpRobot> {
@@ -119,46 +112,53 @@ impl UdpRobot {
         let sock = UdpSocket::bind(bind).await.context("bind robot socket")?;
         sock.connect(cfg.server).await?;
         let local = sock.local_addr()?;
-        let epoch = Instant::now();
-        let mut seqs = [0u32; 8];
-        let mut buf = vec![0u8; 4096];
-        let mut welcomed = false;
-        for _ in 0..5 {
-            let hello = Message::Hello(Hello {
+        let mut wire = Wire::hello(
+            Instant::now(),
+            Hello {
                 version: farhand_protocol::VERSION,
                 role: Role::Robot,
                 token: cfg.token.clone(),
                 name: cfg.robot_id.clone(),
                 resume: None,
-            });
-            sock.send(&encode(&mut seqs, channel::CONTROL, hello, epoch))
-                .await?;
-            let deadline = Instant::now() + Duration::from_secs(1);
-            while let Ok(r) = tokio::time::timeout_at(deadline, sock.recv(&mut buf)).await {
-                let n = match r {
-                    Ok(n) => n,
-                    // ICMP port unreachable while the server is not up yet.
-                    Err(_) => break,
-                };
-                match Frame::decode(&buf[..n]).map(|f| f.message) {
-                    Ok(Message::Welcome(_)) => {
-                        welcomed = true;
-                        break;
-                    }
-                    Ok(Message::Bye { reason, text }) => bail!("refused: {reason}: {text}"),
+            },
+        );
+        let mut buf = vec![0u8; 4096];
+        // The session retransmits the hello until the welcome arrives.
+        let deadline = Instant::now() + Duration::from_secs(5);
+        'welcome: loop {
+            for b in wire.transmit() {
+                let _ = sock.send(&b).await;
+            }
+            let wake = wire.deadline().map_or(deadline, |t| t.min(deadline));
+            match tokio::time::timeout_at(wake, sock.recv(&mut buf)).await {
+                Err(_) if wake >= deadline => {
+                    return Err(anyhow!("no welcome from {} within 5 s", cfg.server));
+                }
+                Err(_) => wire.timeout(),
+                Ok(Ok(n)) => wire.input(&buf[..n]),
+                // ICMP port unreachable while the server is not up yet.
+                Ok(Err(_)) => tokio::time::sleep(Duration::from_millis(50)).await,
+            }
+            for ev in wire.events() {
+                match ev {
+                    Event::Message {
+                        message: Message::Welcome(_),
+                        ..
+                    } => break 'welcome,
+                    Event::Message {
+                        message: Message::Bye { reason, text },
+                        ..
+                    } => bail!("refused: {reason}: {text}"),
                     _ => {}
                 }
             }
-            if welcomed {
-                break;
-            }
         }
-        if !welcomed {
-            return Err(anyhow!("no welcome from {} after 5 hellos", cfg.server));
+        for b in wire.transmit() {
+            let _ = sock.send(&b).await;
         }
         let log = Arc::new(Mutex::new(RobotLog::default()));
         let (stop, stop_rx) = watch::channel(false);
-        let task = tokio::spawn(run(cfg, sock, seqs, epoch, log.clone(), stop_rx));
+        let task = tokio::spawn(run(cfg, sock, wire, log.clone(), stop_rx));
         Ok(UdpRobot {
             log,
             stop,
@@ -203,8 +203,7 @@ impl Drop for UdpRobot {
 async fn run(
     cfg: UdpRobotConfig,
     sock: UdpSocket,
-    mut seqs: [u32; 8],
-    epoch: Instant,
+    mut wire: Wire,
     log: Arc<Mutex<RobotLog>>,
     mut stop: watch::Receiver<bool>,
 ) {
@@ -214,42 +213,49 @@ async fn run(
     step.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let state_period = Duration::from_secs_f64(1.0 / cfg.state_hz.clamp(1.0, 200.0));
     let mut next_state = Instant::now();
+    let mut next_stats = Instant::now() + Duration::from_secs(1);
     let mut buf = vec![0u8; 4096];
     loop {
+        let due = wire.deadline();
         tokio::select! {
             biased;
             _ = stop.changed() => return,
             r = sock.recv(&mut buf) => {
                 let Ok(n) = r else { continue };
                 let now = Instant::now();
-                let mut l = lock(&log);
-                l.datagrams += 1;
-                match Frame::decode(&buf[..n]) {
-                    Err(_) => l.bad_frames += 1,
-                    Ok(f) => match f.message {
-                        Message::Instruction(i) => {
+                wire.input(&buf[..n]);
+                lock(&log).datagrams += 1;
+                for ev in wire.events() {
+                    let mut l = lock(&log);
+                    match ev {
+                        Event::Corrupt { .. } => l.bad_frames += 1,
+                        Event::Message { seq, message: Message::Instruction(i), .. } => {
                             if l.instructions.len() < MAX_EVENTS {
-                                l.instructions.push((now, f.seq, i.clone()));
+                                l.instructions.push((now, seq, i.clone()));
                             }
                             drop(l);
                             driver.apply(vec![Message::Instruction(i)], now);
                         }
-                        Message::MotionTarget(t) => {
+                        Event::Message { message: Message::MotionTarget(t), .. }
+                        | Event::Fitted { message: Message::MotionTarget(t), .. } => {
                             if l.targets.len() < MAX_EVENTS {
                                 l.targets.push((now, t));
                             }
                             drop(l);
                             driver.apply(vec![Message::MotionTarget(t)], now);
                         }
-                        Message::Bye { text, .. } => {
+                        Event::Message { message: Message::Bye { text, .. }, .. } => {
                             l.bye = Some(text);
                             drop(l);
                             driver.disconnected();
                         }
                         _ => {}
-                    },
+                    }
                 }
+                let fitted = wire.stats().fitted;
+                lock(&log).fitted = fitted;
             }
+            _ = sleep_until_opt(due), if due.is_some() => wire.timeout(),
             _ = step.tick() => {
                 let now = Instant::now();
                 driver.step(now);
@@ -276,10 +282,17 @@ async fn run(
                     if next_state < now {
                         next_state = now + state_period;
                     }
-                    let st = Message::RobotState(robot_state(&driver.arm));
-                    let _ = sock.send(&encode(&mut seqs, channel::STATE, st, epoch)).await;
+                    let _ = wire.send(channel::STATE, Message::RobotState(robot_state(&driver.arm)));
+                }
+                if now >= next_stats {
+                    next_stats = now + Duration::from_secs(1);
+                    let ls = wire.session().link_stats(0.0);
+                    let _ = wire.send(channel::STATS, Message::LinkStats(ls));
                 }
             }
+        }
+        for b in wire.transmit() {
+            let _ = sock.send(&b).await;
         }
     }
 }

@@ -1,6 +1,7 @@
 //! (c) Corrupted datagrams are counted (the server's `farhand_crc_failures_total` rises
 //! for corrupted robot states) and never executed (the robot drops corrupted
-//! instructions; the arm does not move until a clean one arrives).
+//! instructions; the arm does not move until clean copies arrive). Once the link is
+//! clean, the session's retransmissions deliver every instruction exactly once, in order.
 
 use std::time::Duration;
 
@@ -75,14 +76,14 @@ async fn corrupted_datagrams_are_counted_and_never_executed() {
     // The robot is still connected and its state still arrives.
     assert!(rig.server.robot_view(ROBOT).is_some());
 
-    // Server -> robot: every datagram corrupted; ten instructions sent.
+    // Server -> robot: every datagram corrupted; ten instructions sent (2 mm each).
     rig.proxy
         .set_params(Dir::ToClient, corrupt(1.0))
         .expect("impair");
     let bad0 = rig.robot.log().bad_frames;
     for _ in 0..10 {
         rig.server
-            .instruct(ROBOT, "move 1 cm left")
+            .instruct(ROBOT, "move 2 mm left")
             .await
             .expect("instruct");
     }
@@ -107,7 +108,8 @@ async fn corrupted_datagrams_are_counted_and_never_executed() {
         .fold(0.0, f64::max);
     assert!(moved < 0.2e-3, "arm moved {moved} m on corrupted input");
 
-    // A clean link: the next instruction is executed once and moves the arm 1 cm.
+    // A clean link: the ten are retransmitted and executed once each, in order, then the
+    // next instruction (1 cm): 3 cm in all.
     rig.proxy
         .set_params(Dir::ToClient, LinkParams::perfect())
         .expect("clear");
@@ -115,17 +117,28 @@ async fn corrupted_datagrams_are_counted_and_never_executed() {
         .instruct(ROBOT, "move 1 cm left")
         .await
         .expect("instruct");
-    wait_for("clean instruction executed", Duration::from_secs(3), || {
-        (rig.robot.log().instructions.len() == 1).then_some(())
+    // The retransmission timer backed off while every copy was corrupted (at most
+    // 10 s, the cap).
+    wait_for("all eleven executed", Duration::from_secs(15), || {
+        (rig.robot.log().instructions.len() >= 11).then_some(())
     })
     .await
     .expect("executed");
     tokio::time::sleep(Duration::from_millis(100)).await;
     let end = rig.settled(Duration::from_secs(3)).await.expect("settle");
+    let vals: Vec<Option<f32>> = rig
+        .robot
+        .log()
+        .instructions
+        .iter()
+        .map(|(_, _, i)| i.val)
+        .collect();
+    let mut want = vec![Some(2.0f32); 10];
+    want.push(Some(1.0));
+    assert_eq!(vals, want, "executed once each, in order");
     assert!(
-        ((end[1] - held[1]) - 0.01).abs() < 0.5e-3,
+        ((end[1] - held[1]) - 0.03).abs() < 0.5e-3,
         "moved {:?}",
         end
     );
-    assert_eq!(rig.robot.log().instructions.len(), 1);
 }

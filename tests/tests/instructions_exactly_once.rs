@@ -25,12 +25,6 @@ const MOVES: [(&str, NamedDir, f64); 12] = [
     ("move 1 cm right", NamedDir::Right, 1.0),
 ];
 
-// Fails against the current server: its UDP robot transport sends frames without a
-// protocol session (no acks, no retransmission, no duplicate suppression; see
-// server/src/conn.rs), so an instruction lost on the link is never executed. Measured:
-// 10 of 12 executed (1 lost, 1 corrupted). Run with `--ignored` once the connection tasks
-// run `farhand_protocol::session`.
-#[ignore = "the server's UDP robot leg has no retransmission yet; run with --ignored"]
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn instructions_execute_exactly_once_in_order_on_a_bad_link() {
     let rig = Rig::start(500, 7).await.expect("rig");

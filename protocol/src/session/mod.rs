@@ -230,6 +230,34 @@ impl FitConfig {
     }
 }
 
+impl FitConfig {
+    /// What live peers send motion targets with: one target per frame, at once, each
+    /// frame repeating the previous three; on a link slower than 200 kb/s,
+    /// [`FitConfig::for_link`]'s larger batches instead. Gaps longer than
+    /// [`LIVE_MAX_GAP`] samples are skipped, never filled.
+    pub fn live_motion(link: &crate::netsim::LinkParams) -> FitConfig {
+        if link.rate_bps > 0.0 && link.rate_bps < 200_000.0 {
+            return FitConfig {
+                max_gap: LIVE_MAX_GAP,
+                ..FitConfig::for_link(3, link)
+            };
+        }
+        FitConfig {
+            batch: 1,
+            max_batch_delay_us: 0,
+            redundancy: 3,
+            max_gap: LIVE_MAX_GAP,
+            ..FitConfig::recommended(3)
+        }
+    }
+}
+
+/// Longest gap, in samples, live peers fill (fitting or retransmission): a third of a
+/// second at 90 Hz. Teleoperation has no use for older poses: after a longer outage the
+/// robot's dead-man has held it, and it must resume from fresh data rather than replay
+/// (or interpolate through) where the hand was during the outage.
+pub const LIVE_MAX_GAP: u32 = 30;
+
 /// The delivery policy of a channel.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -312,16 +340,12 @@ impl SessionConfig {
     /// sender on a slow link raises the batching with [`Session::set_batching`] (see
     /// [`FitConfig::for_link`]).
     pub fn live() -> SessionConfig {
-        let motion = FitConfig {
-            batch: 1,
-            max_batch_delay_us: 0,
-            redundancy: 3,
-            ..FitConfig::recommended(3)
-        };
+        let motion = FitConfig::live_motion(&crate::netsim::LinkParams::default());
         let hand = FitConfig {
             batch: 1,
             max_batch_delay_us: 0,
             redundancy: 0,
+            max_gap: LIVE_MAX_GAP,
             ..FitConfig::recommended(3)
         };
         SessionConfig::farhand()

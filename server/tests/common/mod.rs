@@ -6,9 +6,13 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use farhand_protocol::message::{ByeReason, Hello, Role};
+use std::collections::VecDeque;
+
+use farhand_protocol::session::Event;
 use farhand_protocol::{Frame, Message, channel};
 use farhand_server::config::ServerConfig;
 use farhand_server::hub::Hub;
+use farhand_server::wire::Wire;
 use futures_util::{SinkExt, StreamExt};
 use tokio::net::TcpStream;
 use tokio_tungstenite::tungstenite::Message as WsMessage;
@@ -94,10 +98,12 @@ impl TestServer {
 
 pub type Ws = WebSocketStream<MaybeTlsStream<TcpStream>>;
 
-/// A scripted peer speaking frames over a WebSocket.
+/// A scripted peer over a WebSocket, running a protocol session as real peers do
+/// (`send_raw` bypasses it for bad input).
 pub struct Peer {
     pub ws: Ws,
-    seq: [u32; 8],
+    pub wire: Wire,
+    inbox: VecDeque<Frame>,
 }
 
 pub async fn connect_raw(
@@ -115,43 +121,69 @@ pub async fn connect_raw(
 
 impl Peer {
     pub fn from_ws(ws: Ws) -> Peer {
-        Peer { ws, seq: [0; 8] }
-    }
-
-    pub async fn connect(url: &str) -> Peer {
         Peer {
-            ws: connect_raw(url, None).await.expect("connect"),
-            seq: [0; 8],
+            ws,
+            wire: Wire::new(tokio::time::Instant::now()),
+            inbox: VecDeque::new(),
         }
     }
 
+    pub async fn connect(url: &str) -> Peer {
+        Peer::from_ws(connect_raw(url, None).await.expect("connect"))
+    }
+
+    async fn flush(&mut self) -> bool {
+        for b in self.wire.transmit() {
+            if self.ws.send(WsMessage::Binary(b.into())).await.is_err() {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Sends a message through the session.
     pub async fn send(&mut self, ch: u8, m: Message) {
-        let s = &mut self.seq[usize::from(ch).min(7)];
-        let f = Frame::new(ch, *s, m);
-        *s += 1;
-        self.ws
-            .send(WsMessage::Binary(f.to_bytes().into()))
-            .await
-            .unwrap();
+        self.wire.send(ch, m).expect("session accepts the message");
+        self.flush().await;
     }
 
     pub async fn send_raw(&mut self, bytes: Vec<u8>) -> bool {
         self.ws.send(WsMessage::Binary(bytes.into())).await.is_ok()
     }
 
-    /// The next frame (skipping none), or `None` when closed / after `secs`.
+    /// The next message the session delivers (as a frame: channel, sequence, message),
+    /// or `None` when closed / after `secs`. Server frames must pass validation.
     pub async fn recv(&mut self, secs: f64) -> Option<Frame> {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(secs);
         loop {
-            let m = tokio::time::timeout(Duration::from_secs_f64(secs), self.ws.next())
-                .await
-                .ok()??;
-            match m {
-                Ok(WsMessage::Binary(b)) => {
-                    return Some(Frame::decode(&b).expect("server frames decode"));
-                }
-                Ok(WsMessage::Close(_)) | Err(_) => return None,
-                Ok(_) => continue,
+            if let Some(f) = self.inbox.pop_front() {
+                return Some(f);
             }
+            let wake = self.wire.deadline().map_or(deadline, |t| t.min(deadline));
+            match tokio::time::timeout_at(wake, self.ws.next()).await {
+                Err(_) if wake >= deadline => return None,
+                Err(_) => self.wire.timeout(),
+                Ok(None) | Ok(Some(Err(_))) | Ok(Some(Ok(WsMessage::Close(_)))) => return None,
+                Ok(Some(Ok(WsMessage::Binary(b)))) => self.wire.input(&b),
+                Ok(Some(Ok(_))) => continue,
+            }
+            for ev in self.wire.events() {
+                match ev {
+                    Event::Message {
+                        channel,
+                        seq,
+                        message,
+                    }
+                    | Event::Fitted {
+                        channel,
+                        seq,
+                        message,
+                    } => self.inbox.push_back(Frame::new(channel, seq, message)),
+                    Event::Corrupt { error } => panic!("server frames decode: {error}"),
+                    Event::Skipped { .. } => {}
+                }
+            }
+            self.flush().await;
         }
     }
 
