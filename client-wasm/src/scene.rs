@@ -1,10 +1,10 @@
 //! What to draw: the scene as a list of shaded primitive instances, built from plain data.
 //!
 //! ```text
-//!   ArmModel + joints --FK--> link visuals ---------+
-//!   task plate (tracks, holes) ----------------------+
-//!   hand joints (client space) ----------------------+--> Vec<Instance{mesh, model, colour}>
-//!   commanded path / actual path / forecast ghost ---+        (client space, y up, metres)
+//!   ArmModel + joints --FK--> link visuals ------------+
+//!   farhand_robot PlateDrawing (slab, bands, holes) ---+
+//!   hand joints (client space) ------------------------+--> Vec<Instance{mesh, model, colour}>
+//!   commanded path / actual path / forecast ghost -----+        (client space, y up, metres)
 //!   contact test: hand joint inside a link's capsule -> link drawn highlighted
 //! ```
 //!
@@ -14,13 +14,17 @@
 //! the way the operator faces, so "left" is the same for both; see [`Placement::default`]);
 //! a calibration result replaces it.
 //!
-//! The task plate mirrors the robot crate's trajectory plate (300 x 500 x 10 mm, frame at base
-//! (0.45, 0, 0.05); square and semicircle tracks; 16 holes of 20 to 17 mm).
+//! The task plate is the robot crate's own data (`farhand_robot::Scene::trajectory_plate`,
+//! the plate its simulated arm collides with), drawn from its `PlateDrawing`: the client keeps
+//! no copy of the plate geometry, so the two cannot drift.
+
+use std::sync::OnceLock;
 
 use glam::{Affine3A, Mat3, Mat4, Quat, Vec3};
 
 use crate::arm::{ArmModel, Shape};
 use farhand_protocol::message::HAND_JOINTS;
+use farhand_robot::scene::{PlateDrawing, Scene as TaskScene};
 
 /// A unit primitive mesh.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -94,39 +98,158 @@ impl Placement {
     }
 }
 
-/// Size of the trajectory plate (x, y, z), metres.
-pub const PLATE_SIZE: [f32; 3] = [0.30, 0.50, 0.01];
-/// Centre of the plate's top surface in the base frame.
-pub const PLATE_TOP: [f32; 3] = [0.45, 0.0, 0.05];
+/// Thickness of a drawn trajectory band, standing on the plate's top surface (m).
+pub const TRACK_THICKNESS_M: f32 = 0.001;
+/// Thickness of the dark disc drawn for a round hole, centred just above the top surface (m).
+pub const HOLE_DISC_M: f32 = 0.002;
+/// How far the hole disc's centre sits above the top surface (m).
+pub const HOLE_LIFT_M: f32 = 0.0005;
+/// Radius of the lines tracing a cut-out that is not round (m).
+pub const OUTLINE_RADIUS_M: f32 = 0.0015;
+/// Longest corner extension of a band, in band widths (a miter limit for sharp turns).
+pub const MITER_LIMIT: f32 = 1.0;
 
-/// The plate's top corners in the base frame, counter-clockwise from front-left.
-pub fn plate_corners() -> [[f32; 3]; 4] {
-    let (hx, hy) = (PLATE_SIZE[0] / 2.0, PLATE_SIZE[1] / 2.0);
-    let [cx, cy, cz] = PLATE_TOP;
-    [
-        [cx + hx, cy + hy, cz],
-        [cx - hx, cy + hy, cz],
-        [cx - hx, cy - hy, cz],
-        [cx + hx, cy - hy, cz],
-    ]
+fn v3(p: [f64; 3]) -> Vec3 {
+    Vec3::new(p[0] as f32, p[1] as f32, p[2] as f32)
 }
 
-/// Plate-frame tracks (centre lines), as in the robot crate.
-fn plate_tracks() -> Vec<(Vec<[f32; 2]>, bool)> {
-    let semi = (0..=30)
-        .map(|i| {
-            let a = -std::f32::consts::FRAC_PI_2 + std::f32::consts::PI * i as f32 / 30.0;
-            [-0.03 + 0.1 * a.cos(), 0.125 + 0.1 * a.sin()]
-        })
-        .collect();
-    let (cx, cy, hx, hy) = (0.0, -0.11, 0.07, 0.055);
-    let square = vec![
-        [cx - hx, cy - hy],
-        [cx + hx, cy - hy],
-        [cx + hx, cy + hy],
-        [cx - hx, cy + hy],
-    ];
-    vec![(semi, false), (square, true)]
+/// Rotation of a plate's frame in the base frame (identity if the quaternion is unusable).
+fn plate_rotation(d: &PlateDrawing) -> Quat {
+    let [x, y, z, w] = d.pose.quaternion;
+    let q = Quat::from_xyzw(x as f32, y as f32, z as f32, w as f32);
+    if q.is_finite() && q.length() > 0.5 {
+        q.normalize()
+    } else {
+        Quat::IDENTITY
+    }
+}
+
+/// A polyline without consecutive repeats (and, when closed, without a repeated first point).
+fn dedup_line(pts: &[Vec3], closed: bool) -> Vec<Vec3> {
+    let mut out: Vec<Vec3> = Vec::with_capacity(pts.len());
+    for p in pts {
+        if p.is_finite() && out.last().is_none_or(|q| (*q - *p).length() > 1e-6) {
+            out.push(*p);
+        }
+    }
+    if closed && out.len() > 2 && (out[0] - out[out.len() - 1]).length() <= 1e-6 {
+        out.pop();
+    }
+    out
+}
+
+/// How far a band segment must run past a joint turning by the angle between unit directions
+/// `a` and `b` so that the outer corner is filled: `w/2 * tan(theta/2)`, capped at
+/// [`MITER_LIMIT`] band widths.
+fn miter(a: Vec3, b: Vec3, width: f32) -> f32 {
+    let c = a.dot(b).clamp(-1.0, 1.0);
+    let t = ((1.0 - c) / (1.0 + c).max(1e-6)).sqrt();
+    (width / 2.0 * t).min(MITER_LIMIT * width)
+}
+
+/// Flat boxes for a band of `width` along `line` on a surface of normal `up` (base frame).
+fn band(out: &mut Vec<Instance>, line: &[Vec3], closed: bool, width: f32, up: Vec3) {
+    let pts = dedup_line(line, closed);
+    let n = pts.len();
+    if n < 2 || !(width.is_finite() && width > 0.0) {
+        return;
+    }
+    let segs = if closed && n > 2 { n } else { n - 1 };
+    let dir = |i: usize| (pts[(i + 1) % n] - pts[i % n]).normalize();
+    for i in 0..segs {
+        let (a, b) = (pts[i], pts[(i + 1) % n]);
+        let u = dir(i);
+        let before = (closed || i > 0).then(|| miter(dir((i + segs - 1) % segs), u, width));
+        let after = (closed || i + 1 < segs).then(|| miter(u, dir((i + 1) % segs), width));
+        let (e0, e1) = (before.unwrap_or(0.0), after.unwrap_or(0.0));
+        let len = (b - a).length() + e0 + e1;
+        let centre = a - u * e0 + u * (len / 2.0) + up * (TRACK_THICKNESS_M / 2.0);
+        let y = up.cross(u).normalize();
+        let rot = Quat::from_mat3(&Mat3::from_cols(u, y, u.cross(y)));
+        out.push(Instance {
+            mesh: Mesh::Cube,
+            model: Mat4::from_scale_rotation_translation(
+                Vec3::new(len, width, TRACK_THICKNESS_M),
+                rot,
+                centre,
+            ),
+            color: colors::TRACK,
+        });
+    }
+}
+
+/// The primitives that draw one plate, in the robot base frame: the steel slab (a box below
+/// the top surface), one flat box per segment of each trajectory band (its true width, corners
+/// filled), a dark disc per round hole and a traced outline per other cut-out.
+pub fn plate_primitives(d: &PlateDrawing) -> Vec<Instance> {
+    let rot = plate_rotation(d);
+    let up = rot * Vec3::Z;
+    let origin = v3(d.pose.position);
+    let size = v3(d.size);
+    let mut out = vec![Instance {
+        mesh: Mesh::Cube,
+        model: Mat4::from_scale_rotation_translation(size, rot, origin - up * (size.z / 2.0)),
+        color: colors::PLATE,
+    }];
+    for t in &d.tracks {
+        let line: Vec<Vec3> = t.centre_line.iter().map(|p| v3(*p)).collect();
+        band(&mut out, &line, t.closed, t.width as f32, up);
+    }
+    for c in &d.cutouts {
+        let centre = v3(c.centre);
+        match c.radius {
+            Some(r) => out.push(Instance {
+                mesh: Mesh::Cylinder,
+                model: Mat4::from_scale_rotation_translation(
+                    Vec3::new(r as f32, r as f32, HOLE_DISC_M),
+                    rot,
+                    centre + up * HOLE_LIFT_M,
+                ),
+                color: colors::HOLE,
+            }),
+            None => {
+                let pts = dedup_line(&c.outline.iter().map(|p| v3(*p)).collect::<Vec<_>>(), true);
+                for i in 0..pts.len() {
+                    let (a, b) = (pts[i], pts[(i + 1) % pts.len()]);
+                    if let Some(m) = segment(a, b, OUTLINE_RADIUS_M) {
+                        out.push(Instance {
+                            mesh: Mesh::Cylinder,
+                            model: m,
+                            color: colors::HOLE,
+                        });
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The task scene drawn around the arm: the robot crate's trajectory plate (the one its
+/// simulated arm collides with), as renderer geometry.
+pub fn task_plates() -> &'static [PlateDrawing] {
+    static PLATES: OnceLock<Vec<PlateDrawing>> = OnceLock::new();
+    PLATES.get_or_init(|| TaskScene::trajectory_plate().drawings())
+}
+
+/// [`plate_primitives`] of every [`task_plates`] plate, built once (base frame).
+fn task_plate_primitives() -> &'static [Instance] {
+    static PRIMS: OnceLock<Vec<Instance>> = OnceLock::new();
+    PRIMS.get_or_init(|| task_plates().iter().flat_map(plate_primitives).collect())
+}
+
+/// The first task plate's top corners in the base frame, counter-clockwise seen from above,
+/// starting front-left (+x, +y in the plate frame); empty without a plate.
+pub fn plate_corners() -> Vec<[f32; 3]> {
+    let Some(d) = task_plates().first() else {
+        return Vec::new();
+    };
+    let (rot, origin) = (plate_rotation(d), v3(d.pose.position));
+    let (hx, hy) = (d.size[0] as f32 / 2.0, d.size[1] as f32 / 2.0);
+    [[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]]
+        .iter()
+        .map(|[x, y]| (origin + rot * Vec3::new(*x, *y, 0.0)).to_array())
+        .collect()
 }
 
 /// Everything the scene depends on for one frame.
@@ -298,38 +421,11 @@ pub fn build(input: &SceneInput<'_>, out: &mut Vec<Instance>) {
             color: colors::TABLE,
         });
     }
-    // Plate.
-    let top = Vec3::from_array(PLATE_TOP);
-    let size = Vec3::from_array(PLATE_SIZE);
-    out.push(Instance {
-        mesh: Mesh::Cube,
-        model: b2c
-            * Mat4::from_scale_rotation_translation(
-                size,
-                Quat::IDENTITY,
-                top - Vec3::Z * size.z / 2.0,
-            ),
-        color: colors::PLATE,
-    });
-    let on_plate = |p: [f32; 2], dz: f32| top + Vec3::new(p[0], p[1], dz);
-    for (line, closed) in plate_tracks() {
-        let mut pts: Vec<Vec3> = line.iter().map(|p| on_plate(*p, 0.001)).collect();
-        if closed {
-            pts.push(pts[0]);
-        }
-        path(out, pl, &pts, 0.004, colors::TRACK);
-    }
-    let diameters = [0.020f32, 0.019, 0.018, 0.017];
-    for i in 0..16 {
-        let c = on_plate([-0.115, 0.21 - 0.028 * i as f32], 0.0005);
-        let r = diameters[i / 4] / 2.0;
-        out.push(Instance {
-            mesh: Mesh::Cylinder,
-            model: b2c
-                * Mat4::from_scale_rotation_translation(Vec3::new(r, r, 0.002), Quat::IDENTITY, c),
-            color: colors::HOLE,
-        });
-    }
+    // Plates.
+    out.extend(task_plate_primitives().iter().map(|i| Instance {
+        model: b2c * i.model,
+        ..*i
+    }));
     // Robot.
     let links = input.arm.link_transforms(input.joints);
     let touched = touched_links(input);
@@ -537,10 +633,305 @@ mod tests {
         assert_eq!(forecast(&s[..1], 1, 1.0), None);
     }
 
+    /// The robot crate's plate drawings, straight from its data (not through the cache).
+    fn robot_plate() -> PlateDrawing {
+        let d = TaskScene::trajectory_plate().drawings();
+        assert_eq!(d.len(), 1, "the trajectory plate builds");
+        d.into_iter().next().unwrap()
+    }
+
+    fn close(a: Vec3, b: [f64; 3], tol: f32) -> bool {
+        (a - v3(b)).length() <= tol
+    }
+
+    /// The plate instances of a built frame, brought back into the base frame.
+    fn drawn_plate(pl: &Placement) -> Vec<Instance> {
+        let arm = arm();
+        let mut out = Vec::new();
+        build(&input(&arm, pl, &[]), &mut out);
+        let c2b = Mat4::from(pl.base_to_client.inverse());
+        out.into_iter()
+            .filter(|i| [colors::PLATE, colors::TRACK, colors::HOLE].contains(&i.color))
+            .map(|i| Instance {
+                model: c2b * i.model,
+                ..i
+            })
+            .collect()
+    }
+
+    fn of(v: &[Instance], c: [f32; 4]) -> Vec<Instance> {
+        v.iter().copied().filter(|i| i.color == c).collect()
+    }
+
     #[test]
-    fn plate_corners_span_the_plate() {
-        let c = plate_corners();
-        assert!(((c[0][1] - c[2][1]).abs() - PLATE_SIZE[1]).abs() < 1e-6);
-        assert!(((c[0][0] - c[2][0]).abs() - PLATE_SIZE[0]).abs() < 1e-6);
+    fn drawn_slab_is_the_robot_plate() {
+        let d = robot_plate();
+        // An unusual placement, so that a missing or doubled transform shows.
+        let pl = Placement::from_client_to_robot([0.1, 0.7, -0.2, 0.68], [0.3, -0.2, 0.9]).unwrap();
+        let drawn = drawn_plate(&pl);
+        let slab = of(&drawn, colors::PLATE);
+        assert_eq!(slab.len(), 1);
+        let m = slab[0].model;
+        let th = d.size[2] as f32;
+        // Top face corners of the unit cube are the robot's outline; bottom is one thickness down.
+        for sx in [-0.5f32, 0.5] {
+            for sy in [-0.5f32, 0.5] {
+                let top = m.transform_point3(Vec3::new(sx, sy, 0.5));
+                let bottom = m.transform_point3(Vec3::new(sx, sy, -0.5));
+                let i = d
+                    .outline
+                    .iter()
+                    .position(|o| close(top, *o, 1e-5))
+                    .unwrap_or_else(|| panic!("corner {top} not in {:?}", d.outline));
+                let below = v3(d.outline[i]) - Vec3::Z * th;
+                assert!((bottom - below).length() < 1e-5, "{bottom} vs {below}");
+            }
+        }
+        // The calibration marks are the same corners, counter-clockwise from front-left.
+        let corners = plate_corners();
+        assert_eq!(corners.len(), 4);
+        for c in &corners {
+            assert!(
+                d.outline
+                    .iter()
+                    .any(|o| close(Vec3::from_array(*c), *o, 1e-6))
+            );
+        }
+        let o = v3(d.pose.position);
+        assert!(
+            corners[0][0] > o.x && corners[0][1] > o.y,
+            "first mark is not front-left"
+        );
+        let turns = (0..4).map(|i| {
+            let (a, b) = (
+                Vec3::from_array(corners[i]),
+                Vec3::from_array(corners[(i + 1) % 4]),
+            );
+            (a - o).cross(b - o).z
+        });
+        assert!(turns.into_iter().all(|z| z > 0.0), "not counter-clockwise");
+    }
+
+    #[test]
+    fn drawn_holes_are_the_robot_holes() {
+        let d = robot_plate();
+        let drawn = drawn_plate(&Placement::default());
+        let holes = of(&drawn, colors::HOLE);
+        assert_eq!(d.cutouts.len(), 16);
+        assert_eq!(holes.len(), d.cutouts.len());
+        for c in &d.cutouts {
+            let r = c.radius.expect("trajectory plate holes are round") as f32;
+            // The disc whose axis passes through the hole centre, HOLE_LIFT_M above the top.
+            let h = holes
+                .iter()
+                .find(|h| {
+                    let axis = h.model.transform_point3(Vec3::ZERO) - Vec3::Z * HOLE_LIFT_M;
+                    close(axis, c.centre, 1e-5)
+                })
+                .unwrap_or_else(|| panic!("no disc for {}", c.name));
+            // Every vertex of the robot's outline of the hole lies on the disc's rim (the
+            // outline is inscribed, so exactly at radius r) at the top surface.
+            let local = h.model.inverse();
+            for p in &c.outline {
+                let q = local.transform_point3(v3(*p));
+                let rim = (q.x * q.x + q.y * q.y).sqrt();
+                assert!((rim - 1.0).abs() * r < 2e-6, "{}: rim {rim}", c.name);
+                assert!((q.z * HOLE_DISC_M + HOLE_LIFT_M).abs() < 1e-6, "{}", c.name);
+            }
+        }
+    }
+
+    #[test]
+    fn drawn_bands_follow_the_robot_tracks() {
+        let d = robot_plate();
+        let drawn = drawn_plate(&Placement::default());
+        let bands = of(&drawn, colors::TRACK);
+        let segments: usize = d
+            .tracks
+            .iter()
+            .map(|t| t.centre_line.len() - usize::from(!t.closed))
+            .sum();
+        assert_eq!(d.tracks.len(), 2);
+        assert_eq!(bands.len(), segments);
+        // Where a point falls in a band box (unit-cube coordinates).
+        let inside = |p: Vec3, b: &Instance| {
+            let q = b.model.inverse().transform_point3(p);
+            q.x.abs() <= 0.5 + 1e-4 && q.y.abs() <= 0.5 + 1e-4 && (q.z + 0.5).abs() < 1e-3
+        };
+        for t in &d.tracks {
+            let w = t.width as f32;
+            let n = t.centre_line.len();
+            let pts: Vec<Vec3> = t.centre_line.iter().map(|p| v3(*p)).collect();
+            for i in 0..n - usize::from(!t.closed) {
+                let (a, b) = (pts[i], pts[(i + 1) % n]);
+                // The band of this segment: centred on it, as wide as the track, on the surface.
+                let band = bands
+                    .iter()
+                    .find(|k| {
+                        let q = k.model.inverse().transform_point3((a + b) / 2.0);
+                        q.y.abs() < 1e-3 && q.x.abs() < 0.5
+                    })
+                    .unwrap_or_else(|| panic!("{}: no band for segment {i}", t.name));
+                let width = band.model.transform_vector3(Vec3::Y).length();
+                assert!((width - w).abs() < 1e-6, "{}: width {width}", t.name);
+                let u = (b - a).normalize();
+                let side = Vec3::Z.cross(u) * (w / 2.0 - 1e-4);
+                for p in [a, b, a + side, b - side] {
+                    assert!(inside(p, band), "{}: segment {i} point {p}", t.name);
+                }
+            }
+            if t.closed {
+                // Outer corners of a closed polyline are filled (square: half a width out).
+                for i in 0..n {
+                    let (prev, p, next) = (pts[(i + n - 1) % n], pts[i], pts[(i + 1) % n]);
+                    let out_dir =
+                        ((p - prev).normalize() - (next - p).normalize()) * (w / 2.0 - 1e-4);
+                    let corner = p + out_dir;
+                    assert!(
+                        bands.iter().any(|b| inside(corner, b)),
+                        "{}: corner {i} not filled",
+                        t.name
+                    );
+                }
+            } else {
+                // Open ends stop at the end points.
+                let (first, second) = (pts[0], pts[1]);
+                let beyond = first + (first - second).normalize() * 0.002;
+                assert!(
+                    !bands.iter().any(|b| inside(beyond, b)),
+                    "{} runs past its end",
+                    t.name
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn other_cut_outs_are_traced_by_their_outline() {
+        let d = TaskScene::shapes_plate().drawings().remove(0);
+        let prims = plate_primitives(&d);
+        let lines = of(&prims, colors::HOLE);
+        let round: Vec<_> = d.cutouts.iter().filter(|c| c.radius.is_some()).collect();
+        let edges: usize = d
+            .cutouts
+            .iter()
+            .filter(|c| c.radius.is_none())
+            .map(|c| c.outline.len())
+            .sum();
+        assert_eq!(round.len(), 1);
+        assert_eq!(lines.len(), edges + round.len());
+        for c in d.cutouts.iter().filter(|c| c.radius.is_none()) {
+            for w in 0..c.outline.len() {
+                let (a, b) = (v3(c.outline[w]), v3(c.outline[(w + 1) % c.outline.len()]));
+                let ends = |m: &Mat4| {
+                    let (p, q) = (
+                        m.transform_point3(Vec3::new(0.0, 0.0, -0.5)),
+                        m.transform_point3(Vec3::new(0.0, 0.0, 0.5)),
+                    );
+                    (p - a).length() < 1e-6 && (q - b).length() < 1e-6
+                };
+                assert!(lines.iter().any(|l| ends(&l.model)), "{} edge {w}", c.name);
+            }
+        }
+        assert!(of(&prims, colors::TRACK).is_empty());
+    }
+
+    #[test]
+    fn band_geometry_handles_degenerate_lines() {
+        let mut out = Vec::new();
+        band(&mut out, &[Vec3::ZERO, Vec3::ZERO], false, 0.02, Vec3::Z);
+        band(&mut out, &[Vec3::ZERO, Vec3::X], false, f32::NAN, Vec3::Z);
+        band(
+            &mut out,
+            &[Vec3::ZERO, Vec3::NAN, Vec3::X],
+            false,
+            0.02,
+            Vec3::Z,
+        );
+        assert_eq!(out.len(), 1);
+        assert!(out[0].model.is_finite());
+        // A hairpin turn is capped at the miter limit instead of running off.
+        out.clear();
+        band(
+            &mut out,
+            &[Vec3::ZERO, Vec3::X, Vec3::ZERO],
+            false,
+            0.02,
+            Vec3::Z,
+        );
+        assert_eq!(out.len(), 2);
+        for b in &out {
+            let len = b.model.transform_vector3(Vec3::X).length();
+            assert!(len <= 1.0 + MITER_LIMIT * 0.02 + 1e-6, "{len}");
+        }
+    }
+
+    /// The client draws the arm from its own URDF reading; it must place every link where the
+    /// robot crate's kinematics (urdf-rs on the same file) do, with the same visuals.
+    #[test]
+    fn drawn_arm_matches_the_robot_crate_model() {
+        let client = arm();
+        let robot = farhand_robot::ArmModel::farhand_arm();
+        assert_eq!(
+            crate::arm::FARHAND_ARM_URDF,
+            farhand_robot::FARHAND_ARM_URDF
+        );
+        let qs: [[f64; 6]; 4] = [
+            [0.0; 6],
+            [0.3, -0.4, 0.8, -1.1, 0.5, 2.0],
+            [-1.2, 0.9, -0.6, 2.1, -1.4, -0.7],
+            [2.5, 0.2, 1.3, -0.2, 1.8, 3.0],
+        ];
+        for q in qs {
+            let qf: Vec<f32> = q.iter().map(|v| *v as f32).collect();
+            let mine = client.link_transforms(&qf);
+            let names: Vec<&str> = robot.link_names().collect();
+            let poses = robot.link_poses(&q);
+            assert!(names.len() >= 7);
+            for (name, pose) in names.iter().zip(&poses) {
+                let t = mine[client.link_index(name).expect(name)];
+                let v = pose.translation.vector;
+                let p = Vec3::from(t.translation);
+                assert!(
+                    (p - Vec3::new(v.x as f32, v.y as f32, v.z as f32)).length() < 1e-5,
+                    "{name} at {q:?}: {p} vs {v:?}"
+                );
+                let c = pose.rotation.coords;
+                let r = Quat::from_mat3a(&t.matrix3).normalize();
+                let dot = r.dot(Quat::from_xyzw(
+                    c.x as f32, c.y as f32, c.z as f32, c.w as f32,
+                ));
+                assert!(dot.abs() > 1.0 - 1e-6, "{name} at {q:?}: rotation {dot}");
+            }
+        }
+        // Same visuals per link, in the same place.
+        for link in &robot.urdf().links {
+            let mine = &client.links[client.link_index(&link.name).unwrap()].visuals;
+            let theirs: Vec<_> = link
+                .visual
+                .iter()
+                .filter(|v| !matches!(v.geometry, urdf_rs::Geometry::Mesh { .. }))
+                .collect();
+            assert_eq!(mine.len(), theirs.len(), "{}", link.name);
+            for (m, t) in mine.iter().zip(theirs) {
+                let f = |a: &[f64; 3]| Vec3::new(a[0] as f32, a[1] as f32, a[2] as f32);
+                let shape = match &t.geometry {
+                    urdf_rs::Geometry::Box { size } => Shape::Box { size: f(size) },
+                    urdf_rs::Geometry::Cylinder { radius, length } => Shape::Cylinder {
+                        radius: *radius as f32,
+                        length: *length as f32,
+                    },
+                    urdf_rs::Geometry::Sphere { radius } => Shape::Sphere {
+                        radius: *radius as f32,
+                    },
+                    other => panic!("{}: unexpected {other:?}", link.name),
+                };
+                assert_eq!(m.shape, shape, "{}", link.name);
+                let [r, p, y] = *t.origin.rpy;
+                let rot = Quat::from_euler(glam::EulerRot::ZYX, y as f32, p as f32, r as f32);
+                let want = Affine3A::from_rotation_translation(rot, f(&t.origin.xyz));
+                assert!(m.origin.abs_diff_eq(want, 1e-6), "{}", link.name);
+            }
+        }
     }
 }
