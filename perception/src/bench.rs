@@ -41,6 +41,8 @@ use crate::pipeline::{OperatorPipeline, PalmSample, PipelineParams};
 use crate::quat;
 use crate::registration::{RegistrationEvalConfig, RegistrationEvalReport, run_registration_eval};
 use crate::rng::SeededRng;
+#[cfg(test)]
+use crate::ukf::default_modes;
 use crate::ukf::{Ukf, UkfParams};
 
 /// Configuration of [`run_filter_bench`].
@@ -203,6 +205,8 @@ pub struct HeadMotionRates {
     pub caught: usize,
     /// `caught / episodes`.
     pub caught_rate: f64,
+    /// Samples inside episodes.
+    pub episode_samples: usize,
     /// Fraction of samples inside episodes that were flagged.
     pub episode_samples_flagged: f64,
     /// Samples whose whole window had a still head.
@@ -211,6 +215,11 @@ pub struct HeadMotionRates {
     pub false_flag_rate: f64,
     /// Median delay from episode start to the first flag (ms).
     pub median_delay_ms: f64,
+    /// Headset reference only: samples inside the head-motion episodes of a control stream
+    /// whose head motion is perfectly compensated (the joints do not move with the head).
+    pub control_samples: Option<usize>,
+    /// Fraction of those flagged: real hand motion wrongly discarded while the head moves.
+    pub control_flag_rate: Option<f64>,
 }
 
 /// The goals of the filtering work, evaluated on this run.
@@ -877,11 +886,44 @@ fn lag_ms(traj: &Trajectory, data: &[Meas], out: &Outputs) -> f64 {
     best.1 * 1000.0
 }
 
+/// Per-episode trace of a head-motion run (for tuning and tests).
+#[derive(Debug, Clone, Copy)]
+#[cfg_attr(not(test), allow(dead_code))]
+struct EpisodeTrace {
+    peak: f64,
+    coupling: f64,
+    duration: f64,
+    flagged: bool,
+    mean_hand_speed: f64,
+}
+
 fn head_motion_rates(
     cfg: &FilterBenchConfig,
     params: &HeadMotionParams,
     seed: u64,
 ) -> Result<HeadMotionRates> {
+    let (mut rates, _) = head_motion_run(cfg, params, seed, 1.0)?;
+    if params.reference == crate::head_motion::HeadMotionReference::HeadsetVelocity {
+        // Control: the same kind of stream with the headset's motion perfectly compensated
+        // (no coupling), so every flag inside a head-motion episode discards real hand
+        // motion. A detector that flags whenever the head moves passes the still-head
+        // check; this one catches it.
+        let (control, _) = head_motion_run(cfg, params, seed ^ 0xC0C0_C0C0, 0.0)?;
+        rates.control_samples = Some(control.episode_samples);
+        rates.control_flag_rate = Some(control.episode_samples_flagged);
+    }
+    Ok(rates)
+}
+
+/// One head-motion stream: the medium-speed task path with head-motion episodes. With the
+/// headset reference, `coupling_scale` scales how much of the head's motion leaks into the
+/// world-fixed joints (1: the bench's 10-30 %; 0: perfect compensation, the control).
+fn head_motion_run(
+    cfg: &FilterBenchConfig,
+    params: &HeadMotionParams,
+    seed: u64,
+    coupling_scale: f64,
+) -> Result<(HeadMotionRates, Vec<EpisodeTrace>)> {
     use crate::head_motion::HeadMotionReference as R;
     let mut rng = SeededRng::new(seed);
     let traj = task_trajectory(&mut rng, cfg.speeds_m_s[1], cfg.duration_s);
@@ -895,7 +937,7 @@ fn head_motion_rates(
         let d = Vector3::new(rng.normal(), 0.3 * rng.normal(), rng.normal());
         let dir = d / d.norm().max(1e-9);
         let peak = rng.range(0.15, 0.5);
-        let coupling = rng.range(0.1, 0.3);
+        let coupling = rng.range(0.1, 0.3) * coupling_scale;
         episodes.push((t, t + dur, dir * peak, coupling));
         t += dur;
     }
@@ -919,6 +961,7 @@ fn head_motion_rates(
     let mut t = 0.0;
     let guard = params.window_s + params.velocity_span_s + 0.05;
     let mut prev_hand = traj.eval(0.0).0;
+    let mut hand_speed = vec![(0.0f64, 0usize); episodes.len()];
     while t < t_end {
         let step = dt + rng.range(-cfg.rate_jitter_s, cfg.rate_jitter_s);
         t += step;
@@ -946,6 +989,8 @@ fn head_motion_rates(
         let st = det.push(t, &tracker, &reference)?;
         if let Some(i) = ep {
             ep_samples += 1;
+            hand_speed[i].0 += hand_v.norm();
+            hand_speed[i].1 += 1;
             if st.flagged {
                 ep_flagged += 1;
                 if !flagged_in[i] {
@@ -977,7 +1022,18 @@ fn head_motion_rates(
     } else {
         delays[delays.len() / 2] * 1000.0
     };
-    Ok(HeadMotionRates {
+    let traces = episodes
+        .iter()
+        .enumerate()
+        .map(|(i, (a, b, v, k))| EpisodeTrace {
+            peak: v.norm(),
+            coupling: *k,
+            duration: b - a,
+            flagged: flagged_in[i],
+            mean_hand_speed: hand_speed[i].0 / hand_speed[i].1.max(1) as f64,
+        })
+        .collect();
+    let rates = HeadMotionRates {
         reference: match params.reference {
             R::HandVelocity => "hand_velocity".into(),
             R::HeadsetVelocity => "headset_velocity".into(),
@@ -985,11 +1041,15 @@ fn head_motion_rates(
         episodes: episodes.len(),
         caught,
         caught_rate: caught as f64 / episodes.len().max(1) as f64,
+        episode_samples: ep_samples,
         episode_samples_flagged: ep_flagged as f64 / ep_samples.max(1) as f64,
         still_windows: still,
         false_flag_rate: still_flagged as f64 / still.max(1) as f64,
         median_delay_ms,
-    })
+        control_samples: None,
+        control_flag_rate: None,
+    };
+    Ok((rates, traces))
 }
 
 fn make_streams(cfg: &FilterBenchConfig) -> Vec<(Trajectory, Vec<Meas>)> {
@@ -1222,18 +1282,23 @@ fn orient_deg(s: &Sums) -> Option<f64> {
 mod tuning {
     use super::*;
 
-    /// Parameter exploration used while tuning; run with
-    /// `cargo test --release -p farhand-perception tune_ -- --ignored --nocapture`.
+    fn env(name: &str, d: &str) -> Vec<f64> {
+        std::env::var(name)
+            .unwrap_or_else(|_| d.into())
+            .split(',')
+            .map(|x| x.parse().unwrap())
+            .collect()
+    }
+
+    /// Exploration of the UKF bank (RMS relative to raw per speed, lag, jitter relative to
+    /// raw); run with `SEED=2 SQ=1e-9 Q1=1e-3 Q2=0.1 Q3=5 cargo test --release -p
+    /// farhand-perception tune_ukf -- --ignored --nocapture` (comma lists sweep).
     #[test]
     #[ignore]
     fn tune_ukf() {
-        let speeds: Vec<f64> = std::env::var("TS")
-            .ok()
-            .map(|s| s.split(',').map(|x| x.parse().unwrap()).collect())
-            .unwrap_or(vec![0.05, 0.15, 0.3]);
         let cfg = FilterBenchConfig {
-            duration_s: 30.0,
-            speeds_m_s: [speeds[0], speeds[1], speeds[2]],
+            seed: env("SEED", "1")[0] as u64,
+            duration_s: env("DUR", "60")[0],
             ..FilterBenchConfig::default()
         };
         let streams = make_streams(&cfg);
@@ -1241,62 +1306,32 @@ mod tuning {
             .iter()
             .map(|(tr, d)| metrics(tr, d, &run_candidate(&Candidate::Raw, d).unwrap()))
             .collect();
-        for (i, m) in raw.iter().enumerate() {
-            println!(
-                "raw {i}: rms {:.3} mv {:.3} lag {:.2} jit {:.4}",
-                rms_mm(&m.sums),
-                (m.sums.err2_move / m.sums.n_move as f64).sqrt() * 1000.0,
-                m.lag_ms,
-                jitter_mm(&m.sums)
-            );
-        }
-        let grid_q: Vec<f64> = std::env::var("TQ")
-            .ok()
-            .map(|s| s.split(',').map(|x| x.parse().unwrap()).collect())
-            .unwrap_or(vec![1e-3, 1e-2]);
-        let grid_g: Vec<f64> = std::env::var("TG")
-            .ok()
-            .map(|s| s.split(',').map(|x| x.parse().unwrap()).collect())
-            .unwrap_or(vec![0.0, 100.0, 1000.0]);
-        let zupt: f64 = std::env::var("TZ")
-            .ok()
-            .map(|s| s.parse().unwrap())
-            .unwrap_or(0.0);
-        let thr: f64 = std::env::var("TH")
-            .ok()
-            .map(|s| s.parse().unwrap())
-            .unwrap_or(3.0);
-        let grid_tau: Vec<f64> = std::env::var("TT")
-            .ok()
-            .map(|s| s.split(',').map(|x| x.parse().unwrap()).collect())
-            .unwrap_or(vec![0.05, 0.1]);
-        for &q in &grid_q {
-            for &g in &grid_g {
-                for &tau in &grid_tau {
-                    let p = UkfParams {
-                        jerk_density: q,
-                        maneuver_gain: g,
-                        maneuver_tau_s: tau,
-                        maneuver_threshold: thr,
-                        zupt_speed_m_s: zupt,
-                        ..bench_ukf_params()
-                    };
-                    let mut line = format!("q {q:e} g {g} tau {tau}:");
-                    for (tr, d) in &streams {
-                        let m = metrics(
-                            tr,
-                            d,
-                            &run_candidate(&Candidate::Ukf(p.clone()), d).unwrap(),
-                        );
-                        line += &format!(
-                            " | rms {:.3} mv {:.3} lag {:.2} jit {:.4}",
-                            rms_mm(&m.sums),
-                            (m.sums.err2_move / m.sums.n_move as f64).sqrt() * 1000.0,
-                            m.lag_ms,
-                            jitter_mm(&m.sums)
-                        );
+        let base = default_modes();
+        for sq in env("SQ", "1e-9") {
+            for q1 in env("Q1", "1e-3") {
+                for q2 in env("Q2", "0.1") {
+                    for q3 in env("Q3", "5") {
+                        let mut modes = base.clone();
+                        for (m, q) in modes.iter_mut().zip([sq, q1, q2, q3]) {
+                            m.process_density = q;
+                        }
+                        let p = UkfParams {
+                            modes,
+                            ..bench_ukf_params()
+                        };
+                        let mut line = format!("still {sq:e} q {q1:e} {q2:e} {q3:e}:");
+                        for (i, (tr, d)) in streams.iter().enumerate() {
+                            let out = run_candidate(&Candidate::Ukf(p.clone()), d).unwrap();
+                            let m = metrics(tr, d, &out);
+                            line += &format!(
+                                " | rms/raw {:.3} lag {:.2} jit/raw {:.3}",
+                                rms_mm(&m.sums) / rms_mm(&raw[i].sums),
+                                m.lag_ms,
+                                jitter_mm(&m.sums) / jitter_mm(&raw[i].sums)
+                            );
+                        }
+                        println!("{line}");
                     }
-                    println!("{line}");
                 }
             }
         }
@@ -1312,41 +1347,66 @@ mod tune_pf {
             .map(|s| s.split(',').map(|x| x.parse().unwrap()).collect())
             .unwrap_or(vec![d])
     }
+    /// Head-motion tuning on seeds the bench does not report (77-80, 120 s each):
+    /// `HSEEDS=77,78 HW=0.3 HT=0.06 HS=0.1 HM=0.05 MG=1 [NODT=1] [EP=1] cargo test --release
+    /// -p farhand-perception tune_head -- --ignored --nocapture`.
     #[test]
     #[ignore]
     fn tune_head() {
+        let seeds: Vec<u64> = env("HSEEDS", 77.0).iter().map(|s| *s as u64).collect();
+        let seeds = if seeds == [77] {
+            vec![77, 78, 79, 80]
+        } else {
+            seeds
+        };
         let cfg = FilterBenchConfig {
-            duration_s: 120.0,
+            duration_s: env("DUR", 120.0)[0],
             ..FilterBenchConfig::default()
         };
         for w in env("HW", 0.3) {
-            for th in env("HT", 0.5) {
-                for sp in env("HS", 0.05) {
+            for th in env("HT", 0.06) {
+                for sp in env("HS", 0.1) {
                     for mh in env("HM", 0.05) {
-                        let p = HeadMotionParams {
-                            window_s: w,
-                            r2_threshold: th,
-                            velocity_span_s: sp,
-                            min_head_speed: mh,
-                            ..HeadMotionParams::headset_velocity()
-                        };
-                        let r = head_motion_rates(&cfg, &p, 77).unwrap();
-                        let p2 = HeadMotionParams {
-                            window_s: w,
-                            velocity_span_s: sp,
-                            ..HeadMotionParams::hand_velocity()
-                        };
-                        let r2 = head_motion_rates(&cfg, &p2, 78).unwrap();
-                        println!(
-                            "w {w} th {th} span {sp} mh {mh}: headset caught {:.3} ep-flag {:.3} false {:.4} delay {:.0} | paper caught {:.3} false {:.4} delay {:.0}",
-                            r.caught_rate,
-                            r.episode_samples_flagged,
-                            r.false_flag_rate,
-                            r.median_delay_ms,
-                            r2.caught_rate,
-                            r2.false_flag_rate,
-                            r2.median_delay_ms
-                        );
+                        for mg in env("MG", 1.0) {
+                            let p = HeadMotionParams {
+                                window_s: w,
+                                r2_threshold: th,
+                                velocity_span_s: sp,
+                                min_head_speed: mh,
+                                max_gain: mg,
+                                detrend: std::env::var("NODT").is_err(),
+                                ..HeadMotionParams::headset_velocity()
+                            };
+                            let (mut caught, mut episodes) = (0, 0);
+                            let (mut ep_n, mut ep_f, mut c_n, mut c_f) = (0usize, 0.0, 0usize, 0.0);
+                            let mut still_false = 0.0f64;
+                            for &seed in &seeds {
+                                let (r, traces) = head_motion_run(&cfg, &p, seed, 1.0).unwrap();
+                                let (c, _) =
+                                    head_motion_run(&cfg, &p, seed ^ 0xC0C0_C0C0, 0.0).unwrap();
+                                caught += r.caught;
+                                episodes += r.episodes;
+                                ep_n += r.episode_samples;
+                                ep_f += r.episode_samples_flagged * r.episode_samples as f64;
+                                c_n += c.episode_samples;
+                                c_f += c.episode_samples_flagged * c.episode_samples as f64;
+                                still_false = still_false.max(r.false_flag_rate);
+                                if std::env::var("EP").is_ok() {
+                                    for e in traces.iter().filter(|e| !e.flagged) {
+                                        println!(
+                                            "  missed: seed {seed} peak {:.2} m/s coupling {:.2} duration {:.2} s hand {:.3} m/s",
+                                            e.peak, e.coupling, e.duration, e.mean_hand_speed
+                                        );
+                                    }
+                                }
+                            }
+                            println!(
+                                "w {w} th {th} span {sp} mh {mh} max_gain {mg}: caught {caught}/{episodes} ({:.3}) episode samples flagged {:.3} still-head flagged (max) {still_false:.4} control flagged {:.4}",
+                                caught as f64 / episodes.max(1) as f64,
+                                ep_f / ep_n.max(1) as f64,
+                                c_f / c_n.max(1) as f64
+                            );
+                        }
                     }
                 }
             }

@@ -32,6 +32,30 @@
 //!   to the head: the window is flagged and `v_l - g v_hd` (the part not explained by the
 //!   head) is the substitute. A real hand motion that happens to copy the head's (walking
 //!   with the hand held still relative to the body) is indistinguishable and is flagged too.
+//!
+//!   Two refinements make the test see past the hand's own motion. `detrend`: over a
+//!   window of a few hundred milliseconds the hand's velocity is close to linear in time
+//!   (locally constant acceleration), so a linear trend is removed from both velocities
+//!   before the regression (Frisch-Waugh: the regression on the residuals is the partial
+//!   regression of `v_l` on `v_hd` given the trend), and `SS_tot` is the residual variance.
+//!   Without it, a moving hand's velocity change fills `SS_tot` and buries a weak coupling;
+//!   with it, the R^2 measures how much of what the hand's smooth motion does not explain
+//!   moves with the head. `max_gain`: a compensation error moves the joints by at most the
+//!   head's own motion (gain 1 is a tracker fixed to the head, the paper's case), so a
+//!   fitted gain above 1 is the hand correlating with the head by chance.
+//!
+//!   ```text
+//!    window (0.3 s) of (t_i, v_l,i, v_hd,i)
+//!      residuals  l_i = v_l,i - mean - b_l (t_i - mean t),  r_i = v_hd,i - mean - b_r (t_i - mean t)
+//!      g = sum l.r / sum |r|^2,   R^2 = 1 - sum |l - g r|^2 / sum |l|^2
+//!      flag  <=>  rms |v_hd| > min_head_speed  and  R^2 > r2_threshold  and  0 < g <= max_gain
+//!   ```
+//!
+//!   What remains hard is slow head motion (over a second or more) while the hand moves:
+//!   its coupled drift is then nearly linear over the window and is taken for the hand's
+//!   own acceleration; a longer window would see it but lets the hand's smooth motion
+//!   correlate with the head's by chance far more often (the filter bench measures both,
+//!   see `bench::HeadMotionRates::control_flag_rate`).
 
 use std::collections::VecDeque;
 
@@ -69,6 +93,12 @@ pub struct HeadMotionParams {
     pub min_head_speed: f64,
     /// Fewest velocity pairs in a window before a decision is made.
     pub min_samples: usize,
+    /// `HeadsetVelocity`: remove a linear trend in time from both velocities before the
+    /// regression (the hand's own motion taken as locally constant acceleration).
+    pub detrend: bool,
+    /// `HeadsetVelocity`: largest plausible gain of tracker velocity on headset velocity
+    /// (1: the joints move at most as much as the head; infinity: no bound).
+    pub max_gain: f64,
 }
 
 impl HeadMotionParams {
@@ -82,6 +112,8 @@ impl HeadMotionParams {
             min_residual_speed: 0.03,
             min_head_speed: 0.0,
             min_samples: 8,
+            detrend: false,
+            max_gain: f64::INFINITY,
         }
     }
 
@@ -91,10 +123,12 @@ impl HeadMotionParams {
             reference: HeadMotionReference::HeadsetVelocity,
             window_s: 0.3,
             velocity_span_s: 0.1,
-            r2_threshold: 0.25,
+            r2_threshold: 0.06,
             min_residual_speed: 0.0,
             min_head_speed: 0.05,
             min_samples: 8,
+            detrend: true,
+            max_gain: 1.0,
         }
     }
 
@@ -108,6 +142,9 @@ impl HeadMotionParams {
         check_range("r2_threshold", self.r2_threshold, -1e6, 1.0)?;
         check_range("min_residual_speed", self.min_residual_speed, 0.0, 1e3)?;
         check_range("min_head_speed", self.min_head_speed, 0.0, 1e3)?;
+        if self.max_gain.is_nan() || self.max_gain <= 0.0 {
+            return Err(param("max_gain", "must be > 0 (infinity: no bound)"));
+        }
         if self.min_samples < 2 || self.min_samples > HEAD_MOTION_MAX_SAMPLES {
             return Err(param(
                 "min_samples",
@@ -254,25 +291,40 @@ impl HeadMotionDetector {
             }
             HeadMotionReference::HeadsetVelocity => {
                 // Centred regression: the window means carry most of the hand's own
-                // (smooth) motion, the variation is where head-coupled drift shows.
-                let mean_r = self.pairs.iter().map(|p| p.vr).sum::<Vector3<f64>>() / nf;
-                let srr: f64 = self
-                    .pairs
-                    .iter()
-                    .map(|p| (p.vr - mean_r).norm_squared())
-                    .sum();
-                let slr: f64 = self
-                    .pairs
-                    .iter()
-                    .map(|p| (p.vl - mean_l).dot(&(p.vr - mean_r)))
-                    .sum();
-                let rms_head =
-                    (self.pairs.iter().map(|p| p.vr.norm_squared()).sum::<f64>() / nf).sqrt();
+                // (smooth) motion, the variation is where head-coupled drift shows. With
+                // `detrend`, a linear trend in time per axis goes too.
+                let pairs = &self.pairs;
+                let mean_r = pairs.iter().map(|p| p.vr).sum::<Vector3<f64>>() / nf;
+                let rms_head = (pairs.iter().map(|p| p.vr.norm_squared()).sum::<f64>() / nf).sqrt();
+                let mean_t = pairs.iter().map(|p| p.t).sum::<f64>() / nf;
+                let (mut slope_l, mut slope_r) = (Vector3::zeros(), Vector3::zeros());
+                if self.params.detrend {
+                    let stt: f64 = pairs.iter().map(|p| (p.t - mean_t).powi(2)).sum();
+                    if stt > 0.0 {
+                        for p in pairs {
+                            slope_l += (p.vl - mean_l) * ((p.t - mean_t) / stt);
+                            slope_r += (p.vr - mean_r) * ((p.t - mean_t) / stt);
+                        }
+                    }
+                }
+                let residuals = |p: &Pair| {
+                    let dt = p.t - mean_t;
+                    (p.vl - mean_l - slope_l * dt, p.vr - mean_r - slope_r * dt)
+                };
+                let (mut ss_tot, mut srr, mut slr) = (0.0, 0.0, 0.0);
+                for p in pairs {
+                    let (l, r) = residuals(p);
+                    ss_tot += l.norm_squared();
+                    srr += r.norm_squared();
+                    slr += l.dot(&r);
+                }
                 let g = if srr > 0.0 { slr / srr } else { 0.0 };
-                let ss_res: f64 = self
-                    .pairs
+                let ss_res: f64 = pairs
                     .iter()
-                    .map(|p| ((p.vl - mean_l) - (p.vr - mean_r) * g).norm_squared())
+                    .map(|p| {
+                        let (l, r) = residuals(p);
+                        (l - r * g).norm_squared()
+                    })
                     .sum();
                 let r2 = if ss_tot > 0.0 {
                     1.0 - ss_res / ss_tot
@@ -281,7 +333,8 @@ impl HeadMotionDetector {
                 };
                 let flagged = rms_head > self.params.min_head_speed
                     && r2 > self.params.r2_threshold
-                    && g > 0.0;
+                    && g > 0.0
+                    && g <= self.params.max_gain;
                 HeadMotionState {
                     flagged,
                     r2: Some(r2),
