@@ -4,11 +4,13 @@
 //! `cargo run --release -p farhand-gesture --example report -- [--seed 0] [--sets all|singles|NAME,NAME]
 //!    [--train-players N] [--train-repeats N] [--epochs N]`
 //!
-//! With `--game`, plays the finger-guessing game with the committed model against the held-out
-//! synthetic players instead and prints that report.
+//! With `--game`, plays the finger-guessing game with the committed model (or the model file
+//! given by `--model PATH`) against the held-out synthetic players instead and prints that
+//! report.
 
 use farhand_gesture::features::FeatureSet;
 use farhand_gesture::game::GameParams;
+use farhand_gesture::lstm::LstmModel;
 use farhand_gesture::report::{SynthExperiment, feature_set_report, game_report};
 use farhand_gesture::train::bundled_hand_model;
 
@@ -16,6 +18,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut seed = 0u64;
     let mut sets = FeatureSet::all_combinations();
     let mut game = false;
+    let mut model_path: Option<String> = None;
     let mut experiment = SynthExperiment::default();
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
@@ -36,6 +39,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 };
             }
             "--game" => game = true,
+            "--model" => model_path = Some(args.next().ok_or("--model needs a path")?),
             "--train-players" => {
                 experiment.train_players = args
                     .next()
@@ -56,7 +60,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     experiment.seed = seed;
     if game {
-        let r = game_report(&bundled_hand_model()?, &experiment, &GameParams::default())?;
+        let model = match &model_path {
+            Some(p) => LstmModel::from_bytes(&std::fs::read(p)?)?,
+            None => bundled_hand_model()?,
+        };
+        let r = game_report(&model, &experiment, &GameParams::default())?;
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(());
     }

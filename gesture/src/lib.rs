@@ -18,6 +18,12 @@
 //!                        (commits the robot's winning shape before the operator's hand settles)
 //! ```
 //!
+//! Labels follow the paper's stages of a throw (§II.E, Fig. 7; [`synth::Stage`]): a window is
+//! trained with the gesture the throw completes once its last frame has left the original stage
+//! (a third of the way), and with the start shape before; "none" is a relaxed hand that does not
+//! throw (see [`synth`] for why a fist opening half-way is not "none"). Training draws new
+//! throws of the training players for every epoch and decays the learning rate on a cosine.
+//!
 //! The crate is pure: no files, no clock (times are arguments), no printing. Training is
 //! deterministic for a seed: initial weights and batch order come from `ChaCha8Rng`, and the same
 //! seed gives the same model bytes.
@@ -50,7 +56,8 @@ pub enum Shape {
     Scissors,
     /// Index finger out.
     Point,
-    /// No particular shape (a relaxed hand).
+    /// No throw: a relaxed, half-bent hand at rest (see [`synth`] for why a fist opening
+    /// half-way is not "none").
     None,
 }
 

@@ -8,7 +8,10 @@
 //! * [`fit`] trains with `candle-nn`'s LSTM and AdamW on the CPU. The initial weights
 //!   (PyTorch's `U(-1/sqrt(H), 1/sqrt(H))`) and the batch order come from a `ChaCha8Rng` seeded by
 //!   [`LstmParams::seed`]; candle's own initialisers use an unseeded generator, so every variable
-//!   is overwritten before the first step. Same seed and data, same model bytes.
+//!   is overwritten before the first step. Same seed and data, same model bytes. The learning
+//!   rate follows [`LrSchedule`] (a cosine decay by default), optional dropout on the last
+//!   hidden state draws its masks from the same generator, and [`fit_resampled`] takes fresh
+//!   windows for each epoch (new throws from the generator).
 //! * [`LstmModel`] runs inference in plain `f32` loops over the trained weights: one step is
 //!   `4H x (D + H)` multiply-adds over `[W_ih | W_hh]` rows (the recurrent half skipped on the
 //!   first step, where h = 0), and this avoids candle's per-operation allocations in the
@@ -54,6 +57,41 @@ pub struct LstmParams {
     pub weight_decay: f64,
     /// Seed of the initial weights and batch order.
     pub seed: u64,
+    /// How the learning rate changes over the steps (files written before the field existed
+    /// were trained at a constant rate).
+    #[serde(default)]
+    pub schedule: LrSchedule,
+    /// Dropout rate on the last hidden state during training (inverted dropout: kept units are
+    /// scaled by `1 / (1 - p)`; inference uses every unit). The masks come from the seeded
+    /// generator, so training stays deterministic. Files without the field were trained without.
+    #[serde(default)]
+    pub dropout: f32,
+}
+
+/// Learning-rate schedule of [`fit`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// `learning_rate` at every step.
+    #[default]
+    Constant,
+    /// Half a cosine from `learning_rate` at the first step down to zero after the last
+    /// (`lr_k = lr * (1 + cos(pi * k / steps)) / 2`): large steps early, and small ones at the
+    /// end so that the final weights are not taken from the middle of a noisy step.
+    Cosine,
+}
+
+impl LrSchedule {
+    /// Learning rate at step `k` of `steps` for a base rate `lr`.
+    pub fn rate(self, lr: f64, k: usize, steps: usize) -> f64 {
+        match self {
+            LrSchedule::Constant => lr,
+            LrSchedule::Cosine => {
+                let x = k as f64 / steps.max(1) as f64;
+                lr * 0.5 * (1.0 + (std::f64::consts::PI * x.min(1.0)).cos())
+            }
+        }
+    }
 }
 
 impl Default for LstmParams {
@@ -65,6 +103,8 @@ impl Default for LstmParams {
             learning_rate: 3e-3,
             weight_decay: 1e-4,
             seed: 0,
+            schedule: LrSchedule::Cosine,
+            dropout: 0.0,
         }
     }
 }
@@ -84,6 +124,11 @@ impl LstmParams {
         }
         let lr_ok = self.learning_rate.is_finite() && self.learning_rate > 0.0;
         let wd_ok = self.weight_decay.is_finite() && self.weight_decay >= 0.0;
+        if !(0.0..0.95).contains(&self.dropout) {
+            return Err(GestureError::InvalidParam(
+                "dropout must be in [0, 0.95)".into(),
+            ));
+        }
         if !(lr_ok && wd_ok) {
             return Err(GestureError::InvalidParam(
                 "learning_rate must be positive and weight_decay non-negative".into(),
@@ -141,8 +186,11 @@ pub struct ModelSpec {
 /// Training summary.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainMetrics {
-    /// Training windows.
+    /// Training windows (of the first epoch when later epochs are resampled).
     pub samples: usize,
+    /// Windows trained on over all epochs (`samples x epochs` without resampling).
+    #[serde(default)]
+    pub windows_seen: usize,
     /// AdamW steps taken.
     pub steps: usize,
     /// Mean cross-entropy of each epoch.
@@ -474,11 +522,50 @@ pub fn fit(
     data: &SequenceSet,
     spec: &ModelSpec,
 ) -> Result<(LstmModel, TrainMetrics), GestureError> {
-    params.check()?;
-    let (t, d, h, c) = (data.seq_len, data.dim, params.hidden, spec.classes.len());
+    fit_resampled(params, data, spec, |_| Ok(None))
+}
+
+fn check_set(data: &SequenceSet, c: usize) -> Result<(), GestureError> {
     if data.is_empty() {
         return Err(GestureError::Data("no training windows".into()));
     }
+    if data.labels.iter().any(|&l| l as usize >= c) {
+        return Err(GestureError::Data("a label is not a class index".into()));
+    }
+    if data.inputs.iter().any(|v| !v.is_finite()) {
+        return Err(GestureError::Data("non-finite training feature".into()));
+    }
+    Ok(())
+}
+
+fn normalise(data: &SequenceSet, mean: &[f32], std: &[f32]) -> Vec<f32> {
+    data.inputs
+        .chunks_exact(data.dim)
+        .flat_map(|f| {
+            f.iter()
+                .zip(mean.iter().zip(std))
+                .map(|(x, (m, s))| (x - m) / s)
+        })
+        .collect()
+}
+
+/// [`fit`] with fresh windows for later epochs: before each epoch `e >= 1`, `resample(e)` may
+/// return a new set (same window length and features) that replaces the current one, or `None`
+/// to keep it. The input normalisation and the reported training accuracy come from `first`.
+/// With a generator behind `resample`, every epoch sees new throws at the same cost per step,
+/// so the network cannot memorise the noise of a fixed sample.
+pub fn fit_resampled<F>(
+    params: &LstmParams,
+    first: &SequenceSet,
+    spec: &ModelSpec,
+    mut resample: F,
+) -> Result<(LstmModel, TrainMetrics), GestureError>
+where
+    F: FnMut(usize) -> Result<Option<SequenceSet>, GestureError>,
+{
+    params.check()?;
+    let data = first;
+    let (t, d, h, c) = (data.seq_len, data.dim, params.hidden, spec.classes.len());
     if !(1..=MAX_SEQ_LEN).contains(&t)
         || !(1..=MAX_DIM).contains(&d)
         || !(2..=MAX_CLASSES).contains(&c)
@@ -487,22 +574,10 @@ pub fn fit(
             "window, feature or class count out of range".into(),
         ));
     }
-    if data.labels.iter().any(|&l| l as usize >= c) {
-        return Err(GestureError::Data("a label is not a class index".into()));
-    }
-    if data.inputs.iter().any(|v| !v.is_finite()) {
-        return Err(GestureError::Data("non-finite training feature".into()));
-    }
+    check_set(data, c)?;
     let (mean, std) = normalisation(data);
-    let normed: Vec<f32> = data
-        .inputs
-        .chunks_exact(d)
-        .flat_map(|f| {
-            (0..d)
-                .map(|k| (f[k] - mean[k]) / std[k])
-                .collect::<Vec<_>>()
-        })
-        .collect();
+    let mut normed = normalise(data, &mean, &std);
+    let mut labels = data.labels.clone();
 
     let dev = Device::Cpu;
     let varmap = VarMap::new();
@@ -534,14 +609,30 @@ pub fn fit(
         },
     )?;
 
-    let n = data.len();
-    let mut order: Vec<usize> = (0..n).collect();
+    let total_steps = params.epochs * data.len().div_ceil(params.batch_size);
     let mut loss_per_epoch = Vec::with_capacity(params.epochs);
     let mut steps = 0;
+    let mut samples = 0;
     let w = t * d;
     let mut buf = Vec::with_capacity(params.batch_size * w);
     let mut lab = Vec::with_capacity(params.batch_size);
-    for _ in 0..params.epochs {
+    for epoch in 0..params.epochs {
+        if epoch > 0
+            && let Some(next) = resample(epoch)?
+        {
+            if next.seq_len != t || next.dim != d {
+                return Err(GestureError::Data(format!(
+                    "resampled windows are {} x {}, expected {t} x {d}",
+                    next.seq_len, next.dim
+                )));
+            }
+            check_set(&next, c)?;
+            normed = normalise(&next, &mean, &std);
+            labels = next.labels;
+        }
+        let n = labels.len();
+        samples += n;
+        let mut order: Vec<usize> = (0..n).collect();
         for i in (1..n).rev() {
             let j = rng.random_range(0..=i);
             order.swap(i, j);
@@ -552,7 +643,7 @@ pub fn fit(
             lab.clear();
             for &i in batch {
                 buf.extend_from_slice(&normed[i * w..(i + 1) * w]);
-                lab.push(data.labels[i]);
+                lab.push(labels[i]);
             }
             let x = Tensor::from_slice(&buf, (batch.len(), t, d), &dev)?;
             let y = Tensor::from_slice(&lab, batch.len(), &dev)?;
@@ -560,8 +651,29 @@ pub fn fit(
             let last = states
                 .last()
                 .ok_or_else(|| GestureError::Backend("empty sequence".into()))?;
-            let logits = head.forward(last.h())?;
+            let hidden = if params.dropout > 0.0 {
+                let keep = 1.0 - params.dropout;
+                let mask: Vec<f32> = (0..batch.len() * h)
+                    .map(|_| {
+                        if rng.random::<f32>() < keep {
+                            1.0 / keep
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
+                last.h()
+                    .mul(&Tensor::from_vec(mask, (batch.len(), h), &dev)?)?
+            } else {
+                last.h().clone()
+            };
+            let logits = head.forward(&hidden)?;
             let loss = candle_nn::loss::cross_entropy(&logits, &y)?;
+            opt.set_learning_rate(
+                params
+                    .schedule
+                    .rate(params.learning_rate, steps, total_steps),
+            );
             opt.backward_step(&loss)?;
             total += f64::from(loss.to_scalar::<f32>()?) * batch.len() as f64;
             steps += 1;
@@ -614,11 +726,13 @@ pub fn fit(
             "training diverged (non-finite weights)".into(),
         ));
     }
+    // accuracy on the first epoch's windows (also the fixed set of a plain `fit`)
     let train_accuracy = model.evaluate(data)?.accuracy();
     Ok((
         model,
         TrainMetrics {
-            samples: n,
+            samples: data.len(),
+            windows_seen: samples,
             steps,
             loss_per_epoch,
             train_accuracy,
@@ -666,6 +780,8 @@ mod tests {
             learning_rate: 0.02,
             weight_decay: 0.0,
             seed,
+            schedule: LrSchedule::Cosine,
+            dropout: 0.0,
         }
     }
 
@@ -675,6 +791,44 @@ mod tests {
         assert!(m.loss_per_epoch.last().unwrap() < &m.loss_per_epoch[0]);
         let acc = model.evaluate(&toy(64, 2)).unwrap().accuracy();
         assert!(acc > 0.95, "held-out accuracy {acc}");
+    }
+
+    #[test]
+    fn cosine_schedule_decays_from_the_rate_to_zero() {
+        let s = LrSchedule::Cosine;
+        assert!((s.rate(0.01, 0, 100) - 0.01).abs() < 1e-15);
+        assert!((s.rate(0.01, 50, 100) - 0.005).abs() < 1e-12);
+        assert!(s.rate(0.01, 100, 100).abs() < 1e-15);
+        let rates: Vec<f64> = (0..=100).map(|k| s.rate(0.01, k, 100)).collect();
+        assert!(rates.windows(2).all(|w| w[1] <= w[0]));
+        assert_eq!(LrSchedule::Constant.rate(0.01, 99, 100), 0.01);
+    }
+
+    #[test]
+    fn dropout_training_is_deterministic_and_checked() {
+        let data = toy(48, 3);
+        let p = LstmParams {
+            dropout: 0.3,
+            ..tiny(7)
+        };
+        let a = fit(&p, &data, &spec()).unwrap().0.to_bytes().unwrap();
+        let b = fit(&p, &data, &spec()).unwrap().0.to_bytes().unwrap();
+        let c = fit(&tiny(7), &data, &spec()).unwrap().0.to_bytes().unwrap();
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+        let bad = LstmParams {
+            dropout: 1.0,
+            ..tiny(7)
+        };
+        assert!(bad.check().is_err());
+    }
+
+    #[test]
+    fn meta_without_the_newer_fields_reads_as_constant_rate_without_dropout() {
+        let old = r#"{"hidden":100,"epochs":20,"batch_size":64,"learning_rate":0.003,"weight_decay":0.0001,"seed":0}"#;
+        let p: LstmParams = serde_json::from_str(old).unwrap();
+        assert_eq!(p.schedule, LrSchedule::Constant);
+        assert_eq!(p.dropout, 0.0);
     }
 
     #[test]

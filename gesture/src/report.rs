@@ -12,9 +12,9 @@
 use crate::dataset::{WindowParams, trial_features, windows_from_trials};
 use crate::features::FeatureSet;
 use crate::keypoint::{KEYPOINT_CLASSES, keypoint_set, parse_keypoint_csv, split_held_out};
-use crate::lstm::{InputKind, LstmModel, LstmParams, ModelSpec, TrainMetrics, fit};
+use crate::lstm::{InputKind, LstmModel, LstmParams, ModelSpec, TrainMetrics, fit, fit_resampled};
 use crate::metrics::Confusion;
-use crate::synth::{SynthParams, Trial};
+use crate::synth::{Speed, Stage, SynthParams, Trial};
 use crate::{GestureError, Shape};
 use serde::{Deserialize, Serialize};
 
@@ -60,6 +60,10 @@ pub struct SynthExperiment {
     pub window: WindowParams,
     /// LSTM training parameters (its seed is replaced by `seed`).
     pub lstm: LstmParams,
+    /// Draw new throws of the training players for every epoch (`SynthParams::draw` = epoch)
+    /// instead of repeating the first draw: more data from the generator at the same cost.
+    #[serde(default)]
+    pub fresh_throws: bool,
 }
 
 impl Default for SynthExperiment {
@@ -75,30 +79,37 @@ impl Default for SynthExperiment {
                 epochs: 20,
                 ..LstmParams::default()
             },
+            fresh_throws: true,
         }
     }
 }
 
 impl SynthExperiment {
-    fn synth(&self, first: u32, players: u32, repeats: u32) -> SynthParams {
+    fn synth(&self, first: u32, players: u32, repeats: u32, draw: u64) -> SynthParams {
         SynthParams {
             seed: self.seed,
             first_player: first,
             players,
             repeats,
+            draw,
             ..SynthParams::default()
         }
     }
 
-    /// The training trials.
+    /// The training trials (of the first epoch when `fresh_throws`).
     pub fn train_trials(&self) -> Result<Vec<Trial>, GestureError> {
-        self.synth(0, self.train_players, self.train_repeats)
+        self.train_trials_of(0)
+    }
+
+    /// The training trials of draw `draw` (the throws of epoch `draw` when `fresh_throws`).
+    pub fn train_trials_of(&self, draw: u64) -> Result<Vec<Trial>, GestureError> {
+        self.synth(0, self.train_players, self.train_repeats, draw)
             .generate()
     }
 
     /// The held-out trials (players the training never saw).
     pub fn test_trials(&self) -> Result<Vec<Trial>, GestureError> {
-        self.synth(self.train_players, self.test_players, self.test_repeats)
+        self.synth(self.train_players, self.test_players, self.test_repeats, 0)
             .generate()
     }
 
@@ -124,7 +135,12 @@ impl SynthExperiment {
             seed: self.seed,
             ..self.lstm.clone()
         };
-        fit(&params, &data, &spec)
+        if !self.fresh_throws {
+            return fit(&params, &data, &spec);
+        }
+        fit_resampled(&params, &data, &spec, |epoch| {
+            windows_from_trials(&self.train_trials_of(epoch as u64)?, &window).map(Some)
+        })
     }
 }
 
@@ -233,6 +249,185 @@ pub fn early_curve(model: &LstmModel, trials: &[Trial]) -> Result<EarlyCurve, Ge
         never_correct: never,
         transitions: count,
         completion: MethodReport::from_confusion("lstm", &conf),
+    })
+}
+
+/// One window's prediction in [`MissedThrow`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WindowPrediction {
+    /// Frame the window ends at.
+    pub end: usize,
+    /// The paper's stage at that frame.
+    pub stage: Stage,
+    /// The class the window is trained with ([`Trial::label_at`]).
+    pub label: Shape,
+    /// The model's class.
+    pub predicted: Shape,
+    /// Its probability.
+    pub confidence: f32,
+}
+
+/// A transition the model gets wrong at completion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MissedThrow {
+    /// Player index.
+    pub player: u32,
+    /// Shape of the original stage.
+    pub start: Shape,
+    /// Shape completed.
+    pub target: Shape,
+    /// Speed class.
+    pub speed: Speed,
+    /// Frames of the transition.
+    pub transition_len: usize,
+    /// The prediction at completion.
+    pub predicted: Shape,
+    /// Every window of the trial.
+    pub windows: Vec<WindowPrediction>,
+}
+
+/// Completion errors of one group of transitions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ErrorGroup {
+    /// Group name, e.g. `rock->none` or `fast`.
+    pub group: String,
+    /// Transitions in the group.
+    pub transitions: usize,
+    /// Transitions wrong at completion.
+    pub wrong: usize,
+}
+
+/// Predictions of the windows ending in one stage, against the completed gesture.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StageRow {
+    /// The stage of the window's last frame.
+    pub stage: Stage,
+    /// Windows (transitions whose start shape differs from the target only).
+    pub windows: usize,
+    /// Share predicted as the target.
+    pub target: f64,
+    /// Share predicted as the start shape.
+    pub start: f64,
+}
+
+/// Where a model's errors on synthetic throws are.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ErrorReport {
+    /// Completion scores.
+    pub completion: MethodReport,
+    /// Errors by start and target shape.
+    pub by_start_target: Vec<ErrorGroup>,
+    /// Errors by speed.
+    pub by_speed: Vec<ErrorGroup>,
+    /// Window predictions by stage.
+    pub by_stage: Vec<StageRow>,
+    /// The transitions wrong at completion.
+    pub missed: Vec<MissedThrow>,
+}
+
+/// Lists where `model` goes wrong on `trials`: completion errors by start/target and speed,
+/// predictions by stage, and every window of each transition missed at completion.
+pub fn error_report(model: &LstmModel, trials: &[Trial]) -> Result<ErrorReport, GestureError> {
+    let wp = model_window(model)?;
+    let t = wp.seq_len;
+    let mut conf = Confusion::new(Shape::ALL.len());
+    let mut pairs: Vec<ErrorGroup> = Vec::new();
+    let mut speeds: Vec<ErrorGroup> = Speed::ALL
+        .iter()
+        .map(|s| ErrorGroup {
+            group: format!("{s:?}").to_lowercase(),
+            transitions: 0,
+            wrong: 0,
+        })
+        .collect();
+    let stages = [Stage::Original, Stage::Intermediate, Stage::Completion];
+    let mut stage_counts = [(0usize, 0usize, 0usize); 3];
+    let mut missed = Vec::new();
+    let mut window = Vec::new();
+    for trial in trials {
+        let feats = trial_features(trial, &wp)?;
+        if trial.transition_start < t || trial.completion_frame() >= feats.len() {
+            return Err(GestureError::InvalidParam(
+                "trials need at least T frames before the transition".into(),
+            ));
+        }
+        let mut windows = Vec::new();
+        for end in t..feats.len() {
+            window.clear();
+            for f in &feats[end + 1 - t..=end] {
+                window.extend_from_slice(f);
+            }
+            let (k, p) = model.predict(&window)?;
+            let predicted = Shape::from_index(k).unwrap_or(Shape::None);
+            let stage = trial.stage_at(end);
+            if trial.start != trial.target && end >= trial.transition_start {
+                let c = &mut stage_counts[stages.iter().position(|&s| s == stage).unwrap_or(0)];
+                c.0 += 1;
+                c.1 += usize::from(predicted == trial.target);
+                c.2 += usize::from(predicted == trial.start);
+            }
+            windows.push(WindowPrediction {
+                end,
+                stage,
+                label: trial.label_at(end),
+                predicted,
+                confidence: p,
+            });
+        }
+        let at = windows
+            .iter()
+            .find(|w| w.end == trial.completion_frame())
+            .map_or(Shape::None, |w| w.predicted);
+        conf.add(trial.target.index(), at.index());
+        let wrong = at != trial.target;
+        let name = format!("{}->{}", trial.start.name(), trial.target.name());
+        match pairs.iter_mut().find(|g| g.group == name) {
+            Some(g) => {
+                g.transitions += 1;
+                g.wrong += usize::from(wrong);
+            }
+            None => pairs.push(ErrorGroup {
+                group: name,
+                transitions: 1,
+                wrong: usize::from(wrong),
+            }),
+        }
+        if let Some(g) = Speed::ALL
+            .iter()
+            .position(|&s| s == trial.speed)
+            .and_then(|i| speeds.get_mut(i))
+        {
+            g.transitions += 1;
+            g.wrong += usize::from(wrong);
+        }
+        if wrong {
+            missed.push(MissedThrow {
+                player: trial.player,
+                start: trial.start,
+                target: trial.target,
+                speed: trial.speed,
+                transition_len: trial.transition_len,
+                predicted: at,
+                windows,
+            });
+        }
+    }
+    let share = |a: usize, n: usize| if n == 0 { 0.0 } else { a as f64 / n as f64 };
+    Ok(ErrorReport {
+        completion: MethodReport::from_confusion("lstm", &conf),
+        by_start_target: pairs,
+        by_speed: speeds,
+        by_stage: stages
+            .iter()
+            .zip(stage_counts)
+            .map(|(&stage, (n, tgt, st))| StageRow {
+                stage,
+                windows: n,
+                target: share(tgt, n),
+                start: share(st, n),
+            })
+            .collect(),
+        missed,
     })
 }
 
@@ -589,6 +784,27 @@ mod tests {
             c.completion.confusion.iter().flatten().sum::<u32>() as usize,
             test.len()
         );
+    }
+
+    #[test]
+    fn error_report_accounts_for_every_transition() {
+        let exp = tiny();
+        let (model, _) = exp.train(FeatureSet::from_mask(6)).unwrap();
+        let test = exp.test_trials().unwrap();
+        let r = error_report(&model, &test).unwrap();
+        let curve = early_curve(&model, &test).unwrap();
+        assert_eq!(r.completion, curve.completion);
+        let n: usize = r.by_start_target.iter().map(|g| g.transitions).sum();
+        assert_eq!(n, test.len());
+        let wrong: usize = r.by_speed.iter().map(|g| g.wrong).sum();
+        assert_eq!(wrong, r.missed.len());
+        let right: u32 = (0..5).map(|i| r.completion.confusion[i][i]).sum();
+        assert_eq!(r.missed.len(), test.len() - right as usize);
+        assert_eq!(r.by_stage.len(), 3);
+        for m in &r.missed {
+            assert_ne!(m.predicted, m.target);
+            assert!(m.windows.iter().any(|w| w.stage == Stage::Completion));
+        }
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //!   trial: start shape (rock fist, or a relaxed hand) ── hold ── transition ── hold
 //!                      original stage            intermediate        completion stage
 //!        │             (pre-roll frames)         (2-6 frames: fast 2-3, medium 4, slow 5-6)
+//!        │   target "none": no throw; the relaxed hand rests and drifts by <= 0.1 of a curl
 //!   pose (finger curls, spreads, thumb curl) ─> local joints ─> random rigid placement + drift
 //!        ─> tracker noise (Gaussian per joint, rare jumps) ─> 25 WebXR joints per frame
 //! ```
@@ -16,6 +17,19 @@
 //! (MCP 83°, PIP 100°, DIP 63° at full curl) after an abduction (spread) about z; the thumb
 //! blends its three segment directions between an open and an across-the-palm pose. Left-handed
 //! players are mirrored in x and reported as [`Handedness::Left`].
+//!
+//! # The "none" class
+//!
+//! The paper's data has no "none": every trial starts at the original stage (a fist) and is
+//! labelled, from its first moving frame, by the gesture it completes. A relaxed, half-bent hand
+//! is what the paper's Fig. 7(c)-(d) shows as the intermediate stage of rock -> paper ("the five
+//! fingers clearly show different degrees of openness"), so a fist that opens half-way and
+//! stops cannot be told from the start of a paper throw until the frame after it stops; labelling
+//! such a window "none" would contradict the paper's labels for the same frames. Here "none"
+//! therefore means *no throw*: a trial with target `None` starts from a relaxed hand and stays
+//! relaxed, drifting by at most [`RELAXED_DRIFT`] per curl over its "transition"
+//! ([`Player::relaxed_drift`]). A relaxed hand can still be the original stage of any throw
+//! (`relaxed_start`), and those frames are labelled `None` until the throw starts.
 
 use crate::features::{Handedness, Joints, joint};
 use crate::{GestureError, Shape};
@@ -24,6 +38,13 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 const FLEX_GAIN: [f32; 3] = [1.45, 1.75, 1.1];
+
+/// Finger curls of a relaxed ("none") hand.
+pub const RELAXED_CURL: std::ops::Range<f32> = 0.3..0.65;
+/// Thumb curl of a relaxed hand.
+pub const RELAXED_THUMB: std::ops::Range<f32> = 0.2..0.55;
+/// Largest change of a curl while a relaxed hand drifts through one "none" trial.
+pub const RELAXED_DRIFT: f32 = 0.1;
 
 /// A standard normal sample (Box-Muller; the workspace's `rand` has no distributions).
 pub(crate) fn normal<R: Rng>(rng: &mut R) -> f32 {
@@ -282,20 +303,34 @@ impl Player {
         }
     }
 
+    /// Where a resting relaxed hand `from` drifts to: each curl and the thumb move by at most
+    /// [`RELAXED_DRIFT`] within the relaxed ranges, each spread by at most a third of that.
+    pub fn relaxed_drift<R: Rng>(&self, from: &Pose, rng: &mut R) -> Pose {
+        let d = RELAXED_DRIFT;
+        let mut p = *from;
+        for k in 0..4 {
+            p.curls[k] =
+                (p.curls[k] + rng.random_range(-d..d)).clamp(RELAXED_CURL.start, RELAXED_CURL.end);
+            p.spreads[k] += rng.random_range(-d..d) / 3.0;
+        }
+        p.thumb = (p.thumb + rng.random_range(-d..d)).clamp(RELAXED_THUMB.start, RELAXED_THUMB.end);
+        p
+    }
+
     /// A noisy instance of `shape` in this player's style.
     pub fn pose<R: Rng>(&self, shape: Shape, rng: &mut R) -> Pose {
         let mut p = Pose::canonical(shape);
         let jitter = |rng: &mut R, sd: f32| normal(rng) * sd;
         for k in 0..4 {
             p.curls[k] = match shape {
-                Shape::None => rng.random_range(0.3f32..0.65),
+                Shape::None => rng.random_range(RELAXED_CURL),
                 _ if p.curls[k] > 0.5 => self.fist_curl + jitter(rng, 0.04),
                 _ => self.open_curl + jitter(rng, 0.03).abs(),
             };
             p.spreads[k] = p.spreads[k] * self.spread_scale + jitter(rng, 0.03);
         }
         p.thumb = match shape {
-            Shape::None => rng.random_range(0.2f32..0.55),
+            Shape::None => rng.random_range(RELAXED_THUMB),
             _ => (p.thumb + jitter(rng, 0.05)).clamp(0.0, 1.0),
         };
         p
@@ -323,6 +358,10 @@ pub struct SynthParams {
     pub left_fraction: f32,
     /// Probability that a trial starts from a relaxed hand instead of a fist.
     pub relaxed_start: f32,
+    /// Draw of the throws: the same players (hands, styles, noise) with other throws for
+    /// another value (0 is the original draw).
+    #[serde(default)]
+    pub draw: u64,
 }
 
 impl Default for SynthParams {
@@ -337,6 +376,7 @@ impl Default for SynthParams {
             post_frames: 3,
             left_fraction: 0.2,
             relaxed_start: 0.3,
+            draw: 0,
         }
     }
 }
@@ -378,8 +418,11 @@ impl SynthParams {
         let mut trials = Vec::new();
         for pi in self.first_player..self.first_player + self.players {
             let player = Player::new(self.seed, pi, self.left_fraction);
-            let mut rng =
-                ChaCha8Rng::seed_from_u64(self.seed.wrapping_add(0x5151) ^ u64::from(pi) << 20);
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                self.seed.wrapping_add(0x5151)
+                    ^ u64::from(pi) << 20
+                    ^ self.draw.wrapping_mul(0xD1B5_4A32_D192_ED03),
+            );
             for &target in &self.targets {
                 for speed in Speed::ALL {
                     for _ in 0..self.repeats {
@@ -389,6 +432,41 @@ impl SynthParams {
             }
         }
         Ok(trials)
+    }
+}
+
+/// How far the pose has moved from the start shape to the target at frame `t` of a trial whose
+/// transition starts at `start` and takes `len` frames: a smoothstep over the transition
+/// (0 before it, 1 from its last frame on).
+pub fn pose_progress(t: usize, start: usize, len: usize) -> f32 {
+    let k = t as f32 - start as f32 + 1.0;
+    let u = (k / len.max(1) as f32).clamp(0.0, 1.0);
+    u * u * (3.0 - 2.0 * u)
+}
+
+/// The paper's three stages of a transition (§II.E, Fig. 7), by how far the pose has moved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Stage {
+    /// Close to the start shape: before the transition, or less than a third of the way.
+    Original,
+    /// A third to two thirds of the way: the fingers clearly show different degrees of openness.
+    Intermediate,
+    /// More than two thirds of the way, and the hold after it.
+    Completion,
+}
+
+impl Stage {
+    /// The stage of a pose `progress` in `[0, 1]` (thirds of the way, the paper's Fig. 7 shows
+    /// two frames per stage).
+    pub fn of_progress(progress: f32) -> Stage {
+        if progress < 1.0 / 3.0 {
+            Stage::Original
+        } else if progress <= 2.0 / 3.0 {
+            Stage::Intermediate
+        } else {
+            Stage::Completion
+        }
     }
 }
 
@@ -422,13 +500,20 @@ impl Trial {
         params: &SynthParams,
         rng: &mut R,
     ) -> Trial {
-        let start = if rng.random::<f32>() < params.relaxed_start {
+        let relaxed = rng.random::<f32>() < params.relaxed_start;
+        // "none" is a hand that does not throw: it rests relaxed and only drifts (see
+        // `Player::relaxed_drift`); the other targets start from a fist or a relaxed hand.
+        let start = if relaxed || target == Shape::None {
             Shape::None
         } else {
             Shape::Rock
         };
         let from = player.pose(start, rng);
-        let to = player.pose(target, rng);
+        let to = if target == Shape::None {
+            player.relaxed_drift(&from, rng)
+        } else {
+            player.pose(target, rng)
+        };
         let n = speed.frames(rng);
         let total = params.pre_frames + n + params.post_frames;
         // placement: about 40 cm in front of the head, any yaw, moderate pitch and roll
@@ -444,9 +529,7 @@ impl Trial {
         let spin: [f32; 3] = std::array::from_fn(|_| normal(rng) * 0.02);
         let mut frames = Vec::with_capacity(total);
         for t in 0..total {
-            let k = t as f32 - params.pre_frames as f32 + 1.0;
-            let u = (k / n as f32).clamp(0.0, 1.0);
-            let progress = u * u * (3.0 - 2.0 * u);
+            let progress = pose_progress(t, params.pre_frames, n);
             let pose = from.lerp(&to, progress);
             let mut local = player.hand.joints(&pose);
             if player.handedness == Handedness::Left {
@@ -492,13 +575,27 @@ impl Trial {
         self.transition_start + self.transition_len - 1
     }
 
-    /// The class a window ending at frame `t` is labelled with: the target once the transition
-    /// has started, else the start shape.
+    /// How far the pose has moved towards the target at frame `t` ([`pose_progress`]).
+    pub fn pose_progress_at(&self, t: usize) -> f32 {
+        pose_progress(t, self.transition_start, self.transition_len)
+    }
+
+    /// The paper's stage at frame `t`.
+    pub fn stage_at(&self, t: usize) -> Stage {
+        Stage::of_progress(self.pose_progress_at(t))
+    }
+
+    /// The class a window ending at frame `t` is trained with: the target (the completed
+    /// gesture, as the paper labels its samples) once the hand has left the original stage, else
+    /// the start shape. A window that ends in the original stage shows a hand still "similar to"
+    /// the start shape (the first frame of a slow throw moves a finger by less than the tracker
+    /// noise), so it carries no evidence of the target; labelling it with the target would teach
+    /// the network to call a held fist with a twitching finger "point".
     pub fn label_at(&self, t: usize) -> Shape {
-        if self.progress_at(t) > 0.0 {
-            self.target
-        } else {
+        if self.stage_at(t) == Stage::Original {
             self.start
+        } else {
+            self.target
         }
     }
 }
@@ -521,6 +618,18 @@ mod tests {
         let p0 = Player::new(0, 0, 0.2);
         let p1 = Player::new(0, 1, 0.2);
         assert_ne!(p0.hand, p1.hand);
+        // another draw: the same players, other throws
+        let c = SynthParams {
+            draw: 1,
+            ..p.clone()
+        }
+        .generate()
+        .unwrap();
+        assert_eq!(c.len(), a.len());
+        assert!(a.iter().zip(&c).all(|(x, y)| x.player == y.player
+            && x.handedness == y.handedness
+            && x.target == y.target));
+        assert!(a.iter().zip(&c).any(|(x, y)| x.frames != y.frames));
     }
 
     #[test]
@@ -541,6 +650,60 @@ mod tests {
             assert_eq!(t.progress_at(t.transition_start - 1), 0.0);
             assert_eq!(t.progress_at(t.completion_frame()), 1.0);
             assert_eq!(t.label_at(t.completion_frame()), t.target);
+            assert_eq!(t.stage_at(t.completion_frame()), Stage::Completion);
+            assert_eq!(t.label_at(t.transition_start - 1), t.start);
+            // the original stage ends before a third of the way, whatever the speed
+            let stages: Vec<Stage> = (0..t.frames.len()).map(|f| t.stage_at(f)).collect();
+            assert!(stages.windows(2).all(|w| w[0] as u8 <= w[1] as u8));
+        }
+    }
+
+    #[test]
+    fn stages_split_the_way_in_thirds() {
+        // frames of the transition (start 6): the stage of each, by speed
+        let stages = |len: usize| -> Vec<Stage> {
+            (6..6 + len)
+                .map(|t| Stage::of_progress(pose_progress(t, 6, len)))
+                .collect()
+        };
+        use Stage::{Completion as C, Intermediate as I, Original as O};
+        assert_eq!(stages(2), [I, C]);
+        assert_eq!(stages(3), [O, C, C]);
+        assert_eq!(stages(4), [O, I, C, C]);
+        assert_eq!(stages(5), [O, I, I, C, C]);
+        assert_eq!(stages(6), [O, O, I, C, C, C]);
+        assert_eq!(pose_progress(5, 6, 4), 0.0);
+        assert_eq!(pose_progress(20, 6, 4), 1.0);
+    }
+
+    #[test]
+    fn none_trials_rest_relaxed_and_drift_little() {
+        let p = SynthParams {
+            players: 3,
+            repeats: 4,
+            ..SynthParams::default()
+        };
+        let trials = p.generate().unwrap();
+        let none: Vec<&Trial> = trials.iter().filter(|t| t.target == Shape::None).collect();
+        assert_eq!(none.len(), 3 * 3 * 4);
+        assert!(none.iter().all(|t| t.start == Shape::None));
+        // other throws still start from a fist or, sometimes, a relaxed hand
+        assert!(
+            trials
+                .iter()
+                .any(|t| t.target != Shape::None && t.start == Shape::None)
+        );
+        assert!(trials.iter().any(|t| t.start == Shape::Rock));
+        let player = Player::new(0, 0, 0.2);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        for _ in 0..200 {
+            let from = player.pose(Shape::None, &mut rng);
+            let to = player.relaxed_drift(&from, &mut rng);
+            for k in 0..4 {
+                assert!((to.curls[k] - from.curls[k]).abs() <= RELAXED_DRIFT);
+                assert!(RELAXED_CURL.contains(&to.curls[k]) || to.curls[k] == RELAXED_CURL.end);
+            }
+            assert!((to.thumb - from.thumb).abs() <= RELAXED_DRIFT);
         }
     }
 
