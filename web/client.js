@@ -272,7 +272,8 @@ function showStatus() {
   $('conn-dot').classList.toggle('ok', s.connected);
   $('conn-text').textContent = s.connected ? `${s.controller ? 'connected' : 'watching (another session controls the robot)'} · ${s.mode}` : `${s.link.phase || 'offline'} · ${s.mode}`;
   const l = s.link;
-  $('link').textContent = `rtt ${fmt(l.rtt_ms, 1, ' ms')} · loss ${l.loss == null ? '–' : (100 * l.loss).toFixed(1) + ' %'} · fitted ${l.fitted} · retransmitted ${l.retransmitted} · reconnects ${Math.max(0, l.connects - 1)}`;
+  // Figures from both ends: the server's session (its LinkStats) and this page's own.
+  $('link').textContent = `rtt ${fmt(l.rtt_ms, 1, ' ms')} · loss ${l.loss == null ? '–' : (100 * l.loss).toFixed(1) + ' %'} · fitted ${l.fitted}/${l.client_fitted} · retransmitted ${l.retransmitted}/${l.client_retransmitted} (server/here) · bad frames ${l.client_bad_frames} · reconnects ${Math.max(0, l.connects - 1)}`;
   const ee = s.ee_mm ? s.ee_mm.map((c) => c.toFixed(0)).join(', ') : '–';
   $('robot').textContent = `robot ${s.robot || robotId} · tool [${ee}] mm ${s.robot_flags.join(' ')}`;
   $('heard').textContent = s.heard || '–';
@@ -291,7 +292,42 @@ function showStatus() {
 }
 setInterval(showStatus, 200);
 
+// ---- the finger-guessing game: the server plays it (its hand-shape model predicts the
+// throw from the first frames; the robot's gripper answers). The page turns it on and off
+// and shows both hands' shapes and the score.
+const gameUrl = () => `/api/robots/${encodeURIComponent(robotId)}/game`;
+let gameOn = false;
+function showGame(g) {
+  gameOn = !!g.on;
+  $('game-toggle').textContent = gameOn ? 'Stop the game' : 'Play rock-paper-scissors';
+  $('game').hidden = !gameOn && !(g.rounds && g.rounds.length);
+  const v = g.view;
+  if (!v) { $('game').textContent = gameOn ? 'game on: make a fist to start a round' : ''; return; }
+  const shape = (s) => s || '–';
+  const p = v.phase || {};
+  const phase = p.phase === 'ready' ? 'fist seen: throw on the beat'
+    : p.phase === 'committed' ? `robot answered ${shape(p.robot)} (predicted your ${shape(p.predicted)})`
+    : 'make a fist to start a round';
+  const last = v.last_round ? ` · last: you ${v.last_round.operator}, robot ${v.last_round.robot} → ${v.last_round.outcome.replace('_', ' ')}${v.last_round.early ? ' (answered before your hand finished)' : ''}` : '';
+  const sc = v.score;
+  $('game').textContent = `${gameOn ? '' : '(stopped) '}you ${shape(v.operator_shape)} · robot ${shape(v.robot_shape)} · ${phase} · score robot ${sc.robot} : ${sc.operator} you, ${sc.draws} draws${last}`;
+}
+async function game(on) {
+  const r = await fetch(gameUrl(), {
+    method: on === undefined ? 'GET' : 'PUT',
+    headers: { 'content-type': 'application/json', ...(token ? { authorization: `Bearer ${token}` } : {}) },
+    body: on === undefined ? undefined : JSON.stringify({ on }),
+  });
+  const g = await r.json();
+  if (!r.ok) throw new Error(g.error || `HTTP ${r.status}`);
+  showGame(g);
+  return g;
+}
+$('game-toggle').addEventListener('click', () => game(!gameOn).catch((e) => { $('error').textContent = `game: ${e.message}`; }));
+setInterval(() => { if (gameOn) game().catch(() => {}); }, 250);
+
 window.farhand = {
+  game,
   say: (text) => transcript(String(text), true, 'test'),
   status,
   enterXR,

@@ -9,7 +9,7 @@
 //!             |  bytes / joint arrays / transcripts / view matrices      ^ frames to send, status JSON
 //!             v                                                           |
 //!   +-------------------------------- web::Client (wasm32 only) -----------------------------+
-//!   |  link::Link (sans-IO session: Hello/Welcome/Claim, resume, backoff, frame assembly)     |
+//!   |  link::Link (a protocol Session per socket: Hello/Welcome/Claim, resume, backoff)      |
 //!   |  hand (XR joints / desktop / replay -> HandFrame, RateGate)   transcript (one path)     |
 //!   |  calib (4-corner registration flow)   camera (orbit, mouse ray)                         |
 //!   |  scene (arm FK + plate + hands + paths + ghost + contacts -> instances) -> web::render  |

@@ -1,16 +1,19 @@
 //! Relay latency: operator hand frame -> server pipeline + hub -> robot motion target,
 //! against a loopback WebSocket echo round trip measured in the same run (both are two
-//! WebSocket hops between tasks of one process). Run: `cargo bench -p farhand-server
-//! --bench relay` (add `-- --json` for JSON).
+//! WebSocket hops between tasks of one process). Both bench peers run protocol sessions
+//! with Nagle off, as live peers do. Run: `cargo bench -p farhand-server --bench relay`
+//! (add `-- --json` for JSON).
 
 use std::time::{Duration, Instant};
 
 use farhand_protocol::message::{
     Claim, Hand, HandFrame, Hello, Pose, RobotState, Role, StatusFlags,
 };
-use farhand_protocol::{Frame, Message, channel};
+use farhand_protocol::session::Event;
+use farhand_protocol::{Message, channel};
 use farhand_server::config::ServerConfig;
 use farhand_server::hub::Hub;
+use farhand_server::wire::Wire;
 use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::Message as WsMessage;
 
@@ -39,9 +42,10 @@ async fn echo_baseline() -> Vec<f64> {
             }
         }
     });
-    let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/"))
-        .await
-        .unwrap();
+    let (mut ws, _) =
+        tokio_tungstenite::connect_async_with_config(format!("ws://{addr}/"), None, true)
+            .await
+            .unwrap();
     let payload = vec![7u8; 50];
     let mut out = Vec::with_capacity(N);
     for i in 0..N + WARMUP {
@@ -58,18 +62,70 @@ async fn echo_baseline() -> Vec<f64> {
     out
 }
 
-fn frame(ch: u8, seq: u32, m: Message) -> WsMessage {
-    WsMessage::Binary(Frame::new(ch, seq, m).to_bytes().into())
-}
-
-fn hello(role: Role, name: &str) -> Message {
-    Message::Hello(Hello {
+fn hello(role: Role, name: &str) -> Hello {
+    Hello {
         version: 1,
         role,
         token: "bench".into(),
         name: name.into(),
         resume: None,
-    })
+    }
+}
+
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A bench peer: a WebSocket (Nagle off, as the server's sockets) with a protocol
+/// session, as every live peer runs.
+struct Peer {
+    ws: Ws,
+    wire: Wire,
+}
+
+impl Peer {
+    async fn connect(url: String, hello: Hello) -> Peer {
+        let (ws, _) = tokio_tungstenite::connect_async_with_config(url, None, true)
+            .await
+            .unwrap();
+        let mut p = Peer {
+            ws,
+            wire: Wire::hello(tokio::time::Instant::now(), hello),
+        };
+        p.flush().await;
+        p
+    }
+
+    async fn flush(&mut self) {
+        for b in self.wire.transmit() {
+            self.ws.send(WsMessage::Binary(b.into())).await.unwrap();
+        }
+    }
+
+    async fn send(&mut self, ch: u8, m: Message) {
+        self.wire.send(ch, m).unwrap();
+        self.flush().await;
+    }
+
+    /// The messages delivered by the next WebSocket message.
+    async fn next(&mut self) -> Vec<Message> {
+        let Some(Ok(m)) = self.ws.next().await else {
+            panic!("connection closed");
+        };
+        if let WsMessage::Binary(b) = m {
+            self.wire.input(&b);
+        }
+        let out = self
+            .wire
+            .events()
+            .into_iter()
+            .filter_map(|e| match e {
+                Event::Message { message, .. } | Event::Fitted { message, .. } => Some(message),
+                _ => None,
+            })
+            .collect();
+        self.flush().await;
+        out
+    }
 }
 
 async fn relay() -> Vec<f64> {
@@ -92,14 +148,17 @@ async fn relay() -> Vec<f64> {
         None,
         std::future::pending(),
     ));
-    let (mut robot, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws/robot"))
+    let mut robot = Peer::connect(
+        format!("ws://{addr}/ws/robot"),
+        hello(Role::Robot, "bench-arm"),
+    )
+    .await;
+    while !robot
+        .next()
         .await
-        .unwrap();
-    robot
-        .send(frame(channel::CONTROL, 0, hello(Role::Robot, "bench-arm")))
-        .await
-        .unwrap();
-    let _welcome = robot.next().await.unwrap().unwrap();
+        .iter()
+        .any(|m| matches!(m, Message::Welcome(_)))
+    {}
     let st = RobotState {
         time_us: 0,
         joints: vec![0.0; 6],
@@ -111,34 +170,47 @@ async fn relay() -> Vec<f64> {
         },
     };
     robot
-        .send(frame(channel::STATE, 0, Message::RobotState(st.clone())))
-        .await
-        .unwrap();
-    let (mut op, _) = tokio_tungstenite::connect_async(format!("ws://{addr}/ws/operator"))
-        .await
-        .unwrap();
-    op.send(frame(
-        channel::CONTROL,
-        0,
+        .send(channel::STATE, Message::RobotState(st.clone()))
+        .await;
+    let mut op = Peer::connect(
+        format!("ws://{addr}/ws/operator"),
         hello(Role::Operator, "bench-op"),
-    ))
-    .await
-    .unwrap();
-    let _welcome = op.next().await.unwrap().unwrap();
-    op.send(frame(
+    )
+    .await;
+    while !op
+        .next()
+        .await
+        .iter()
+        .any(|m| matches!(m, Message::Welcome(_)))
+    {}
+    op.send(
         channel::CONTROL,
-        1,
         Message::Claim(Claim {
             robot_id: "bench-arm".into(),
             watch: false,
         }),
-    ))
-    .await
-    .unwrap();
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    // The operator's incoming side (claim result, state, stats) is drained in the background.
-    let (mut op_tx, mut op_rx) = op.split();
-    tokio::spawn(async move { while op_rx.next().await.is_some() {} });
+    )
+    .await;
+    while !op
+        .next()
+        .await
+        .iter()
+        .any(|m| matches!(m, Message::ClaimResult(_)))
+    {}
+    // The operator's incoming side (state, stats) is drained (and acknowledged) in the
+    // background; hand frames go in through a queue.
+    let (hand_tx, mut hand_rx) = tokio::sync::mpsc::channel::<Message>(16);
+    tokio::spawn(async move {
+        loop {
+            tokio::select! {
+                m = hand_rx.recv() => match m {
+                    Some(m) => op.send(channel::HAND, m).await,
+                    None => return,
+                },
+                _ = op.next() => {}
+            }
+        }
+    });
     let mut out = Vec::with_capacity(N);
     for i in 0..N + WARMUP {
         let h = HandFrame {
@@ -153,37 +225,21 @@ async fn relay() -> Vec<f64> {
         };
         if i % 100 == 0 {
             // A robot reports state continuously; it also keeps the session alive.
-            let m = Message::RobotState(st.clone());
             robot
-                .send(frame(channel::STATE, 1 + i as u32, m))
-                .await
-                .unwrap();
+                .send(channel::STATE, Message::RobotState(st.clone()))
+                .await;
         }
         let t = Instant::now();
-        op_tx
-            .send(frame(channel::HAND, i as u32, Message::HandFrame(h)))
-            .await
-            .unwrap();
-        loop {
-            let Some(Ok(m)) = robot.next().await else {
-                panic!("robot connection closed at sample {i}");
-            };
-            if let WsMessage::Binary(b) = &m
-                && let Ok(Frame {
-                    message: Message::Bye { reason, text },
-                    ..
-                }) = Frame::decode(b)
-            {
-                panic!("robot got bye at sample {i}: {reason} {text}");
-            }
-            if let WsMessage::Binary(b) = m
-                && let Ok(Frame {
-                    message: Message::MotionTarget(mt),
-                    ..
-                }) = Frame::decode(&b)
-                && mt.time_us == i as u64
-            {
-                break;
+        hand_tx.send(Message::HandFrame(h)).await.unwrap();
+        'wait: loop {
+            for m in robot.next().await {
+                match m {
+                    Message::Bye { reason, text } => {
+                        panic!("robot got bye at sample {i}: {reason} {text}")
+                    }
+                    Message::MotionTarget(mt) if mt.time_us == i as u64 => break 'wait,
+                    _ => {}
+                }
             }
         }
         if i >= WARMUP {

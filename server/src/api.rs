@@ -143,6 +143,50 @@ pub async fn robot(
         .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("unknown robot {id:?}")))
 }
 
+/// `GET /api/robots/{id}/game`: the finger-guessing game (`on`, `view`, `rounds`).
+pub async fn get_game(
+    State(hub): State<Arc<Hub>>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    if !hub.has_robot(&id) {
+        return Err(ApiError::new(
+            StatusCode::NOT_FOUND,
+            format!("unknown robot {id:?}"),
+        ));
+    }
+    Ok(Json(hub.game(&id)).into_response())
+}
+
+/// The body of `PUT /api/robots/{id}/game`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GameBody {
+    on: bool,
+}
+
+/// `PUT /api/robots/{id}/game` with `{"on": true|false}` (token required): the robot's
+/// gripper plays rock-paper-scissors against the hand of the operator who controls it.
+pub async fn put_game(
+    State(hub): State<Arc<Hub>>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+    Query(query): Query<TokenQuery>,
+    body: Bytes,
+) -> Result<Response, ApiError> {
+    authorize(&hub, &headers, &query)?;
+    let b: GameBody = parse_json(&body).map_err(|e| {
+        ApiError::new(
+            e.status,
+            format!("{}; expected {{\"on\": true}}", e.message),
+        )
+    })?;
+    let slot = hub.set_game(&id, b.on).map_err(|e| match e {
+        RouteError::UnknownRobot(_) => ApiError::new(StatusCode::NOT_FOUND, e.to_string()),
+        e => ApiError::from(e),
+    })?;
+    Ok(Json(slot).into_response())
+}
+
 /// The body of `POST /api/robots/{id}/instruction`.
 #[derive(Debug, Deserialize)]
 #[serde(untagged)]

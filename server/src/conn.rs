@@ -300,6 +300,8 @@ struct OperatorState {
     intent: Box<dyn IntentStage>,
     last_gesture: Option<GestureText>,
     hand_count: u64,
+    /// The finger-guessing game while the controlled robot's game mode is on.
+    game: Option<(String, farhand_gesture::game::Game)>,
 }
 
 /// Counters for the peer's link statistics.
@@ -613,6 +615,7 @@ async fn drive<I: PeerIo>(
         intent: Box::new(Understood::default()),
         last_gesture: None,
         hand_count: 0,
+        game: None,
     });
     macro_rules! pump {
         () => {
@@ -900,7 +903,9 @@ fn operator_message(
                     );
                 }
             }
-            if let Some(t) = out.target {
+            let playing = play(hub, session, o, out.shape.as_ref());
+            // While the game is on, the gripper shows the robot's throw: no motion targets.
+            if let Some(t) = out.target.filter(|_| !playing) {
                 hub.send_motion(session, t, now);
             }
             Flow::Continue
@@ -962,6 +967,60 @@ fn operator_message(
             format!("unexpected {:?} from an operator", other.kind()),
         ),
     }
+}
+
+/// The finger-guessing game (the gesture paper's application): while the controlled
+/// robot's game mode is on, every hand-shape prediction of the operator's right hand feeds
+/// a [`farhand_gesture::game::Game`]; when it commits (the operator's throw predicted from
+/// its first frames) the robot's gripper is told the winning shape: closed for rock, half
+/// open for scissors, open for paper. Returns whether the game is on.
+fn play(
+    hub: &Hub,
+    session: u64,
+    o: &mut OperatorState,
+    shape: Option<&crate::pipeline::ShapePrediction>,
+) -> bool {
+    use farhand_gesture::Shape;
+    use farhand_gesture::game::{Game, GameEvent, GameParams};
+    let robot = hub.controlled_robot(session).filter(|r| hub.game_on(r));
+    let Some(robot) = robot else {
+        o.game = None;
+        return false;
+    };
+    if o.game.as_ref().is_none_or(|(r, _)| *r != robot) {
+        match Game::new(GameParams::default()) {
+            Ok(g) => o.game = Some((robot.clone(), g)),
+            Err(e) => {
+                tracing::warn!(error = %e, "game parameters");
+                return false;
+            }
+        }
+    }
+    let (Some((_, game)), Some(p)) = (o.game.as_mut(), shape) else {
+        return true;
+    };
+    let event = match game.update(p.t, &p.probs) {
+        Ok(e) => e,
+        Err(e) => {
+            tracing::debug!(error = %e, "game update refused");
+            return true;
+        }
+    };
+    if let Some(GameEvent::Committed { robot: answer, .. }) = &event {
+        let op = match answer {
+            Shape::Rock => Some(Op::Close),
+            Shape::Scissors => Some(Op::HalfOpen),
+            Shape::Paper => Some(Op::Open),
+            Shape::Point | Shape::None => None,
+        };
+        if let Some(op) = op
+            && let Err(e) = hub.send_instruction(&robot, Instruction::simple(op), Some(session))
+        {
+            tracing::warn!(error = %e, "game answer not sent");
+        }
+    }
+    hub.game_update(&robot, game.view(), event.as_ref());
+    true
 }
 
 /// Seconds a gesture stays eligible for fusion with a transcript.

@@ -305,6 +305,22 @@ pub struct Hub {
     links: [watch::Sender<LinkParams>; 2],
     dashboards: broadcast::Sender<Arc<str>>,
     shutdown: watch::Sender<bool>,
+    games: Mutex<BTreeMap<String, GameSlot>>,
+}
+
+/// Most finished rounds kept per robot.
+pub const GAME_ROUNDS_KEPT: usize = 20;
+
+/// The finger-guessing game of one robot, as the API shows it.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct GameSlot {
+    /// Whether the game mode is on.
+    pub on: bool,
+    /// The current state (phase, shapes, score), once the controlling operator's hand has
+    /// been seen.
+    pub view: Option<farhand_gesture::game::GameView>,
+    /// The latest finished rounds, oldest first.
+    pub rounds: std::collections::VecDeque<farhand_gesture::game::Round>,
 }
 
 impl Hub {
@@ -323,7 +339,72 @@ impl Hub {
             links: [watch::channel(op).0, watch::channel(rb).0],
             dashboards: broadcast::channel(DASHBOARD_EVENTS).0,
             shutdown: watch::channel(false).0,
+            games: Mutex::new(BTreeMap::new()),
         })
+    }
+
+    fn games(&self) -> MutexGuard<'_, BTreeMap<String, GameSlot>> {
+        self.games.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Turns the finger-guessing game of `robot` on or off (a fresh score when turned on).
+    pub fn set_game(&self, robot: &str, on: bool) -> Result<GameSlot, RouteError> {
+        if !self.has_robot(robot) {
+            return Err(RouteError::UnknownRobot(robot.to_string()));
+        }
+        let slot = {
+            let mut g = self.games();
+            let slot = g.entry(robot.to_string()).or_default();
+            if on && !slot.on {
+                *slot = GameSlot::default();
+            }
+            slot.on = on;
+            slot.clone()
+        };
+        self.event(&serde_json::json!({"type": "game", "robot": robot, "game": slot}));
+        Ok(slot)
+    }
+
+    /// Whether the game mode of `robot` is on.
+    pub fn game_on(&self, robot: &str) -> bool {
+        self.games().get(robot).is_some_and(|s| s.on)
+    }
+
+    /// The game of `robot` (off when never started).
+    pub fn game(&self, robot: &str) -> GameSlot {
+        self.games().get(robot).cloned().unwrap_or_default()
+    }
+
+    /// Records the game's state after an update; a finished round is kept and, like every
+    /// change of phase, announced to dashboards.
+    pub fn game_update(
+        &self,
+        robot: &str,
+        view: farhand_gesture::game::GameView,
+        event: Option<&farhand_gesture::game::GameEvent>,
+    ) {
+        let mut g = self.games();
+        let Some(slot) = g.get_mut(robot).filter(|s| s.on) else {
+            return;
+        };
+        let changed = slot.view.as_ref().is_none_or(|v| {
+            v.phase != view.phase
+                || v.robot_shape != view.robot_shape
+                || v.operator_shape != view.operator_shape
+        });
+        if let Some(farhand_gesture::game::GameEvent::RoundOver(r)) = event {
+            if slot.rounds.len() == GAME_ROUNDS_KEPT {
+                slot.rounds.pop_front();
+            }
+            slot.rounds.push_back(*r);
+        }
+        slot.view = Some(view);
+        if changed || event.is_some() {
+            let v =
+                serde_json::json!({"type": "game", "robot": robot, "game": &*slot, "event": event});
+            drop(g);
+            self.event(&v);
+        }
     }
 
     fn lock(&self) -> MutexGuard<'_, Inner> {

@@ -178,7 +178,11 @@ impl Perceived {
         })
     }
 
-    fn recognise(&mut self, frame: &HandFrame) -> Option<GestureText> {
+    fn recognise(
+        &mut self,
+        frame: &HandFrame,
+        shape_out: &mut Option<crate::pipeline::ShapePrediction>,
+    ) -> Option<GestureText> {
         let joints = frame.joints.as_ref()?;
         let model = shape_model()?;
         let h = usize::from(frame.hand == Hand::Right);
@@ -191,6 +195,12 @@ impl Perceived {
                 return None;
             }
         };
+        if frame.hand == Hand::Right {
+            *shape_out = Some(crate::pipeline::ShapePrediction {
+                t,
+                probs: pred.probs.clone(),
+            });
+        }
         if pred.confidence < SHAPE_CONFIDENCE {
             self.candidate[h] = None;
             return None;
@@ -229,7 +239,9 @@ impl Perceived {
 impl OperatorPipeline for Perceived {
     fn on_hand(&mut self, frame: &HandFrame, now_us: u64) -> PipelineOutput {
         let mut out = self.base.on_hand(frame, now_us);
-        out.gesture = self.recognise(frame);
+        let mut shape = None;
+        out.gesture = self.recognise(frame, &mut shape);
+        out.shape = shape;
         let Some(filtered) = self.filter_palm(frame) else {
             return out;
         };

@@ -123,6 +123,18 @@ pub struct PipelineOutput {
     pub target: Option<MotionTarget>,
     /// A recognised gesture to report to the operator and the intent stage.
     pub gesture: Option<GestureText>,
+    /// The hand-shape model's prediction for the right hand on this frame, if it made one
+    /// (the finger-guessing game plays on these).
+    pub shape: Option<ShapePrediction>,
+}
+
+/// One hand-shape prediction.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ShapePrediction {
+    /// Frame time, seconds (the client's clock).
+    pub t: f64,
+    /// Probabilities over `farhand_gesture::Shape::ALL`.
+    pub probs: Vec<f32>,
 }
 
 /// The per-operator hand pipeline. One instance per operator session; `now_us` is the
@@ -199,6 +211,7 @@ impl OperatorPipeline for PassThrough {
             filtered: Some(frame.palm),
             target: Some(target),
             gesture: None,
+            shape: None,
         }
     }
 

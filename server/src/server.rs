@@ -33,6 +33,10 @@ pub fn app(hub: Arc<Hub>) -> Router {
         .route("/api/robots", get(api::robots))
         .route("/api/robots/{id}", get(api::robot))
         .route("/api/robots/{id}/instruction", post(api::instruction))
+        .route(
+            "/api/robots/{id}/game",
+            get(api::get_game).put(api::put_game),
+        )
         .route("/api/link", get(api::get_link))
         .route("/api/link/{leg}", put(api::put_link))
         .route("/api/{*rest}", axum::routing::any(api::not_found))
