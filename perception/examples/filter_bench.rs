@@ -44,6 +44,22 @@ fn main() {
                 );
             }
             println!();
+            println!(
+                "causal linear bounds (oracle FIR, {}-sample history, jitter-free copies of the streams), ratios to raw:",
+                report.ukf_bounds.first().map_or(0, |b| b.history)
+            );
+            for b in &report.ukf_bounds {
+                println!(
+                    "{:<7} samples {:>5} raw {:.3} mm | ukf {:.3} | rest/moving oracle {:.3} | phase-scheduled oracle {:.3}",
+                    b.speed,
+                    b.samples,
+                    b.raw_rms_mm,
+                    b.ukf_ratio,
+                    b.rest_or_moving_ratio,
+                    b.phase_scheduled_ratio
+                );
+            }
+            println!();
             match serde_json::to_string_pretty(&serde_json::json!({
                 "one_euro_tuned": report.one_euro_tuned,
                 "head_motion": report.head_motion,

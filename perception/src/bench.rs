@@ -23,6 +23,10 @@
 //! segments, on a 2 ms grid refined to 0.1 ms; `jitter_mm` — RMS deviation of the output from its own
 //! mean within each rest, after 0.3 s of settling; `orient_deg` — RMS orientation error;
 //! `ns_per_update` — wall time per update from the caller's clock on the fast stream.
+//! Head-motion rates (per reference kind): episodes caught, still-head samples flagged, and
+//! for the headset reference a control stream whose head motion is perfectly compensated,
+//! where every flag would discard real hand motion. `ukf_bounds` ([`causal_linear_bounds`])
+//! puts the UKF next to oracle causal linear filters fitted to the truth.
 //! The `particle` row is the paper's combination (UKF position, particle-filter
 //! orientation; its cost is the particle filter's alone); `pipeline` is the whole
 //! [`crate::pipeline::OperatorPipeline`] (gates, hold and blend on track
@@ -262,6 +266,35 @@ pub struct FilterBenchReport {
     pub goals: GoalCheck,
     /// Parameters of the UKF under test.
     pub ukf_params: UkfParams,
+    /// Oracle lower bounds for causal linear filtering, per speed (see
+    /// [`causal_linear_bounds`]).
+    pub ukf_bounds: Vec<CausalBoundRow>,
+}
+
+/// How close to the raw error a causal linear filter can get on the bench's motion, per
+/// speed, against what the UKF achieves on the same samples.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct CausalBoundRow {
+    /// `slow`, `medium` or `fast`.
+    pub speed: String,
+    /// Samples evaluated (those with a clean, gap-free history of `history` samples).
+    pub samples: usize,
+    /// Length of the oracle filters' history (samples).
+    pub history: usize,
+    /// Raw RMS error on these samples (mm).
+    pub raw_rms_mm: f64,
+    /// The UKF's RMS error on these samples (mm) and its ratio to raw.
+    pub ukf_rms_mm: f64,
+    /// `ukf_rms_mm / raw_rms_mm`.
+    pub ukf_ratio: f64,
+    /// Best causal FIR filters fitted to the truth, one for rest and one for motion (the
+    /// filter told exactly when the hand moves): a bound for any fixed linear filter in
+    /// motion (any Kalman filter with fixed noise, any order) with perfect rest detection.
+    pub rest_or_moving_ratio: f64,
+    /// The same with one FIR per stroke phase (tenths of each stroke, lines and arcs apart,
+    /// four settling bins at rest): a bound for linear filters whose gain is scheduled by
+    /// perfect knowledge of where in the stroke the hand is.
+    pub phase_scheduled_ratio: f64,
 }
 
 // ---------------------------------------------------------------------------------------
@@ -1251,8 +1284,133 @@ pub fn run_filter_bench(
         head_motion,
         registration,
         goals,
-        ukf_params: ukf,
+        ukf_params: ukf.clone(),
+        ukf_bounds: causal_linear_bounds(cfg, &ukf)?,
     })
+}
+
+/// Bin of a sample for the oracle filters: without `phase`, 0 (rest) or 1 (moving); with
+/// `phase`, four settling bins at rest and ten phase bins per stroke kind (line, arc).
+fn oracle_bin(traj: &Trajectory, t: f64, phase: bool) -> usize {
+    let (i, rest, since) = traj.phase(t);
+    if !phase {
+        return usize::from(!rest);
+    }
+    let s = &traj.segs[i];
+    if rest {
+        return match since {
+            x if x >= 0.5 => 0,
+            x if x >= 0.25 => 1,
+            x if x >= 0.1 => 2,
+            _ => 3,
+        };
+    }
+    let u = ((t - s.t0) / (s.t1 - s.t0).max(1e-9)).clamp(0.0, 0.999);
+    let arc = matches!(s.shape, Shape::Arc(..));
+    4 + (u * 10.0) as usize + if arc { 10 } else { 0 }
+}
+
+const ORACLE_BINS: usize = 24;
+/// History of the oracle FIR filters (samples, about 0.67 s at 90 Hz).
+pub const ORACLE_HISTORY: usize = 60;
+
+/// Oracle lower bounds for causal linear filtering of the bench's streams.
+///
+/// The same task paths, tracker noise, jumps and dropouts as the bench, sampled without
+/// timing jitter (so a fixed-tap filter is exact in time). For every sample with a clean,
+/// gap-free history of [`ORACLE_HISTORY`] samples, the estimate is
+/// `z_n + sum_k h_k (z_(n-k) - z_n)`, `k = 1..H-1` (unbiased on a constant, same taps on
+/// every axis), and the taps are the least-squares fit *to the true path itself* within each
+/// bin ([`CausalBoundRow`]). Fitted in-sample on the truth, these errors are lower than
+/// any causal linear filter of that class can reach on this data; a filter that does not
+/// know the schedule does worse still. The UKF is run on the same streams and scored on the
+/// same samples.
+pub fn causal_linear_bounds(
+    cfg: &FilterBenchConfig,
+    ukf: &UkfParams,
+) -> Result<Vec<CausalBoundRow>> {
+    use nalgebra::{DMatrix, DVector};
+    cfg.validate()?;
+    let clean = FilterBenchConfig {
+        rate_jitter_s: 0.0,
+        ..cfg.clone()
+    };
+    let names = ["slow", "medium", "fast"];
+    let l = ORACLE_HISTORY;
+    let m = l - 1;
+    let mut rows = Vec::new();
+    for (si, (traj, data)) in make_streams(&clean).iter().enumerate() {
+        let out = run_candidate(&Candidate::Ukf(ukf.clone()), data)?;
+        let max_span = (l as f64 - 0.5) / clean.rate_hz;
+        let usable: Vec<usize> = (l..data.len())
+            .filter(|&n| {
+                (n + 1 - l..=n).all(|k| !data[k].corrupt)
+                    && data[n].t - data[n + 1 - l].t < max_span
+            })
+            .collect();
+        let regressors = |n: usize, ax: usize| -> DVector<f64> {
+            DVector::from_iterator(m, (1..l).map(|k| data[n - k].p[ax] - data[n].p[ax]))
+        };
+        let mut sse = [0.0f64; 2];
+        for (pi, phase) in [false, true].into_iter().enumerate() {
+            let mut ata = vec![DMatrix::<f64>::zeros(m, m); ORACLE_BINS];
+            let mut atb = vec![DVector::<f64>::zeros(m); ORACLE_BINS];
+            for &n in &usable {
+                let b = oracle_bin(traj, data[n].t, phase);
+                let truth = traj.eval(data[n].t).0;
+                for ax in 0..3 {
+                    let a = regressors(n, ax);
+                    ata[b].ger(1.0, &a, &a, 1.0);
+                    atb[b].axpy(truth[ax] - data[n].p[ax], &a, 1.0);
+                }
+            }
+            let taps: Vec<DVector<f64>> = ata
+                .iter()
+                .zip(&atb)
+                .map(|(a, b)| {
+                    let ridge = a.trace().abs() / m as f64 * 1e-9 + 1e-30;
+                    (a + DMatrix::<f64>::identity(m, m) * ridge)
+                        .cholesky()
+                        .map(|c| c.solve(b))
+                        .unwrap_or_else(|| DVector::zeros(m))
+                })
+                .collect();
+            for &n in &usable {
+                let b = oracle_bin(traj, data[n].t, phase);
+                let truth = traj.eval(data[n].t).0;
+                for ax in 0..3 {
+                    let est = data[n].p[ax] + taps[b].dot(&regressors(n, ax));
+                    sse[pi] += (est - truth[ax]).powi(2);
+                }
+            }
+        }
+        let (mut raw, mut filt) = (0.0, 0.0);
+        for &n in &usable {
+            let truth = traj.eval(data[n].t).0;
+            raw += (data[n].p - truth).norm_squared();
+            filt += (out[n].0 - truth).norm_squared();
+        }
+        let k = usable.len().max(1) as f64;
+        let rms = |x: f64| (x / k).sqrt() * 1000.0;
+        let ratio = |x: f64| {
+            if raw > 0.0 {
+                (x / raw).sqrt()
+            } else {
+                f64::NAN
+            }
+        };
+        rows.push(CausalBoundRow {
+            speed: names[si].into(),
+            samples: usable.len(),
+            history: l,
+            raw_rms_mm: rms(raw),
+            ukf_rms_mm: rms(filt),
+            ukf_ratio: ratio(filt),
+            rest_or_moving_ratio: ratio(sse[0]),
+            phase_scheduled_ratio: ratio(sse[1]),
+        });
+    }
+    Ok(rows)
 }
 
 fn add(a: &mut Sums, b: &Sums) {
@@ -1292,7 +1450,8 @@ mod tuning {
 
     /// Exploration of the UKF bank (RMS relative to raw per speed, lag, jitter relative to
     /// raw); run with `SEED=2 SQ=1e-9 Q1=1e-3 Q2=0.1 Q3=5 cargo test --release -p
-    /// farhand-perception tune_ukf -- --ignored --nocapture` (comma lists sweep).
+    /// farhand-perception tune_ukf -- --ignored --nocapture` (comma lists sweep; `Q2` is a
+    /// middle mode added to the default three, `Q2=0` leaves it out).
     #[test]
     #[ignore]
     fn tune_ukf() {
@@ -1309,12 +1468,16 @@ mod tuning {
         let base = default_modes();
         for sq in env("SQ", "1e-9") {
             for q1 in env("Q1", "1e-3") {
-                for q2 in env("Q2", "0.1") {
+                for q2 in env("Q2", "0") {
                     for q3 in env("Q3", "5") {
                         let mut modes = base.clone();
+                        modes.insert(2, modes[1].clone());
+                        modes[2].mean_sojourn_s = 0.5;
                         for (m, q) in modes.iter_mut().zip([sq, q1, q2, q3]) {
                             m.process_density = q;
                         }
+                        // Q2=0 leaves the middle mode out (the default three-mode bank).
+                        modes.retain(|m| m.process_density > 0.0);
                         let p = UkfParams {
                             modes,
                             ..bench_ukf_params()
@@ -1455,5 +1618,148 @@ mod tune_pf {
                 }
             }
         }
+    }
+}
+
+/// Behavioural checks of the measured goals on the bench's own data (seed 1, 60 s): they
+/// fail if the position filter or the head-motion test regresses. No timing is asserted.
+#[cfg(test)]
+mod goal_tests {
+    use super::*;
+    use crate::head_motion::HeadMotionReference;
+
+    struct SpeedFigures {
+        ratio: f64,
+        lag_ms: f64,
+        jitter_ratio: f64,
+    }
+
+    fn figures(p: &UkfParams) -> Vec<SpeedFigures> {
+        let cfg = FilterBenchConfig::default();
+        make_streams(&cfg)
+            .iter()
+            .map(|(tr, d)| {
+                let raw = metrics(tr, d, &run_candidate(&Candidate::Raw, d).unwrap());
+                let m = metrics(
+                    tr,
+                    d,
+                    &run_candidate(&Candidate::Ukf(p.clone()), d).unwrap(),
+                );
+                SpeedFigures {
+                    ratio: rms_mm(&m.sums) / rms_mm(&raw.sums),
+                    lag_ms: m.lag_ms,
+                    jitter_ratio: jitter_mm(&m.sums) / jitter_mm(&raw.sums),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn ukf_bank_error_relative_to_raw_per_speed() {
+        let bank = figures(&bench_ukf_params());
+        let single = figures(&UkfParams::single_model());
+        // measured 0.472 / 0.578 / 0.655; the single-model filter 0.60 / 0.72 / 0.92
+        let limits = [0.50, 0.60, 0.68];
+        let frame_ms = 1000.0 / 90.0;
+        for (i, (b, s)) in bank.iter().zip(&single).enumerate() {
+            assert!(b.ratio <= limits[i], "speed {i}: rms/raw {:.3}", b.ratio);
+            assert!(
+                b.ratio < s.ratio - 0.1,
+                "speed {i}: bank {:.3} vs single {:.3}",
+                b.ratio,
+                s.ratio
+            );
+            assert!(b.lag_ms.abs() <= frame_ms, "speed {i}: lag {}", b.lag_ms);
+            assert!(
+                b.jitter_ratio <= 0.2,
+                "speed {i}: jitter/raw {:.3}",
+                b.jitter_ratio
+            );
+        }
+    }
+
+    #[test]
+    fn ukf_is_at_the_fixed_linear_filter_bound() {
+        let rows =
+            causal_linear_bounds(&FilterBenchConfig::default(), &bench_ukf_params()).unwrap();
+        assert_eq!(rows.len(), 3);
+        for r in &rows {
+            // the phase-scheduled oracle knows more than any causal filter can
+            assert!(r.phase_scheduled_ratio < r.rest_or_moving_ratio, "{r:?}");
+            assert!(r.ukf_ratio > r.phase_scheduled_ratio, "{r:?}");
+            // within 10 % of the best fixed linear filter told exactly when the hand moves
+            // (measured 8 %, 7 %, 1 % at slow, medium, fast)
+            assert!(r.ukf_ratio <= r.rest_or_moving_ratio * 1.10, "{r:?}");
+        }
+        // At fast speed even that oracle cannot halve the raw error.
+        assert!(rows[2].rest_or_moving_ratio > 0.6, "{:?}", rows[2]);
+    }
+
+    fn old_headset_params() -> HeadMotionParams {
+        HeadMotionParams {
+            r2_threshold: 0.25,
+            detrend: false,
+            max_gain: f64::INFINITY,
+            ..HeadMotionParams::headset_velocity()
+        }
+    }
+
+    #[test]
+    fn headset_head_motion_test_catches_more_and_discards_less() {
+        let cfg = FilterBenchConfig::default();
+        let seed = cfg.seed ^ 0x5A5A; // the bench's headset stream
+        let new = head_motion_rates(&cfg, &HeadMotionParams::headset_velocity(), seed).unwrap();
+        let old = head_motion_rates(&cfg, &old_headset_params(), seed).unwrap();
+        assert_eq!(new.reference, "headset_velocity");
+        // measured: 15 of 16 (the plain centred regression: 13)
+        assert!(new.caught >= 15, "caught {}/{}", new.caught, new.episodes);
+        assert!(new.caught > old.caught);
+        assert!(new.false_flag_rate <= 0.02, "{}", new.false_flag_rate);
+        let (nc, oc) = (
+            new.control_flag_rate.unwrap(),
+            old.control_flag_rate.unwrap(),
+        );
+        // measured 9.2 % (plain: 16.9 %) of uncoupled head-motion samples flagged
+        assert!(nc <= 0.12 && nc < 0.7 * oc, "control {nc} vs {oc}");
+        assert!(new.control_samples.unwrap_or(0) > 500);
+        // the paper's set-up is unchanged: every episode, no still-head flag
+        let paper =
+            head_motion_rates(&cfg, &HeadMotionParams::hand_velocity(), cfg.seed ^ 0xA5A5).unwrap();
+        assert_eq!(paper.caught, paper.episodes);
+        assert!(paper.false_flag_rate <= 0.02);
+        assert!(paper.control_flag_rate.is_none());
+        assert_eq!(
+            HeadMotionParams::hand_velocity().reference,
+            HeadMotionReference::HandVelocity
+        );
+    }
+
+    #[test]
+    fn headset_head_motion_test_catches_95_percent_on_held_out_seeds() {
+        // 126 episodes on seeds the bench does not report
+        let cfg = FilterBenchConfig {
+            duration_s: 120.0,
+            ..FilterBenchConfig::default()
+        };
+        let p = HeadMotionParams::headset_velocity();
+        let (mut caught, mut episodes, mut still) = (0, 0, 0.0f64);
+        let (mut cn, mut cf) = (0usize, 0.0);
+        for seed in 77..=80 {
+            let (r, traces) = head_motion_run(&cfg, &p, seed, 1.0).unwrap();
+            let (c, _) = head_motion_run(&cfg, &p, seed ^ 0xC0C0_C0C0, 0.0).unwrap();
+            caught += r.caught;
+            episodes += r.episodes;
+            still = still.max(r.false_flag_rate);
+            cn += c.episode_samples;
+            cf += c.episode_samples_flagged * c.episode_samples as f64;
+            // with the hand still, every coupled episode is caught
+            for e in traces.iter().filter(|e| e.mean_hand_speed < 0.005) {
+                assert!(e.flagged, "missed with a still hand: {e:?}");
+            }
+        }
+        let rate = caught as f64 / episodes as f64;
+        assert!(rate >= 0.95, "caught {caught}/{episodes}");
+        assert!(still <= 0.02);
+        assert!(cf / cn as f64 <= 0.10, "control {}", cf / cn as f64);
     }
 }

@@ -7,8 +7,10 @@
 //!                                        |
 //!                             pipeline::OperatorPipeline
 //!      +-------------------+-------------+--------------+----------------------+
-//!      | head_motion (R^2, |  ukf (9-state UKF,        |  particle (quaternion  |
-//!      | eq 38-42) ------->|  eq 7-30, gated jumps)   |  particles, eq 31-37) |
+//!      | head_motion (R^2, |  ukf (9-state UKF, eq 7- |  particle (quaternion  |
+//!      | eq 38-42, detrend)|  30; IMM bank of modes = |  particles, eq 31-37) |
+//!      |        ---------->|  adaptive process noise, |                       |
+//!      |                   |  gated jumps)            |                       |
 //!      +-------------------+-------------+--------------+----------------------+
 //!                                        |  hold / blend on track loss
 //!                                        v
@@ -17,7 +19,8 @@
 //!                  registration::TransformChain (headset -> world -> robot base, eq 1-6)
 //!
 //!  baselines: one_euro (positions, quaternions), moving_average, fingertip_kf (Wu eq 1-22)
-//!  bench: synthetic task paths -> every filter -> FilterBenchReport (rms, lag, jitter, cost)
+//!  bench: synthetic task paths -> every filter -> FilterBenchReport (rms, lag, jitter, cost,
+//!         head-motion rates with a no-coupling control, oracle causal-linear bounds)
 //! ```
 //!
 //! The crate is pure: time is an argument everywhere (seconds, `f64`, variable steps), it
@@ -43,8 +46,8 @@ mod rng;
 pub mod ukf;
 
 pub use bench::{
-    FilterBenchConfig, FilterBenchReport, FilterBenchRow, HeadMotionRates, OneEuroSweepPoint,
-    run_filter_bench,
+    CausalBoundRow, FilterBenchConfig, FilterBenchReport, FilterBenchRow, HeadMotionRates,
+    OneEuroSweepPoint, causal_linear_bounds, run_filter_bench,
 };
 pub use error::{PerceptionError, Result};
 pub use fingertip_kf::{FingertipKf, FingertipKfParams};

@@ -39,8 +39,7 @@
 //! ```text
 //!   mode 0  constant position (held hand), R = (0.2 mm)^2    -- the tracker's noise at rest
 //!   mode 1  white jerk q = 1e-3 m^2/s^5,  R = (0.4 mm)^2      -- the tracker's noise in motion
-//!   mode 2  white jerk q = 0.1
-//!   mode 3  white jerk q = 5   (onsets, stops, fast strokes)
+//!   mode 2  white jerk q = 5 m^2/s^5 (onsets, stops, fast strokes)
 //!
 //!   mu_i, (x_i, P_i) --mix with pi_ij(dt) = exp(-dt/tau_i) stay, else evenly--> (x0_j, P0_j)
 //!      --UKF time update per mode (sigma points, eq 19-25)--> (x_j-, P_j-)
@@ -109,9 +108,11 @@ pub struct UkfMode {
 }
 
 /// The default bank: a held hand (the tracker's noise at rest, 0.2 mm), smooth motion,
-/// brisk motion and onsets/stops (the tracker's noise in motion, 0.4 mm). Tuned on the
-/// filter bench (`bench::run_filter_bench`): a ladder of jerk densities three decades
-/// apart lets the mode probabilities schedule the gain within a movement.
+/// and onsets, stops and fast strokes (the tracker's noise in motion, 0.4 mm). Tuned on the
+/// filter bench (`bench::run_filter_bench`, `tune_ukf`): jerk densities more than three
+/// decades apart let the mode probabilities schedule the gain within a movement. A fourth
+/// mode between them (q = 0.1) gains about 0.01 of the raw error at medium speed for a
+/// third more cost per update.
 pub fn default_modes() -> Vec<UkfMode> {
     let moving = |process_density: f64, mean_sojourn_s: f64| UkfMode {
         model: MotionModel::ConstantAcceleration,
@@ -127,7 +128,6 @@ pub fn default_modes() -> Vec<UkfMode> {
             mean_sojourn_s: 3.0,
         },
         moving(1e-3, 1.0),
-        moving(0.1, 0.5),
         moving(5.0, 0.3),
     ]
 }
@@ -276,6 +276,8 @@ impl UkfParams {
             updates_since_init: 0,
             bank_x: vec![State::zeros(); m],
             bank_p: vec![Cov::identity(); m],
+            mix_x: vec![State::zeros(); m],
+            mix_p: vec![Cov::identity(); m],
             mu: vec![1.0 / m.max(1) as f64; m],
         })
     }
@@ -327,6 +329,9 @@ pub struct Ukf {
     updates_since_init: u32,
     bank_x: Vec<State>,
     bank_p: Vec<Cov>,
+    /// Scratch for the mixed initial conditions (kept to avoid work per step).
+    mix_x: Vec<State>,
+    mix_p: Vec<Cov>,
     mu: Vec<f64>,
 }
 
@@ -335,8 +340,13 @@ const YOUNG_TRACK_UPDATES: u32 = 3;
 
 /// Symmetrises in place.
 fn symmetrize(p: &mut Cov) {
-    let t = p.transpose();
-    *p = (*p + t) * 0.5;
+    for j in 1..N {
+        for i in 0..j {
+            let m = 0.5 * (p[(i, j)] + p[(j, i)]);
+            p[(i, j)] = m;
+            p[(j, i)] = m;
+        }
+    }
 }
 
 /// Lower Cholesky factor of a symmetric matrix, with jitter and a diagonal fallback.
@@ -464,11 +474,11 @@ fn ut_predict(
     for (i, s) in prop.iter().enumerate() {
         mean += s * w.of(i).0;
     }
+    // sum_i wc_i d_i d_i' + Q as one product: D diag(wc) D'.
+    let dev = SMatrix::<f64, N, NSIG>::from_fn(|r, i| prop[i][r] - mean[r]);
+    let scaled = SMatrix::<f64, N, NSIG>::from_fn(|r, i| dev[(r, i)] * w.of(i).1);
     let mut cov = *q;
-    for (i, s) in prop.iter().enumerate() {
-        let d = s - mean;
-        cov.ger(w.of(i).1, &d, &d, 1.0);
-    }
+    cov.gemm(1.0, &scaled, &dev.transpose(), 1.0);
     symmetrize(&mut cov);
     *x = mean;
     *p = cov;
@@ -773,43 +783,44 @@ impl Ukf {
                 *cj += wij[i][j];
             }
         }
-        let mut x0 = [State::zeros(); MAXM];
-        let mut p0 = [Cov::zeros(); MAXM];
+        // Mixed initial conditions (x0_j, P0_j) into the scratch buffers, then swapped in.
         for j in 0..m {
             if c[j] <= 0.0 || !c[j].is_finite() {
-                x0[j] = self.bank_x[j];
-                p0[j] = self.bank_p[j];
+                self.mix_x[j] = self.bank_x[j];
+                self.mix_p[j] = self.bank_p[j];
                 continue;
             }
+            let mut x0 = State::zeros();
             for i in 0..m {
-                x0[j] += self.bank_x[i] * (wij[i][j] / c[j]);
+                x0 += self.bank_x[i] * (wij[i][j] / c[j]);
             }
+            let mut p0 = Cov::zeros();
             for i in 0..m {
-                let d = self.bank_x[i] - x0[j];
+                let d = self.bank_x[i] - x0;
                 let wm = wij[i][j] / c[j];
-                p0[j] += self.bank_p[i] * wm;
-                p0[j].ger(wm, &d, &d, 1.0);
+                p0 += self.bank_p[i] * wm;
+                p0.ger(wm, &d, &d, 1.0);
             }
+            symmetrize(&mut p0);
+            self.mix_x[j] = x0;
+            self.mix_p[j] = p0;
         }
-        for j in 0..m {
-            let mode = &self.params.modes[j];
-            let mut x = x0[j];
-            let mut p = p0[j];
-            symmetrize(&mut p);
-            if dt > 0.0 {
+        core::mem::swap(&mut self.bank_x, &mut self.mix_x);
+        core::mem::swap(&mut self.bank_p, &mut self.mix_p);
+        if dt > 0.0 {
+            for j in 0..m {
+                let mode = &self.params.modes[j];
                 let q = process_noise(mode.model, dt, mode.process_density);
                 ut_predict(
                     &self.w,
-                    &mut x,
-                    &mut p,
+                    &mut self.bank_x[j],
+                    &mut self.bank_p[j],
                     mode.model,
                     dt,
                     &q,
                     &mut self.cholesky_repairs,
                 );
             }
-            self.bank_x[j] = x;
-            self.bank_p[j] = p;
         }
         c
     }
@@ -1044,5 +1055,97 @@ impl Ukf {
         let c = self.bank_predict(dt);
         self.last_t = Some(t);
         Ok(self.bank_measure(&c, v, true, None))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spd(seed: u64) -> Cov {
+        // a dense, well-conditioned SPD matrix
+        let mut a = Cov::zeros();
+        let mut s = seed;
+        for v in a.iter_mut() {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            *v = ((s >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 1e-3;
+        }
+        a * a.transpose() + Cov::identity() * 1e-7
+    }
+
+    #[test]
+    fn linear_innovation_equals_the_unscented_transform() {
+        let w = UkfParams::default().check().unwrap().w;
+        let x = State::from_fn(|i, _| 0.1 * i as f64 - 0.3);
+        for (seed, velocity) in [(1, false), (2, true), (3, false)] {
+            let mut p = spd(seed);
+            let z = Vector3::new(0.01, -0.02, 0.03);
+            let r = 1.6e-7;
+            let h: fn(&State) -> Vector3<f64> = if velocity { velocity_of } else { position_of };
+            let mut repairs = 0;
+            let ut = ut_innovation(&w, &x, &mut p, &z, r, h, &mut repairs).unwrap();
+            let lin = linear_innovation(&x, &p, &z, r, velocity, &mut repairs).unwrap();
+            assert_eq!(repairs, 0);
+            let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1e-300);
+            assert!((ut.e - lin.e).norm() <= 1e-12 * ut.e.norm());
+            assert!(rel(lin.d2, ut.d2) < 1e-9, "{} vs {}", lin.d2, ut.d2);
+            assert!(rel(lin.log_det, ut.log_det) < 1e-9);
+            assert!((ut.pyy - lin.pyy).amax() <= 1e-9 * ut.pyy.amax());
+            assert!((ut.pxy - lin.pxy).amax() <= 1e-9 * ut.pxy.amax());
+        }
+    }
+
+    #[test]
+    fn bank_probabilities_follow_the_motion() {
+        let mut f = UkfParams::default().check().unwrap();
+        let dt = 1.0 / 90.0;
+        let mut t = 0.0;
+        // a held hand: the constant-position mode takes over
+        for _ in 0..180 {
+            f.update(t, &Vector3::new(0.1, 1.0, -0.3)).unwrap();
+            t += dt;
+        }
+        let mu = f.mode_probabilities().to_vec();
+        assert_eq!(mu.len(), default_modes().len());
+        assert!((mu.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+        assert!(mu[0] > 0.9, "{mu:?}");
+        // a brisk stroke (1 m/s^2): the agile mode takes over within a few frames
+        let (t0, p0) = (t, Vector3::new(0.1, 1.0, -0.3));
+        for _ in 0..20 {
+            let u = t - t0;
+            f.update(t, &(p0 + Vector3::new(0.5 * u * u, 0.0, 0.0)))
+                .unwrap();
+            t += dt;
+        }
+        let mu = f.mode_probabilities();
+        assert!(mu[0] < 0.01, "{mu:?}");
+        assert!(mu[mu.len() - 1] > 0.5, "{mu:?}");
+        let u = t - dt - t0;
+        assert!((f.position().x - (p0.x + 0.5 * u * u)).abs() < 1e-3);
+        // the single-model filter has no bank
+        assert!(
+            UkfParams::single_model()
+                .check()
+                .unwrap()
+                .mode_probabilities()
+                .is_empty()
+        );
+    }
+
+    #[test]
+    fn bank_params_are_checked() {
+        let mut p = UkfParams::default();
+        p.modes[1].mean_sojourn_s = 0.0;
+        assert!(p.check().is_err());
+        let mut p = UkfParams::default();
+        p.modes[0].process_density = f64::NAN;
+        assert!(p.check().is_err());
+        let p = UkfParams {
+            modes: vec![default_modes()[1].clone(); UKF_MAX_MODES + 1],
+            ..UkfParams::default()
+        };
+        assert!(p.check().unwrap_err().to_string().contains("modes"));
     }
 }

@@ -355,3 +355,54 @@ fn a_single_glitch_does_not_move_the_output() {
     let bad = PalmSample::new(t + 3.0 * DT, Vector3::new(f64::NAN, 0.0, 0.0), q);
     assert!(pipe.push(&bad).is_err());
 }
+
+/// Flags per head-motion bump while the hand itself accelerates along x (0.5 m/s^2 over
+/// the bump, a brisk stroke) and the head moves sideways; `coupling` of the head's motion
+/// leaks into the world-fixed joints.
+fn flags_with_accelerating_hand(params: &HeadMotionParams, coupling: f64) -> u32 {
+    let mut det = params.check().unwrap();
+    let mut flagged = 0;
+    let mut drift = Vector3::zeros();
+    for k in 0..270 {
+        let t = k as f64 * DT;
+        let bump = (1.0..2.0).contains(&t);
+        let vh = if bump {
+            Vector3::new(0.0, 0.05, 0.3) * (std::f64::consts::PI * (t - 1.0)).sin().powi(2)
+        } else {
+            Vector3::zeros()
+        };
+        drift += vh * coupling * DT;
+        let u = (t - 1.0).clamp(0.0, 1.0);
+        let hand = Vector3::new(0.25 * u * u, 1.0, -0.4);
+        let s = det.push(t, &(hand + drift), &vh).unwrap();
+        flagged += (bump && s.flagged) as u32;
+    }
+    flagged
+}
+
+#[test]
+fn head_motion_webxr_mode_sees_weak_coupling_past_the_hands_own_motion() {
+    let new = HeadMotionParams::headset_velocity();
+    let plain = HeadMotionParams {
+        detrend: false,
+        r2_threshold: 0.25,
+        ..HeadMotionParams::headset_velocity()
+    };
+    // 12 % of the head's motion in the joints: the detrended regression finds it, the
+    // plain centred one loses it in the hand's own velocity change
+    let caught = flags_with_accelerating_hand(&new, 0.12);
+    assert!(caught > 10, "{caught}");
+    assert_eq!(flags_with_accelerating_hand(&plain, 0.12), 0);
+    // with perfect compensation the accelerating hand is not taken for head motion
+    assert_eq!(flags_with_accelerating_hand(&new, 0.0), 0);
+    // a fitted gain above 1 (more "coupling" than the head moved) is not head coupling
+    assert_eq!(flags_with_accelerating_hand(&new, 1.5), 0);
+    assert!(
+        HeadMotionParams {
+            max_gain: 0.0,
+            ..HeadMotionParams::headset_velocity()
+        }
+        .check()
+        .is_err()
+    );
+}
