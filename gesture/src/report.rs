@@ -830,6 +830,24 @@ mod tests {
         assert!(eval_mediapipe_keypoint("0,1", &exp).is_err());
     }
 
+    /// The committed model against the held-out players of the experiment that trained it:
+    /// the goal of at least 99 % at completion and a correct prediction on average before 60 %
+    /// of the transition (fails when the generator or labels change without retraining).
+    #[test]
+    fn bundled_model_meets_the_held_out_goal() {
+        let model = crate::train::bundled_hand_model().unwrap();
+        let test = SynthExperiment::default().test_trials().unwrap();
+        let c = early_curve(&model, &test).unwrap();
+        assert_eq!(c.transitions, 300);
+        assert!(c.completion.accuracy >= 0.99, "{:?}", c.completion);
+        assert!(c.mean_first_correct_fraction < 0.6, "{c:?}");
+        // windows still in the original stage are called the start shape, not a guess
+        let r = error_report(&model, &test).unwrap();
+        let original = &r.by_stage[0];
+        assert_eq!(original.stage, Stage::Original);
+        assert!(original.start > 0.9, "{original:?}");
+    }
+
     #[test]
     fn game_report_plays_one_round_per_throw_with_the_bundled_model() {
         let model = crate::train::bundled_hand_model().unwrap();
