@@ -73,8 +73,10 @@ function pump() {
     s.onmessage = (ev) => {
       if (ev.data instanceof ArrayBuffer) {
         client.on_bytes(now(), new Uint8Array(ev.data));
-        // Acks and answers (the claim after the welcome) go out at once, not on the next pump.
+        // Answers (the claim after the welcome) go out at once, acks when the session's
+        // ack timer fires, not on the next 100 ms pump (which would inflate the RTT).
         flush();
+        armTimer();
       }
     };
     s.onclose = () => { if (ws === s) { ws = null; client.on_close(now()); } };
@@ -82,8 +84,19 @@ function pump() {
     ws = s;
   }
   flush();
+  armTimer();
 }
 setInterval(pump, 100);
+// One timer at the link's next deadline (acks, retransmissions), besides the 100 ms pump.
+let timer = null;
+let timerAt = Infinity;
+function armTimer() {
+  const t = client.next_timer();
+  if (t === undefined || t >= timerAt) return;
+  clearTimeout(timer);
+  timerAt = t;
+  timer = setTimeout(() => { timerAt = Infinity; pump(); }, Math.max(0, t - now()));
+}
 // Leaving the page releases the robot at once (instead of after the server's resume grace).
 window.addEventListener('pagehide', () => {
   client.goodbye(now());

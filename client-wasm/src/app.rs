@@ -193,6 +193,7 @@ pub struct App {
     replay: Option<(Replay, u64)>,
     last_tick: Option<u64>,
     hand_frames_sent: u64,
+    last_viewer_us: Option<u64>,
     error: Option<String>,
     close_requests: VecDeque<String>,
     /// The desktop camera.
@@ -233,6 +234,7 @@ impl App {
             replay: None,
             last_tick: None,
             hand_frames_sent: 0,
+            last_viewer_us: None,
             error: None,
             close_requests: VecDeque::new(),
             orbit: Orbit::default(),
@@ -359,6 +361,35 @@ impl App {
             self.link.send(now_us, ch, Message::HandFrame(f.clone()));
         }
         self.hands[slot] = Some(f);
+    }
+
+    /// The headset (WebXR viewer) pose of this frame, client space. Sent on
+    /// [`channel::VIEWER`] at most at the hand rate, for the server's head-motion test;
+    /// call it before the frame's hands.
+    pub fn viewer(&mut self, now_us: u64, pose: farhand_protocol::message::Pose) {
+        if !self.link.is_ready()
+            || !pose
+                .position
+                .iter()
+                .chain(&pose.orientation)
+                .all(|v| v.is_finite())
+        {
+            return;
+        }
+        let period = (1e6 / HAND_RATE_HZ) as u64;
+        if self
+            .last_viewer_us
+            .is_some_and(|t| now_us < t.saturating_add(period * 9 / 10))
+        {
+            return;
+        }
+        self.last_viewer_us = Some(now_us);
+        let v = farhand_protocol::message::ViewerPose {
+            time_us: now_us,
+            pose: pose.normalized(),
+        };
+        self.link
+            .send(now_us, channel::VIEWER, Message::ViewerPose(v));
     }
 
     /// Forgets a hand that lost tracking.
@@ -649,6 +680,35 @@ mod tests {
             })
             .filter(|s| !matches!(s.message, Message::Ack | Message::Nack(_)))
             .collect()
+    }
+
+    #[test]
+    fn viewer_poses_go_on_their_channel_at_most_at_the_hand_rate() {
+        let mut app = ready_app();
+        let pose = |x: f32| farhand_protocol::message::Pose {
+            position: [x, 1.6, 0.0],
+            orientation: [0.0, 0.0, 0.0, 1.0],
+        };
+        // 120 Hz for half a second: about 30 go out at 60 Hz.
+        for k in 0..60u64 {
+            app.viewer(10_000 + k * 8_333, pose(k as f32 * 0.001));
+        }
+        app.viewer(600_000, pose(f32::NAN));
+        let sent: Vec<Sent> = drain(&mut app)
+            .into_iter()
+            .filter(|s| matches!(s.message, Message::ViewerPose(_)))
+            .collect();
+        assert!(
+            (28..=31).contains(&sent.len()),
+            "{} viewer poses",
+            sent.len()
+        );
+        assert!(sent.iter().all(|s| s.channel == channel::VIEWER));
+        let Message::ViewerPose(v) = &sent[1].message else {
+            panic!()
+        };
+        assert!((v.pose.position[1] - 1.6).abs() < 1e-4);
+        assert!(v.time_us > 10_000);
     }
 
     #[test]

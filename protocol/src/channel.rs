@@ -19,6 +19,8 @@ pub const STATS: u8 = 5;
 /// Hand frames of the operator's left hand: gap-fitted, on a channel of its own so that a
 /// gap is never fitted between samples of two different hands.
 pub const HAND_LEFT: u8 = 6;
+/// The operator's headset pose (viewer pose) with its hand frames: latest wins.
+pub const VIEWER: u8 = 7;
 
 /// A human name for a well-known channel id.
 pub fn name(id: u8) -> &'static str {
@@ -30,6 +32,7 @@ pub fn name(id: u8) -> &'static str {
         STATE => "state",
         STATS => "stats",
         HAND_LEFT => "hand_left",
+        VIEWER => "viewer",
         _ => "other",
     }
 }

@@ -22,7 +22,20 @@ fn fixtures() -> Vec<(String, Vec<u8>)> {
 
 /// Kinds whose encoding quantizes (their decoded value is compared with tolerance).
 fn quantized(k: Kind) -> bool {
-    matches!(k, Kind::HandFrame | Kind::MotionTarget | Kind::RobotState)
+    matches!(
+        k,
+        Kind::HandFrame | Kind::MotionTarget | Kind::RobotState | Kind::ViewerPose
+    )
+}
+
+/// Prints the fixture lines (`cargo test -p farhand-protocol --test fixtures print_fixtures
+/// -- --ignored --nocapture`) for a deliberate wire-format change.
+#[test]
+#[ignore = "prints the fixture file for a deliberate format change"]
+fn print_fixtures() {
+    for f in sample_frames() {
+        println!("{:?} {}", f.message.kind(), hex::encode(f.to_bytes()));
+    }
 }
 
 #[test]

@@ -321,6 +321,7 @@ pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
         "state",
         "stats",
         "hand_left",
+        "viewer",
     ];
     let frames_in: serde_json::Map<_, _> = names
         .iter()

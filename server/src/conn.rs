@@ -890,6 +890,8 @@ fn operator_message(
                     "time_us": h.time_us,
                     "raw": h.palm,
                     "filtered": f,
+                    "head_r2": out.head_motion.map(|(r2, _)| r2),
+                    "head_motion": out.head_motion.map(|(_, m)| m),
                 }));
             }
             if let Some(g) = out.gesture {
@@ -960,6 +962,10 @@ fn operator_message(
         }
         Message::GestureText(g) => {
             o.last_gesture = Some(g);
+            Flow::Continue
+        }
+        Message::ViewerPose(v) => {
+            o.pipeline.on_viewer(&v);
             Flow::Continue
         }
         other => Flow::Bye(

@@ -18,7 +18,7 @@ use std::time::Duration;
 use farhand_protocol::message::ByeReason;
 
 /// Channels with their own series (the well-known ones); others are counted as `other`.
-const CHANNELS: usize = 8;
+const CHANNELS: usize = 9;
 
 /// Frame decode error names, as `FrameError::name`.
 pub const FRAME_ERRORS: [&str; 10] = [
@@ -233,6 +233,7 @@ impl Metrics {
             "state",
             "stats",
             "hand_left",
+            "viewer",
             "other",
         ];
         for (metric, arr, help) in [

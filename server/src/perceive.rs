@@ -98,6 +98,8 @@ pub struct Perceived {
     /// Whether motion targets come from the filtered palm (else from the measured palm,
     /// with the filtered pose still computed and reported).
     filter_targets: bool,
+    /// The operator's latest headset pose, for the head-motion test.
+    viewer: Option<farhand_protocol::message::ViewerPose>,
 }
 
 impl std::fmt::Debug for Perceived {
@@ -127,6 +129,7 @@ impl Default for Perceived {
             candidate: [None, None],
             reported: [None, None],
             filter_targets: false,
+            viewer: None,
         }
     }
 }
@@ -146,7 +149,7 @@ fn v3(p: [f32; 3]) -> Vector3<f64> {
 }
 
 impl Perceived {
-    fn filter_palm(&mut self, frame: &HandFrame) -> Option<Pose> {
+    fn filter_palm(&mut self, frame: &HandFrame) -> Option<(Pose, Option<(f64, bool)>)> {
         let t = frame.time_us as f64 * 1e-6;
         if self.last_t.is_some_and(|last| t <= last) {
             // A restarted client clock: start the filter over rather than refuse the hand.
@@ -162,6 +165,14 @@ impl Perceived {
         ));
         let mut sample = PalmSample::new(t, v3(frame.palm.position), q);
         sample.confidence = f64::from(frame.confidence);
+        // The headset pose of the same moment (the client sends one with its hand frames):
+        // the head-motion test (WebXR mode) compares the tracker's velocity with it.
+        if let Some(v) = self
+            .viewer
+            .filter(|v| v.time_us.abs_diff(frame.time_us) <= VIEWER_MATCH_US)
+        {
+            sample.head_position = Some(v3(v.pose.position));
+        }
         let out = self.filter.push(&sample).ok()?;
         if out.state == TrackState::Idle {
             return None;
@@ -172,10 +183,13 @@ impl Perceived {
         // needs; its estimate starts from a factored-quaternion guess that can differ from
         // the measured palm by tens of degrees, which makes the tool target unreachable.
         // The measured orientation is used until the client sends IMU-like evidence.
-        Some(Pose {
-            position: [p.x as f32, p.y as f32, p.z as f32],
-            orientation: frame.palm.orientation,
-        })
+        Some((
+            Pose {
+                position: [p.x as f32, p.y as f32, p.z as f32],
+                orientation: frame.palm.orientation,
+            },
+            out.head_r2.map(|r2| (r2, out.flags.head_motion)),
+        ))
     }
 
     fn recognise(
@@ -236,16 +250,24 @@ impl Perceived {
     }
 }
 
+/// Longest time between a hand frame and the headset pose used with it, microseconds.
+pub const VIEWER_MATCH_US: u64 = 50_000;
+
 impl OperatorPipeline for Perceived {
+    fn on_viewer(&mut self, viewer: &farhand_protocol::message::ViewerPose) {
+        self.viewer = Some(*viewer);
+    }
+
     fn on_hand(&mut self, frame: &HandFrame, now_us: u64) -> PipelineOutput {
         let mut out = self.base.on_hand(frame, now_us);
         let mut shape = None;
         out.gesture = self.recognise(frame, &mut shape);
         out.shape = shape;
-        let Some(filtered) = self.filter_palm(frame) else {
+        let Some((filtered, head)) = self.filter_palm(frame) else {
             return out;
         };
         out.filtered = Some(filtered);
+        out.head_motion = head;
         if !self.filter_targets {
             return out;
         }
@@ -351,6 +373,49 @@ mod tests {
             source: TranscriptSource::Typed,
             confidence: 1.0,
         }
+    }
+
+    /// Hand frames at 90 Hz with the palm still in the world but for a tracker error that
+    /// follows the head (a third of the head's displacement), the head swaying at 0.5 Hz.
+    fn head_sway(viewer: bool) -> Vec<Option<(f64, bool)>> {
+        let mut p = Perceived::default();
+        let mut out = Vec::new();
+        for k in 0..450u64 {
+            let t = k as f64 / 90.0;
+            let head = 0.15 * (std::f64::consts::TAU * 0.5 * t).sin();
+            let time_us = (t * 1e6) as u64 + 1_000_000;
+            if viewer {
+                p.on_viewer(&farhand_protocol::message::ViewerPose {
+                    time_us,
+                    pose: Pose {
+                        position: [head as f32, 1.6, 0.0],
+                        orientation: [0.0, 0.0, 0.0, 1.0],
+                    },
+                });
+            }
+            let f = HandFrame {
+                hand: Hand::Right,
+                time_us,
+                confidence: 1.0,
+                palm: Pose {
+                    position: [(0.3 * head) as f32, 1.2, -0.4],
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                },
+                joints: None,
+            };
+            out.push(p.on_hand(&f, time_us).head_motion);
+        }
+        out
+    }
+
+    #[test]
+    fn the_headset_pose_feeds_the_head_motion_test() {
+        let with = head_sway(true);
+        let ran = with.iter().filter(|h| h.is_some()).count();
+        let flagged = with.iter().filter(|h| matches!(h, Some((_, true)))).count();
+        assert!(ran > 300, "the test ran on {ran} of 450 frames");
+        assert!(flagged > 50, "head-coupled motion flagged on {flagged} frames");
+        assert!(head_sway(false).iter().all(|h| h.is_none()), "no headset pose, no test");
     }
 
     #[test]

@@ -126,6 +126,9 @@ pub struct PipelineOutput {
     /// The hand-shape model's prediction for the right hand on this frame, if it made one
     /// (the finger-guessing game plays on these).
     pub shape: Option<ShapePrediction>,
+    /// The head-motion test's R² and verdict for this frame, when it ran (it needs the
+    /// headset pose).
+    pub head_motion: Option<(f64, bool)>,
 }
 
 /// One hand-shape prediction.
@@ -142,6 +145,9 @@ pub struct ShapePrediction {
 pub trait OperatorPipeline: Send {
     /// Processes one hand frame.
     fn on_hand(&mut self, frame: &HandFrame, now_us: u64) -> PipelineOutput;
+    /// The operator's headset pose (sent with the hand frames in XR); stages that test
+    /// for head motion use it, the others ignore it.
+    fn on_viewer(&mut self, _viewer: &farhand_protocol::message::ViewerPose) {}
     /// Takes one calibration sample; answers when the set is complete.
     fn on_calibration(&mut self, sample: &CalibrationSample) -> Option<CalibrationResult>;
     /// The registration in force.
@@ -212,6 +218,7 @@ impl OperatorPipeline for PassThrough {
             target: Some(target),
             gesture: None,
             shape: None,
+            head_motion: None,
         }
     }
 

@@ -120,6 +120,12 @@ impl Client {
         self.app.tick(us(now_ms));
     }
 
+    /// When the link's next timer is due (page clock, ms): the session's delayed ack or
+    /// retransmission, the keepalive, a deadline. The shim calls `tick` then.
+    pub fn next_timer(&mut self) -> Option<f64> {
+        self.app.link().poll_timeout().map(|t| t as f64 / 1000.0)
+    }
+
     /// Whether the shim should open a WebSocket now.
     pub fn wants_socket(&mut self, now_ms: f64) -> bool {
         self.app.link().wants_socket(us(now_ms))
@@ -265,6 +271,31 @@ impl Client {
     ) -> Result<(), JsValue> {
         let now = us(now_ms);
         self.app.tick(now);
+        // The viewer: midway between the eyes, oriented as the first view.
+        let eyes: Vec<Mat4> = views
+            .chunks_exact(VIEW_STRIDE)
+            .take(MAX_VIEWS)
+            .map(|v| {
+                let mut m = [0.0f32; 16];
+                m.copy_from_slice(&v[20..36]);
+                Mat4::from_cols_array(&m).inverse()
+            })
+            .collect();
+        if let Some(first) = eyes.first() {
+            let centre = eyes
+                .iter()
+                .map(|m| m.transform_point3(Vec3::ZERO))
+                .sum::<Vec3>()
+                / eyes.len() as f32;
+            let (_, rot, _) = first.to_scale_rotation_translation();
+            self.app.viewer(
+                now,
+                farhand_protocol::message::Pose {
+                    position: centre.to_array(),
+                    orientation: rot.to_array(),
+                },
+            );
+        }
         for (hand, data) in [(Hand::Left, left), (Hand::Right, right)] {
             if data.len() == 25 * JOINT_STRIDE {
                 match hand::from_xr_joints(hand, now, data) {

@@ -193,6 +193,43 @@ impl MotionTarget {
     }
 }
 
+/// The operator's headset (the WebXR viewer) in the client's reference space, sampled with
+/// the hand frames, so that the server's head-motion test (Du et al. eq 38-42, WebXR mode)
+/// has the head's own motion to compare the hand tracker's with.
+///
+/// Wire layout: `time_us u48`, position `3 × i16` in 0.1 mm (±3.2767 m), orientation
+/// `quat48`. 18 bytes.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ViewerPose {
+    /// Capture time, sender clock (the same clock as its hand frames), microseconds.
+    pub time_us: u64,
+    /// Viewer pose.
+    pub pose: Pose,
+}
+
+impl ViewerPose {
+    pub(crate) fn encode(&self, w: &mut Writer<'_>) {
+        w.u48(self.time_us);
+        for c in self.pose.position {
+            w.i16(m_to_i16(c));
+        }
+        w.quat48(self.pose.orientation);
+    }
+
+    pub(crate) fn decode(r: &mut Reader<'_>) -> Result<Self, Malformed> {
+        let time_us = r.u48()?;
+        let position = [i16_to_m(r.i16()?), i16_to_m(r.i16()?), i16_to_m(r.i16()?)];
+        let orientation = r.quat48()?;
+        Ok(ViewerPose {
+            time_us,
+            pose: Pose {
+                position,
+                orientation,
+            },
+        })
+    }
+}
+
 impl Pose {
     /// This pose with its quaternion normalised (identity when degenerate).
     pub fn normalized(self) -> Pose {

@@ -15,7 +15,7 @@ pub use control::{
     Role, Welcome,
 };
 pub use control::{MAX_NACKS, MAX_NAME, MAX_TOKEN};
-pub use hand::{HAND_JOINTS, Hand, HandFrame, JOINT_NAMES, MotionTarget, Pose};
+pub use hand::{HAND_JOINTS, Hand, HandFrame, JOINT_NAMES, MotionTarget, Pose, ViewerPose};
 pub use instruction::MAX_PATH;
 pub use instruction::{Direction, Instruction, NamedDir, Op, ParseNameError, Source, Unit};
 pub use state::{JOINT_QUANTUM_RAD, MAX_JOINTS};
@@ -66,11 +66,13 @@ pub enum Kind {
     CalibrationResult = 0x1A,
     /// Link quality as one side sees it.
     LinkStats = 0x1B,
+    /// The operator's headset pose.
+    ViewerPose = 0x1C,
 }
 
 impl Kind {
     /// All kinds, in byte order.
-    pub const ALL: [Kind; 18] = [
+    pub const ALL: [Kind; 19] = [
         Kind::Ack,
         Kind::Hello,
         Kind::Welcome,
@@ -89,6 +91,7 @@ impl Kind {
         Kind::CalibrationSample,
         Kind::CalibrationResult,
         Kind::LinkStats,
+        Kind::ViewerPose,
     ];
 
     /// The kind for a header byte, if any.
@@ -142,6 +145,8 @@ pub enum Message {
     CalibrationResult(CalibrationResult),
     /// See [`LinkStats`].
     LinkStats(LinkStats),
+    /// See [`ViewerPose`].
+    ViewerPose(ViewerPose),
 }
 
 /// Longest text in a `Bye`.
@@ -169,6 +174,7 @@ impl Message {
             Message::CalibrationSample(_) => Kind::CalibrationSample,
             Message::CalibrationResult(_) => Kind::CalibrationResult,
             Message::LinkStats(_) => Kind::LinkStats,
+            Message::ViewerPose(_) => Kind::ViewerPose,
         }
     }
 
@@ -196,6 +202,7 @@ impl Message {
             Message::CalibrationSample(m) => m.encode(&mut w),
             Message::CalibrationResult(m) => m.encode(&mut w),
             Message::LinkStats(m) => m.encode(&mut w),
+            Message::ViewerPose(m) => m.encode(&mut w),
         }
     }
 
@@ -229,6 +236,7 @@ impl Message {
                 Message::CalibrationResult(CalibrationResult::decode(&mut r)?)
             }
             Kind::LinkStats => Message::LinkStats(LinkStats::decode(&mut r)?),
+            Kind::ViewerPose => Message::ViewerPose(ViewerPose::decode(&mut r)?),
         };
         r.finish()?;
         Ok(m)

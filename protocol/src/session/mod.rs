@@ -307,7 +307,8 @@ pub enum ConfigError {
 
 impl SessionConfig {
     /// The Farhand channel map ([`crate::channel`]): control and command reliable, motion
-    /// and hand [`FitConfig::recommended`] with `n0 = 3`, state and stats latest-wins.
+    /// and hand [`FitConfig::recommended`] with `n0 = 3`, state, stats and viewer
+    /// latest-wins.
     pub fn farhand() -> SessionConfig {
         let mut channels = BTreeMap::new();
         channels.insert(
@@ -322,6 +323,7 @@ impl SessionConfig {
         channels.insert(channel::HAND, Policy::Fit(FitConfig::recommended(3)));
         channels.insert(channel::STATE, Policy::Latest);
         channels.insert(channel::STATS, Policy::Latest);
+        channels.insert(channel::VIEWER, Policy::Latest);
         SessionConfig {
             channels,
             initial_rto_us: 1_000_000,

@@ -143,6 +143,13 @@ pub fn samples() -> Vec<Message> {
             retransmitted: 2,
             corrupt: 1,
         }),
+        Message::ViewerPose(ViewerPose {
+            time_us: 1_700_000_123_456,
+            pose: Pose {
+                position: [0.05, 1.6, 0.1],
+                orientation: [0.0, FRAC_1_SQRT_2, 0.0, FRAC_1_SQRT_2],
+            },
+        }),
     ]
 }
 
