@@ -74,6 +74,7 @@ function renderMetrics(m) {
     ["motion targets to robots", m.motion_targets],
     ["instructions", m.instructions],
     ["CRC failures", m.crc_failures],
+    ["retransmitted / fitted / skipped (protocol sessions)", `${m.retransmissions ?? 0} / ${m.fitted_samples ?? 0} / ${m.skipped_samples ?? 0}`],
     ["relay latency p50 / p99 (bucket upper bound)", `${m.relay_latency_p50_le_s != null ? fmt(m.relay_latency_p50_le_s * 1e6, 0) + " µs" : "-"} / ${m.relay_latency_p99_le_s != null ? fmt(m.relay_latency_p99_le_s * 1e6, 0) + " µs" : "-"}`],
     ["connections", m.connections],
   ];
@@ -114,6 +115,13 @@ function onEvent(e) {
       link[e.leg] = e.params;
       renderLink(); logEvent(e);
       break;
+    case "game": {
+      const g = e.game || {};
+      const sc = g.view ? g.view.score : null;
+      $("#game").textContent = `${e.robot}: ${g.on ? "on" : "off"}` + (sc ? ` · robot ${sc.robot} : ${sc.operator} operator, ${sc.draws} draws · rounds ${g.rounds.length}` : "");
+      if (e.event) logEvent(e.event);
+      break;
+    }
     case "session_close":
       for (const [id, r] of robots) if (r.session === e.session) robots.delete(id);
       renderRobots(); logEvent(e);

@@ -1,6 +1,6 @@
 // Browser end-to-end tests of the operator page against a running `farhand serve`.
 //
-//   node run-tests.mjs --base http://127.0.0.1:PORT --token TOKEN [--only desktop,typed,vr,ar,reconnect]
+//   node run-tests.mjs --base http://127.0.0.1:PORT --token TOKEN [--only desktop,typed,vr,ar,reconnect,dashboard]
 //
 // The page is loaded through a small TCP proxy (proxy.mjs) so a test can drop the client's
 // sockets the way a flaky link or a restarting server would. Robot state is read from the
@@ -206,6 +206,33 @@ await test('reconnect', async () => {
   check(sockErrors.length === 0, `console errors: ${JSON.stringify(sockErrors)}`);
   check(s1.robot === ROBOT, `robot after reconnect: ${s1.robot}`);
   return `connects ${s0.link.connects} -> ${s1.link.connects}, resumed ${s1.link.resumes}, feedback "${fb.text}"`;
+});
+
+// The operator dashboard: live robot state over /ws/dashboard, a link preset set by a click
+// and read back through the REST API, the metrics table.
+await test('dashboard', async () => {
+  const { page, errors } = await open(context, `${PAGE}dashboard.html?token=${encodeURIComponent(TOKEN)}`);
+  await until('the dashboard to go live', () => page.evaluate(() => document.querySelector('#conn').textContent === 'live'), 10000);
+  const row = await until('the robot row with live state', () => page.evaluate((id) => {
+    const tr = [...document.querySelectorAll('#robots tbody tr')].find((r) => r.cells[0] && r.cells[0].textContent === id);
+    return tr && tr.cells[3].textContent !== '-' ? tr.cells[3].textContent : null;
+  }, ROBOT), 10000);
+  await page.click('button[data-leg="robot"][data-preset="paper"]');
+  const leg = await until('the robot leg to take the paper preset', async () => {
+    const l = await (await fetch(`${BASE}/api/link`)).json();
+    return l.robot && l.robot.loss > 0 ? l.robot : null;
+  }, 5000);
+  await page.click('button[data-leg="robot"][data-preset="lan"]');
+  const back = await until('the robot leg back on lan', async () => {
+    const l = await (await fetch(`${BASE}/api/link`)).json();
+    return l.robot && l.robot.loss === 0 ? l.robot : null;
+  }, 5000);
+  const metrics = await until('the metrics table', () => page.evaluate(() => document.querySelectorAll('#metrics tbody tr').length || null), 10000);
+  await screenshot(page, 'dashboard.png');
+  await page.close();
+  check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
+  check(back.delay_ms < leg.delay_ms, `lan delay ${back.delay_ms} not below paper ${leg.delay_ms}`);
+  return `robot at [${row}] mm, paper preset loss ${(100 * leg.loss).toFixed(1)} % then lan, ${metrics} metric rows`;
 });
 
 await close();
