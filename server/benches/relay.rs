@@ -215,7 +215,8 @@ async fn relay() -> Vec<f64> {
     for i in 0..N + WARMUP {
         let h = HandFrame {
             hand: Hand::Right,
-            time_us: i as u64,
+            // 90 Hz capture times (bundles code time deltas in 100 µs steps).
+            time_us: i as u64 * 11_111,
             confidence: 1.0,
             palm: Pose {
                 position: [0.0, 1.2, -0.4],
@@ -237,7 +238,9 @@ async fn relay() -> Vec<f64> {
                     Message::Bye { reason, text } => {
                         panic!("robot got bye at sample {i}: {reason} {text}")
                     }
-                    Message::MotionTarget(mt) if mt.time_us == i as u64 => break 'wait,
+                    Message::MotionTarget(mt) if mt.time_us.abs_diff(i as u64 * 11_111) < 100 => {
+                        break 'wait;
+                    }
                     _ => {}
                 }
             }
