@@ -20,14 +20,15 @@ export async function launch() {
   return { context, close: async () => { await context.close(); fs.rmSync(userDataDir, { recursive: true, force: true }); } };
 }
 
-// Opens a page and records console errors and uncaught exceptions.
-export async function open(context, url) {
+// Opens a page and records console errors and uncaught exceptions; waits until `ready`
+// holds in the page (by default: the operator page's API exists).
+export async function open(context, url, ready = () => window.farhand !== undefined) {
   const page = await context.newPage();
   const errors = [];
   page.on('console', (m) => { if (m.type() === 'error') errors.push(m.text()); });
   page.on('pageerror', (e) => errors.push(String(e)));
   await page.goto(url);
-  await page.waitForFunction(() => window.farhand !== undefined, null, { timeout: 60000 });
+  await page.waitForFunction(ready, null, { timeout: 60000 });
   return { page, errors };
 }
 

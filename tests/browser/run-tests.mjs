@@ -211,7 +211,7 @@ await test('reconnect', async () => {
 // The operator dashboard: live robot state over /ws/dashboard, a link preset set by a click
 // and read back through the REST API, the metrics table.
 await test('dashboard', async () => {
-  const { page, errors } = await open(context, `${PAGE}dashboard.html?token=${encodeURIComponent(TOKEN)}`);
+  const { page, errors } = await open(context, `${PAGE}dashboard.html?token=${encodeURIComponent(TOKEN)}`, () => document.readyState === 'complete');
   await until('the dashboard to go live', () => page.evaluate(() => document.querySelector('#conn').textContent === 'live'), 10000);
   const row = await until('the robot row with live state', () => page.evaluate((id) => {
     const tr = [...document.querySelectorAll('#robots tbody tr')].find((r) => r.cells[0] && r.cells[0].textContent === id);
