@@ -414,8 +414,14 @@ mod tests {
         let ran = with.iter().filter(|h| h.is_some()).count();
         let flagged = with.iter().filter(|h| matches!(h, Some((_, true)))).count();
         assert!(ran > 300, "the test ran on {ran} of 450 frames");
-        assert!(flagged > 50, "head-coupled motion flagged on {flagged} frames");
-        assert!(head_sway(false).iter().all(|h| h.is_none()), "no headset pose, no test");
+        assert!(
+            flagged > 50,
+            "head-coupled motion flagged on {flagged} frames"
+        );
+        assert!(
+            head_sway(false).iter().all(|h| h.is_none()),
+            "no headset pose, no test"
+        );
     }
 
     #[test]

@@ -38,6 +38,11 @@ pub const DEFAULT_CLIENT_ANCHOR: [f64; 3] = [0.0, 1.2, -0.4];
 pub const DEFAULT_ROBOT_ANCHOR: [f64; 3] = [0.42, 0.0, 0.25];
 /// Most calibration points accepted.
 pub const MAX_CALIBRATION_POINTS: usize = 32;
+
+/// Largest RMS residual (metres) of a calibration that is applied. Touches that fit the
+/// target's shape this badly are mistakes (a wrong corner, a moved target), and applying
+/// them would send the arm somewhere the operator does not expect.
+pub const MAX_CALIBRATION_RESIDUAL_M: f64 = 0.02;
 /// Pinch distance (thumb tip to index tip) at or below which the gripper is closed, m.
 pub const PINCH_CLOSED_M: f32 = 0.02;
 /// Pinch distance at or above which the gripper is fully open, m.
@@ -256,6 +261,20 @@ impl OperatorPipeline for PassThrough {
             .collect();
         self.samples.clear();
         match Registration::solve(&pairs) {
+            Ok((_, rms)) if rms.is_nan() || rms > MAX_CALIBRATION_RESIDUAL_M => {
+                Some(CalibrationResult {
+                    residual_mm: (rms * 1e3) as f32,
+                    ..fail(
+                        pairs.len(),
+                        format!(
+                            "the touched points do not match the target's shape (residual {:.1} mm, \
+                         limit {:.0} mm); registration unchanged, touch the corners again",
+                            rms * 1e3,
+                            MAX_CALIBRATION_RESIDUAL_M * 1e3
+                        ),
+                    )
+                })
+            }
             Ok((reg, rms)) => {
                 self.registration = reg;
                 let q = reg.rotation;
@@ -399,6 +418,47 @@ mod tests {
                 .unwrap_err()
                 .contains("collinear")
         );
+    }
+
+    fn sample(index: u8, measured: [f32; 3], target: [f32; 3]) -> CalibrationSample {
+        CalibrationSample {
+            index,
+            total: 4,
+            measured,
+            target,
+        }
+    }
+
+    #[test]
+    fn calibration_applies_good_touches_and_refuses_bad_ones() {
+        let targets = [
+            [0.3, 0.0, 0.2],
+            [0.6, 0.0, 0.2],
+            [0.6, 0.2, 0.2],
+            [0.3, 0.2, 0.2],
+        ];
+        // Touches 1 mm off, shifted by 5 cm: applied, the shift recovered.
+        let mut p = PassThrough::default();
+        let mut last = None;
+        for (i, t) in targets.iter().enumerate() {
+            let m = [t[0] - 0.05 + 0.001 * (i % 2) as f32, t[1], t[2]];
+            last = p.on_calibration(&sample(i as u8, m, *t));
+        }
+        let r = last.take().expect("an answer after four samples");
+        assert!(r.ok, "{r:?}");
+        assert!(r.residual_mm < 2.0, "{r:?}");
+        let mapped = p.registration().map_point([0.25, 0.0, 0.2]);
+        assert!((mapped[0] - 0.3).abs() < 2e-3, "{mapped:?}");
+        // One corner touched 10 cm off: refused, the registration kept.
+        let before = p.registration();
+        for (i, t) in targets.iter().enumerate() {
+            let m = if i == 2 { [t[0], t[1] + 0.1, t[2]] } else { *t };
+            last = p.on_calibration(&sample(i as u8, m, *t));
+        }
+        let r = last.expect("an answer");
+        assert!(!r.ok && r.residual_mm > 20.0, "{r:?}");
+        assert!(r.reason.contains("residual"), "{}", r.reason);
+        assert_eq!(p.registration().translation, before.translation);
     }
 
     #[test]

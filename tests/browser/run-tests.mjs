@@ -1,6 +1,6 @@
 // Browser end-to-end tests of the operator page against a running `farhand serve`.
 //
-//   node run-tests.mjs --base http://127.0.0.1:PORT --token TOKEN [--only desktop,typed,vr,ar,reconnect,dashboard]
+//   node run-tests.mjs --base http://127.0.0.1:PORT --token TOKEN [--only desktop,typed,vr,ar,reconnect,calibration,dashboard]
 //
 // The page is loaded through a small TCP proxy (proxy.mjs) so a test can drop the client's
 // sockets the way a flaky link or a restarting server would. Robot state is read from the
@@ -206,6 +206,34 @@ await test('reconnect', async () => {
   check(sockErrors.length === 0, `console errors: ${JSON.stringify(sockErrors)}`);
   check(s1.robot === ROBOT, `robot after reconnect: ${s1.robot}`);
   return `connects ${s0.link.connects} -> ${s1.link.connects}, resumed ${s1.link.resumes}, feedback "${fb.text}"`;
+});
+
+// Calibration (the paper's coordinate registration): the four corners are recorded with the
+// desktop hand at four places on its plane; the server solves the rigid transform and the
+// page shows its answer with the residual.
+await test('calibration', async () => {
+  const { page, errors } = await connectedPage(q());
+  await page.click('#calibrate');
+  for (const [fx, fy] of [[0.35, 0.62], [0.65, 0.62], [0.65, 0.45], [0.35, 0.45]]) {
+    await page.evaluate(([fx, fy]) => {
+      const c = document.getElementById('scene');
+      window.farhand.client.mouse_hand(fx * c.width, fy * c.height, c.width, c.height);
+    }, [fx, fy]);
+    await sleep(300);
+    await page.click('#record');
+  }
+  const c = await until('the server\'s calibration answer', () => page.evaluate(() => {
+    const c = window.farhand.status().calibration;
+    return c.state === 'done' ? c : null;
+  }), 10000);
+  const text = await page.textContent('#calib');
+  await page.evaluate(() => window.farhand.client.set_driving(false));
+  await screenshot(page, 'calibration.png');
+  await page.close();
+  check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
+  check(c.result.points === 4, `solved from ${c.result.points} points: ${JSON.stringify(c.result)}`);
+  check(c.result.ok ? /residual/.test(text) : /failed/.test(text), `page shows "${text}" for ${JSON.stringify(c.result)}`);
+  return `${text}`;
 });
 
 // The operator dashboard: live robot state over /ws/dashboard, a link preset set by a click
