@@ -475,9 +475,8 @@ impl App {
     fn desktop_tick(&mut self, now_us: u64, dt: f32) {
         if let Some((r, start)) = &self.replay {
             let t = now_us.saturating_sub(*start);
-            let palm = r.palm_at(t);
             let done = t > r.duration_us();
-            let f = hand::synthetic_hand(now_us, palm, false);
+            let f = r.frame_at(t, now_us);
             self.hand_frame(now_us, f);
             if done {
                 self.replay = None;

@@ -225,16 +225,21 @@ pub fn synthetic_hand(time_us: u64, palm: [f32; 3], pinch: bool) -> HandFrame {
 ///
 /// Formats (one sample per line; `#` comments and blank lines skipped):
 /// - JSON lines: the serde form of [`HandFrame`] (`{"hand":"right","time_us":..,"palm":..}`);
+///   frames with `joints` replay the recorded hand shapes too (what the server's gesture
+///   recognition and the finger-guessing game need);
 /// - CSV: `time_s,x,y,z` (a header line is allowed), palm position in client space.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Replay {
     samples: Vec<(u64, [f32; 3])>,
+    /// Recorded joints per sample (JSON lines with joints only).
+    joints: Vec<Option<Box<[[f32; 3]; HAND_JOINTS]>>>,
 }
 
 impl Replay {
     /// Parses a recording.
     pub fn parse(text: &str) -> Result<Self, HandError> {
         let mut samples = Vec::new();
+        let mut joints = Vec::new();
         for (n, line) in text.lines().enumerate() {
             if n >= MAX_REPLAY_LINES {
                 return Err(HandError::ReplaySize(format!(
@@ -248,7 +253,14 @@ impl Replay {
             let bad = |what: String| HandError::Replay { line: n + 1, what };
             if line.starts_with('{') {
                 let f: HandFrame = serde_json::from_str(line).map_err(|e| bad(e.to_string()))?;
+                if f.joints
+                    .as_ref()
+                    .is_some_and(|j| j.iter().flatten().any(|c| !c.is_finite()))
+                {
+                    return Err(HandError::NonFinite);
+                }
                 samples.push((f.time_us, f.palm.position));
+                joints.push(f.joints);
                 continue;
             }
             let cols: Vec<&str> = line.split(',').map(str::trim).collect();
@@ -256,6 +268,7 @@ impl Replay {
             match nums {
                 Ok(v) if v.len() == 4 && v.iter().all(|x| x.is_finite()) && v[0] >= 0.0 => {
                     samples.push(((v[0] * 1e6) as u64, [v[1] as f32, v[2] as f32, v[3] as f32]));
+                    joints.push(None);
                 }
                 Err(_) if samples.is_empty() && n == 0 => {} // header
                 _ => return Err(bad(format!("expected time_s,x,y,z, got {line:?}"))),
@@ -270,12 +283,46 @@ impl Replay {
         {
             return Err(HandError::NonFinite);
         }
-        samples.sort_by_key(|s| s.0);
-        let t0 = samples[0].0;
+        let mut both: Vec<_> = samples.into_iter().zip(joints).collect();
+        both.sort_by_key(|(s, _)| s.0);
+        let t0 = both[0].0.0;
+        let (mut samples, joints): (Vec<_>, Vec<_>) = both.into_iter().unzip();
         for s in &mut samples {
             s.0 -= t0;
         }
-        Ok(Replay { samples })
+        Ok(Replay { samples, joints })
+    }
+
+    /// The hand at `t_us` from the start, stamped `time_us`: the recorded joints
+    /// interpolated between their samples when the recording has them, else the synthetic
+    /// hand at the interpolated palm.
+    pub fn frame_at(&self, t_us: u64, time_us: u64) -> HandFrame {
+        let palm = self.palm_at(t_us);
+        let i = self.samples.partition_point(|s| s.0 <= t_us);
+        let (a, b) = (i.saturating_sub(1), i.min(self.samples.len() - 1));
+        let (Some(ja), Some(jb)) = (&self.joints[a], &self.joints[b]) else {
+            return synthetic_hand(time_us, palm, false);
+        };
+        let (ta, tb) = (self.samples[a].0, self.samples[b].0);
+        let f = if tb > ta {
+            (t_us.clamp(ta, tb) - ta) as f32 / (tb - ta) as f32
+        } else {
+            0.0
+        };
+        let mut joints = Box::new([[0.0f32; 3]; HAND_JOINTS]);
+        for (k, j) in joints.iter_mut().enumerate() {
+            *j = std::array::from_fn(|c| ja[k][c] + (jb[k][c] - ja[k][c]) * f);
+        }
+        HandFrame {
+            hand: Hand::Right,
+            time_us,
+            confidence: 1.0,
+            palm: Pose {
+                position: palm,
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+            joints: Some(joints),
+        }
     }
 
     /// Length of the recording in microseconds.
@@ -417,6 +464,39 @@ mod tests {
         let r = Replay::parse(&jl).unwrap();
         assert_eq!(r.duration_us(), 10);
         assert!((r.palm_at(5)[0] - 0.05).abs() < 1e-6);
+    }
+
+    #[test]
+    fn recorded_hand_shapes_replay_with_their_joints() {
+        let open = synthetic_hand(0, [0.0, 1.0, -0.3], false);
+        let mut fist = synthetic_hand(100_000, [0.0, 1.0, -0.3], true);
+        // A shape no synthetic hand makes: the index tip far out.
+        fist.joints.as_mut().unwrap()[INDEX_TIP] = [0.3, 1.0, -0.3];
+        let jl = format!(
+            "{}\n{}\n",
+            serde_json::to_string(&open).unwrap(),
+            serde_json::to_string(&fist).unwrap()
+        );
+        let r = Replay::parse(&jl).unwrap();
+        let mid = r.frame_at(50_000, 7);
+        assert_eq!(mid.time_us, 7);
+        let a = open.joints.as_ref().unwrap()[INDEX_TIP];
+        let got = mid.joints.as_ref().unwrap()[INDEX_TIP];
+        for c in 0..3 {
+            let want = (a[c] + [0.3, 1.0, -0.3][c]) / 2.0;
+            assert!((got[c] - want).abs() < 1e-5, "{got:?}");
+        }
+        let end = r.frame_at(1_000_000, 8);
+        assert_eq!(end.joints.unwrap()[INDEX_TIP], [0.3, 1.0, -0.3]);
+        // Palm-only recordings still replay the synthetic hand.
+        let csv = Replay::parse("0,0,1,-0.5\n1,0.2,1,-0.5\n").unwrap();
+        let f = csv.frame_at(0, 1);
+        assert_eq!(f.joints, synthetic_hand(1, [0.0, 1.0, -0.5], false).joints);
+        // Joints that are not finite are refused.
+        let mut bad = open.clone();
+        bad.joints.as_mut().unwrap()[3][1] = f32::NAN;
+        let line = serde_json::to_string(&bad).unwrap().replace("NaN", "null");
+        assert!(Replay::parse(&line).is_err());
     }
 
     #[test]

@@ -1,6 +1,6 @@
 // Browser end-to-end tests of the operator page against a running `farhand serve`.
 //
-//   node run-tests.mjs --base http://127.0.0.1:PORT --token TOKEN [--only desktop,typed,vr,ar,reconnect,calibration,dashboard]
+//   node run-tests.mjs --base http://127.0.0.1:PORT --token TOKEN [--only desktop,typed,vr,ar,reconnect,calibration,game,dashboard]
 //
 // The page is loaded through a small TCP proxy (proxy.mjs) so a test can drop the client's
 // sockets the way a flaky link or a restarting server would. Robot state is read from the
@@ -234,6 +234,45 @@ await test('calibration', async () => {
   check(c.result.points === 4, `solved from ${c.result.points} points: ${JSON.stringify(c.result)}`);
   check(c.result.ok ? /residual/.test(text) : /failed/.test(text), `page shows "${text}" for ${JSON.stringify(c.result)}`);
   return `${text}`;
+});
+
+// The finger-guessing game: the page turns the game on and a recorded hand plays three throws
+// of a held-out synthetic player, joints and all (made by `cargo run -p farhand-server
+// --example throws -- 7 3`), one throw per round as an operator follows the countdown: each
+// recording holds a fist through the countdown and throws just after the beat. The server
+// predicts each throw and the robot's gripper answers; the page shows the score.
+await test('game', async () => {
+  await reset();
+  const fs = await import('node:fs');
+  const file = new URL('./fixtures/throws.jsonl', import.meta.url).pathname;
+  const throws = fs.readFileSync(file, 'utf8').split(/^# throw.*$/m).map((t) => t.trim()).filter((t) => t);
+  check(throws.length === 3, `${throws.length} throws in ${file}`);
+  const { page, errors } = await connectedPage(q());
+  await page.click('#game-toggle');
+  await until('the game to be on', () => page.evaluate(() => /make a fist/.test(document.getElementById('game').textContent)), 5000);
+  const game = async () => (await fetch(`${BASE}/api/robots/${ROBOT}/game`)).json();
+  for (const [k, text] of throws.entries()) {
+    await page.evaluate((t) => window.farhand.client.replay(performance.now(), t), text);
+    await until(`round ${k + 1} over`, async () => ((await game()).rounds.length > k ? true : null), 15000);
+    // The game's cooldown between rounds, without a hand.
+    await sleep(1300);
+  }
+  const g = await game();
+  await sleep(400);
+  const shown = await page.textContent('#game');
+  const gripper = (await robot()).gripper;
+  await page.click('#game-toggle');
+  await screenshot(page, 'game.png');
+  await page.close();
+  const wins = g.rounds.filter((r) => r.outcome === 'robot_wins').length;
+  const last = g.rounds[g.rounds.length - 1];
+  const opening = { rock: 0, scissors: 0.5, paper: 1 }[last.robot];
+  check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
+  check(JSON.stringify(g.rounds.map((r) => r.operator)) === '["paper","scissors","rock"]', `the throws seen: ${JSON.stringify(g.rounds)}`);
+  check(wins >= 2, `robot won ${wins} of ${g.rounds.length}: ${JSON.stringify(g.rounds)}`);
+  check(new RegExp(`score robot ${g.view.score.robot} : ${g.view.score.operator}`).test(shown), `page shows "${shown}"`);
+  check(Math.abs(gripper - opening) < 0.1, `gripper ${gripper} after answering ${last.robot}`);
+  return `rounds ${g.rounds.map((r) => `${r.operator}/${r.robot}${r.early ? ' (early)' : ''}`).join(', ')}, robot won ${wins}; page: ${shown.slice(0, 70)}`;
 });
 
 // The operator dashboard: live robot state over /ws/dashboard, a link preset set by a click

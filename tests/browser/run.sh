@@ -2,7 +2,7 @@
 # Runs the browser end-to-end tests: builds the server and the client, starts
 # `farhand serve` on a free port with a fixed token, runs run-tests.mjs in headless Chromium,
 # stops the server. Everything is bounded in time. Screenshots land in artifacts/.
-# Usage: tests/browser/run.sh [--only desktop,typed,vr,ar,reconnect,calibration,dashboard]
+# Usage: tests/browser/run.sh [--only desktop,typed,vr,ar,reconnect,calibration,game,dashboard]
 set -euo pipefail
 HERE=$(cd "$(dirname "$0")" && pwd)
 ROOT=$(cd "$HERE/../.." && pwd)
