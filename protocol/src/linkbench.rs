@@ -48,26 +48,31 @@ pub enum Strategy {
     Linear,
     /// The paper's Rule 1: fit gaps of at most `n0`, NACK and wait for longer ones.
     Rule1,
-    /// Rule 1 with batching, redundancy and a hold deadline (Farhand's default).
+    /// Rule 1 with batching, redundancy and a hold deadline (the goals are checked on it).
     Rule1Fec,
     /// Every gap waits for its retransmission, like TCP.
     RetransmitAll,
     /// Rule 1 with batching and XOR parity over groups of three frames instead of
     /// redundancy; gaps wait up to 120 ms for the parity frame.
     Rule1Xor,
+    /// What the running server sends motion targets with ([`FitConfig::live_motion`]):
+    /// one target per frame with the previous three repeated, gaps over
+    /// [`crate::session::LIVE_MAX_GAP`] skipped; `rule1-fec`'s batches below 200 kb/s.
+    Live,
 }
 
 impl Strategy {
     /// Every strategy, in table order.
-    pub const ALL: [Strategy; 6] = [
+    pub const ALL: [Strategy; 7] = [
         Strategy::Hold,
         Strategy::Linear,
         Strategy::Rule1,
         Strategy::Rule1Fec,
         Strategy::RetransmitAll,
         Strategy::Rule1Xor,
+        Strategy::Live,
     ];
-    /// The strategy the server uses by default.
+    /// The strategy the goals are checked against (`recommended` in the table).
     pub const RECOMMENDED: Strategy = Strategy::Rule1Fec;
 
     /// The name in tables and JSON.
@@ -79,6 +84,7 @@ impl Strategy {
             Strategy::Rule1Fec => "rule1-fec",
             Strategy::RetransmitAll => "retransmit-all",
             Strategy::Rule1Xor => "rule1-xor",
+            Strategy::Live => "live",
         }
     }
 
@@ -102,6 +108,14 @@ impl Strategy {
                 long_gap: LongGap::Deadline { after_us: 120_000 },
                 ..FitConfig::recommended(n0)
             },
+            Strategy::Live => {
+                let c = FitConfig::live_motion(link);
+                FitConfig {
+                    n0,
+                    max_gap: c.max_gap.max(n0),
+                    ..c
+                }
+            }
             Strategy::RetransmitAll => FitConfig {
                 n0: 0,
                 max_gap: 65_536,
