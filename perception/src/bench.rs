@@ -1511,8 +1511,9 @@ mod tune_pf {
             .unwrap_or(vec![d])
     }
     /// Head-motion tuning on seeds the bench does not report (77-80, 120 s each):
-    /// `HSEEDS=77,78 HW=0.3 HT=0.06 HS=0.1 HM=0.05 MG=1 [NODT=1] [EP=1] cargo test --release
-    /// -p farhand-perception tune_head -- --ignored --nocapture`.
+    /// `HSEEDS=77,78 HW=0.3 HT=0.06 HS=0.1 HM=0.05 MG=1 LW=0.9 LT=0.5 LDEG=2 LM=1 LO=0.1 [LSIG=v|d]
+    /// [NODT=1] [EP=1] cargo test --release -p farhand-perception tune_head -- --ignored
+    /// --nocapture` (every list is swept).
     #[test]
     #[ignore]
     fn tune_head() {
@@ -1526,53 +1527,87 @@ mod tune_pf {
             duration_s: env("DUR", 120.0)[0],
             ..FilterBenchConfig::default()
         };
-        for w in env("HW", 0.3) {
-            for th in env("HT", 0.06) {
-                for sp in env("HS", 0.1) {
-                    for mh in env("HM", 0.05) {
-                        for mg in env("MG", 1.0) {
-                            let p = HeadMotionParams {
-                                window_s: w,
-                                r2_threshold: th,
-                                velocity_span_s: sp,
-                                min_head_speed: mh,
-                                max_gain: mg,
-                                detrend: std::env::var("NODT").is_err(),
-                                ..HeadMotionParams::headset_velocity()
-                            };
-                            let (mut caught, mut episodes) = (0, 0);
-                            let (mut ep_n, mut ep_f, mut c_n, mut c_f) = (0usize, 0.0, 0usize, 0.0);
-                            let mut still_false = 0.0f64;
-                            for &seed in &seeds {
-                                let (r, traces) = head_motion_run(&cfg, &p, seed, 1.0).unwrap();
-                                let (c, _) =
-                                    head_motion_run(&cfg, &p, seed ^ 0xC0C0_C0C0, 0.0).unwrap();
-                                caught += r.caught;
-                                episodes += r.episodes;
-                                ep_n += r.episode_samples;
-                                ep_f += r.episode_samples_flagged * r.episode_samples as f64;
-                                c_n += c.episode_samples;
-                                c_f += c.episode_samples_flagged * c.episode_samples as f64;
-                                still_false = still_false.max(r.false_flag_rate);
-                                if std::env::var("EP").is_ok() {
-                                    for e in traces.iter().filter(|e| !e.flagged) {
-                                        println!(
-                                            "  missed: seed {seed} peak {:.2} m/s coupling {:.2} duration {:.2} s hand {:.3} m/s",
-                                            e.peak, e.coupling, e.duration, e.mean_hand_speed
-                                        );
-                                    }
-                                }
-                            }
-                            println!(
-                                "w {w} th {th} span {sp} mh {mh} max_gain {mg}: caught {caught}/{episodes} ({:.3}) episode samples flagged {:.3} still-head flagged (max) {still_false:.4} control flagged {:.4}",
-                                caught as f64 / episodes.max(1) as f64,
-                                ep_f / ep_n.max(1) as f64,
-                                c_f / c_n.max(1) as f64
-                            );
-                        }
+        let d = HeadMotionParams::headset_velocity();
+        let mut grid = vec![HeadMotionParams {
+            detrend: std::env::var("NODT").is_err(),
+            long_signal: match std::env::var("LSIG").as_deref() {
+                Ok("d") => crate::head_motion::LongWindowSignal::Displacement,
+                Ok("v") => crate::head_motion::LongWindowSignal::Velocity,
+                _ => d.long_signal,
+            },
+            ..d.clone()
+        }];
+        type Set = fn(&mut HeadMotionParams, f64);
+        let axes: [(&str, f64, Set); 10] = [
+            ("LO", d.long_orth_min_hand_speed, |p, x| {
+                p.long_orth_min_hand_speed = x
+            }),
+            ("HW", d.window_s, |p, x| p.window_s = x),
+            ("HT", d.r2_threshold, |p, x| p.r2_threshold = x),
+            ("HS", d.velocity_span_s, |p, x| p.velocity_span_s = x),
+            ("HM", d.min_head_speed, |p, x| p.min_head_speed = x),
+            ("MG", d.max_gain, |p, x| p.max_gain = x),
+            ("LW", d.long_window_s, |p, x| p.long_window_s = x),
+            ("LT", d.long_r2_threshold, |p, x| p.long_r2_threshold = x),
+            ("LDEG", d.long_detrend_degree as f64, |p, x| {
+                p.long_detrend_degree = x as usize
+            }),
+            ("LM", d.long_moving_fraction, |p, x| {
+                p.long_moving_fraction = x
+            }),
+        ];
+        for (name, default, set) in axes {
+            grid = grid
+                .iter()
+                .flat_map(|p| {
+                    env(name, default).into_iter().map(move |x| {
+                        let mut q = p.clone();
+                        set(&mut q, x);
+                        q
+                    })
+                })
+                .collect();
+        }
+        for p in &grid {
+            let (mut caught, mut episodes) = (0, 0);
+            let (mut ep_n, mut ep_f, mut c_n, mut c_f) = (0usize, 0.0, 0usize, 0.0);
+            let mut still_false = 0.0f64;
+            for &seed in &seeds {
+                let (r, traces) = head_motion_run(&cfg, p, seed, 1.0).unwrap();
+                let (c, _) = head_motion_run(&cfg, p, seed ^ 0xC0C0_C0C0, 0.0).unwrap();
+                caught += r.caught;
+                episodes += r.episodes;
+                ep_n += r.episode_samples;
+                ep_f += r.episode_samples_flagged * r.episode_samples as f64;
+                c_n += c.episode_samples;
+                c_f += c.episode_samples_flagged * c.episode_samples as f64;
+                still_false = still_false.max(r.false_flag_rate);
+                if std::env::var("EP").is_ok() {
+                    for e in traces.iter().filter(|e| !e.flagged) {
+                        println!(
+                            "  missed: seed {seed} peak {:.2} m/s coupling {:.2} duration {:.2} s hand {:.3} m/s",
+                            e.peak, e.coupling, e.duration, e.mean_hand_speed
+                        );
                     }
                 }
             }
+            println!(
+                "w {} th {} span {} mh {} gain {} | long {} {:?} deg {} th {} moving {} orth above {}: caught {caught}/{episodes} ({:.3}) episode samples flagged {:.3} still-head flagged (max) {still_false:.4} control flagged {:.4}",
+                p.window_s,
+                p.r2_threshold,
+                p.velocity_span_s,
+                p.min_head_speed,
+                p.max_gain,
+                p.long_window_s,
+                p.long_signal,
+                p.long_detrend_degree,
+                p.long_r2_threshold,
+                p.long_moving_fraction,
+                p.long_orth_min_hand_speed,
+                caught as f64 / episodes.max(1) as f64,
+                ep_f / ep_n.max(1) as f64,
+                c_f / c_n.max(1) as f64
+            );
         }
     }
 
@@ -1761,5 +1796,46 @@ mod goal_tests {
         assert!(rate >= 0.95, "caught {caught}/{episodes}");
         assert!(still <= 0.02);
         assert!(cf / cn as f64 <= 0.10, "control {}", cf / cn as f64);
+    }
+
+    #[test]
+    fn headset_long_window_catches_the_slow_head_moves_at_a_measured_price() {
+        // the bench's stream: the default misses one slow head move during a hand stroke
+        let cfg = FilterBenchConfig::default();
+        let seed = cfg.seed ^ 0x5A5A;
+        let long = HeadMotionParams::headset_velocity_with_long_window();
+        let base = head_motion_rates(&cfg, &HeadMotionParams::headset_velocity(), seed).unwrap();
+        let with = head_motion_rates(&cfg, &long, seed).unwrap();
+        assert_eq!(base.caught + 1, base.episodes, "{base:?}");
+        // measured 16/16, no still-head flag, 11.4 % of the control flagged (default 9.2 %)
+        assert_eq!(with.caught, with.episodes, "{with:?}");
+        assert!(with.false_flag_rate <= 0.02);
+        assert!(with.control_flag_rate.unwrap() <= 0.12, "{with:?}");
+        // held out (seeds 77-80): measured 126/126, 9.6 % of the control flagged
+        let cfg = FilterBenchConfig {
+            duration_s: 120.0,
+            ..FilterBenchConfig::default()
+        };
+        let (mut caught, mut episodes, mut still) = (0, 0, 0.0f64);
+        let (mut cn, mut cf) = (0usize, 0.0);
+        for seed in 77..=80 {
+            let (r, _) = head_motion_run(&cfg, &long, seed, 1.0).unwrap();
+            let (c, _) = head_motion_run(&cfg, &long, seed ^ 0xC0C0_C0C0, 0.0).unwrap();
+            caught += r.caught;
+            episodes += r.episodes;
+            still = still.max(r.false_flag_rate);
+            cn += c.episode_samples;
+            cf += c.episode_samples_flagged * c.episode_samples as f64;
+        }
+        assert_eq!(caught, episodes);
+        assert!(still <= 0.02);
+        assert!(cf / cn as f64 <= 0.10, "control {}", cf / cn as f64);
+        // without the projection off the hand's direction the long window misses it
+        let no_orth = HeadMotionParams {
+            long_orth_min_hand_speed: 0.0,
+            ..long
+        };
+        let r = head_motion_rates(&FilterBenchConfig::default(), &no_orth, seed).unwrap();
+        assert!(r.caught < r.episodes, "{r:?}");
     }
 }

@@ -51,7 +51,9 @@ pub use bench::{
 };
 pub use error::{PerceptionError, Result};
 pub use fingertip_kf::{FingertipKf, FingertipKfParams};
-pub use head_motion::{HeadMotionDetector, HeadMotionParams, HeadMotionReference, HeadMotionState};
+pub use head_motion::{
+    HeadMotionDetector, HeadMotionParams, HeadMotionReference, HeadMotionState, LongWindowSignal,
+};
 pub use moving_average::{MovingAverageParams, MovingAverageQuat, MovingAverageVec3};
 pub use one_euro::{
     OneEuro, OneEuroCheck, OneEuroParams, OneEuroQuat, OneEuroVec3, one_euro_reference_check,
