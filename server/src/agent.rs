@@ -295,13 +295,7 @@ async fn session(
             .with_context(|| format!("cannot connect to {}", cfg.url))?;
     let mut wire = Wire::hello(
         Instant::now(),
-        Hello {
-            version: farhand_protocol::VERSION,
-            role: Role::Robot,
-            token: cfg.token.clone(),
-            name: cfg.robot_id.clone(),
-            resume: None,
-        },
+        Hello::new(Role::Robot, &cfg.token, &cfg.robot_id),
     );
     flush(&mut ws, &mut wire).await?;
     // The welcome (or a bye), within 5 s.

@@ -379,6 +379,18 @@ impl Conn {
         }
     }
 
+    /// Takes one message from the hub's queues: a close, or a message to queue.
+    fn outgoing(&mut self, o: Outgoing) -> Result<(), (ByeReason, String)> {
+        match o {
+            Outgoing::Close { reason, text } => Err((reason, text)),
+            Outgoing::Msg {
+                channel,
+                message,
+                ingress,
+            } => self.queue(channel, message, ingress),
+        }
+    }
+
     /// Writes what the session and the simulated link have ready. `Err` when the
     /// transport is gone.
     async fn pump<I: PeerIo>(&mut self, hub: &Hub, io: &mut I) -> Result<(), ()> {
@@ -643,13 +655,8 @@ async fn drive<I: PeerIo>(
                 return Some((ByeReason::Shutdown, "server shutting down".into()));
             }
             Some(o) = rx.urgent.recv() => {
-                match o {
-                    Outgoing::Close { reason, text } => return Some((reason, text)),
-                    Outgoing::Msg { channel, message, ingress } => {
-                        if let Err(r) = conn.queue(channel, message, ingress) {
-                            return Some(r);
-                        }
-                    }
+                if let Err(r) = conn.outgoing(o) {
+                    return Some(r);
                 }
                 pump!();
             }
@@ -696,13 +703,8 @@ async fn drive<I: PeerIo>(
                 pump!();
             }
             Some(o) = rx.normal.recv() => {
-                match o {
-                    Outgoing::Close { reason, text } => return Some((reason, text)),
-                    Outgoing::Msg { channel, message, ingress } => {
-                        if let Err(r) = conn.queue(channel, message, ingress) {
-                            return Some(r);
-                        }
-                    }
+                if let Err(r) = conn.outgoing(o) {
+                    return Some(r);
                 }
                 pump!();
             }

@@ -114,13 +114,7 @@ impl UdpRobot {
         let local = sock.local_addr()?;
         let mut wire = Wire::hello(
             Instant::now(),
-            Hello {
-                version: farhand_protocol::VERSION,
-                role: Role::Robot,
-                token: cfg.token.clone(),
-                name: cfg.robot_id.clone(),
-                resume: None,
-            },
+            Hello::new(Role::Robot, &cfg.token, &cfg.robot_id),
         );
         let mut buf = vec![0u8; 4096];
         // The session retransmits the hello until the welcome arrives.

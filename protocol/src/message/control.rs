@@ -66,6 +66,17 @@ pub struct Hello {
 }
 
 impl Hello {
+    /// A hello of this protocol version opening a new session (no resume).
+    pub fn new(role: Role, token: &str, name: &str) -> Hello {
+        Hello {
+            version: crate::VERSION,
+            role,
+            token: token.to_owned(),
+            name: name.to_owned(),
+            resume: None,
+        }
+    }
+
     pub(crate) fn encode(&self, w: &mut Writer<'_>) {
         w.u8(self.version);
         w.u8(self.role as u8);
