@@ -559,3 +559,52 @@ fn shaped_object_goes_in_only_when_turned_to_match() {
         }
     }
 }
+
+/// Moves given while the arm is still moving compose with the planned goal, whatever the
+/// timing: the arm ends at the start plus the sum of the moves.
+#[test]
+fn back_to_back_moves_end_at_their_sum() {
+    use farhand_robot::{Command, SimArm};
+    let moves: [[f64; 3]; 12] = [
+        [0.0, 0.01, 0.0],
+        [0.0, 0.0, 0.02],
+        [0.01, 0.0, 0.0],
+        [0.0, -0.01, 0.0],
+        [0.0, 0.03, 0.0],
+        [0.0, 0.0, -0.01],
+        [-0.02, 0.0, 0.0],
+        [0.0, 0.0, 0.01],
+        [0.02, 0.0, 0.0],
+        [0.0, 0.01, 0.0],
+        [0.0, 0.0, -0.01],
+        [0.0, -0.01, 0.0],
+    ];
+    let mut worst: f64 = 0.0;
+    for gap in 0..40usize {
+        let mut arm = SimArm::farhand_default();
+        let dt = arm.params().control_period();
+        let p0 = arm.status().ee.position;
+        for (k, d) in moves.iter().enumerate() {
+            arm.command(Command::MoveBy { delta: *d }).unwrap();
+            // Steps between commands: 0..gap in a pattern, some back to back.
+            for _ in 0..((k * 7 + gap) % (gap + 1)) {
+                arm.step(dt).unwrap();
+            }
+        }
+        for _ in 0..4000 {
+            arm.step(dt).unwrap();
+        }
+        let p = arm.status().ee.position;
+        let want: Vec<f64> = (0..3)
+            .map(|i| p0[i] + moves.iter().map(|m| m[i]).sum::<f64>())
+            .collect();
+        let err = (0..3).map(|i| (p[i] - want[i]).abs()).fold(0.0, f64::max);
+        assert!(
+            err < 1e-4,
+            "gap {gap}: ended {err:.4} m from the sum ({p:?} vs {want:?}), last error {:?}",
+            arm.status().last_error
+        );
+        worst = worst.max(err);
+    }
+    assert!(worst < 1e-4);
+}
