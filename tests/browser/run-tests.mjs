@@ -226,7 +226,11 @@ await test('calibration', async () => {
     const c = window.farhand.status().calibration;
     return c.state === 'done' ? c : null;
   }), 10000);
-  const text = await page.textContent('#calib');
+  // The panel shows it on its next refresh.
+  const text = await until('the page to show the answer', () => page.evaluate(() => {
+    const t = document.getElementById('calib').textContent;
+    return /residual|failed/.test(t) ? t : null;
+  }), 5000);
   await page.evaluate(() => window.farhand.client.set_driving(false));
   await screenshot(page, 'calibration.png');
   await page.close();
@@ -258,8 +262,10 @@ await test('game', async () => {
     await sleep(1300);
   }
   const g = await game();
-  await sleep(400);
-  const shown = await page.textContent('#game');
+  const shown = await until('the page to show the final score', () => page.evaluate((want) => {
+    const t = document.getElementById('game').textContent;
+    return t.includes(want) ? t : null;
+  }, `score robot ${g.view.score.robot} : ${g.view.score.operator}`), 5000);
   const gripper = (await robot()).gripper;
   await page.click('#game-toggle');
   await screenshot(page, 'game.png');
