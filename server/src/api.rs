@@ -313,20 +313,13 @@ pub async fn metrics(State(hub): State<Arc<Hub>>) -> Response {
 /// A short metrics summary for dashboards.
 pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
     let m = &hub.metrics;
-    let names = [
-        "control",
-        "command",
-        "motion",
-        "hand",
-        "state",
-        "stats",
-        "hand_left",
-        "viewer",
-    ];
-    let frames_in: serde_json::Map<_, _> = names
-        .iter()
-        .enumerate()
-        .map(|(i, n)| (n.to_string(), m.frames_in(i as u8).into()))
+    let frames_in: serde_json::Map<_, _> = (0..=farhand_protocol::channel::VIEWER)
+        .map(|c| {
+            (
+                farhand_protocol::channel::name(c).to_string(),
+                m.frames_in(c).into(),
+            )
+        })
         .collect();
     serde_json::json!({
         "type": "metrics",

@@ -225,17 +225,11 @@ impl Metrics {
     /// The text exposition, with the hub's per-connection gauges.
     pub fn render(&self, conns: &[ConnGauge]) -> String {
         let mut o = String::with_capacity(8192);
-        let names = [
-            "control",
-            "command",
-            "motion",
-            "hand",
-            "state",
-            "stats",
-            "hand_left",
-            "viewer",
-            "other",
-        ];
+        // The well-known channels by name, then everything else as `other`.
+        let names: Vec<&str> = (0..CHANNELS as u8 - 1)
+            .map(farhand_protocol::channel::name)
+            .chain(["other"])
+            .collect();
         for (metric, arr, help) in [
             (
                 "farhand_frames_in_total",
