@@ -528,11 +528,22 @@ fn ut_innovation(
     }
     let t = pyy.transpose();
     pyy = (pyy + t) * 0.5;
+    innovation(z - y_mean, pyy, pxy, repairs)
+}
+
+/// The innovation `e` with its covariance `pyy` (symmetric) and cross-covariance `pxy`:
+/// Mahalanobis distance and log-determinant from one Cholesky factor; `None` (counted as
+/// a repair) when `pyy` is not positive definite.
+fn innovation(
+    e: Vector3<f64>,
+    pyy: Mat3,
+    pxy: SMatrix<f64, N, 3>,
+    repairs: &mut u64,
+) -> Option<Innovation> {
     let Some(chol) = Cholesky::new(pyy) else {
         *repairs += 1;
         return None;
     };
-    let e = z - y_mean;
     let d2 = e.dot(&chol.solve(&e));
     let l = chol.l();
     let log_det = 2.0 * (l[(0, 0)].ln() + l[(1, 1)].ln() + l[(2, 2)].ln());
@@ -571,22 +582,8 @@ fn linear_innovation(
             pxy[(i, b)] = p[(i, jb)];
         }
     }
-    let Some(chol) = Cholesky::new(pyy) else {
-        *repairs += 1;
-        return None;
-    };
     let e = z - Vector3::new(x[idx[0]], x[idx[1]], x[idx[2]]);
-    let d2 = e.dot(&chol.solve(&e));
-    let l = chol.l();
-    let log_det = 2.0 * (l[(0, 0)].ln() + l[(1, 1)].ln() + l[(2, 2)].ln());
-    Some(Innovation {
-        e,
-        d2,
-        log_det,
-        pyy,
-        chol,
-        pxy,
-    })
+    innovation(e, pyy, pxy, repairs)
 }
 
 /// Measurement update (eq 29-30) with a computed innovation.
