@@ -224,6 +224,16 @@ pub struct HeadMotionRates {
     pub control_samples: Option<usize>,
     /// Fraction of those flagged: real hand motion wrongly discarded while the head moves.
     pub control_flag_rate: Option<f64>,
+    /// Headset reference only: what the arm would follow. RMS error (mm) against the true
+    /// hand of the whole [`OperatorPipeline`] (UKF, particle filter, this test) over the
+    /// episodes and the second after each (where the compensation error relaxes).
+    pub pipeline_rms_mm: Option<f64>,
+    /// The same pipeline without the head-motion test, on the same samples.
+    pub pipeline_rms_mm_without_test: Option<f64>,
+    /// `pipeline_rms_mm` on the control stream (no coupling): what false flags cost.
+    pub control_pipeline_rms_mm: Option<f64>,
+    /// `pipeline_rms_mm_without_test` on the control stream.
+    pub control_pipeline_rms_mm_without_test: Option<f64>,
 }
 
 /// The goals of the filtering work, evaluated on this run.
@@ -944,9 +954,15 @@ fn head_motion_rates(
         let (control, _) = head_motion_run(cfg, params, seed ^ 0xC0C0_C0C0, 0.0)?;
         rates.control_samples = Some(control.episode_samples);
         rates.control_flag_rate = Some(control.episode_samples_flagged);
+        rates.control_pipeline_rms_mm = control.pipeline_rms_mm;
+        rates.control_pipeline_rms_mm_without_test = control.pipeline_rms_mm_without_test;
     }
     Ok(rates)
 }
+
+/// Time after each head-motion episode (s) still counted in the pipeline's error: the
+/// bench's compensation error relaxes with a 0.5 s time constant after the head stops.
+const PIPELINE_SETTLE_S: f64 = 1.0;
 
 /// One head-motion stream: the medium-speed task path with head-motion episodes. With the
 /// headset reference, `coupling_scale` scales how much of the head's motion leaks into the
@@ -995,6 +1011,21 @@ fn head_motion_run(
     let guard = params.window_s + params.velocity_span_s + 0.05;
     let mut prev_hand = traj.eval(0.0).0;
     let mut hand_speed = vec![(0.0f64, 0usize); episodes.len()];
+    // WebXR: the pipeline the server runs, with and without this test, on the same samples
+    let headset = params.reference == R::HeadsetVelocity;
+    let pipeline = |head_motion: Option<HeadMotionParams>| {
+        PipelineParams {
+            head_motion,
+            ..PipelineParams::default()
+        }
+        .check()
+    };
+    let mut pipes = if headset {
+        Some((pipeline(Some(params.clone()))?, pipeline(None)?))
+    } else {
+        None
+    };
+    let (mut se_with, mut se_without, mut se_n) = (0.0f64, 0.0f64, 0usize);
     while t < t_end {
         let step = dt + rng.range(-cfg.rate_jitter_s, cfg.rate_jitter_s);
         t += step;
@@ -1020,6 +1051,21 @@ fn head_motion_run(
             }
         };
         let st = det.push(t, &tracker, &reference)?;
+        if let Some((with, without)) = pipes.as_mut() {
+            let sample = PalmSample {
+                head_velocity: Some(reference),
+                ..PalmSample::new(t, tracker, traj.eval(t).1)
+            };
+            let (a, b) = (with.push(&sample)?, without.push(&sample)?);
+            if episodes
+                .iter()
+                .any(|(a, b, _, _)| t >= *a && t < *b + PIPELINE_SETTLE_S)
+            {
+                se_with += (a.position - hand).norm_squared();
+                se_without += (b.position - hand).norm_squared();
+                se_n += 1;
+            }
+        }
         if let Some(i) = ep {
             ep_samples += 1;
             hand_speed[i].0 += hand_v.norm();
@@ -1081,6 +1127,11 @@ fn head_motion_run(
         median_delay_ms,
         control_samples: None,
         control_flag_rate: None,
+        pipeline_rms_mm: (headset && se_n > 0).then(|| (se_with / se_n as f64).sqrt() * 1e3),
+        pipeline_rms_mm_without_test: (headset && se_n > 0)
+            .then(|| (se_without / se_n as f64).sqrt() * 1e3),
+        control_pipeline_rms_mm: None,
+        control_pipeline_rms_mm_without_test: None,
     };
     Ok((rates, traces))
 }
@@ -1510,6 +1561,41 @@ mod tune_pf {
             .map(|s| s.split(',').map(|x| x.parse().unwrap()).collect())
             .unwrap_or(vec![d])
     }
+    /// What the arm sees with each headset preset: `HSEEDS=77,78 cargo test --release -p
+    /// farhand-perception head_presets_end_to_end -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn head_presets_end_to_end() {
+        let seeds: Vec<u64> = env("HSEEDS", 1.0).iter().map(|s| *s as u64).collect();
+        let cfg = FilterBenchConfig {
+            duration_s: env("DUR", 60.0)[0],
+            ..FilterBenchConfig::default()
+        };
+        for (name, p) in [
+            ("default", HeadMotionParams::headset_velocity()),
+            (
+                "long",
+                HeadMotionParams::headset_velocity_with_long_window(),
+            ),
+        ] {
+            for &seed in &seeds {
+                let seed = if seed == 1 { cfg.seed ^ 0x5A5A } else { seed };
+                let r = head_motion_rates(&cfg, &p, seed).unwrap();
+                println!(
+                    "{name:8} seed {seed:6} caught {:>3}/{:<3} still {:.3} control {:.3} | rms coupled {:.3} (no test {:.3}) control {:.3} (no test {:.3})",
+                    r.caught,
+                    r.episodes,
+                    r.false_flag_rate,
+                    r.control_flag_rate.unwrap(),
+                    r.pipeline_rms_mm.unwrap(),
+                    r.pipeline_rms_mm_without_test.unwrap(),
+                    r.control_pipeline_rms_mm.unwrap(),
+                    r.control_pipeline_rms_mm_without_test.unwrap(),
+                );
+            }
+        }
+    }
+
     /// Head-motion tuning on seeds the bench does not report (77-80, 120 s each):
     /// `HSEEDS=77,78 HW=0.3 HT=0.06 HS=0.1 HM=0.05 MG=1 LW=0.9 LT=0.5 LDEG=2 LM=1 LO=0.1 [LSIG=v|d]
     /// [NODT=1] [EP=1] cargo test --release -p farhand-perception tune_head -- --ignored
@@ -1767,6 +1853,34 @@ mod goal_tests {
             HeadMotionParams::hand_velocity().reference,
             HeadMotionReference::HandVelocity
         );
+    }
+
+    #[test]
+    fn headset_compensation_lowers_what_the_arm_sees_at_a_bounded_price() {
+        let cfg = FilterBenchConfig::default();
+        let r = head_motion_rates(
+            &cfg,
+            &HeadMotionParams::headset_velocity(),
+            cfg.seed ^ 0x5A5A,
+        )
+        .unwrap();
+        let (with, without) = (
+            r.pipeline_rms_mm.unwrap(),
+            r.pipeline_rms_mm_without_test.unwrap(),
+        );
+        // measured 12.0 mm with the compensation, 23.1 mm without
+        assert!(with < 0.6 * without, "{with} vs {without}");
+        // the control stream (nothing to compensate): measured 5.5 mm with the test (its
+        // wrongly flagged windows), 0.41 mm without
+        let (cw, cwo) = (
+            r.control_pipeline_rms_mm.unwrap(),
+            r.control_pipeline_rms_mm_without_test.unwrap(),
+        );
+        assert!(cwo < 1.0 && cw < 7.0, "{cw} {cwo}");
+        // the paper's set-up reports no pipeline figure (its tracker frame is the head's)
+        let paper =
+            head_motion_rates(&cfg, &HeadMotionParams::hand_velocity(), cfg.seed ^ 0xA5A5).unwrap();
+        assert!(paper.pipeline_rms_mm.is_none());
     }
 
     #[test]

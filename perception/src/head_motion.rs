@@ -553,6 +553,11 @@ impl HeadMotionDetector {
     pub fn reference(&self) -> HeadMotionReference {
         self.params.reference
     }
+
+    /// The parameters in use.
+    pub fn params(&self) -> &HeadMotionParams {
+        &self.params
+    }
 }
 
 #[cfg(test)]

@@ -1,8 +1,12 @@
 //! The per-operator pipeline the server runs for each tracked palm.
 //!
 //! ```text
-//!  PalmSample --confidence / finite check--+--> head-motion test (R^2) --flagged--> UKF velocity update
-//!   (t, p, q, c, head, imu)                |                            \--else--> UKF position update (gated)
+//!  PalmSample --confidence / finite check--+--> head-motion test (R^2)
+//!   (t, p, q, c, head, imu)                |      paper (palm IMU):  flagged --> UKF velocity update (IMU)
+//!                                          |                         else    --> UKF position update (gated)
+//!                                          |      WebXR (headset):   flagged --> offset c += g v_head dt
+//!                                          |                         head still --> c decays (release_s)
+//!                                          |                         UKF position update of p - c (gated)
 //!                                          +--> particle filter (orientation, gated by angle)
 //!  output = filtered pose (blended from the held pose after a re-acquisition), raw pose, state, flags
 //!
@@ -10,6 +14,36 @@
 //!           Coasting/Lost --sample near hold--> Tracking (continue)
 //!           Lost or too many gated jumps --> re-initialise, blend over reacquire_blend_s
 //! ```
+//!
+//! Head motion with WebXR joints: the detector's gain `g` says how much of the headset's
+//! velocity leaks into the world-fixed joints; while it flags, that part is integrated into
+//! an offset `c` and taken off the tracker's positions, so the UKF keeps its position
+//! anchor and the hand's own motion (the part the head does not explain) is kept whole.
+//! Once the head is still the runtime's compensation error goes away, and `c` decays with
+//! `head_release_s`; `head_max_offset_m` bounds what a wrongly flagged window can take off.
+//! Integrating a substitute velocity instead (the paper's way, right for a palm IMU) drifts
+//! here: the tracker's differenced velocity lags a stroke by half its span, and when the
+//! flag drops the first true positions can be gated as a jump, leaving the filter coasting
+//! on that velocity (excursions of 5 cm were seen on the bench).
+//!
+//! Measured with `farhand bench filter` (seed 1, headset stream, `HeadMotionRates::
+//! pipeline_rms_mm`: RMS error against the true hand over the head-motion episodes and the
+//! second after each):
+//!
+//! ```text
+//!                                      coupled stream   control (nothing to compensate)
+//!   no head-motion test                    23.1 mm            0.41 mm
+//!   substitute velocity (the paper's)      19.3 mm            3.9 mm
+//!   offset, uncapped                       11.2 mm            5.5 mm
+//!   offset, capped at 4 cm (default)       12.0 mm            5.5 mm
+//!   offset, capped at 1 cm                 18.6 mm            3.6 mm
+//! ```
+//!
+//! The price on the control stream is the test's wrongly flagged windows (9 % of its
+//! head-moving samples), each taking a spurious share of the head's motion off the hand;
+//! the cap trades one column for the other (seeds 77-80: 11.1-13.0 mm coupled, 2.5-7.8 mm
+//! control at 4 cm). A deployment whose runtime compensates head motion well can turn the
+//! test off (`head_motion: None`).
 //!
 //! The output never jumps: while samples are missing the last filtered pose is held (not
 //! extrapolated); a re-initialised filter is faded in from the held pose with a smoothstep
@@ -131,6 +165,13 @@ pub struct PipelineParams {
     pub max_consecutive_rejects: u32,
     /// Orientation samples farther than this (rad) from the estimate are gated.
     pub orientation_gate_rad: f64,
+    /// WebXR head-motion compensation: time constant (s) with which the offset taken off
+    /// the tracker's positions decays once the head is still (slower than
+    /// `min_head_speed`).
+    pub head_release_s: f64,
+    /// WebXR head-motion compensation: largest offset (m) taken off the tracker's
+    /// positions, a bound on what a wrongly flagged window can cost (module docs).
+    pub head_max_offset_m: f64,
 }
 
 impl Default for PipelineParams {
@@ -145,6 +186,8 @@ impl Default for PipelineParams {
             reacquire_blend_s: 0.15,
             max_consecutive_rejects: 8,
             orientation_gate_rad: 1.0,
+            head_release_s: 0.5,
+            head_max_offset_m: 0.04,
         }
     }
 }
@@ -171,6 +214,8 @@ impl PipelineParams {
             0.01,
             core::f64::consts::PI,
         )?;
+        check_positive("head_release_s", self.head_release_s)?;
+        check_range("head_max_offset_m", self.head_max_offset_m, 0.0, 1.0)?;
         Ok(OperatorPipeline {
             params: self.clone(),
             ukf,
@@ -184,6 +229,7 @@ impl PipelineParams {
             rejects: 0,
             orient_rejects: 0,
             state: TrackState::Idle,
+            head_offset: Vector3::zeros(),
         })
     }
 }
@@ -210,6 +256,8 @@ pub struct OperatorPipeline {
     rejects: u32,
     orient_rejects: u32,
     state: TrackState,
+    /// Head-coupled displacement taken off the tracker's positions (WebXR mode).
+    head_offset: Vector3<f64>,
 }
 
 fn smoothstep(x: f64) -> f64 {
@@ -293,7 +341,14 @@ impl OperatorPipeline {
         }
         self.rejects = 0;
         self.orient_rejects = 0;
+        self.head_offset = Vector3::zeros();
         Ok(())
+    }
+
+    /// Head-coupled displacement (m) currently taken off the tracker's positions (WebXR
+    /// head-motion compensation; zero otherwise).
+    pub fn head_offset(&self) -> Vector3<f64> {
+        self.head_offset
     }
 
     /// Feeds one raw sample and returns the filtered pose with the raw one.
@@ -346,8 +401,10 @@ impl OperatorPipeline {
         } else {
             // Head-motion test.
             let mut substitute = None;
+            let dt = gap.unwrap_or(0.0);
             if let Some(det) = self.head.as_mut() {
-                let reference = match det_reference(det) {
+                let kind = det_reference(det);
+                let reference = match kind {
                     HeadMotionReference::HandVelocity => s.hand_velocity,
                     HeadMotionReference::HeadsetVelocity => {
                         s.head_velocity
@@ -357,12 +414,36 @@ impl OperatorPipeline {
                             })
                     }
                 };
+                let still_speed = det.params().min_head_speed;
+                let mut coupled = None;
                 if let Some(r) = reference {
                     let st = det.push(t, &s.position, &r)?;
                     head_r2 = st.r2;
                     if st.flagged {
                         flags.head_motion = true;
-                        substitute = st.substitute_velocity.map(Vector3::from);
+                        match kind {
+                            HeadMotionReference::HandVelocity => {
+                                substitute = st.substitute_velocity.map(Vector3::from);
+                            }
+                            HeadMotionReference::HeadsetVelocity => {
+                                coupled = st.gain.map(|g| r * g);
+                            }
+                        }
+                    }
+                }
+                if kind == HeadMotionReference::HeadsetVelocity {
+                    match coupled {
+                        Some(v) => {
+                            self.head_offset += v * dt;
+                            let (n, cap) = (self.head_offset.norm(), self.params.head_max_offset_m);
+                            if n > cap {
+                                self.head_offset *= cap / n;
+                            }
+                        }
+                        None if reference.is_none_or(|r| r.norm() <= still_speed) => {
+                            self.head_offset *= (-dt / self.params.head_release_s).exp();
+                        }
+                        None => {}
                     }
                 }
             }
@@ -370,7 +451,7 @@ impl OperatorPipeline {
                 self.ukf.update_velocity(t, &v)?;
                 self.rejects = 0;
             } else {
-                let up = self.ukf.update(t, &s.position)?;
+                let up = self.ukf.update(t, &(s.position - self.head_offset))?;
                 if up.accepted {
                     self.rejects = 0;
                 } else {

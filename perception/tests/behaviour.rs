@@ -59,6 +59,18 @@ fn bad_params_are_rejected() {
         .check()
         .is_err()
     );
+    for bad in [
+        PipelineParams {
+            head_release_s: 0.0,
+            ..PipelineParams::default()
+        },
+        PipelineParams {
+            head_max_offset_m: f64::NAN,
+            ..PipelineParams::default()
+        },
+    ] {
+        assert!(bad.check().is_err(), "{bad:?}");
+    }
     let e = UkfParams {
         alpha: 2.0,
         ..UkfParams::default()
@@ -284,6 +296,74 @@ fn head_motion_webxr_mode_flags_drift_that_moves_with_the_head() {
     }
     assert_eq!(flagged_still, 0);
     assert!(flagged_moving > 20, "{flagged_moving}");
+}
+
+/// A still hand, the head moving sideways for 1 s with 20 % of its motion leaking into the
+/// joints (relaxing after the head stops): returns the largest output error while the head
+/// moves and after it, and the largest offset the pipeline took off the joints.
+fn webxr_pipeline_under_head_motion(params: &PipelineParams, coupling: f64) -> (f64, f64, f64) {
+    let mut pipe = params.check().unwrap();
+    let hand = Vector3::new(0.0, 1.0, -0.4);
+    let q = UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3);
+    let mut drift = Vector3::zeros();
+    let (mut during, mut after, mut offset) = (0.0f64, 0.0f64, 0.0f64);
+    for k in 0..450 {
+        let t = k as f64 * DT;
+        let moving = (1.0..2.0).contains(&t);
+        let vh = if moving {
+            Vector3::new(0.4, 0.0, 0.1) * (std::f64::consts::PI * (t - 1.0)).sin().powi(2)
+        } else {
+            Vector3::zeros()
+        };
+        drift += vh * coupling * DT
+            - if moving {
+                Vector3::zeros()
+            } else {
+                drift * (DT / 0.5)
+            };
+        let out = pipe
+            .push(&PalmSample {
+                head_velocity: Some(vh),
+                ..PalmSample::new(t, hand + drift, q)
+            })
+            .unwrap();
+        let err = (out.position - hand).norm();
+        if moving {
+            during = during.max(err);
+        } else if t >= 4.0 {
+            after = after.max(err);
+        }
+        offset = offset.max(pipe.head_offset().norm());
+    }
+    (during, after, offset)
+}
+
+#[test]
+fn webxr_pipeline_takes_head_coupled_drift_off_the_hand() {
+    let with = PipelineParams::default();
+    let without = PipelineParams {
+        head_motion: None,
+        ..PipelineParams::default()
+    };
+    let (d_with, a_with, off) = webxr_pipeline_under_head_motion(&with, 0.2);
+    let (d_without, a_without, off0) = webxr_pipeline_under_head_motion(&without, 0.2);
+    // the joints drift 0.2 * 0.21 m = 4.1 cm with the head; the compensated output much less
+    assert!(d_without > 0.035, "{d_without}");
+    assert!(d_with < 0.5 * d_without, "{d_with} vs {d_without}");
+    assert!(off > 0.01 && off <= with.head_max_offset_m, "{off}");
+    assert_eq!(off0, 0.0);
+    // once the head is still the offset is released with the runtime's own recovery
+    assert!(a_with < 0.003 && a_without < 0.003, "{a_with} {a_without}");
+    // the cap bounds what the compensation may take off
+    let capped = PipelineParams {
+        head_max_offset_m: 0.005,
+        ..PipelineParams::default()
+    };
+    let (_, _, off_c) = webxr_pipeline_under_head_motion(&capped, 0.2);
+    assert!(off_c <= 0.005 + 1e-12, "{off_c}");
+    // perfectly compensated joints: nothing (or next to nothing) is taken off
+    let (d_clean, _, _) = webxr_pipeline_under_head_motion(&with, 0.0);
+    assert!(d_clean < 0.002, "{d_clean}");
 }
 
 fn still_pipeline_at(p: Vector3<f64>, until: f64) -> (farhand_perception::OperatorPipeline, f64) {

@@ -22,9 +22,11 @@
 //! times (`HandFrame::time_us`), so network jitter does not enter the filter's time steps;
 //! when those times go backwards (a client restart) the filter starts over.
 //!
-//! HandFrames carry no viewer pose, so the head-motion test has no independent velocity
-//! here: WebXR already reports joints in a world-fixed reference space, and the test only
-//! matters for trackers fixed to a moving head (see `farhand_perception::head_motion`).
+//! The client sends its headset pose (`ViewerPose`) with its hand frames in an XR session;
+//! the most recent one (at most [`VIEWER_MATCH_US`] apart) gives the head-motion test its
+//! headset velocity (WebXR mode, `farhand_perception::head_motion`): head motion that leaks
+//! into the world-fixed joints is flagged and taken off the filtered palm. A desktop session
+//! sends no viewer pose and the test does not run.
 
 use std::sync::{Arc, OnceLock};
 

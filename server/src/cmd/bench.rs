@@ -252,6 +252,30 @@ fn filter_tables(r: &FilterBenchReport) -> String {
             h.still_windows,
             h.median_delay_ms
         ));
+        if let Some(c) = h.control_flag_rate {
+            s.push_str(&format!(
+                "{:<10} control stream (head motion fully compensated): {:.1} % of head-moving samples flagged
+",
+                "", c * 100.0
+            ));
+        }
+        if let (Some(a), Some(b)) = (h.pipeline_rms_mm, h.pipeline_rms_mm_without_test) {
+            s.push_str(&format!(
+                "{:<10} pipeline error during head motion: {a:.2} mm RMS with the test, {b:.2} mm without
+",
+                ""
+            ));
+        }
+        if let (Some(a), Some(b)) = (
+            h.control_pipeline_rms_mm,
+            h.control_pipeline_rms_mm_without_test,
+        ) {
+            s.push_str(&format!(
+                "{:<10} the same on the control stream: {a:.2} mm with the test, {b:.2} mm without
+",
+                ""
+            ));
+        }
     }
     let reg = &r.registration;
     s.push_str(&format!(
