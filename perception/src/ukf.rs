@@ -14,14 +14,18 @@
 //!     redraw sigma points from (x-, P-)
 //!     y_i = h(chi_i) (eq 22) --> y-, Pyy + R, Pxy (eq 24-28)
 //!     gate: d^2 = e' Pyy^-1 e  > chi2 gate ?  -> reject (jump)
-//!     K = Pxy Pyy^-1 (eq 29);  x += K e;  P -= K Pyy K' (eq 30);  P <- (P + P')/2
+//!     K = Pxy Pyy^-1 (eq 29);  x += K e;  P -= K Pyy K' = W W' (eq 30, W = Pxy L'^-1)
 //! ```
 //!
 //! The process noise is the continuous white-jerk model (`Q_continuous_white_noise(3, dt, q)`
-//! in filterpy), so it scales correctly with variable time steps. Every covariance is
-//! symmetrised after each step and its Cholesky factor is guarded: on failure, jitter of
+//! in filterpy), so it scales correctly with variable time steps. Every covariance is kept
+//! exactly symmetric (accumulated on its lower triangle and mirrored, or summed from terms
+//! that are symmetric as rounded) and its Cholesky factor is guarded: on failure, jitter of
 //! growing size is added to the diagonal; if that fails too, the covariance is reset to its
-//! diagonal (counted in [`Ukf::cholesky_repairs`]).
+//! diagonal (counted in [`Ukf::cholesky_repairs`]). The measurement update uses the
+//! factor `Pyy = L L'` of the innovation covariance: `u = L^-1 e` gives the Mahalanobis
+//! distance `u'u`, and with `W = Pxy L'^-1` the update is `x += W u`, `P -= W W'` (the
+//! same as `K Pyy K'`, since `K = W L^-1`).
 //!
 //! Jumps: an innovation beyond the chi-square gate (and at least `gate_min_distance_m`
 //! long) is rejected. A track younger than three updates that disagrees with the next
@@ -47,18 +51,33 @@
 //!      --mu_j ~ c_j N(e_j; 0, S_j)--> output: moment-matched mixture (x, P)
 //! ```
 //!
+//! Only the mixture's mean is formed at each step; its covariance, which nothing in the
+//! filter reads, is formed from the modes when [`Ukf::covariance`] is called.
+//!
 //! The mode probabilities schedule the gain causally, sample by sample: no look-ahead, no
 //! added lag. The measurement in the bank is the linear position selection, for which the
 //! unscented transform of eq 22-28 is exact; the bank computes those moments directly
 //! (`linear_innovation`) rather than drawing a second sigma set per mode. The time update
 //! keeps the sigma points, so a nonlinear transition (the paper's `M_H2W`) plugs in.
 //!
+//! Cost. The default bank does per update three 9x9 Cholesky factorisations, three
+//! sigma-point covariance sums (19 points) and three 9x9 mixings. These few small kernels
+//! are written here on fixed-size arrays instead of calling nalgebra's `Cholesky` and
+//! `gemm`: measured on the project's machine, three 9x9 factorisations took about 0.5 µs
+//! with nalgebra and 0.26 µs here, one 19-point covariance sum 0.3-0.5 µs with `gemm`
+//! (a full 9x19x9 product where a triangle is needed) and 0.19 µs here. The factorisation
+//! reads the lower triangle (as nalgebra's does) and is right-looking on unscaled
+//! columns, as in an LDL' factorisation, so that the square roots stay off the chain of
+//! dependent operations from one pivot to the next; the covariance sum takes the dot
+//! products of the rows of the deviations. Unit tests compare each kernel with the
+//! nalgebra formulation.
+//!
 //! The single-model filter ([`UkfParams::single_model`], the one compared with filterpy)
 //! keeps the older innovation-driven adaptivity (`maneuver_gain`: the jerk density scaled up
 //! by the recent excess of the normalised innovation, fast attack and slow release) and the
 //! zero-velocity update.
 
-use nalgebra::{Cholesky, Const, SMatrix, SVector, Vector3};
+use nalgebra::{SMatrix, SVector, Vector3};
 
 use crate::error::{PerceptionError, Result, check_positive, check_range, param};
 
@@ -269,6 +288,7 @@ impl UkfParams {
             },
             x: State::zeros(),
             p: Cov::identity(),
+            mixture_pending: false,
             last_t: None,
             cholesky_repairs: 0,
             maneuver: 0.0,
@@ -319,9 +339,13 @@ impl Weights {
 pub struct Ukf {
     params: UkfParams,
     w: Weights,
-    /// Combined state and covariance (the bank's mixture when there is a bank).
+    /// Combined state and covariance (the bank's mixture when there is a bank; its
+    /// covariance is then only computed when read, see `mixture_pending`).
     x: State,
     p: Cov,
+    /// `p` is stale: the covariance is the mixture of the bank's current modes (computed
+    /// by [`Ukf::covariance`] on demand; nothing in the filter reads it).
+    mixture_pending: bool,
     last_t: Option<f64>,
     cholesky_repairs: u64,
     maneuver: f64,
@@ -349,33 +373,76 @@ fn symmetrize(p: &mut Cov) {
     }
 }
 
-/// Lower Cholesky factor of a symmetric matrix, with jitter and a diagonal fallback.
-/// Returns the factor and whether a repair was needed.
-fn guarded_cholesky(p: &mut Cov) -> (Cov, bool) {
-    symmetrize(p);
-    if let Some(c) = Cholesky::new(*p) {
-        return (c.l(), false);
+/// Copies the lower triangle onto the upper one: a matrix computed on its lower triangle
+/// becomes exactly symmetric.
+fn mirror_lower(p: &mut Cov) {
+    let a = p.as_mut_slice();
+    for c in 1..N {
+        for r in 0..c {
+            a[c * N + r] = a[r * N + c];
+        }
     }
+}
+
+/// Lower Cholesky factor of a symmetric matrix, reading its lower triangle only; `None`
+/// unless the matrix is (numerically) positive definite.
+fn cholesky_lower(p: &Cov) -> Option<Cov> {
+    // Right-looking, on the unscaled columns (as in an LDL' factorisation): pivot `d_j`,
+    // then `A[r][c] -= A[r][j] A[c][j] / d_j` on the trailing lower triangle, and
+    // `L[:, j] = A[:, j] / sqrt(d_j)`. The square roots stay off the chain of dependent
+    // operations from one pivot to the next, which a textbook Cholesky puts on it.
+    let mut a: [[f64; N]; N] = p.data.0;
+    let mut l = [[0.0f64; N]; N];
+    for j in 0..N {
+        let d = a[j][j];
+        if !(d > 0.0 && d.is_finite()) {
+            return None;
+        }
+        let inv_d = 1.0 / d;
+        let col = a[j];
+        for c in j + 1..N {
+            let g = col[c] * inv_d;
+            for r in c..N {
+                a[c][r] -= g * col[r];
+            }
+        }
+        let sd = d.sqrt();
+        let inv_sd = 1.0 / sd;
+        for r in j + 1..N {
+            l[j][r] = col[r] * inv_sd;
+        }
+        l[j][j] = sd;
+    }
+    Some(Cov::from_data(nalgebra::ArrayStorage(l)))
+}
+
+/// Lower Cholesky factor of a symmetric matrix (its lower triangle is read), with jitter
+/// and a diagonal fallback. Returns the factor and whether a repair was needed (`p` then
+/// holds the repaired matrix).
+fn guarded_cholesky(p: &mut Cov) -> (Cov, bool) {
+    if let Some(l) = cholesky_lower(p) {
+        return (l, false);
+    }
+    symmetrize(p);
     let scale = (p.trace().abs() / N as f64).max(1e-18);
     let mut jitter = scale * 1e-10;
     for _ in 0..12 {
         let q = *p + Cov::identity() * jitter;
-        if let Some(c) = Cholesky::new(q) {
+        if let Some(l) = cholesky_lower(&q) {
             *p = q;
-            return (c.l(), true);
+            return (l, true);
         }
         jitter *= 10.0;
     }
     // Last resort: keep only the (absolute) diagonal.
     let mut d = Cov::zeros();
+    let mut l = Cov::zeros();
     for i in 0..N {
         let v = p[(i, i)].abs();
         d[(i, i)] = if v.is_finite() && v > 0.0 { v } else { scale };
+        l[(i, i)] = d[(i, i)].sqrt();
     }
     *p = d;
-    let l = Cholesky::new(d)
-        .map(|c| c.l())
-        .unwrap_or_else(Cov::identity);
     (l, true)
 }
 
@@ -400,11 +467,11 @@ fn transition(model: MotionModel, x: &State, dt: f64) -> State {
     y
 }
 
-/// Process noise over `dt`, block diagonal per axis: the continuous white-jerk model for
-/// constant acceleration, a position random walk (with velocity and acceleration held
-/// near zero) for constant position.
-fn process_noise(model: MotionModel, dt: f64, q: f64) -> Cov {
-    let b = match model {
+/// Process noise over `dt` of one axis (the covariance is block diagonal with this block
+/// on every axis): the continuous white-jerk model for constant acceleration, a position
+/// random walk (with velocity and acceleration held near zero) for constant position.
+fn process_noise_block(model: MotionModel, dt: f64, q: f64) -> Mat3 {
+    match model {
         MotionModel::ConstantAcceleration => {
             let (d2, d3, d4, d5) = (dt * dt, dt * dt * dt, dt.powi(4), dt.powi(5));
             Mat3::new(
@@ -424,12 +491,7 @@ fn process_noise(model: MotionModel, dt: f64, q: f64) -> Cov {
             HOLD_VELOCITY_STD * HOLD_VELOCITY_STD,
             HOLD_ACCELERATION_STD * HOLD_ACCELERATION_STD,
         )),
-    };
-    let mut out = Cov::zeros();
-    for axis in 0..3 {
-        out.fixed_view_mut::<3, 3>(axis * 3, axis * 3).copy_from(&b);
     }
-    out
 }
 
 fn position_of(x: &State) -> Vector3<f64> {
@@ -440,58 +502,111 @@ fn velocity_of(x: &State) -> Vector3<f64> {
     Vector3::new(x[1], x[4], x[7])
 }
 
-/// Sigma points of (x, P) (eq 19-20); repairs P in place if its factor needs it.
+/// Sigma points of (x, P) (eq 19-20): `x` and `x +- sqrt(n + lambda) L_i` with `L` the
+/// Cholesky factor of `P` (the factor of `(n + lambda) P` is `sqrt(n + lambda) L`);
+/// repairs P in place if its factor needs it.
 fn sigma_points(w: &Weights, x: &State, p: &mut Cov, repairs: &mut u64) -> [State; NSIG] {
-    let s = N as f64 + w.lambda;
-    let mut scaled = *p * s;
-    let (l, repaired) = guarded_cholesky(&mut scaled);
+    let s = (N as f64 + w.lambda).sqrt();
+    let (l, repaired) = guarded_cholesky(p);
     if repaired {
         *repairs += 1;
-        *p = scaled / s;
     }
     let mut pts = [*x; NSIG];
     for i in 0..N {
-        let col: State = l.column(i).into_owned();
+        let col: State = l.column(i) * s;
         pts[1 + i] = x + col;
         pts[1 + N + i] = x - col;
     }
     pts
 }
 
-/// Unscented time update (eq 21, 23, 25) of (x, P) over `dt` with process noise `q`.
+/// Unscented time update (eq 21, 23, 25) of (x, P) over `dt` with process noise `q` (the
+/// per-axis block of the block-diagonal process noise).
 fn ut_predict(
     w: &Weights,
     x: &mut State,
     p: &mut Cov,
     model: MotionModel,
     dt: f64,
-    q: &Cov,
+    q: &Mat3,
     repairs: &mut u64,
 ) {
     let pts = sigma_points(w, x, p, repairs);
     let prop: [State; NSIG] = core::array::from_fn(|i| transition(model, &pts[i], dt));
-    let mut mean = State::zeros();
-    for (i, s) in prop.iter().enumerate() {
-        mean += s * w.of(i).0;
+    // Every sigma point but the first has the same weights (wm_i = wc_i = wi).
+    let mut rest = State::zeros();
+    for s in &prop[1..] {
+        rest += s;
     }
-    // sum_i wc_i d_i d_i' + Q as one product: D diag(wc) D'.
-    let dev = SMatrix::<f64, N, NSIG>::from_fn(|r, i| prop[i][r] - mean[r]);
-    let scaled = SMatrix::<f64, N, NSIG>::from_fn(|r, i| dev[(r, i)] * w.of(i).1);
-    let mut cov = *q;
-    cov.gemm(1.0, &scaled, &dev.transpose(), 1.0);
-    symmetrize(&mut cov);
+    let mean = prop[0] * w.wm0 + rest * w.wi;
+    // P- = sum_i wc_i d_i d_i' + Q on the lower triangle (P- is symmetric), then
+    // mirrored: entry (r, c) is wc_0 d_0r d_0c plus wi times the dot product of rows r and
+    // c of the deviations of the 2n paired points (two partial sums, which vectorise).
+    let mut dev = [[0.0f64; NSIG - 1]; N];
+    for (i, s) in prop[1..].iter().enumerate() {
+        for r in 0..N {
+            dev[r][i] = s[r] - mean[r];
+        }
+    }
+    let d0 = prop[0] - mean;
+    let mut acc = Cov::zeros();
+    for c in 0..N {
+        for r in c..N {
+            let (u, v) = (&dev[r], &dev[c]);
+            let mut part = [0.0f64; 2];
+            for k in 0..N {
+                for (h, ph) in part.iter_mut().enumerate() {
+                    *ph += u[2 * k + h] * v[2 * k + h];
+                }
+            }
+            acc[(r, c)] = (part[0] + part[1]) * w.wi + w.wc0 * d0[r] * d0[c];
+        }
+    }
+    for axis in 0..3 {
+        let o = axis * 3;
+        for c in 0..3 {
+            for r in c..3 {
+                acc[(o + r, o + c)] += q[(r, c)];
+            }
+        }
+    }
+    mirror_lower(&mut acc);
     *x = mean;
-    *p = cov;
+    *p = acc;
 }
 
-/// Innovation of a 3-vector measurement (eq 22, 24, 26, 28).
+/// Lower Cholesky factor of a 3x3 symmetric matrix; `None` unless positive definite.
+fn cholesky3(s: &Mat3) -> Option<Mat3> {
+    let l00 = s[(0, 0)].sqrt();
+    let l10 = s[(1, 0)] / l00;
+    let l20 = s[(2, 0)] / l00;
+    let l11 = (s[(1, 1)] - l10 * l10).sqrt();
+    let l21 = (s[(2, 1)] - l20 * l10) / l11;
+    let l22 = (s[(2, 2)] - l20 * l20 - l21 * l21).sqrt();
+    // sqrt of a negative (or NaN) is NaN: one test covers every failure.
+    let ok = [l00, l11, l22].iter().all(|d| *d > 0.0 && d.is_finite());
+    ok.then(|| Mat3::new(l00, 0.0, 0.0, l10, l11, 0.0, l20, l21, l22))
+}
+
+/// Solves `L u = b` for a lower-triangular 3x3 `L` given with the inverses of its diagonal.
+#[inline(always)]
+fn forward3(l: &Mat3, inv: &[f64; 3], b: [f64; 3]) -> [f64; 3] {
+    let u0 = b[0] * inv[0];
+    let u1 = (b[1] - l[(1, 0)] * u0) * inv[1];
+    let u2 = (b[2] - l[(2, 0)] * u0 - l[(2, 1)] * u1) * inv[2];
+    [u0, u1, u2]
+}
+
+/// Innovation of a 3-vector measurement (eq 22, 24, 26, 28), with the Cholesky factor
+/// `L` of its covariance `Pyy = L L'` and the whitened innovation `u = L^-1 e`.
 #[derive(Debug, Clone)]
 struct Innovation {
     e: Vector3<f64>,
     d2: f64,
     log_det: f64,
-    pyy: Mat3,
-    chol: Cholesky<f64, Const<3>>,
+    l: Mat3,
+    l_inv_diag: [f64; 3],
+    u: [f64; 3],
     pxy: SMatrix<f64, N, 3>,
 }
 
@@ -540,19 +655,26 @@ fn innovation(
     pxy: SMatrix<f64, N, 3>,
     repairs: &mut u64,
 ) -> Option<Innovation> {
-    let Some(chol) = Cholesky::new(pyy) else {
+    let Some(l) = cholesky3(&pyy) else {
         *repairs += 1;
         return None;
     };
-    let d2 = e.dot(&chol.solve(&e));
-    let l = chol.l();
-    let log_det = 2.0 * (l[(0, 0)].ln() + l[(1, 1)].ln() + l[(2, 2)].ln());
+    let l_inv_diag = [1.0 / l[(0, 0)], 1.0 / l[(1, 1)], 1.0 / l[(2, 2)]];
+    let u = forward3(&l, &l_inv_diag, [e.x, e.y, e.z]);
+    let d2 = u[0] * u[0] + u[1] * u[1] + u[2] * u[2];
+    let det_l = l[(0, 0)] * l[(1, 1)] * l[(2, 2)];
+    let log_det = if det_l.is_normal() {
+        2.0 * det_l.ln()
+    } else {
+        2.0 * (l[(0, 0)].ln() + l[(1, 1)].ln() + l[(2, 2)].ln())
+    };
     Some(Innovation {
         e,
         d2,
         log_det,
-        pyy,
-        chol,
+        l,
+        l_inv_diag,
+        u,
         pxy,
     })
 }
@@ -586,13 +708,28 @@ fn linear_innovation(
     innovation(e, pyy, pxy, repairs)
 }
 
-/// Measurement update (eq 29-30) with a computed innovation.
+/// Measurement update (eq 29-30) with a computed innovation, in the factored form: with
+/// `Pyy = L L'` and `W = Pxy L'^-1`, the gain is `K = W L^-1`, so `K e = W u` and
+/// `K Pyy K' = K Pxy' = W W'` (exactly symmetric as computed, so P stays symmetric).
 fn ut_apply(x: &mut State, p: &mut Cov, inn: &Innovation) {
-    // K = Pxy Pyy^-1, via the factor: K' = Pyy^-1 Pxy'.
-    let k = inn.chol.solve(&inn.pxy.transpose()).transpose();
-    *x += k * inn.e;
-    *p -= k * inn.pyy * k.transpose();
-    symmetrize(p);
+    let mut wt = [[0.0f64; N]; 3];
+    for i in 0..N {
+        let wi = forward3(
+            &inn.l,
+            &inn.l_inv_diag,
+            [inn.pxy[(i, 0)], inn.pxy[(i, 1)], inn.pxy[(i, 2)]],
+        );
+        for k in 0..3 {
+            wt[k][i] = wi[k];
+        }
+        x[i] += wi[0] * inn.u[0] + wi[1] * inn.u[1] + wi[2] * inn.u[2];
+    }
+    for (c, col) in p.data.0.iter_mut().enumerate() {
+        let (f0, f1, f2) = (wt[0][c], wt[1][c], wt[2][c]);
+        for r in 0..N {
+            col[r] -= f0 * wt[0][r] + f1 * wt[1][r] + f2 * wt[2][r];
+        }
+    }
 }
 
 fn gated_out(gate: Option<f64>, d2: f64, e: &Vector3<f64>, min_distance: f64) -> bool {
@@ -641,6 +778,7 @@ impl Ukf {
             self.bank_p[j] = self.p;
             self.mu[j] = 1.0 / m as f64;
         }
+        self.mixture_pending = false;
         self.last_t = Some(t);
         self.maneuver = 0.0;
         self.updates_since_init = 0;
@@ -652,9 +790,13 @@ impl Ukf {
         self.x.into()
     }
 
-    /// State covariance (row-major 9x9).
+    /// State covariance (9x9; the bank's moment-matched mixture when there is a bank).
     pub fn covariance(&self) -> SMatrix<f64, N, N> {
-        self.p
+        if self.mixture_pending {
+            self.mixture_covariance()
+        } else {
+            self.p
+        }
     }
 
     /// Estimated position (m).
@@ -717,7 +859,7 @@ impl Ukf {
         };
         if self.params.modes.is_empty() {
             let q = self.params.jerk_density * (1.0 + self.params.maneuver_gain * self.maneuver);
-            let qm = process_noise(MotionModel::ConstantAcceleration, dt, q);
+            let qm = process_noise_block(MotionModel::ConstantAcceleration, dt, q);
             ut_predict(
                 &self.w,
                 &mut self.x,
@@ -781,6 +923,8 @@ impl Ukf {
             }
         }
         // Mixed initial conditions (x0_j, P0_j) into the scratch buffers, then swapped in.
+        // P0_j = sum_i mu_i|j (P_i + d_ij d_ij') on the lower triangle (every P_i is kept
+        // exactly symmetric), then mirrored.
         for j in 0..m {
             if c[j] <= 0.0 || !c[j].is_finite() {
                 self.mix_x[j] = self.bank_x[j];
@@ -791,14 +935,25 @@ impl Ukf {
             for i in 0..m {
                 x0 += self.bank_x[i] * (wij[i][j] / c[j]);
             }
-            let mut p0 = Cov::zeros();
+            // Column by column: P0[c][r] = sum_i wm_i (P_i[c][r] + d_ic d_ir), exactly
+            // symmetric because every P_i is.
+            let mut wm = [0.0f64; MAXM];
+            let mut d = [[0.0f64; N]; MAXM];
             for i in 0..m {
-                let d = self.bank_x[i] - x0;
-                let wm = wij[i][j] / c[j];
-                p0 += self.bank_p[i] * wm;
-                p0.ger(wm, &d, &d, 1.0);
+                wm[i] = wij[i][j] / c[j];
+                d[i] = (self.bank_x[i] - x0).into();
             }
-            symmetrize(&mut p0);
+            let mut p0 = [[0.0f64; N]; N];
+            for (col, out) in p0.iter_mut().enumerate() {
+                for i in 0..m {
+                    let pi = &self.bank_p[i].data.0[col];
+                    let f = d[i][col];
+                    for r in 0..N {
+                        out[r] += wm[i] * (pi[r] + f * d[i][r]);
+                    }
+                }
+            }
+            let p0 = Cov::from_data(nalgebra::ArrayStorage(p0));
             self.mix_x[j] = x0;
             self.mix_p[j] = p0;
         }
@@ -807,7 +962,7 @@ impl Ukf {
         if dt > 0.0 {
             for j in 0..m {
                 let mode = &self.params.modes[j];
-                let q = process_noise(mode.model, dt, mode.process_density);
+                let q = process_noise_block(mode.model, dt, mode.process_density);
                 ut_predict(
                     &self.w,
                     &mut self.bank_x[j],
@@ -822,22 +977,29 @@ impl Ukf {
         c
     }
 
-    /// Combined estimate of the bank (moment-matched mixture).
+    /// Combined estimate of the bank (moment-matched mixture): the mean now, the
+    /// covariance when it is read ([`Ukf::mixture_covariance`]).
     fn combine(&mut self) {
         let m = self.params.modes.len();
         let mut x = State::zeros();
         for j in 0..m {
             x += self.bank_x[j] * self.mu[j];
         }
+        self.x = x;
+        self.mixture_pending = true;
+    }
+
+    /// Covariance of the bank's moment-matched mixture around the combined mean `x`.
+    fn mixture_covariance(&self) -> Cov {
+        let m = self.params.modes.len();
         let mut p = Cov::zeros();
         for j in 0..m {
-            let d = self.bank_x[j] - x;
+            let d = self.bank_x[j] - self.x;
             p += self.bank_p[j] * self.mu[j];
             p.ger(self.mu[j], &d, &d, 1.0);
         }
         symmetrize(&mut p);
-        self.x = x;
-        self.p = p;
+        p
     }
 
     /// Bank measurement update: per-mode innovations, gate on the best mode, per-mode
@@ -1089,9 +1251,165 @@ mod tests {
             assert!((ut.e - lin.e).norm() <= 1e-12 * ut.e.norm());
             assert!(rel(lin.d2, ut.d2) < 1e-9, "{} vs {}", lin.d2, ut.d2);
             assert!(rel(lin.log_det, ut.log_det) < 1e-9);
-            assert!((ut.pyy - lin.pyy).amax() <= 1e-9 * ut.pyy.amax());
+            // Pyy = L L' from the stored factors
+            let (ut_pyy, lin_pyy) = (ut.l * ut.l.transpose(), lin.l * lin.l.transpose());
+            assert!((ut_pyy - lin_pyy).amax() <= 1e-9 * ut_pyy.amax());
             assert!((ut.pxy - lin.pxy).amax() <= 1e-9 * ut.pxy.amax());
         }
+    }
+
+    #[test]
+    fn cholesky_kernels_match_nalgebra() {
+        for seed in 1..20 {
+            let p = spd(seed);
+            let l = cholesky_lower(&p).unwrap();
+            let r = nalgebra::Cholesky::new(p).unwrap().l();
+            assert!((l - r).amax() <= 1e-12 * r.amax(), "seed {seed}");
+            for c in 0..N {
+                for row in 0..c {
+                    assert_eq!(l[(row, c)], 0.0);
+                }
+            }
+            let s = p.fixed_view::<3, 3>(3, 3).into_owned();
+            let l3 = cholesky3(&s).unwrap();
+            let r3 = nalgebra::Cholesky::new(s).unwrap().l();
+            assert!((l3 - r3).amax() <= 1e-12 * r3.amax(), "seed {seed}");
+            assert!(cholesky3(&-s).is_none());
+        }
+        // not positive definite, NaN, zero
+        let mut p = spd(3);
+        p[(4, 4)] = -1.0;
+        assert!(cholesky_lower(&p).is_none());
+        let mut p = spd(3);
+        p[(2, 1)] = f64::NAN;
+        p[(1, 2)] = f64::NAN;
+        assert!(cholesky_lower(&p).is_none());
+        assert!(cholesky_lower(&Cov::zeros()).is_none());
+        assert!(cholesky3(&Mat3::zeros()).is_none());
+    }
+
+    #[test]
+    fn time_update_matches_the_weighted_sigma_point_sums() {
+        // the default weights (wm0 = 0) and others (alpha 0.5, kappa 1: wm0 < 0)
+        let w1 = UkfParams::default().check().unwrap().w;
+        let w2 = UkfParams {
+            alpha: 0.5,
+            kappa: 1.0,
+            ..UkfParams::default()
+        }
+        .check()
+        .unwrap()
+        .w;
+        for (seed, w) in [(1, w1), (2, w2)] {
+            for model in [
+                MotionModel::ConstantAcceleration,
+                MotionModel::ConstantPosition,
+            ] {
+                let x = State::from_fn(|i, _| 0.1 * i as f64 - 0.3);
+                let p0 = spd(seed);
+                let dt = 0.011;
+                let qb = process_noise_block(model, dt, 0.7);
+                // reference: nalgebra's factor of (n + lambda) P, the weighted sums of eq
+                // 21-25 term by term, the full block-diagonal Q
+                let l = nalgebra::Cholesky::new(p0 * (N as f64 + w.lambda))
+                    .unwrap()
+                    .l();
+                let mut pts = vec![x];
+                pts.extend((0..N).map(|i| x + l.column(i)));
+                pts.extend((0..N).map(|i| x - l.column(i)));
+                let prop: Vec<State> = pts.iter().map(|c| transition(model, c, dt)).collect();
+                let mut mean = State::zeros();
+                for (i, y) in prop.iter().enumerate() {
+                    mean += y * w.of(i).0;
+                }
+                let mut cov = Cov::zeros();
+                for axis in 0..3 {
+                    cov.fixed_view_mut::<3, 3>(axis * 3, axis * 3)
+                        .copy_from(&qb);
+                }
+                for (i, y) in prop.iter().enumerate() {
+                    let d = y - mean;
+                    cov += d * d.transpose() * w.of(i).1;
+                }
+                let (mut xs, mut ps, mut repairs) = (x, p0, 0);
+                ut_predict(&w, &mut xs, &mut ps, model, dt, &qb, &mut repairs);
+                assert_eq!(repairs, 0);
+                assert!((xs - mean).amax() <= 1e-13 * mean.amax(), "{model:?}");
+                assert!((ps - cov).amax() <= 1e-12 * cov.amax(), "{model:?}");
+                assert_eq!(ps, ps.transpose());
+            }
+        }
+    }
+
+    #[test]
+    fn factored_measurement_update_matches_the_gain_form() {
+        for (seed, velocity) in [(4, false), (5, true), (6, false)] {
+            let x = State::from_fn(|i, _| 0.05 * i as f64);
+            let p = spd(seed);
+            let z = Vector3::new(0.02, 0.3, -0.1);
+            let r = 1.6e-7;
+            let mut repairs = 0;
+            let inn = linear_innovation(&x, &p, &z, r, velocity, &mut repairs).unwrap();
+            // reference: K = Pxy Pyy^-1 (eq 29), P - K Pyy K' (eq 30)
+            let pyy = inn.l * inn.l.transpose();
+            let pyy_inv = pyy.try_inverse().unwrap();
+            let k = inn.pxy * pyy_inv;
+            let x_ref = x + k * inn.e;
+            let p_ref = p - k * pyy * k.transpose();
+            let (mut xa, mut pa) = (x, p);
+            ut_apply(&mut xa, &mut pa, &inn);
+            assert!((xa - x_ref).amax() <= 1e-12 * x_ref.amax());
+            assert!((pa - p_ref).amax() <= 1e-10 * p.amax());
+            assert_eq!(pa, pa.transpose());
+            let d2_ref = inn.e.dot(&(pyy_inv * inn.e));
+            assert!((inn.d2 - d2_ref).abs() <= 1e-9 * d2_ref);
+            assert!((inn.log_det - pyy.determinant().ln()).abs() <= 1e-9);
+        }
+    }
+
+    #[test]
+    fn covariance_is_the_bank_mixture_and_every_covariance_stays_symmetric() {
+        let mut f = UkfParams::default().check().unwrap();
+        f.update(0.0, &Vector3::new(0.1, 1.0, -0.3)).unwrap();
+        // right after initialisation: the initial covariance itself
+        assert!(!f.mixture_pending);
+        assert_eq!(f.covariance(), f.p);
+        let mut single = UkfParams::single_model().check().unwrap();
+        let mut t = 0.0f64;
+        for k in 0..300 {
+            // duplicate stamps, a hold, then a stroke; velocity updates and bare predictions
+            t += if k % 7 == 0 { 0.0 } else { 0.011 };
+            let u = (t - 1.0).max(0.0) * 3.0;
+            let z = Vector3::new(0.1 + 0.05 * u.sin(), 1.0, -0.3 + 0.02 * u * u);
+            if k % 11 == 5 {
+                f.update_velocity(t, &Vector3::new(0.1, 0.0, 0.0)).unwrap();
+            } else if k % 13 == 6 {
+                f.predict(t).unwrap();
+            } else {
+                f.update(t, &z).unwrap();
+            }
+            single.update(t, &z).unwrap();
+            assert_eq!(single.p, single.p.transpose(), "single model, step {k}");
+            let m = f.params.modes.len();
+            for j in 0..m {
+                assert_eq!(f.bank_p[j], f.bank_p[j].transpose(), "mode {j} step {k}");
+            }
+            // the moment-matched mixture, formed here term by term
+            let mut x = State::zeros();
+            for j in 0..m {
+                x += f.bank_x[j] * f.mu[j];
+            }
+            let mut p = Cov::zeros();
+            for j in 0..m {
+                let d = f.bank_x[j] - x;
+                p += (f.bank_p[j] + d * d.transpose()) * f.mu[j];
+            }
+            assert!((f.x - x).amax() <= 1e-14 * x.amax(), "step {k}");
+            let c = f.covariance();
+            assert!((c - p).amax() <= 1e-12 * p.amax(), "step {k}");
+            assert_eq!(c, c.transpose());
+        }
+        assert_eq!(f.cholesky_repairs(), 0);
     }
 
     #[test]
