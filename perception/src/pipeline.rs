@@ -384,13 +384,18 @@ impl OperatorPipeline {
         };
         let mut head_r2 = None;
         let was_coasting = gap.is_some_and(|g| g > self.params.coast_after_s);
+        // After a short gap the filter went on predicting, and its estimate is faded in from
+        // the held pose, counted from when that pose was produced: a stream whose samples
+        // are always further apart than `coast_after_s` (a slow client) still reaches the
+        // filter's estimate, and a blend under way is not started over.
         if was_coasting
             && !lost
+            && self.blend.is_none()
             && self.params.reacquire_blend_s > 0.0
             && let Some((p, q)) = self.held
         {
             self.blend = Some(Blend {
-                start_t: t,
+                start_t: self.last_sample_t.unwrap_or(t),
                 from_p: p,
                 from_q: q,
             });

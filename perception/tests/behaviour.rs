@@ -366,6 +366,31 @@ fn webxr_pipeline_takes_head_coupled_drift_off_the_hand() {
     assert!(d_clean < 0.002, "{d_clean}");
 }
 
+#[test]
+fn a_slow_stream_is_followed_not_held() {
+    // 10 Hz samples (every gap longer than coast_after_s): a step of the hand is reached
+    for hz in [10.0, 15.0, 30.0] {
+        let mut pipe = PipelineParams::default().check().unwrap();
+        let q = UnitQuaternion::identity();
+        let dt = 1.0 / hz;
+        let mut last = Vector3::zeros();
+        let mut blended = false;
+        for k in 0..(hz as usize * 4) {
+            let x = if k as f64 * dt >= 1.0 { 0.05 } else { 0.0 };
+            let out = pipe
+                .push(&PalmSample::new(k as f64 * dt, Vector3::new(x, 1.2, -0.4), q))
+                .unwrap();
+            blended |= out.flags.blending;
+            last = out.position;
+        }
+        assert!(blended, "{hz} Hz: gaps over coast_after_s are blended");
+        assert!(
+            (last - Vector3::new(0.05, 1.2, -0.4)).norm() < 0.0005,
+            "{hz} Hz: output {last:?}"
+        );
+    }
+}
+
 fn still_pipeline_at(p: Vector3<f64>, until: f64) -> (farhand_perception::OperatorPipeline, f64) {
     let mut pipe = PipelineParams::default().check().unwrap();
     let q = UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3);

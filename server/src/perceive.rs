@@ -14,11 +14,9 @@
 //! ```
 //!
 //! [`Perceived`] replaces the pass-through stage and [`Understood`] the canonical-command
-//! stage; the transports do not change. By default the motion target follows the measured
-//! palm and the filtered pose is computed alongside it (`PipelineOutput::filtered`):
-//! in the browser tests, where the emulated hand moves in 5 mm steps, the filter's jump
-//! gate held the target back (7 mm of a 100 mm path), so filtered targets are opt-in
-//! ([`Perceived::with_filtered_targets`]) until the gate is tuned for stepwise input. The hand filter runs on the client's capture
+//! stage; the transports do not change. Motion targets follow the filtered palm (jump gate,
+//! UKF, track-lost hold and blend, head-motion compensation); the measured palm goes to the
+//! dashboards beside it. The hand filter runs on the client's capture
 //! times (`HandFrame::time_us`), so network jitter does not enter the filter's time steps;
 //! when those times go backwards (a client restart) the filter starts over.
 //!
@@ -87,9 +85,10 @@ pub fn shape_label(s: Shape) -> &'static str {
 
 /// Filtered, recognising hand stage.
 pub struct Perceived {
-    filter: Filter,
+    /// One filter per hand (left, right): a streamed left hand never enters the right's.
+    filter: [Filter; 2],
     params: PipelineParams,
-    last_t: Option<f64>,
+    last_t: [Option<f64>; 2],
     /// Calibration and the pinch-driven gripper are the pass-through stage's.
     base: PassThrough,
     streams: [HandStream; 2],
@@ -97,9 +96,6 @@ pub struct Perceived {
     candidate: [Option<(Shape, f64, usize, f32)>; 2],
     /// Last shape reported per hand.
     reported: [Option<Shape>; 2],
-    /// Whether motion targets come from the filtered palm (else from the measured palm,
-    /// with the filtered pose still computed and reported).
-    filter_targets: bool,
     /// The operator's latest headset pose, for the head-motion test.
     viewer: Option<farhand_protocol::message::ViewerPose>,
 }
@@ -120,9 +116,9 @@ impl Default for Perceived {
             .check()
             .unwrap_or_else(|e| panic!("default perception parameters are invalid: {e}"));
         Perceived {
-            filter,
+            filter: [filter.clone(), filter],
             params,
-            last_t: None,
+            last_t: [None, None],
             base: PassThrough::default(),
             streams: [
                 HandStream::new(Handedness::Left),
@@ -130,18 +126,7 @@ impl Default for Perceived {
             ],
             candidate: [None, None],
             reported: [None, None],
-            filter_targets: false,
             viewer: None,
-        }
-    }
-}
-
-impl Perceived {
-    /// A stage whose motion targets come from the filtered palm pose.
-    pub fn with_filtered_targets() -> Self {
-        Perceived {
-            filter_targets: true,
-            ..Perceived::default()
         }
     }
 }
@@ -153,11 +138,12 @@ fn v3(p: [f32; 3]) -> Vector3<f64> {
 impl Perceived {
     fn filter_palm(&mut self, frame: &HandFrame) -> Option<(Pose, Option<(f64, bool)>)> {
         let t = frame.time_us as f64 * 1e-6;
-        if self.last_t.is_some_and(|last| t <= last) {
+        let h = usize::from(frame.hand == Hand::Right);
+        if self.last_t[h].is_some_and(|last| t <= last) {
             // A restarted client clock: start the filter over rather than refuse the hand.
-            self.filter = self.params.check().ok()?;
+            self.filter[h] = self.params.check().ok()?;
         }
-        self.last_t = Some(t);
+        self.last_t[h] = Some(t);
         let q = frame.palm.orientation;
         let q = UnitQuaternion::from_quaternion(Quaternion::new(
             f64::from(q[3]),
@@ -175,7 +161,7 @@ impl Perceived {
         {
             sample.head_position = Some(v3(v.pose.position));
         }
-        let out = self.filter.push(&sample).ok()?;
+        let out = self.filter[h].push(&sample).ok()?;
         if out.state == TrackState::Idle {
             return None;
         }
@@ -270,9 +256,6 @@ impl OperatorPipeline for Perceived {
         };
         out.filtered = Some(filtered);
         out.head_motion = head;
-        if !self.filter_targets {
-            return out;
-        }
         let reg = self.base.registration();
         let p = reg.map_point(filtered.position);
         let q = reg.map_orientation(filtered.orientation);
@@ -468,8 +451,43 @@ mod tests {
     }
 
     #[test]
+    fn each_hand_has_its_own_filter() {
+        // Both hands streamed, one frame each per capture time: the right hand's targets stay
+        // filtered (a shared filter started over on every frame and mixed the hands).
+        let mut p = Perceived::default();
+        let frame = |hand, time_us, position| HandFrame {
+            hand,
+            time_us,
+            confidence: 1.0,
+            palm: Pose {
+                position,
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+            joints: None,
+        };
+        let mut right = Vec::new();
+        for k in 0..200u64 {
+            let t = 1_000_000 + k * 11_111;
+            let jitter = if k % 2 == 0 { 0.0005 } else { -0.0005 };
+            let r = p.on_hand(&frame(Hand::Right, t, [jitter, 1.2, -0.4]), 0);
+            let l = p.on_hand(&frame(Hand::Left, t, [-0.4, 1.0, -0.2]), 0);
+            right.push(r.target.expect("right target").pose.position);
+            let lf = l.filtered.expect("left filtered").position;
+            assert!(
+                (lf[0] + 0.4).abs() < 1e-3 && (lf[1] - 1.0).abs() < 1e-3,
+                "{lf:?}"
+            );
+        }
+        let spread = right[100..]
+            .windows(2)
+            .map(|w| (w[1][1] - w[0][1]).abs())
+            .fold(0.0f32, f32::max);
+        assert!(spread < 0.0005, "right-hand target steps {spread} m");
+    }
+
+    #[test]
     fn the_filter_smooths_a_jittery_palm_and_keeps_targets_in_the_robot_frame() {
-        let mut p = Perceived::with_filtered_targets();
+        let mut p = Perceived::default();
         let mut last = None;
         let mut spread = 0.0f32;
         for k in 0..200u64 {
