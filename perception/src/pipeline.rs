@@ -384,18 +384,23 @@ impl OperatorPipeline {
         };
         let mut head_r2 = None;
         let was_coasting = gap.is_some_and(|g| g > self.params.coast_after_s);
-        // After a short gap the filter went on predicting, and its estimate is faded in from
-        // the held pose, counted from when that pose was produced: a stream whose samples
+        // After a gap the filter went on predicting, and its estimate is faded in from the
+        // held pose. A blend under way is not started over, and after a gap no longer than
+        // the blend it counts from when the held pose was produced: a stream whose samples
         // are always further apart than `coast_after_s` (a slow client) still reaches the
-        // filter's estimate, and a blend under way is not started over.
+        // filter's estimate, while after a longer dropout the fade starts now.
         if was_coasting
             && !lost
             && self.blend.is_none()
             && self.params.reacquire_blend_s > 0.0
             && let Some((p, q)) = self.held
         {
+            let start_t = match (gap, self.last_sample_t) {
+                (Some(g), Some(ls)) if g <= self.params.reacquire_blend_s => ls,
+                _ => t,
+            };
             self.blend = Some(Blend {
-                start_t: self.last_sample_t.unwrap_or(t),
+                start_t,
                 from_p: p,
                 from_q: q,
             });

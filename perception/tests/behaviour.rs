@@ -391,6 +391,27 @@ fn a_slow_stream_is_followed_not_held() {
     }
 }
 
+#[test]
+fn a_dropout_shorter_than_lost_fades_in_from_the_held_pose() {
+    let p0 = Vector3::new(0.0, 1.0, -0.4);
+    let (mut pipe, t) = still_pipeline_at(p0, 1.0);
+    let held = pipe.poll(t).unwrap().position;
+    // 0.3 s without samples (coasting, not lost), then the hand 3 cm away
+    let p1 = p0 + Vector3::new(0.03, 0.0, 0.0);
+    let q = UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3);
+    let first = pipe.push(&PalmSample::new(t + 0.3, p1, q)).unwrap();
+    assert!(first.flags.blending && !first.flags.reinitialized);
+    assert!((first.position - held).norm() < 1e-9, "{:?}", first.position);
+    let mut last = first.position;
+    for k in 1..60 {
+        last = pipe
+            .push(&PalmSample::new(t + 0.3 + k as f64 * DT, p1, q))
+            .unwrap()
+            .position;
+    }
+    assert!((last - p1).norm() < 0.0005, "{last:?}");
+}
+
 fn still_pipeline_at(p: Vector3<f64>, until: f64) -> (farhand_perception::OperatorPipeline, f64) {
     let mut pipe = PipelineParams::default().check().unwrap();
     let q = UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3);
