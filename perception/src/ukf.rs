@@ -506,21 +506,27 @@ fn velocity_of(x: &State) -> Vector3<f64> {
 /// Cholesky factor of `P` (the factor of `(n + lambda) P` is `sqrt(n + lambda) L`);
 /// repairs P in place if its factor needs it.
 fn sigma_points(w: &Weights, x: &State, p: &mut Cov, repairs: &mut u64) -> [State; NSIG] {
-    let s = (N as f64 + w.lambda).sqrt();
-    let (l, repaired) = guarded_cholesky(p);
-    if repaired {
-        *repairs += 1;
-    }
+    let l = sigma_factor(w, p, repairs);
     let mut pts = [*x; NSIG];
     for i in 0..N {
-        let col: State = l.column(i) * s;
+        let col: State = l.column(i).into();
         pts[1 + i] = x + col;
         pts[1 + N + i] = x - col;
     }
     pts
 }
 
-/// Unscented time update (eq 21, 23, 25) of (x, P) over `dt` with process noise `q` (the
+/// `sqrt(n + lambda) L` with `L` the (guarded) Cholesky factor of `P`: column `i` is the
+/// offset of sigma points `i` and `n + i` (eq 20).
+fn sigma_factor(w: &Weights, p: &mut Cov, repairs: &mut u64) -> Cov {
+    let (l, repaired) = guarded_cholesky(p);
+    if repaired {
+        *repairs += 1;
+    }
+    l * (N as f64 + w.lambda).sqrt()
+}
+
+/// Unscented time update (eq 19-25) of (x, P) over `dt` with process noise `q` (the
 /// per-axis block of the block-diagonal process noise).
 fn ut_predict(
     w: &Weights,
@@ -531,24 +537,42 @@ fn ut_predict(
     q: &Mat3,
     repairs: &mut u64,
 ) {
-    let pts = sigma_points(w, x, p, repairs);
-    let prop: [State; NSIG] = core::array::from_fn(|i| transition(model, &pts[i], dt));
-    // Every sigma point but the first has the same weights (wm_i = wc_i = wi).
-    let mut rest = State::zeros();
-    for s in &prop[1..] {
-        rest += s;
-    }
-    let mean = prop[0] * w.wm0 + rest * w.wi;
-    // P- = sum_i wc_i d_i d_i' + Q on the lower triangle (P- is symmetric), then
-    // mirrored: entry (r, c) is wc_0 d_0r d_0c plus wi times the dot product of rows r and
-    // c of the deviations of the 2n paired points (two partial sums, which vectorise).
+    // Sigma points (eq 19-20) through the transition (eq 21); the 2n paired points are
+    // stored by state row, `dev[r][i]`, for the sums below.
+    let l = sigma_factor(w, p, repairs);
+    let f0 = transition(model, x, dt);
     let mut dev = [[0.0f64; NSIG - 1]; N];
-    for (i, s) in prop[1..].iter().enumerate() {
+    for i in 0..N {
+        let col: State = l.column(i).into();
+        let (a, b) = (
+            transition(model, &(*x + col), dt),
+            transition(model, &(*x - col), dt),
+        );
         for r in 0..N {
-            dev[r][i] = s[r] - mean[r];
+            dev[r][i] = a[r];
+            dev[r][N + i] = b[r];
         }
     }
-    let d0 = prop[0] - mean;
+    // Mean (eq 23): every sigma point but the first has the same weights (wm_i = wc_i = wi).
+    let mut mean = State::zeros();
+    for r in 0..N {
+        let mut part = [0.0f64; 2];
+        for k in 0..N {
+            for (h, ph) in part.iter_mut().enumerate() {
+                *ph += dev[r][2 * k + h];
+            }
+        }
+        mean[r] = f0[r] * w.wm0 + (part[0] + part[1]) * w.wi;
+    }
+    for (row, m) in dev.iter_mut().zip(mean.iter()) {
+        for v in row.iter_mut() {
+            *v -= m;
+        }
+    }
+    // P- = sum_i wc_i d_i d_i' + Q (eq 25) on the lower triangle (P- is symmetric), then
+    // mirrored: entry (r, c) is wc_0 d_0r d_0c plus wi times the dot product of rows r and
+    // c of the deviations of the 2n paired points (two partial sums, which vectorise).
+    let d0 = f0 - mean;
     let mut acc = Cov::zeros();
     for c in 0..N {
         for r in c..N {
