@@ -37,6 +37,29 @@ fn bench(c: &mut Criterion) {
         })
     });
 
+    // The bank forms its mixture covariance only when it is read: the cost of a caller that
+    // reads it after every update.
+    let mut ukf = UkfParams::default().check().expect("params");
+    let mut k = 0u64;
+    g.bench_function("ukf_and_covariance", |b| {
+        b.iter(|| {
+            k += 1;
+            let (t, p, _) = sample(k);
+            black_box(ukf.update(t, &p).expect("update"));
+            black_box(ukf.covariance())
+        })
+    });
+
+    let mut ukf = UkfParams::single_model().check().expect("params");
+    let mut k = 0u64;
+    g.bench_function("ukf_single_model", |b| {
+        b.iter(|| {
+            k += 1;
+            let (t, p, _) = sample(k);
+            black_box(ukf.update(t, &p).expect("update"))
+        })
+    });
+
     for n in [100usize, 500] {
         let mut pf = ParticleParams {
             particles: n,

@@ -1016,14 +1016,18 @@ impl Ukf {
     /// Covariance of the bank's moment-matched mixture around the combined mean `x`.
     fn mixture_covariance(&self) -> Cov {
         let m = self.params.modes.len();
-        let mut p = Cov::zeros();
+        // sum_j mu_j (P_j + d_j d_j'), exactly symmetric as computed (see `bank_predict`)
+        let mut p = [[0.0f64; N]; N];
         for j in 0..m {
-            let d = self.bank_x[j] - self.x;
-            p += self.bank_p[j] * self.mu[j];
-            p.ger(self.mu[j], &d, &d, 1.0);
+            let d: [f64; N] = (self.bank_x[j] - self.x).into();
+            let (pj, mu) = (&self.bank_p[j].data.0, self.mu[j]);
+            for (c, out) in p.iter_mut().enumerate() {
+                for r in 0..N {
+                    out[r] += mu * (pj[c][r] + d[c] * d[r]);
+                }
+            }
         }
-        symmetrize(&mut p);
-        p
+        Cov::from_data(nalgebra::ArrayStorage(p))
     }
 
     /// Bank measurement update: per-mode innovations, gate on the best mode, per-mode
