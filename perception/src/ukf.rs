@@ -384,9 +384,9 @@ fn mirror_lower(p: &mut Cov) {
     }
 }
 
-/// Lower Cholesky factor of a symmetric matrix, reading its lower triangle only; `None`
-/// unless the matrix is (numerically) positive definite.
-fn cholesky_lower(p: &Cov) -> Option<Cov> {
+/// `scale` times the lower Cholesky factor of a symmetric matrix, reading its lower
+/// triangle only; `None` unless the matrix is (numerically) positive definite.
+fn cholesky_lower(p: &Cov, scale: f64) -> Option<Cov> {
     // Right-looking, on the unscaled columns (as in an LDL' factorisation): pivot `d_j`,
     // then `A[r][c] -= A[r][j] A[c][j] / d_j` on the trailing lower triangle, and
     // `L[:, j] = A[:, j] / sqrt(d_j)`. The square roots stay off the chain of dependent
@@ -407,28 +407,28 @@ fn cholesky_lower(p: &Cov) -> Option<Cov> {
             }
         }
         let sd = d.sqrt();
-        let inv_sd = 1.0 / sd;
+        let f = scale / sd;
         for r in j + 1..N {
-            l[j][r] = col[r] * inv_sd;
+            l[j][r] = col[r] * f;
         }
-        l[j][j] = sd;
+        l[j][j] = sd * scale;
     }
     Some(Cov::from_data(nalgebra::ArrayStorage(l)))
 }
 
-/// Lower Cholesky factor of a symmetric matrix (its lower triangle is read), with jitter
-/// and a diagonal fallback. Returns the factor and whether a repair was needed (`p` then
-/// holds the repaired matrix).
-fn guarded_cholesky(p: &mut Cov) -> (Cov, bool) {
-    if let Some(l) = cholesky_lower(p) {
+/// `scale` times the lower Cholesky factor of a symmetric matrix (its lower triangle is
+/// read), with jitter and a diagonal fallback. Returns the factor and whether a repair was
+/// needed (`p` then holds the repaired matrix).
+fn guarded_cholesky(p: &mut Cov, scale: f64) -> (Cov, bool) {
+    if let Some(l) = cholesky_lower(p, scale) {
         return (l, false);
     }
     symmetrize(p);
-    let scale = (p.trace().abs() / N as f64).max(1e-18);
-    let mut jitter = scale * 1e-10;
+    let typical = (p.trace().abs() / N as f64).max(1e-18);
+    let mut jitter = typical * 1e-10;
     for _ in 0..12 {
         let q = *p + Cov::identity() * jitter;
-        if let Some(l) = cholesky_lower(&q) {
+        if let Some(l) = cholesky_lower(&q, scale) {
             *p = q;
             return (l, true);
         }
@@ -439,8 +439,8 @@ fn guarded_cholesky(p: &mut Cov) -> (Cov, bool) {
     let mut l = Cov::zeros();
     for i in 0..N {
         let v = p[(i, i)].abs();
-        d[(i, i)] = if v.is_finite() && v > 0.0 { v } else { scale };
-        l[(i, i)] = d[(i, i)].sqrt();
+        d[(i, i)] = if v.is_finite() && v > 0.0 { v } else { typical };
+        l[(i, i)] = d[(i, i)].sqrt() * scale;
     }
     *p = d;
     (l, true)
@@ -519,11 +519,11 @@ fn sigma_points(w: &Weights, x: &State, p: &mut Cov, repairs: &mut u64) -> [Stat
 /// `sqrt(n + lambda) L` with `L` the (guarded) Cholesky factor of `P`: column `i` is the
 /// offset of sigma points `i` and `n + i` (eq 20).
 fn sigma_factor(w: &Weights, p: &mut Cov, repairs: &mut u64) -> Cov {
-    let (l, repaired) = guarded_cholesky(p);
+    let (l, repaired) = guarded_cholesky(p, (N as f64 + w.lambda).sqrt());
     if repaired {
         *repairs += 1;
     }
-    l * (N as f64 + w.lambda).sqrt()
+    l
 }
 
 /// Unscented time update (eq 19-25) of (x, P) over `dt` with process noise `q` (the
@@ -969,13 +969,15 @@ impl Ukf {
             }
             let mut p0 = [[0.0f64; N]; N];
             for (col, out) in p0.iter_mut().enumerate() {
+                let mut acc = [0.0f64; N];
                 for i in 0..m {
                     let pi = &self.bank_p[i].data.0[col];
                     let f = d[i][col];
                     for r in 0..N {
-                        out[r] += wm[i] * (pi[r] + f * d[i][r]);
+                        acc[r] += wm[i] * (pi[r] + f * d[i][r]);
                     }
                 }
+                *out = acc;
             }
             let p0 = Cov::from_data(nalgebra::ArrayStorage(p0));
             self.mix_x[j] = x0;
@@ -1290,9 +1292,11 @@ mod tests {
     fn cholesky_kernels_match_nalgebra() {
         for seed in 1..20 {
             let p = spd(seed);
-            let l = cholesky_lower(&p).unwrap();
+            let l = cholesky_lower(&p, 1.0).unwrap();
             let r = nalgebra::Cholesky::new(p).unwrap().l();
             assert!((l - r).amax() <= 1e-12 * r.amax(), "seed {seed}");
+            let l3 = cholesky_lower(&p, 3.0).unwrap();
+            assert!((l3 - r * 3.0).amax() <= 3e-12 * r.amax(), "seed {seed}");
             for c in 0..N {
                 for row in 0..c {
                     assert_eq!(l[(row, c)], 0.0);
@@ -1307,13 +1311,26 @@ mod tests {
         // not positive definite, NaN, zero
         let mut p = spd(3);
         p[(4, 4)] = -1.0;
-        assert!(cholesky_lower(&p).is_none());
+        assert!(cholesky_lower(&p, 1.0).is_none());
         let mut p = spd(3);
         p[(2, 1)] = f64::NAN;
         p[(1, 2)] = f64::NAN;
-        assert!(cholesky_lower(&p).is_none());
-        assert!(cholesky_lower(&Cov::zeros()).is_none());
+        assert!(cholesky_lower(&p, 1.0).is_none());
+        assert!(cholesky_lower(&Cov::zeros(), 1.0).is_none());
         assert!(cholesky3(&Mat3::zeros()).is_none());
+        // a singular covariance is repaired with jitter; the factor is of the repaired one
+        let v = State::from_fn(|i, _| 1e-3 * (i as f64 + 1.0));
+        let mut p = v * v.transpose();
+        let (l, repaired) = guarded_cholesky(&mut p, 2.0);
+        assert!(repaired);
+        assert!((l * l.transpose() - p * 4.0).amax() <= 1e-12 * p.amax());
+        // a matrix with NaN falls back to its diagonal
+        let mut p = spd(7);
+        p[(3, 3)] = f64::NAN;
+        let (l, repaired) = guarded_cholesky(&mut p, 2.0);
+        assert!(repaired);
+        assert!(l.iter().all(|v| v.is_finite()));
+        assert!((l * l.transpose() - p * 4.0).amax() <= 1e-12 * p.amax());
     }
 
     #[test]
