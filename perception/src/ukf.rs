@@ -70,7 +70,10 @@
 //! columns, as in an LDL' factorisation, so that the square roots stay off the chain of
 //! dependent operations from one pivot to the next; the covariance sum takes the dot
 //! products of the rows of the deviations. Unit tests compare each kernel with the
-//! nalgebra formulation.
+//! nalgebra formulation. With these kernels, the factored measurement update and the
+//! mixture covariance formed only when read, the default update costs about 2 µs instead
+//! of about 4 µs (`cargo bench -p farhand-perception --bench filters -- update/ukf`;
+//! the figures vary by a third with the load on the shared machine).
 //!
 //! The single-model filter ([`UkfParams::single_model`], the one compared with filterpy)
 //! keeps the older innovation-driven adaptivity (`maneuver_gain`: the jerk density scaled up
