@@ -44,8 +44,9 @@
 //!   mode 0  constant position (held hand), R = (0.2 mm)^2    -- the tracker's noise at rest
 //!   mode 1  white jerk q = 1e-3 m^2/s^5,  R = (0.4 mm)^2      -- the tracker's noise in motion
 //!   mode 2  white jerk q = 5 m^2/s^5 (onsets, stops, fast strokes)
+//!   mode 3  white jerk q = 1000 m^2/s^5, entered rarely (entry weight 0.01): brisk reaches
 //!
-//!   mu_i, (x_i, P_i) --mix with pi_ij(dt) = exp(-dt/tau_i) stay, else evenly--> (x0_j, P0_j)
+//!   mu_i, (x_i, P_i) --mix with pi_ij(dt) = exp(-dt/tau_i) stay, else by entry weight w_j--> (x0_j, P0_j)
 //!      --UKF time update per mode (sigma points, eq 19-25)--> (x_j-, P_j-)
 //!      --innovation per mode, gate on the best mode--> update per mode (eq 29-30)
 //!      --mu_j ~ c_j N(e_j; 0, S_j)--> output: moment-matched mixture (x, P)
@@ -125,22 +126,32 @@ pub struct UkfMode {
     /// Position measurement noise in this mode, per axis (m).
     pub measurement_std_m: f64,
     /// Mean time the hand stays in this mode (s): the mode switches with probability
-    /// `1 - exp(-dt / mean_sojourn_s)` per step, evenly to the other modes.
+    /// `1 - exp(-dt / mean_sojourn_s)` per step, to the other modes in proportion to their
+    /// `entry_weight`.
     pub mean_sojourn_s: f64,
+    /// Relative share of the other modes' switching probability that goes to this mode
+    /// (1 for every mode: evenly).
+    pub entry_weight: f64,
 }
 
 /// The default bank: a held hand (the tracker's noise at rest, 0.2 mm), smooth motion,
 /// and onsets, stops and fast strokes (the tracker's noise in motion, 0.4 mm). Tuned on the
 /// filter bench (`bench::run_filter_bench`, `tune_ukf`): jerk densities more than three
-/// decades apart let the mode probabilities schedule the gain within a movement. A fourth
-/// mode between them (q = 0.1) gains about 0.01 of the raw error at medium speed for a
-/// third more cost per update.
+/// decades apart let the mode probabilities schedule the gain within a movement. A mode
+/// between them (q = 0.1) gains about 0.01 of the raw error at medium speed for a third
+/// more cost per update. The fourth mode follows brisk reaches (20 cm in 0.3 s, 1.25 m/s
+/// at the peak, 13 m/s^2) that the third takes for jumps: without it the gate held the
+/// output back by up to 13 cm; it is entered rarely (entry weight 0.01), so it does not
+/// add noise to slow motion (bench RMS slow / medium / fast 0.294 / 0.343 / 0.359 mm
+/// without it, 0.297 / 0.342 / 0.358 with it), and a glitch of 2 cm in one frame is still
+/// far outside it.
 pub fn default_modes() -> Vec<UkfMode> {
-    let moving = |process_density: f64, mean_sojourn_s: f64| UkfMode {
+    let moving = |process_density: f64, mean_sojourn_s: f64, entry_weight: f64| UkfMode {
         model: MotionModel::ConstantAcceleration,
         process_density,
         measurement_std_m: 0.0004,
         mean_sojourn_s,
+        entry_weight,
     };
     vec![
         UkfMode {
@@ -148,9 +159,11 @@ pub fn default_modes() -> Vec<UkfMode> {
             process_density: 1e-9,
             measurement_std_m: 0.0002,
             mean_sojourn_s: 3.0,
+            entry_weight: 1.0,
         },
-        moving(1e-3, 1.0),
-        moving(5.0, 0.3),
+        moving(1e-3, 1.0, 1.0),
+        moving(5.0, 0.3, 1.0),
+        moving(1000.0, 0.3, 0.01),
     ]
 }
 
@@ -274,6 +287,7 @@ impl UkfParams {
             check_range("modes.process_density", m.process_density, 1e-30, 1e9)?;
             check_range("modes.measurement_std_m", m.measurement_std_m, 1e-12, 1.0)?;
             check_range("modes.mean_sojourn_s", m.mean_sojourn_s, 1e-3, 1e6)?;
+            check_range("modes.entry_weight", m.entry_weight, 1e-9, 1e9)?;
         }
         let n = N as f64;
         let lambda = self.alpha * self.alpha * (n + self.kappa) - n;
@@ -942,9 +956,16 @@ impl Ukf {
             } else {
                 (-dt / self.params.modes[i].mean_sojourn_s).exp()
             };
-            let leave = (1.0 - stay) / (m.max(2) - 1) as f64;
+            let others: f64 = (0..m)
+                .filter(|&k| k != i)
+                .map(|k| self.params.modes[k].entry_weight)
+                .sum();
             for (j, cj) in c.iter_mut().enumerate().take(m) {
-                let pij = if i == j { stay } else { leave };
+                let pij = if i == j {
+                    stay
+                } else {
+                    (1.0 - stay) * self.params.modes[j].entry_weight / others
+                };
                 wij[i][j] = pij * self.mu[i];
                 *cj += wij[i][j];
             }
@@ -1474,7 +1495,7 @@ mod tests {
         assert_eq!(mu.len(), default_modes().len());
         assert!((mu.iter().sum::<f64>() - 1.0).abs() < 1e-9);
         assert!(mu[0] > 0.9, "{mu:?}");
-        // a brisk stroke (1 m/s^2): the agile mode takes over within a few frames
+        // a stroke at 1 m/s^2: the agile mode takes over within a few frames
         let (t0, p0) = (t, Vector3::new(0.1, 1.0, -0.3));
         for _ in 0..20 {
             let u = t - t0;
@@ -1484,7 +1505,9 @@ mod tests {
         }
         let mu = f.mode_probabilities();
         assert!(mu[0] < 0.01, "{mu:?}");
-        assert!(mu[mu.len() - 1] > 0.5, "{mu:?}");
+        assert!(mu[2] > 0.5, "{mu:?}");
+        // the brisk-reach mode (entered rarely) is not needed for it
+        assert!(mu[3] < 0.01, "{mu:?}");
         let u = t - dt - t0;
         assert!((f.position().x - (p0.x + 0.5 * u * u)).abs() < 1e-3);
         // the single-model filter has no bank

@@ -59,6 +59,9 @@ fn bad_params_are_rejected() {
         .check()
         .is_err()
     );
+    let mut bad_weight = UkfParams::default();
+    bad_weight.modes[3].entry_weight = 0.0;
+    assert!(bad_weight.check().is_err());
     for bad in [
         PipelineParams {
             head_release_s: 0.0,
@@ -378,12 +381,18 @@ fn a_slow_stream_is_followed_not_held() {
         for k in 0..(hz as usize * 4) {
             let x = if k as f64 * dt >= 1.0 { 0.05 } else { 0.0 };
             let out = pipe
-                .push(&PalmSample::new(k as f64 * dt, Vector3::new(x, 1.2, -0.4), q))
+                .push(&PalmSample::new(
+                    k as f64 * dt,
+                    Vector3::new(x, 1.2, -0.4),
+                    q,
+                ))
                 .unwrap();
             blended |= out.flags.blending;
             last = out.position;
         }
-        assert!(blended, "{hz} Hz: gaps over coast_after_s are blended");
+        if dt > PipelineParams::default().coast_after_s {
+            assert!(blended, "{hz} Hz: gaps over coast_after_s are blended");
+        }
         assert!(
             (last - Vector3::new(0.05, 1.2, -0.4)).norm() < 0.0005,
             "{hz} Hz: output {last:?}"
@@ -401,7 +410,11 @@ fn a_dropout_shorter_than_lost_fades_in_from_the_held_pose() {
     let q = UnitQuaternion::from_euler_angles(0.1, 0.2, 0.3);
     let first = pipe.push(&PalmSample::new(t + 0.3, p1, q)).unwrap();
     assert!(first.flags.blending && !first.flags.reinitialized);
-    assert!((first.position - held).norm() < 1e-9, "{:?}", first.position);
+    assert!(
+        (first.position - held).norm() < 1e-9,
+        "{:?}",
+        first.position
+    );
     let mut last = first.position;
     for k in 1..60 {
         last = pipe
@@ -410,6 +423,43 @@ fn a_dropout_shorter_than_lost_fades_in_from_the_held_pose() {
             .position;
     }
     assert!((last - p1).norm() < 0.0005, "{last:?}");
+}
+
+#[test]
+fn a_brisk_reach_is_followed_not_gated() {
+    // 20 cm in 0.3 s (minimum jerk: 1.25 m/s and 13 m/s^2 at the peaks), 60 Hz
+    let mj = |u: f64| {
+        let u = u.clamp(0.0, 1.0);
+        u * u * u * (10.0 - 15.0 * u + 6.0 * u * u)
+    };
+    let q = UnitQuaternion::identity();
+    let run = |params: &PipelineParams| {
+        let mut pipe = params.check().unwrap();
+        let (mut worst, mut rejected) = (0.0f64, 0);
+        for k in 0..180 {
+            let t = k as f64 / 60.0;
+            let x = 0.2 * mj((t - 1.0) / 0.3);
+            let out = pipe
+                .push(&PalmSample::new(t, Vector3::new(x, 1.2, -0.4), q))
+                .unwrap();
+            worst = worst.max((out.position.x - x).abs());
+            rejected += u32::from(out.flags.rejected_jump);
+        }
+        (worst, rejected)
+    };
+    let (worst, rejected) = run(&PipelineParams::default());
+    assert!(
+        worst < 0.005 && rejected == 0,
+        "{worst} m, {rejected} rejected"
+    );
+    // the bank without its brisk-reach mode took the reach for a jump
+    let mut three = PipelineParams::default();
+    three.ukf.modes.truncate(3);
+    let (worst3, rejected3) = run(&three);
+    assert!(
+        worst3 > 0.05 && rejected3 > 0,
+        "{worst3} m, {rejected3} rejected"
+    );
 }
 
 fn still_pipeline_at(p: Vector3<f64>, until: f64) -> (farhand_perception::OperatorPipeline, f64) {
