@@ -61,8 +61,8 @@
 //! (`linear_innovation`) rather than drawing a second sigma set per mode. The time update
 //! keeps the sigma points, so a nonlinear transition (the paper's `M_H2W`) plugs in.
 //!
-//! Cost. The default bank does per update three 9x9 Cholesky factorisations, three
-//! sigma-point covariance sums (19 points) and three 9x9 mixings. These few small kernels
+//! Cost. The default bank does per update four 9x9 Cholesky factorisations, four
+//! sigma-point covariance sums (19 points) and four 9x9 mixings. These few small kernels
 //! are written here on fixed-size arrays instead of calling nalgebra's `Cholesky` and
 //! `gemm`: measured on the project's machine, three 9x9 factorisations took about 0.5 µs
 //! with nalgebra and 0.26 µs here, one 19-point covariance sum 0.3-0.5 µs with `gemm`
@@ -72,9 +72,10 @@
 //! dependent operations from one pivot to the next; the covariance sum takes the dot
 //! products of the rows of the deviations. Unit tests compare each kernel with the
 //! nalgebra formulation. With these kernels, the factored measurement update and the
-//! mixture covariance formed only when read, the default update costs about 2 µs instead
-//! of about 4 µs (`cargo bench -p farhand-perception --bench filters -- update/ukf`;
-//! the figures vary by a third with the load on the shared machine).
+//! mixture covariance formed only when read, the three-mode bank's update cost about 2 µs
+//! instead of about 4 µs, and the four-mode default costs about 2.7 µs
+//! (`cargo bench -p farhand-perception --bench filters -- update/ukf`, `farhand bench
+//! filter`; the figures vary by a third with the load on the shared machine).
 //!
 //! The single-model filter ([`UkfParams::single_model`], the one compared with filterpy)
 //! keeps the older innovation-driven adaptivity (`maneuver_gain`: the jerk density scaled up
