@@ -43,7 +43,7 @@
 //! head-moving samples), each taking a spurious share of the head's motion off the hand;
 //! the cap trades one column for the other (seeds 77-80: 11.1-13.0 mm coupled, 2.5-7.8 mm
 //! control at 4 cm). A deployment whose runtime compensates head motion well can turn the
-//! test off (`head_motion: None`).
+//! test off (`head_motion: None`; `farhand serve --head-motion off`).
 //!
 //! The output never jumps: while samples are missing the last filtered pose is held (not
 //! extrapolated); a re-initialised filter is faded in from the held pose with a smoothstep

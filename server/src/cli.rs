@@ -24,7 +24,7 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Serve the client, the dashboard, the API and the built-in simulated robot.
-    Serve(cmd::serve::ServeArgs),
+    Serve(Box<cmd::serve::ServeArgs>),
     /// Run the simulated arm as a robot agent connected to a server.
     Robot(cmd::robot::RobotArgs),
     /// Work with protocol frames.
@@ -47,7 +47,7 @@ pub enum Command {
 pub fn run(cli: Cli) -> ExitCode {
     let result = match cli.command {
         None => cmd::serve::run(cmd::serve::ServeArgs::default()),
-        Some(Command::Serve(a)) => cmd::serve::run(a),
+        Some(Command::Serve(a)) => cmd::serve::run(*a),
         Some(Command::Robot(a)) => cmd::robot::run(a),
         Some(Command::Frame(c)) => cmd::frame::run(c),
         Some(Command::Bench(c)) => cmd::bench::run(c),

@@ -48,6 +48,26 @@ pub struct ServerConfig {
     pub idle_timeout_ms: u64,
     /// How long a disconnected operator keeps its claim for a resume, milliseconds.
     pub resume_grace_ms: u64,
+    /// The head-motion test on XR operators' hands (one of [`HEAD_MOTION_MODES`]): `short`
+    /// (the default window), `long` (also the long window: catches slow head moves, flags
+    /// more real hand motion), `off` (for a runtime that compensates head motion well).
+    pub head_motion: String,
+}
+
+/// The values of [`ServerConfig::head_motion`].
+pub const HEAD_MOTION_MODES: [&str; 3] = ["short", "long", "off"];
+
+impl ServerConfig {
+    /// The head-motion test's parameters for [`ServerConfig::head_motion`] (`None`: off).
+    pub fn head_motion_params(&self) -> Option<farhand_perception::HeadMotionParams> {
+        match self.head_motion.as_str() {
+            "long" => {
+                Some(farhand_perception::HeadMotionParams::headset_velocity_with_long_window())
+            }
+            "off" => None,
+            _ => Some(farhand_perception::HeadMotionParams::headset_velocity()),
+        }
+    }
 }
 
 /// The workspace's `web/` directory as seen at build time.
@@ -79,6 +99,7 @@ impl Default for ServerConfig {
             hello_timeout_ms: 5_000,
             idle_timeout_ms: 15_000,
             resume_grace_ms: 15_000,
+            head_motion: "short".to_string(),
         }
     }
 }
@@ -181,6 +202,13 @@ impl ServerConfig {
         if self.hello_timeout_ms == 0 || self.idle_timeout_ms == 0 {
             return bad("timeouts must be positive".into());
         }
+        if !HEAD_MOTION_MODES.contains(&self.head_motion.as_str()) {
+            return bad(format!(
+                "head_motion: unknown mode {:?} (known: {})",
+                self.head_motion,
+                HEAD_MOTION_MODES.join(", ")
+            ));
+        }
         Ok(())
     }
 
@@ -218,6 +246,19 @@ mod tests {
             ..ServerConfig::default()
         };
         assert!(bad.check().is_err());
+    }
+
+    #[test]
+    fn head_motion_modes() {
+        let c = ServerConfig::from_toml("head_motion = \"off\"").unwrap();
+        c.check().unwrap();
+        assert!(c.head_motion_params().is_none());
+        let long = ServerConfig::from_toml("head_motion = \"long\"").unwrap();
+        assert!(long.head_motion_params().unwrap().long_window_s > 0.0);
+        let short = ServerConfig::default().head_motion_params().unwrap();
+        assert_eq!(short.long_window_s, 0.0);
+        let bad = ServerConfig::from_toml("head_motion = \"sometimes\"").unwrap();
+        assert!(bad.check().unwrap_err().to_string().contains("sometimes"));
     }
 
     #[test]

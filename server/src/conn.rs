@@ -623,7 +623,12 @@ async fn drive<I: PeerIo>(
         return Some((ByeReason::Shutdown, "server shutting down".into()));
     }
     let mut op = (role == Role::Operator).then(|| OperatorState {
-        pipeline: Box::new(Perceived::default()),
+        pipeline: Box::new(
+            Perceived::with_head_motion(hub.config.head_motion_params()).unwrap_or_else(|e| {
+                tracing::error!(%e, "head-motion parameters rejected; using the defaults");
+                Perceived::default()
+            }),
+        ),
         intent: Box::new(Understood::default()),
         last_gesture: None,
         hand_count: 0,

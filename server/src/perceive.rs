@@ -111,11 +111,23 @@ impl std::fmt::Debug for Perceived {
 
 impl Default for Perceived {
     fn default() -> Self {
-        let params = PipelineParams::default();
-        let filter = params
-            .check()
-            .unwrap_or_else(|e| panic!("default perception parameters are invalid: {e}"));
-        Perceived {
+        Perceived::with_head_motion(PipelineParams::default().head_motion)
+            .unwrap_or_else(|e| panic!("default perception parameters are invalid: {e}"))
+    }
+}
+
+impl Perceived {
+    /// The stages with the given head-motion test (`None`: off); an error when its
+    /// parameters do not check.
+    pub fn with_head_motion(
+        head_motion: Option<farhand_perception::HeadMotionParams>,
+    ) -> Result<Self, farhand_perception::PerceptionError> {
+        let params = PipelineParams {
+            head_motion,
+            ..PipelineParams::default()
+        };
+        let filter = params.check()?;
+        Ok(Perceived {
             filter: [filter.clone(), filter],
             params,
             last_t: [None, None],
@@ -127,7 +139,7 @@ impl Default for Perceived {
             candidate: [None, None],
             reported: [None, None],
             viewer: None,
-        }
+        })
     }
 }
 

@@ -15,7 +15,8 @@ use crate::hub::Hub;
 pub struct ServeArgs {
     /// TOML configuration file (keys: addr, token, web_dir, udp, allowed_origins, sim_robot,
     /// sim_robot_id, deadman_ms, link_operator, link_robot, max_connections,
-    /// max_msgs_per_sec, max_msgs_burst, hello_timeout_ms, idle_timeout_ms, resume_grace_ms).
+    /// max_msgs_per_sec, max_msgs_burst, hello_timeout_ms, idle_timeout_ms, resume_grace_ms,
+    /// head_motion).
     #[arg(long, env = "FARHAND_CONFIG")]
     pub config: Option<PathBuf>,
     /// HTTP and WebSocket listen address [default: 127.0.0.1:8080].
@@ -61,6 +62,10 @@ pub struct ServeArgs {
     /// [default: 400].
     #[arg(long, env = "FARHAND_MAX_MSGS_PER_SEC")]
     pub max_msgs_per_sec: Option<f64>,
+    /// Head-motion test on XR operators' hands: short, long (also catches slow head moves,
+    /// discards more real hand motion) or off [default: short].
+    #[arg(long, env = "FARHAND_HEAD_MOTION")]
+    pub head_motion: Option<String>,
 }
 
 impl ServeArgs {
@@ -104,6 +109,9 @@ impl ServeArgs {
         }
         if let Some(v) = self.max_msgs_per_sec {
             c.max_msgs_per_sec = v;
+        }
+        if let Some(v) = &self.head_motion {
+            c.head_motion = v.clone();
         }
         c.check()?;
         Ok(c)
