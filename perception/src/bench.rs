@@ -234,6 +234,76 @@ pub struct HeadMotionRates {
     pub control_pipeline_rms_mm: Option<f64>,
     /// `pipeline_rms_mm_without_test` on the control stream.
     pub control_pipeline_rms_mm_without_test: Option<f64>,
+    /// Headset reference only: a stream where the head follows the hand (eye-hand
+    /// coordination: the head moves along with each stroke at a third of the hand's speed,
+    /// 0.1 s behind) and nothing leaks into the joints. Fraction of its samples with a
+    /// moving head that are flagged.
+    pub eye_hand_flag_rate: Option<f64>,
+    /// The pipeline's RMS error (mm) on that stream, over samples with a moving head, with
+    /// the test.
+    pub eye_hand_pipeline_rms_mm: Option<f64>,
+    /// The same without the test.
+    pub eye_hand_pipeline_rms_mm_without_test: Option<f64>,
+}
+
+/// What the head-motion test does on a stream where the head follows the hand.
+#[derive(Debug, Clone, Copy)]
+struct EyeHand {
+    flag_rate: f64,
+    rms_mm: f64,
+    rms_mm_without_test: f64,
+}
+
+/// Head speed relative to the hand's in [`eye_hand_run`].
+const EYE_HAND_GAIN: f64 = 1.0 / 3.0;
+/// How far the head lags the hand in [`eye_hand_run`] (s).
+const EYE_HAND_DELAY_S: f64 = 0.1;
+
+/// The medium-speed task path with the head following the hand (`EYE_HAND_GAIN` of its
+/// velocity, `EYE_HAND_DELAY_S` behind), joints perfectly compensated: every flag takes
+/// real hand motion away.
+fn eye_hand_run(cfg: &FilterBenchConfig, params: &HeadMotionParams, seed: u64) -> Result<EyeHand> {
+    let mut rng = SeededRng::new(seed);
+    let traj = task_trajectory(&mut rng, cfg.speeds_m_s[1], cfg.duration_s);
+    let t_end = traj.end_time();
+    let pipeline = |head_motion: Option<HeadMotionParams>| {
+        PipelineParams {
+            head_motion,
+            ..PipelineParams::default()
+        }
+        .check()
+    };
+    let (mut with, mut without) = (pipeline(Some(params.clone()))?, pipeline(None)?);
+    let mut det = params.check()?;
+    let dt = 1.0 / cfg.rate_hz;
+    let velocity = |t: f64| (traj.eval(t).0 - traj.eval(t - 0.005).0) / 0.005;
+    let (mut n, mut flagged, mut se_with, mut se_without) = (0usize, 0usize, 0.0f64, 0.0f64);
+    let mut t = 0.0;
+    while t < t_end {
+        t += dt + rng.range(-cfg.rate_jitter_s, cfg.rate_jitter_s);
+        let (hand, q) = traj.eval(t);
+        let head_v = velocity(t - EYE_HAND_DELAY_S) * EYE_HAND_GAIN;
+        let noise = Vector3::new(rng.normal(), rng.normal(), rng.normal()) * cfg.noise_dynamic_m;
+        let tracker = hand + noise;
+        let st = det.push(t, &tracker, &head_v)?;
+        let sample = PalmSample {
+            head_velocity: Some(head_v),
+            ..PalmSample::new(t, tracker, q)
+        };
+        let (a, b) = (with.push(&sample)?, without.push(&sample)?);
+        if head_v.norm() > params.min_head_speed {
+            n += 1;
+            flagged += usize::from(st.flagged);
+            se_with += (a.position - hand).norm_squared();
+            se_without += (b.position - hand).norm_squared();
+        }
+    }
+    let nf = n.max(1) as f64;
+    Ok(EyeHand {
+        flag_rate: flagged as f64 / nf,
+        rms_mm: (se_with / nf).sqrt() * 1e3,
+        rms_mm_without_test: (se_without / nf).sqrt() * 1e3,
+    })
 }
 
 /// The goals of the filtering work, evaluated on this run.
@@ -956,6 +1026,10 @@ fn head_motion_rates(
         rates.control_flag_rate = Some(control.episode_samples_flagged);
         rates.control_pipeline_rms_mm = control.pipeline_rms_mm;
         rates.control_pipeline_rms_mm_without_test = control.pipeline_rms_mm_without_test;
+        let e = eye_hand_run(cfg, params, seed ^ 0xE7E0_4A4D)?;
+        rates.eye_hand_flag_rate = Some(e.flag_rate);
+        rates.eye_hand_pipeline_rms_mm = Some(e.rms_mm);
+        rates.eye_hand_pipeline_rms_mm_without_test = Some(e.rms_mm_without_test);
     }
     Ok(rates)
 }
@@ -1132,6 +1206,9 @@ fn head_motion_run(
             .then(|| (se_without / se_n as f64).sqrt() * 1e3),
         control_pipeline_rms_mm: None,
         control_pipeline_rms_mm_without_test: None,
+        eye_hand_flag_rate: None,
+        eye_hand_pipeline_rms_mm: None,
+        eye_hand_pipeline_rms_mm_without_test: None,
     };
     Ok((rates, traces))
 }
@@ -1592,6 +1669,12 @@ mod tune_pf {
                     r.control_pipeline_rms_mm.unwrap(),
                     r.control_pipeline_rms_mm_without_test.unwrap(),
                 );
+                println!(
+                    "         eye-hand flagged {:.3}, rms {:.3} (no test {:.3})",
+                    r.eye_hand_flag_rate.unwrap(),
+                    r.eye_hand_pipeline_rms_mm.unwrap(),
+                    r.eye_hand_pipeline_rms_mm_without_test.unwrap()
+                );
             }
         }
     }
@@ -1877,6 +1960,14 @@ mod goal_tests {
             r.control_pipeline_rms_mm_without_test.unwrap(),
         );
         assert!(cwo < 1.0 && cw < 7.0, "{cw} {cwo}");
+        // the head following the hand's strokes (at a third of its speed) is not head
+        // motion in the joints: measured 0 % flagged, 0.441 mm with and without the test
+        let e = r.eye_hand_flag_rate.unwrap();
+        let (ew, ewo) = (
+            r.eye_hand_pipeline_rms_mm.unwrap(),
+            r.eye_hand_pipeline_rms_mm_without_test.unwrap(),
+        );
+        assert!(e <= 0.01 && ew <= 1.1 * ewo, "{e} {ew} {ewo}");
         // the paper's set-up reports no pipeline figure (its tracker frame is the head's)
         let paper =
             head_motion_rates(&cfg, &HeadMotionParams::hand_velocity(), cfg.seed ^ 0xA5A5).unwrap();

@@ -42,7 +42,13 @@
 //! The price on the control stream is the test's wrongly flagged windows (9 % of its
 //! head-moving samples), each taking a spurious share of the head's motion off the hand;
 //! the cap trades one column for the other (seeds 77-80: 11.1-13.0 mm coupled, 2.5-7.8 mm
-//! control at 4 cm). A deployment whose runtime compensates head motion well can turn the
+//! control at 4 cm). A head that follows the hand (eye-hand coordination: a third of the
+//! hand's speed, 0.1 s behind) is not flagged (0 %): the fitted gain is about 3, beyond
+//! `max_gain`. What the test cannot tell from a leak is the head moving as much as the
+//! hand or more, e.g. the operator leaning or stepping with the hand held to the body:
+//! with the head at 0.8x / 1.5x the hand's speed, 10 % / 42 % of the samples are flagged
+//! and the output is off by 4.9 / 30 mm RMS (0.4 mm without the test; the cap bounds it).
+//! A deployment whose runtime compensates head motion well can turn the
 //! test off (`head_motion: None`; `farhand serve --head-motion off`).
 //!
 //! The output never jumps: while samples are missing the last filtered pose is held (not

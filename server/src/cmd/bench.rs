@@ -254,15 +254,13 @@ fn filter_tables(r: &FilterBenchReport) -> String {
         ));
         if let Some(c) = h.control_flag_rate {
             s.push_str(&format!(
-                "{:<10} control stream (head motion fully compensated): {:.1} % of head-moving samples flagged
-",
+                "{:<10} control stream (head motion fully compensated): {:.1} % of head-moving samples flagged\n",
                 "", c * 100.0
             ));
         }
         if let (Some(a), Some(b)) = (h.pipeline_rms_mm, h.pipeline_rms_mm_without_test) {
             s.push_str(&format!(
-                "{:<10} pipeline error during head motion: {a:.2} mm RMS with the test, {b:.2} mm without
-",
+                "{:<10} pipeline error during head motion: {a:.2} mm RMS with the test, {b:.2} mm without\n",
                 ""
             ));
         }
@@ -271,9 +269,19 @@ fn filter_tables(r: &FilterBenchReport) -> String {
             h.control_pipeline_rms_mm_without_test,
         ) {
             s.push_str(&format!(
-                "{:<10} the same on the control stream: {a:.2} mm with the test, {b:.2} mm without
-",
+                "{:<10} the same on the control stream: {a:.2} mm with the test, {b:.2} mm without\n",
                 ""
+            ));
+        }
+        if let (Some(f), Some(a), Some(b)) = (
+            h.eye_hand_flag_rate,
+            h.eye_hand_pipeline_rms_mm,
+            h.eye_hand_pipeline_rms_mm_without_test,
+        ) {
+            s.push_str(&format!(
+                "{:<10} head following the hand's strokes: {:.1} % flagged, {a:.2} mm with the test, {b:.2} mm without\n",
+                "",
+                f * 100.0
             ));
         }
     }
