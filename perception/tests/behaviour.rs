@@ -273,6 +273,15 @@ fn head_motion_paper_mode_flags_head_induced_motion_only() {
     assert_eq!(s.substitute_velocity, Some([0.0, 0.0, 0.0]));
 }
 
+/// Head velocity of a 1 s bump starting at t = 1 s (sin^2 profile, `peak` at its middle).
+fn head_bump(t: f64, peak: Vector3<f64>) -> Vector3<f64> {
+    if (1.0..2.0).contains(&t) {
+        peak * (std::f64::consts::PI * (t - 1.0)).sin().powi(2)
+    } else {
+        Vector3::zeros()
+    }
+}
+
 #[test]
 fn head_motion_webxr_mode_flags_drift_that_moves_with_the_head() {
     let mut det = HeadMotionParams::headset_velocity().check().unwrap();
@@ -282,11 +291,7 @@ fn head_motion_webxr_mode_flags_drift_that_moves_with_the_head() {
     for k in 0..270 {
         let t = k as f64 * DT;
         // head: still for 1 s, then a 1 s sideways bump, then still
-        let vh = if (1.0..2.0).contains(&t) {
-            Vector3::new(0.4, 0.0, 0.1) * (std::f64::consts::PI * (t - 1.0)).sin().powi(2)
-        } else {
-            Vector3::zeros()
-        };
+        let vh = head_bump(t, Vector3::new(0.4, 0.0, 0.1));
         drift += vh * 0.2 * DT;
         let s = det
             .push(t, &(Vector3::new(0.0, 1.0, -0.4) + drift), &vh)
@@ -313,11 +318,7 @@ fn webxr_pipeline_under_head_motion(params: &PipelineParams, coupling: f64) -> (
     for k in 0..450 {
         let t = k as f64 * DT;
         let moving = (1.0..2.0).contains(&t);
-        let vh = if moving {
-            Vector3::new(0.4, 0.0, 0.1) * (std::f64::consts::PI * (t - 1.0)).sin().powi(2)
-        } else {
-            Vector3::zeros()
-        };
+        let vh = head_bump(t, Vector3::new(0.4, 0.0, 0.1));
         drift += vh * coupling * DT
             - if moving {
                 Vector3::zeros()
@@ -542,11 +543,7 @@ fn flags_with_accelerating_hand(params: &HeadMotionParams, coupling: f64) -> u32
     for k in 0..270 {
         let t = k as f64 * DT;
         let bump = (1.0..2.0).contains(&t);
-        let vh = if bump {
-            Vector3::new(0.0, 0.05, 0.3) * (std::f64::consts::PI * (t - 1.0)).sin().powi(2)
-        } else {
-            Vector3::zeros()
-        };
+        let vh = head_bump(t, Vector3::new(0.0, 0.05, 0.3));
         drift += vh * coupling * DT;
         let u = (t - 1.0).clamp(0.0, 1.0);
         let hand = Vector3::new(0.25 * u * u, 1.0, -0.4);

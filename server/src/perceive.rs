@@ -372,6 +372,20 @@ mod tests {
         }
     }
 
+    /// A frame of `hand` with the palm at `position`, neutral orientation, no joints.
+    fn palm_frame(hand: Hand, time_us: u64, position: [f32; 3]) -> HandFrame {
+        HandFrame {
+            hand,
+            time_us,
+            confidence: 1.0,
+            palm: Pose {
+                position,
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+            joints: None,
+        }
+    }
+
     /// Hand frames at 90 Hz with the palm still in the world but for a tracker error that
     /// follows the head (a third of the head's displacement), the head swaying at 0.5 Hz.
     fn head_sway(viewer: bool) -> Vec<Option<(f64, bool)>> {
@@ -390,16 +404,7 @@ mod tests {
                     },
                 });
             }
-            let f = HandFrame {
-                hand: Hand::Right,
-                time_us,
-                confidence: 1.0,
-                palm: Pose {
-                    position: [(0.3 * head) as f32, 1.2, -0.4],
-                    orientation: [0.0, 0.0, 0.0, 1.0],
-                },
-                joints: None,
-            };
+            let f = palm_frame(Hand::Right, time_us, [(0.3 * head) as f32, 1.2, -0.4]);
             out.push(p.on_hand(&f, time_us).head_motion);
         }
         out
@@ -467,16 +472,7 @@ mod tests {
         // Both hands streamed, one frame each per capture time: the right hand's targets stay
         // filtered (a shared filter started over on every frame and mixed the hands).
         let mut p = Perceived::default();
-        let frame = |hand, time_us, position| HandFrame {
-            hand,
-            time_us,
-            confidence: 1.0,
-            palm: Pose {
-                position,
-                orientation: [0.0, 0.0, 0.0, 1.0],
-            },
-            joints: None,
-        };
+        let frame = palm_frame;
         let mut right = Vec::new();
         for k in 0..200u64 {
             let t = 1_000_000 + k * 11_111;
@@ -504,16 +500,7 @@ mod tests {
         let mut spread = 0.0f32;
         for k in 0..200u64 {
             let jitter = if k % 2 == 0 { 0.0005 } else { -0.0005 };
-            let frame = HandFrame {
-                hand: Hand::Right,
-                time_us: 1_000_000 + k * 11_111,
-                confidence: 1.0,
-                palm: Pose {
-                    position: [jitter, 1.2, -0.4],
-                    orientation: [0.0, 0.0, 0.0, 1.0],
-                },
-                joints: None,
-            };
+            let frame = palm_frame(Hand::Right, 1_000_000 + k * 11_111, [jitter, 1.2, -0.4]);
             let out = p.on_hand(&frame, 0);
             let t = out.target.expect("target");
             if k > 100
