@@ -246,6 +246,15 @@ pub struct HeadMotionRates {
     pub eye_hand_pipeline_rms_mm_without_test: Option<f64>,
 }
 
+/// The default pipeline with the given head-motion test.
+fn pipeline_with(head_motion: Option<HeadMotionParams>) -> Result<OperatorPipeline> {
+    PipelineParams {
+        head_motion,
+        ..PipelineParams::default()
+    }
+    .check()
+}
+
 /// What the head-motion test does on a stream where the head follows the hand.
 #[derive(Debug, Clone, Copy)]
 struct EyeHand {
@@ -266,14 +275,7 @@ fn eye_hand_run(cfg: &FilterBenchConfig, params: &HeadMotionParams, seed: u64) -
     let mut rng = SeededRng::new(seed);
     let traj = task_trajectory(&mut rng, cfg.speeds_m_s[1], cfg.duration_s);
     let t_end = traj.end_time();
-    let pipeline = |head_motion: Option<HeadMotionParams>| {
-        PipelineParams {
-            head_motion,
-            ..PipelineParams::default()
-        }
-        .check()
-    };
-    let (mut with, mut without) = (pipeline(Some(params.clone()))?, pipeline(None)?);
+    let (mut with, mut without) = (pipeline_with(Some(params.clone()))?, pipeline_with(None)?);
     let mut det = params.check()?;
     let dt = 1.0 / cfg.rate_hz;
     let velocity = |t: f64| (traj.eval(t).0 - traj.eval(t - 0.005).0) / 0.005;
@@ -1087,15 +1089,8 @@ fn head_motion_run(
     let mut hand_speed = vec![(0.0f64, 0usize); episodes.len()];
     // WebXR: the pipeline the server runs, with and without this test, on the same samples
     let headset = params.reference == R::HeadsetVelocity;
-    let pipeline = |head_motion: Option<HeadMotionParams>| {
-        PipelineParams {
-            head_motion,
-            ..PipelineParams::default()
-        }
-        .check()
-    };
     let mut pipes = if headset {
-        Some((pipeline(Some(params.clone()))?, pipeline(None)?))
+        Some((pipeline_with(Some(params.clone()))?, pipeline_with(None)?))
     } else {
         None
     };

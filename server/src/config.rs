@@ -48,24 +48,32 @@ pub struct ServerConfig {
     pub idle_timeout_ms: u64,
     /// How long a disconnected operator keeps its claim for a resume, milliseconds.
     pub resume_grace_ms: u64,
-    /// The head-motion test on XR operators' hands (one of [`HEAD_MOTION_MODES`]): `short`
-    /// (the default window), `long` (also the long window: catches slow head moves, flags
-    /// more real hand motion), `off` (for a runtime that compensates head motion well).
-    pub head_motion: String,
+    /// The head-motion test on XR operators' hands.
+    pub head_motion: HeadMotionMode,
 }
 
-/// The values of [`ServerConfig::head_motion`].
-pub const HEAD_MOTION_MODES: [&str; 3] = ["short", "long", "off"];
+/// Which head-motion test the operators' pipelines run (`short`, `long` or `off` in the
+/// file and on the command line).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum HeadMotionMode {
+    /// The default window.
+    #[default]
+    Short,
+    /// Also the long window: catches slow head moves, flags more real hand motion.
+    Long,
+    /// No test, for a runtime that compensates head motion well.
+    Off,
+}
 
-impl ServerConfig {
-    /// The head-motion test's parameters for [`ServerConfig::head_motion`] (`None`: off).
-    pub fn head_motion_params(&self) -> Option<farhand_perception::HeadMotionParams> {
-        match self.head_motion.as_str() {
-            "long" => {
-                Some(farhand_perception::HeadMotionParams::headset_velocity_with_long_window())
-            }
-            "off" => None,
-            _ => Some(farhand_perception::HeadMotionParams::headset_velocity()),
+impl HeadMotionMode {
+    /// The test's parameters (`None`: off).
+    pub fn params(self) -> Option<farhand_perception::HeadMotionParams> {
+        use farhand_perception::HeadMotionParams as P;
+        match self {
+            HeadMotionMode::Short => Some(P::headset_velocity()),
+            HeadMotionMode::Long => Some(P::headset_velocity_with_long_window()),
+            HeadMotionMode::Off => None,
         }
     }
 }
@@ -99,7 +107,7 @@ impl Default for ServerConfig {
             hello_timeout_ms: 5_000,
             idle_timeout_ms: 15_000,
             resume_grace_ms: 15_000,
-            head_motion: "short".to_string(),
+            head_motion: HeadMotionMode::Short,
         }
     }
 }
@@ -202,13 +210,6 @@ impl ServerConfig {
         if self.hello_timeout_ms == 0 || self.idle_timeout_ms == 0 {
             return bad("timeouts must be positive".into());
         }
-        if !HEAD_MOTION_MODES.contains(&self.head_motion.as_str()) {
-            return bad(format!(
-                "head_motion: unknown mode {:?} (known: {})",
-                self.head_motion,
-                HEAD_MOTION_MODES.join(", ")
-            ));
-        }
         Ok(())
     }
 
@@ -252,13 +253,16 @@ mod tests {
     fn head_motion_modes() {
         let c = ServerConfig::from_toml("head_motion = \"off\"").unwrap();
         c.check().unwrap();
-        assert!(c.head_motion_params().is_none());
+        assert!(c.head_motion.params().is_none());
         let long = ServerConfig::from_toml("head_motion = \"long\"").unwrap();
-        assert!(long.head_motion_params().unwrap().long_window_s > 0.0);
-        let short = ServerConfig::default().head_motion_params().unwrap();
+        assert!(long.head_motion.params().unwrap().long_window_s > 0.0);
+        let short = ServerConfig::default().head_motion.params().unwrap();
         assert_eq!(short.long_window_s, 0.0);
-        let bad = ServerConfig::from_toml("head_motion = \"sometimes\"").unwrap();
-        assert!(bad.check().unwrap_err().to_string().contains("sometimes"));
+        for p in [short, long.head_motion.params().unwrap()] {
+            assert!(p.check().is_ok());
+        }
+        let bad = ServerConfig::from_toml("head_motion = \"sometimes\"").unwrap_err();
+        assert!(bad.contains("sometimes"), "{bad}");
     }
 
     #[test]

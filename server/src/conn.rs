@@ -624,7 +624,7 @@ async fn drive<I: PeerIo>(
     }
     let mut op = (role == Role::Operator).then(|| OperatorState {
         pipeline: Box::new(
-            Perceived::with_head_motion(hub.config.head_motion_params()).unwrap_or_else(|e| {
+            Perceived::with_head_motion(hub.config.head_motion.params()).unwrap_or_else(|e| {
                 tracing::error!(%e, "head-motion parameters rejected; using the defaults");
                 Perceived::default()
             }),

@@ -64,8 +64,8 @@ pub struct ServeArgs {
     pub max_msgs_per_sec: Option<f64>,
     /// Head-motion test on XR operators' hands: short, long (also catches slow head moves,
     /// discards more real hand motion) or off [default: short].
-    #[arg(long, env = "FARHAND_HEAD_MOTION")]
-    pub head_motion: Option<String>,
+    #[arg(long, env = "FARHAND_HEAD_MOTION", value_enum)]
+    pub head_motion: Option<crate::config::HeadMotionMode>,
 }
 
 impl ServeArgs {
@@ -110,8 +110,8 @@ impl ServeArgs {
         if let Some(v) = self.max_msgs_per_sec {
             c.max_msgs_per_sec = v;
         }
-        if let Some(v) = &self.head_motion {
-            c.head_motion = v.clone();
+        if let Some(v) = self.head_motion {
+            c.head_motion = v;
         }
         c.check()?;
         Ok(c)
