@@ -196,12 +196,8 @@ impl HeadMotionParams {
             min_samples: 8,
             detrend: true,
             max_gain: 1.0,
-            long_window_s: 0.0,
-            long_signal: LongWindowSignal::Velocity,
-            long_detrend_degree: 1,
-            long_r2_threshold: 0.5,
-            long_moving_fraction: 1.0,
-            long_orth_min_hand_speed: 0.0,
+            // no long window (its settings as in the paper's set-up, where it is off too)
+            ..Self::hand_velocity()
         }
     }
 
