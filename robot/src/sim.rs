@@ -6,9 +6,10 @@
 //!  step(dt):
 //!    held? (e-stop | pause | dead-man | protective stop) -> brake every joint at stop_deceleration
 //!    else  plan -> Cartesian setpoint (trapezoid on the path, or speed-limited pursuit of the
-//!          interpolated target) -> IK seeded from the last goal -> joint goal
-//!          -> joint limiter: velocity (x speed scale), acceleration, braking envelope before
-//!             position limits -> candidate joints
+//!          interpolated target through the streamed targets not yet passed) -> IK seeded from
+//!          the last goal -> joint goal
+//!          -> joint limiter: velocity (x speed scale) and acceleration by one factor common to
+//!             all joints, braking envelope before position limits per joint -> candidate joints
 //!          -> guard: the joints' stopping point must keep the TCP in the workspace box and out of
 //!             the plates (else a protective stop brakes instead)
 //!    contacts of the tool with the scene at the new pose -> status
@@ -23,8 +24,18 @@
 //! where the arm stands. A stale operator holds the arm (flag `deadman_hold`) until it is fresh
 //! again; the timeout that decides freshness belongs to the caller.
 //!
+//! Following over a real link: targets often arrive late and several at once (a stalled link,
+//! retransmitted or repaired samples, a busy task). The setpoint then walks through every target
+//! it has not passed yet, in order, at up to the speed limit, so the arm keeps to the operator's
+//! path while it catches up instead of cutting across to the newest target; and when the catch-up
+//! saturates a joint, all joints slow down together so the path is not bent. A hold (pause,
+//! dead-man, protective stop) forgets the targets not yet passed: after it the arm goes straight to
+//! the current target rather than replaying the path.
+//!
 //! Rejections: a move whose goal (or any target) lies outside the workspace box, or that the arm
 //! cannot reach along the way, is refused with an error before anything moves; it is never clipped.
+
+use std::collections::VecDeque;
 
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
@@ -252,8 +263,15 @@ struct Follow {
     setpoint: Isometry3<f64>,
     prev: Option<(f64, Isometry3<f64>)>,
     latest: Option<(f64, Isometry3<f64>)>,
+    /// Targets received before `latest` that the setpoint has not passed yet, oldest first
+    /// (at most [`MAX_PENDING_TARGETS`]).
+    pending: VecDeque<Isometry3<f64>>,
     resync: bool,
 }
+
+/// Most streamed targets kept for the setpoint to pass through on its way to the newest
+/// (2.8 s of a 90 Hz stream); older ones are dropped and the setpoint cuts across them.
+const MAX_PENDING_TARGETS: usize = 256;
 
 #[derive(Debug, Clone)]
 enum Plan {
@@ -451,7 +469,13 @@ impl SimArm {
             return self.reject(SimError::NotFollowing);
         };
         f.prev = match f.latest {
-            Some(l) => Some(l),
+            Some(l) => {
+                if f.pending.len() == MAX_PENDING_TARGETS {
+                    f.pending.pop_front();
+                }
+                f.pending.push_back(l.1);
+                Some(l)
+            }
             None => Some((now, f.setpoint)),
         };
         f.latest = Some((now, iso));
@@ -597,6 +621,7 @@ impl SimArm {
                         setpoint: self.tcp,
                         prev: None,
                         latest: None,
+                        pending: VecDeque::new(),
                         resync: true,
                     }));
                 }
@@ -790,6 +815,7 @@ impl SimArm {
             Plan::Follow(f) => {
                 if f.resync {
                     f.setpoint = tcp;
+                    f.pending.clear();
                     f.resync = false;
                 }
                 let desired = match (f.prev, f.latest) {
@@ -799,20 +825,35 @@ impl SimArm {
                     }
                     _ => f.setpoint,
                 };
-                let dp = desired.translation.vector - f.setpoint.translation.vector;
-                let n = dp.norm();
-                let step = if n > vl * dt { dp * (vl * dt / n) } else { dp };
-                let ang = f.setpoint.rotation.angle_to(&desired.rotation);
+                // Walk at most `vl * dt` along the received path: through the targets not yet
+                // passed, then toward the interpolated one.
+                let mut budget = vl * dt;
+                let mut pos = f.setpoint.translation.vector;
+                let heading = loop {
+                    let (goal, rot) = match f.pending.front() {
+                        Some(w) => (w.translation.vector, w.rotation),
+                        None => (desired.translation.vector, desired.rotation),
+                    };
+                    let d = goal - pos;
+                    let n = d.norm();
+                    if n > budget {
+                        pos += d * (budget / n);
+                        break rot;
+                    }
+                    pos = goal;
+                    budget -= n;
+                    if f.pending.pop_front().is_none() {
+                        break rot;
+                    }
+                };
+                let ang = f.setpoint.rotation.angle_to(&heading);
                 let frac = if ang > vw * dt { vw * dt / ang } else { 1.0 };
                 let rot = f
                     .setpoint
                     .rotation
-                    .try_slerp(&desired.rotation, frac, 1e-9)
-                    .unwrap_or(desired.rotation);
-                f.setpoint = Isometry3::from_parts(
-                    Translation3::from(f.setpoint.translation.vector + step),
-                    rot,
-                );
+                    .try_slerp(&heading, frac, 1e-9)
+                    .unwrap_or(heading);
+                f.setpoint = Isometry3::from_parts(Translation3::from(pos), rot);
                 f.setpoint
             }
         };
@@ -838,21 +879,46 @@ impl SimArm {
     }
 
     /// Joint limiter: velocity (scaled), acceleration, braking before position limits.
+    ///
+    /// Velocity and acceleration limits scale every joint's command by one common factor (the
+    /// joint nearest its limit decides), so a saturated arm slows down along its path instead of
+    /// bending it: clipping each joint on its own would change the joint-space direction and move
+    /// the TCP off the path whenever the goal jumps ahead (a burst of late targets). The braking
+    /// envelope before the position limits stays per joint: it is a safety bound.
     fn limit(&self, dt: f64) -> (Joints, Joints) {
+        let joints = self.model.joints();
+        let mut v_des = [0.0; DOF];
+        let mut kv: f64 = 1.0;
+        for i in 0..DOF {
+            let j = &joints[i];
+            let vmax = j.max_velocity * self.speed_scale;
+            let e = self.q_goal[i] - self.q[i];
+            let v_ff = (self.q_goal[i] - self.q_goal_prev[i]) / dt;
+            // error not explained by the goal's own motion this step
+            let e_rel = e - v_ff * dt;
+            let rel = e_rel.signum()
+                * (e_rel.abs() / dt).min(brake_speed(e_rel.abs(), j.max_acceleration, dt));
+            v_des[i] = v_ff + rel;
+            if v_des[i].abs() > vmax {
+                kv = kv.min(vmax / v_des[i].abs());
+            }
+        }
+        let mut ka: f64 = 1.0;
+        for i in 0..DOF {
+            v_des[i] *= kv;
+            let dv = (v_des[i] - self.v[i]).abs();
+            let amax = joints[i].max_acceleration * dt;
+            if dv > amax {
+                ka = ka.min(amax / dv);
+            }
+        }
         let mut qn = self.q;
         let mut vn = self.v;
         for i in 0..DOF {
-            let j = &self.model.joints()[i];
+            let j = &joints[i];
             let (q, v) = (self.q[i], self.v[i]);
-            let vmax = j.max_velocity * self.speed_scale;
             let a = j.max_acceleration;
-            let e = self.q_goal[i] - q;
-            let v_ff = ((self.q_goal[i] - self.q_goal_prev[i]) / dt).clamp(-vmax, vmax);
-            // error not explained by the goal's own motion this step
-            let e_rel = e - v_ff * dt;
-            let rel = e_rel.signum() * (e_rel.abs() / dt).min(brake_speed(e_rel.abs(), a, dt));
-            let v_des = (v_ff + rel).clamp(-vmax, vmax);
-            let mut v_new = v_des.clamp(v - a * dt, v + a * dt);
+            let mut v_new = v + ka * (v_des[i] - v);
             v_new = v_new.clamp(-j.max_velocity, j.max_velocity);
             v_new = v_new.clamp(
                 -brake_speed(q - j.lower, a, dt),

@@ -608,3 +608,54 @@ fn back_to_back_moves_end_at_their_sum() {
     }
     assert!(worst < 1e-4);
 }
+
+/// Targets that arrive late and all at once (a stalled link or task delivering a burst) are
+/// walked through in order: the arm stays on the operator's path while it catches up instead of
+/// cutting across to the newest target, and its joints slow down together instead of bending the
+/// path when they saturate.
+#[test]
+fn follow_keeps_to_the_path_when_targets_arrive_in_bursts() {
+    for stall in [0.0, 0.05, 0.1, 0.2, 0.5] {
+        let mut arm = SimArm::farhand_default();
+        let plate = arm.scene().plate("trajectory_plate").unwrap().clone();
+        let path = plate.track_in_base("semicircle", 0.02).unwrap();
+        let q = arm.tcp_pose().rotation.coords;
+        let quat = [q.x, q.y, q.z, q.w];
+        over(&mut arm, path[0]);
+        arm.command(Command::Follow).unwrap();
+        let c = plate.to_base([-0.03, 0.125], 0.02);
+        let arc = |u: f64| {
+            let a = -std::f64::consts::FRAC_PI_2 + std::f64::consts::PI * u;
+            [c[0] + 0.1 * a.cos(), c[1] + 0.1 * a.sin(), c[2]]
+        };
+        // 90 Hz targets along the arc over 3 s; nothing is delivered for `stall` seconds after
+        // t = 1 s and after t = 2 s, then everything held back arrives in one control period.
+        let (mut t, mut next_target, mut worst) = (0.0f64, 0.0f64, 0.0f64);
+        let mut held_back = Vec::new();
+        while t < 3.6 {
+            while next_target <= t {
+                held_back.push(arc((next_target / 3.0).min(1.0)));
+                next_target += 1.0 / 90.0;
+            }
+            let stalled = [1.0, 2.0].iter().any(|s| t > *s && t < s + stall);
+            if !stalled {
+                for p in held_back.drain(..) {
+                    arm.push_target(&Pose::new(p, quat)).unwrap();
+                }
+            }
+            arm.step(DT).unwrap();
+            t += DT;
+            if t > 0.2 {
+                let p = pos(&arm);
+                let r = ((p.x - c[0]).powi(2) + (p.y - c[1]).powi(2)).sqrt();
+                worst = worst.max(((r - 0.1).powi(2) + (p.z - c[2]).powi(2)).sqrt());
+            }
+        }
+        assert!(
+            worst < 0.002,
+            "stalls of {stall} s: left the arc by {:.2} mm",
+            worst * 1e3
+        );
+        assert!((pos(&arm) - Vector3::from(arc(1.0))).norm() < 1e-3);
+    }
+}

@@ -2,7 +2,7 @@
 //! (a real robot agent on a real local WebSocket), and a scripted operator on another
 //! WebSocket streaming a semicircle of palm poses at 90 Hz.
 //!
-//! Asserted: the end effector follows the semicircle within 8 mm of the path and ends
+//! Asserted: the end effector follows the semicircle within 5 mm of the path and ends
 //! within 3 mm of the last target; `pause` halts it within one control period (10 ms of
 //! robot time) while the hand keeps moving; when the stream stops, the dead-man timeout
 //! (500 ms) holds it and the state says so.
@@ -171,7 +171,7 @@ async fn operator_drives_the_simulated_arm() {
         })
         .fold(0.0, f64::max);
     assert!(
-        worst < 0.008,
+        worst < 0.005,
         "end effector left the semicircle by {:.1} mm",
         worst * 1e3
     );
