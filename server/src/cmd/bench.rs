@@ -63,9 +63,13 @@ pub struct FilterArgs {
     /// Seed of the synthetic data.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Seconds of data per speed and per head-motion stream.
+    /// Seconds of data per speed (each head-motion stream lasts at least as long).
     #[arg(long, default_value_t = 60.0)]
     pub duration: f64,
+    /// Head-motion episodes each head-motion stream holds at least (0..=600; the streams
+    /// grow to hold them: 100 take about 9 minutes of data, a few seconds to run).
+    #[arg(long, default_value_t = 100)]
+    pub head_episodes: usize,
     /// Print one JSON array of filter rows instead of the tables.
     #[arg(long)]
     pub json: bool,
@@ -174,6 +178,7 @@ fn filter(a: FilterArgs) -> Result<ExitCode> {
     let cfg = FilterBenchConfig {
         seed: a.seed,
         duration_s: a.duration,
+        head_motion_min_episodes: a.head_episodes,
         ..FilterBenchConfig::default()
     };
     let origin = Instant::now();
@@ -243,11 +248,13 @@ fn filter_tables(r: &FilterBenchReport) -> String {
     s.push_str("\nhead-motion test:\n");
     for h in &r.head_motion {
         s.push_str(&format!(
-            "{:<10} caught {}/{} ({:.1} %), still windows flagged {:.2} % of {}, median delay {:.0} ms\n",
+            "{:<10} caught {}/{} ({:.1} %, 95 % interval {:.1}-{:.1} %), still windows flagged {:.2} % of {}, median delay {:.0} ms\n",
             h.reference,
             h.caught,
             h.episodes,
             h.caught_rate * 100.0,
+            h.caught_rate_ci95[0] * 100.0,
+            h.caught_rate_ci95[1] * 100.0,
             h.false_flag_rate * 100.0,
             h.still_windows,
             h.median_delay_ms
