@@ -23,6 +23,9 @@
 //! - [`operator`]: a scripted operator over a real WebSocket.
 //! - [`http`]: a minimal HTTP/1.1 client and a `/metrics` reader.
 //! - [`rig`]: server + proxy + robot wired together for the scenarios in `tests/`.
+//! - `farhand-netns-peer` (a binary): the server or the robot as a process, for
+//!   `tests/kernel_impaired_link.rs`, which runs them in two network namespaces joined by a
+//!   veth pair and impairs the link with nftables and tbf.
 //!
 //! Run the suite: `cargo test -p farhand-tests`. The proxy alone:
 //! `cargo run -p farhand-tests --bin farhand-impair -- --listen 0.0.0.0:9000 --upstream

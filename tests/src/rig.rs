@@ -4,11 +4,41 @@
 use std::time::Duration;
 
 use anyhow::Result;
+use farhand_protocol::message::NamedDir;
 use farhand_protocol::netsim::LinkParams;
 
 use crate::proxy::{Proxy, ProxyConfig};
 use crate::robot::{UdpRobot, UdpRobotConfig};
 use crate::server::{TOKEN, TestServer, test_config, wait_for};
+
+/// The instructions of the exactly-once scenarios: (text, direction, centimetres).
+pub const MOVES: [(&str, NamedDir, f64); 12] = [
+    ("move 1 cm left", NamedDir::Left, 1.0),
+    ("move 2 cm up", NamedDir::Up, 2.0),
+    ("move 1 cm forward", NamedDir::Forward, 1.0),
+    ("move 1 cm right", NamedDir::Right, 1.0),
+    ("move 3 cm left", NamedDir::Left, 3.0),
+    ("move 1 cm down", NamedDir::Down, 1.0),
+    ("move 2 cm back", NamedDir::Back, 2.0),
+    ("move 1 cm up", NamedDir::Up, 1.0),
+    ("move 2 cm forward", NamedDir::Forward, 2.0),
+    ("move 1 cm left", NamedDir::Left, 1.0),
+    ("move 1 cm down", NamedDir::Down, 1.0),
+    ("move 1 cm right", NamedDir::Right, 1.0),
+];
+
+/// Where [`MOVES`] take the end effector, relative to where it starts (metres).
+pub fn moves_sum() -> [f64; 3] {
+    let mut sum = [0.0f64; 3];
+    for (_, dir, cm) in MOVES {
+        if let Some(v) = dir.vector() {
+            for (e, c) in sum.iter_mut().zip(v) {
+                *e += f64::from(c) * cm * 0.01;
+            }
+        }
+    }
+    sum
+}
 
 /// Id of the robot the rig connects.
 pub const ROBOT: &str = "udp-1";
@@ -63,20 +93,6 @@ impl Rig {
     /// Waits until the arm has been still (not moving) for 200 ms, then returns its
     /// end-effector position (metres).
     pub async fn settled(&self, timeout: Duration) -> Result<[f64; 3]> {
-        // The still window must lie after this call: an instruction executed just before
-        // it starts moving the arm at the next control step, inside the window.
-        let called = tokio::time::Instant::now();
-        wait_for("arm to settle", timeout, || {
-            let l = self.robot.log();
-            let last = l.samples.last()?;
-            let since = last.at.checked_sub(Duration::from_millis(200))?;
-            if since < called {
-                return None;
-            }
-            let recent = l.samples.iter().rev().take_while(|s| s.at >= since);
-            let still = recent.clone().all(|s| !s.moving);
-            (still && recent.count() >= 15).then_some(last.ee)
-        })
-        .await
+        self.robot.settled(timeout).await
     }
 }

@@ -171,6 +171,26 @@ impl UdpRobot {
         self.log().clone()
     }
 
+    /// Waits until the arm has been still (not moving) for 200 ms, then returns its
+    /// end-effector position (metres).
+    pub async fn settled(&self, timeout: Duration) -> Result<[f64; 3]> {
+        // The still window must lie after this call: an instruction executed just before
+        // it starts moving the arm at the next control step, inside the window.
+        let called = Instant::now();
+        crate::server::wait_for("arm to settle", timeout, || {
+            let l = self.log();
+            let last = l.samples.last()?;
+            let since = last.at.checked_sub(Duration::from_millis(200))?;
+            if since < called {
+                return None;
+            }
+            let recent = l.samples.iter().rev().take_while(|s| s.at >= since);
+            let still = recent.clone().all(|s| !s.moving);
+            (still && recent.count() >= 15).then_some(last.ee)
+        })
+        .await
+    }
+
     /// The latest sample.
     pub fn last(&self) -> Option<Sample> {
         self.log().samples.last().copied()

@@ -4,26 +4,10 @@
 
 use std::time::Duration;
 
-use farhand_protocol::message::{Direction, NamedDir};
+use farhand_protocol::message::Direction;
 use farhand_protocol::netsim::LinkParams;
-use farhand_tests::rig::{ROBOT, Rig};
+use farhand_tests::rig::{MOVES, ROBOT, Rig, moves_sum};
 use farhand_tests::server::wait_for;
-
-/// (text, direction, centimetres)
-const MOVES: [(&str, NamedDir, f64); 12] = [
-    ("move 1 cm left", NamedDir::Left, 1.0),
-    ("move 2 cm up", NamedDir::Up, 2.0),
-    ("move 1 cm forward", NamedDir::Forward, 1.0),
-    ("move 1 cm right", NamedDir::Right, 1.0),
-    ("move 3 cm left", NamedDir::Left, 3.0),
-    ("move 1 cm down", NamedDir::Down, 1.0),
-    ("move 2 cm back", NamedDir::Back, 2.0),
-    ("move 1 cm up", NamedDir::Up, 1.0),
-    ("move 2 cm forward", NamedDir::Forward, 2.0),
-    ("move 1 cm left", NamedDir::Left, 1.0),
-    ("move 1 cm down", NamedDir::Down, 1.0),
-    ("move 1 cm right", NamedDir::Right, 1.0),
-];
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn instructions_execute_exactly_once_in_order_on_a_bad_link() {
@@ -39,15 +23,11 @@ async fn instructions_execute_exactly_once_in_order_on_a_bad_link() {
         ..LinkParams::default()
     })
     .expect("impair");
-    let mut expect = [0.0f64; 3];
-    for (text, dir, cm) in MOVES {
+    for (text, _, _) in MOVES {
         rig.server.instruct(ROBOT, text).await.expect("instruct");
-        let v = dir.vector().expect("linear direction");
-        for (e, c) in expect.iter_mut().zip(v) {
-            *e += f64::from(c) * cm * 0.01;
-        }
         tokio::time::sleep(Duration::from_millis(30)).await;
     }
+    let expect = moves_sum();
     // Everything sent must arrive; a lost instruction shows as a timeout here.
     let arrived = wait_for("all instructions executed", Duration::from_secs(8), || {
         let n = rig.robot.log().instructions.len();

@@ -1,0 +1,185 @@
+//! One end of the kernel-impaired link test (`tests/tests/kernel_impaired_link.rs`), which
+//! starts it inside a network namespace it created:
+//!
+//! ```text
+//!   farhand-netns-peer server --bind IP      the in-process test server, UDP on IP:0
+//!   farhand-netns-peer robot --server ADDR   the suite's UDP robot, connected to ADDR
+//! ```
+//!
+//! It answers one JSON line on stdout when it is ready, then one JSON line per command read
+//! from stdin (`{"error": "..."}` when a command fails). It exits on `quit`, at the end of its
+//! input, or after `--max-s` seconds, whichever comes first.
+//!
+//! Server commands: `wait-robot` (until the robot's first state arrives, at most 10 s),
+//! `instruct <text>` (the REST instruction path), `metrics` (a few `farhand_*` counters).
+//! Robot commands: `settled` (the end effector once the arm has been still for 200 ms, at
+//! most 10 s), `log` (the instructions executed, in order, and the frame counters).
+
+use std::net::{IpAddr, SocketAddr};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::{Context, Result, anyhow};
+use clap::{Parser, Subcommand};
+use farhand_tests::rig::ROBOT;
+use farhand_tests::robot::{UdpRobot, UdpRobotConfig};
+use farhand_tests::server::{TOKEN, TestServer, test_config, wait_for};
+use serde_json::{Value, json};
+use tokio::io::{AsyncBufReadExt, BufReader};
+
+/// Dead-man timeout of the server and robot (ms).
+const DEADMAN_MS: u64 = 500;
+
+#[derive(Debug, Parser)]
+#[command(about = "One end of the kernel-impaired link test")]
+struct Cli {
+    /// Exit after this many seconds whatever happens (1..=600).
+    #[arg(long, default_value_t = 120)]
+    max_s: u64,
+    #[command(subcommand)]
+    role: Role,
+}
+
+#[derive(Debug, Subcommand)]
+enum Role {
+    /// The test server (HTTP on 127.0.0.1, UDP robots on `--bind`).
+    Server {
+        /// Address of the UDP robot transport (port chosen by the system).
+        #[arg(long)]
+        bind: IpAddr,
+    },
+    /// The suite's UDP robot.
+    Robot {
+        /// The server's UDP address.
+        #[arg(long)]
+        server: SocketAddr,
+    },
+}
+
+fn say(v: &Value) {
+    println!("{v}");
+}
+
+fn answer(r: Result<Value>) {
+    match r {
+        Ok(v) => say(&v),
+        Err(e) => say(&json!({ "error": format!("{e:#}") })),
+    }
+}
+
+async fn lines(mut on_line: impl AsyncFnMut(&str, &str) -> Option<Result<Value>>) {
+    let mut input = BufReader::new(tokio::io::stdin()).lines();
+    while let Ok(Some(line)) = input.next_line().await {
+        let line = line.trim();
+        let (cmd, rest) = line.split_once(' ').unwrap_or((line, ""));
+        if cmd == "quit" {
+            break;
+        }
+        match on_line(cmd, rest).await {
+            Some(r) => answer(r),
+            None => answer(Err(anyhow!("unknown command {cmd:?}"))),
+        }
+    }
+}
+
+async fn server(bind: IpAddr) -> Result<()> {
+    let mut cfg = test_config(DEADMAN_MS);
+    cfg.udp = Some(SocketAddr::new(bind, 0));
+    let s = TestServer::start(cfg).await?;
+    say(&json!({ "udp": s.udp.to_string() }));
+    lines(async |cmd: &str, rest: &str| -> Option<Result<Value>> {
+        Some(match cmd {
+            "wait-robot" => wait_for("robot state", Duration::from_secs(10), || {
+                s.robot_view(ROBOT).filter(|r| r.state_age_ms.is_some())
+            })
+            .await
+            .map(|_| json!({ "ok": true })),
+            "instruct" => s
+                .instruct(ROBOT, rest)
+                .await
+                .map(|()| json!({ "ok": true })),
+            "metrics" => {
+                let mut m = serde_json::Map::new();
+                for name in [
+                    "farhand_crc_failures_total",
+                    "farhand_retransmissions_total",
+                ] {
+                    match s.metric(name).await {
+                        Ok(v) => {
+                            m.insert(name.into(), json!(v));
+                        }
+                        Err(e) => return Some(Err(e)),
+                    }
+                }
+                Ok(Value::Object(m))
+            }
+            _ => return None,
+        })
+    })
+    .await;
+    s.shutdown().await;
+    Ok(())
+}
+
+async fn robot(server: SocketAddr) -> Result<()> {
+    let r = UdpRobot::connect(UdpRobotConfig {
+        server,
+        token: TOKEN.into(),
+        robot_id: ROBOT.into(),
+        deadman: Duration::from_millis(DEADMAN_MS),
+        state_hz: 30.0,
+    })
+    .await?;
+    say(&json!({ "connected": r.local.to_string() }));
+    lines(async |cmd: &str, _rest: &str| -> Option<Result<Value>> {
+        Some(match cmd {
+            "settled" => r
+                .settled(Duration::from_secs(10))
+                .await
+                .map(|ee| json!({ "ee": ee })),
+            "log" => {
+                let l = r.snapshot();
+                let executed: Vec<Value> = l
+                    .instructions
+                    .iter()
+                    .map(|(_, seq, i)| json!({ "seq": seq, "instruction": i }))
+                    .collect();
+                Ok(json!({
+                    "executed": executed,
+                    "datagrams": l.datagrams,
+                    "bad_frames": l.bad_frames,
+                }))
+            }
+            _ => return None,
+        })
+    })
+    .await;
+    r.shutdown().await;
+    Ok(())
+}
+
+#[tokio::main(flavor = "multi_thread", worker_threads = 2)]
+async fn main() -> ExitCode {
+    let cli = Cli::parse();
+    if !(1..=600).contains(&cli.max_s) {
+        eprintln!("error: --max-s must be in 1..=600, got {}", cli.max_s);
+        return ExitCode::FAILURE;
+    }
+    let run = async {
+        match cli.role {
+            Role::Server { bind } => server(bind).await.context("server"),
+            Role::Robot { server: addr } => robot(addr).await.context("robot"),
+        }
+    };
+    match tokio::time::timeout(Duration::from_secs(cli.max_s), run).await {
+        Ok(Ok(())) => ExitCode::SUCCESS,
+        Ok(Err(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+        Err(_) => {
+            eprintln!("error: still running after {} s", cli.max_s);
+            ExitCode::FAILURE
+        }
+    }
+}
