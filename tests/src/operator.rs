@@ -221,3 +221,38 @@ async fn drive(
         }
     }
 }
+
+/// The paper's semicircle task path as the scenarios stream it: radius 100 mm in the
+/// client's horizontal plane around the default anchor.
+pub mod semicircle {
+    use farhand_server::pipeline::{DEFAULT_CLIENT_ANCHOR, Registration};
+
+    /// Radius, metres.
+    pub const R: f64 = 0.1;
+
+    /// The palm (client space) at angle `theta` (0 at the start, pi at the end).
+    pub fn palm(theta: f64) -> [f32; 3] {
+        let a = DEFAULT_CLIENT_ANCHOR;
+        [
+            (a[0] + R * theta.cos()) as f32,
+            (a[1] + R * theta.sin()) as f32,
+            a[2] as f32,
+        ]
+    }
+
+    /// The path in the robot's base frame (the default registration), sampled at 2001
+    /// points.
+    pub fn path() -> Vec<[f64; 3]> {
+        let reg = Registration::default();
+        (0..=2000)
+            .map(|i| reg.map_point(palm(std::f64::consts::PI * f64::from(i) / 2000.0)))
+            .collect()
+    }
+
+    /// Distance (metres) from `p` to the nearest point of `path`.
+    pub fn distance(path: &[[f64; 3]], p: [f64; 3]) -> f64 {
+        path.iter()
+            .map(|q| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt())
+            .fold(f64::INFINITY, f64::min)
+    }
+}

@@ -5,7 +5,10 @@
 //! of the rest (veth does not verify UDP checksums, so these reach the receiver like corruption
 //! a checksum missed), and tbf limits the rate to 128 kb/s. Twelve instructions sent through the server's REST path are executed exactly
 //! once and in order, the arm ends at their exact sum, and every rewritten datagram that
-//! reached a peer was counted as a bad frame and never executed.
+//! reached a peer was counted as a bad frame and never executed. Then, at 45 kb/s each way
+//! (the paper's link; the motion stream of 60 Hz hand frames needs a little more, so tbf
+//! drops too), a scripted operator traces the semicircle (r = 100 mm, 3 s) and the arm follows it within 2 mm RMS,
+//! 8 mm at most, ends within 2 mm of its end, and the dead-man never trips.
 //!
 //! Needs root, iproute2 and nftables (`scripts/setup` installs nftables). Run as another user
 //! it says so and returns without testing; as root any failure to build the namespaces fails.
@@ -118,10 +121,27 @@ impl Net {
             .write_all(rules.as_bytes())
             .expect("rules");
         assert!(nft.wait().expect("nft").success(), "nft rules in {ns}");
+        Net::rate(ns, ifname, "add", "128kbit");
+    }
+
+    /// tbf on the egress of `ifname` (`op`: add or change).
+    fn rate(ns: &str, ifname: &str, op: &str, rate: &str) {
         must(&[
-            "ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", ifname, "root", "tbf", "rate",
-            "128kbit", "burst", "4kb", "latency", "100ms",
+            "ip", "netns", "exec", ns, "tc", "qdisc", op, "dev", ifname, "root", "tbf", "rate",
+            rate, "burst", "1600", "latency", "100ms",
         ]);
+    }
+
+    /// Packets tbf dropped on the egress of `ifname`.
+    fn rate_dropped(ns: &str, ifname: &str) -> u64 {
+        let out = must(&[
+            "ip", "netns", "exec", ns, "tc", "-s", "qdisc", "show", "dev", ifname,
+        ]);
+        out.split("dropped ")
+            .nth(1)
+            .and_then(|r| r.split(|c: char| !c.is_ascii_digit()).next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no drop count in {out:?}"))
     }
 
     /// Packets counted by the rule with `comment` in `ns`.
@@ -330,6 +350,26 @@ fn instructions_execute_exactly_once_over_a_kernel_impaired_link() {
         crc <= corrupt_s && crc + 1 >= corrupt_s,
         "server: {crc} of {corrupt_s}"
     );
+
+    // The semicircle (r = 100 mm in 3 s) from 60 Hz hand frames, through the same loss,
+    // duplication and rewrites at the paper's 45 kb/s each way: a little less than the motion
+    // stream sends, so tbf drops some too, and the redundant copies and gap fitting carry the
+    // arm along the path.
+    Net::rate(&net.server_ns, &net.server_if, "change", "45kbit");
+    Net::rate(&net.robot_ns, &net.robot_if, "change", "45kbit");
+    server.ask("lead-in");
+    robot.ask("mark");
+    server.ask("trace 3");
+    robot.ask("settled");
+    let e = robot.ask("path-error");
+    let dropped = Net::rate_dropped(&net.server_ns, &net.server_if);
+    eprintln!("semicircle through 45 kb/s (tbf dropped {dropped} datagrams to the robot): {e}");
+    assert!(dropped > 0, "the rate limit did not bind");
+    let m = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
+    assert!(e["samples"].as_u64() > Some(300), "{e}");
+    assert!(m("rms_m") <= 2e-3 && m("max_m") <= 8e-3, "path error: {e}");
+    assert!(m("end_m") <= 2e-3, "end error: {e}");
+    assert_eq!(e["deadman"], false, "dead-man tripped: {e}");
     drop(robot);
     drop(server);
 }

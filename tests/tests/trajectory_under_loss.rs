@@ -5,14 +5,12 @@
 use std::time::Duration;
 
 use farhand_protocol::netsim::LinkParams;
-use farhand_server::pipeline::{DEFAULT_CLIENT_ANCHOR, Registration};
 use farhand_tests::operator::Operator;
+use farhand_tests::operator::semicircle::{self, palm};
 use farhand_tests::rig::{ROBOT, Rig};
 use farhand_tests::server::{TOKEN, wait_for};
 use tokio::time::{Instant, MissedTickBehavior, interval};
 
-/// Semicircle radius, metres.
-const R: f64 = 0.1;
 /// Hand frame rate, Hz.
 const HZ: f64 = 60.0;
 /// Time to trace the semicircle, seconds (about 105 mm/s, a human pace).
@@ -26,17 +24,8 @@ const MAX_TOL: f64 = 8e-3;
 /// Tolerated distance from the final point after a short hold, metres.
 const END_TOL: f64 = 2e-3;
 
-fn palm(theta: f64) -> [f32; 3] {
-    let a = DEFAULT_CLIENT_ANCHOR;
-    [
-        (a[0] + R * theta.cos()) as f32,
-        (a[1] + R * theta.sin()) as f32,
-        a[2] as f32,
-    ]
-}
-
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    semicircle::distance(&[b], a)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -51,11 +40,8 @@ async fn semicircle_is_followed_at_five_percent_bursty_loss() {
     })
     .await
     .expect("following");
-    let reg = Registration::default();
     // The path in the robot frame, densely sampled.
-    let path: Vec<[f64; 3]> = (0..=2000)
-        .map(|i| reg.map_point(palm(std::f64::consts::PI * f64::from(i) / 2000.0)))
-        .collect();
+    let path = semicircle::path();
     rig.impair(LinkParams {
         loss: 0.05,
         burst: 2.0,
@@ -99,11 +85,7 @@ async fn semicircle_is_followed_at_five_percent_bursty_loss() {
         .samples
         .iter()
         .filter(|s| s.at >= trace_start && s.at <= trace_end)
-        .map(|s| {
-            path.iter()
-                .map(|p| dist(s.ee, *p))
-                .fold(f64::INFINITY, f64::min)
-        })
+        .map(|s| semicircle::distance(&path, s.ee))
         .collect();
     let end_err = dist(log.samples.last().expect("sample").ee, path[path.len() - 1]);
     let targets = log

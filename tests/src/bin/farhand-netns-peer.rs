@@ -11,9 +11,13 @@
 //! input, or after `--max-s` seconds, whichever comes first.
 //!
 //! Server commands: `wait-robot` (until the robot's first state arrives, at most 10 s),
-//! `instruct <text>` (the REST instruction path), `metrics` (a few `farhand_*` counters).
-//! Robot commands: `settled` (the end effector once the arm has been still for 200 ms, at
-//! most 10 s), `log` (the instructions executed, in order, and the frame counters).
+//! `instruct <text>` (the REST instruction path), `metrics` (a few `farhand_*` counters),
+//! `lead-in` (a scripted WebSocket operator says `follow` and holds the palm at the start of
+//! the semicircle for 1.5 s at 60 Hz), `trace <seconds>` (it traces the semicircle, then holds
+//! the end for 0.5 s). Robot commands: `settled` (the end effector once the arm has been still
+//! for 200 ms, at most 10 s), `log` (the instructions executed, in order, and the frame
+//! counters), `mark` (remembers now), `path-error` (RMS and largest distance of the end
+//! effector from the semicircle since the mark, and the end error).
 
 use std::net::{IpAddr, SocketAddr};
 use std::process::ExitCode;
@@ -21,11 +25,13 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow};
 use clap::{Parser, Subcommand};
+use farhand_tests::operator::{Operator, semicircle};
 use farhand_tests::rig::ROBOT;
 use farhand_tests::robot::{UdpRobot, UdpRobotConfig};
 use farhand_tests::server::{TOKEN, TestServer, test_config, wait_for};
 use serde_json::{Value, json};
 use tokio::io::{AsyncBufReadExt, BufReader};
+use tokio::time::{Instant, MissedTickBehavior, interval};
 
 /// Dead-man timeout of the server and robot (ms).
 const DEADMAN_MS: u64 = 500;
@@ -82,13 +88,59 @@ async fn lines(mut on_line: impl AsyncFnMut(&str, &str) -> Option<Result<Value>>
     }
 }
 
+/// Hand frame rate of the scripted operator (Hz).
+const HAND_HZ: f64 = 60.0;
+
+/// Streams `theta(u)` for `secs` at [`HAND_HZ`] (`u` from 0 to 1).
+async fn stream(
+    op: &mut Operator,
+    t0: Instant,
+    secs: f64,
+    theta: impl Fn(f64) -> f64,
+) -> Result<()> {
+    let mut tick = interval(Duration::from_secs_f64(1.0 / HAND_HZ));
+    tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let n = (secs * HAND_HZ) as usize;
+    for i in 0..=n {
+        tick.tick().await;
+        let at = Instant::now().duration_since(t0).as_micros() as u64;
+        op.hand(semicircle::palm(theta(i as f64 / n.max(1) as f64)), at)
+            .await?;
+    }
+    Ok(())
+}
+
 async fn server(bind: IpAddr) -> Result<()> {
     let mut cfg = test_config(DEADMAN_MS);
     cfg.udp = Some(SocketAddr::new(bind, 0));
     let s = TestServer::start(cfg).await?;
     say(&json!({ "udp": s.udp.to_string() }));
+    let t0 = Instant::now();
+    let mut op: Option<Operator> = None;
     lines(async |cmd: &str, rest: &str| -> Option<Result<Value>> {
         Some(match cmd {
+            "lead-in" => {
+                let r = async {
+                    let mut o = Operator::connect(s.http, TOKEN, ROBOT).await?;
+                    s.instruct(ROBOT, "follow").await?;
+                    stream(&mut o, t0, 1.5, |_| 0.0).await?;
+                    op = Some(o);
+                    Ok(json!({ "ok": true }))
+                };
+                r.await
+            }
+            "trace" => match (op.as_mut(), rest.parse::<f64>()) {
+                (Some(o), Ok(secs)) if (0.5..=30.0).contains(&secs) => {
+                    let r = async {
+                        stream(o, t0, secs, |u| std::f64::consts::PI * u).await?;
+                        stream(o, t0, 0.5, |_| std::f64::consts::PI).await?;
+                        Ok(json!({ "ok": true }))
+                    };
+                    r.await
+                }
+                (None, _) => Err(anyhow!("trace needs a lead-in first")),
+                _ => Err(anyhow!("trace takes seconds in 0.5..=30, got {rest:?}")),
+            },
             "wait-robot" => wait_for("robot state", Duration::from_secs(10), || {
                 s.robot_view(ROBOT).filter(|r| r.state_age_ms.is_some())
             })
@@ -117,6 +169,9 @@ async fn server(bind: IpAddr) -> Result<()> {
         })
     })
     .await;
+    if let Some(o) = op {
+        o.close().await;
+    }
     s.shutdown().await;
     Ok(())
 }
@@ -131,8 +186,34 @@ async fn robot(server: SocketAddr) -> Result<()> {
     })
     .await?;
     say(&json!({ "connected": r.local.to_string() }));
+    let path = semicircle::path();
+    let mut mark = Instant::now();
     lines(async |cmd: &str, _rest: &str| -> Option<Result<Value>> {
         Some(match cmd {
+            "mark" => {
+                mark = Instant::now();
+                Ok(json!({ "ok": true }))
+            }
+            "path-error" => {
+                let l = r.snapshot();
+                let since: Vec<_> = l.samples.iter().filter(|s| s.at >= mark).collect();
+                let errs: Vec<f64> = since
+                    .iter()
+                    .map(|s| semicircle::distance(&path, s.ee))
+                    .collect();
+                let n = errs.len().max(1) as f64;
+                let end = since
+                    .last()
+                    .map(|s| semicircle::distance(&path[path.len() - 1..], s.ee));
+                Ok(json!({
+                    "samples": errs.len(),
+                    "rms_m": (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt(),
+                    "max_m": errs.iter().copied().fold(0.0, f64::max),
+                    "end_m": end,
+                    "deadman": since.iter().any(|s| s.deadman),
+                    "targets": l.targets.iter().filter(|(t, _)| *t >= mark).count(),
+                }))
+            }
             "settled" => r
                 .settled(Duration::from_secs(10))
                 .await
