@@ -289,16 +289,15 @@ fn instructions_execute_exactly_once_over_a_kernel_impaired_link() {
     let end = ee(&robot.ask("settled"));
     let log = robot.ask("log");
     let metrics = server.ask("metrics");
-    let count = |ns: &str, c: &str| Net::counter(ns, c);
     let (lost_r, corrupt_r, dup_s) = (
-        count(&net.robot_ns, "lost"),
-        count(&net.robot_ns, "corrupted"),
-        count(&net.server_ns, "duplicated"),
+        Net::counter(&net.robot_ns, "lost"),
+        Net::counter(&net.robot_ns, "corrupted"),
+        Net::counter(&net.server_ns, "duplicated"),
     );
     let (lost_s, corrupt_s, dup_r) = (
-        count(&net.server_ns, "lost"),
-        count(&net.server_ns, "corrupted"),
-        count(&net.robot_ns, "duplicated"),
+        Net::counter(&net.server_ns, "lost"),
+        Net::counter(&net.server_ns, "corrupted"),
+        Net::counter(&net.robot_ns, "duplicated"),
     );
     let bad = log["bad_frames"].as_u64().expect("bad_frames");
     let crc = metrics["farhand_crc_failures_total"].as_f64().expect("crc");
