@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use anyhow::Result;
-use farhand_protocol::message::NamedDir;
+use farhand_protocol::message::{Direction, NamedDir};
 use farhand_protocol::netsim::LinkParams;
 
 use crate::proxy::{Proxy, ProxyConfig};
@@ -38,6 +38,14 @@ pub fn moves_sum() -> [f64; 3] {
         }
     }
     sum
+}
+
+/// [`MOVES`] as the robot's log shows them executed: (direction, value in cm).
+pub fn moves_executed() -> Vec<(Option<Direction>, Option<f32>)> {
+    MOVES
+        .iter()
+        .map(|(_, d, cm)| (Some(Direction::Named(*d)), Some(*cm as f32)))
+        .collect()
 }
 
 /// Id of the robot the rig connects.

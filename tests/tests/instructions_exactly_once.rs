@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use farhand_protocol::message::Direction;
 use farhand_protocol::netsim::LinkParams;
-use farhand_tests::rig::{MOVES, ROBOT, Rig, moves_sum};
+use farhand_tests::rig::{MOVES, ROBOT, Rig, moves_executed, moves_sum};
 use farhand_tests::server::wait_for;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -54,10 +54,7 @@ async fn instructions_execute_exactly_once_in_order_on_a_bad_link() {
         log.len(),
         MOVES.len()
     );
-    let want: Vec<(Option<Direction>, Option<f32>)> = MOVES
-        .iter()
-        .map(|(_, d, cm)| (Some(Direction::Named(*d)), Some(*cm as f32)))
-        .collect();
+    let want = moves_executed();
     assert!(arrived.is_ok(), "instructions lost: executed {log:?}");
     assert_eq!(log, want, "executed sequence differs from the sent one");
     for (k, want) in expect.iter().enumerate() {

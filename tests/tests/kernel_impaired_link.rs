@@ -20,7 +20,7 @@ use std::sync::mpsc;
 use std::time::Duration;
 
 use farhand_protocol::message::{Direction, Instruction};
-use farhand_tests::rig::{MOVES, moves_sum};
+use farhand_tests::rig::{MOVES, moves_executed, moves_sum};
 use serde_json::Value;
 
 const PEER: &str = env!("CARGO_BIN_EXE_farhand-netns-peer");
@@ -318,10 +318,7 @@ fn instructions_execute_exactly_once_over_a_kernel_impaired_link() {
             (i.dir, i.val)
         })
         .collect();
-    let want: Vec<(Option<Direction>, Option<f32>)> = MOVES
-        .iter()
-        .map(|(_, d, cm)| (Some(Direction::Named(*d)), Some(*cm as f32)))
-        .collect();
+    let want = moves_executed();
     assert_eq!(
         executed, want,
         "executed sequence differs from the sent one"
