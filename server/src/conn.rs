@@ -37,6 +37,7 @@ const LINGER: Duration = Duration::from_secs(1);
 
 use crate::hub::{Hub, Outgoing, PeerRx, peer_queues};
 use crate::link::{Impairment, Leg};
+use crate::pacer::MotionPacer;
 use crate::perceive::{Perceived, Understood};
 use crate::pipeline::{IntentStage, OperatorPipeline, describe};
 use crate::wire::{Wire, earliest, sleep_until_opt};
@@ -328,6 +329,10 @@ struct Conn {
     motion_seq: u32,
     motion_ingress: std::collections::VecDeque<(u32, Instant)>,
     reported: farhand_protocol::session::Stats,
+    /// Which motion targets go to a robot when its path queues them ([`MotionPacer`]).
+    pacer: MotionPacer,
+    /// `pacer.skipped()` already added to the metrics.
+    paced_reported: u64,
 }
 
 impl Conn {
@@ -355,6 +360,13 @@ impl Conn {
         message: Message,
         ingress: Option<Instant>,
     ) -> Result<(), (ByeReason, String)> {
+        if channel == channel::MOTION
+            && !self
+                .pacer
+                .admit(Instant::now(), self.wire.session().srtt_us())
+        {
+            return Ok(());
+        }
         match self.wire.send(channel, message) {
             Ok(()) => {
                 if channel == channel::MOTION {
@@ -453,6 +465,11 @@ impl Conn {
         let s = self.wire.stats();
         hub.metrics.session(&s, &self.reported);
         self.reported = s;
+        let paced = self.pacer.skipped();
+        hub.metrics
+            .paced_targets
+            .fetch_add(paced - self.paced_reported, Relaxed);
+        self.paced_reported = paced;
         self.legs.report(hub);
     }
 }
@@ -506,6 +523,8 @@ pub async fn run<I: PeerIo>(
         motion_seq: 0,
         motion_ingress: Default::default(),
         reported: Default::default(),
+        pacer: MotionPacer::default(),
+        paced_reported: 0,
     };
     // The hello opens the session's control channel (so a retransmitted copy is a
     // duplicate); it was handled above.

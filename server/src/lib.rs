@@ -34,6 +34,7 @@ pub mod conn;
 pub mod hub;
 pub mod link;
 pub mod metrics;
+pub mod pacer;
 pub mod perceive;
 pub mod pipeline;
 pub mod server;

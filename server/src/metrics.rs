@@ -127,6 +127,9 @@ pub struct Metrics {
     pub fitted_samples: AtomicU64,
     /// Samples given up on (gaps too long to fit): the receiver resumed from fresh data.
     pub skipped_samples: AtomicU64,
+    /// Motion targets not sent to robots because their path was queueing them
+    /// ([`crate::pacer::MotionPacer`]).
+    pub paced_targets: AtomicU64,
     /// Duplicate or too-late frames and samples dropped by sessions.
     pub duplicates: AtomicU64,
     /// NACKs sent by sessions.
@@ -293,6 +296,12 @@ impl Metrics {
             "farhand_skipped_samples_total",
             "Samples never delivered (gaps too long to fit).",
             self.skipped_samples.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_paced_motion_targets_total",
+            "Motion targets not sent to robots whose path was queueing them.",
+            self.paced_targets.load(Relaxed),
         );
         counter(
             &mut o,

@@ -5,10 +5,12 @@
 //! of the rest (veth does not verify UDP checksums, so these reach the receiver like corruption
 //! a checksum missed), and tbf limits the rate to 128 kb/s. Twelve instructions sent through the server's REST path are executed exactly
 //! once and in order, the arm ends at their exact sum, and every rewritten datagram that
-//! reached a peer was counted as a bad frame and never executed. Then, at 45 kb/s each way
-//! (the paper's link; the motion stream of 60 Hz hand frames needs a little more, so tbf
-//! drops too), a scripted operator traces the semicircle (r = 100 mm, 3 s) and the arm follows it within 2 mm RMS,
-//! 8 mm at most, ends within 2 mm of its end, and the dead-man never trips.
+//! reached a peer was counted as a bad frame and never executed. Then a scripted operator
+//! traces the semicircle (r = 100 mm, 3 s, 60 Hz hand frames) through the same impairments at
+//! 1 Mb/s and at 45 kb/s each way (the paper's link: less than one target per frame needs);
+//! both times the arm follows within 2 mm RMS, 8 mm at most, ends within 2 mm of the end, and
+//! the dead-man never trips; at 1 Mb/s every target is sent, at 45 kb/s the server's motion
+//! pacer sends fewer. Each target's delay from capture to arrival is printed, not asserted.
 //!
 //! Needs root, iproute2 and nftables (`scripts/setup` installs nftables). Run as another user
 //! it says so and returns without testing; as root any failure to build the namespaces fails.
@@ -348,24 +350,42 @@ fn instructions_execute_exactly_once_over_a_kernel_impaired_link() {
     );
 
     // The semicircle (r = 100 mm in 3 s) from 60 Hz hand frames, through the same loss,
-    // duplication and rewrites at the paper's 45 kb/s each way: a little less than the motion
-    // stream sends, so tbf drops some too, and the redundant copies and gap fitting carry the
-    // arm along the path.
-    Net::rate(&net.server_ns, &net.server_if, "change", "45kbit");
-    Net::rate(&net.robot_ns, &net.robot_if, "change", "45kbit");
-    server.ask("lead-in");
-    robot.ask("mark");
-    server.ask("trace 3");
-    robot.ask("settled");
-    let e = robot.ask("path-error");
-    let dropped = Net::rate_dropped(&net.server_ns, &net.server_if);
-    eprintln!("semicircle through 45 kb/s (tbf dropped {dropped} datagrams to the robot): {e}");
-    assert!(dropped > 0, "the rate limit did not bind");
-    let m = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
-    assert!(e["samples"].as_u64() > Some(300), "{e}");
-    assert!(m("rms_m") <= 2e-3 && m("max_m") <= 8e-3, "path error: {e}");
-    assert!(m("end_m") <= 2e-3, "end error: {e}");
-    assert_eq!(e["deadman"], false, "dead-man tripped: {e}");
+    // duplication and rewrites, first at 1 Mb/s each way, then at the paper's 45 kb/s: less
+    // than a stream of one target per frame needs, so the bottleneck's buffer (2.2 kB, 0.4 s
+    // at that rate) would fill and hold every target; the server's motion pacer sees the RTT
+    // rise and sends fewer targets, and the robot interpolates between them.
+    let mut targets = Vec::new();
+    for rate in ["1mbit", "45kbit"] {
+        Net::rate(&net.server_ns, &net.server_if, "change", rate);
+        Net::rate(&net.robot_ns, &net.robot_if, "change", rate);
+        let before = Net::rate_dropped(&net.server_ns, &net.server_if);
+        server.ask("lead-in");
+        robot.ask("mark");
+        server.ask("trace 3");
+        robot.ask("settled");
+        let e = robot.ask("path-error");
+        let dropped = Net::rate_dropped(&net.server_ns, &net.server_if) - before;
+        let paced = server.ask("metrics")["farhand_paced_motion_targets_total"].clone();
+        eprintln!(
+            "semicircle through {rate} (tbf dropped {dropped} datagrams to the robot, \
+             {paced} targets paced so far): {e}"
+        );
+        let m = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
+        assert!(e["samples"].as_u64() > Some(300), "{e}");
+        assert!(m("rms_m") <= 2e-3 && m("max_m") <= 8e-3, "path error: {e}");
+        assert!(m("end_m") <= 2e-3, "end error: {e}");
+        assert_eq!(e["deadman"], false, "dead-man tripped: {e}");
+        if rate == "1mbit" {
+            assert_eq!(paced.as_f64(), Some(0.0), "paced on a fast path");
+        }
+        targets.push(e["targets"].as_u64().unwrap_or(0));
+    }
+    // 3.5 s at 60 Hz: every target on the fast path, far fewer on the slow one
+    assert!(targets[0] >= 190, "targets at 1 Mb/s: {}", targets[0]);
+    assert!(
+        (targets[1] as f64) < 0.8 * targets[0] as f64,
+        "the pacer did not slow the stream: {targets:?}"
+    );
     drop(robot);
     drop(server);
 }

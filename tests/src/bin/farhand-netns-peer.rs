@@ -12,12 +12,13 @@
 //!
 //! Server commands: `wait-robot` (until the robot's first state arrives, at most 10 s),
 //! `instruct <text>` (the REST instruction path), `metrics` (a few `farhand_*` counters),
-//! `lead-in` (a scripted WebSocket operator says `follow` and holds the palm at the start of
-//! the semicircle for 1.5 s at 60 Hz), `trace <seconds>` (it traces the semicircle, then holds
-//! the end for 0.5 s). Robot commands: `settled` (the end effector once the arm has been still
+//! `lead-in` (a scripted WebSocket operator, the same one each time, says `follow` and holds
+//! the palm at the start of the semicircle for 1.5 s at 60 Hz), `trace <seconds>` (it traces
+//! the semicircle, then holds the end for 0.5 s). Robot commands: `settled` (the end effector once the arm has been still
 //! for 200 ms, at most 10 s), `log` (the instructions executed, in order, and the frame
 //! counters), `mark` (remembers now), `path-error` (RMS and largest distance of the end
-//! effector from the semicircle since the mark, and the end error).
+//! effector from the semicircle since the mark, the end error, and the median and 95th
+//! percentile of the motion targets' delay from the operator's capture to their arrival).
 
 use std::net::{IpAddr, SocketAddr};
 use std::process::ExitCode;
@@ -88,24 +89,35 @@ async fn lines(mut on_line: impl AsyncFnMut(&str, &str) -> Option<Result<Value>>
     }
 }
 
+/// Microseconds since the Unix epoch, modulo 2^48 (the width of the wire's time fields).
+/// Both peers run on one host, so this clock is shared: the operator stamps its hand frames
+/// with it and the robot tells how long each motion target took from capture to arrival.
+#[allow(clippy::disallowed_methods)]
+fn wall_us() -> u64 {
+    let d = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    u64::try_from(d.as_micros()).unwrap_or(0) & WIRE_TIME_MASK
+}
+
+/// The wire's time fields are 48 bits wide.
+const WIRE_TIME_MASK: u64 = (1 << 48) - 1;
+
 /// Hand frame rate of the scripted operator (Hz).
 const HAND_HZ: f64 = 60.0;
 
 /// Streams `theta(u)` for `secs` at [`HAND_HZ`] (`u` from 0 to 1).
-async fn stream(
-    op: &mut Operator,
-    t0: Instant,
-    secs: f64,
-    theta: impl Fn(f64) -> f64,
-) -> Result<()> {
+async fn stream(op: &mut Operator, secs: f64, theta: impl Fn(f64) -> f64) -> Result<()> {
     let mut tick = interval(Duration::from_secs_f64(1.0 / HAND_HZ));
     tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let n = (secs * HAND_HZ) as usize;
     for i in 0..=n {
         tick.tick().await;
-        let at = Instant::now().duration_since(t0).as_micros() as u64;
-        op.hand(semicircle::palm(theta(i as f64 / n.max(1) as f64)), at)
-            .await?;
+        op.hand(
+            semicircle::palm(theta(i as f64 / n.max(1) as f64)),
+            wall_us(),
+        )
+        .await?;
     }
     Ok(())
 }
@@ -115,15 +127,17 @@ async fn server(bind: IpAddr) -> Result<()> {
     cfg.udp = Some(SocketAddr::new(bind, 0));
     let s = TestServer::start(cfg).await?;
     say(&json!({ "udp": s.udp.to_string() }));
-    let t0 = Instant::now();
     let mut op: Option<Operator> = None;
     lines(async |cmd: &str, rest: &str| -> Option<Result<Value>> {
         Some(match cmd {
             "lead-in" => {
                 let r = async {
-                    let mut o = Operator::connect(s.http, TOKEN, ROBOT).await?;
+                    let mut o = match op.take() {
+                        Some(o) => o,
+                        None => Operator::connect(s.http, TOKEN, ROBOT).await?,
+                    };
                     s.instruct(ROBOT, "follow").await?;
-                    stream(&mut o, t0, 1.5, |_| 0.0).await?;
+                    stream(&mut o, 1.5, |_| 0.0).await?;
                     op = Some(o);
                     Ok(json!({ "ok": true }))
                 };
@@ -132,8 +146,8 @@ async fn server(bind: IpAddr) -> Result<()> {
             "trace" => match (op.as_mut(), rest.parse::<f64>()) {
                 (Some(o), Ok(secs)) if (0.5..=30.0).contains(&secs) => {
                     let r = async {
-                        stream(o, t0, secs, |u| std::f64::consts::PI * u).await?;
-                        stream(o, t0, 0.5, |_| std::f64::consts::PI).await?;
+                        stream(o, secs, |u| std::f64::consts::PI * u).await?;
+                        stream(o, 0.5, |_| std::f64::consts::PI).await?;
                         Ok(json!({ "ok": true }))
                     };
                     r.await
@@ -155,6 +169,7 @@ async fn server(bind: IpAddr) -> Result<()> {
                 for name in [
                     "farhand_crc_failures_total",
                     "farhand_retransmissions_total",
+                    "farhand_paced_motion_targets_total",
                 ] {
                     match s.metric(name).await {
                         Ok(v) => {
@@ -188,6 +203,7 @@ async fn robot(server: SocketAddr) -> Result<()> {
     say(&json!({ "connected": r.local.to_string() }));
     let path = semicircle::path();
     let mut mark = Instant::now();
+    let (clock_at, clock_us) = (Instant::now(), wall_us());
     lines(async |cmd: &str, _rest: &str| -> Option<Result<Value>> {
         Some(match cmd {
             "mark" => {
@@ -205,7 +221,21 @@ async fn robot(server: SocketAddr) -> Result<()> {
                 let end = since
                     .last()
                     .map(|s| semicircle::distance(&path[path.len() - 1..], s.ee));
+                // capture (operator) to arrival (robot) of each motion target, ms
+                let mut delay: Vec<f64> = l
+                    .targets
+                    .iter()
+                    .filter(|(t, _)| *t >= mark)
+                    .map(|(t, m)| {
+                        let at = clock_us + t.duration_since(clock_at).as_micros() as u64;
+                        (at.wrapping_sub(m.time_us) & WIRE_TIME_MASK) as f64 / 1e3
+                    })
+                    .collect();
+                delay.sort_by(f64::total_cmp);
+                let q = |f: f64| delay.get(((delay.len() as f64 - 1.0) * f).round() as usize);
                 Ok(json!({
+                    "delay_ms_p50": q(0.5),
+                    "delay_ms_p95": q(0.95),
                     "samples": errs.len(),
                     "rms_m": (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt(),
                     "max_m": errs.iter().copied().fold(0.0, f64::max),

@@ -1,0 +1,265 @@
+//! Delay-based rate adaptation of the motion stream to a robot.
+//!
+//! Motion targets go one per frame with redundant copies of the previous ones (the session's
+//! live configuration): that rides out loss well, but needs about 50-80 kb/s at 60-90 Hz.
+//! On a slower path the bottleneck's buffer fills and stays full, and every target waits in
+//! it: measured over a 45 kb/s tbf link with a 2.2 kB buffer (`tests/kernel_impaired_link.rs`),
+//! targets arrived 385 ms after capture instead of 18 ms. Sending larger batches to fit the
+//! rate was measured too and is worse under loss (a lost batch takes many samples at once).
+//!
+//! The pacer watches the session's smoothed RTT, which the acks of motion frames keep
+//! sampling. When it rises above the path's recent minimum by more than the queueing budget
+//! (50 ms, or a quarter of the minimum on long paths, whose jitter is larger), it sends only
+//! every n-th target (at most every fourth): the robot interpolates between the targets it
+//! gets, and each frame still carries the previous targets it sent. When the queue has stayed
+//! empty for a while it probes back towards every target, and each time a probe fills the
+//! queue again it waits twice as long before the next (2 s up to 30 s; back to 2 s after 30 s
+//! of calm at the full rate), so on a path that is too slow for the full rate the stream
+//! settles at the stride that fits, with short probes.
+//!
+//! ```text
+//!  admit(now, srtt) per target --> windowed min RTT (15-30 s) --> queue = srtt - min
+//!     queue > budget, not draining -> stride + 1 (at most once per RTT); after a failed
+//!                                     probe, wait x 2
+//!     queue < budget / 3  -> after the probe wait: stride - 1
+//!  send the target when count % stride == 0
+//! ```
+//!
+//! Written here rather than taken from a congestion-control crate: the only knob is which
+//! trajectory samples to send (the session's frames, acks and RTT estimate stay as they are),
+//! and the signal is the RTT the session already measures.
+
+use std::time::Duration;
+
+use tokio::time::Instant;
+
+/// Most targets skipped between two sent ones, plus one.
+pub const MAX_STRIDE: u32 = 4;
+/// Queueing delay tolerated before the pacer slows the stream (microseconds).
+pub const QUEUE_BUDGET_US: u64 = 50_000;
+/// An RTT this much lower than at the previous check means the queue is draining
+/// (microseconds).
+const DRAIN_MARGIN_US: u64 = 2_000;
+/// How often the RTT is compared with its minimum.
+const CHECK: Duration = Duration::from_millis(200);
+/// Length of each of the two windows of the minimum RTT.
+const WINDOW: Duration = Duration::from_secs(15);
+/// Shortest and longest wait on an empty queue before sending more again.
+const PROBE_MIN: Duration = Duration::from_secs(2);
+const PROBE_MAX: Duration = Duration::from_secs(30);
+
+/// The motion pacer of one robot connection.
+#[derive(Debug, Clone)]
+pub struct MotionPacer {
+    stride: u32,
+    count: u64,
+    skipped: u64,
+    /// Minimum RTT of the previous and of the current window (microseconds).
+    min: [Option<u64>; 2],
+    window_start: Option<Instant>,
+    next_check: Option<Instant>,
+    calm_since: Option<Instant>,
+    probe_after: Duration,
+    /// The last change sent more (a probe): a queue now means the probe failed.
+    probing: bool,
+    hold_until: Option<Instant>,
+    /// The RTT at the previous check.
+    last_rtt: Option<u64>,
+}
+
+impl Default for MotionPacer {
+    fn default() -> Self {
+        MotionPacer {
+            stride: 1,
+            count: 0,
+            skipped: 0,
+            min: [None, None],
+            window_start: None,
+            next_check: None,
+            calm_since: None,
+            probe_after: PROBE_MIN,
+            probing: false,
+            hold_until: None,
+            last_rtt: None,
+        }
+    }
+}
+
+impl MotionPacer {
+    /// Sends every `stride`-th target (1: all of them).
+    pub fn stride(&self) -> u32 {
+        self.stride
+    }
+
+    /// Targets not sent so far.
+    pub fn skipped(&self) -> u64 {
+        self.skipped
+    }
+
+    /// Whether to send the next target, given the session's smoothed RTT (`None` before the
+    /// first RTT sample).
+    pub fn admit(&mut self, now: Instant, srtt_us: Option<u64>) -> bool {
+        if let Some(r) = srtt_us {
+            self.observe(now, r);
+        }
+        let send = self.count.is_multiple_of(u64::from(self.stride));
+        self.count += 1;
+        if !send {
+            self.skipped += 1;
+        }
+        send
+    }
+
+    fn observe(&mut self, now: Instant, rtt: u64) {
+        let start = *self.window_start.get_or_insert(now);
+        if now.duration_since(start) >= WINDOW {
+            self.min = [self.min[1], None];
+            self.window_start = Some(now);
+        }
+        self.min[1] = Some(self.min[1].map_or(rtt, |m| m.min(rtt)));
+        if self.next_check.is_some_and(|t| now < t) {
+            return;
+        }
+        self.next_check = Some(now + CHECK);
+        let min = self.min.iter().flatten().min().copied().unwrap_or(rtt);
+        let budget = QUEUE_BUDGET_US.max(min / 4);
+        let queue = rtt.saturating_sub(min);
+        // a queue that is already draining needs no further slowing, and an RTT that has not
+        // been sampled since the last check says nothing new
+        let draining = self.last_rtt.is_some_and(|l| rtt + DRAIN_MARGIN_US < l);
+        let fresh = self.last_rtt != Some(rtt);
+        self.last_rtt = Some(rtt);
+        if queue > budget {
+            self.calm_since = None;
+            if fresh
+                && !draining
+                && self.hold_until.is_none_or(|t| now >= t)
+                && self.stride < MAX_STRIDE
+            {
+                self.stride += 1;
+                self.count = 0;
+                if std::mem::take(&mut self.probing) {
+                    self.probe_after = (self.probe_after * 2).min(PROBE_MAX);
+                }
+                // let the change reach the queue before judging it
+                self.hold_until = Some(now + Duration::from_micros(rtt) + CHECK);
+                tracing::info!(
+                    stride = self.stride,
+                    queue_ms = queue / 1000,
+                    "motion paced down"
+                );
+            }
+        } else if queue < budget / 3 {
+            let since = *self.calm_since.get_or_insert(now);
+            let calm = now.duration_since(since);
+            if self.stride > 1 && calm >= self.probe_after {
+                self.stride -= 1;
+                self.count = 0;
+                self.calm_since = None;
+                self.probing = true;
+                tracing::info!(stride = self.stride, "motion paced up");
+            } else if self.stride == 1 && calm >= PROBE_MAX {
+                // a long calm at the full rate: the path is fast again
+                self.probe_after = PROBE_MIN;
+                self.probing = false;
+            }
+        } else {
+            self.calm_since = None;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Feeds `secs` of 60 Hz targets with the RTT `rtt(t)` (plus up to 0.6 ms of sampling
+    /// noise, as a smoothed RTT moves with every sample); returns the targets sent.
+    fn run(p: &mut MotionPacer, t0: Instant, secs: f64, rtt: impl Fn(f64) -> u64) -> usize {
+        let n = (secs * 60.0) as usize;
+        (0..n)
+            .filter(|i| {
+                let t = *i as f64 / 60.0;
+                let noise = (*i as u64 * 7919 % 7) * 100;
+                p.admit(t0 + Duration::from_secs_f64(t), Some(rtt(t) + noise))
+            })
+            .count()
+    }
+
+    #[test]
+    fn a_path_without_queueing_gets_every_target() {
+        let mut p = MotionPacer::default();
+        // jitter of 20 ms around 5 ms: below the budget
+        let sent = run(&mut p, Instant::now(), 60.0, |t| {
+            5_000 + (((t * 7.0).sin() + 1.0) * 10_000.0) as u64
+        });
+        assert_eq!(sent, 3600);
+        assert_eq!(p.stride(), 1);
+        assert_eq!(p.skipped(), 0);
+    }
+
+    #[test]
+    fn a_standing_queue_slows_the_stream_and_an_empty_one_brings_it_back() {
+        let mut p = MotionPacer::default();
+        let t0 = Instant::now();
+        run(&mut p, t0, 5.0, |_| 4_000);
+        // the queue fills: 385 ms of it
+        let sent = run(&mut p, t0 + Duration::from_secs(5), 3.0, |_| 389_000);
+        assert!(p.stride() > 1, "stride {}", p.stride());
+        assert!(sent < 180, "sent {sent} of 180");
+        // and drains: after the probe wait the pacer sends every target again
+        run(&mut p, t0 + Duration::from_secs(8), 40.0, |_| 4_000);
+        assert_eq!(p.stride(), 1);
+    }
+
+    #[test]
+    fn the_stride_is_bounded_and_grows_at_most_once_per_rtt() {
+        let mut p = MotionPacer::default();
+        let t0 = Instant::now();
+        run(&mut p, t0, 2.0, |_| 10_000);
+        run(&mut p, t0 + Duration::from_secs(2), 0.5, |_| 900_000);
+        // one step within the first RTT (0.9 s) of the queue showing
+        assert_eq!(p.stride(), 2);
+        run(&mut p, t0 + Duration::from_millis(2500), 20.0, |_| 900_000);
+        assert_eq!(p.stride(), MAX_STRIDE);
+    }
+
+    #[test]
+    fn a_draining_queue_is_not_slowed_further() {
+        let mut p = MotionPacer::default();
+        let t0 = Instant::now();
+        run(&mut p, t0, 2.0, |_| 5_000);
+        run(&mut p, t0 + Duration::from_secs(2), 0.3, |_| 400_000);
+        assert_eq!(p.stride(), 2);
+        // the queue drains by 100 ms a second: above the budget for 3 s, but falling
+        run(&mut p, t0 + Duration::from_millis(2300), 3.0, |t| {
+            400_000 - (t * 100_000.0) as u64
+        });
+        assert_eq!(p.stride(), 2);
+    }
+
+    #[test]
+    fn an_rtt_without_new_samples_does_not_slow_the_stream_further() {
+        let mut p = MotionPacer::default();
+        let t0 = Instant::now();
+        run(&mut p, t0, 2.0, |_| 5_000);
+        // one sample showing a queue, then none for 5 s
+        for i in 0..300 {
+            p.admit(
+                t0 + Duration::from_secs(2) + Duration::from_millis(i * 17),
+                Some(400_000),
+            );
+        }
+        assert_eq!(p.stride(), 2);
+    }
+
+    #[test]
+    fn long_paths_tolerate_more_jitter() {
+        // a 600 ms path (satellite) jittering by 100 ms: a quarter of the minimum is the budget
+        let mut p = MotionPacer::default();
+        run(&mut p, Instant::now(), 30.0, |t| {
+            600_000 + (((t * 3.0).sin() + 1.0) * 50_000.0) as u64
+        });
+        assert_eq!(p.stride(), 1);
+    }
+}
