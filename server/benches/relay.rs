@@ -213,17 +213,8 @@ async fn relay() -> Vec<f64> {
     });
     let mut out = Vec::with_capacity(N);
     for i in 0..N + WARMUP {
-        let h = HandFrame {
-            hand: Hand::Right,
-            // 90 Hz capture times (bundles code time deltas in 100 µs steps).
-            time_us: i as u64 * 11_111,
-            confidence: 1.0,
-            palm: Pose {
-                position: [0.0, 1.2, -0.4],
-                orientation: [0.0, 0.0, 0.0, 1.0],
-            },
-            joints: None,
-        };
+        // 90 Hz capture times (bundles code time deltas in 100 µs steps).
+        let h = HandFrame::palm_only(Hand::Right, i as u64 * 11_111, [0.0, 1.2, -0.4]);
         if i % 100 == 0 {
             // A robot reports state continuously; it also keeps the session alive.
             robot

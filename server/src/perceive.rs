@@ -374,16 +374,7 @@ mod tests {
 
     /// A frame of `hand` with the palm at `position`, neutral orientation, no joints.
     fn palm_frame(hand: Hand, time_us: u64, position: [f32; 3]) -> HandFrame {
-        HandFrame {
-            hand,
-            time_us,
-            confidence: 1.0,
-            palm: Pose {
-                position,
-                orientation: [0.0, 0.0, 0.0, 1.0],
-            },
-            joints: None,
-        }
+        HandFrame::palm_only(hand, time_us, position)
     }
 
     /// Hand frames at 90 Hz with the palm still in the world but for a tracker error that

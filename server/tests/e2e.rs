@@ -12,7 +12,7 @@ mod common;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use farhand_protocol::message::{Hand, HandFrame, Instruction, Op, Pose, RobotState};
+use farhand_protocol::message::{Hand, HandFrame, Instruction, Op, RobotState};
 use farhand_protocol::{Frame, Message, channel};
 use farhand_server::pipeline::Registration;
 use futures_util::{SinkExt, StreamExt};
@@ -53,16 +53,7 @@ impl Sender {
     }
 
     async fn hand(&mut self, p: [f32; 3]) {
-        let h = HandFrame {
-            hand: Hand::Right,
-            time_us: self.t0.elapsed().as_micros() as u64,
-            confidence: 1.0,
-            palm: Pose {
-                position: p,
-                orientation: [0.0, 0.0, 0.0, 1.0],
-            },
-            joints: None,
-        };
+        let h = HandFrame::palm_only(Hand::Right, self.t0.elapsed().as_micros() as u64, p);
         self.send(channel::HAND, Message::HandFrame(h)).await;
     }
 

@@ -14,7 +14,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
-use farhand_protocol::message::{Claim, ClaimResult, Hand, HandFrame, Hello, Pose, Role};
+use farhand_protocol::message::{Claim, ClaimResult, Hand, HandFrame, Hello, Role};
 use farhand_protocol::session::Event;
 use farhand_protocol::{Message, channel};
 use farhand_server::wire::{Wire, sleep_until_opt};
@@ -130,16 +130,7 @@ impl Operator {
     /// Sends one hand frame with the palm at `position` (client space, metres, y up),
     /// neutral orientation; `time_us` is the capture time the motion target carries.
     pub async fn hand(&mut self, position: [f32; 3], time_us: u64) -> Result<()> {
-        let h = Message::HandFrame(HandFrame {
-            hand: Hand::Right,
-            time_us,
-            confidence: 1.0,
-            palm: Pose {
-                position,
-                orientation: [0.0, 0.0, 0.0, 1.0],
-            },
-            joints: None,
-        });
+        let h = Message::HandFrame(HandFrame::palm_only(Hand::Right, time_us, position));
         match &self.out {
             Some(out) => out
                 .send(h)

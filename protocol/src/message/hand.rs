@@ -95,6 +95,21 @@ fn write_pos24(w: &mut Writer<'_>, p: [f32; 3]) -> [i32; 3] {
 }
 
 impl HandFrame {
+    /// A frame with only the palm: at `position` (client space, metres), neutral
+    /// orientation, full confidence, no joints (what scripted operators and tests send).
+    pub fn palm_only(hand: Hand, time_us: u64, position: [f32; 3]) -> HandFrame {
+        HandFrame {
+            hand,
+            time_us,
+            confidence: 1.0,
+            palm: Pose {
+                position,
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+            joints: None,
+        }
+    }
+
     pub(crate) fn encode(&self, w: &mut Writer<'_>) {
         let conf = (self.confidence.clamp(0.0, 1.0) * 63.0).round() as u8;
         let conf = if self.confidence.is_nan() { 0 } else { conf };
