@@ -13,7 +13,7 @@ use farhand_protocol::session::Event;
 use farhand_protocol::{Message, channel};
 use farhand_server::config::ServerConfig;
 use farhand_server::hub::Hub;
-use farhand_server::wire::Wire;
+use farhand_server::wire::{Wire, sleep_until_opt};
 use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::Message as WsMessage;
 
@@ -106,13 +106,26 @@ impl Peer {
         self.flush().await;
     }
 
-    /// The messages delivered by the next WebSocket message.
+    /// The messages delivered by the next WebSocket message (the session's timers, its
+    /// acks among them, run while it waits, as in every live peer).
     async fn next(&mut self) -> Vec<Message> {
-        let Some(Ok(m)) = self.ws.next().await else {
-            panic!("connection closed");
-        };
-        if let WsMessage::Binary(b) = m {
-            self.wire.input(&b);
+        loop {
+            let due = self.wire.deadline();
+            tokio::select! {
+                m = self.ws.next() => {
+                    let Some(Ok(m)) = m else {
+                        panic!("connection closed");
+                    };
+                    if let WsMessage::Binary(b) = m {
+                        self.wire.input(&b);
+                    }
+                    break;
+                }
+                _ = sleep_until_opt(due), if due.is_some() => {
+                    self.wire.timeout();
+                    self.flush().await;
+                }
+            }
         }
         let out = self
             .wire

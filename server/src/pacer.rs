@@ -8,7 +8,10 @@
 //! rate was measured too and is worse under loss (a lost batch takes many samples at once).
 //!
 //! The pacer watches the session's smoothed RTT, which the acks of motion frames keep
-//! sampling. When it rises above the path's recent minimum by more than the queueing budget
+//! sampling, at its lowest over each 200 ms (so that one late ack does not count as a queue;
+//! the minimum is taken over those values, from one second after the first sample on, so that
+//! the handshake's RTT and a peer's usual ack delay are part of the baseline). When that rises
+//! above the path's recent minimum by more than the queueing budget
 //! (50 ms, or a quarter of the minimum on long paths, whose jitter is larger), it sends only
 //! every n-th target (at most every fourth): the robot interpolates between the targets it
 //! gets, and each frame still carries the previous targets it sent. When the queue has stayed
@@ -40,6 +43,8 @@ pub const QUEUE_BUDGET_US: u64 = 50_000;
 /// An RTT this much lower than at the previous check means the queue is draining
 /// (microseconds).
 const DRAIN_MARGIN_US: u64 = 2_000;
+/// Time from the first RTT sample before the pacer judges the path.
+const WARM_UP: Duration = Duration::from_secs(1);
 /// How often the RTT is compared with its minimum.
 const CHECK: Duration = Duration::from_millis(200);
 /// Length of each of the two windows of the minimum RTT.
@@ -63,8 +68,15 @@ pub struct MotionPacer {
     /// The last change sent more (a probe): a queue now means the probe failed.
     probing: bool,
     hold_until: Option<Instant>,
-    /// The RTT at the previous check.
+    /// The lowest RTT of the previous check interval.
     last_rtt: Option<u64>,
+    /// The lowest RTT since the last check.
+    lowest: Option<u64>,
+    /// The RTT given last, and whether it changed since the last check (a new sample).
+    seen: Option<u64>,
+    sampled: bool,
+    /// When the first RTT arrived.
+    first_seen: Option<Instant>,
 }
 
 impl Default for MotionPacer {
@@ -81,6 +93,10 @@ impl Default for MotionPacer {
             probing: false,
             hold_until: None,
             last_rtt: None,
+            lowest: None,
+            seen: None,
+            sampled: false,
+            first_seen: None,
         }
     }
 }
@@ -111,23 +127,35 @@ impl MotionPacer {
     }
 
     fn observe(&mut self, now: Instant, rtt: u64) {
+        // the lowest RTT since the last check: a standing queue keeps it high, a single late
+        // ack (a peer that acks one channel only when it next sends) does not
+        self.lowest = Some(self.lowest.map_or(rtt, |m| m.min(rtt)));
+        self.sampled |= self.seen != Some(rtt);
+        self.seen = Some(rtt);
+        let first = *self.first_seen.get_or_insert(now);
+        if self.next_check.is_some_and(|t| now < t) {
+            return;
+        }
+        self.next_check = Some(now + CHECK);
+        let rtt = self.lowest.take().unwrap_or(rtt);
+        // an RTT that has not been sampled since the last check says nothing new
+        let fresh = std::mem::take(&mut self.sampled);
+        // the session's first RTT samples (the handshake) are not what the stream sees: the
+        // minimum starts after a warm-up, from the per-check lowest values
+        if now.duration_since(first) < WARM_UP {
+            return;
+        }
         let start = *self.window_start.get_or_insert(now);
         if now.duration_since(start) >= WINDOW {
             self.min = [self.min[1], None];
             self.window_start = Some(now);
         }
         self.min[1] = Some(self.min[1].map_or(rtt, |m| m.min(rtt)));
-        if self.next_check.is_some_and(|t| now < t) {
-            return;
-        }
-        self.next_check = Some(now + CHECK);
         let min = self.min.iter().flatten().min().copied().unwrap_or(rtt);
         let budget = QUEUE_BUDGET_US.max(min / 4);
         let queue = rtt.saturating_sub(min);
-        // a queue that is already draining needs no further slowing, and an RTT that has not
-        // been sampled since the last check says nothing new
+        // a queue that is already draining needs no further slowing
         let draining = self.last_rtt.is_some_and(|l| rtt + DRAIN_MARGIN_US < l);
-        let fresh = self.last_rtt != Some(rtt);
         self.last_rtt = Some(rtt);
         if queue > budget {
             self.calm_since = None;
@@ -243,14 +271,32 @@ mod tests {
         let mut p = MotionPacer::default();
         let t0 = Instant::now();
         run(&mut p, t0, 2.0, |_| 5_000);
-        // one sample showing a queue, then none for 5 s
+        // samples showing a queue for 0.6 s, then none for 5 s
+        run(&mut p, t0 + Duration::from_secs(2), 0.6, |_| 400_000);
+        let stride = p.stride();
+        assert!(stride > 1);
         for i in 0..300 {
             p.admit(
-                t0 + Duration::from_secs(2) + Duration::from_millis(i * 17),
+                t0 + Duration::from_millis(2600) + Duration::from_millis(i * 17),
                 Some(400_000),
             );
         }
-        assert_eq!(p.stride(), 2);
+        assert_eq!(p.stride(), stride);
+    }
+
+    #[test]
+    fn a_late_ack_is_not_a_queue() {
+        // a peer that acks a slow channel only when it next sends: the smoothed RTT jumps to
+        // 77 ms and decays over the next samples, within one check interval
+        let mut p = MotionPacer::default();
+        let t0 = Instant::now();
+        run(&mut p, t0, 2.0, |_| 200);
+        run(&mut p, t0 + Duration::from_secs(2), 10.0, |t| {
+            let since = (t * 60.0) as u64 % 30;
+            200 + 77_000 / (1 << since.min(16))
+        });
+        assert_eq!(p.stride(), 1);
+        assert_eq!(p.skipped(), 0);
     }
 
     #[test]
