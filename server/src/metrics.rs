@@ -400,7 +400,7 @@ impl Metrics {
         }
         let _ = writeln!(
             o,
-            "# HELP farhand_rtt_seconds Smoothed round-trip time of a connection.\n# TYPE farhand_rtt_seconds gauge"
+            "# HELP farhand_rtt_seconds Smoothed round-trip time of a connection (includes the peer's ack delay).\n# TYPE farhand_rtt_seconds gauge"
         );
         for c in conns {
             if let Some(rtt) = c.rtt {
