@@ -13,7 +13,7 @@ use crate::cmd;
 ///
 /// Without a subcommand, `farhand` serves (as `farhand serve` with its defaults).
 #[derive(Debug, Parser)]
-#[command(name = "farhand", version, about, long_about = None)]
+#[command(name = "farhand", version)]
 pub struct Cli {
     /// What to do (default: serve).
     #[command(subcommand)]
