@@ -6,6 +6,8 @@ const PRESETS = ["lan", "wifi", "cellular", "satellite", "paper"];
 const robots = new Map();
 let link = {};
 let sessions = [];
+// Palm poses per session and hand, raw and filtered, from the server's "palm" events.
+const hands = new Map();
 
 const $ = (sel) => document.querySelector(sel);
 const esc = (s) => String(s).replace(/[&<>"]/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;" }[c]));
@@ -51,12 +53,12 @@ function renderRobots() {
 function renderLink() {
   const html = ["operator", "robot"].map((leg) => {
     const p = link[leg] || {};
-    const active = PRESETS.find((name) => link.presetOf && link.presetOf[leg] === name);
+    const active = (link.active || {})[leg];
     const btns = PRESETS.map((name) => `<button data-leg="${leg}" data-preset="${name}" class="${active === name ? "active" : ""}">${name}</button>`).join("");
     const desc = `loss ${fmt((p.loss || 0) * 100, 1)}% burst ${fmt(p.burst, 1)} corrupt ${fmt((p.corrupt || 0) * 100, 1)}% ` +
       `delay ${fmt(p.delay_ms, 0)}±${fmt(p.jitter_ms, 0)} ms reorder ${fmt((p.reorder || 0) * 100, 1)}% dup ${fmt((p.duplicate || 0) * 100, 1)}% ` +
       `rate ${p.rate_bps ? fmt(p.rate_bps / 1000, 0) + " kb/s" : "unlimited"}`;
-    return `<div class="leg"><b>${leg}</b> ${btns} <code>${desc}</code></div>`;
+    return `<div class="leg"><b>${leg}</b> ${btns} <code>${esc(active || "custom")}: ${desc}</code></div>`;
   }).join("");
   $("#legs").innerHTML = html;
 }
@@ -81,14 +83,26 @@ function renderMetrics(m) {
   $("#metrics tbody").innerHTML = rows.map(([k, v]) => `<tr><th>${k}</th><td>${esc(v)}</td></tr>`).join("");
 }
 
+// Newest first; an event kept by the server carries its own time (at_ms).
 function logEvent(e) {
   const el = $("#events");
-  el.textContent = (new Date().toLocaleTimeString() + " " + JSON.stringify(e) + "\n" + el.textContent).slice(0, 20000);
+  const { at_ms, ...rest } = e;
+  const at = new Date(typeof at_ms === "number" ? at_ms : Date.now()).toLocaleTimeString();
+  el.textContent = (at + " " + JSON.stringify(rest) + "\n" + el.textContent).slice(0, 20000);
 }
 
-function guessPresets() {
-  // Mark the preset whose fields equal the leg's parameters.
-  link.presetOf = link.presetOf || {};
+function renderHands() {
+  const now = Date.now();
+  const mm = (p) => p.map((v) => fmt(v * 1000, 1)).join(", ");
+  const rows = [...hands.values()].map((h) => {
+    const d = Math.hypot(...h.raw.position.map((v, i) => v - h.filtered.position[i])) * 1000;
+    const stale = now - h.seen > 2000;
+    const head = h.head_motion == null ? "-" : h.head_motion ? "yes" : "no";
+    return `<tr class="${stale ? "stale" : ""}"><td>${h.session}</td><td>${esc(h.hand)}</td><td>${mm(h.raw.position)}</td>` +
+      `<td>${mm(h.filtered.position)}</td><td>${fmt(d, 2)}</td><td>${h.head_r2 == null ? "-" : fmt(h.head_r2, 2)}</td>` +
+      `<td>${head}</td><td>${fmt((now - h.seen) / 1000, 1)}</td></tr>`;
+  });
+  $("#hands tbody").innerHTML = rows.join("") || `<tr><td colspan="8">no hand poses yet (an operator driving with a hand)</td></tr>`;
 }
 
 function onEvent(e) {
@@ -98,8 +112,9 @@ function onEvent(e) {
       for (const r of e.robots) robots.set(r.id, r);
       sessions = e.sessions;
       link = e.link;
-      guessPresets();
-      renderRobots(); renderLink(); renderSessions();
+      $("#events").textContent = "";
+      for (const past of e.recent_events || []) logEvent(past);
+      renderRobots(); renderLink(); renderSessions(); renderHands();
       break;
     case "robot_state": {
       const prev = robots.get(e.robot) || {};
@@ -109,11 +124,20 @@ function onEvent(e) {
     }
     case "metrics":
       sessions = e.sessions || sessions;
-      renderMetrics(e); renderSessions();
+      if (typeof e.uptime_s === "number") {
+        const u = e.uptime_s;
+        $("#uptime").textContent = "server up " + (u < 60 ? `${fmt(u, 0)} s` : u < 7200 ? `${fmt(u / 60, 0)} min` : `${fmt(u / 3600, 1)} h`);
+      }
+      renderMetrics(e); renderSessions(); renderHands();
       break;
     case "link":
       link[e.leg] = e.params;
+      link.active = { ...(link.active || {}), [e.leg]: e.preset };
       renderLink(); logEvent(e);
+      break;
+    case "palm":
+      hands.set(`${e.session}/${e.hand}`, { ...e, seen: Date.now() });
+      renderHands();
       break;
     case "game": {
       const g = e.game || {};
@@ -124,7 +148,8 @@ function onEvent(e) {
     }
     case "session_close":
       for (const [id, r] of robots) if (r.session === e.session) robots.delete(id);
-      renderRobots(); logEvent(e);
+      for (const [k, h] of hands) if (h.session === e.session) hands.delete(k);
+      renderRobots(); renderHands(); logEvent(e);
       break;
     default:
       logEvent(e);
@@ -147,9 +172,8 @@ document.addEventListener("click", async (ev) => {
   $("#link-error").textContent = "";
   try {
     if (b.dataset.leg) {
+      // The server's "link" event marks the preset that took effect.
       await api("PUT", `/api/link/${b.dataset.leg}`, { preset: b.dataset.preset });
-      link.presetOf = { ...(link.presetOf || {}), [b.dataset.leg]: b.dataset.preset };
-      renderLink();
     } else if (b.dataset.cmd) {
       await api("POST", `/api/robots/${encodeURIComponent(b.dataset.robot)}/instruction`, { text: b.dataset.cmd });
     }

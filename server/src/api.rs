@@ -91,13 +91,29 @@ fn authorize(hub: &Hub, headers: &HeaderMap, query: &TokenQuery) -> Result<(), A
     }
 }
 
-fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
-    if body.len() > MAX_BODY {
-        return Err(ApiError::new(
-            StatusCode::PAYLOAD_TOO_LARGE,
-            format!("body larger than {MAX_BODY} bytes"),
-        ));
+/// A request body of at most [`MAX_BODY`] bytes (the router's `DefaultBodyLimit`), read like
+/// axum's `Bytes` but refused with the API's JSON error (413 for a larger body) instead of
+/// axum's plain-text one.
+pub struct Body(Bytes);
+
+impl<S: Send + Sync> axum::extract::FromRequest<S> for Body {
+    type Rejection = ApiError;
+
+    async fn from_request(req: axum::extract::Request, state: &S) -> Result<Self, ApiError> {
+        Bytes::from_request(req, state)
+            .await
+            .map(Body)
+            .map_err(|e| match e.status() {
+                StatusCode::PAYLOAD_TOO_LARGE => ApiError::new(
+                    StatusCode::PAYLOAD_TOO_LARGE,
+                    format!("body larger than {MAX_BODY} bytes"),
+                ),
+                status => ApiError::new(status, e.body_text()),
+            })
     }
+}
+
+fn parse_json<T: serde::de::DeserializeOwned>(body: &[u8]) -> Result<T, ApiError> {
     serde_json::from_slice(body).map_err(|e| ApiError::bad(format!("invalid JSON: {e}")))
 }
 
@@ -171,7 +187,7 @@ pub async fn put_game(
     Path(id): Path<String>,
     headers: HeaderMap,
     Query(query): Query<TokenQuery>,
-    body: Bytes,
+    Body(body): Body,
 ) -> Result<Response, ApiError> {
     authorize(&hub, &headers, &query)?;
     let b: GameBody = parse_json(&body).map_err(|e| {
@@ -203,7 +219,7 @@ pub async fn instruction(
     Path(id): Path<String>,
     headers: HeaderMap,
     Query(query): Query<TokenQuery>,
-    body: Bytes,
+    Body(body): Body,
 ) -> Result<Response, ApiError> {
     authorize(&hub, &headers, &query)?;
     let parsed: InstructionBody = parse_json(&body).map_err(|e| {
@@ -246,6 +262,10 @@ pub fn link_json(hub: &Hub) -> serde_json::Value {
         "operator": hub.link(Leg::Operator),
         "robot": hub.link(Leg::Robot),
         "presets": PRESETS,
+        "active": {
+            "operator": crate::link::preset_name(&hub.link(Leg::Operator)),
+            "robot": crate::link::preset_name(&hub.link(Leg::Robot)),
+        },
     })
 }
 
@@ -268,7 +288,7 @@ pub async fn put_link(
     Path(leg): Path<String>,
     headers: HeaderMap,
     Query(query): Query<TokenQuery>,
-    body: Bytes,
+    Body(body): Body,
 ) -> Result<Response, ApiError> {
     authorize(&hub, &headers, &query)?;
     let leg = Leg::parse(&leg).ok_or_else(|| {
@@ -323,6 +343,7 @@ pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
         .collect();
     serde_json::json!({
         "type": "metrics",
+        "uptime_s": hub.epoch.elapsed().as_secs_f64(),
         "frames_in": frames_in,
         "crc_failures": m.frame_errors("crc_mismatch"),
         "retransmissions": m.retransmissions.load(Relaxed),

@@ -909,7 +909,7 @@ fn operator_message(
             if o.hand_count.is_multiple_of(10)
                 && let Some(f) = out.filtered
             {
-                hub.event(&serde_json::json!({
+                hub.stream_event(&serde_json::json!({
                     "type": "palm",
                     "session": session,
                     "hand": h.hand,

@@ -35,6 +35,9 @@ pub const QUEUE_NORMAL: usize = 256;
 pub const QUEUE_URGENT: usize = 32;
 /// Capacity of the dashboard broadcast, events.
 pub const DASHBOARD_EVENTS: usize = 256;
+/// Notable dashboard events (sessions, claims, instructions, robot status changes, link
+/// changes, game rounds) kept for dashboards that connect later, newest last.
+pub const RECENT_EVENTS: usize = 100;
 
 /// Something for a connection task to send.
 #[derive(Debug)]
@@ -304,6 +307,7 @@ pub struct Hub {
     inner: Mutex<Inner>,
     links: [watch::Sender<LinkParams>; 2],
     dashboards: broadcast::Sender<Arc<str>>,
+    recent: Mutex<std::collections::VecDeque<Arc<str>>>,
     shutdown: watch::Sender<bool>,
     games: Mutex<BTreeMap<String, GameSlot>>,
 }
@@ -338,6 +342,7 @@ impl Hub {
             inner: Mutex::new(Inner::default()),
             links: [watch::channel(op).0, watch::channel(rb).0],
             dashboards: broadcast::channel(DASHBOARD_EVENTS).0,
+            recent: Mutex::new(std::collections::VecDeque::with_capacity(RECENT_EVENTS)),
             shutdown: watch::channel(false).0,
             games: Mutex::new(BTreeMap::new()),
         })
@@ -403,7 +408,12 @@ impl Hub {
             let v =
                 serde_json::json!({"type": "game", "robot": robot, "game": &*slot, "event": event});
             drop(g);
-            self.event(&v);
+            // A finished round is kept for later dashboards; phase changes only stream.
+            if event.is_some() {
+                self.event(&v);
+            } else {
+                self.stream_event(&v);
+            }
         }
     }
 
@@ -436,18 +446,54 @@ impl Hub {
 
     /// Sets a leg's parameters (applies live to every connection on the leg).
     pub fn set_link(&self, leg: Leg, params: LinkParams) {
-        let json = serde_json::json!({"type": "link", "leg": leg.name(), "params": &params});
+        let json = serde_json::json!({
+            "type": "link",
+            "leg": leg.name(),
+            "params": &params,
+            "preset": crate::link::preset_name(&params),
+        });
         self.links[leg.index()].send_replace(params);
         self.event(&json);
     }
 
-    /// Subscribes to dashboard events (JSON text).
-    pub fn dashboard_events(&self) -> broadcast::Receiver<Arc<str>> {
-        self.dashboards.subscribe()
+    fn recent(&self) -> MutexGuard<'_, std::collections::VecDeque<Arc<str>>> {
+        self.recent.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Publishes a dashboard event.
+    /// Subscribes to dashboard events (JSON text), with the notable events kept so far
+    /// (oldest first): an event is either in that list or comes through the receiver,
+    /// never both, never neither.
+    pub fn dashboard_events(&self) -> (Vec<Arc<str>>, broadcast::Receiver<Arc<str>>) {
+        let recent = self.recent();
+        (
+            recent.iter().cloned().collect(),
+            self.dashboards.subscribe(),
+        )
+    }
+
+    /// Publishes a notable dashboard event: stamped with the wall-clock time (`at_ms`, Unix
+    /// milliseconds) and kept among the last [`RECENT_EVENTS`] for dashboards that connect
+    /// later.
     pub fn event(&self, v: &serde_json::Value) {
+        let mut v = v.clone();
+        if let Some(o) = v.as_object_mut() {
+            let at_ms = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX));
+            o.insert("at_ms".into(), at_ms.into());
+        }
+        let json: Arc<str> = Arc::from(v.to_string());
+        let mut recent = self.recent();
+        if recent.len() == RECENT_EVENTS {
+            recent.pop_front();
+        }
+        recent.push_back(json.clone());
+        let _ = self.dashboards.send(json);
+    }
+
+    /// Publishes a streaming dashboard event (robot state, palm poses, game phases): sent
+    /// to the dashboards connected now, not kept.
+    pub fn stream_event(&self, v: &serde_json::Value) {
         if self.dashboards.receiver_count() > 0 {
             let _ = self.dashboards.send(Arc::from(v.to_string()));
         }
@@ -730,6 +776,8 @@ impl Hub {
         if robot.session != session {
             return;
         }
+        let was = robot.state.as_ref().map(|s| status_name(&s.flags));
+        let status = status_name(&state.flags);
         robot.state = Some(state.clone());
         robot.state_at = Some(Instant::now());
         let targets: Vec<u64> = robot
@@ -748,14 +796,17 @@ impl Hub {
             }
         }
         drop(inner);
+        if was != Some(status) {
+            self.event(&serde_json::json!({"type": "robot_status", "robot": &name, "from": was, "to": status}));
+        }
         if self.dashboards.receiver_count() > 0 {
             let mut v = serde_json::to_value(&state).unwrap_or_default();
             if let Some(o) = v.as_object_mut() {
                 o.insert("type".into(), "robot_state".into());
                 o.insert("robot".into(), name.into());
-                o.insert("status".into(), status_name(&state.flags).into());
+                o.insert("status".into(), status.into());
             }
-            self.event(&v);
+            self.stream_event(&v);
         }
     }
 

@@ -31,6 +31,14 @@ pub fn preset(name: &str) -> Result<LinkParams, NetsimError> {
     }
 }
 
+/// The name of the preset whose parameters are exactly `params`, if there is one (what the
+/// dashboard marks as the leg's active preset).
+pub fn preset_name(params: &LinkParams) -> Option<&'static str> {
+    PRESETS
+        .into_iter()
+        .find(|name| preset(name).is_ok_and(|p| p == *params))
+}
+
 /// The two legs whose impairment is settable.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -215,6 +223,18 @@ mod tests {
         }
         assert!(preset("nonsense").is_err());
         assert_eq!(preset("paper").unwrap().rate_bps, 45_000.0);
+    }
+
+    #[test]
+    fn each_preset_is_named_back_and_custom_parameters_are_not() {
+        for name in PRESETS {
+            assert_eq!(preset_name(&preset(name).unwrap()), Some(name));
+        }
+        let custom = LinkParams {
+            loss: 0.03,
+            ..preset("wifi").unwrap()
+        };
+        assert_eq!(preset_name(&custom), None);
     }
 
     #[test]

@@ -217,14 +217,19 @@ pub async fn dashboard(
 
 async fn run_dashboard(hub: Arc<Hub>, mut socket: WebSocket, remote: String) {
     let session = hub.register_dashboard(remote);
-    let mut events = hub.dashboard_events();
+    let (recent, mut events) = hub.dashboard_events();
     let mut shutdown = hub.shutdown_watch();
+    let recent: Vec<serde_json::Value> = recent
+        .iter()
+        .filter_map(|e| serde_json::from_str(e).ok())
+        .collect();
     let snapshot = serde_json::json!({
         "type": "snapshot",
         "session": session,
         "robots": hub.robots(),
         "sessions": hub.sessions(),
         "link": crate::api::link_json(&hub),
+        "recent_events": recent,
     });
     let mut tick = tokio::time::interval(Duration::from_secs(1));
     if socket

@@ -72,6 +72,7 @@ async fn link_get_and_put() {
     assert_eq!(s, StatusCode::OK);
     assert_eq!(v["operator"]["loss"], 0.0);
     assert_eq!(v["operator"]["delay_ms"], 0.5, "the lan preset at start");
+    assert_eq!(v["active"]["operator"], "lan");
     assert!(
         v["presets"]
             .as_array()
@@ -108,6 +109,13 @@ async fn link_get_and_put() {
     assert_eq!(h.link(Leg::Operator).loss, 0.1);
     assert_eq!(h.link(Leg::Operator).delay_ms, 20.0);
     assert_eq!(h.link(Leg::Operator).corrupt, 0.0);
+    let (_, v, _) = call(&h, "GET", "/api/link", None, "").await;
+    assert_eq!(v["active"]["robot"], "paper");
+    assert_eq!(
+        v["active"]["operator"],
+        serde_json::Value::Null,
+        "custom: no preset"
+    );
 
     // Bad input: each a 4xx with a JSON error, and nothing changed.
     for (uri, token, body, status, needle) in [
@@ -174,8 +182,14 @@ async fn link_get_and_put() {
     }
     assert_eq!(h.link(Leg::Robot).rate_bps, 45000.0);
     let big = format!("{{\"preset\":\"{}\"}}", "x".repeat(40_000));
-    let (s, _, _) = call(&h, "PUT", "/api/link/robot", Some(common::TOKEN), &big).await;
+    let (s, v, _) = call(&h, "PUT", "/api/link/robot", Some(common::TOKEN), &big).await;
     assert_eq!(s, StatusCode::PAYLOAD_TOO_LARGE);
+    assert!(error_of(&v).contains("larger than 16384 bytes"), "{v}");
+    let big = format!("{{\"text\":\"{}\"}}", "a".repeat(40_000));
+    let uri = "/api/robots/sim-1/instruction";
+    let (s, v, _) = call(&h, "POST", uri, Some(common::TOKEN), &big).await;
+    assert_eq!(s, StatusCode::PAYLOAD_TOO_LARGE);
+    assert!(error_of(&v).contains("larger than"), "{v}");
 }
 
 #[tokio::test]
@@ -274,4 +288,48 @@ async fn static_files_are_served() {
 fn repository_web_dir_has_the_dashboard() {
     let d = farhand_server::config::default_web_dir();
     assert!(d.join("dashboard.html").is_file(), "{}", d.display());
+}
+
+#[tokio::test]
+async fn dashboard_events_keep_the_notable_and_stream_the_rest() {
+    let h = hub();
+    let n = farhand_server::hub::RECENT_EVENTS;
+    for i in 0..n + 5 {
+        h.event(&serde_json::json!({"type": "test", "i": i}));
+    }
+    h.stream_event(&serde_json::json!({"type": "palm"}));
+    let (kept, mut rx) = h.dashboard_events();
+    assert_eq!(kept.len(), n, "at most RECENT_EVENTS kept");
+    let first: serde_json::Value = serde_json::from_str(&kept[0]).unwrap();
+    let last: serde_json::Value = serde_json::from_str(&kept[n - 1]).unwrap();
+    assert_eq!(first["i"], 5, "the oldest go first");
+    assert_eq!(last["i"], n + 4);
+    assert!(
+        last["at_ms"].as_u64().unwrap() > 1_700_000_000_000,
+        "{last}"
+    );
+    assert!(
+        kept.iter().all(|e| !e.contains("palm")),
+        "a stream event was kept"
+    );
+    assert!(
+        rx.try_recv().is_err(),
+        "an event before the subscription came twice"
+    );
+
+    h.stream_event(&serde_json::json!({"type": "palm"}));
+    h.set_link(Leg::Robot, farhand_server::link::preset("wifi").unwrap());
+    let palm: serde_json::Value = serde_json::from_str(&rx.try_recv().unwrap()).unwrap();
+    assert_eq!(palm["type"], "palm");
+    assert!(
+        palm.get("at_ms").is_none(),
+        "stream events carry no wall time"
+    );
+    let link: serde_json::Value = serde_json::from_str(&rx.try_recv().unwrap()).unwrap();
+    assert_eq!(
+        (&link["type"], &link["preset"]),
+        (&"link".into(), &"wifi".into())
+    );
+    let (kept, _) = h.dashboard_events();
+    assert!(kept.last().unwrap().contains("\"preset\":\"wifi\""));
 }

@@ -281,8 +281,9 @@ await test('game', async () => {
   return `rounds ${g.rounds.map((r) => `${r.operator}/${r.robot}${r.early ? ' (early)' : ''}`).join(', ')}, robot won ${wins}; page: ${shown.slice(0, 70)}`;
 });
 
-// The operator dashboard: live robot state over /ws/dashboard, a link preset set by a click
-// and read back through the REST API, the metrics table.
+// The operator dashboard: live robot state over /ws/dashboard, the events from before it
+// opened, a link preset set by a click (marked active, read back through the REST API),
+// an operator's raw and filtered palm in the hands table, the metrics table.
 await test('dashboard', async () => {
   const { page, errors } = await open(context, `${PAGE}dashboard.html?token=${encodeURIComponent(TOKEN)}`, () => document.readyState === 'complete');
   await until('the dashboard to go live', () => page.evaluate(() => document.querySelector('#conn').textContent === 'live'), 10000);
@@ -290,22 +291,50 @@ await test('dashboard', async () => {
     const tr = [...document.querySelectorAll('#robots tbody tr')].find((r) => r.cells[0] && r.cells[0].textContent === id);
     return tr && tr.cells[3].textContent !== '-' ? tr.cells[3].textContent : null;
   }, ROBOT), 10000);
+  // The robot connected when the server started, long before this page: the server kept it.
+  const log = await page.evaluate(() => document.querySelector('#events').textContent);
+  const robotOpened = log.split('\n').some((l) => ['"type":"session_open"', '"role":"robot"', '"name":"sim-1"'].every((k) => l.includes(k)));
+  check(robotOpened, `the robot's connection is not among the past events: ${log.slice(0, 400)}`);
+  check(/"robot":"sim-1"[^\n]*"type":"robot_status"/.test(log), `no status change of the robot in the log: ${log.slice(0, 400)}`);
+  const activePreset = (leg) => page.evaluate((l) => {
+    const b = document.querySelector(`button[data-leg="${l}"].active`);
+    return b ? b.dataset.preset : null;
+  }, leg);
   await page.click('button[data-leg="robot"][data-preset="paper"]');
   const leg = await until('the robot leg to take the paper preset', async () => {
     const l = await (await fetch(`${BASE}/api/link`)).json();
-    return l.robot && l.robot.loss > 0 ? l.robot : null;
+    return l.robot && l.robot.loss > 0 && l.active.robot === 'paper' ? l.robot : null;
   }, 5000);
+  await until('the paper button to be marked active', async () => (await activePreset('robot')) === 'paper', 5000);
   await page.click('button[data-leg="robot"][data-preset="lan"]');
   const back = await until('the robot leg back on lan', async () => {
     const l = await (await fetch(`${BASE}/api/link`)).json();
     return l.robot && l.robot.loss === 0 ? l.robot : null;
   }, 5000);
+  await until('the lan button to be marked active', async () => (await activePreset('robot')) === 'lan', 5000);
+  // An operator drives the desktop hand: its raw and filtered palm appear, not in the log.
+  const op = await connectedPage(q());
+  await op.page.click('#drive');
+  const hand = await until('the operator hand in the hands table', () => page.evaluate(() => {
+    const tr = document.querySelector('#hands tbody tr');
+    return tr && tr.cells.length === 8 ? [...tr.cells].map((c) => c.textContent) : null;
+  }), 10000);
+  const raw = hand[2].split(', ').map(Number);
+  const filtered = hand[3].split(', ').map(Number);
+  check(raw.length === 3 && filtered.length === 3 && raw.concat(filtered).every(Number.isFinite), `hand row ${JSON.stringify(hand)}`);
+  check(Math.hypot(...raw.map((v, i) => v - filtered[i])) < 20, `raw ${raw} and filtered ${filtered} far apart`);
+  const sent = await op.page.evaluate(() => window.farhand.status().hand_frames_sent);
+  await op.page.close();
+  check(op.errors.length === 0, `operator console errors: ${JSON.stringify(op.errors)}`);
+  await until('the hand row to go with the operator', () => page.evaluate(() => !document.querySelector('#hands tbody tr td[colspan]') ? null : true), 10000);
+  const log2 = await page.evaluate(() => document.querySelector('#events').textContent);
+  check(!log2.includes('"type":"palm"'), 'palm poses flood the event log');
   const metrics = await until('the metrics table', () => page.evaluate(() => document.querySelectorAll('#metrics tbody tr').length || null), 10000);
   await screenshot(page, 'dashboard.png');
   await page.close();
   check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
   check(back.delay_ms < leg.delay_ms, `lan delay ${back.delay_ms} not below paper ${leg.delay_ms}`);
-  return `robot at [${row}] mm, paper preset loss ${(100 * leg.loss).toFixed(1)} % then lan, ${metrics} metric rows`;
+  return `robot at [${row}] mm, past events shown, paper preset loss ${(100 * leg.loss).toFixed(1)} % then lan (marked active), hand (${sent} frames sent): raw [${raw}] filtered [${filtered}] mm, ${metrics} metric rows`;
 });
 
 await close();
