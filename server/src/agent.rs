@@ -138,6 +138,22 @@ pub fn robot_state(arm: &SimArm) -> RobotState {
     }
 }
 
+/// An error with its causes, each once: some errors repeat their source in their own text
+/// ("IO error: connection refused" caused by "connection refused").
+fn error_chain(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if !out.contains(&text) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&text);
+        }
+    }
+    out
+}
+
 fn gripper_command(opening: f32) -> GripperCommand {
     if opening < 1.0 / 3.0 {
         GripperCommand::Close
@@ -264,7 +280,7 @@ pub async fn run(cfg: AgentConfig, mut shutdown: watch::Receiver<bool>) -> Resul
             Err(e) if !cfg.reconnect => return Err(e),
             Ok(()) => tracing::info!(robot = %cfg.robot_id, "connection closed; reconnecting"),
             Err(e) => {
-                tracing::warn!(robot = %cfg.robot_id, error = %format!("{e:#}"), "connection failed; reconnecting")
+                tracing::warn!(robot = %cfg.robot_id, error = %error_chain(&e), "connection failed; reconnecting")
             }
         }
         if *shutdown.borrow() {
@@ -425,4 +441,35 @@ where
         ws.flush().await?;
     }
     Ok(n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_chain;
+
+    #[test]
+    fn an_error_chain_names_each_cause_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::ConnectionRefused, "refused");
+        #[derive(Debug)]
+        struct Wrap(std::io::Error);
+        impl std::fmt::Display for Wrap {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                write!(f, "IO error: {}", self.0)
+            }
+        }
+        impl std::error::Error for Wrap {
+            fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+                Some(&self.0)
+            }
+        }
+        let e = anyhow::Error::new(Wrap(io)).context("cannot connect to ws://x");
+        assert_eq!(
+            error_chain(&e),
+            "cannot connect to ws://x: IO error: refused"
+        );
+        assert_eq!(
+            format!("{e:#}"),
+            "cannot connect to ws://x: IO error: refused: refused"
+        );
+    }
 }

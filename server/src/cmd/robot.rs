@@ -75,11 +75,15 @@ pub fn run(args: RobotArgs) -> Result<std::process::ExitCode> {
         .context("cannot start the runtime")?;
     rt.block_on(async move {
         let (tx, rx) = tokio::sync::watch::channel(false);
+        let stop = super::stop_signal();
         tokio::spawn(async move {
-            let _ = tokio::signal::ctrl_c().await;
+            stop.await;
             let _ = tx.send(true);
         });
-        println!("robot {} connecting to {}", cfg.robot_id, cfg.url);
+        super::print_banner(&format!(
+            "robot {} connecting to {}\n",
+            cfg.robot_id, cfg.url
+        ));
         agent::run(cfg, rx).await
     })?;
     Ok(std::process::ExitCode::SUCCESS)

@@ -132,26 +132,28 @@ pub fn run(args: ServeArgs) -> Result<std::process::ExitCode> {
         .context("cannot start the runtime")?;
     rt.block_on(async move {
         let hub = Hub::new(config, token.clone());
+        let stop = super::stop_signal();
         let (tcp, udp) = crate::server::bind(&hub).await?;
         let http = tcp.local_addr()?;
         if !hub.config.web_dir.join("index.html").is_file() {
             tracing::warn!(dir = %hub.config.web_dir.display(), "web directory has no index.html");
         }
-        println!(
-            "farhand {} serving on http://{http}",
+        let mut banner = format!(
+            "farhand {} serving on http://{http}\n",
             env!("CARGO_PKG_VERSION")
         );
-        println!("  client:    http://{http}/?token={token}");
-        println!("  dashboard: http://{http}/dashboard.html?token={token}");
-        println!("  robots:    ws://{http}/ws/robot (token {token})");
+        banner += &format!("  client:    http://{http}/?token={token}\n");
+        banner += &format!("  dashboard: http://{http}/dashboard.html?token={token}\n");
+        banner += &format!("  robots:    ws://{http}/ws/robot (token {token})\n");
         if let Some(u) = udp.as_ref().and_then(|u| u.local_addr().ok()) {
-            println!("  robots:    udp://{u}");
+            banner += &format!("  robots:    udp://{u}\n");
         }
-        println!("  api:       curl http://{http}/api/robots   (Ctrl-C stops)");
-        let shutdown = async {
-            let _ = tokio::signal::ctrl_c().await;
-        };
-        crate::server::run(hub, tcp, udp, shutdown).await
+        banner +=
+            &format!("  api:       curl http://{http}/api/robots   (Ctrl-C or SIGTERM stops)\n");
+        // Not println!: a closed stdout (`farhand serve | head -1`, a supervisor that stopped
+        // reading) must not stop the server.
+        super::print_banner(&banner);
+        crate::server::run(hub, tcp, udp, stop).await
     })?;
     Ok(std::process::ExitCode::SUCCESS)
 }
