@@ -53,6 +53,12 @@ cp "$ROOT/tests/browser/node_modules/iwer/build/iwer.module.js" "$ROOT/web/vendo
 # Built files stay out of git (web/pkg is ignored at the root; vendor ignores itself).
 printf '*\n' > "$ROOT/web/vendor/.gitignore"
 
+# Precompressed copies of the large built files: `farhand serve` sends them to browsers that
+# accept gzip (a third of the bytes over a slow operator link).
+for f in "$ROOT"/web/pkg/*.wasm "$ROOT"/web/pkg/*.js "$ROOT"/web/vendor/*.js; do
+  gzip -9 -k -f -n "$f"
+done
+
 size=$(stat -c %s "$ROOT/web/pkg/farhand_client_bg.wasm")
-gz=$(gzip -9 -c "$ROOT/web/pkg/farhand_client_bg.wasm" | wc -c)
+gz=$(stat -c %s "$ROOT/web/pkg/farhand_client_bg.wasm.gz")
 log "done in $(( $(date +%s) - start )) s: web/pkg/farhand_client_bg.wasm $size bytes ($gz gzipped)"

@@ -25,7 +25,13 @@ use crate::ws;
 
 /// The application: API, metrics, WebSockets and static files.
 pub fn app(hub: Arc<Hub>) -> Router {
-    let static_files = ServeDir::new(&hub.config.web_dir);
+    // The client's wasm is about 3 MB and 1 MB gzipped: `scripts/build-client.sh` writes a
+    // `.gz` beside each large built file, sent to browsers that accept gzip (most of the
+    // page load on a slow operator link); other files go as they are.
+    let static_files = tower::Layer::layer(
+        &axum::middleware::map_response(static_headers),
+        ServeDir::new(&hub.config.web_dir).precompressed_gzip(),
+    );
     Router::new()
         .route("/api/health", get(api::health))
         .route("/api/version", get(api::version))
@@ -51,6 +57,17 @@ pub fn app(hub: Arc<Hub>) -> Router {
             api::count_errors,
         ))
         .with_state(hub)
+}
+
+/// Headers of every static file: caches keep the gzip and the plain copy apart, and a
+/// browser revalidates (a 304 when unchanged) instead of running a cached wasm against the
+/// JS glue of a newer build, both of which keep their names across builds.
+async fn static_headers<B>(mut resp: axum::http::Response<B>) -> axum::http::Response<B> {
+    use axum::http::{HeaderValue, header};
+    let h = resp.headers_mut();
+    h.insert(header::VARY, HeaderValue::from_static("accept-encoding"));
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-cache"));
+    resp
 }
 
 /// What a running server bound to.

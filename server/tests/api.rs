@@ -281,6 +281,37 @@ async fn static_files_are_served() {
     assert!(text.contains("dash"));
     let (s, _, _) = call(&h, "GET", "/missing.js", None, "").await;
     assert_eq!(s, StatusCode::NOT_FOUND);
+
+    // A precompressed copy goes to a browser that accepts gzip, the file itself to others.
+    std::fs::write(dir.join("client.wasm"), b"plain wasm bytes").unwrap();
+    std::fs::write(dir.join("client.wasm.gz"), b"gzip bytes").unwrap();
+    for (accept, body, encoding) in [
+        (Some("gzip, deflate, br"), &b"gzip bytes"[..], Some("gzip")),
+        (None, &b"plain wasm bytes"[..], None),
+    ] {
+        let mut req = Request::builder().uri("/client.wasm");
+        if let Some(a) = accept {
+            req = req.header("accept-encoding", a);
+        }
+        let resp = app(h.clone())
+            .oneshot(req.body(Body::empty()).unwrap())
+            .await
+            .unwrap();
+        assert_eq!(resp.status(), StatusCode::OK);
+        let enc = resp
+            .headers()
+            .get("content-encoding")
+            .map(|v| v.to_str().unwrap().to_owned());
+        assert_eq!(enc.as_deref(), encoding, "accept-encoding {accept:?}");
+        let header = |name: &str| resp.headers()[name].to_str().unwrap().to_owned();
+        assert_eq!(header("content-type"), "application/wasm");
+        assert_eq!(header("vary"), "accept-encoding");
+        assert_eq!(header("cache-control"), "no-cache");
+        let got = axum::body::to_bytes(resp.into_body(), 1 << 20)
+            .await
+            .unwrap();
+        assert_eq!(&got[..], body);
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

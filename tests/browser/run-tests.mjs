@@ -285,16 +285,18 @@ await test('game', async () => {
 // opened, a link preset set by a click (marked active, read back through the REST API),
 // an operator's raw and filtered palm in the hands table, the metrics table.
 await test('dashboard', async () => {
+  // Instructions through the REST API before the page opens: the server keeps them.
+  await reset();
   const { page, errors } = await open(context, `${PAGE}dashboard.html?token=${encodeURIComponent(TOKEN)}`, () => document.readyState === 'complete');
   await until('the dashboard to go live', () => page.evaluate(() => document.querySelector('#conn').textContent === 'live'), 10000);
   const row = await until('the robot row with live state', () => page.evaluate((id) => {
     const tr = [...document.querySelectorAll('#robots tbody tr')].find((r) => r.cells[0] && r.cells[0].textContent === id);
     return tr && tr.cells[3].textContent !== '-' ? tr.cells[3].textContent : null;
   }, ROBOT), 10000);
-  // The robot connected when the server started, long before this page: the server kept it.
+  // The instructions and the robot's moves came before this page: the server kept them.
   const log = await page.evaluate(() => document.querySelector('#events').textContent);
-  const robotOpened = log.split('\n').some((l) => ['"type":"session_open"', '"role":"robot"', '"name":"sim-1"'].every((k) => l.includes(k)));
-  check(robotOpened, `the robot's connection is not among the past events: ${log.slice(0, 400)}`);
+  const home = log.split('\n').some((l) => ['"type":"instruction"', '"robot":"sim-1"', '"op":"home"'].every((k) => l.includes(k)));
+  check(home, `the "home" instruction is not among the past events: ${log.slice(0, 400)}`);
   check(/"robot":"sim-1"[^\n]*"type":"robot_status"/.test(log), `no status change of the robot in the log: ${log.slice(0, 400)}`);
   const activePreset = (leg) => page.evaluate((l) => {
     const b = document.querySelector(`button[data-leg="${l}"].active`);
