@@ -21,7 +21,7 @@ use farhand_protocol::message::ByeReason;
 const CHANNELS: usize = 9;
 
 /// Frame decode error names, as `FrameError::name`.
-pub const FRAME_ERRORS: [&str; 10] = [
+pub const FRAME_ERRORS: [&str; 11] = [
     "too_short",
     "bad_magic",
     "unsupported_version",
@@ -32,6 +32,7 @@ pub const FRAME_ERRORS: [&str; 10] = [
     "malformed_payload",
     "oversized",
     "text_message",
+    "unsolicited",
 ];
 
 /// Upper bounds of the relay latency histogram, seconds.

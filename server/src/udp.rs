@@ -5,15 +5,23 @@
 //!   UdpSocket --recv_from--> demux by address --mpsc--> conn task (UdpIo) --send_to--> peer
 //! ```
 //!
-//! A new address gets a task only while the connection limit allows; datagrams for a
-//! peer whose queue is full are dropped (UDP semantics). Datagrams larger than a frame are
-//! read into a bounded buffer and reported as oversized.
+//! A new address gets a task only when its datagram is a hello (a frame that decodes, with
+//! the Hello as frame 0 of the control channel) and only while the connection limit allows.
+//! Anything else from an address without a session is counted (`farhand_frame_errors_total`
+//! by reason, `unsolicited` for a valid frame that is not a hello) and dropped without an
+//! answer: a source address on UDP can be forged, so an answer to garbage would make the
+//! server a reflector (a 7-byte datagram drew a 40-byte bye), and a task per forged address
+//! would hold connection slots, which WebSocket operators share, for the hello timeout.
+//! The answers a hello can draw (welcome, or a bye for a wrong token) are at most about
+//! twice its size. Datagrams for a peer whose queue is full are dropped (UDP semantics).
+//! Datagrams larger than a frame are read into a bounded buffer and reported as oversized.
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::Arc;
 
 use farhand_protocol::message::Role;
+use farhand_protocol::{Frame, Message, channel};
 use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 
@@ -88,6 +96,9 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
             peers.remove(&from);
         }
         peers.retain(|_, tx| !tx.is_closed());
+        if !opens_session(&hub, &msg) {
+            continue;
+        }
         let Some(slot) = ConnSlot::acquire(&hub) else {
             hub.metrics
                 .ws_refused
@@ -108,4 +119,30 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
             conn::run(hub, io, Role::Robot, Preauth::None, from.to_string()).await;
         });
     }
+}
+
+/// Whether a datagram from an address without a session may open one (see the module
+/// docs); counts why not.
+fn opens_session(hub: &Hub, msg: &Inbound) -> bool {
+    let why = match msg {
+        Inbound::Binary(bytes) => match Frame::decode(bytes) {
+            Ok(f)
+                if f.channel == channel::CONTROL
+                    && f.seq == 0
+                    && matches!(f.message, Message::Hello(_)) =>
+            {
+                return true;
+            }
+            Ok(_) => "unsolicited",
+            Err(e) => e.name(),
+        },
+        Inbound::Oversized(_) => "oversized",
+        Inbound::Text(_) | Inbound::Closed => "unsolicited",
+    };
+    hub.metrics.frame_error(why);
+    tracing::debug!(
+        reason = why,
+        "udp datagram from an address without a session dropped"
+    );
+    false
 }

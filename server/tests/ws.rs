@@ -473,15 +473,35 @@ async fn udp_robot_transport() {
         Frame::decode(&buf[..n]).unwrap().message
     }
     sock.connect(server_udp).await.unwrap();
-    // Garbage first: dropped by the handshake with a bye.
+    // From an address without a session, anything but a hello is counted and dropped
+    // unanswered (a forged source must not draw answers or hold connection slots).
+    let before = s.hub.connections.load(std::sync::atomic::Ordering::Relaxed);
     sock.send(b"garbage").await.unwrap();
-    assert!(matches!(
-        recv(&sock, &mut buf).await,
-        Message::Bye {
-            reason: ByeReason::ProtocolError,
-            ..
-        }
-    ));
+    sock.send(&Frame::new(channel::STATE, 0, Message::Heartbeat).to_bytes())
+        .await
+        .unwrap();
+    sock.send(&vec![0x46; 1500]).await.unwrap();
+    let answer = tokio::time::timeout(Duration::from_millis(500), sock.recv(&mut buf)).await;
+    assert!(
+        answer.is_err(),
+        "answered an unsolicited datagram: {answer:?}"
+    );
+    assert_eq!(s.hub.metrics.frame_errors("too_short"), 1, "the garbage");
+    assert_eq!(
+        s.hub.metrics.frame_errors("unsolicited"),
+        1,
+        "the heartbeat"
+    );
+    let all: u64 = farhand_server::metrics::FRAME_ERRORS
+        .iter()
+        .map(|r| s.hub.metrics.frame_errors(r))
+        .sum();
+    assert_eq!(all, 3, "the 1500 bytes of 0x46 are the third");
+    assert_eq!(
+        s.hub.connections.load(std::sync::atomic::Ordering::Relaxed),
+        before,
+        "no connection task for them"
+    );
     // A fresh socket: hello, welcome, state.
     let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
     sock.connect(server_udp).await.unwrap();
