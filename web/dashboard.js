@@ -78,7 +78,7 @@ function renderMetrics(m) {
     ["CRC failures", m.crc_failures],
     ["retransmitted / fitted / skipped (protocol sessions)", `${m.retransmissions ?? 0} / ${m.fitted_samples ?? 0} / ${m.skipped_samples ?? 0}`],
     ["relay latency p50 / p99 (bucket upper bound)", `${m.relay_latency_p50_le_s != null ? fmt(m.relay_latency_p50_le_s * 1e6, 0) + " µs" : "-"} / ${m.relay_latency_p99_le_s != null ? fmt(m.relay_latency_p99_le_s * 1e6, 0) + " µs" : "-"}`],
-    ["connections", m.connections],
+    ["connections (operators and robots / dashboards)", `${m.connections ?? 0} / ${m.dashboards ?? 0}`],
   ];
   $("#metrics tbody").innerHTML = rows.map(([k, v]) => `<tr><th>${k}</th><td>${esc(v)}</td></tr>`).join("");
 }

@@ -355,6 +355,7 @@ pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
         "relay_latency_p50_le_s": m.relay_latency.quantile_upper_bound(0.5),
         "relay_latency_p99_le_s": m.relay_latency.quantile_upper_bound(0.99),
         "connections": hub.connections.load(Relaxed),
+        "dashboards": hub.dashboard_connections.load(Relaxed),
         "sessions": hub.sessions(),
     })
 }

@@ -36,8 +36,15 @@ pub struct ServerConfig {
     pub link_operator: String,
     /// Link preset applied to the robot leg at start.
     pub link_robot: String,
-    /// Most simultaneous WebSocket/UDP sessions.
+    /// Most simultaneous operator and robot sessions (WebSocket and UDP).
     pub max_connections: usize,
+    /// Most simultaneous dashboards, counted apart so that read-only pages (which need no
+    /// token) can never take the sessions' places.
+    pub max_dashboards: usize,
+    /// Most WebSocket connections from one IP address that have not yet sent an accepted
+    /// Hello (those that came without a valid token in the URL): one host cannot hold all
+    /// the session places with connections that never authenticate.
+    pub max_pending_per_ip: usize,
     /// Sustained frames per second one peer may send.
     pub max_msgs_per_sec: f64,
     /// Burst of frames one peer may send above the sustained rate.
@@ -102,6 +109,8 @@ impl Default for ServerConfig {
             link_operator: "lan".to_string(),
             link_robot: "lan".to_string(),
             max_connections: 64,
+            max_dashboards: 16,
+            max_pending_per_ip: 8,
             max_msgs_per_sec: 400.0,
             max_msgs_burst: 200.0,
             hello_timeout_ms: 5_000,
@@ -189,6 +198,15 @@ impl ServerConfig {
                 "max_connections must be in 1..=100000, got {}",
                 self.max_connections
             ));
+        }
+        if self.max_dashboards == 0 || self.max_dashboards > 10_000 {
+            return bad(format!(
+                "max_dashboards must be in 1..=10000, got {}",
+                self.max_dashboards
+            ));
+        }
+        if self.max_pending_per_ip == 0 {
+            return bad("max_pending_per_ip must be at least 1".into());
         }
         if !(self.max_msgs_per_sec >= 1.0 && self.max_msgs_burst >= 1.0) {
             return bad("max_msgs_per_sec and max_msgs_burst must be at least 1".into());

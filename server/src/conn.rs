@@ -20,6 +20,7 @@
 //! WebSocket (TCP does not corrupt) it closes the peer with a protocol `Bye`.
 
 use std::sync::Arc;
+use std::sync::atomic::AtomicUsize;
 use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 
@@ -76,26 +77,52 @@ pub enum Preauth {
     None,
 }
 
-/// Decrements the connection count when dropped.
+/// A place in one of the connection pools; gives it back when dropped.
 #[derive(Debug)]
-pub struct ConnSlot(Arc<Hub>);
+pub struct ConnSlot {
+    hub: Arc<Hub>,
+    dashboard: bool,
+}
 
 impl ConnSlot {
-    /// Takes a slot, or `None` when the server is full.
+    /// Takes an operator or robot place, or `None` when all
+    /// [`crate::config::ServerConfig::max_connections`] are taken.
     pub fn acquire(hub: &Arc<Hub>) -> Option<ConnSlot> {
-        let n = hub.connections.fetch_add(1, Relaxed);
-        if n >= hub.config.max_connections {
-            hub.connections.fetch_sub(1, Relaxed);
-            None
+        Self::take(hub, false)
+    }
+
+    /// Takes a dashboard place (a pool of its own, so open read-only pages never take a
+    /// session's), or `None` when all `max_dashboards` are taken.
+    pub fn acquire_dashboard(hub: &Arc<Hub>) -> Option<ConnSlot> {
+        Self::take(hub, true)
+    }
+
+    fn take(hub: &Arc<Hub>, dashboard: bool) -> Option<ConnSlot> {
+        let (count, max) = Self::pool(hub, dashboard);
+        if count.fetch_add(1, Relaxed) >= max {
+            count.fetch_sub(1, Relaxed);
+            return None;
+        }
+        Some(ConnSlot {
+            hub: hub.clone(),
+            dashboard,
+        })
+    }
+
+    fn pool(hub: &Hub, dashboard: bool) -> (&AtomicUsize, usize) {
+        if dashboard {
+            (&hub.dashboard_connections, hub.config.max_dashboards)
         } else {
-            Some(ConnSlot(hub.clone()))
+            (&hub.connections, hub.config.max_connections)
         }
     }
 }
 
 impl Drop for ConnSlot {
     fn drop(&mut self) {
-        self.0.connections.fetch_sub(1, Relaxed);
+        Self::pool(&self.hub, self.dashboard)
+            .0
+            .fetch_sub(1, Relaxed);
     }
 }
 
@@ -480,6 +507,7 @@ pub async fn run<I: PeerIo>(
     mut io: I,
     endpoint: Role,
     preauth: Preauth,
+    pending: Option<crate::hub::PendingHello>,
     remote: String,
 ) {
     let leg = if endpoint == Role::Robot {
@@ -487,7 +515,10 @@ pub async fn run<I: PeerIo>(
     } else {
         Leg::Operator
     };
-    let (hello, hello_bytes) = match handshake(&hub, &mut io, endpoint, preauth).await {
+    let handshake = handshake(&hub, &mut io, endpoint, preauth).await;
+    // Authenticated (or refused): no longer a pending hello of its address.
+    drop(pending);
+    let (hello, hello_bytes) = match handshake {
         Ok(h) => h,
         Err((ByeReason::Normal, _)) => return,
         Err((reason, text)) => {

@@ -11,7 +11,7 @@
 //! `.await` while it is held). Every peer has two queues: `urgent` (stop, pause, close)
 //! is always drained before `normal`, so a safety command is never stuck behind motion.
 
-use std::collections::{BTreeMap, HashSet};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering::Relaxed};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
@@ -302,14 +302,42 @@ pub struct Hub {
     /// Clock origin for frame timestamps.
     pub epoch: Instant,
     next_session: AtomicU64,
-    /// Open connections (WebSocket and UDP peers).
+    /// Open operator and robot connections (WebSocket and UDP peers).
     pub connections: AtomicUsize,
+    /// Open dashboard connections.
+    pub dashboard_connections: AtomicUsize,
+    /// WebSocket connections per IP address still waiting for an accepted Hello.
+    pending_hellos: Mutex<HashMap<std::net::IpAddr, usize>>,
     inner: Mutex<Inner>,
     links: [watch::Sender<LinkParams>; 2],
     dashboards: broadcast::Sender<Arc<str>>,
     recent: Mutex<std::collections::VecDeque<Arc<str>>>,
     shutdown: watch::Sender<bool>,
     games: Mutex<BTreeMap<String, GameSlot>>,
+}
+
+/// One connection from an IP address still waiting for an accepted Hello
+/// ([`Hub::pending_hello`]).
+#[derive(Debug)]
+pub struct PendingHello {
+    hub: Arc<Hub>,
+    ip: std::net::IpAddr,
+}
+
+impl Drop for PendingHello {
+    fn drop(&mut self) {
+        let mut p = self
+            .hub
+            .pending_hellos
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        if let Some(n) = p.get_mut(&self.ip) {
+            *n = n.saturating_sub(1);
+            if *n == 0 {
+                p.remove(&self.ip);
+            }
+        }
+    }
 }
 
 /// Most finished rounds kept per robot.
@@ -339,6 +367,8 @@ impl Hub {
             epoch: Instant::now(),
             next_session: AtomicU64::new(1),
             connections: AtomicUsize::new(0),
+            dashboard_connections: AtomicUsize::new(0),
+            pending_hellos: Mutex::new(HashMap::new()),
             inner: Mutex::new(Inner::default()),
             links: [watch::channel(op).0, watch::channel(rb).0],
             dashboards: broadcast::channel(DASHBOARD_EVENTS).0,
@@ -497,6 +527,25 @@ impl Hub {
         if self.dashboards.receiver_count() > 0 {
             let _ = self.dashboards.send(Arc::from(v.to_string()));
         }
+    }
+
+    /// Counts a WebSocket connection from `ip` that has not yet sent an accepted Hello, or
+    /// `None` when `ip` already has [`ServerConfig::max_pending_per_ip`] of them. The count
+    /// falls when the guard is dropped (the Hello accepted, or the connection gone).
+    pub fn pending_hello(self: &Arc<Self>, ip: std::net::IpAddr) -> Option<PendingHello> {
+        let mut p = self
+            .pending_hellos
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        let n = p.entry(ip).or_insert(0);
+        if *n >= self.config.max_pending_per_ip {
+            return None;
+        }
+        *n += 1;
+        Some(PendingHello {
+            hub: self.clone(),
+            ip,
+        })
     }
 
     /// Subscribes to the shutdown signal.

@@ -133,7 +133,9 @@ pub async fn run(
         h.begin_shutdown();
         // Give sessions their byes before the listener stops.
         let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
-        while h.connections.load(Relaxed) > 0 && tokio::time::Instant::now() < deadline {
+        while h.connections.load(Relaxed) + h.dashboard_connections.load(Relaxed) > 0
+            && tokio::time::Instant::now() < deadline
+        {
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
         let _ = done_tx.send(());

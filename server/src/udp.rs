@@ -116,7 +116,8 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
         let hub = hub.clone();
         tokio::spawn(async move {
             let _slot = slot;
-            conn::run(hub, io, Role::Robot, Preauth::None, from.to_string()).await;
+            // Only a hello opens a UDP session, and it is judged at once: no pending count.
+            conn::run(hub, io, Role::Robot, Preauth::None, None, from.to_string()).await;
         });
     }
 }

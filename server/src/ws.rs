@@ -138,18 +138,38 @@ fn remote_addr(r: Option<Extension<ConnectInfo<SocketAddr>>>) -> String {
     )
 }
 
+fn remote_ip(r: &Option<Extension<ConnectInfo<SocketAddr>>>) -> Option<std::net::IpAddr> {
+    r.as_ref().map(|Extension(ConnectInfo(a))| a.ip())
+}
+
 fn upgrade(
     hub: Arc<Hub>,
     ws: WebSocketUpgrade,
     headers: HeaderMap,
     query: TokenQuery,
-    remote: String,
+    remote: Option<Extension<ConnectInfo<SocketAddr>>>,
     role: Role,
 ) -> Response {
     let preauth = match check_upgrade(&hub, &headers, &query) {
         Ok(p) => p,
         Err(e) => return e.into_response(),
     };
+    // Without a valid token in the URL the connection must still authenticate with its
+    // Hello; until then it counts against its address's pending limit.
+    let pending = match (preauth, remote_ip(&remote)) {
+        (Preauth::None, Some(ip)) => match hub.pending_hello(ip) {
+            Some(p) => Some(p),
+            None => {
+                hub.metrics.ws_refused.fetch_add(1, Relaxed);
+                return json_error(
+                    StatusCode::TOO_MANY_REQUESTS,
+                    "too many connections from this address waiting for their hello",
+                );
+            }
+        },
+        _ => None,
+    };
+    let remote = remote_addr(remote);
     let slot = ConnSlot::acquire(&hub);
     ws.read_buffer_size(WS_READ_BUFFER)
         .max_message_size(WS_MESSAGE_LIMIT)
@@ -161,7 +181,7 @@ fn upgrade(
                 conn::bye(&hub, &mut io, ByeReason::TooMany, "too many connections").await;
                 return;
             };
-            conn::run(hub, io, role, preauth, remote).await;
+            conn::run(hub, io, role, preauth, pending, remote).await;
         })
 }
 
@@ -173,7 +193,6 @@ pub async fn operator(
     Query(q): Query<TokenQuery>,
     ws: WebSocketUpgrade,
 ) -> Response {
-    let remote = remote_addr(remote);
     upgrade(hub, ws, headers, q, remote, Role::Operator)
 }
 
@@ -185,7 +204,6 @@ pub async fn robot(
     Query(q): Query<TokenQuery>,
     ws: WebSocketUpgrade,
 ) -> Response {
-    let remote = remote_addr(remote);
     upgrade(hub, ws, headers, q, remote, Role::Robot)
 }
 
@@ -203,9 +221,9 @@ pub async fn dashboard(
         hub.metrics.ws_refused.fetch_add(1, Relaxed);
         return json_error(StatusCode::FORBIDDEN, "origin not allowed");
     }
-    let Some(slot) = ConnSlot::acquire(&hub) else {
+    let Some(slot) = ConnSlot::acquire_dashboard(&hub) else {
         hub.metrics.ws_refused.fetch_add(1, Relaxed);
-        return json_error(StatusCode::SERVICE_UNAVAILABLE, "too many connections");
+        return json_error(StatusCode::SERVICE_UNAVAILABLE, "too many dashboards");
     };
     ws.read_buffer_size(WS_READ_BUFFER)
         .max_message_size(WS_MESSAGE_LIMIT)

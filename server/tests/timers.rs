@@ -61,6 +61,7 @@ fn spawn(
         io,
         Role::Operator,
         Preauth::None,
+        None,
         "mock".into(),
     ));
     (in_tx, out_rx)

@@ -578,3 +578,80 @@ async fn udp_robot_transport() {
     ));
     s.shutdown().await;
 }
+
+/// One address cannot hold the session places with connections that never authenticate,
+/// and dashboards (read-only, no token needed) have a pool of their own.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unauthenticated_connections_and_dashboards_cannot_take_the_sessions_places() {
+    let mut cfg = common::config(false);
+    cfg.max_pending_per_ip = 2;
+    cfg.max_dashboards = 2;
+    cfg.max_connections = 4;
+    let s = common::start(cfg).await;
+    let refused = |r: Result<common::Ws, tokio_tungstenite::tungstenite::Error>| match r {
+        Err(tokio_tungstenite::tungstenite::Error::Http(resp)) => resp.status().as_u16(),
+        Err(e) => panic!("expected an HTTP refusal, got {e}"),
+        Ok(_) => 0,
+    };
+    // Two connections that say nothing; the third from the same address is refused.
+    let mut idle1 = Peer::connect(&s.url("/ws/operator")).await;
+    let _idle2 = Peer::connect(&s.url("/ws/robot")).await;
+    assert_eq!(
+        refused(common::connect_raw(&s.url("/ws/operator"), None).await),
+        429
+    );
+    // With the token in the URL a connection is not pending: accepted.
+    let ws = common::connect_raw(&format!("{}?token={TOKEN}", s.url("/ws/operator")), None)
+        .await
+        .expect("a connection with the token");
+    let mut good = Peer::from_ws(ws);
+    assert!(matches!(
+        good.hello(Role::Operator, "", "good").await,
+        Message::Welcome(_)
+    ));
+    // A pending one that authenticates frees its address's place.
+    assert!(matches!(
+        idle1.hello(Role::Operator, TOKEN, "late").await,
+        Message::Welcome(_)
+    ));
+    let _idle3 = Peer::connect(&s.url("/ws/operator")).await;
+    assert_eq!(
+        refused(common::connect_raw(&s.url("/ws/operator"), None).await),
+        429
+    );
+
+    // Dashboards: two open, the third refused; operator places are untouched.
+    let _d1 = common::connect_raw(&s.url("/ws/dashboard"), None)
+        .await
+        .unwrap();
+    let _d2 = common::connect_raw(&s.url("/ws/dashboard"), None)
+        .await
+        .unwrap();
+    assert_eq!(
+        refused(common::connect_raw(&s.url("/ws/dashboard"), None).await),
+        503
+    );
+    assert_eq!(
+        s.hub
+            .dashboard_connections
+            .load(std::sync::atomic::Ordering::Relaxed),
+        2
+    );
+    // Sessions: good, late, and the two silent ones hold 4 of 4 places; the dashboards none.
+    assert_eq!(
+        s.hub.connections.load(std::sync::atomic::Ordering::Relaxed),
+        4
+    );
+    still_served_or_idle(&mut good).await;
+    s.shutdown().await;
+}
+
+/// The operator's session is alive (no bye) for a second.
+async fn still_served_or_idle(p: &mut Peer) {
+    assert!(
+        p.wait_for(1.0, |m| matches!(m, Message::Bye { .. }))
+            .await
+            .is_none(),
+        "the authenticated operator was closed"
+    );
+}
