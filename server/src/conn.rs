@@ -771,6 +771,7 @@ async fn drive<I: PeerIo>(
                 if let Some(rtt) = conn.wire.session().srtt_us() {
                     hub.set_rtt(session, Duration::from_micros(rtt));
                 }
+                hub.set_motion_stride(session, conn.pacer.stride());
                 // Every peer gets the link figures once a second (for operators: the
                 // page's link quality; for all: a keepalive).
                 let stats = conn.wire.session().link_stats((conn.tally.bytes * 8) as f32);

@@ -181,6 +181,8 @@ struct SessionEntry {
     /// Set when the connection dropped; the session may be resumed until then + grace.
     detached_at: Option<Instant>,
     rtt: Option<Duration>,
+    /// A robot connection's motion pacing: every n-th target sent (1: all).
+    motion_stride: u32,
 }
 
 #[derive(Debug, Default)]
@@ -240,6 +242,11 @@ pub struct SessionView {
     pub detached: bool,
     /// Frames waiting in its outbound queue.
     pub queue_depth: usize,
+    /// Smoothed round-trip time, milliseconds (including the peer's ack delay), once
+    /// measured.
+    pub rtt_ms: Option<f64>,
+    /// Robots: the motion pacer sends every n-th target (1: all of them).
+    pub motion_stride: Option<u32>,
 }
 
 /// What `register` hands back.
@@ -632,6 +639,7 @@ impl Hub {
                     opened: now,
                     detached_at: None,
                     rtt: None,
+                    motion_stride: 1,
                 },
             );
             drop(inner);
@@ -671,6 +679,7 @@ impl Hub {
                 opened: now,
                 detached_at: None,
                 rtt: None,
+                motion_stride: 1,
             },
         );
         drop(inner);
@@ -939,6 +948,13 @@ impl Hub {
         }
     }
 
+    /// Records a robot connection's motion pacing (see [`SessionView::motion_stride`]).
+    pub fn set_motion_stride(&self, session: u64, stride: u32) {
+        if let Some(s) = self.lock().sessions.get_mut(&session) {
+            s.motion_stride = stride;
+        }
+    }
+
     /// Whether a robot with this id is connected.
     pub fn has_robot(&self, id: &str) -> bool {
         self.lock().robots.contains_key(id)
@@ -1000,6 +1016,8 @@ impl Hub {
                 age_s: now.duration_since(s.opened).as_secs_f64(),
                 detached: s.detached_at.is_some(),
                 queue_depth: s.tx.as_ref().map_or(0, PeerTx::depth),
+                rtt_ms: s.rtt.map(|r| r.as_secs_f64() * 1e3),
+                motion_stride: (s.role == Role::Robot).then_some(s.motion_stride),
             })
             .collect()
     }
@@ -1037,6 +1055,7 @@ impl Hub {
                 opened: Instant::now(),
                 detached_at: None,
                 rtt: None,
+                motion_stride: 1,
             },
         );
         session

@@ -121,10 +121,25 @@ async fn claim_watch_and_state_fan_out() {
     // Sessions are listed with their roles.
     let sessions = s.hub.sessions();
     assert_eq!(sessions.iter().filter(|x| x.role == "operator").count(), 2);
+    let robot = sessions
+        .iter()
+        .find(|x| x.role == "robot" && x.name == "sim-1")
+        .expect("the robot's session");
+    // After more than a second: the link figures the dashboard shows.
+    assert_eq!(
+        robot.motion_stride,
+        Some(1),
+        "a loopback robot is not paced"
+    );
+    assert!(
+        robot.rtt_ms.is_some_and(|r| r > 0.0 && r < 1000.0),
+        "{robot:?}"
+    );
     assert!(
         sessions
             .iter()
-            .any(|x| x.role == "robot" && x.name == "sim-1")
+            .filter(|x| x.role == "operator")
+            .all(|x| x.motion_stride.is_none())
     );
     s.shutdown().await;
 }
