@@ -56,8 +56,8 @@ function renderLink() {
     const active = (link.active || {})[leg];
     const btns = PRESETS.map((name) => `<button data-leg="${leg}" data-preset="${name}" class="${active === name ? "active" : ""}">${name}</button>`).join("");
     const desc = `loss ${fmt((p.loss || 0) * 100, 1)}% burst ${fmt(p.burst, 1)} corrupt ${fmt((p.corrupt || 0) * 100, 1)}% ` +
-      `delay ${fmt(p.delay_ms, 0)}±${fmt(p.jitter_ms, 0)} ms reorder ${fmt((p.reorder || 0) * 100, 1)}% dup ${fmt((p.duplicate || 0) * 100, 1)}% ` +
-      `rate ${p.rate_bps ? fmt(p.rate_bps / 1000, 0) + " kb/s" : "unlimited"}`;
+      `delay ${fmt(p.delay_ms, p.delay_ms < 10 ? 1 : 0)}±${fmt(p.jitter_ms, p.jitter_ms < 10 ? 1 : 0)} ms reorder ${fmt((p.reorder || 0) * 100, 1)}% dup ${fmt((p.duplicate || 0) * 100, 1)}% ` +
+      `rate ${!p.rate_bps ? "unlimited" : p.rate_bps >= 1e6 ? fmt(p.rate_bps / 1e6, 0) + " Mb/s" : fmt(p.rate_bps / 1000, 0) + " kb/s"}`;
     return `<div class="leg"><b>${leg}</b> ${btns} <code>${esc(active || "custom")}: ${desc}</code></div>`;
   }).join("");
   $("#legs").innerHTML = html;
