@@ -21,7 +21,7 @@ use crate::calib::{CalibState, Calibration};
 use crate::camera::{Orbit, on_plane};
 use crate::hand::{self, Cue, RateGate, Replay};
 use crate::link::{Link, LinkConfig, LinkEvent, Phase};
-use crate::scene::{self, Instance, Placement, SceneInput};
+use crate::scene::{self, Instance, Lamp, Placement, SceneInput};
 use crate::transcript::{Transcript, TranscriptError, Transcripts};
 
 /// Display mode.
@@ -146,6 +146,8 @@ pub struct Status {
     pub replaying: bool,
     /// Last error shown to the operator.
     pub error: Option<String>,
+    /// The status lamp beside the robot (what a headset operator sees of all this).
+    pub lamp: Lamp,
 }
 
 /// `[op, dir, val, unit]` as text.
@@ -188,6 +190,8 @@ pub struct App {
     heard: Option<String>,
     gesture: Option<(String, f32)>,
     feedback: Option<Feedback>,
+    /// When the feedback arrived (the tick's time), for the lamp.
+    feedback_at: Option<u64>,
     cue: Option<Cue>,
     desktop: DesktopHand,
     replay: Option<(Replay, u64)>,
@@ -224,6 +228,7 @@ impl App {
             heard: None,
             gesture: None,
             feedback: None,
+            feedback_at: None,
             cue: None,
             desktop: DesktopHand {
                 pos: placement.to_client(Vec3::new(0.45, 0.0, 0.30)),
@@ -301,7 +306,10 @@ impl App {
                 }
                 self.robot = Some(s);
             }
-            Message::Feedback(f) => self.feedback = Some(f),
+            Message::Feedback(f) => {
+                self.feedback = Some(f);
+                self.feedback_at = self.last_tick;
+            }
             Message::GestureText(g) => self.gesture = Some((g.label, g.confidence)),
             Message::CalibrationResult(r) => {
                 if let Some(p) =
@@ -524,8 +532,25 @@ impl App {
             ghost,
             tool_collision: self.robot.as_ref().is_some_and(|r| r.flags.collision),
             show_room: self.mode != Mode::ImmersiveAr,
+            lamp: self.lamp(),
         };
         scene::build(&input, out);
+    }
+
+    /// The status lamp's state now.
+    fn lamp(&self) -> Lamp {
+        let st = self.link.status();
+        let not_understood = self.feedback.as_ref().is_some_and(|f| !f.understood)
+            && self
+                .feedback_at
+                .zip(self.last_tick)
+                .is_some_and(|(at, now)| now.saturating_sub(at) < scene::NOT_UNDERSTOOD_SHOWN_US);
+        Lamp::of(
+            st.connected,
+            st.controller,
+            self.robot.as_ref().map(|r| &r.flags),
+            not_understood,
+        )
     }
 
     fn rtt_ms(&self) -> Option<f32> {
@@ -602,6 +627,7 @@ impl App {
             driving: self.desktop.driving,
             replaying: self.replay.is_some(),
             error: self.error.clone(),
+            lamp: self.lamp(),
         }
     }
 }

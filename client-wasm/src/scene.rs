@@ -275,6 +275,87 @@ pub struct SceneInput<'a> {
     pub tool_collision: bool,
     /// Draw the floor and table (off in AR: the real room shows through).
     pub show_room: bool,
+    /// The status lamp beside the robot.
+    pub lamp: Lamp,
+}
+
+/// The status lamp on a post beside the robot: what an operator in a headset, who cannot
+/// see the page's panel, needs at a glance. One state at a time, the most urgent first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Lamp {
+    /// No session (connecting or reconnecting): the lamp is dark.
+    Offline,
+    /// The robot stopped on a fault (e-stop, error, collision): red.
+    Fault,
+    /// The last instruction was not understood (for [`NOT_UNDERSTOOD_SHOWN_US`]): violet.
+    NotUnderstood,
+    /// The robot holds: dead-man tripped (no fresh hand data) or paused: amber.
+    Holding,
+    /// Another session controls the robot; this one watches: white.
+    Watching,
+    /// The robot follows the hand: green.
+    Following,
+    /// Connected and in control, not following (idle or moving on an instruction): blue.
+    Ready,
+}
+
+/// How long the lamp shows a "not understood" feedback, microseconds.
+pub const NOT_UNDERSTOOD_SHOWN_US: u64 = 2_000_000;
+
+impl Lamp {
+    /// The lamp's state from the link and the robot's latest flags; `not_understood`: a
+    /// feedback that understood nothing arrived within [`NOT_UNDERSTOOD_SHOWN_US`].
+    pub fn of(
+        connected: bool,
+        controller: bool,
+        flags: Option<&farhand_protocol::message::StatusFlags>,
+        not_understood: bool,
+    ) -> Lamp {
+        if !connected {
+            return Lamp::Offline;
+        }
+        let f = flags.copied().unwrap_or_default();
+        if f.estop || f.error || f.collision {
+            Lamp::Fault
+        } else if not_understood {
+            Lamp::NotUnderstood
+        } else if f.deadman || f.paused {
+            Lamp::Holding
+        } else if !controller {
+            Lamp::Watching
+        } else if f.following {
+            Lamp::Following
+        } else {
+            Lamp::Ready
+        }
+    }
+
+    /// The lamp's colour.
+    pub fn color(self) -> [f32; 4] {
+        match self {
+            Lamp::Offline => [0.12, 0.12, 0.13, 1.0],
+            Lamp::Fault => [1.0, 0.08, 0.05, 1.0],
+            Lamp::NotUnderstood => [0.7, 0.2, 1.0, 1.0],
+            Lamp::Holding => [1.0, 0.65, 0.0, 1.0],
+            Lamp::Watching => [0.95, 0.95, 0.95, 1.0],
+            Lamp::Following => [0.1, 0.95, 0.2, 1.0],
+            Lamp::Ready => [0.15, 0.45, 1.0, 1.0],
+        }
+    }
+}
+
+/// Where the lamp stands, base frame: beside the base on the operator's right of the robot,
+/// clear of the plates and of the arm's usual reach, at about the height of its shoulder.
+pub const LAMP_BASE: [f32; 3] = [-0.12, -0.32, 0.0];
+/// Height of the lamp's post, metres.
+pub const LAMP_POST_M: f32 = 0.32;
+/// Radius of the lamp, metres.
+pub const LAMP_RADIUS_M: f32 = 0.025;
+
+/// The lamp's centre, client space.
+pub fn lamp_center(pl: &Placement) -> Vec3 {
+    pl.to_client(Vec3::from_array(LAMP_BASE) + Vec3::Z * (LAMP_POST_M + LAMP_RADIUS_M))
 }
 
 /// Colours used by the scene.
@@ -299,6 +380,8 @@ pub mod colors {
     pub const GHOST: [f32; 4] = [0.4, 0.8, 1.0, 0.35];
     /// Contact highlight.
     pub const CONTACT: [f32; 4] = [1.0, 0.1, 0.1, 1.0];
+    /// The status lamp's post.
+    pub const POST: [f32; 4] = [0.42, 0.43, 0.46, 1.0];
 }
 
 fn segment(a: Vec3, b: Vec3, radius: f32) -> Option<Mat4> {
@@ -449,6 +532,21 @@ pub fn build(input: &SceneInput<'_>, out: &mut Vec<Instance>) {
             });
         }
     }
+    // The status lamp on its post.
+    let foot = Vec3::from_array(LAMP_BASE);
+    let top = foot + Vec3::Z * LAMP_POST_M;
+    if let Some(m) = segment(pl.to_client(foot), pl.to_client(top), 0.006) {
+        out.push(Instance {
+            mesh: Mesh::Cylinder,
+            model: m,
+            color: colors::POST,
+        });
+    }
+    out.push(Instance {
+        mesh: Mesh::Sphere,
+        model: sphere(lamp_center(pl), LAMP_RADIUS_M),
+        color: input.lamp.color(),
+    });
     // Paths.
     path(out, pl, input.commanded, 0.003, colors::COMMANDED);
     path(out, pl, input.actual, 0.003, colors::ACTUAL);
@@ -533,6 +631,116 @@ mod tests {
             ghost: None,
             tool_collision: false,
             show_room: true,
+            lamp: Lamp::Ready,
+        }
+    }
+
+    #[test]
+    fn the_lamp_shows_the_most_urgent_state() {
+        use farhand_protocol::message::StatusFlags;
+        let flags = |f: fn(&mut StatusFlags)| {
+            let mut s = StatusFlags::default();
+            f(&mut s);
+            s
+        };
+        let following = flags(|f| f.following = true);
+        let deadman = flags(|f| {
+            f.following = true;
+            f.deadman = true;
+        });
+        let estop = flags(|f| {
+            f.estop = true;
+            f.paused = true;
+        });
+        for (connected, controller, f, not_understood, want) in [
+            (false, true, Some(estop), true, Lamp::Offline),
+            (true, true, Some(estop), true, Lamp::Fault),
+            (
+                true,
+                false,
+                Some(flags(|f| f.collision = true)),
+                false,
+                Lamp::Fault,
+            ),
+            (true, true, Some(deadman), true, Lamp::NotUnderstood),
+            (true, true, Some(deadman), false, Lamp::Holding),
+            (
+                true,
+                true,
+                Some(flags(|f| f.paused = true)),
+                false,
+                Lamp::Holding,
+            ),
+            (true, false, Some(following), false, Lamp::Watching),
+            (true, true, Some(following), false, Lamp::Following),
+            (
+                true,
+                true,
+                Some(flags(|f| f.moving = true)),
+                false,
+                Lamp::Ready,
+            ),
+            (true, true, None, false, Lamp::Ready),
+        ] {
+            assert_eq!(
+                Lamp::of(connected, controller, f.as_ref(), not_understood),
+                want,
+                "{connected} {controller} {f:?} {not_understood}"
+            );
+        }
+        let all = [
+            Lamp::Offline,
+            Lamp::Fault,
+            Lamp::NotUnderstood,
+            Lamp::Holding,
+            Lamp::Watching,
+            Lamp::Following,
+            Lamp::Ready,
+        ];
+        for (i, a) in all.iter().enumerate() {
+            for b in &all[i + 1..] {
+                assert_ne!(a.color(), b.color(), "{a:?} and {b:?} look alike");
+            }
+        }
+    }
+
+    #[test]
+    fn the_lamp_is_drawn_in_its_state_clear_of_the_arm_and_plates() {
+        let arm = arm();
+        let pl = Placement::default();
+        let mut out = Vec::new();
+        for lamp in [Lamp::Holding, Lamp::Following] {
+            let inp = SceneInput {
+                lamp,
+                ..input(&arm, &pl, &[])
+            };
+            build(&inp, &mut out);
+            let lit: Vec<_> = out.iter().filter(|i| i.color == lamp.color()).collect();
+            assert_eq!(lit.len(), 1, "{lamp:?}");
+            let c = lit[0].model.w_axis.truncate();
+            assert!((c - lamp_center(&pl)).length() < 1e-6);
+        }
+        // Clear of the arm at home and of every plate's footprint.
+        let links = arm.link_transforms(&[0.0; 6]);
+        let c = Vec3::from_array(LAMP_BASE) + Vec3::Z * (LAMP_POST_M + LAMP_RADIUS_M);
+        for (link, t) in arm.links.iter().zip(&links) {
+            for v in &link.visuals {
+                let (a, b, r) = capsule(*t * v.origin, &v.shape);
+                assert!(
+                    point_segment_distance(c, a, b) > r + LAMP_RADIUS_M + 0.05,
+                    "the lamp touches {}",
+                    link.name
+                );
+            }
+        }
+        for p in task_plates() {
+            let span = |k: usize| {
+                let v = p.outline.iter().map(|c| c[k] as f32);
+                let lo = v.clone().fold(f32::INFINITY, f32::min);
+                lo..=v.fold(f32::NEG_INFINITY, f32::max)
+            };
+            let inside = span(0).contains(&LAMP_BASE[0]) && span(1).contains(&LAMP_BASE[1]);
+            assert!(!inside, "the lamp stands on plate {}", p.name);
         }
     }
 

@@ -117,6 +117,11 @@ await test('typed', async () => {
     throw new Error(`${e.message}; feedback ${JSON.stringify(fb)}; robot ${JSON.stringify(await robot())}; page ${JSON.stringify(await page.evaluate(() => window.farhand.status()))}`);
   }).then(() => settled());
   await screenshot(page, 'desktop-after-move.png');
+  // Words it cannot act on: the lamp shows "not understood" for two seconds, then ready.
+  await page.fill('#say-text', 'blorp the frobnicator');
+  await page.press('#say-text', 'Enter');
+  await until('the lamp to show not understood', () => page.evaluate(() => window.farhand.status().lamp === 'not_understood' || null), 10000);
+  await until('the lamp back to ready', () => page.evaluate(() => window.farhand.status().lamp === 'ready' || null), 5000);
   await page.close();
   const d = after.map((c, i) => c - before[i]);
   check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
@@ -149,11 +154,15 @@ async function immersive(mode, shot) {
   const { file, png } = await screenshot(page, shot);
   const [left, right] = await robotPixels(page, png, [[0, 0, 0.5, 1], [0.5, 0, 1, 1]]);
   check(left > 300 && right > 300, `robot pixels per eye: left ${left}, right ${right} (${file})`);
-  // Follow mode, then the hand path.
+  // Follow mode, then the hand path. The lamp beside the robot (all a headset operator
+  // sees of the panel) turns from ready to following.
+  const lampBefore = await page.evaluate(() => window.farhand.status().lamp);
+  check(lampBefore === 'ready', `lamp ${lampBefore} before following`);
   await page.evaluate(() => window.farhand.say('follow'));
   await until('follow mode', async () => (await robot()).status === 'following', 10000).catch(async (e) => {
     throw new Error(`${e.message}; robot ${JSON.stringify(await robot())}; page ${JSON.stringify(await page.evaluate(() => window.farhand.status()))}`);
   });
+  await until('the lamp to show following', () => page.evaluate(() => window.farhand.status().lamp === 'following' || null), 5000);
   const start = await settled(600);
   const path = [];
   for (let i = 1; i <= 20; i++) path.push({ x: 0.005 * i, y: 1.2 + 0.0025 * i, z: -0.4 });
@@ -188,6 +197,7 @@ await test('reconnect', async () => {
   const dropped = proxy.dropAll();
   check(dropped > 0, 'no socket to drop');
   await until('the page to notice the drop', () => page.evaluate(() => !window.farhand.status().connected), 5000, 20);
+  const lampOffline = await page.evaluate(() => window.farhand.status().lamp);
   const s1 = await until('reconnect and resumed claim', () => page.evaluate(() => {
     const s = window.farhand.status();
     return s.connected && s.controller && s.link.connects >= 2 ? s : null;
@@ -205,7 +215,8 @@ await test('reconnect', async () => {
   const sockErrors = errors.filter((e) => !/WebSocket/.test(e));
   check(sockErrors.length === 0, `console errors: ${JSON.stringify(sockErrors)}`);
   check(s1.robot === ROBOT, `robot after reconnect: ${s1.robot}`);
-  return `connects ${s0.link.connects} -> ${s1.link.connects}, resumed ${s1.link.resumes}, feedback "${fb.text}"`;
+  check(lampOffline === 'offline', `lamp ${lampOffline} while disconnected`);
+  return `lamp offline while disconnected, connects ${s0.link.connects} -> ${s1.link.connects}, resumed ${s1.link.resumes}, feedback "${fb.text}"`;
 });
 
 // Calibration (the paper's coordinate registration): the four corners are recorded with the
