@@ -13,7 +13,7 @@ use std::collections::VecDeque;
 
 use farhand_protocol::Message;
 use farhand_protocol::channel;
-use farhand_protocol::message::{Feedback, Hand, HandFrame, Instruction, RobotState};
+use farhand_protocol::message::{Feedback, Hand, HandFrame, Instruction, Op, RobotState};
 use glam::{Vec2, Vec3};
 
 use crate::arm::ArmModel;
@@ -58,6 +58,10 @@ pub const GHOST_RTT_MS: f32 = 80.0;
 pub const HAND_RATE_HZ: f32 = 60.0;
 /// Desktop hand speed under the keyboard, metres per second.
 pub const KEY_SPEED: f32 = 0.25;
+/// A left fingertip this close to the status lamp's surface touches it, metres.
+pub const LAMP_TOUCH_M: f32 = 0.015;
+/// ... and must move this far from it before the next touch counts, metres.
+pub const LAMP_RELEASE_M: f32 = 0.05;
 
 /// Link figures as `window.farhand.status().link` shows them: the server's view of the link
 /// (its latest report) and the client's own session figures (`client_*`).
@@ -148,6 +152,11 @@ pub struct Status {
     pub error: Option<String>,
     /// The status lamp beside the robot (what a headset operator sees of all this).
     pub lamp: Lamp,
+    /// Where the lamp is, client space (touched with the left index fingertip, it toggles
+    /// following).
+    pub lamp_center: [f32; 3],
+    /// The left index fingertip, client space, while the left hand is tracked.
+    pub left_index_tip: Option<[f32; 3]>,
 }
 
 /// `[op, dir, val, unit]` as text.
@@ -192,6 +201,8 @@ pub struct App {
     feedback: Option<Feedback>,
     /// When the feedback arrived (the tick's time), for the lamp.
     feedback_at: Option<u64>,
+    /// The left fingertip has left the lamp since its last touch (a touch toggles once).
+    lamp_armed: bool,
     cue: Option<Cue>,
     desktop: DesktopHand,
     replay: Option<(Replay, u64)>,
@@ -229,6 +240,7 @@ impl App {
             gesture: None,
             feedback: None,
             feedback_at: None,
+            lamp_armed: true,
             cue: None,
             desktop: DesktopHand {
                 pos: placement.to_client(Vec3::new(0.45, 0.0, 0.30)),
@@ -334,9 +346,39 @@ impl App {
         Ok(())
     }
 
+    /// The left index fingertip touching the status lamp toggles following: in an
+    /// immersive session there is no keyboard and often no speech recognition, and the
+    /// left hand is not the one the arm follows. A touch toggles once; the fingertip must
+    /// move [`LAMP_RELEASE_M`] away before the next.
+    fn lamp_touch(&mut self, now_us: u64, tip: Vec3) {
+        let d = tip.distance(scene::lamp_center(&self.placement)) - scene::LAMP_RADIUS_M;
+        if d > LAMP_RELEASE_M {
+            self.lamp_armed = true;
+            return;
+        }
+        if d > LAMP_TOUCH_M || !self.lamp_armed || !self.link.is_ready() {
+            return;
+        }
+        self.lamp_armed = false;
+        let following = self.robot.as_ref().is_some_and(|r| r.flags.following);
+        let op = if following {
+            Op::StopFollow
+        } else {
+            Op::Follow
+        };
+        let mut i = Instruction::simple(op);
+        i.source = farhand_protocol::message::Source::Gesture;
+        self.heard = Some(format!("lamp touched: {}", op.name()));
+        self.link
+            .send(now_us, channel::COMMAND, Message::Instruction(i));
+    }
+
     /// A tracked hand (XR, desktop or replay), client space.
     pub fn hand_frame(&mut self, now_us: u64, f: HandFrame) {
         let slot = usize::from(f.hand == Hand::Right);
+        if let Some(j) = f.joints.as_ref().filter(|_| f.hand == Hand::Left) {
+            self.lamp_touch(now_us, Vec3::from_array(j[hand::INDEX_TIP]));
+        }
         if let Some(j) = f.joints.as_ref().filter(|_| f.hand == Hand::Right) {
             self.cue = Some(hand::cue(j));
             let tip = j[hand::INDEX_TIP];
@@ -628,6 +670,11 @@ impl App {
             replaying: self.replay.is_some(),
             error: self.error.clone(),
             lamp: self.lamp(),
+            lamp_center: scene::lamp_center(&self.placement).to_array(),
+            left_index_tip: self.hands[0]
+                .as_ref()
+                .and_then(|h| h.joints.as_ref())
+                .map(|j| j[hand::INDEX_TIP]),
         }
     }
 }
@@ -676,6 +723,85 @@ mod tests {
 
     fn ready_app() -> App {
         ready().0
+    }
+
+    /// The messages the client's datagrams deliver to the server's session.
+    fn delivered(app: &mut App, srv: &mut Session, now: u64) -> Vec<Message> {
+        while let Some(b) = app.link().poll_transmit() {
+            srv.handle_input(Time(now), &b);
+        }
+        std::iter::from_fn(|| srv.poll_event())
+            .filter_map(|e| match e {
+                farhand_protocol::session::Event::Message { message, .. } => Some(message),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// A hand of `side` whose index fingertip is at `tip` (client space).
+    fn hand_with_tip(side: Hand, t: u64, tip: Vec3) -> HandFrame {
+        let mut f = hand::synthetic_hand(t, [0.0, 1.0, -0.3], false);
+        f.hand = side;
+        let j = f.joints.as_mut().unwrap();
+        let d = tip - Vec3::from_array(j[hand::INDEX_TIP]);
+        for p in j.iter_mut() {
+            *p = (Vec3::from_array(*p) + d).to_array();
+        }
+        f.palm.position = (Vec3::from_array(f.palm.position) + d).to_array();
+        f
+    }
+
+    #[test]
+    fn touching_the_lamp_with_the_left_hand_toggles_following_once_per_touch() {
+        let (mut app, mut srv) = ready();
+        let lamp = scene::lamp_center(&app.placement);
+        let ops = |ms: Vec<Message>| -> Vec<(Op, farhand_protocol::message::Source)> {
+            ms.into_iter()
+                .filter_map(|m| match m {
+                    Message::Instruction(i) => Some((i.op, i.source)),
+                    _ => None,
+                })
+                .collect()
+        };
+        let gesture = farhand_protocol::message::Source::Gesture;
+        // The right hand (the one the arm follows) at the lamp does nothing.
+        app.hand_frame(10, hand_with_tip(Hand::Right, 10, lamp));
+        assert_eq!(ops(delivered(&mut app, &mut srv, 10)), vec![]);
+        // The left fingertip touches it: follow, once, however long it stays.
+        app.hand_frame(20, hand_with_tip(Hand::Left, 20, lamp + Vec3::X * 0.03));
+        app.hand_frame(30, hand_with_tip(Hand::Left, 30, lamp));
+        app.hand_frame(40, hand_with_tip(Hand::Left, 40, lamp + Vec3::Y * 0.04));
+        assert_eq!(
+            ops(delivered(&mut app, &mut srv, 40)),
+            vec![(Op::Follow, gesture)]
+        );
+        // Away and back while the robot follows: stop following.
+        let mut st = RobotState {
+            time_us: 1,
+            joints: vec![0.0; 6],
+            ee: Pose::default(),
+            gripper: 1.0,
+            flags: StatusFlags::default(),
+        };
+        st.flags.following = true;
+        serve(
+            &mut app,
+            &mut srv,
+            50,
+            channel::STATE,
+            Message::RobotState(st),
+        );
+        app.tick(50);
+        app.hand_frame(60, hand_with_tip(Hand::Left, 60, lamp + Vec3::Z * 0.2));
+        app.hand_frame(70, hand_with_tip(Hand::Left, 70, lamp));
+        assert_eq!(
+            ops(delivered(&mut app, &mut srv, 70)),
+            vec![(Op::StopFollow, gesture)]
+        );
+        assert_eq!(
+            app.status().heard.as_deref(),
+            Some("lamp touched: stop_follow")
+        );
     }
 
     /// The server sends `m` on `ch`; its datagrams reach the client.

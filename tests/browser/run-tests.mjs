@@ -134,7 +134,9 @@ await test('typed', async () => {
 
 // Immersive session through IWER: both eyes render, the right hand moves along a path and
 // the robot follows (server state via the API).
-async function immersive(mode, shot) {
+// `engage`: how follow mode is turned on: 'say' (the typed/spoken command) or 'lamp' (the
+// left index fingertip touches the status lamp, as a headset operator without a keyboard does).
+async function immersive(mode, shot, engage) {
   await reset();
   const { page, errors } = await connectedPage(q('&emulate=quest3'));
   // Head behind and above the robot so both eyes see it.
@@ -158,7 +160,25 @@ async function immersive(mode, shot) {
   // sees of the panel) turns from ready to following.
   const lampBefore = await page.evaluate(() => window.farhand.status().lamp);
   check(lampBefore === 'ready', `lamp ${lampBefore} before following`);
-  await page.evaluate(() => window.farhand.say('follow'));
+  if (engage === 'lamp') {
+    // IWER places the hand by its wrist: put it at the lamp, then shift it by where the
+    // fingertip landed so the fingertip itself touches the lamp.
+    const lamp = await page.evaluate(() => window.farhand.status().lamp_center);
+    const place = (p) => page.evaluate((pos) => window.farhand.emulator.remote.dispatch('set_transform', { device: 'hand-left', position: pos }), p);
+    let at = { x: lamp[0], y: lamp[1] + 0.15, z: lamp[2] };
+    await place(at);
+    const tip = await until('the left fingertip tracked', () => page.evaluate(() => window.farhand.status().left_index_tip), 5000);
+    at = { x: at.x + lamp[0] - tip[0], y: at.y + lamp[1] - tip[1], z: at.z + lamp[2] - tip[2] };
+    await place(at);
+    await until('the left fingertip at the lamp', () => page.evaluate((l) => {
+      const t = window.farhand.status().left_index_tip;
+      return t && Math.hypot(t[0] - l[0], t[1] - l[1], t[2] - l[2]) < 0.03 ? t : null;
+    }, lamp), 5000);
+    // Away again, so the hand is out of the way.
+    await place({ x: -0.4, y: 1.0, z: -0.2 });
+  } else {
+    await page.evaluate(() => window.farhand.say('follow'));
+  }
   await until('follow mode', async () => (await robot()).status === 'following', 10000).catch(async (e) => {
     throw new Error(`${e.message}; robot ${JSON.stringify(await robot())}; page ${JSON.stringify(await page.evaluate(() => window.farhand.status()))}`);
   });
@@ -182,11 +202,11 @@ async function immersive(mode, shot) {
   const err = Math.hypot(d[0] - expect[0], d[1] - expect[1], d[2] - expect[2]);
   check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
   check(err <= FOLLOW_TOL_MM, `robot moved [${d.map((c) => c.toFixed(1))}] mm, expected [${expect}] +- ${FOLLOW_TOL_MM} mm`);
-  return `eyes ${left}/${right} robot px, ${sent} hand frames, robot moved [${d.map((c) => c.toFixed(1)).join(', ')}] mm (error ${err.toFixed(1)} mm), ${file}`;
+  return `follow by ${engage === 'lamp' ? 'touching the lamp' : 'command'}, eyes ${left}/${right} robot px, ${sent} hand frames, robot moved [${d.map((c) => c.toFixed(1)).join(', ')}] mm (error ${err.toFixed(1)} mm), ${file}`;
 }
 
-await test('vr', () => immersive('immersive-vr', 'immersive-vr.png'));
-await test('ar', () => immersive('immersive-ar', 'immersive-ar.png'));
+await test('vr', () => immersive('immersive-vr', 'immersive-vr.png', 'say'));
+await test('ar', () => immersive('immersive-ar', 'immersive-ar.png', 'lamp'));
 
 await test('reconnect', async () => {
   const { page, errors } = await connectedPage(q());
