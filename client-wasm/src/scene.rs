@@ -286,7 +286,8 @@ pub struct SceneInput<'a> {
 pub enum Lamp {
     /// No session (connecting or reconnecting): the lamp is dark.
     Offline,
-    /// The robot stopped on a fault (e-stop, error, collision): red.
+    /// The robot reports an e-stop, a collision or an error (a refused command or an
+    /// unreachable target, until its next accepted command): red.
     Fault,
     /// The last instruction was not understood (for [`NOT_UNDERSTOOD_SHOWN_US`]): violet.
     NotUnderstood,
