@@ -376,7 +376,12 @@ impl App {
     /// A tracked hand (XR, desktop or replay), client space.
     pub fn hand_frame(&mut self, now_us: u64, f: HandFrame) {
         let slot = usize::from(f.hand == Hand::Right);
-        if let Some(j) = f.joints.as_ref().filter(|_| f.hand == Hand::Left) {
+        // Only a tracked hand in a headset session touches the lamp, never a replayed one.
+        if let Some(j) = f
+            .joints
+            .as_ref()
+            .filter(|_| f.hand == Hand::Left && self.mode != Mode::Desktop)
+        {
             self.lamp_touch(now_us, Vec3::from_array(j[hand::INDEX_TIP]));
         }
         if let Some(j) = f.joints.as_ref().filter(|_| f.hand == Hand::Right) {
@@ -764,6 +769,10 @@ mod tests {
                 .collect()
         };
         let gesture = farhand_protocol::message::Source::Gesture;
+        // On the desktop (a replayed recording's left hand) the lamp is not touched.
+        app.hand_frame(5, hand_with_tip(Hand::Left, 5, lamp));
+        assert_eq!(ops(delivered(&mut app, &mut srv, 5)), vec![]);
+        app.set_mode(Mode::ImmersiveVr);
         // The right hand (the one the arm follows) at the lamp does nothing.
         app.hand_frame(10, hand_with_tip(Hand::Right, 10, lamp));
         assert_eq!(ops(delivered(&mut app, &mut srv, 10)), vec![]);
