@@ -527,6 +527,27 @@ impl App {
         }
     }
 
+    /// Desktop: moves the hand so that its index fingertip is at `tip` (client space) and
+    /// drives it; the mouse moves it only on a plane. For scripted calibration and tests.
+    pub fn place_fingertip(&mut self, tip: Vec3) {
+        let rest = hand::synthetic_hand(0, [0.0; 3], self.desktop.pinch);
+        let offset = rest
+            .joints
+            .map_or(Vec3::ZERO, |j| Vec3::from_array(j[hand::INDEX_TIP]));
+        self.desktop.pos = tip - offset;
+        self.desktop.driving = true;
+        self.replay = None;
+    }
+
+    /// The calibration targets (the task plate's corners) where the scene draws them,
+    /// client space, in the order the flow asks for them.
+    pub fn calibration_targets(&self) -> Vec<[f32; 3]> {
+        scene::plate_corners()
+            .iter()
+            .map(|c| self.placement.to_client(Vec3::from_array(*c)).to_array())
+            .collect()
+    }
+
     fn desktop_tick(&mut self, now_us: u64, dt: f32) {
         if let Some((r, start)) = &self.replay {
             let t = now_us.saturating_sub(*start);
@@ -754,6 +775,34 @@ mod tests {
         }
         f.palm.position = (Vec3::from_array(f.palm.position) + d).to_array();
         f
+    }
+
+    #[test]
+    fn a_placed_fingertip_records_each_drawn_calibration_target() {
+        let (mut app, mut srv) = ready();
+        app.calibrate();
+        let targets = app.calibration_targets();
+        assert_eq!(targets.len(), 4);
+        for (k, t) in targets.iter().enumerate() {
+            let now = 10 + k as u64 * 50_000;
+            app.place_fingertip(Vec3::from_array(*t));
+            app.tick(now);
+            assert!(app.calibrate_record(now), "corner {k}");
+            let samples: Vec<_> = delivered(&mut app, &mut srv, now)
+                .into_iter()
+                .filter_map(|m| match m {
+                    Message::CalibrationSample(s) => Some(s),
+                    _ => None,
+                })
+                .collect();
+            assert_eq!(samples.len(), 1, "corner {k}");
+            let s = &samples[0];
+            assert_eq!(usize::from(s.index), k);
+            assert!(Vec3::from_array(s.measured).distance(Vec3::from_array(*t)) < 1e-5);
+            // The drawn target is the robot-frame mark under the current placement.
+            let drawn = app.placement.to_client(Vec3::from_array(s.target));
+            assert!(drawn.distance(Vec3::from_array(*t)) < 1e-5);
+        }
     }
 
     #[test]

@@ -239,36 +239,53 @@ await test('reconnect', async () => {
   return `lamp offline while disconnected, connects ${s0.link.connects} -> ${s1.link.connects}, resumed ${s1.link.resumes}, feedback "${fb.text}"`;
 });
 
-// Calibration (the paper's coordinate registration): the four corners are recorded with the
-// desktop hand at four places on its plane; the server solves the rigid transform and the
-// page shows its answer with the residual.
+// Calibration (the paper's coordinate registration) from the page: the desktop hand's index
+// fingertip touches four points and presses "record" at each; the server solves the rigid
+// transform and the page shows its answer. (1) The corners where the scene draws them: solved
+// with a residual under 1 mm, the scene stays. (2) The corners 5 cm to the operator's right
+// of the drawn ones (the model seen off from the real plate): solved, and the scene moves 5 cm
+// right (the lamp beside the robot with it). (3) Four points that are no rectangle of the
+// plate's size: refused with the reason, the scene stays where (2) put it.
 await test('calibration', async () => {
   const { page, errors } = await connectedPage(q());
-  await page.click('#calibrate');
-  for (const [fx, fy] of [[0.35, 0.62], [0.65, 0.62], [0.65, 0.45], [0.35, 0.45]]) {
-    await page.evaluate(([fx, fy]) => {
-      const c = document.getElementById('scene');
-      window.farhand.client.mouse_hand(fx * c.width, fy * c.height, c.width, c.height);
-    }, [fx, fy]);
-    await sleep(300);
-    await page.click('#record');
-  }
-  const c = await until('the server\'s calibration answer', () => page.evaluate(() => {
-    const c = window.farhand.status().calibration;
-    return c.state === 'done' ? c : null;
-  }), 10000);
-  // The panel shows it on its next refresh.
-  const text = await until('the page to show the answer', () => page.evaluate(() => {
-    const t = document.getElementById('calib').textContent;
-    return /residual|failed/.test(t) ? t : null;
-  }), 5000);
+  const round = async (points) => {
+    await page.click('#calibrate');
+    for (const p of points) {
+      await page.evaluate((t) => window.farhand.client.place_fingertip(t[0], t[1], t[2]), p);
+      await sleep(250);
+      await page.click('#record');
+    }
+    const c = await until('the server\'s calibration answer', () => page.evaluate(() => {
+      const c = window.farhand.status().calibration;
+      return c.state === 'done' ? c.result : null;
+    }), 10000);
+    const text = await until('the page to show the answer', () => page.evaluate(() => {
+      const t = document.getElementById('calib').textContent;
+      return /residual|failed/.test(t) ? t : null;
+    }), 5000);
+    const lamp = await page.evaluate(() => window.farhand.status().lamp_center);
+    return { c, text, lamp };
+  };
+  const lamp0 = await page.evaluate(() => window.farhand.status().lamp_center);
+  const drawn = JSON.parse(await page.evaluate(() => window.farhand.client.calibration_targets()));
+  check(drawn.length === 4, `targets ${JSON.stringify(drawn)}`);
+  const exact = await round(drawn);
+  check(exact.c.ok && exact.c.points === 4 && exact.c.residual_mm < 1, `exact corners: ${JSON.stringify(exact.c)}`);
+  check(/residual/.test(exact.text), `page shows "${exact.text}"`);
+  const moved = (a, b) => Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+  check(moved(exact.lamp, lamp0) < 0.002, `the scene moved ${moved(exact.lamp, lamp0)} m on an exact calibration`);
+  const shifted = await round(drawn.map((p) => [p[0] + 0.05, p[1], p[2]]));
+  check(shifted.c.ok && shifted.c.residual_mm < 1, `shifted corners: ${JSON.stringify(shifted.c)}`);
+  const d = shifted.lamp.map((v, i) => v - lamp0[i]);
+  check(Math.abs(d[0] - 0.05) < 0.003 && Math.abs(d[1]) < 0.003 && Math.abs(d[2]) < 0.003, `the scene moved [${d.map((v) => v.toFixed(4))}] m, expected [0.05, 0, 0]`);
+  const wrong = await round([[0.0, 1.2, -0.4], [0.05, 1.2, -0.4], [0.05, 1.2, -0.3], [0.0, 1.25, -0.3]]);
+  check(!wrong.c.ok && /failed/.test(wrong.text), `a wrong shape: ${JSON.stringify(wrong.c)}, page "${wrong.text}"`);
+  check(moved(wrong.lamp, shifted.lamp) < 0.002, 'a refused calibration moved the scene');
   await page.evaluate(() => window.farhand.client.set_driving(false));
   await screenshot(page, 'calibration.png');
   await page.close();
   check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
-  check(c.result.points === 4, `solved from ${c.result.points} points: ${JSON.stringify(c.result)}`);
-  check(c.result.ok ? /residual/.test(text) : /failed/.test(text), `page shows "${text}" for ${JSON.stringify(c.result)}`);
-  return `${text}`;
+  return `exact ${exact.c.residual_mm.toFixed(2)} mm, shifted 5 cm: ${shifted.c.residual_mm.toFixed(2)} mm and the scene moved [${d.map((v) => (1000 * v).toFixed(1)).join(', ')}] mm, wrong shape: ${wrong.text}`;
 });
 
 // The finger-guessing game: the page turns the game on and a recorded hand plays three throws

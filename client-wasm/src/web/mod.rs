@@ -212,6 +212,17 @@ impl Client {
             .mouse_hand(Vec2::new(x, y), Vec2::new(w.max(1.0), h.max(1.0)));
     }
 
+    /// Desktop: puts the hand's index fingertip at a client-space point (metres).
+    pub fn place_fingertip(&mut self, x: f32, y: f32, z: f32) {
+        self.app.place_fingertip(Vec3::new(x, y, z));
+    }
+
+    /// The calibration targets where the scene draws them: JSON `[[x, y, z], ...]`, client
+    /// space, in the order the flow asks for them.
+    pub fn calibration_targets(&self) -> String {
+        serde_json::to_string(&self.app.calibration_targets()).unwrap_or_else(|_| "[]".into())
+    }
+
     /// Starts the calibration flow.
     pub fn calibrate(&mut self) {
         self.app.calibrate();
