@@ -27,6 +27,7 @@ use futures_util::{FutureExt, SinkExt, StreamExt};
 use tokio::sync::watch;
 use tokio::time::Instant;
 use tokio_tungstenite::tungstenite::Message as WsMessage;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
 
 use crate::wire::Wire;
@@ -305,10 +306,36 @@ async fn session(
     let mut wscfg = WebSocketConfig::default();
     wscfg.read_buffer_size = 4 * 1024;
     wscfg.max_message_size = Some(64 * 1024);
-    let (mut ws, _) =
-        tokio_tungstenite::connect_async_with_config(cfg.url.as_str(), Some(wscfg), true)
-            .await
-            .with_context(|| format!("cannot connect to {}", cfg.url))?;
+    // The token also goes in the upgrade's Authorization header: the server then knows the
+    // connection is authenticated before its hello (it is not one of its address's pending
+    // connections, which a reverse proxy in front of many peers shares) and refuses a wrong
+    // token with an HTTP 401 at once.
+    let mut request = cfg
+        .url
+        .as_str()
+        .into_client_request()
+        .with_context(|| format!("invalid robot endpoint {}", cfg.url))?;
+    request.headers_mut().insert(
+        "authorization",
+        format!("Bearer {}", cfg.token)
+            .parse()
+            .context("the token cannot go in an HTTP header")?,
+    );
+    let (mut ws, _) = tokio_tungstenite::connect_async_with_config(request, Some(wscfg), true)
+        .await
+        .map_err(|e| match e {
+            // The server's reason is in the body ({"error": "wrong token"}).
+            tokio_tungstenite::tungstenite::Error::Http(resp) => {
+                let body = resp.body().as_deref().map(String::from_utf8_lossy);
+                anyhow!(
+                    "the server refused the connection: {} {}",
+                    resp.status(),
+                    body.unwrap_or_default()
+                )
+            }
+            e => anyhow::Error::new(e),
+        })
+        .with_context(|| format!("cannot connect to {}", cfg.url))?;
     let mut wire = Wire::hello(
         Instant::now(),
         Hello::new(Role::Robot, &cfg.token, &cfg.robot_id),

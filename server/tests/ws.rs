@@ -601,7 +601,7 @@ async fn unauthenticated_connections_and_dashboards_cannot_take_the_sessions_pla
     let mut cfg = common::config(false);
     cfg.max_pending_per_ip = 2;
     cfg.max_dashboards = 2;
-    cfg.max_connections = 4;
+    cfg.max_connections = 5;
     let s = common::start(cfg).await;
     let refused = |r: Result<common::Ws, tokio_tungstenite::tungstenite::Error>| match r {
         Err(tokio_tungstenite::tungstenite::Error::Http(resp)) => resp.status().as_u16(),
@@ -615,6 +615,20 @@ async fn unauthenticated_connections_and_dashboards_cannot_take_the_sessions_pla
         refused(common::connect_raw(&s.url("/ws/operator"), None).await),
         429
     );
+    // The robot agent sends its token in the upgrade's header: not pending either.
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let agent = tokio::spawn(farhand_server::agent::run(
+        farhand_server::agent::AgentConfig {
+            url: s.url("/ws/robot"),
+            token: TOKEN.into(),
+            robot_id: "arm-auth".into(),
+            deadman: Duration::from_millis(500),
+            state_hz: 30.0,
+            reconnect: false,
+        },
+        stop_rx,
+    ));
+    s.wait_robot("arm-auth").await;
     // With the token in the URL a connection is not pending: accepted.
     let ws = common::connect_raw(&format!("{}?token={TOKEN}", s.url("/ws/operator")), None)
         .await
@@ -652,12 +666,15 @@ async fn unauthenticated_connections_and_dashboards_cannot_take_the_sessions_pla
             .load(std::sync::atomic::Ordering::Relaxed),
         2
     );
-    // Sessions: good, late, and the two silent ones hold 4 of 4 places; the dashboards none.
+    // Sessions: the robot, good, late and the two silent ones hold 5 of 5 places; the
+    // dashboards none.
     assert_eq!(
         s.hub.connections.load(std::sync::atomic::Ordering::Relaxed),
-        4
+        5
     );
     still_served_or_idle(&mut good).await;
+    let _ = stop_tx.send(true);
+    let _ = agent.await;
     s.shutdown().await;
 }
 
