@@ -58,10 +58,39 @@ function renderLink() {
     const desc = `loss ${fmt((p.loss || 0) * 100, 1)}% burst ${fmt(p.burst, 1)} corrupt ${fmt((p.corrupt || 0) * 100, 1)}% ` +
       `delay ${fmt(p.delay_ms, p.delay_ms < 10 ? 1 : 0)}±${fmt(p.jitter_ms, p.jitter_ms < 10 ? 1 : 0)} ms reorder ${fmt((p.reorder || 0) * 100, 1)}% dup ${fmt((p.duplicate || 0) * 100, 1)}% ` +
       `rate ${!p.rate_bps ? "unlimited" : p.rate_bps >= 1e6 ? fmt(p.rate_bps / 1e6, 0) + " Mb/s" : fmt(p.rate_bps / 1000, 0) + " kb/s"}`;
-    return `<div class="leg"><b>${leg}</b> ${btns} <code>${esc(active || "custom")}: ${desc}</code></div>`;
+    const inputs = CUSTOM_FIELDS.map(([field, label, scale]) =>
+      `<label>${label} <input type="number" min="0" step="any" name="${field}" value="${+((p[field] || 0) / scale).toFixed(3)}"></label>`).join(" ");
+    return `<div class="leg"><b>${leg}</b> ${btns} <code>${esc(active || "custom")}: ${desc}</code>` +
+      `<details><summary>custom</summary><form class="custom" data-leg="${leg}">${inputs} <button type="submit">apply</button></form></details></div>`;
   }).join("");
   $("#legs").innerHTML = html;
 }
+
+// Fields of the custom-impairment form: [parameter, label, parameter units per shown unit].
+const CUSTOM_FIELDS = [
+  ["loss", "loss %", 0.01], ["burst", "burst", 1], ["delay_ms", "delay ms", 1], ["jitter_ms", "jitter ms", 1],
+  ["reorder", "reorder %", 0.01], ["duplicate", "dup %", 0.01], ["corrupt", "corrupt %", 0.01], ["rate_bps", "rate kb/s (0: unlimited)", 1000],
+];
+
+// A custom impairment: the leg's current parameters with the form's fields replaced; the
+// server checks them (a bad value comes back as its error).
+document.addEventListener("submit", async (ev) => {
+  const form = ev.target.closest("form.custom");
+  if (!form) return;
+  ev.preventDefault();
+  $("#link-error").textContent = "";
+  const leg = form.dataset.leg;
+  const body = { ...(link[leg] || {}) };
+  for (const [field, , scale] of CUSTOM_FIELDS) {
+    const v = Number(form.elements[field].value);
+    body[field] = Number.isFinite(v) ? v * scale : NaN;
+  }
+  try {
+    await api("PUT", `/api/link/${leg}`, body);
+  } catch (err) {
+    $("#link-error").textContent = String(err.message || err);
+  }
+});
 
 function renderSessions() {
   $("#sessions tbody").innerHTML = sessions.map((s) =>
@@ -186,4 +215,6 @@ document.addEventListener("click", async (ev) => {
   }
 });
 
+// The hint on writes matters only to a page opened without the token.
+$("#token-hint").hidden = !!token;
 connect();

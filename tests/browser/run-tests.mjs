@@ -362,6 +362,27 @@ await test('dashboard', async () => {
     return l.robot && l.robot.loss === 0 ? l.robot : null;
   }, 5000);
   await until('the lan button to be marked active', async () => (await activePreset('robot')) === 'lan', 5000);
+  // A custom impairment from the form: 7 % loss, 40 ms delay; then a value the server refuses.
+  const custom = async (fields) => {
+    await page.evaluate((f) => {
+      const form = document.querySelector('form.custom[data-leg="robot"]');
+      form.closest('details').open = true;
+      for (const [k, v] of Object.entries(f)) form.elements[k].value = String(v);
+    }, fields);
+    await page.click('form.custom[data-leg="robot"] button[type="submit"]');
+  };
+  await custom({ loss: 7, delay_ms: 40 });
+  const mine = await until('the robot leg to take the custom values', async () => {
+    const l = await (await fetch(`${BASE}/api/link`)).json();
+    return Math.abs(l.robot.loss - 0.07) < 1e-9 && l.robot.delay_ms === 40 && l.active.robot === null ? l.robot : null;
+  }, 5000);
+  await until('the custom leg shown', () => page.evaluate(() => document.querySelector('#legs').textContent.includes('custom: loss 7.0%') || null), 5000);
+  await custom({ loss: 150 });
+  const refusal = await until('the server\'s refusal shown', () => page.evaluate(() => document.querySelector('#link-error').textContent || null), 5000);
+  const after = (await (await fetch(`${BASE}/api/link`)).json()).robot;
+  check(Math.abs(after.loss - 0.07) < 1e-9, `a refused custom value changed the leg: ${JSON.stringify(after)}`);
+  await page.click('button[data-leg="robot"][data-preset="lan"]');
+  await until('the robot leg back on lan again', async () => (await (await fetch(`${BASE}/api/link`)).json()).active.robot === 'lan' || null, 5000);
   // An operator drives the desktop hand: its raw and filtered palm appear, not in the log.
   const op = await connectedPage(q());
   await op.page.click('#drive');
@@ -382,9 +403,11 @@ await test('dashboard', async () => {
   const metrics = await until('the metrics table', () => page.evaluate(() => document.querySelectorAll('#metrics tbody tr').length || null), 10000);
   await screenshot(page, 'dashboard.png');
   await page.close();
-  check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
+  // The refused custom value is one 400 the browser logs; nothing else.
+  const unexpected = errors.filter((e) => !/status of 400/.test(e));
+  check(unexpected.length === 0 && errors.length - unexpected.length === 1, `console errors: ${JSON.stringify(errors)}`);
   check(back.delay_ms < leg.delay_ms, `lan delay ${back.delay_ms} not below paper ${leg.delay_ms}`);
-  return `robot at [${row}] mm, past events shown, paper preset loss ${(100 * leg.loss).toFixed(1)} % then lan (marked active), hand (${sent} frames sent): raw [${raw}] filtered [${filtered}] mm, ${metrics} metric rows`;
+  return `robot at [${row}] mm, past events shown, paper preset loss ${(100 * leg.loss).toFixed(1)} % then lan (marked active), custom ${(100 * mine.loss).toFixed(1)} % / ${mine.delay_ms} ms, 150 % refused: "${refusal}", hand (${sent} frames sent): raw [${raw}] filtered [${filtered}] mm, ${metrics} metric rows`;
 });
 
 await close();
