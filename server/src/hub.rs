@@ -403,7 +403,7 @@ impl Hub {
             slot.on = on;
             slot.clone()
         };
-        self.event(&serde_json::json!({"type": "game", "robot": robot, "game": slot}));
+        self.event(serde_json::json!({"type": "game", "robot": robot, "game": slot}));
         Ok(slot)
     }
 
@@ -447,7 +447,7 @@ impl Hub {
             drop(g);
             // A finished round is kept for later dashboards; phase changes only stream.
             if event.is_some() {
-                self.event(&v);
+                self.event(v);
             } else {
                 self.stream_event(&v);
             }
@@ -490,7 +490,7 @@ impl Hub {
             "preset": crate::link::preset_name(&params),
         });
         self.links[leg.index()].send_replace(params);
-        self.event(&json);
+        self.event(json);
     }
 
     fn recent(&self) -> MutexGuard<'_, std::collections::VecDeque<Arc<str>>> {
@@ -511,8 +511,7 @@ impl Hub {
     /// Publishes a notable dashboard event: stamped with the wall-clock time (`at_ms`, Unix
     /// milliseconds) and kept among the last [`RECENT_EVENTS`] for dashboards that connect
     /// later.
-    pub fn event(&self, v: &serde_json::Value) {
-        let mut v = v.clone();
+    pub fn event(&self, mut v: serde_json::Value) {
         if let Some(o) = v.as_object_mut() {
             let at_ms = std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
@@ -643,7 +642,7 @@ impl Hub {
                 },
             );
             drop(inner);
-            self.event(&serde_json::json!({"type": "session_open", "session": session, "role": "robot", "name": name}));
+            self.event(serde_json::json!({"type": "session_open", "session": session, "role": "robot", "name": name}));
             return Ok(Registered {
                 session,
                 robot: Some(name.to_string()),
@@ -662,7 +661,7 @@ impl Hub {
             s.remote = remote;
             let robot = s.robot.clone();
             drop(inner);
-            self.event(&serde_json::json!({"type": "session_resume", "session": id}));
+            self.event(serde_json::json!({"type": "session_resume", "session": id}));
             return Ok(Registered { session: id, robot });
         }
         let session = self.next_session.fetch_add(1, Relaxed);
@@ -683,7 +682,7 @@ impl Hub {
             },
         );
         drop(inner);
-        self.event(&serde_json::json!({"type": "session_open", "session": session, "role": role_name(role), "name": name}));
+        self.event(serde_json::json!({"type": "session_open", "session": session, "role": role_name(role), "name": name}));
         Ok(Registered {
             session,
             robot: None,
@@ -745,7 +744,7 @@ impl Hub {
             }
         }
         drop(inner);
-        self.event(&serde_json::json!({"type": "session_close", "session": session}));
+        self.event(serde_json::json!({"type": "session_close", "session": session}));
     }
 
     /// An operator claims (or watches) a robot.
@@ -805,7 +804,7 @@ impl Hub {
             s.controller = controller;
         }
         drop(inner);
-        self.event(&serde_json::json!({"type": "claim", "session": session, "robot": robot_id, "controller": controller, "granted": granted}));
+        self.event(serde_json::json!({"type": "claim", "session": session, "robot": robot_id, "controller": controller, "granted": granted}));
         ClaimResult {
             robot_id: robot_id.to_string(),
             granted,
@@ -855,7 +854,7 @@ impl Hub {
         }
         drop(inner);
         if was != Some(status) {
-            self.event(&serde_json::json!({"type": "robot_status", "robot": &name, "from": was, "to": status}));
+            self.event(serde_json::json!({"type": "robot_status", "robot": &name, "from": was, "to": status}));
         }
         if self.dashboards.receiver_count() > 0 {
             let mut v = serde_json::to_value(&state).unwrap_or_default();
@@ -927,7 +926,7 @@ impl Hub {
             return Err(RouteError::Busy(robot_id.to_string()));
         }
         self.metrics.instructions.fetch_add(1, Relaxed);
-        self.event(&serde_json::json!({"type": "instruction", "robot": robot_id, "from": from, "instruction": instr}));
+        self.event(serde_json::json!({"type": "instruction", "robot": robot_id, "from": from, "instruction": instr}));
         Ok(())
     }
 

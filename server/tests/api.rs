@@ -326,7 +326,7 @@ async fn dashboard_events_keep_the_notable_and_stream_the_rest() {
     let h = hub();
     let n = farhand_server::hub::RECENT_EVENTS;
     for i in 0..n + 5 {
-        h.event(&serde_json::json!({"type": "test", "i": i}));
+        h.event(serde_json::json!({"type": "test", "i": i}));
     }
     h.stream_event(&serde_json::json!({"type": "palm"}));
     let (kept, mut rx) = h.dashboard_events();
