@@ -10,11 +10,12 @@
 //! Anything else from an address without a session is counted (`farhand_frame_errors_total`
 //! by reason, `unsolicited` for a valid frame that is not a hello) and dropped without an
 //! answer: a source address on UDP can be forged, so an answer to garbage would make the
-//! server a reflector (a 7-byte datagram drew a 40-byte bye), and a task per forged address
-//! would hold connection slots, which WebSocket operators share, for the hello timeout.
-//! The answers a hello can draw (welcome, or a bye for a wrong token) are at most about
-//! twice its size. Datagrams for a peer whose queue is full are dropped (UDP semantics).
-//! Datagrams larger than a frame are read into a bounded buffer and reported as oversized.
+//! server a reflector (a bye is several times the size of a few bytes of garbage), and a
+//! task per forged address would hold connection slots, which WebSocket operators share,
+//! for the hello timeout. The answers a hello can draw (welcome, or a bye for a wrong
+//! token) are at most about twice its size. Datagrams for a peer whose queue is full are
+//! dropped (UDP semantics). Datagrams larger than a frame are read into a bounded buffer
+//! and reported as oversized.
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
