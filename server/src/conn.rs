@@ -360,6 +360,9 @@ struct Conn {
     pacer: MotionPacer,
     /// `pacer.skipped()` already added to the metrics.
     paced_reported: u64,
+    /// When the peer was first seen to have acknowledged every control message, the
+    /// welcome among them (see [`restarted_peer`]).
+    welcome_acked_at: Option<Instant>,
 }
 
 impl Conn {
@@ -548,6 +551,7 @@ pub async fn run<I: PeerIo>(
         session,
         role: endpoint,
         lossy: io.transport() == "udp",
+        welcome_acked_at: None,
         wire: Wire::new(hub.epoch),
         legs: Legs::new(&hub, leg, session),
         tally: Tally::default(),
@@ -588,7 +592,15 @@ pub async fn run<I: PeerIo>(
             reason,
             text: farhand_protocol::truncate_utf8(&text, 200).to_string(),
         };
-        if conn.queue(channel::CONTROL, bye, None).is_ok() && conn.pump(&hub, &mut io).await.is_ok()
+        // A UDP peer silent this long, or replaced, is gone or is a new incarnation on the
+        // same address and port (a restarted robot), which would take this session's bye
+        // for one of its own: it goes without one, and the address is free for the next
+        // hello.
+        let silent_udp =
+            matches!(reason, ByeReason::Timeout | ByeReason::Replaced) && io.transport() == "udp";
+        if !silent_udp
+            && conn.queue(channel::CONTROL, bye, None).is_ok()
+            && conn.pump(&hub, &mut io).await.is_ok()
         {
             // A well-behaved peer gets its last reliable messages (the bye, a robot's
             // pause) retransmitted until acknowledged, within a bound.
@@ -665,7 +677,13 @@ async fn drive<I: PeerIo>(
         Instant::now(),
     );
     let idle = Duration::from_millis(hub.config.idle_timeout_ms);
+    // "Heard" means new data delivered (every live peer sends at least its link stats each
+    // second), not any datagram: duplicates and stale frames keep nothing alive, so a peer
+    // that restarted on the same UDP address and port (its hellos are duplicates here, its
+    // fresh sequence numbers stale) frees the address at the idle timeout and is then
+    // welcomed afresh.
     let mut last_heard = Instant::now();
+    let mut delivered = 0;
     let mut tick = tokio::time::interval(Duration::from_secs(1));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut shutdown = hub.shutdown_watch();
@@ -729,7 +747,6 @@ async fn drive<I: PeerIo>(
                     }
                     Inbound::Closed => return None,
                 };
-                last_heard = now;
                 if !limit.take(now) {
                     return Some((ByeReason::Flood, format!(
                         "more than {} frames/s (burst {})",
@@ -765,8 +782,13 @@ async fn drive<I: PeerIo>(
             }
             _ = tick.tick() => {
                 conn.report(hub);
+                let st = conn.wire.stats();
+                if st.delivered + st.fitted != delivered {
+                    delivered = st.delivered + st.fitted;
+                    last_heard = Instant::now();
+                }
                 if last_heard.elapsed() >= idle {
-                    return Some((ByeReason::Timeout, format!("nothing heard for {} ms", idle.as_millis())));
+                    return Some((ByeReason::Timeout, format!("no new data for {} ms", idle.as_millis())));
                 }
                 if let Some(rtt) = conn.wire.session().srtt_us() {
                     hub.set_rtt(session, Duration::from_micros(rtt));
@@ -803,9 +825,50 @@ fn on_datagram(
             format!("frame of {} bytes exceeds {MAX_FRAME}", bytes.len()),
         );
     }
+    match late_hello(conn, &bytes, now) {
+        Some(true) => {
+            return Flow::Bye(
+                ByeReason::Replaced,
+                "a new hello from this address after the welcome: the peer restarted".into(),
+            );
+        }
+        // A copy the network held back: dropped unacknowledged (the original was).
+        Some(false) => return Flow::Continue,
+        None => {}
+    }
     conn.wire.input(&bytes);
     on_events(hub, conn, op, now)
 }
+
+/// A hello on a UDP session after the peer acknowledged the welcome: `Some(true)` when it
+/// is the hello of a new incarnation of the peer (a robot restarted on the same address and
+/// port), `Some(false)` for a late copy of the first one, `None` for anything else.
+///
+/// A peer retransmits its hello only until that is acknowledged, and the acknowledgement
+/// comes with the welcome; so a hello more than [`RESTART_AFTER`] (or four RTTs, if longer)
+/// after the peer acknowledged the welcome is older than any copy the network may still
+/// hold back or duplicate: the peer has forgotten this session. Earlier hellos are dropped
+/// unacknowledged, so a restarted peer keeps retransmitting until one counts. On a WebSocket
+/// a repeated hello is only a duplicate (a new process is a new connection).
+fn late_hello(conn: &mut Conn, bytes: &[u8], now: Instant) -> Option<bool> {
+    if !conn.lossy {
+        return None;
+    }
+    let Some(acked_at) = conn.welcome_acked_at else {
+        if conn.wire.buffered(channel::CONTROL) == 0 {
+            conn.welcome_acked_at = Some(now);
+        }
+        return None;
+    };
+    let hello = Frame::decode(bytes).is_ok_and(|f| {
+        f.channel == channel::CONTROL && f.seq == 0 && matches!(f.message, Message::Hello(_))
+    });
+    let rtt = Duration::from_micros(conn.wire.session().srtt_us().unwrap_or(0));
+    hello.then(|| now.duration_since(acked_at) > RESTART_AFTER.max(rtt * 4))
+}
+
+/// How long after the welcome was acknowledged a hello means the peer restarted.
+pub const RESTART_AFTER: Duration = Duration::from_secs(1);
 
 /// Handles what the session delivered.
 fn on_events(

@@ -104,6 +104,76 @@ async fn hello_timeout() {
     );
 }
 
+/// A peer whose datagrams bring nothing new (repeated hellos, as from a robot restarted on
+/// the same UDP address, and bare heartbeats) is closed at the idle timeout like a silent one;
+/// one that sends its link stats each second stays.
+#[tokio::test(start_paused = true)]
+async fn only_new_data_keeps_a_session_alive() {
+    let h = hub();
+    let (tx, mut out) = spawn(&h);
+    tx.send(hello()).unwrap();
+    assert!(matches!(next(&mut out).await, Message::Welcome(_)));
+    let t0 = Instant::now();
+    let heartbeat = Frame::new(channel::STATS, 0, Message::Heartbeat).to_bytes();
+    let feeder = {
+        let tx = tx.clone();
+        tokio::spawn(async move {
+            for _ in 0..100 {
+                tokio::time::sleep(Duration::from_millis(300)).await;
+                if tx.send(hello()).is_err() || tx.send(heartbeat.clone()).is_err() {
+                    return;
+                }
+            }
+        })
+    };
+    loop {
+        match next(&mut out).await {
+            Message::Bye { reason, text } => {
+                assert_eq!(reason, ByeReason::Timeout, "{text}");
+                break;
+            }
+            _ => continue,
+        }
+    }
+    let waited = t0.elapsed();
+    assert!(
+        waited >= Duration::from_secs(15) && waited <= Duration::from_secs(17),
+        "closed after {waited:?}"
+    );
+    feeder.abort();
+
+    // Link stats once a second: alive well past the idle timeout.
+    let (tx, mut out) = spawn(&h);
+    tx.send(hello()).unwrap();
+    assert!(matches!(next(&mut out).await, Message::Welcome(_)));
+    let t0 = Instant::now();
+    let feeder = tokio::spawn(async move {
+        for seq in 0..40u32 {
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            let ls = Message::LinkStats(Default::default());
+            if tx
+                .send(Frame::new(channel::STATS, seq, ls).to_bytes())
+                .is_err()
+            {
+                return;
+            }
+        }
+    });
+    let deadline = t0 + Duration::from_secs(30);
+    while Instant::now() < deadline {
+        match tokio::time::timeout_at(deadline, out.recv()).await {
+            Ok(Some(b)) => {
+                if let Message::Bye { reason, text } = Frame::decode(&b).unwrap().message {
+                    panic!("closed after {:?}: {reason:?} {text}", t0.elapsed());
+                }
+            }
+            Ok(None) => panic!("closed after {:?}", t0.elapsed()),
+            Err(_) => break,
+        }
+    }
+    feeder.abort();
+}
+
 #[tokio::test(start_paused = true)]
 async fn idle_timeout_after_welcome() {
     let h = hub();

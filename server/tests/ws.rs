@@ -687,3 +687,94 @@ async fn still_served_or_idle(p: &mut Peer) {
         "the authenticated operator was closed"
     );
 }
+
+/// A UDP robot restarted on the same address and port (a robot with a fixed port) is
+/// welcomed afresh: its hello, a second after the old incarnation acknowledged its welcome,
+/// ends the old session (well before the 15 s idle timeout), without a bye, which the new
+/// incarnation would take for one of its own.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_udp_robot_restarted_on_the_same_port_is_welcomed_again() {
+    use farhand_protocol::session::Event;
+    use farhand_server::wire::Wire;
+    let mut cfg = common::config(false);
+    cfg.udp = Some("127.0.0.1:0".parse().unwrap());
+    let s = common::start(cfg).await;
+    let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    sock.connect(s.udp.unwrap()).await.unwrap();
+    let state = || {
+        Message::RobotState(RobotState {
+            time_us: 1,
+            joints: vec![0.0; 6],
+            ee: Default::default(),
+            gripper: 0.5,
+            flags: Default::default(),
+        })
+    };
+    // Runs one incarnation until it is welcomed (or `secs` pass), sending state at 20 Hz;
+    // returns the messages it was delivered.
+    async fn run(
+        sock: &tokio::net::UdpSocket,
+        wire: &mut Wire,
+        secs: f64,
+        state: &dyn Fn() -> Message,
+    ) -> Vec<Message> {
+        let mut got = Vec::new();
+        let end = tokio::time::Instant::now() + Duration::from_secs_f64(secs);
+        let mut buf = vec![0u8; 2048];
+        let mut tick = tokio::time::interval(Duration::from_millis(50));
+        while tokio::time::Instant::now() < end {
+            for b in wire.transmit() {
+                let _ = sock.send(&b).await;
+            }
+            tokio::select! {
+                r = sock.recv(&mut buf) => if let Ok(n) = r { wire.input(&buf[..n]) },
+                _ = tick.tick() => {
+                    wire.timeout();
+                    let _ = wire.send(channel::STATE, state());
+                }
+            }
+            for e in wire.events() {
+                if let Event::Message { message, .. } = e {
+                    let welcomed = matches!(message, Message::Welcome(_));
+                    got.push(message);
+                    if welcomed {
+                        return got;
+                    }
+                }
+            }
+        }
+        got
+    }
+    let hello = || Hello {
+        version: 1,
+        role: Role::Robot,
+        token: TOKEN.into(),
+        name: "udp-fixed".into(),
+        resume: None,
+    };
+    let mut first = Wire::hello(tokio::time::Instant::now(), hello());
+    let got = run(&sock, &mut first, 5.0, &state).await;
+    assert!(matches!(got.last(), Some(Message::Welcome(_))), "{got:?}");
+    // A second of normal work: the welcome is acknowledged, states flow.
+    let _ = run(&sock, &mut first, 1.0, &state).await;
+    s.wait_robot("udp-fixed").await;
+    let old = s.hub.robots()[0].session;
+    // The process restarts: a fresh session from the same socket.
+    let t0 = tokio::time::Instant::now();
+    let mut second = Wire::hello(tokio::time::Instant::now(), hello());
+    let got = run(&sock, &mut second, 10.0, &state).await;
+    assert!(
+        matches!(got.last(), Some(Message::Welcome(_))),
+        "not welcomed again within 10 s: {got:?}"
+    );
+    assert!(
+        !got.iter().any(|m| matches!(m, Message::Bye { .. })),
+        "the new incarnation got a bye: {got:?}"
+    );
+    let _ = run(&sock, &mut second, 0.5, &state).await;
+    let robots = s.hub.robots();
+    assert_eq!(robots.len(), 1);
+    assert_ne!(robots[0].session, old, "still the old session");
+    println!("welcomed again after {:?}", t0.elapsed());
+    s.shutdown().await;
+}
