@@ -231,6 +231,23 @@ async fn robot(server: SocketAddr) -> Result<()> {
                         (at.wrapping_sub(m.time_us) & WIRE_TIME_MASK) as f64 / 1e3
                     })
                     .collect();
+                // Where the largest error was (s after the mark), and the longest wait
+                // between two arriving targets (ms).
+                let worst = errs
+                    .iter()
+                    .enumerate()
+                    .max_by(|a, b| a.1.total_cmp(b.1))
+                    .map(|(i, _)| since[i].at.duration_since(mark).as_secs_f64());
+                let arrivals: Vec<Instant> = l
+                    .targets
+                    .iter()
+                    .filter(|(t, _)| *t >= mark)
+                    .map(|(t, _)| *t)
+                    .collect();
+                let max_gap_ms = arrivals
+                    .windows(2)
+                    .map(|w| w[1].duration_since(w[0]).as_secs_f64() * 1e3)
+                    .fold(0.0, f64::max);
                 delay.sort_by(f64::total_cmp);
                 let q = |f: f64| delay.get(((delay.len() as f64 - 1.0) * f).round() as usize);
                 Ok(json!({
@@ -239,6 +256,8 @@ async fn robot(server: SocketAddr) -> Result<()> {
                     "samples": errs.len(),
                     "rms_m": (errs.iter().map(|e| e * e).sum::<f64>() / n).sqrt(),
                     "max_m": errs.iter().copied().fold(0.0, f64::max),
+                    "max_at_s": worst,
+                    "max_gap_ms": max_gap_ms,
                     "end_m": end,
                     "deadman": since.iter().any(|s| s.deadman),
                     "targets": l.targets.iter().filter(|(t, _)| *t >= mark).count(),
