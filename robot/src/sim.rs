@@ -267,6 +267,8 @@ struct Follow {
     /// (at most [`MAX_PENDING_TARGETS`]).
     pending: VecDeque<Isometry3<f64>>,
     resync: bool,
+    /// The setpoint's speed along the received path, m/s.
+    speed: f64,
 }
 
 /// Most streamed targets kept for the setpoint to pass through on its way to the newest
@@ -622,6 +624,7 @@ impl SimArm {
                         prev: None,
                         latest: None,
                         pending: VecDeque::new(),
+                        speed: 0.0,
                         resync: true,
                     }));
                 }
@@ -817,6 +820,7 @@ impl SimArm {
                     f.setpoint = tcp;
                     f.pending.clear();
                     f.resync = false;
+                    f.speed = 0.0;
                 }
                 let desired = match (f.prev, f.latest) {
                     (Some((tp, pp)), Some((tl, pl))) => {
@@ -825,10 +829,20 @@ impl SimArm {
                     }
                     _ => f.setpoint,
                 };
-                // Walk at most `vl * dt` along the received path: through the targets not yet
-                // passed, then toward the interpolated one.
-                let mut budget = vl * dt;
+                // Walk along the received path (through the targets not yet passed, then
+                // toward the interpolated one) at a speed that can still stop at the newest
+                // target with the linear acceleration limit: when the hand stops, the tool
+                // stops where it stopped instead of running past it.
                 let mut pos = f.setpoint.translation.vector;
+                let mut to_end = 0.0;
+                let mut at = pos;
+                for w in f.pending.iter().chain(f.latest.as_ref().map(|l| &l.1)) {
+                    to_end += (w.translation.vector - at).norm();
+                    at = w.translation.vector;
+                }
+                let speed = (f.speed + al * dt).min(vl).min(brake_speed(to_end, al, dt));
+                let mut budget = speed * dt;
+                let before = pos;
                 let heading = loop {
                     let (goal, rot) = match f.pending.front() {
                         Some(w) => (w.translation.vector, w.rotation),
@@ -846,6 +860,7 @@ impl SimArm {
                         break rot;
                     }
                 };
+                f.speed = (pos - before).norm() / dt;
                 let ang = f.setpoint.rotation.angle_to(&heading);
                 let frac = if ang > vw * dt { vw * dt / ang } else { 1.0 };
                 let rot = f

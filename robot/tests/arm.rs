@@ -659,3 +659,81 @@ fn follow_keeps_to_the_path_when_targets_arrive_in_bursts() {
         assert!((pos(&arm) - Vector3::from(arc(1.0))).norm() < 1e-3);
     }
 }
+
+/// When the streamed hand stops, the arm stops where it stopped: it does not run past the
+/// last target (an overshoot there carries the tool beyond where the operator halted, toward
+/// whatever made them halt). Streams at 90 Hz along a straight line at 0.05-0.3 m/s, then
+/// holds; also after a late burst (a 300 ms stall, then the stalled targets at once).
+#[test]
+fn follow_stops_at_the_last_target_without_overshoot() {
+    let mut runs = Vec::new();
+    for (speed, stall) in [
+        (0.05, false),
+        (0.1, false),
+        (0.2, false),
+        (0.3, false),
+        (0.1, true),
+    ] {
+        let mut arm = SimArm::farhand_default();
+        let rot = arm.tcp_pose().rotation;
+        let q = rot.coords;
+        let quat = [q.x, q.y, q.z, q.w];
+        let start = pos(&arm);
+        arm.command(Command::Follow).unwrap();
+        let dir = Vector3::new(0.0, 1.0, 0.0);
+        let len = 0.12;
+        let stop = start + dir * len;
+        let moving = len / speed;
+        let (mut t, mut next, mut beyond) = (0.0f64, 0.0f64, f64::NEG_INFINITY);
+        let mut held: Vec<Vector3<f64>> = Vec::new();
+        let mut lag = 0.0f64;
+        while t < moving + 2.0 {
+            while t >= next {
+                let p = start + dir * (speed * next).min(len);
+                let stalled = stall && next > 0.3 * moving && next < 0.3 * moving + 0.3;
+                if stalled {
+                    held.push(p);
+                } else {
+                    for h in held.drain(..) {
+                        arm.push_target(&Pose::new([h.x, h.y, h.z], quat)).unwrap();
+                    }
+                    arm.push_target(&Pose::new([p.x, p.y, p.z], quat)).unwrap();
+                }
+                next += 1.0 / 90.0;
+            }
+            arm.step(DT).unwrap();
+            t += DT;
+            beyond = beyond.max((pos(&arm) - stop).dot(&dir));
+            if !stall && t > 0.4 * moving && t < 0.9 * moving {
+                lag = lag.max(speed * t - (pos(&arm) - start).dot(&dir));
+            }
+        }
+        assert!(
+            (pos(&arm) - stop).norm() < 1e-3,
+            "{speed} m/s: ends off the stop"
+        );
+        runs.push((speed, stall, beyond));
+        if !stall {
+            println!(
+                "{speed} m/s: the tool trails the hand by up to {:.1} mm",
+                lag * 1e3
+            );
+        }
+    }
+    let text: Vec<String> = runs
+        .iter()
+        .map(|(v, s, b)| {
+            format!(
+                "{v} m/s{}: {:.2} mm",
+                if *s { " stalled" } else { "" },
+                b * 1e3
+            )
+        })
+        .collect();
+    println!("past the last target: {}", text.join(", "));
+    assert!(
+        runs.iter().all(|r| r.2 < 1e-3),
+        "ran past the last target: {}",
+        text.join(", ")
+    );
+}

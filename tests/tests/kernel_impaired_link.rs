@@ -8,14 +8,10 @@
 //! reached a peer was counted as a bad frame and never executed. Then a scripted operator
 //! traces the semicircle (r = 100 mm, 3 s, 60 Hz hand frames) through the same impairments at
 //! 1 Mb/s and at 45 kb/s each way (the paper's link: less than one target per frame needs);
-//! both times the arm ends within 2 mm of the end and the dead-man never trips; at 1 Mb/s the
-//! arm follows within 2 mm RMS, 8 mm at most, and every target is sent; at 45 kb/s the
-//! server's motion pacer sends fewer, and the arm follows within 3 mm RMS, 15 mm at most (on
-//! this path, 20 % loss each way on a thinned stream behind a tbf queue, a run in four or
-//! so shows one excursion of 8-11 mm, where a few targets in a row arrive late or not at
-//! all; the rest stay under 3 mm). Each target's delay from capture to arrival, where the
-//! largest error was and the longest wait between two arriving targets are printed, not
-//! asserted.
+//! both times the arm follows within 2 mm RMS, 8 mm at most, ends within 2 mm of the end, and
+//! the dead-man never trips; at 1 Mb/s every target is sent, at 45 kb/s the server's motion
+//! pacer sends fewer. Each target's delay from capture to arrival, where the largest error
+//! was and the longest wait between two arriving targets are printed, not asserted.
 //!
 //! Needs root, iproute2 and nftables (`scripts/setup` installs nftables). Run as another user
 //! it says so and returns without testing; as root any failure to build the namespaces fails.
@@ -377,12 +373,7 @@ fn instructions_execute_exactly_once_over_a_kernel_impaired_link() {
         );
         let m = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
         assert!(e["samples"].as_u64() > Some(300), "{e}");
-        let (rms, max) = if rate == "1mbit" {
-            (2e-3, 8e-3)
-        } else {
-            (3e-3, 15e-3)
-        };
-        assert!(m("rms_m") <= rms && m("max_m") <= max, "path error: {e}");
+        assert!(m("rms_m") <= 2e-3 && m("max_m") <= 8e-3, "path error: {e}");
         assert!(m("end_m") <= 2e-3, "end error: {e}");
         assert_eq!(e["deadman"], false, "dead-man tripped: {e}");
         if rate == "1mbit" {
