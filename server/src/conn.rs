@@ -860,9 +860,12 @@ fn late_hello(conn: &mut Conn, bytes: &[u8], now: Instant) -> Option<bool> {
         }
         return None;
     };
-    let hello = Frame::decode(bytes).is_ok_and(|f| {
-        f.channel == channel::CONTROL && f.seq == 0 && matches!(f.message, Message::Hello(_))
-    });
+    // The kind byte first (offset 3): a full decode only for what claims to be a hello.
+    let claims_hello = bytes.get(3) == Some(&(farhand_protocol::message::Kind::Hello as u8));
+    let hello = claims_hello
+        && Frame::decode(bytes).is_ok_and(|f| {
+            f.channel == channel::CONTROL && f.seq == 0 && matches!(f.message, Message::Hello(_))
+        });
     let rtt = Duration::from_micros(conn.wire.session().srtt_us().unwrap_or(0));
     hello.then(|| now.duration_since(acked_at) > RESTART_AFTER.max(rtt * 4))
 }
