@@ -678,10 +678,7 @@ async fn drive<I: PeerIo>(
     );
     let idle = Duration::from_millis(hub.config.idle_timeout_ms);
     // "Heard" means new data delivered (every live peer sends at least its link stats each
-    // second), not any datagram: duplicates and stale frames keep nothing alive, so a peer
-    // that restarted on the same UDP address and port (its hellos are duplicates here, its
-    // fresh sequence numbers stale) frees the address at the idle timeout and is then
-    // welcomed afresh.
+    // second), not any datagram: repeated frames and bare heartbeats keep nothing alive.
     let mut last_heard = Instant::now();
     let mut delivered = 0;
     let mut tick = tokio::time::interval(Duration::from_secs(1));
@@ -862,12 +859,14 @@ fn late_hello(conn: &mut Conn, bytes: &[u8], now: Instant) -> Option<bool> {
     };
     // The kind byte first (offset 3): a full decode only for what claims to be a hello.
     let claims_hello = bytes.get(3) == Some(&(farhand_protocol::message::Kind::Hello as u8));
-    let hello = claims_hello
-        && Frame::decode(bytes).is_ok_and(|f| {
-            f.channel == channel::CONTROL && f.seq == 0 && matches!(f.message, Message::Hello(_))
-        });
+    let hello = claims_hello && Frame::decode(bytes).is_ok_and(|f| opens_a_session(&f));
     let rtt = Duration::from_micros(conn.wire.session().srtt_us().unwrap_or(0));
     hello.then(|| now.duration_since(acked_at) > RESTART_AFTER.max(rtt * 4))
+}
+
+/// Whether `f` is what opens a session: a hello as frame 0 of the control channel.
+pub fn opens_a_session(f: &Frame) -> bool {
+    f.channel == channel::CONTROL && f.seq == 0 && matches!(f.message, Message::Hello(_))
 }
 
 /// How long after the welcome was acknowledged a hello means the peer restarted.

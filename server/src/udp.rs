@@ -21,8 +21,8 @@ use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::Arc;
 
+use farhand_protocol::Frame;
 use farhand_protocol::message::Role;
-use farhand_protocol::{Frame, Message, channel};
 use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 
@@ -97,7 +97,7 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
             peers.remove(&from);
         }
         peers.retain(|_, tx| !tx.is_closed());
-        if !opens_session(&hub, &msg) {
+        if !may_open_session(&hub, &msg) {
             continue;
         }
         let Some(slot) = ConnSlot::acquire(&hub) else {
@@ -125,16 +125,10 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
 
 /// Whether a datagram from an address without a session may open one (see the module
 /// docs); counts why not.
-fn opens_session(hub: &Hub, msg: &Inbound) -> bool {
+fn may_open_session(hub: &Hub, msg: &Inbound) -> bool {
     let why = match msg {
         Inbound::Binary(bytes) => match Frame::decode(bytes) {
-            Ok(f)
-                if f.channel == channel::CONTROL
-                    && f.seq == 0
-                    && matches!(f.message, Message::Hello(_)) =>
-            {
-                return true;
-            }
+            Ok(f) if conn::opens_a_session(&f) => return true,
             Ok(_) => "unsolicited",
             Err(e) => e.name(),
         },
