@@ -2,7 +2,6 @@
 // /ws/dashboard (JSON events), link presets and robot commands through the REST API.
 "use strict";
 const token = new URLSearchParams(location.search).get("token") || "";
-const PRESETS = ["lan", "wifi", "cellular", "satellite", "paper"];
 const robots = new Map();
 let link = {};
 let sessions = [];
@@ -54,7 +53,8 @@ function renderLink() {
   const html = ["operator", "robot"].map((leg) => {
     const p = link[leg] || {};
     const active = (link.active || {})[leg];
-    const btns = PRESETS.map((name) => `<button data-leg="${leg}" data-preset="${name}" class="${active === name ? "active" : ""}">${name}</button>`).join("");
+    // The presets are the server's (GET /api/link, in the snapshot).
+    const btns = (link.presets || []).map((name) => `<button data-leg="${leg}" data-preset="${name}" class="${active === name ? "active" : ""}">${name}</button>`).join("");
     const desc = `loss ${fmt((p.loss || 0) * 100, 1)}% burst ${fmt(p.burst, 1)} corrupt ${fmt((p.corrupt || 0) * 100, 1)}% ` +
       `delay ${fmt(p.delay_ms, p.delay_ms < 10 ? 1 : 0)}±${fmt(p.jitter_ms, p.jitter_ms < 10 ? 1 : 0)} ms reorder ${fmt((p.reorder || 0) * 100, 1)}% dup ${fmt((p.duplicate || 0) * 100, 1)}% ` +
       `rate ${!p.rate_bps ? "unlimited" : p.rate_bps >= 1e6 ? fmt(p.rate_bps / 1e6, 0) + " Mb/s" : fmt(p.rate_bps / 1000, 0) + " kb/s"}`;
