@@ -45,6 +45,14 @@ pub struct ServerConfig {
     /// Hello (those that came without a valid token in the URL): one host cannot hold all
     /// the session places with connections that never authenticate.
     pub max_pending_per_ip: usize,
+    /// Most open TCP connections of the HTTP listener (page loads, API calls and
+    /// WebSockets together); over it a connection is answered 503 and closed.
+    pub max_http_connections: usize,
+    /// Most open TCP connections from one IP address.
+    pub max_http_per_ip: usize,
+    /// Time a request head has to arrive whole (also closes idle kept-alive
+    /// connections), milliseconds.
+    pub header_timeout_ms: u64,
     /// Sustained frames per second one peer may send.
     pub max_msgs_per_sec: f64,
     /// Burst of frames one peer may send above the sustained rate.
@@ -111,6 +119,9 @@ impl Default for ServerConfig {
             max_connections: 64,
             max_dashboards: 16,
             max_pending_per_ip: 8,
+            max_http_connections: 1024,
+            max_http_per_ip: 256,
+            header_timeout_ms: 10_000,
             max_msgs_per_sec: 400.0,
             max_msgs_burst: 200.0,
             hello_timeout_ms: 5_000,
@@ -205,6 +216,24 @@ impl ServerConfig {
                 self.max_dashboards
             ));
         }
+        if self.max_http_connections == 0 || self.max_http_connections > 1_000_000 {
+            return bad(format!(
+                "max_http_connections must be in 1..=1000000, got {}",
+                self.max_http_connections
+            ));
+        }
+        if self.max_http_per_ip == 0 || self.max_http_per_ip > self.max_http_connections {
+            return bad(format!(
+                "max_http_per_ip must be in 1..=max_http_connections ({}), got {}",
+                self.max_http_connections, self.max_http_per_ip
+            ));
+        }
+        if !(100..=600_000).contains(&self.header_timeout_ms) {
+            return bad(format!(
+                "header_timeout_ms must be in 100..=600000, got {}",
+                self.header_timeout_ms
+            ));
+        }
         if self.max_pending_per_ip == 0 {
             return bad("max_pending_per_ip must be at least 1".into());
         }
@@ -229,6 +258,15 @@ impl ServerConfig {
             return bad("timeouts must be positive".into());
         }
         Ok(())
+    }
+
+    /// The limits of the HTTP listener.
+    pub fn http_limits(&self) -> crate::http::HttpLimits {
+        crate::http::HttpLimits {
+            max_connections: self.max_http_connections,
+            max_per_ip: self.max_http_per_ip,
+            header_timeout: Duration::from_millis(self.header_timeout_ms),
+        }
     }
 
     /// The dead-man timeout.
@@ -265,6 +303,32 @@ mod tests {
             ..ServerConfig::default()
         };
         assert!(bad.check().is_err());
+    }
+
+    #[test]
+    fn http_limits_come_from_the_file_and_are_checked() {
+        let c = ServerConfig::from_toml(
+            "max_http_connections = 100\nmax_http_per_ip = 10\nheader_timeout_ms = 2000\n",
+        )
+        .unwrap();
+        c.check().unwrap();
+        let l = c.http_limits();
+        assert_eq!((l.max_connections, l.max_per_ip), (100, 10));
+        assert_eq!(l.header_timeout, Duration::from_secs(2));
+        for bad in [
+            "max_http_connections = 0",
+            "max_http_connections = 10\nmax_http_per_ip = 11",
+            "max_http_per_ip = 0",
+            "header_timeout_ms = 50",
+            "header_timeout_ms = 600001",
+        ] {
+            let c = ServerConfig::from_toml(bad).unwrap();
+            let e = c.check().unwrap_err().to_string();
+            assert!(
+                e.contains("max_http") || e.contains("header_timeout"),
+                "{bad}: {e}"
+            );
+        }
     }
 
     #[test]

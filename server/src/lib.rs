@@ -16,6 +16,7 @@
 //! - [`cli`], [`cmd`]: the `farhand` command line (`serve`, `robot`, `frame`).
 //! - [`config`]: server configuration (defaults, TOML file, env, flags).
 //! - [`server`]: `app(hub) -> Router` and the run loop with graceful shutdown.
+//! - [`http`]: the HTTP accept loop (header deadline, connection caps).
 //! - [`hub`]: sessions, claims, routing, fan-out, dashboard events.
 //! - [`conn`]: one task per connection: handshake, limits, impairment, routing by role.
 //! - [`ws`], [`udp`]: the transports; Origin/token checks on upgrade.
@@ -31,6 +32,7 @@ pub mod cli;
 pub mod cmd;
 pub mod config;
 pub mod conn;
+pub mod http;
 pub mod hub;
 pub mod link;
 pub mod metrics;

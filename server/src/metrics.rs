@@ -150,6 +150,12 @@ pub struct Metrics {
     pub http_client_errors: AtomicU64,
     /// WebSocket upgrades refused (token, origin, connection limit).
     pub ws_refused: AtomicU64,
+    /// Open TCP connections of the HTTP listener (a gauge).
+    pub http_connections: AtomicU64,
+    /// TCP connections refused over a connection cap ([`crate::http`]).
+    pub http_refused: AtomicU64,
+    /// TCP connections closed because a request head did not arrive in time.
+    pub http_header_timeouts: AtomicU64,
 }
 
 fn ch(channel: u8) -> usize {
@@ -379,6 +385,23 @@ impl Metrics {
             "farhand_ws_refused_total",
             "WebSocket connections refused before a session.",
             self.ws_refused.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_http_refused_total",
+            "TCP connections refused over the total or per-address connection cap.",
+            self.http_refused.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_http_header_timeouts_total",
+            "TCP connections closed because a request head did not arrive in time.",
+            self.http_header_timeouts.load(Relaxed),
+        );
+        let _ = writeln!(
+            o,
+            "# HELP farhand_http_connections Open TCP connections of the HTTP listener (requests and WebSockets).\n# TYPE farhand_http_connections gauge\nfarhand_http_connections {}",
+            self.http_connections.load(Relaxed)
         );
         self.relay_latency.render(
             &mut o,

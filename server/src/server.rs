@@ -1,7 +1,7 @@
 //! The HTTP application and the server's run loop.
 //!
 //! ```text
-//!   TcpListener --axum--> app(hub): /api/*, /metrics, /ws/{operator,robot,dashboard}, static web/
+//!   TcpListener --http::serve--> app(hub): /api/*, /metrics, /ws/{operator,robot,dashboard}, static web/
 //!   UdpSocket (optional) --> udp::serve
 //!   built-in robot: agent::run over ws://<addr>/ws/robot (a real local connection)
 //!   shutdown: robots told to pause (hold), sessions closed with bye(shutdown)
@@ -140,17 +140,14 @@ pub async fn run(
         }
         let _ = done_tx.send(());
     };
-    // Small frames at 90 Hz: no Nagle delay (with delayed acks it holds frames ~40 ms).
-    use axum::serve::ListenerExt;
-    let listener = listener.tap_io(|tcp| {
-        let _ = tcp.set_nodelay(true);
-    });
-    let server = axum::serve(
+    crate::http::serve(
         listener,
-        app(hub.clone()).into_make_service_with_connect_info::<SocketAddr>(),
+        app(hub.clone()),
+        hub.config.http_limits(),
+        hub.clone(),
+        graceful,
     )
-    .with_graceful_shutdown(graceful);
-    server.await?;
+    .await;
     let _ = done_rx.await;
     if let Some((stop, task)) = agent_task {
         let _ = stop.send(true);

@@ -15,8 +15,9 @@ use crate::hub::Hub;
 pub struct ServeArgs {
     /// TOML configuration file (keys: addr, token, web_dir, udp, allowed_origins, sim_robot,
     /// sim_robot_id, deadman_ms, link_operator, link_robot, max_connections, max_dashboards,
-    /// max_pending_per_ip, max_msgs_per_sec, max_msgs_burst, hello_timeout_ms,
-    /// idle_timeout_ms, resume_grace_ms, head_motion).
+    /// max_pending_per_ip, max_http_connections, max_http_per_ip, header_timeout_ms,
+    /// max_msgs_per_sec, max_msgs_burst, hello_timeout_ms, idle_timeout_ms,
+    /// resume_grace_ms, head_motion).
     #[arg(long, env = "FARHAND_CONFIG")]
     pub config: Option<PathBuf>,
     /// HTTP and WebSocket listen address [default: 127.0.0.1:8080].
