@@ -6,16 +6,14 @@
 
 use std::time::{Duration, Instant};
 
-use farhand_protocol::message::{
-    Claim, Hand, HandFrame, Hello, Pose, RobotState, Role, StatusFlags,
-};
-use farhand_protocol::session::Event;
+use farhand_protocol::message::{Hand, HandFrame, Role};
 use farhand_protocol::{Message, channel};
-use farhand_server::config::ServerConfig;
-use farhand_server::hub::Hub;
-use farhand_server::wire::{Wire, sleep_until_opt};
 use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::Message as WsMessage;
+
+mod common;
+
+use common::{Peer, hello};
 
 const N: usize = 3000;
 const WARMUP: usize = 200;
@@ -62,154 +60,23 @@ async fn echo_baseline() -> Vec<f64> {
     out
 }
 
-fn hello(role: Role, name: &str) -> Hello {
-    Hello {
-        version: 1,
-        role,
-        token: "bench".into(),
-        name: name.into(),
-        resume: None,
-    }
-}
-
-type Ws =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
-
-/// A bench peer: a WebSocket (Nagle off, as the server's sockets) with a protocol
-/// session, as every live peer runs.
-struct Peer {
-    ws: Ws,
-    wire: Wire,
-}
-
-impl Peer {
-    async fn connect(url: String, hello: Hello) -> Peer {
-        let (ws, _) = tokio_tungstenite::connect_async_with_config(url, None, true)
-            .await
-            .unwrap();
-        let mut p = Peer {
-            ws,
-            wire: Wire::hello(tokio::time::Instant::now(), hello),
-        };
-        p.flush().await;
-        p
-    }
-
-    async fn flush(&mut self) {
-        for b in self.wire.transmit() {
-            self.ws.send(WsMessage::Binary(b.into())).await.unwrap();
-        }
-    }
-
-    async fn send(&mut self, ch: u8, m: Message) {
-        self.wire.send(ch, m).unwrap();
-        self.flush().await;
-    }
-
-    /// The messages delivered by the next WebSocket message (the session's timers, its
-    /// acks among them, run while it waits, as in every live peer).
-    async fn next(&mut self) -> Vec<Message> {
-        loop {
-            let due = self.wire.deadline();
-            tokio::select! {
-                m = self.ws.next() => {
-                    let Some(Ok(m)) = m else {
-                        panic!("connection closed");
-                    };
-                    if let WsMessage::Binary(b) = m {
-                        self.wire.input(&b);
-                    }
-                    break;
-                }
-                _ = sleep_until_opt(due), if due.is_some() => {
-                    self.wire.timeout();
-                    self.flush().await;
-                }
-            }
-        }
-        let out = self
-            .wire
-            .events()
-            .into_iter()
-            .filter_map(|e| match e {
-                Event::Message { message, .. } | Event::Fitted { message, .. } => Some(message),
-                _ => None,
-            })
-            .collect();
-        self.flush().await;
-        out
-    }
-}
-
 async fn relay() -> Vec<f64> {
-    let cfg = ServerConfig {
-        addr: "127.0.0.1:0".parse().unwrap(),
-        sim_robot: false,
-        link_operator: "perfect".into(),
-        link_robot: "perfect".into(),
-        max_msgs_per_sec: 10_000.0,
-        max_msgs_burst: 10_000.0,
-        web_dir: std::env::temp_dir(),
-        ..ServerConfig::default()
-    };
-    let hub = Hub::new(cfg, "bench".into());
-    let (tcp, _) = farhand_server::server::bind(&hub).await.unwrap();
-    let addr = tcp.local_addr().unwrap();
-    tokio::spawn(farhand_server::server::run(
-        hub.clone(),
-        tcp,
-        None,
-        std::future::pending(),
-    ));
-    let mut robot = Peer::connect(
+    let (addr, _hub) = common::start_server(64).await;
+    let mut robot = Peer::welcomed(
         format!("ws://{addr}/ws/robot"),
         hello(Role::Robot, "bench-arm"),
     )
     .await;
-    while !robot
-        .next()
-        .await
-        .iter()
-        .any(|m| matches!(m, Message::Welcome(_)))
-    {}
-    let st = RobotState {
-        time_us: 0,
-        joints: vec![0.0; 6],
-        ee: Pose::default(),
-        gripper: 1.0,
-        flags: StatusFlags {
-            following: true,
-            ..StatusFlags::default()
-        },
-    };
+    let st = common::following_state();
     robot
         .send(channel::STATE, Message::RobotState(st.clone()))
         .await;
-    let mut op = Peer::connect(
+    let mut op = Peer::welcomed(
         format!("ws://{addr}/ws/operator"),
         hello(Role::Operator, "bench-op"),
     )
     .await;
-    while !op
-        .next()
-        .await
-        .iter()
-        .any(|m| matches!(m, Message::Welcome(_)))
-    {}
-    op.send(
-        channel::CONTROL,
-        Message::Claim(Claim {
-            robot_id: "bench-arm".into(),
-            watch: false,
-        }),
-    )
-    .await;
-    while !op
-        .next()
-        .await
-        .iter()
-        .any(|m| matches!(m, Message::ClaimResult(_)))
-    {}
+    op.claim("bench-arm").await;
     // The operator's incoming side (state, stats) is drained (and acknowledged) in the
     // background; hand frames go in through a queue.
     let (hand_tx, mut hand_rx) = tokio::sync::mpsc::channel::<Message>(16);
