@@ -131,7 +131,7 @@ async fn farhand(
     stop: Arc<AtomicBool>,
 ) {
     // The server's sockets and tasks belong to the server runtime.
-    let (addr, _hub) = server
+    let (addr, _server) = server
         .spawn(common::start_server(2 * pairs + 8))
         .await
         .unwrap();
@@ -240,9 +240,8 @@ async fn minimal_relay() -> std::net::SocketAddr {
             let _ = s.set_nodelay(true);
             let subs = subs.clone();
             tokio::spawn(async move {
-                let mut cfg = tokio_tungstenite::tungstenite::protocol::WebSocketConfig::default();
-                cfg.read_buffer_size = 4096;
-                let Ok(mut ws) = tokio_tungstenite::accept_async_with_config(s, Some(cfg)).await
+                let Ok(mut ws) =
+                    tokio_tungstenite::accept_async_with_config(s, Some(common::ws_config())).await
                 else {
                     return;
                 };
@@ -286,15 +285,17 @@ async fn baseline(
     let mut tasks = Vec::new();
     for i in 0..pairs {
         let url = format!("ws://{addr}/");
-        let (mut sub, _) = tokio_tungstenite::connect_async_with_config(&url, None, true)
-            .await
-            .unwrap();
+        let (mut sub, _) =
+            tokio_tungstenite::connect_async_with_config(&url, Some(common::ws_config()), true)
+                .await
+                .unwrap();
         sub.send(WsMessage::Text(format!("sub {i}").into()))
             .await
             .unwrap();
-        let (mut publ, _) = tokio_tungstenite::connect_async_with_config(&url, None, true)
-            .await
-            .unwrap();
+        let (mut publ, _) =
+            tokio_tungstenite::connect_async_with_config(&url, Some(common::ws_config()), true)
+                .await
+                .unwrap();
         publ.send(WsMessage::Text(format!("pub {i}").into()))
             .await
             .unwrap();

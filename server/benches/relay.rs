@@ -29,9 +29,7 @@ async fn echo_baseline() -> Vec<f64> {
     let addr = l.local_addr().unwrap();
     tokio::spawn(async move {
         let (s, _) = l.accept().await.unwrap();
-        let mut cfg = tokio_tungstenite::tungstenite::protocol::WebSocketConfig::default();
-        cfg.read_buffer_size = 4096;
-        let mut ws = tokio_tungstenite::accept_async_with_config(s, Some(cfg))
+        let mut ws = tokio_tungstenite::accept_async_with_config(s, Some(common::ws_config()))
             .await
             .unwrap();
         while let Some(Ok(m)) = ws.next().await {
@@ -40,10 +38,13 @@ async fn echo_baseline() -> Vec<f64> {
             }
         }
     });
-    let (mut ws, _) =
-        tokio_tungstenite::connect_async_with_config(format!("ws://{addr}/"), None, true)
-            .await
-            .unwrap();
+    let (mut ws, _) = tokio_tungstenite::connect_async_with_config(
+        format!("ws://{addr}/"),
+        Some(common::ws_config()),
+        true,
+    )
+    .await
+    .unwrap();
     let payload = vec![7u8; 50];
     let mut out = Vec::with_capacity(N);
     for i in 0..N + WARMUP {
@@ -61,7 +62,7 @@ async fn echo_baseline() -> Vec<f64> {
 }
 
 async fn relay() -> Vec<f64> {
-    let (addr, _hub) = common::start_server(64).await;
+    let (addr, _server) = common::start_server(64).await;
     let mut robot = Peer::welcomed(
         format!("ws://{addr}/ws/robot"),
         hello(Role::Robot, "bench-arm"),

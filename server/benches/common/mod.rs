@@ -9,6 +9,14 @@ use farhand_server::wire::{Wire, sleep_until_opt};
 use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::Message as WsMessage;
 
+/// The WebSocket settings of every bench peer: a 4 KiB read buffer, as the server's and
+/// the robot agent's (tungstenite's default 128 KiB is zeroed on every read).
+pub fn ws_config() -> tokio_tungstenite::tungstenite::protocol::WebSocketConfig {
+    let mut c = tokio_tungstenite::tungstenite::protocol::WebSocketConfig::default();
+    c.read_buffer_size = 4096;
+    c
+}
+
 /// A hello with the bench's token.
 pub fn hello(role: Role, name: &str) -> Hello {
     Hello {
@@ -32,7 +40,7 @@ pub struct Peer {
 
 impl Peer {
     pub async fn connect(url: String, hello: Hello) -> Peer {
-        let (ws, _) = tokio_tungstenite::connect_async_with_config(url, None, true)
+        let (ws, _) = tokio_tungstenite::connect_async_with_config(url, Some(ws_config()), true)
             .await
             .unwrap();
         let mut p = Peer {
@@ -90,13 +98,11 @@ impl Peer {
 }
 
 /// A server on 127.0.0.1:0 without the built-in robot, links perfect, frame-rate limits
-/// out of the way, at most `max_connections` sessions; returns its address and hub.
+/// out of the way, at most `max_connections` sessions; returns its address and a sender
+/// whose drop shuts it down.
 pub async fn start_server(
     max_connections: usize,
-) -> (
-    std::net::SocketAddr,
-    std::sync::Arc<farhand_server::hub::Hub>,
-) {
+) -> (std::net::SocketAddr, tokio::sync::oneshot::Sender<()>) {
     let cfg = farhand_server::config::ServerConfig {
         addr: "127.0.0.1:0".parse().unwrap(),
         sim_robot: false,
@@ -111,13 +117,11 @@ pub async fn start_server(
     let hub = farhand_server::hub::Hub::new(cfg, "bench".into());
     let (tcp, _) = farhand_server::server::bind(&hub).await.unwrap();
     let addr = tcp.local_addr().unwrap();
-    tokio::spawn(farhand_server::server::run(
-        hub.clone(),
-        tcp,
-        None,
-        std::future::pending(),
-    ));
-    (addr, hub)
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(farhand_server::server::run(hub, tcp, None, async {
+        let _ = stopped.await;
+    }));
+    (addr, stop)
 }
 
 impl Peer {
