@@ -21,7 +21,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use common::{Peer, hello};
-use farhand_protocol::message::{HAND_JOINTS, Hand, HandFrame, Pose, Role};
+use farhand_protocol::message::{HAND_JOINTS, Hand, HandFrame, Role};
 use farhand_protocol::{Message, channel};
 use futures_util::{SinkExt, StreamExt};
 use tokio_tungstenite::tungstenite::Message as WsMessage;
@@ -111,14 +111,8 @@ fn hand_frame(time_us: u64, palm: [f32; 3]) -> HandFrame {
         ];
     }
     HandFrame {
-        hand: Hand::Right,
-        time_us,
-        confidence: 1.0,
-        palm: Pose {
-            position: palm,
-            orientation: [0.0, 0.0, 0.0, 1.0],
-        },
         joints: Some(Box::new(joints)),
+        ..HandFrame::palm_only(Hand::Right, time_us, palm)
     }
 }
 
@@ -272,6 +266,13 @@ async fn minimal_relay() -> std::net::SocketAddr {
     addr
 }
 
+/// A connection to the minimal relay that has said who it is (`pub N` or `sub N`).
+async fn relay_peer(addr: std::net::SocketAddr, who: &str) -> common::Ws {
+    let mut ws = common::ws_connect(format!("ws://{addr}/")).await;
+    ws.send(WsMessage::Text(who.into())).await.unwrap();
+    ws
+}
+
 /// Runs one level through the minimal relay with frames of `frame_bytes`.
 async fn baseline(
     addr: std::net::SocketAddr,
@@ -284,21 +285,8 @@ async fn baseline(
     let epoch = Instant::now();
     let mut tasks = Vec::new();
     for i in 0..pairs {
-        let url = format!("ws://{addr}/");
-        let (mut sub, _) =
-            tokio_tungstenite::connect_async_with_config(&url, Some(common::ws_config()), true)
-                .await
-                .unwrap();
-        sub.send(WsMessage::Text(format!("sub {i}").into()))
-            .await
-            .unwrap();
-        let (mut publ, _) =
-            tokio_tungstenite::connect_async_with_config(&url, Some(common::ws_config()), true)
-                .await
-                .unwrap();
-        publ.send(WsMessage::Text(format!("pub {i}").into()))
-            .await
-            .unwrap();
+        let mut sub = relay_peer(addr, &format!("sub {i}")).await;
+        let mut publ = relay_peer(addr, &format!("pub {i}")).await;
         let (s, st) = (samples.clone(), stop.clone());
         tasks.push(tokio::spawn(async move {
             let mut tick = tokio::time::interval(PERIOD);

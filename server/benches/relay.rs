@@ -38,13 +38,7 @@ async fn echo_baseline() -> Vec<f64> {
             }
         }
     });
-    let (mut ws, _) = tokio_tungstenite::connect_async_with_config(
-        format!("ws://{addr}/"),
-        Some(common::ws_config()),
-        true,
-    )
-    .await
-    .unwrap();
+    let mut ws = common::ws_connect(format!("ws://{addr}/")).await;
     let payload = vec![7u8; 50];
     let mut out = Vec::with_capacity(N);
     for i in 0..N + WARMUP {

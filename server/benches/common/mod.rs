@@ -17,6 +17,14 @@ pub fn ws_config() -> tokio_tungstenite::tungstenite::protocol::WebSocketConfig 
     c
 }
 
+/// A WebSocket to `url` with [`ws_config`] and Nagle off.
+pub async fn ws_connect(url: String) -> Ws {
+    let (ws, _) = tokio_tungstenite::connect_async_with_config(url, Some(ws_config()), true)
+        .await
+        .unwrap();
+    ws
+}
+
 /// A hello with the bench's token.
 pub fn hello(role: Role, name: &str) -> Hello {
     Hello {
@@ -40,9 +48,7 @@ pub struct Peer {
 
 impl Peer {
     pub async fn connect(url: String, hello: Hello) -> Peer {
-        let (ws, _) = tokio_tungstenite::connect_async_with_config(url, Some(ws_config()), true)
-            .await
-            .unwrap();
+        let ws = ws_connect(url).await;
         let mut p = Peer {
             ws,
             wire: Wire::hello(tokio::time::Instant::now(), hello),
