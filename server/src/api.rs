@@ -356,6 +356,10 @@ pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
         "relay_latency_p99_le_s": m.relay_latency.quantile_upper_bound(0.99),
         "connections": hub.connections.load(Relaxed),
         "dashboards": hub.dashboard_connections.load(Relaxed),
+        "http_connections": m.http_connections.load(Relaxed),
+        "http_refused": m.http_refused.load(Relaxed),
+        "http_header_timeouts": m.http_header_timeouts.load(Relaxed),
+        "ws_refused": m.ws_refused.load(Relaxed),
         "sessions": hub.sessions(),
     })
 }

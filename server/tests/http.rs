@@ -131,14 +131,25 @@ async fn connections_over_the_caps_are_refused_with_503_and_places_come_back() {
     let refused = health_from(server.addr, [127, 0, 0, 3]).await;
     assert!(refused.starts_with("HTTP/1.1 503"), "{refused}");
     assert_eq!(server.hub.metrics.http_refused.load(Relaxed), 2);
-    let metrics = health_from(server.addr, [127, 0, 0, 3]).await;
-    assert!(metrics.starts_with("HTTP/1.1 503"), "{metrics}");
+    let again = health_from(server.addr, [127, 0, 0, 3]).await;
+    assert!(again.starts_with("HTTP/1.1 503"), "{again}");
 
-    // Closing the WebSocket frees its place for a third address.
+    // Closing the WebSocket frees its place for a third address, which reads the counts.
     drop(dashboard);
     wait_open(&server, 5).await;
-    let answer = health_from(server.addr, [127, 0, 0, 3]).await;
+    let mut tcp = connect_from(server.addr, [127, 0, 0, 3]).await;
+    tcp.write_all(b"GET /metrics HTTP/1.1\r\nhost: farhand\r\nconnection: close\r\n\r\n")
+        .await
+        .unwrap();
+    let answer = read_all(&mut tcp).await;
     assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
+    assert!(
+        answer.contains("farhand_http_refused_total 3\n"),
+        "{answer}"
+    );
+    assert!(answer.contains("farhand_http_connections 6\n"), "{answer}");
+    let summary = farhand_server::api::metrics_summary(&server.hub);
+    assert_eq!(summary["http_refused"], 3);
     wait_open(&server, 5).await;
 
     // Shutdown does not wait for connections that never sent a request.
