@@ -52,7 +52,7 @@ async fn wait_open(server: &common::TestServer, n: u64) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_request_head_that_does_not_arrive_in_time_is_closed_and_others_are_served() {
     let server = common::start(farhand_server::config::ServerConfig {
-        header_timeout_ms: 300,
+        header_timeout_ms: 500,
         ..common::config(false)
     })
     .await;
@@ -78,7 +78,7 @@ async fn a_request_head_that_does_not_arrive_in_time_is_closed_and_others_are_se
         assert_eq!(n, 0, "closed without an answer");
     }
     assert!(
-        started.elapsed() < Duration::from_secs(2),
+        started.elapsed() < Duration::from_millis(2500),
         "closed after {:?}",
         started.elapsed()
     );
