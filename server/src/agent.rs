@@ -13,7 +13,13 @@
 //! `farhand serve` starts it in-process over a real local WebSocket (the same code path as
 //! `farhand robot --connect URL --token T` in another process). On a lost connection the
 //! arm leaves follow mode and holds; the agent reconnects with a back-off.
+//!
+//! `wss://` URLs go over TLS (rustls with ring), trusting the Mozilla roots of `webpki-roots`
+//! and the certificates of [`AgentConfig::ca_file`] (a private CA or a self-signed proxy):
+//! a robot reaches a server behind the same HTTPS reverse proxy as the headsets.
 
+use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -35,8 +41,10 @@ use crate::wire::Wire;
 /// How the agent runs.
 #[derive(Debug, Clone)]
 pub struct AgentConfig {
-    /// `ws://host:port/ws/robot` (the token is sent in the Hello).
+    /// `ws://host:port/ws/robot` or `wss://...` (the token is sent in the Hello).
     pub url: String,
+    /// More trusted certificates (PEM) for a `wss://` URL, beside the built-in web roots.
+    pub ca_file: Option<PathBuf>,
     /// Access token.
     pub token: String,
     /// Robot id.
@@ -268,13 +276,23 @@ impl ArmDriver {
 
 /// Runs the agent until shutdown (or until the connection ends, without `reconnect`).
 pub async fn run(cfg: AgentConfig, mut shutdown: watch::Receiver<bool>) -> Result<()> {
+    let tls = if cfg.url.starts_with("wss://") {
+        Some(tokio_tungstenite::Connector::Rustls(tls_config(
+            cfg.ca_file.as_deref(),
+        )?))
+    } else {
+        if cfg.ca_file.is_some() {
+            bail!("a CA file is for wss:// URLs, and {} is not one", cfg.url);
+        }
+        None
+    };
     let mut driver = ArmDriver::new(cfg.deadman);
     let mut backoff = Duration::from_millis(200);
     loop {
         if *shutdown.borrow() {
             return Ok(());
         }
-        let r = session(&cfg, &mut driver, &mut shutdown).await;
+        let r = session(&cfg, tls.clone(), &mut driver, &mut shutdown).await;
         driver.disconnected();
         match r {
             Ok(()) if !cfg.reconnect => return Ok(()),
@@ -298,8 +316,45 @@ pub async fn run(cfg: AgentConfig, mut shutdown: watch::Receiver<bool>) -> Resul
     }
 }
 
+/// The TLS client settings of a `wss://` connection: TLS 1.2 and 1.3 with ring, trusting
+/// the web roots and the certificates in `ca_file`.
+pub fn tls_config(ca_file: Option<&std::path::Path>) -> Result<Arc<rustls::ClientConfig>> {
+    use rustls_pki_types::CertificateDer;
+    use rustls_pki_types::pem::PemObject;
+    let mut roots = rustls::RootCertStore {
+        roots: webpki_roots::TLS_SERVER_ROOTS.to_vec(),
+    };
+    if let Some(path) = ca_file {
+        let mut added = 0;
+        for cert in CertificateDer::pem_file_iter(path)
+            .with_context(|| format!("cannot read the CA file {}", path.display()))?
+        {
+            let cert = cert.with_context(|| format!("CA file {}", path.display()))?;
+            roots.add(cert).with_context(|| {
+                format!("CA file {}: a certificate is not usable", path.display())
+            })?;
+            added += 1;
+        }
+        if added == 0 {
+            bail!("CA file {} holds no certificate", path.display());
+        }
+    }
+    // rustls deprecates its ring provider for lacking post-quantum key exchange; its
+    // classical X25519/P-256 TLS still encrypts and authenticates, and ring builds without
+    // cmake in a fraction of aws-lc-rs's time (the default provider).
+    #[allow(deprecated)]
+    let provider = rustls::crypto::ring::default_provider();
+    let config = rustls::ClientConfig::builder_with_provider(Arc::new(provider))
+        .with_safe_default_protocol_versions()
+        .context("TLS settings")?
+        .with_root_certificates(roots)
+        .with_no_client_auth();
+    Ok(Arc::new(config))
+}
+
 async fn session(
     cfg: &AgentConfig,
+    tls: Option<tokio_tungstenite::Connector>,
     driver: &mut ArmDriver,
     shutdown: &mut watch::Receiver<bool>,
 ) -> Result<()> {
@@ -321,21 +376,22 @@ async fn session(
             .parse()
             .context("the token cannot go in an HTTP header")?,
     );
-    let (mut ws, _) = tokio_tungstenite::connect_async_with_config(request, Some(wscfg), true)
-        .await
-        .map_err(|e| match e {
-            // The server's reason is in the body ({"error": "wrong token"}).
-            tokio_tungstenite::tungstenite::Error::Http(resp) => {
-                let body = resp.body().as_deref().map(String::from_utf8_lossy);
-                anyhow!(
-                    "the server refused the connection: {} {}",
-                    resp.status(),
-                    body.unwrap_or_default()
-                )
-            }
-            e => anyhow::Error::new(e),
-        })
-        .with_context(|| format!("cannot connect to {}", cfg.url))?;
+    let (mut ws, _) =
+        tokio_tungstenite::connect_async_tls_with_config(request, Some(wscfg), true, tls)
+            .await
+            .map_err(|e| match e {
+                // The server's reason is in the body ({"error": "wrong token"}).
+                tokio_tungstenite::tungstenite::Error::Http(resp) => {
+                    let body = resp.body().as_deref().map(String::from_utf8_lossy);
+                    anyhow!(
+                        "the server refused the connection: {} {}",
+                        resp.status(),
+                        body.unwrap_or_default()
+                    )
+                }
+                e => anyhow::Error::new(e),
+            })
+            .with_context(|| format!("cannot connect to {}", cfg.url))?;
     let mut wire = Wire::hello(
         Instant::now(),
         Hello::new(Role::Robot, &cfg.token, &cfg.robot_id),

@@ -111,6 +111,7 @@ pub async fn run(
     if hub.config.sim_robot {
         let cfg = AgentConfig {
             url: format!("ws://{http}/ws/robot"),
+            ca_file: None,
             token: hub.token.clone(),
             robot_id: hub.config.sim_robot_id.clone(),
             deadman: hub.config.deadman(),

@@ -10,10 +10,15 @@ use crate::agent::{self, AgentConfig};
 /// Arguments of `farhand robot`.
 #[derive(Debug, Args, Clone)]
 pub struct RobotArgs {
-    /// Server robot endpoint, e.g. ws://127.0.0.1:8080/ws/robot (a bare http:// or ws://
-    /// host:port gets /ws/robot appended).
+    /// Server robot endpoint, e.g. ws://127.0.0.1:8080/ws/robot, or wss://host/ws/robot
+    /// through an HTTPS reverse proxy (a bare http(s):// or ws(s):// host:port gets
+    /// /ws/robot appended).
     #[arg(long, env = "FARHAND_CONNECT")]
     pub connect: String,
+    /// More trusted CA certificates (PEM file) for a wss:// endpoint whose certificate is
+    /// not from a public CA (a private CA, a self-signed proxy).
+    #[arg(long, env = "FARHAND_CA")]
+    pub ca: Option<std::path::PathBuf>,
     /// Access token (printed by `farhand serve`).
     #[arg(long, env = "FARHAND_TOKEN")]
     pub token: String,
@@ -41,7 +46,7 @@ pub fn robot_url(connect: &str) -> Result<String> {
     } else if u.starts_with("ws://") || u.starts_with("wss://") {
         u.to_string()
     } else {
-        bail!("--connect must be a ws:// or http:// URL, got {u:?}");
+        bail!("--connect must be a ws://, wss://, http:// or https:// URL, got {u:?}");
     };
     let (scheme, rest) = u.split_once("://").unwrap_or(("ws", &u));
     Ok(if rest.contains('/') && !rest.ends_with('/') {
@@ -62,6 +67,7 @@ pub fn run(args: RobotArgs) -> Result<std::process::ExitCode> {
     }
     let cfg = AgentConfig {
         url: robot_url(&args.connect)?,
+        ca_file: args.ca,
         token: args.token,
         robot_id: args.id,
         deadman: Duration::from_millis(args.deadman_ms.clamp(10, 60_000)),
@@ -101,6 +107,11 @@ mod tests {
         );
         assert_eq!(robot_url("ws://h:1/ws/robot").unwrap(), "ws://h:1/ws/robot");
         assert_eq!(robot_url("ws://h:1/").unwrap(), "ws://h:1/ws/robot");
+        assert_eq!(
+            robot_url("https://farhand.example").unwrap(),
+            "wss://farhand.example/ws/robot"
+        );
+        assert_eq!(robot_url("wss://h/ws/robot").unwrap(), "wss://h/ws/robot");
         assert!(robot_url("h:1").is_err());
     }
 }
