@@ -73,25 +73,22 @@ impl Samples {
     }
 }
 
-/// CPU time of the server runtime's threads so far, nanoseconds.
-fn server_cpu_ns() -> u64 {
+/// CPU time of the server runtime's threads so far, nanoseconds (`None` without Linux's
+/// per-thread schedstat).
+fn server_cpu_ns() -> Option<u64> {
     let mut total = 0;
-    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else {
-        return 0;
-    };
+    let mut threads = 0;
+    let tasks = std::fs::read_dir("/proc/self/task").ok()?;
     for t in tasks.flatten() {
         let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
         if !comm.starts_with(SERVER_THREADS) {
             continue;
         }
-        let stat = std::fs::read_to_string(t.path().join("schedstat")).unwrap_or_default();
-        total += stat
-            .split_whitespace()
-            .next()
-            .and_then(|v| v.parse::<u64>().ok())
-            .unwrap_or(0);
+        let stat = std::fs::read_to_string(t.path().join("schedstat")).ok()?;
+        total += stat.split_whitespace().next()?.parse::<u64>().ok()?;
+        threads += 1;
     }
-    total
+    (threads > 0).then_some(total)
 }
 
 /// An open right hand around `palm` (25 joints in WebXR order: wrist, then each finger
@@ -343,8 +340,8 @@ fn run_level(
     level: impl Future<Output = ()>,
     samples: &Samples,
 ) -> Run {
-    let cpu0 = std::cell::Cell::new(0u64);
-    let cpu = std::cell::Cell::new(0u64);
+    let cpu0 = std::cell::Cell::new(None::<Option<u64>>);
+    let cpu = std::cell::Cell::new(None::<u64>);
     peers_rt.block_on(async {
         // The CPU window follows the samples' window.
         let watch = async {
@@ -352,11 +349,12 @@ fn run_level(
                 tokio::time::sleep(Duration::from_millis(5)).await;
                 let w = *samples.window.lock().unwrap();
                 if let Some((a, b)) = w {
-                    if cpu0.get() == 0 && Instant::now() >= a {
-                        cpu0.set(server_cpu_ns());
+                    if cpu0.get().is_none() && Instant::now() >= a {
+                        cpu0.set(Some(server_cpu_ns()));
                     }
                     if Instant::now() >= b {
-                        cpu.set(server_cpu_ns() - cpu0.get());
+                        let start = cpu0.get().flatten();
+                        cpu.set(start.zip(server_cpu_ns()).map(|(a, b)| b.saturating_sub(a)));
                         break;
                     }
                 }
@@ -373,7 +371,10 @@ fn run_level(
         delivered: lat.len() as u64,
         p50_us: pct(&mut lat, 0.5),
         p99_us: pct(&mut lat, 0.99),
-        server_cpu_us_per_frame: cpu.get() as f64 / 1e3 / sent.max(1) as f64,
+        // NaN (null in the JSON) where the CPU time could not be read.
+        server_cpu_us_per_frame: cpu
+            .get()
+            .map_or(f64::NAN, |ns| ns as f64 / 1e3 / sent.max(1) as f64),
     }
 }
 
