@@ -16,7 +16,7 @@
 //! - **connection caps** ([`HttpLimits::max_connections`], [`HttpLimits::max_per_ip`]):
 //!   a connection over either cap is answered `503` with `Retry-After` and closed; one
 //!   host cannot take every place. An upgraded connection keeps its place until the
-//!   WebSocket closes (the place travels with the stream, [`Counted`]).
+//!   WebSocket closes (the place travels with the stream).
 //!
 //! ```text
 //!   accept --over a cap?--> 503, close            (farhand_http_refused_total)
