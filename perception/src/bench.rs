@@ -1346,7 +1346,7 @@ pub fn run_filter_bench(
     }
     let pipeline = PipelineParams {
         ukf: ukf.clone(),
-        particle: particle.clone(),
+        particle: Some(particle.clone()),
         head_motion: None,
         ..PipelineParams::default()
     };

@@ -155,8 +155,11 @@ pub struct PipelineOutput {
 pub struct PipelineParams {
     /// Position filter.
     pub ukf: UkfParams,
-    /// Orientation filter.
-    pub particle: ParticleParams,
+    /// Orientation filter; `None` passes the measured orientation through (still gated by
+    /// `orientation_gate_rad`), for a tracker that fuses orientation itself (WebXR's palm
+    /// orientation comes fused by the headset, and without a hand IMU the particle filter
+    /// has no independent evidence to add).
+    pub particle: Option<ParticleParams>,
     /// Head-motion test; `None` disables it.
     pub head_motion: Option<HeadMotionParams>,
     /// Samples below this confidence count as missing.
@@ -184,7 +187,7 @@ impl Default for PipelineParams {
     fn default() -> Self {
         Self {
             ukf: UkfParams::default(),
-            particle: ParticleParams::default(),
+            particle: Some(ParticleParams::default()),
             head_motion: Some(HeadMotionParams::headset_velocity()),
             min_confidence: 0.3,
             coast_after_s: 0.05,
@@ -202,7 +205,10 @@ impl PipelineParams {
     /// Validates and builds the pipeline.
     pub fn check(&self) -> Result<OperatorPipeline> {
         let ukf = self.ukf.check()?;
-        let pf = self.particle.check()?;
+        let orientation = match &self.particle {
+            Some(p) => Orientation::Particle(Box::new(p.check()?)),
+            None => Orientation::Measured(UnitQuaternion::identity()),
+        };
         let head = self.head_motion.as_ref().map(|h| h.check()).transpose()?;
         check_range("min_confidence", self.min_confidence, 0.0, 1.0)?;
         check_positive("coast_after_s", self.coast_after_s)?;
@@ -225,7 +231,7 @@ impl PipelineParams {
         Ok(OperatorPipeline {
             params: self.clone(),
             ukf,
-            pf,
+            orientation,
             head,
             last_sample_t: None,
             last_t: None,
@@ -247,12 +253,53 @@ struct Blend {
     from_q: UnitQuaternion<f64>,
 }
 
+/// The orientation estimate: the particle filter, or the last accepted measurement.
+#[derive(Debug, Clone)]
+enum Orientation {
+    Particle(Box<ParticleFilter>),
+    Measured(UnitQuaternion<f64>),
+}
+
+impl Orientation {
+    fn initialize(&mut self, t: f64, q: &UnitQuaternion<f64>) -> Result<()> {
+        match self {
+            Orientation::Particle(pf) => {
+                pf.reset();
+                pf.initialize(t, q)
+            }
+            Orientation::Measured(last) => {
+                *last = *q;
+                Ok(())
+            }
+        }
+    }
+
+    fn estimate(&self) -> UnitQuaternion<f64> {
+        match self {
+            Orientation::Particle(pf) => pf.estimate(),
+            Orientation::Measured(last) => *last,
+        }
+    }
+
+    fn update(&mut self, t: f64, input: &OrientationInput) -> Result<()> {
+        match self {
+            Orientation::Particle(pf) => pf.update(t, input).map(|_| ()),
+            Orientation::Measured(last) => {
+                if let Some(q) = input.measured {
+                    *last = q;
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
 /// Filters one operator's palm pose; build it with [`PipelineParams::check`].
 #[derive(Debug, Clone)]
 pub struct OperatorPipeline {
     params: PipelineParams,
     ukf: Ukf,
-    pf: ParticleFilter,
+    orientation: Orientation,
     head: Option<HeadMotionDetector>,
     last_sample_t: Option<f64>,
     last_t: Option<f64>,
@@ -331,8 +378,7 @@ impl OperatorPipeline {
     fn reinitialize(&mut self, s: &PalmSample) -> Result<()> {
         self.ukf.reset();
         self.ukf.initialize(s.t, &s.position)?;
-        self.pf.reset();
-        self.pf.initialize(s.t, &s.orientation)?;
+        self.orientation.initialize(s.t, &s.orientation)?;
         if let Some(h) = self.head.as_mut() {
             h.reset();
         }
@@ -476,7 +522,7 @@ impl OperatorPipeline {
                 }
             }
             // Orientation.
-            let est = self.pf.estimate();
+            let est = self.orientation.estimate();
             let far =
                 quat::angle_between(&est, &s_norm.orientation) > self.params.orientation_gate_rad;
             let input = if far {
@@ -490,7 +536,7 @@ impl OperatorPipeline {
                     ..OrientationInput::default()
                 }
             };
-            self.pf.update(t, &input)?;
+            self.orientation.update(t, &input)?;
             if self.rejects >= self.params.max_consecutive_rejects
                 || self.orient_rejects >= self.params.max_consecutive_rejects
             {
@@ -506,7 +552,7 @@ impl OperatorPipeline {
         self.state = TrackState::Tracking;
 
         let mut p = self.ukf.position();
-        let mut q = self.pf.estimate();
+        let mut q = self.orientation.estimate();
         let mut v = self.ukf.velocity();
         if let Some(b) = self.blend {
             let x = if self.params.reacquire_blend_s > 0.0 {

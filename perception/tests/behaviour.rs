@@ -579,3 +579,45 @@ fn head_motion_webxr_mode_sees_weak_coupling_past_the_hands_own_motion() {
         .is_err()
     );
 }
+
+#[test]
+fn without_the_particle_filter_the_measured_orientation_passes_gated() {
+    let params = PipelineParams {
+        particle: None,
+        ..PipelineParams::default()
+    };
+    let mut pipe = params.check().unwrap();
+    let p = Vector3::new(0.0, 1.0, -0.4);
+    let mut t = 0.0;
+    // A palm turning steadily about y, 0.5 rad/s: the output is the measurement itself.
+    let mut q = UnitQuaternion::identity();
+    for _ in 0..90 {
+        q = UnitQuaternion::from_euler_angles(0.0, 0.5 * t, 0.0);
+        let o = pipe.push(&PalmSample::new(t, p, q)).unwrap();
+        assert!(
+            o.orientation.angle_to(&q) < 1e-9,
+            "{}",
+            o.orientation.angle_to(&q)
+        );
+        t += DT;
+    }
+    // A flipped orientation for one frame is gated: the output keeps the last good one.
+    let flipped = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0) * q;
+    let o = pipe.push(&PalmSample::new(t, p, flipped)).unwrap();
+    assert!(o.flags.rejected_orientation);
+    assert!(o.orientation.angle_to(&q) < 1e-9);
+    // One that persists is taken as real after max_consecutive_rejects frames.
+    let mut last = o;
+    let mut reinitialized = 0;
+    for _ in 0..params.max_consecutive_rejects {
+        t += DT;
+        last = pipe.push(&PalmSample::new(t, p, flipped)).unwrap();
+        reinitialized += u32::from(last.flags.reinitialized);
+    }
+    assert_eq!(reinitialized, 1);
+    for _ in 0..30 {
+        t += DT;
+        last = pipe.push(&PalmSample::new(t, p, flipped)).unwrap();
+    }
+    assert!(last.orientation.angle_to(&flipped) < 1e-9);
+}

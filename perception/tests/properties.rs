@@ -85,7 +85,7 @@ proptest! {
 
     #[test]
     fn pipeline_never_nan_and_unit(s in steps(), conf in prop::collection::vec(0.0f64..1.0, 60)) {
-        let mut p = PipelineParams { particle: ParticleParams { particles: 64, ..ParticleParams::default() }, ..PipelineParams::default() }
+        let mut p = PipelineParams { particle: Some(ParticleParams { particles: 64, ..ParticleParams::default() }), ..PipelineParams::default() }
             .check()
             .unwrap();
         let mut t = 0.0;
@@ -111,7 +111,7 @@ proptest! {
         let mut oq = OneEuroParams::default().check_quat().unwrap();
         let mut pf = ParticleParams { particles: 64, ..ParticleParams::default() }.check().unwrap();
         let mut pipe = PipelineParams {
-            particle: ParticleParams { particles: 64, ..ParticleParams::default() },
+            particle: Some(ParticleParams { particles: 64, ..ParticleParams::default() }),
             ..PipelineParams::default()
         }
         .check()

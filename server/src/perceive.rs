@@ -3,7 +3,8 @@
 //!
 //! ```text
 //!   HandFrame (client space) ── farhand_perception::OperatorPipeline (jump gate, UKF
-//!        │                        position, track-lost hold; orientation as measured)
+//!        │                        position, track-lost hold; orientation as measured,
+//!        │                        gated)
 //!        │                     ── Registration (client -> robot base) ── MotionTarget
 //!        └─ 25 joints ──────── farhand_gesture::HandStream + bundled LSTM (T = 4 frames)
 //!                              ── stable shape for >= SHAPE_FRAMES predictions ── GestureText
@@ -122,8 +123,15 @@ impl Perceived {
     pub fn with_head_motion(
         head_motion: Option<farhand_perception::HeadMotionParams>,
     ) -> Result<Self, farhand_perception::PerceptionError> {
+        // Orientation: WebXR reports the palm's orientation already fused by the headset's
+        // tracker, and there is no hand IMU whose evidence the particle filter (eq 35-36)
+        // needs; its estimate starts from a factored-quaternion guess that can differ from
+        // the measured palm by tens of degrees, which makes the tool target unreachable. So
+        // the measured orientation passes, gated against flips (it also spares the 500
+        // particles' cost on every hand frame: `cargo bench --bench load`).
         let params = PipelineParams {
             head_motion,
+            particle: None,
             ..PipelineParams::default()
         };
         let filter = params.check()?;
@@ -177,16 +185,11 @@ impl Perceived {
         if out.state == TrackState::Idle {
             return None;
         }
-        let p = out.position;
-        // Orientation: WebXR reports the palm's orientation already fused by the headset's
-        // tracker, and there is no hand IMU whose evidence the particle filter (eq 35-36)
-        // needs; its estimate starts from a factored-quaternion guess that can differ from
-        // the measured palm by tens of degrees, which makes the tool target unreachable.
-        // The measured orientation is used until the client sends IMU-like evidence.
+        let (p, q) = (out.position, out.orientation);
         Some((
             Pose {
                 position: [p.x as f32, p.y as f32, p.z as f32],
-                orientation: frame.palm.orientation,
+                orientation: [q.i as f32, q.j as f32, q.k as f32, q.w as f32],
             },
             out.head_r2.map(|r2| (r2, out.flags.head_motion)),
         ))
