@@ -43,7 +43,7 @@ use tower::ServiceExt as _;
 
 use crate::hub::Hub;
 
-/// The limits of [`serve`].
+/// The limits of [`serve`] (from `ServerConfig::http_limits`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct HttpLimits {
     /// Most open TCP connections (HTTP requests and WebSockets together).
@@ -186,16 +186,16 @@ impl Tracker {
     }
 }
 
-/// Serves `app` on `listener` within `limits` until `shutdown` resolves, then stops
+/// Serves `app` on `listener` within the hub's limits until `shutdown` resolves, then stops
 /// accepting, lets requests in progress finish (up to five seconds) and returns.
 /// Handlers see the peer's address as `ConnectInfo<SocketAddr>`.
 pub async fn serve(
     listener: TcpListener,
     app: Router,
-    limits: HttpLimits,
     hub: Arc<Hub>,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) {
+    let limits = hub.config.http_limits();
     let tracker = Arc::new(Tracker {
         limits,
         open: Mutex::new(Open::default()),

@@ -141,14 +141,7 @@ pub async fn run(
         }
         let _ = done_tx.send(());
     };
-    crate::http::serve(
-        listener,
-        app(hub.clone()),
-        hub.config.http_limits(),
-        hub.clone(),
-        graceful,
-    )
-    .await;
+    crate::http::serve(listener, app(hub.clone()), hub.clone(), graceful).await;
     let _ = done_rx.await;
     if let Some((stop, task)) = agent_task {
         let _ = stop.send(true);
