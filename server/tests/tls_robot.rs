@@ -96,36 +96,19 @@ async fn a_robot_connects_over_wss_with_its_ca_and_is_refused_without() {
     assert!(server.hub.robots().iter().all(|r| r.id != "arm-untrusted"));
 
     // A CA file that is not there, one without a certificate, or one for a ws:// URL.
-    let (_keep, stop_rx) = tokio::sync::watch::channel(false);
-    let missing = agent::run(
-        agent_config(url.clone(), Some(dir.join("none.pem")), "arm-x"),
-        stop_rx.clone(),
-    )
-    .await
-    .unwrap_err();
-    assert!(
-        format!("{missing:#}").contains("cannot read the CA file"),
-        "{missing:#}"
-    );
     let empty = dir.join("empty.pem");
     std::fs::write(&empty, "not a certificate\n").unwrap();
-    let none = agent::run(
-        agent_config(url.clone(), Some(empty), "arm-x"),
-        stop_rx.clone(),
-    )
-    .await
-    .unwrap_err();
-    assert!(
-        format!("{none:#}").contains("holds no certificate"),
-        "{none:#}"
-    );
-    let plain = agent::run(
-        agent_config(server.url("/ws/robot"), Some(ca), "arm-x"),
-        stop_rx,
-    )
-    .await
-    .unwrap_err();
-    assert!(format!("{plain:#}").contains("wss://"), "{plain:#}");
+    for (url, ca, why) in [
+        (url.clone(), dir.join("none.pem"), "cannot read the CA file"),
+        (url.clone(), empty, "holds no certificate"),
+        (server.url("/ws/robot"), ca, "wss://"),
+    ] {
+        let (_keep, stop_rx) = tokio::sync::watch::channel(false);
+        let e = agent::run(agent_config(url, Some(ca), "arm-x"), stop_rx)
+            .await
+            .unwrap_err();
+        assert!(format!("{e:#}").contains(why), "{e:#}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
     server.shutdown().await;
 }
