@@ -360,7 +360,7 @@ fn instructions_execute_exactly_once_over_a_kernel_impaired_link() {
         Net::rate(&net.server_ns, &net.server_if, "change", rate);
         Net::rate(&net.robot_ns, &net.robot_if, "change", rate);
         let before = Net::rate_dropped(&net.server_ns, &net.server_if);
-        server.ask("lead-in");
+        let lead = server.ask("lead-in");
         robot.ask("mark");
         server.ask("trace 3");
         robot.ask("settled");
@@ -368,8 +368,9 @@ fn instructions_execute_exactly_once_over_a_kernel_impaired_link() {
         let dropped = Net::rate_dropped(&net.server_ns, &net.server_if) - before;
         let paced = server.ask("metrics")["farhand_paced_motion_targets_total"].clone();
         eprintln!(
-            "semicircle through {rate} (tbf dropped {dropped} datagrams to the robot, \
-             {paced} targets paced so far): {e}"
+            "semicircle through {rate} (lead-in {} s, tbf dropped {dropped} datagrams to the \
+             robot, {paced} targets paced so far): {e}",
+            lead["secs"]
         );
         let m = |k: &str| e[k].as_f64().unwrap_or(f64::NAN);
         assert!(e["samples"].as_u64() > Some(300), "{e}");

@@ -13,7 +13,8 @@
 //! Server commands: `wait-robot` (until the robot's first state arrives, at most 10 s),
 //! `instruct <text>` (the REST instruction path), `metrics` (a few `farhand_*` counters),
 //! `lead-in` (a scripted WebSocket operator, the same one each time, says `follow` and holds
-//! the palm at the start of the semicircle for 1.5 s at 60 Hz), `trace <seconds>` (it traces
+//! the palm at the start of the semicircle at 60 Hz, for at least 1.5 s and until the server
+//! sees the arm following there; its answer says how long that took), `trace <seconds>` (it traces
 //! the semicircle, then holds the end for 0.5 s). Robot commands: `settled` (the end effector once the arm has been still
 //! for 200 ms, at most 10 s), `log` (the instructions executed, in order, and the frame
 //! counters), `mark` (remembers now), `path-error` (RMS and largest distance of the end
@@ -106,6 +107,52 @@ const WIRE_TIME_MASK: u64 = (1 << 48) - 1;
 /// Hand frame rate of the scripted operator (Hz).
 const HAND_HZ: f64 = 60.0;
 
+/// Holds the palm at the start of the semicircle, at [`HAND_HZ`], for at least
+/// [`LEAD_IN_MIN_S`] and until the server has seen the arm following, within
+/// [`AT_START_M`] of the start, for [`AT_START_FOR`] hand frames in a row: the follow
+/// instruction is reliable but may need retransmissions over a lossy link, and the arm may
+/// start far from the path. Gives up after [`LEAD_IN_MAX_S`]. Returns the seconds it took.
+async fn lead_in(s: &TestServer, op: &mut Operator) -> Result<f64> {
+    let start = semicircle::path()[0];
+    let began = Instant::now();
+    let mut tick = interval(Duration::from_secs_f64(1.0 / HAND_HZ));
+    tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut there = 0;
+    let mut last = None;
+    loop {
+        tick.tick().await;
+        op.hand(semicircle::palm(0.0), wall_us()).await?;
+        let secs = began.elapsed().as_secs_f64();
+        if let Some(r) = s.robot_view(ROBOT) {
+            let ee = r.ee_mm.map(|v| f64::from(v) / 1e3);
+            let off = semicircle::distance(&[start], ee);
+            there = if r.status == "following" && off <= AT_START_M {
+                there + 1
+            } else {
+                0
+            };
+            last = Some((r.status, off));
+        }
+        if there >= AT_START_FOR && secs >= LEAD_IN_MIN_S {
+            return Ok(secs);
+        }
+        if secs >= LEAD_IN_MAX_S {
+            return Err(anyhow!(
+                "the arm did not reach the start in {LEAD_IN_MAX_S} s (last seen: {last:?})"
+            ));
+        }
+    }
+}
+
+/// Shortest lead-in (s).
+const LEAD_IN_MIN_S: f64 = 1.5;
+/// Longest lead-in (s).
+const LEAD_IN_MAX_S: f64 = 10.0;
+/// How near the start the arm must be (m).
+const AT_START_M: f64 = 0.5e-3;
+/// For how many hand frames in a row (1/6 s at 60 Hz).
+const AT_START_FOR: u32 = 10;
+
 /// Streams `theta(u)` for `secs` at [`HAND_HZ`] (`u` from 0 to 1).
 async fn stream(op: &mut Operator, secs: f64, theta: impl Fn(f64) -> f64) -> Result<()> {
     let mut tick = interval(Duration::from_secs_f64(1.0 / HAND_HZ));
@@ -137,9 +184,9 @@ async fn server(bind: IpAddr) -> Result<()> {
                         None => Operator::connect(s.http, TOKEN, ROBOT).await?,
                     };
                     s.instruct(ROBOT, "follow").await?;
-                    stream(&mut o, 1.5, |_| 0.0).await?;
+                    let took = lead_in(&s, &mut o).await;
                     op = Some(o);
-                    Ok(json!({ "ok": true }))
+                    took.map(|secs| json!({ "ok": true, "secs": secs }))
                 };
                 r.await
             }
