@@ -100,7 +100,23 @@ async fn the_gripper_answers_the_predicted_throw() {
         // The cooldown between rounds, without a hand.
         t += 1.5;
     }
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // The connection handles its frames in order: once a claim sent after the last hand
+    // frame is answered, every throw has reached the game (a loaded machine can be many
+    // frames behind the sender).
+    op.send(
+        channel::CONTROL,
+        Message::Claim(farhand_protocol::message::Claim {
+            robot_id: "sim-1".into(),
+            watch: false,
+        }),
+    )
+    .await;
+    assert!(
+        op.wait_for(60.0, |m| matches!(m, Message::ClaimResult(_)))
+            .await
+            .is_some(),
+        "no answer to the closing claim"
+    );
     let (code, v) = rest(&s, "GET", "/api/robots/sim-1/game", "").await;
     assert_eq!(code, 200);
     let rounds: Vec<farhand_gesture::game::Round> =
@@ -133,7 +149,7 @@ async fn the_gripper_answers_the_predicted_throw() {
     let last = rounds.last().unwrap();
     let want = gripper_opening(last.robot).unwrap();
     let mut got = -1.0;
-    for _ in 0..40 {
+    for _ in 0..200 {
         got = s.hub.robot_latest("sim-1").unwrap().gripper;
         if (got - want).abs() < 0.05 {
             break;
