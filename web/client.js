@@ -261,6 +261,8 @@ async function enterXR(mode) {
 }
 
 async function setupXRButtons() {
+  // Browsers hide navigator.xr from pages that are not a secure context.
+  $('xr-hint').hidden = window.isSecureContext;
   if (!navigator.xr) return;
   for (const [id, mode] of [['enter-vr', 'immersive-vr'], ['enter-ar', 'immersive-ar']]) {
     try {

@@ -113,7 +113,7 @@ function renderMetrics(m) {
     ["relay latency p50 / p99 (bucket upper bound)", `${m.relay_latency_p50_le_s != null ? fmt(m.relay_latency_p50_le_s * 1e6, 0) + " µs" : "-"} / ${m.relay_latency_p99_le_s != null ? fmt(m.relay_latency_p99_le_s * 1e6, 0) + " µs" : "-"}`],
     ["connections (operators and robots / dashboards)", `${m.connections ?? 0} / ${m.dashboards ?? 0}`],
     // A rising refusal or timeout count is a client retrying too hard, or someone flooding the server.
-    ["TCP connections open / refused at a cap / closed for a slow request head", `${m.http_connections ?? 0} / ${m.http_refused ?? 0} / ${m.http_header_timeouts ?? 0}`],
+    ["TCP connections open / refused at a cap / closed for a slow request head / failed TLS handshakes", `${m.http_connections ?? 0} / ${m.http_refused ?? 0} / ${m.http_header_timeouts ?? 0} / ${m.tls_handshake_failures ?? 0}`],
     ["WebSocket upgrades refused (token, origin, limits)", m.ws_refused ?? 0],
   ];
   $("#metrics tbody").innerHTML = rows.map(([k, v]) => `<tr><th>${k}</th><td>${esc(v)}</td></tr>`).join("");

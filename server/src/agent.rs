@@ -45,6 +45,10 @@ pub struct AgentConfig {
     pub url: String,
     /// More trusted certificates (PEM) for a `wss://` URL, beside the built-in web roots.
     pub ca_file: Option<PathBuf>,
+    /// For a `wss://` URL: accept exactly this server certificate instead of checking it
+    /// against trusted roots and the URL's host (the built-in robot of a server that serves
+    /// TLS itself, [`crate::tls::pinned_client`]).
+    pub pinned_cert: Option<rustls_pki_types::CertificateDer<'static>>,
     /// Access token.
     pub token: String,
     /// Robot id.
@@ -277,12 +281,21 @@ impl ArmDriver {
 /// Runs the agent until shutdown (or until the connection ends, without `reconnect`).
 pub async fn run(cfg: AgentConfig, mut shutdown: watch::Receiver<bool>) -> Result<()> {
     let tls = if cfg.url.starts_with("wss://") {
-        Some(tokio_tungstenite::Connector::Rustls(tls_config(
-            cfg.ca_file.as_deref(),
-        )?))
+        Some(tokio_tungstenite::Connector::Rustls(
+            match (&cfg.pinned_cert, &cfg.ca_file) {
+                (Some(_), Some(_)) => {
+                    bail!("a pinned certificate and a CA file exclude each other")
+                }
+                (Some(cert), None) => crate::tls::pinned_client(cert.clone())?,
+                (None, ca) => tls_config(ca.as_deref())?,
+            },
+        ))
     } else {
-        if cfg.ca_file.is_some() {
-            bail!("a CA file is for wss:// URLs, and {} is not one", cfg.url);
+        if cfg.ca_file.is_some() || cfg.pinned_cert.is_some() {
+            bail!(
+                "a CA file or a pinned certificate is for wss:// URLs, and {} is not one",
+                cfg.url
+            );
         }
         None
     };
@@ -339,12 +352,7 @@ pub fn tls_config(ca_file: Option<&std::path::Path>) -> Result<Arc<rustls::Clien
             bail!("CA file {} holds no certificate", path.display());
         }
     }
-    // rustls deprecates its ring provider for lacking post-quantum key exchange; its
-    // classical X25519/P-256 TLS still encrypts and authenticates, and ring builds without
-    // cmake in a fraction of aws-lc-rs's time (the default provider).
-    #[allow(deprecated)]
-    let provider = rustls::crypto::ring::default_provider();
-    let config = rustls::ClientConfig::builder_with_provider(Arc::new(provider))
+    let config = rustls::ClientConfig::builder_with_provider(crate::tls::provider())
         .with_safe_default_protocol_versions()
         .context("TLS settings")?
         .with_root_certificates(roots)

@@ -359,6 +359,7 @@ pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
         "http_connections": m.http_connections.load(Relaxed),
         "http_refused": m.http_refused.load(Relaxed),
         "http_header_timeouts": m.http_header_timeouts.load(Relaxed),
+        "tls_handshake_failures": m.tls_handshake_failures.load(Relaxed),
         "ws_refused": m.ws_refused.load(Relaxed),
         "sessions": hub.sessions(),
     })

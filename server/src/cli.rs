@@ -27,6 +27,8 @@ pub enum Command {
     Serve(Box<cmd::serve::ServeArgs>),
     /// Run the simulated arm as a robot agent connected to a server.
     Robot(cmd::robot::RobotArgs),
+    /// Make a self-signed certificate for `serve --tls-cert` (HTTPS for headsets).
+    Cert(cmd::cert::CertArgs),
     /// Work with protocol frames.
     #[command(subcommand)]
     Frame(cmd::frame::FrameCommand),
@@ -49,6 +51,7 @@ pub fn run(cli: Cli) -> ExitCode {
         None => cmd::serve::run(cmd::serve::ServeArgs::default()),
         Some(Command::Serve(a)) => cmd::serve::run(*a),
         Some(Command::Robot(a)) => cmd::robot::run(a),
+        Some(Command::Cert(a)) => cmd::cert::run(a),
         Some(Command::Frame(c)) => cmd::frame::run(c),
         Some(Command::Bench(c)) => cmd::bench::run(c),
         Some(Command::Eval(c)) => cmd::eval::run(c),

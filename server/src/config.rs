@@ -65,6 +65,11 @@ pub struct ServerConfig {
     pub resume_grace_ms: u64,
     /// The head-motion test on XR operators' hands.
     pub head_motion: HeadMotionMode,
+    /// PEM certificate chain to serve HTTPS and `wss://` with (with [`Self::tls_key`]);
+    /// none: plain HTTP.
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of [`Self::tls_cert`].
+    pub tls_key: Option<PathBuf>,
 }
 
 /// Which head-motion test the operators' pipelines run (`short`, `long` or `off` in the
@@ -128,6 +133,8 @@ impl Default for ServerConfig {
             idle_timeout_ms: 15_000,
             resume_grace_ms: 15_000,
             head_motion: HeadMotionMode::Short,
+            tls_cert: None,
+            tls_key: None,
         }
     }
 }
@@ -257,6 +264,9 @@ impl ServerConfig {
         if self.hello_timeout_ms == 0 || self.idle_timeout_ms == 0 {
             return bad("timeouts must be positive".into());
         }
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            return bad("tls_cert and tls_key go together: give both or neither".into());
+        }
         Ok(())
     }
 
@@ -328,6 +338,17 @@ mod tests {
                 e.contains("max_http") || e.contains("header_timeout"),
                 "{bad}: {e}"
             );
+        }
+    }
+
+    #[test]
+    fn tls_files_go_together() {
+        let both = ServerConfig::from_toml("tls_cert = \"c.pem\"\ntls_key = \"k.pem\"").unwrap();
+        both.check().unwrap();
+        assert_eq!(both.tls_key.as_deref(), Some(std::path::Path::new("k.pem")));
+        for one in ["tls_cert = \"c.pem\"", "tls_key = \"k.pem\""] {
+            let e = ServerConfig::from_toml(one).unwrap().check().unwrap_err();
+            assert!(e.to_string().contains("give both"), "{one}: {e}");
         }
     }
 

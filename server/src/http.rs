@@ -18,10 +18,15 @@
 //!   host cannot take every place. An upgraded connection keeps its place until the
 //!   WebSocket closes (the place travels with the stream).
 //!
+//! - **TLS** (optional, [`crate::tls`]): the handshake runs in the connection's task
+//!   under the same deadline; a failed or slow one closes the connection, and plain HTTP
+//!   gets a `400` that says to use `https://`.
+//!
 //! ```text
 //!   accept --over a cap?--> 503, close            (farhand_http_refused_total)
 //!      |
-//!      +--> task: hyper http1 (timer, header deadline, upgrades) --> app router
+//!      +--> task: [TLS handshake --failed or slow--> closed (farhand_tls_handshake_failures_total)]
+//!                 hyper http1 (timer, header deadline, upgrades) --> app router
 //!                   head too slow --> closed      (farhand_http_header_timeouts_total)
 //! ```
 
@@ -42,6 +47,7 @@ use tokio::sync::{Semaphore, watch};
 use tower::ServiceExt as _;
 
 use crate::hub::Hub;
+use crate::tls::Tls;
 
 /// The limits of [`serve`] (from `ServerConfig::http_limits`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -59,8 +65,18 @@ const REFUSAL: &[u8] = b"HTTP/1.1 503 Service Unavailable\r\n\
 content-type: application/json\r\n\
 retry-after: 5\r\n\
 connection: close\r\n\
-content-length: 34\r\n\r\n\
+content-length: 33\r\n\r\n\
 {\"error\":\"too many connections\"}\n";
+
+/// The answer to plain HTTP on a TLS listener (the connection closes after it).
+const PLAIN_ON_TLS: &[u8] = b"HTTP/1.1 400 Bad Request\r\n\
+content-type: application/json\r\n\
+connection: close\r\n\
+content-length: 60\r\n\r\n\
+{\"error\":\"this server speaks HTTPS: open it with https://\"}\n";
+
+/// The first byte of a TLS connection (a handshake record).
+const TLS_HANDSHAKE: u8 = 0x16;
 
 /// Refusals being written at once; beyond this a refused connection is closed unanswered.
 const MAX_REFUSALS_IN_FLIGHT: usize = 64;
@@ -186,11 +202,12 @@ impl Tracker {
     }
 }
 
-/// Serves `app` on `listener` within the hub's limits until `shutdown` resolves, then stops
-/// accepting, lets requests in progress finish (up to five seconds) and returns.
-/// Handlers see the peer's address as `ConnectInfo<SocketAddr>`.
+/// Serves `app` on `listener` (over TLS when `tls` is given) within the hub's limits until
+/// `shutdown` resolves, then stops accepting, lets requests in progress finish (up to five
+/// seconds) and returns. Handlers see the peer's address as `ConnectInfo<SocketAddr>`.
 pub async fn serve(
     listener: TcpListener,
+    tls: Option<Tls>,
     app: Router,
     hub: Arc<Hub>,
     shutdown: impl Future<Output = ()> + Send + 'static,
@@ -220,14 +237,43 @@ pub async fn serve(
         };
         // Small frames at 90 Hz: no Nagle delay (with delayed acks it holds frames ~40 ms).
         let _ = tcp.set_nodelay(true);
-        tokio::spawn(connection(
-            Counted { tcp, _place: place },
-            addr,
-            app.clone(),
-            limits.header_timeout,
-            hub.clone(),
-            (stop_rx.clone(), done_rx.clone()),
-        ));
+        let tcp = Counted { tcp, _place: place };
+        let (app, hub, signals) = (app.clone(), hub.clone(), (stop_rx.clone(), done_rx.clone()));
+        let deadline = limits.header_timeout;
+        match &tls {
+            None => {
+                tokio::spawn(connection(tcp, addr, app, deadline, hub, signals));
+            }
+            Some(tls) => {
+                let acceptor = tls.acceptor.clone();
+                tokio::spawn(async move {
+                    // The handshake has the request head's deadline: a connection that
+                    // never finishes it cannot hold its place.
+                    let started = tokio::time::Instant::now();
+                    let mut first = [0u8; 1];
+                    if let Ok(Ok(1)) =
+                        tokio::time::timeout(deadline, tcp.tcp.peek(&mut first)).await
+                        && first[0] != TLS_HANDSHAKE
+                    {
+                        hub.metrics.tls_handshake_failures.fetch_add(1, Relaxed);
+                        answer_and_close(tcp.tcp, PLAIN_ON_TLS).await;
+                        return;
+                    }
+                    let left = deadline.saturating_sub(started.elapsed());
+                    match tokio::time::timeout(left, acceptor.accept(tcp)).await {
+                        Ok(Ok(tls)) => connection(tls, addr, app, deadline, hub, signals).await,
+                        Ok(Err(e)) => {
+                            hub.metrics.tls_handshake_failures.fetch_add(1, Relaxed);
+                            tracing::debug!(%addr, error = %e, "TLS handshake failed");
+                        }
+                        Err(_) => {
+                            hub.metrics.tls_handshake_failures.fetch_add(1, Relaxed);
+                            tracing::debug!(%addr, "TLS handshake did not finish in time");
+                        }
+                    }
+                });
+            }
+        }
     }
     drop(listener);
     let _ = stop_tx.send(true);
@@ -237,36 +283,43 @@ pub async fn serve(
 
 /// Answers a connection over a cap with [`REFUSAL`] and closes it, in a task of its own
 /// (at most [`MAX_REFUSALS_IN_FLIGHT`] at once, each at most [`REFUSAL_LINGER`]).
-fn refuse(mut tcp: TcpStream, refusals: &Arc<Semaphore>) {
+fn refuse(tcp: TcpStream, refusals: &Arc<Semaphore>) {
     let Ok(permit) = refusals.clone().try_acquire_owned() else {
         return;
     };
     tokio::spawn(async move {
-        use tokio::io::{AsyncReadExt, AsyncWriteExt};
-        let _ = tokio::time::timeout(REFUSAL_LINGER, async {
-            tcp.write_all(REFUSAL).await?;
-            tcp.shutdown().await?;
-            // Read what the client sent until it closes: closing with unread data would
-            // reset the connection and could discard the answer before it is read.
-            let mut sink = [0u8; 1024];
-            while tcp.read(&mut sink).await? > 0 {}
-            Ok::<_, std::io::Error>(())
-        })
-        .await;
+        answer_and_close(tcp, REFUSAL).await;
         drop(permit);
     });
 }
 
+/// Writes `answer` and closes, within [`REFUSAL_LINGER`].
+async fn answer_and_close(mut tcp: TcpStream, answer: &[u8]) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let _ = tokio::time::timeout(REFUSAL_LINGER, async {
+        tcp.write_all(answer).await?;
+        tcp.shutdown().await?;
+        // Read what the client sent until it closes: closing with unread data would
+        // reset the connection and could discard the answer before it is read.
+        let mut sink = [0u8; 1024];
+        while tcp.read(&mut sink).await? > 0 {}
+        Ok::<_, std::io::Error>(())
+    })
+    .await;
+}
+
 /// One connection: hyper's HTTP/1 with the header deadline and upgrades, until it ends,
 /// is upgraded (the WebSocket then owns the stream) or the server drains.
-async fn connection(
-    tcp: Counted,
+async fn connection<S>(
+    stream: S,
     addr: SocketAddr,
     app: Router,
     header_timeout: Duration,
     hub: Arc<Hub>,
     (mut stop, done): (watch::Receiver<bool>, watch::Receiver<()>),
-) {
+) where
+    S: AsyncRead + AsyncWrite + Unpin + Send + 'static,
+{
     let svc = app.map_request(move |mut req: axum::http::Request<Incoming>| {
         req.extensions_mut().insert(ConnectInfo(addr));
         req
@@ -276,7 +329,7 @@ async fn connection(
         .timer(TokioTimer::new())
         .header_read_timeout(header_timeout);
     let conn = builder
-        .serve_connection(TokioIo::new(tcp), TowerToHyperService::new(svc))
+        .serve_connection(TokioIo::new(stream), TowerToHyperService::new(svc))
         .with_upgrades();
     let mut conn = std::pin::pin!(conn);
     let stopping = async move {
@@ -296,4 +349,25 @@ async fn connection(
         tracing::debug!(%addr, "closed a connection whose request head did not arrive in time");
     }
     drop(done);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_fixed_answers_state_their_body_length() {
+        for answer in [REFUSAL, PLAIN_ON_TLS] {
+            let text = std::str::from_utf8(answer).unwrap();
+            let (head, body) = text.split_once("\r\n\r\n").unwrap();
+            let len: usize = head
+                .lines()
+                .find_map(|l| l.strip_prefix("content-length: "))
+                .unwrap()
+                .parse()
+                .unwrap();
+            assert_eq!(len, body.len(), "{head}");
+            assert!(serde_json::from_str::<serde_json::Value>(body).is_ok());
+        }
+    }
 }

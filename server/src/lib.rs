@@ -40,6 +40,7 @@ pub mod pacer;
 pub mod perceive;
 pub mod pipeline;
 pub mod server;
+pub mod tls;
 pub mod udp;
 pub mod wire;
 pub mod ws;

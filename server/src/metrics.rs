@@ -156,6 +156,8 @@ pub struct Metrics {
     pub http_refused: AtomicU64,
     /// TCP connections closed because a request head did not arrive in time.
     pub http_header_timeouts: AtomicU64,
+    /// TLS handshakes that failed or did not finish in time ([`crate::tls`]).
+    pub tls_handshake_failures: AtomicU64,
 }
 
 fn ch(channel: u8) -> usize {
@@ -397,6 +399,12 @@ impl Metrics {
             "farhand_http_header_timeouts_total",
             "TCP connections closed because a request head did not arrive in time.",
             self.http_header_timeouts.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_tls_handshake_failures_total",
+            "TLS handshakes that failed or did not finish within the request-head deadline.",
+            self.tls_handshake_failures.load(Relaxed),
         );
         let _ = writeln!(
             o,

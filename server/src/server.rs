@@ -1,9 +1,10 @@
 //! The HTTP application and the server's run loop.
 //!
 //! ```text
-//!   TcpListener --http::serve--> app(hub): /api/*, /metrics, /ws/{operator,robot,dashboard}, static web/
+//!   TcpListener --http::serve (TLS with --tls-cert)--> app(hub): /api/*, /metrics, /ws/{operator,robot,dashboard}, static web/
 //!   UdpSocket (optional) --> udp::serve
-//!   built-in robot: agent::run over ws://<addr>/ws/robot (a real local connection)
+//!   built-in robot: agent::run over ws://<addr>/ws/robot (a real local connection; wss://
+//!     accepting exactly the server's certificate when it serves TLS)
 //!   shutdown: robots told to pause (hold), sessions closed with bye(shutdown)
 //! ```
 
@@ -21,6 +22,7 @@ use tower_http::services::ServeDir;
 use crate::agent::{self, AgentConfig};
 use crate::api;
 use crate::hub::Hub;
+use crate::tls::Tls;
 use crate::ws;
 
 /// The application: API, metrics, WebSockets and static files.
@@ -79,8 +81,25 @@ pub struct Bound {
     pub udp: Option<SocketAddr>,
 }
 
-/// Binds the listeners of `hub.config` (HTTP, optional UDP).
-pub async fn bind(hub: &Hub) -> anyhow::Result<(TcpListener, Option<UdpSocket>)> {
+/// The listeners of a server ([`bind`]) and its TLS settings.
+#[derive(Debug)]
+pub struct Listeners {
+    /// HTTP (or, with [`Self::tls`], HTTPS) and WebSockets.
+    pub tcp: TcpListener,
+    /// UDP robots, if configured.
+    pub udp: Option<UdpSocket>,
+    /// The certificate and key from `tls_cert` and `tls_key`, if configured.
+    pub tls: Option<Tls>,
+}
+
+/// Loads the TLS files of `hub.config` (if any) and binds its listeners (HTTP, optional
+/// UDP).
+pub async fn bind(hub: &Hub) -> anyhow::Result<Listeners> {
+    let tls = match (&hub.config.tls_cert, &hub.config.tls_key) {
+        (Some(cert), Some(key)) => Some(crate::tls::load(cert, key)?),
+        (None, None) => None,
+        _ => anyhow::bail!("tls_cert and tls_key go together: give both or neither"),
+    };
     let tcp = TcpListener::bind(hub.config.addr)
         .await
         .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", hub.config.addr))?;
@@ -92,26 +111,30 @@ pub async fn bind(hub: &Hub) -> anyhow::Result<(TcpListener, Option<UdpSocket>)>
         ),
         None => None,
     };
-    Ok((tcp, udp))
+    Ok(Listeners { tcp, udp, tls })
 }
 
 /// Serves until `shutdown` resolves, then closes every session (robots hold first) and
 /// waits up to two seconds for them to say bye.
 pub async fn run(
     hub: Arc<Hub>,
-    listener: TcpListener,
-    udp: Option<UdpSocket>,
+    listeners: Listeners,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    let http = listener.local_addr()?;
+    let Listeners { tcp, udp, tls } = listeners;
+    let http = tcp.local_addr()?;
     if let Some(u) = udp {
         tokio::spawn(crate::udp::serve(hub.clone(), u));
     }
     let mut agent_task = None;
     if hub.config.sim_robot {
         let cfg = AgentConfig {
-            url: format!("ws://{http}/ws/robot"),
+            url: format!(
+                "{}://{http}/ws/robot",
+                if tls.is_some() { "wss" } else { "ws" }
+            ),
             ca_file: None,
+            pinned_cert: tls.as_ref().map(|t| t.cert.clone()),
             token: hub.token.clone(),
             robot_id: hub.config.sim_robot_id.clone(),
             deadman: hub.config.deadman(),
@@ -141,7 +164,7 @@ pub async fn run(
         }
         let _ = done_tx.send(());
     };
-    crate::http::serve(listener, app(hub.clone()), hub.clone(), graceful).await;
+    crate::http::serve(tcp, tls, app(hub.clone()), hub.clone(), graceful).await;
     let _ = done_rx.await;
     if let Some((stop, task)) = agent_task {
         let _ = stop.send(true);

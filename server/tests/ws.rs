@@ -621,6 +621,7 @@ async fn unauthenticated_connections_and_dashboards_cannot_take_the_sessions_pla
         farhand_server::agent::AgentConfig {
             url: s.url("/ws/robot"),
             ca_file: None,
+            pinned_cert: None,
             token: TOKEN.into(),
             robot_id: "arm-auth".into(),
             deadman: Duration::from_millis(500),

@@ -8,14 +8,17 @@ import path from 'node:path';
 export const CHROMIUM = process.env.CHROMIUM || '/usr/bin/chromium';
 export const ARTIFACTS = process.env.ARTIFACTS || path.resolve(path.dirname(new URL(import.meta.url).pathname), '../../artifacts');
 
-export async function launch() {
+// `args`: more Chromium flags; `ignoreHTTPSErrors`: accept any certificate (what a user
+// who clicked through the warning for a self-signed one gets).
+export async function launch({ args = [], ignoreHTTPSErrors = false } = {}) {
   const userDataDir = fs.mkdtempSync(path.join(os.tmpdir(), 'farhand-chromium-'));
   const context = await chromium.launchPersistentContext(userDataDir, {
     executablePath: CHROMIUM,
     headless: true,
+    ignoreHTTPSErrors,
     viewport: { width: 1024, height: 640 },
     args: ['--headless', '--no-sandbox', '--no-first-run', '--disable-background-networking',
-      '--disable-component-update', '--disable-sync', '--disable-quic'],
+      '--disable-component-update', '--disable-sync', '--disable-quic', ...args],
   });
   return { context, close: async () => { await context.close(); fs.rmSync(userDataDir, { recursive: true, force: true }); } };
 }

@@ -1,6 +1,7 @@
 // Browser end-to-end tests of the operator page against a running `farhand serve`.
 //
-//   node run-tests.mjs --base http://127.0.0.1:PORT --token TOKEN [--only desktop,typed,vr,ar,reconnect,calibration,game,dashboard]
+//   node run-tests.mjs --base http://127.0.0.1:PORT --token TOKEN [--tls-port PORT]
+//     [--only desktop,typed,vr,ar,reconnect,calibration,game,dashboard,https]
 //
 // The page is loaded through a small TCP proxy (proxy.mjs) so a test can drop the client's
 // sockets the way a flaky link or a restarting server would. Robot state is read from the
@@ -408,6 +409,38 @@ await test('dashboard', async () => {
   check(unexpected.length === 0 && errors.length - unexpected.length === 1, `console errors: ${JSON.stringify(errors)}`);
   check(back.delay_ms < leg.delay_ms, `lan delay ${back.delay_ms} not below paper ${leg.delay_ms}`);
   return `robot at [${row}] mm, past events shown, paper preset loss ${(100 * leg.loss).toFixed(1)} % then lan (marked active), custom ${(100 * mine.loss).toFixed(1)} % / ${mine.delay_ms} ms, 150 % refused: "${refusal}", hand (${sent} frames sent): raw [${raw}] filtered [${filtered}] mm, ${metrics} metric rows`;
+});
+
+// A headset on the network: the page comes from a name that is not localhost, so only
+// https:// makes it a secure context (WebXR is offered to nothing else). Over plain http
+// the page says so; over the server's own HTTPS (a certificate from `farhand cert`,
+// accepted as a user accepts a self-signed one) it is secure, connects over wss:// and
+// controls the HTTPS server's robot, and an immersive session starts.
+await test('https', async () => {
+  const tlsPort = Number(args['tls-port'] || 0);
+  check(tlsPort > 0, 'no --tls-port: run.sh starts the HTTPS server');
+  const other = await launch({ args: ['--host-resolver-rules=MAP farhand.test 127.0.0.1'], ignoreHTTPSErrors: true });
+  try {
+    const plain = await open(other.context, `http://farhand.test:${proxy.port}/?token=${encodeURIComponent(TOKEN)}`);
+    const insecure = await plain.page.evaluate(() => ({ secure: window.isSecureContext, xr: 'xr' in navigator, hint: !document.getElementById('xr-hint').hidden }));
+    await plain.page.close();
+    check(!insecure.secure && !insecure.xr && insecure.hint, `plain http page: ${JSON.stringify(insecure)}`);
+
+    const url = `https://farhand.test:${tlsPort}/?token=${encodeURIComponent(TOKEN)}&emulate=quest3`;
+    const { page, errors } = await open(other.context, url);
+    await until('the client to connect over wss and control the robot', () => page.evaluate(() => { const s = window.farhand.status(); return s.connected && s.controller && s.ee_mm !== null; }), 30000);
+    const secure = await page.evaluate(() => ({ secure: window.isSecureContext, hint: !document.getElementById('xr-hint').hidden, proto: location.protocol }));
+    const entered = await page.evaluate(() => window.farhand.enterXR('immersive-vr'));
+    await until('XR frames', () => page.evaluate(() => (window.farhand.status().xr?.frames ?? 0) > 10 || null), 20000);
+    const s = await page.evaluate(() => window.farhand.status());
+    await page.close();
+    check(secure.secure && !secure.hint && secure.proto === 'https:', `https page: ${JSON.stringify(secure)}`);
+    check(entered === true && s.mode === 'immersive-vr', `mode ${s.mode}`);
+    check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
+    return `http: secure context ${insecure.secure}, hint shown; https: secure context ${secure.secure}, ${s.mode}, rtt ${s.link.rtt_ms?.toFixed(1)} ms`;
+  } finally {
+    await other.close();
+  }
 });
 
 await close();

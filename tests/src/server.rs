@@ -1,5 +1,5 @@
 //! The server under test, in-process on `127.0.0.1:0` (HTTP + UDP), through its library
-//! API: `Hub::new`, `server::bind`, `server::run(hub, listener, udp, shutdown)`.
+//! API: `Hub::new`, `server::bind`, `server::run(hub, listeners, shutdown)`.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -47,17 +47,17 @@ impl TestServer {
     pub async fn start(config: ServerConfig) -> anyhow::Result<TestServer> {
         config.check()?;
         let hub = Hub::new(config, TOKEN.to_string());
-        let (tcp, udp) = farhand_server::server::bind(&hub).await?;
-        let http = tcp.local_addr()?;
-        let udp_addr = udp
+        let listeners = farhand_server::server::bind(&hub).await?;
+        let http = listeners.tcp.local_addr()?;
+        let udp_addr = listeners
+            .udp
             .as_ref()
             .ok_or_else(|| anyhow::anyhow!("config has no UDP address"))?
             .local_addr()?;
         let (stop, rx) = oneshot::channel();
         let task = tokio::spawn(farhand_server::server::run(
             hub.clone(),
-            tcp,
-            udp,
+            listeners,
             async move {
                 let _ = rx.await;
             },

@@ -121,10 +121,10 @@ pub async fn start_server(
         ..farhand_server::config::ServerConfig::default()
     };
     let hub = farhand_server::hub::Hub::new(cfg, "bench".into());
-    let (tcp, _) = farhand_server::server::bind(&hub).await.unwrap();
-    let addr = tcp.local_addr().unwrap();
+    let listeners = farhand_server::server::bind(&hub).await.unwrap();
+    let addr = listeners.tcp.local_addr().unwrap();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    tokio::spawn(farhand_server::server::run(hub, tcp, None, async {
+    tokio::spawn(farhand_server::server::run(hub, listeners, async {
         let _ = stopped.await;
     }));
     (addr, stop)

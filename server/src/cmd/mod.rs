@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod bench;
+pub mod cert;
 pub mod eval;
 pub mod frame;
 pub mod intent;

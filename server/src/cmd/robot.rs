@@ -68,6 +68,7 @@ pub fn run(args: RobotArgs) -> Result<std::process::ExitCode> {
     let cfg = AgentConfig {
         url: robot_url(&args.connect)?,
         ca_file: args.ca,
+        pinned_cert: None,
         token: args.token,
         robot_id: args.id,
         deadman: Duration::from_millis(args.deadman_ms.clamp(10, 60_000)),

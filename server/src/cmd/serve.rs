@@ -17,7 +17,7 @@ pub struct ServeArgs {
     /// sim_robot_id, deadman_ms, link_operator, link_robot, max_connections, max_dashboards,
     /// max_pending_per_ip, max_http_connections, max_http_per_ip, header_timeout_ms,
     /// max_msgs_per_sec, max_msgs_burst, hello_timeout_ms, idle_timeout_ms,
-    /// resume_grace_ms, head_motion).
+    /// resume_grace_ms, head_motion, tls_cert, tls_key).
     #[arg(long, env = "FARHAND_CONFIG")]
     pub config: Option<PathBuf>,
     /// HTTP and WebSocket listen address [default: 127.0.0.1:8080].
@@ -67,6 +67,13 @@ pub struct ServeArgs {
     /// discards more real hand motion) or off [default: short].
     #[arg(long, env = "FARHAND_HEAD_MOTION", value_enum)]
     pub head_motion: Option<crate::config::HeadMotionMode>,
+    /// Serve HTTPS and wss:// with this PEM certificate chain (with --tls-key); a headset
+    /// needs https:// for WebXR. `farhand cert` makes a self-signed one.
+    #[arg(long, env = "FARHAND_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key of --tls-cert.
+    #[arg(long, env = "FARHAND_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
 }
 
 impl ServeArgs {
@@ -114,6 +121,12 @@ impl ServeArgs {
         if let Some(v) = self.head_motion {
             c.head_motion = v;
         }
+        if let Some(v) = &self.tls_cert {
+            c.tls_cert = Some(v.clone());
+        }
+        if let Some(v) = &self.tls_key {
+            c.tls_key = Some(v.clone());
+        }
         c.check()?;
         Ok(c)
     }
@@ -134,27 +147,37 @@ pub fn run(args: ServeArgs) -> Result<std::process::ExitCode> {
     rt.block_on(async move {
         let hub = Hub::new(config, token.clone());
         let stop = super::stop_signal();
-        let (tcp, udp) = crate::server::bind(&hub).await?;
-        let http = tcp.local_addr()?;
+        let listeners = crate::server::bind(&hub).await?;
+        let http = listeners.tcp.local_addr()?;
         if !hub.config.web_dir.join("index.html").is_file() {
             tracing::warn!(dir = %hub.config.web_dir.display(), "web directory has no index.html");
         }
+        let (web, ws, curl) = match (&listeners.tls, &hub.config.tls_cert) {
+            (Some(_), Some(cert)) => ("https", "wss", format!("curl --cacert {}", cert.display())),
+            _ => ("http", "ws", "curl".to_string()),
+        };
         let mut banner = format!(
-            "farhand {} serving on http://{http}\n",
+            "farhand {} serving on {web}://{http}\n",
             env!("CARGO_PKG_VERSION")
         );
-        banner += &format!("  client:    http://{http}/?token={token}\n");
-        banner += &format!("  dashboard: http://{http}/dashboard.html?token={token}\n");
-        banner += &format!("  robots:    ws://{http}/ws/robot (token {token})\n");
-        if let Some(u) = udp.as_ref().and_then(|u| u.local_addr().ok()) {
+        banner += &format!("  client:    {web}://{http}/?token={token}\n");
+        banner += &format!("  dashboard: {web}://{http}/dashboard.html?token={token}\n");
+        banner += &format!("  robots:    {ws}://{http}/ws/robot (token {token})\n");
+        if let Some(u) = listeners.udp.as_ref().and_then(|u| u.local_addr().ok()) {
             banner += &format!("  robots:    udp://{u}\n");
         }
+        if let Some(tls) = &listeners.tls {
+            banner += &format!(
+                "  TLS:       certificate SHA-256 {}\n",
+                crate::tls::fingerprint(&tls.cert)
+            );
+        }
         banner +=
-            &format!("  api:       curl http://{http}/api/robots   (Ctrl-C or SIGTERM stops)\n");
+            &format!("  api:       {curl} {web}://{http}/api/robots   (Ctrl-C or SIGTERM stops)\n");
         // Not println!: a closed stdout (`farhand serve | head -1`, a supervisor that stopped
         // reading) must not stop the server.
         super::print_banner(&banner);
-        crate::server::run(hub, tcp, udp, stop).await
+        crate::server::run(hub, listeners, stop).await
     })?;
     Ok(std::process::ExitCode::SUCCESS)
 }

@@ -41,13 +41,13 @@ pub fn config(sim_robot: bool) -> ServerConfig {
 
 pub async fn start(config: ServerConfig) -> TestServer {
     let hub = Hub::new(config, TOKEN.to_string());
-    let (tcp, udp) = farhand_server::server::bind(&hub).await.unwrap();
-    let addr = tcp.local_addr().unwrap();
-    let udp_addr = udp.as_ref().map(|u| u.local_addr().unwrap());
+    let listeners = farhand_server::server::bind(&hub).await.unwrap();
+    let addr = listeners.tcp.local_addr().unwrap();
+    let udp_addr = listeners.udp.as_ref().map(|u| u.local_addr().unwrap());
     let (stop, rx) = tokio::sync::oneshot::channel::<()>();
     let h = hub.clone();
     let task = tokio::spawn(async move {
-        farhand_server::server::run(h, tcp, udp, async {
+        farhand_server::server::run(h, listeners, async {
             let _ = rx.await;
         })
         .await
