@@ -115,17 +115,39 @@ async fn claim_watch_and_state_fan_out() {
         m => panic!("{m:?}"),
     }
     let z0 = s.hub.robot_latest("sim-1").unwrap().ee.position[2];
-    tokio::time::sleep(Duration::from_millis(1500)).await;
-    let z1 = s.hub.robot_latest("sim-1").unwrap().ee.position[2];
+    // The move takes about a second; a loaded machine may take longer (at most 10 s).
+    let mut z1 = z0;
+    for _ in 0..200 {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        let st = s.hub.robot_latest("sim-1").unwrap();
+        z1 = st.ee.position[2];
+        if !st.flags.moving && (z1 - z0 - 0.02).abs() < 0.002 {
+            break;
+        }
+    }
+    // Still there a little later: the arm stopped at 2 cm, it did not pass through it.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let z2 = s.hub.robot_latest("sim-1").unwrap().ee.position[2];
     assert!((z1 - z0 - 0.02).abs() < 0.002, "moved {} m", z1 - z0);
-    // Sessions are listed with their roles.
-    let sessions = s.hub.sessions();
+    assert!((z2 - z1).abs() < 0.0005, "still moving: {} m more", z2 - z1);
+    // Sessions are listed with their roles, and with the link figures the dashboard shows
+    // once the robot's session has measured its RTT (within a second or so).
+    let mut sessions = s.hub.sessions();
+    for _ in 0..200 {
+        let measured = sessions
+            .iter()
+            .any(|x| x.role == "robot" && x.rtt_ms.is_some());
+        if measured {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        sessions = s.hub.sessions();
+    }
     assert_eq!(sessions.iter().filter(|x| x.role == "operator").count(), 2);
     let robot = sessions
         .iter()
         .find(|x| x.role == "robot" && x.name == "sim-1")
         .expect("the robot's session");
-    // After more than a second: the link figures the dashboard shows.
     assert_eq!(
         robot.motion_stride,
         Some(1),
@@ -358,7 +380,7 @@ async fn connection_limit_and_resume() {
 
     // A robot joins once a slot frees; a resumed operator gets its claim back.
     drop(b);
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    s.wait_connections_at_most(1).await;
     let mut robot = Peer::connect(&s.url("/ws/robot")).await;
     assert!(matches!(
         robot.hello(Role::Robot, TOKEN, "arm-7").await,
@@ -381,7 +403,7 @@ async fn connection_limit_and_resume() {
         .is_some()
     );
     drop(a);
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    s.wait_connections_at_most(1).await;
     let mut a2 = Peer::connect(&s.url("/ws/operator")).await;
     a2.send(
         channel::CONTROL,

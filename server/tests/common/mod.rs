@@ -96,6 +96,25 @@ impl TestServer {
     }
 }
 
+impl TestServer {
+    /// Waits (at most 10 s) until the server counts `n` or fewer operator and robot
+    /// connections: a closed peer's task may take a while to notice on a loaded machine.
+    pub async fn wait_connections_at_most(&self, n: usize) {
+        let count = || {
+            self.hub
+                .connections
+                .load(std::sync::atomic::Ordering::Relaxed)
+        };
+        for _ in 0..1000 {
+            if count() <= n {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        panic!("still {} connections, expected at most {n}", count());
+    }
+}
+
 pub type Ws = WebSocketStream<MaybeTlsStream<TcpStream>>;
 
 /// A scripted peer over a WebSocket, running a protocol session as real peers do
