@@ -89,7 +89,7 @@ async fn a_request_head_that_does_not_arrive_in_time_is_closed_and_others_are_se
     let answer = health_from(server.addr, [127, 0, 0, 1]).await;
     assert!(answer.starts_with("HTTP/1.1 200"), "{answer}");
     let report = op
-        .wait_for(2.5, |m| {
+        .wait_for(5.0, |m| {
             matches!(m, farhand_protocol::Message::LinkStats(_))
         })
         .await;

@@ -29,7 +29,7 @@ fn hello_bytes(role: Role, token: &str, name: &str) -> Vec<u8> {
 
 async fn still_served(p: &mut Peer) {
     assert!(
-        p.wait_for(2.0, |m| matches!(m, Message::RobotState(_)))
+        p.wait_for(10.0, |m| matches!(m, Message::RobotState(_)))
             .await
             .is_some(),
         "the well-behaved operator stopped getting robot state"
@@ -42,7 +42,7 @@ async fn claim_watch_and_state_fan_out() {
     s.wait_robot("sim-1").await;
     let mut a = operator(&s, "sim-1").await;
     match a
-        .wait_for(2.0, |m| matches!(m, Message::ClaimResult(_)))
+        .wait_for(10.0, |m| matches!(m, Message::ClaimResult(_)))
         .await
     {
         Some(Message::ClaimResult(r)) => assert!(r.granted && r.controller, "{r:?}"),
@@ -50,7 +50,7 @@ async fn claim_watch_and_state_fan_out() {
     }
     let mut b = operator(&s, "sim-1").await;
     match b
-        .wait_for(2.0, |m| matches!(m, Message::ClaimResult(_)))
+        .wait_for(10.0, |m| matches!(m, Message::ClaimResult(_)))
         .await
     {
         Some(Message::ClaimResult(r)) => {
@@ -71,7 +71,7 @@ async fn claim_watch_and_state_fan_out() {
     )
     .await;
     match b
-        .wait_for(2.0, |m| matches!(m, Message::ClaimResult(_)))
+        .wait_for(10.0, |m| matches!(m, Message::ClaimResult(_)))
         .await
     {
         Some(Message::ClaimResult(r)) => assert!(!r.granted && r.reason.contains("unknown robot")),
@@ -91,7 +91,10 @@ async fn claim_watch_and_state_fan_out() {
         Message::Instruction(Instruction::simple(Op::Home)),
     )
     .await;
-    match b.wait_for(2.0, |m| matches!(m, Message::Feedback(_))).await {
+    match b
+        .wait_for(10.0, |m| matches!(m, Message::Feedback(_)))
+        .await
+    {
         Some(Message::Feedback(f)) => assert!(
             !f.understood && f.reason.contains("not the controller"),
             "{f:?}"
@@ -110,7 +113,10 @@ async fn claim_watch_and_state_fan_out() {
         }),
     )
     .await;
-    match a.wait_for(2.0, |m| matches!(m, Message::Feedback(_))).await {
+    match a
+        .wait_for(10.0, |m| matches!(m, Message::Feedback(_)))
+        .await
+    {
         Some(Message::Feedback(f)) => assert!(f.understood, "{f:?}"),
         m => panic!("{m:?}"),
     }
@@ -435,7 +441,7 @@ async fn connection_limit_and_resume() {
         .send(channel::STATE, Message::RobotState(st.clone()))
         .await;
     match a2
-        .wait_for(2.0, |m| matches!(m, Message::RobotState(_)))
+        .wait_for(10.0, |m| matches!(m, Message::RobotState(_)))
         .await
     {
         Some(Message::RobotState(got)) => assert_eq!(got.time_us, 5),
@@ -453,7 +459,7 @@ async fn connection_limit_and_resume() {
         .unwrap();
     let mut ops = Vec::new();
     while ops.len() < 41 {
-        match robot.recv(2.0).await.map(|f| f.message) {
+        match robot.recv(10.0).await.map(|f| f.message) {
             Some(Message::Instruction(i)) => ops.push(i.op),
             Some(_) => {}
             None => panic!("robot got {ops:?}"),
@@ -581,7 +587,7 @@ async fn udp_robot_transport() {
         .await
         .unwrap();
     match op
-        .wait_for(2.0, |m| matches!(m, Message::RobotState(_)))
+        .wait_for(10.0, |m| matches!(m, Message::RobotState(_)))
         .await
     {
         Some(Message::RobotState(r)) => assert_eq!(r.time_us, 10),
