@@ -247,29 +247,8 @@ pub async fn serve(
             Some(tls) => {
                 let acceptor = tls.acceptor.clone();
                 tokio::spawn(async move {
-                    // The handshake has the request head's deadline: a connection that
-                    // never finishes it cannot hold its place.
-                    let started = tokio::time::Instant::now();
-                    let mut first = [0u8; 1];
-                    if let Ok(Ok(1)) =
-                        tokio::time::timeout(deadline, tcp.tcp.peek(&mut first)).await
-                        && first[0] != TLS_HANDSHAKE
-                    {
-                        hub.metrics.tls_handshake_failures.fetch_add(1, Relaxed);
-                        answer_and_close(tcp.tcp, PLAIN_ON_TLS).await;
-                        return;
-                    }
-                    let left = deadline.saturating_sub(started.elapsed());
-                    match tokio::time::timeout(left, acceptor.accept(tcp)).await {
-                        Ok(Ok(tls)) => connection(tls, addr, app, deadline, hub, signals).await,
-                        Ok(Err(e)) => {
-                            hub.metrics.tls_handshake_failures.fetch_add(1, Relaxed);
-                            tracing::debug!(%addr, error = %e, "TLS handshake failed");
-                        }
-                        Err(_) => {
-                            hub.metrics.tls_handshake_failures.fetch_add(1, Relaxed);
-                            tracing::debug!(%addr, "TLS handshake did not finish in time");
-                        }
+                    if let Some(tls) = handshake(tcp, acceptor, deadline, &hub, addr).await {
+                        connection(tls, addr, app, deadline, hub, signals).await;
                     }
                 });
             }
@@ -279,6 +258,36 @@ pub async fn serve(
     let _ = stop_tx.send(true);
     drop(done_rx);
     let _ = tokio::time::timeout(DRAIN_TIMEOUT, done_tx.closed()).await;
+}
+
+/// The TLS handshake of a new connection within `deadline` (a connection that never
+/// finishes it cannot hold its place). Plain HTTP is answered [`PLAIN_ON_TLS`]; that, a
+/// failed and a slow handshake close the connection and are counted.
+async fn handshake(
+    tcp: Counted,
+    acceptor: tokio_rustls::TlsAcceptor,
+    deadline: Duration,
+    hub: &Hub,
+    addr: SocketAddr,
+) -> Option<tokio_rustls::server::TlsStream<Counted>> {
+    let started = tokio::time::Instant::now();
+    let mut first = [0u8; 1];
+    let failure = if let Ok(Ok(1)) = tokio::time::timeout(deadline, tcp.tcp.peek(&mut first)).await
+        && first[0] != TLS_HANDSHAKE
+    {
+        answer_and_close(tcp.tcp, PLAIN_ON_TLS).await;
+        "plain HTTP".to_string()
+    } else {
+        let left = deadline.saturating_sub(started.elapsed());
+        match tokio::time::timeout(left, acceptor.accept(tcp)).await {
+            Ok(Ok(tls)) => return Some(tls),
+            Ok(Err(e)) => e.to_string(),
+            Err(_) => "not finished in time".to_string(),
+        }
+    };
+    hub.metrics.tls_handshake_failures.fetch_add(1, Relaxed);
+    tracing::debug!(%addr, %failure, "TLS handshake failed");
+    None
 }
 
 /// Answers a connection over a cap with [`REFUSAL`] and closes it, in a task of its own
