@@ -1,8 +1,9 @@
 //! Relay latency: operator hand frame -> server pipeline + hub -> robot motion target,
 //! against a loopback WebSocket echo round trip measured in the same run (both are two
 //! WebSocket hops between tasks of one process). Both bench peers run protocol sessions
-//! with Nagle off, as live peers do. Run: `cargo bench -p farhand-server --bench relay`
-//! (add `-- --json` for JSON).
+//! with Nagle off, as live peers do; a third row runs the relay with the server serving
+//! TLS (`--tls-cert`), both hops `wss://`. Run: `cargo bench -p farhand-server --bench
+//! relay` (add `-- --json` for JSON).
 
 use std::time::{Duration, Instant};
 
@@ -55,19 +56,21 @@ async fn echo_baseline() -> Vec<f64> {
     out
 }
 
-async fn relay() -> Vec<f64> {
-    let (addr, _server) = common::start_server(64).await;
-    let mut robot = Peer::welcomed(
-        format!("ws://{addr}/ws/robot"),
-        hello(Role::Robot, "bench-arm"),
-    )
-    .await;
+async fn relay(tls: bool) -> Vec<f64> {
+    let (addr, _server) = common::start_server_with(64, tls).await;
+    let base = if tls {
+        format!("wss://localhost:{}", addr.port())
+    } else {
+        format!("ws://{addr}")
+    };
+    let mut robot =
+        Peer::welcomed(format!("{base}/ws/robot"), hello(Role::Robot, "bench-arm")).await;
     let st = common::following_state();
     robot
         .send(channel::STATE, Message::RobotState(st.clone()))
         .await;
     let mut op = Peer::welcomed(
-        format!("ws://{addr}/ws/operator"),
+        format!("{base}/ws/operator"),
         hello(Role::Operator, "bench-op"),
     )
     .await;
@@ -126,9 +129,11 @@ fn main() {
         .enable_all()
         .build()
         .unwrap();
-    let (mut echo, mut rel) = rt.block_on(async { (echo_baseline().await, relay().await) });
+    let (mut echo, mut rel, mut tls) =
+        rt.block_on(async { (echo_baseline().await, relay(false).await, relay(true).await) });
     let (e50, e99) = (pct(&mut echo, 0.5), pct(&mut echo, 0.99));
     let (r50, r99) = (pct(&mut rel, 0.5), pct(&mut rel, 0.99));
+    let (t50, t99) = (pct(&mut tls, 0.5), pct(&mut tls, 0.99));
     if json {
         println!(
             "{}",
@@ -138,6 +143,8 @@ fn main() {
                 "relay_us": {"p50": r50, "p99": r99},
                 "ratio_p50": r50 / e50,
                 "ratio_p99": r99 / e99,
+                "relay_tls_us": {"p50": t50, "p99": t99},
+                "tls_added_p50_us": t50 - r50,
             })
         );
     } else {
@@ -152,5 +159,9 @@ fn main() {
             "relay operator -> server -> robot", r50, r99
         );
         println!("{:<38} {:>9.2} {:>9.2}", "ratio", r50 / e50, r99 / e99);
+        println!(
+            "{:<38} {:>9.0} {:>9.0}",
+            "the same relay over TLS (wss://)", t50, t99
+        );
     }
 }

@@ -17,12 +17,41 @@ pub fn ws_config() -> tokio_tungstenite::tungstenite::protocol::WebSocketConfig 
     c
 }
 
-/// A WebSocket to `url` with [`ws_config`] and Nagle off.
+/// A WebSocket to `url` with [`ws_config`] and Nagle off; a `wss://` URL accepts exactly
+/// the certificate of [`bench_tls`].
 pub async fn ws_connect(url: String) -> Ws {
-    let (ws, _) = tokio_tungstenite::connect_async_with_config(url, Some(ws_config()), true)
-        .await
-        .unwrap();
+    let tls = url.starts_with("wss://").then(|| {
+        let cert =
+            farhand_server::tls::load(&bench_tls().join("cert.pem"), &bench_tls().join("key.pem"))
+                .unwrap()
+                .cert;
+        tokio_tungstenite::Connector::Rustls(farhand_server::tls::pinned_client(cert).unwrap())
+    });
+    let (ws, _) =
+        tokio_tungstenite::connect_async_tls_with_config(url, Some(ws_config()), true, tls)
+            .await
+            .unwrap();
     ws
+}
+
+/// A directory with a self-signed `cert.pem` and `key.pem` for the TLS rows (made once
+/// per process).
+pub fn bench_tls() -> std::path::PathBuf {
+    static DIR: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("farhand-bench-tls-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        #[allow(clippy::disallowed_methods)]
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_secs() as i64;
+        let pair = farhand_server::tls::self_signed(&["localhost".into()], now, 2).unwrap();
+        std::fs::write(dir.join("cert.pem"), pair.cert_pem).unwrap();
+        std::fs::write(dir.join("key.pem"), pair.key_pem).unwrap();
+        dir
+    })
+    .clone()
 }
 
 /// A hello with the bench's token.
@@ -109,6 +138,14 @@ impl Peer {
 pub async fn start_server(
     max_connections: usize,
 ) -> (std::net::SocketAddr, tokio::sync::oneshot::Sender<()>) {
+    start_server_with(max_connections, false).await
+}
+
+/// [`start_server`], serving TLS with [`bench_tls`]'s pair when `tls`.
+pub async fn start_server_with(
+    max_connections: usize,
+    tls: bool,
+) -> (std::net::SocketAddr, tokio::sync::oneshot::Sender<()>) {
     let cfg = farhand_server::config::ServerConfig {
         addr: "127.0.0.1:0".parse().unwrap(),
         sim_robot: false,
@@ -118,6 +155,8 @@ pub async fn start_server(
         max_msgs_per_sec: 10_000.0,
         max_msgs_burst: 10_000.0,
         web_dir: std::env::temp_dir(),
+        tls_cert: tls.then(|| bench_tls().join("cert.pem")),
+        tls_key: tls.then(|| bench_tls().join("key.pem")),
         ..farhand_server::config::ServerConfig::default()
     };
     let hub = farhand_server::hub::Hub::new(cfg, "bench".into());
