@@ -107,20 +107,29 @@ async fn blackout_holds_then_resumes_from_fresh_data() {
         .map(|s| dist(s.ee, hold[0].ee))
         .fold(0.0, f64::max);
     let all_held = hold.iter().all(|s| s.deadman);
-    // No target from the blackout reaches the robot afterwards, except the last few: a
-    // target sent just before the blackout ended may reach the proxy after it (on a
-    // loaded machine), and carries redundant copies of the previous three (the live
-    // session repeats them in every frame). Those are where the hand rested when the link
-    // returned; nothing from the swing towards p2 (the first 1.6 s) may arrive.
+    // The proxy drops everything while the blackout lasts, so what the robot takes in
+    // before it ends was past the proxy when it began (on a loaded machine the robot may
+    // handle the last target from before the blackout a little after it started).
+    // After it, no target from the blackout reaches the robot, except the last few: a
+    // target sent just before the blackout ended may reach the proxy after it, and
+    // carries redundant copies of the previous three (the live session repeats them in
+    // every frame). Those are where the hand rested when the link returned; nothing from
+    // the swing towards p2 (the first 1.6 s) may arrive.
+    let link_back = b0 + BLACKOUT - Duration::from_millis(50);
+    let in_flight = log
+        .targets
+        .iter()
+        .filter(|(t, _)| *t >= b0 && *t < link_back)
+        .count();
     let backlog = log
         .targets
         .iter()
-        .filter(|(t, m)| *t >= b0 && m.time_us <= last_stale_us)
+        .filter(|(t, m)| *t >= link_back && m.time_us <= last_stale_us)
         .count();
     let old_backlog = log
         .targets
         .iter()
-        .filter(|(t, m)| *t >= b0 && m.time_us + 500_000 <= last_stale_us)
+        .filter(|(t, m)| *t >= link_back && m.time_us + 500_000 <= last_stale_us)
         .count();
     let fresh = log.targets.iter().filter(|(t, _)| *t >= b1).count();
     let resume = log
@@ -138,7 +147,8 @@ async fn blackout_holds_then_resumes_from_fresh_data() {
     let end = log.samples.last().expect("sample").ee;
     eprintln!(
         "blackout {BLACKOUT:?}: dead-man after {trip:?}, hold drift {:.3} mm over {} samples, \
-         backlog targets delivered {backlog} ({old_backlog} older than 500 ms), fresh targets {fresh}, resumed after {resume:?}, \
+         targets taken in during it {in_flight}, backlog targets delivered after it {backlog} \
+         ({old_backlog} older than 500 ms), fresh targets {fresh}, resumed after {resume:?}, \
          sideways {:.2} mm, end error {:.2} mm, proxy blackout drops {:?}",
         drift * 1e3,
         hold.len(),
