@@ -331,7 +331,22 @@ fn farhand_cert_makes_a_pair_the_server_loads() {
     let again = run(&[]);
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("--force"));
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let loose = std::fs::Permissions::from_mode(0o644);
+        std::fs::set_permissions(dir.join("key.pem"), loose).unwrap();
+    }
     assert!(run(&["--force"]).status.success());
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(dir.join("key.pem"))
+            .unwrap()
+            .permissions()
+            .mode();
+        assert_eq!(mode & 0o777, 0o600, "a replaced key file is private too");
+    }
     let refreshed = tls::load(&dir.join("cert.pem"), &dir.join("key.pem")).unwrap();
     assert_ne!(refreshed.cert, loaded.cert);
     let bad = run(&["--name", "not a host"]);

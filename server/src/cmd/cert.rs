@@ -83,6 +83,13 @@ fn write(path: &Path, text: &str, private: bool) -> Result<()> {
     let mut f = o
         .open(path)
         .with_context(|| format!("cannot write {}", path.display()))?;
+    // The mode applies only to a new file: an old key file replaced with --force too.
+    #[cfg(unix)]
+    if private {
+        use std::os::unix::fs::PermissionsExt;
+        f.set_permissions(std::fs::Permissions::from_mode(0o600))
+            .with_context(|| format!("cannot make {} private", path.display()))?;
+    }
     f.write_all(text.as_bytes())
         .with_context(|| format!("cannot write {}", path.display()))
 }
