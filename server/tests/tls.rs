@@ -20,17 +20,7 @@ use tokio::net::TcpStream;
 /// A fresh directory with a self-signed `cert.pem` and `key.pem` for `localhost`.
 fn cert_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("farhand-tls-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    // any fixed time inside the certificate's validity works: the clients check it
-    #[allow(clippy::disallowed_methods)]
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_secs() as i64;
-    let pair = tls::self_signed(&["localhost".into()], now, 2).unwrap();
-    std::fs::write(dir.join("cert.pem"), pair.cert_pem).unwrap();
-    std::fs::write(dir.join("key.pem"), pair.key_pem).unwrap();
+    farhand_server::cmd::cert::write_self_signed(&dir, &["localhost".into()], 2, true).unwrap();
     dir
 }
 
@@ -56,6 +46,20 @@ async fn tls_proxy(upstream: SocketAddr, dir: &Path) -> SocketAddr {
         }
     });
     addr
+}
+
+/// Runs a robot agent for `url` trusting `ca` until the server lists it as `id`, then
+/// stops it and checks that it stopped cleanly.
+async fn robot_joins(server: &common::TestServer, url: String, ca: PathBuf, id: &str) {
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let task = tokio::spawn(agent::run(agent_config(url, Some(ca), id), stop_rx));
+    server.wait_robot(id).await;
+    let _ = stop_tx.send(true);
+    tokio::time::timeout(Duration::from_secs(5), task)
+        .await
+        .expect("the agent stops")
+        .unwrap()
+        .unwrap();
 }
 
 /// TLS client settings trusting only the certificate in `dir`.
@@ -121,18 +125,7 @@ async fn a_robot_connects_over_wss_with_its_ca_and_is_refused_without() {
     let url = format!("wss://localhost:{}/ws/robot", proxy.port());
 
     // Trusting the proxy's certificate: welcomed, and the server lists the robot.
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let task = tokio::spawn(agent::run(
-        agent_config(url.clone(), Some(ca.clone()), "arm-tls"),
-        stop_rx,
-    ));
-    server.wait_robot("arm-tls").await;
-    let _ = stop_tx.send(true);
-    tokio::time::timeout(Duration::from_secs(5), task)
-        .await
-        .expect("the agent stops")
-        .unwrap()
-        .unwrap();
+    robot_joins(&server, url.clone(), ca.clone(), "arm-tls").await;
 
     // With only the web roots the self-signed proxy is refused, with the reason.
     let (_keep, stop_rx) = tokio::sync::watch::channel(false);
@@ -213,22 +206,8 @@ async fn the_server_serves_https_and_wss_itself() {
     assert!(matches!(welcome, Message::Welcome(_)), "{welcome:?}");
 
     // A robot agent with the certificate as its CA, as `farhand robot --ca cert.pem`.
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let task = tokio::spawn(agent::run(
-        agent_config(
-            format!("wss://localhost:{port}/ws/robot"),
-            Some(dir.join("cert.pem")),
-            "arm-wss",
-        ),
-        stop_rx,
-    ));
-    server.wait_robot("arm-wss").await;
-    let _ = stop_tx.send(true);
-    tokio::time::timeout(Duration::from_secs(5), task)
-        .await
-        .expect("the agent stops")
-        .unwrap()
-        .unwrap();
+    let url = format!("wss://localhost:{port}/ws/robot");
+    robot_joins(&server, url, dir.join("cert.pem"), "arm-wss").await;
 
     // Plain HTTP on the TLS port is told to use https://; a connection that sends nothing
     // is closed at the head deadline (0.5 s here). Both, and the refused client above, count.

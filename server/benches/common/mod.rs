@@ -40,15 +40,7 @@ pub fn bench_tls() -> std::path::PathBuf {
     static DIR: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
     DIR.get_or_init(|| {
         let dir = std::env::temp_dir().join(format!("farhand-bench-tls-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        #[allow(clippy::disallowed_methods)]
-        let now = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .unwrap()
-            .as_secs() as i64;
-        let pair = farhand_server::tls::self_signed(&["localhost".into()], now, 2).unwrap();
-        std::fs::write(dir.join("cert.pem"), pair.cert_pem).unwrap();
-        std::fs::write(dir.join("key.pem"), pair.key_pem).unwrap();
+        farhand_server::cmd::cert::write_self_signed(&dir, &["localhost".into()], 2, true).unwrap();
         dir
     })
     .clone()

@@ -33,25 +33,7 @@ pub fn run(args: CertArgs) -> Result<ExitCode> {
             names.push(n.to_string());
         }
     }
-    #[allow(clippy::disallowed_methods)] // the certificate's validity starts now
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .context("the system clock is before 1970")?
-        .as_secs();
-    let now = i64::try_from(now).context("the system clock")?;
-    let pair = crate::tls::self_signed(&names, now, args.days)?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let (cert, key) = (args.out.join("cert.pem"), args.out.join("key.pem"));
-    if !args.force {
-        for f in [&cert, &key] {
-            if f.exists() {
-                bail!("{} exists; --force replaces it", f.display());
-            }
-        }
-    }
-    write(&key, &pair.key_pem, true)?;
-    write(&cert, &pair.cert_pem, false)?;
+    let (pair, cert, key) = write_self_signed(&args.out, &names, args.days, args.force)?;
     println!(
         "wrote {} and {} (valid {} days for {})\n\
          certificate SHA-256 {}\n\
@@ -67,6 +49,37 @@ pub fn run(args: CertArgs) -> Result<ExitCode> {
         cert.display(),
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Makes a self-signed pair for `names` valid from now for `days` ([`crate::tls::self_signed`])
+/// and writes it to `out/cert.pem` and `out/key.pem` (the key private to its owner),
+/// creating `out`; existing files are replaced only with `force`. Returns the pair and the
+/// two paths.
+pub fn write_self_signed(
+    out: &Path,
+    names: &[String],
+    days: u32,
+    force: bool,
+) -> Result<(crate::tls::SelfSigned, PathBuf, PathBuf)> {
+    #[allow(clippy::disallowed_methods)] // the certificate's validity starts now
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .context("the system clock is before 1970")?
+        .as_secs();
+    let now = i64::try_from(now).context("the system clock")?;
+    let pair = crate::tls::self_signed(names, now, days)?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let (cert, key) = (out.join("cert.pem"), out.join("key.pem"));
+    if !force {
+        for f in [&cert, &key] {
+            if f.exists() {
+                bail!("{} exists; --force replaces it", f.display());
+            }
+        }
+    }
+    write(&key, &pair.key_pem, true)?;
+    write(&cert, &pair.cert_pem, false)?;
+    Ok((pair, cert, key))
 }
 
 /// Writes `text` to `path`; a private file (mode 0600 on Unix) for the key.
