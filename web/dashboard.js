@@ -109,6 +109,7 @@ function renderMetrics(m) {
     ["motion targets to robots", m.motion_targets],
     ["instructions", m.instructions],
     ["CRC failures", m.crc_failures],
+    ["UDP datagrams refused as not sealed with the token (bad tag, unsealed, bad challenge)", m.udp_auth_failures ?? 0],
     ["retransmitted / fitted / skipped (protocol sessions)", `${m.retransmissions ?? 0} / ${m.fitted_samples ?? 0} / ${m.skipped_samples ?? 0}`],
     ["relay latency p50 / p99 (bucket upper bound)", `${m.relay_latency_p50_le_s != null ? fmt(m.relay_latency_p50_le_s * 1e6, 0) + " µs" : "-"} / ${m.relay_latency_p99_le_s != null ? fmt(m.relay_latency_p99_le_s * 1e6, 0) + " µs" : "-"}`],
     ["connections (operators and robots / dashboards)", `${m.connections ?? 0} / ${m.dashboards ?? 0}`],

@@ -346,6 +346,7 @@ pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
         "uptime_s": hub.epoch.elapsed().as_secs_f64(),
         "frames_in": frames_in,
         "crc_failures": m.frame_errors("crc_mismatch"),
+        "udp_auth_failures": m.frame_errors("bad_tag") + m.frame_errors("unsealed") + m.frame_errors("bad_cookie"),
         "retransmissions": m.retransmissions.load(Relaxed),
         "fitted_samples": m.fitted_samples.load(Relaxed),
         "skipped_samples": m.skipped_samples.load(Relaxed),

@@ -39,6 +39,7 @@ pub mod metrics;
 pub mod pacer;
 pub mod perceive;
 pub mod pipeline;
+pub mod seal;
 pub mod server;
 pub mod tls;
 pub mod udp;

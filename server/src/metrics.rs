@@ -21,7 +21,7 @@ use farhand_protocol::message::ByeReason;
 const CHANNELS: usize = 9;
 
 /// Frame decode error names, as `FrameError::name`.
-pub const FRAME_ERRORS: [&str; 11] = [
+pub const FRAME_ERRORS: [&str; 14] = [
     "too_short",
     "bad_magic",
     "unsupported_version",
@@ -33,6 +33,11 @@ pub const FRAME_ERRORS: [&str; 11] = [
     "oversized",
     "text_message",
     "unsolicited",
+    // Sealed UDP ([`crate::seal`]): a frame whose tag fails, a plain frame where a sealed
+    // one is due, a hello whose challenge nonce this server did not issue (or too long ago).
+    "bad_tag",
+    "unsealed",
+    "bad_cookie",
 ];
 
 /// Upper bounds of the relay latency histogram, seconds.
@@ -158,6 +163,8 @@ pub struct Metrics {
     pub http_header_timeouts: AtomicU64,
     /// TLS handshakes that failed or did not finish in time ([`crate::tls`]).
     pub tls_handshake_failures: AtomicU64,
+    /// Challenges sent to UDP inits ([`crate::seal`]).
+    pub udp_challenges: AtomicU64,
 }
 
 fn ch(channel: u8) -> usize {
@@ -405,6 +412,12 @@ impl Metrics {
             "farhand_tls_handshake_failures_total",
             "TLS handshakes that failed or did not finish within the request-head deadline.",
             self.tls_handshake_failures.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_udp_challenges_total",
+            "Challenges sent to sealed-UDP inits (the first step of a UDP robot's handshake).",
+            self.udp_challenges.load(Relaxed),
         );
         let _ = writeln!(
             o,

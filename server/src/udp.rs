@@ -1,37 +1,53 @@
-//! The UDP transport for robots: one frame per datagram, one connection task per peer
-//! address (the same task as for WebSockets, see [`crate::conn`]).
+//! The UDP transport for robots: one sealed frame per datagram, one connection task per
+//! peer address (the same task as for WebSockets, see [`crate::conn`]).
 //!
 //! ```text
-//!   UdpSocket --recv_from--> demux by address --mpsc--> conn task (UdpIo) --send_to--> peer
+//!   UdpSocket --recv_from--> init? --> challenge (stateless, same size)
+//!                            demux by address --mpsc--> conn task (UdpIo: open) --seal--> send_to peer
 //! ```
 //!
-//! A new address gets a task only when its datagram is a hello (a frame that decodes, with
-//! the Hello as frame 0 of the control channel) and only while the connection limit allows.
-//! Anything else from an address without a session is counted (`farhand_frame_errors_total`
-//! by reason, `unsolicited` for a valid frame that is not a hello) and dropped without an
-//! answer: a source address on UDP can be forged, so an answer to garbage would make the
-//! server a reflector (a bye is several times the size of a few bytes of garbage), and a
-//! task per forged address would hold connection slots, which WebSocket operators share,
-//! for the hello timeout. The answers a hello can draw (welcome, or a bye for a wrong
-//! token) are at most about twice its size. Datagrams for a peer whose queue is full are
-//! dropped (UDP semantics). Datagrams larger than a frame are read into a bounded buffer
-//! and reported as oversized.
+//! Every datagram is sealed ([`crate::seal`]): the token never crosses the network and a
+//! datagram nobody with the token made is dropped. A new address gets a task only when its
+//! datagram is a sealed hello (a frame that decodes, with the Hello as frame 0 of the
+//! control channel, a challenge nonce this server issued to that address within the last
+//! minute, and a tag under the key both ends derive from the token) and only while the
+//! connection limit allows. Anything else from an address without a session is counted
+//! (`farhand_frame_errors_total` by reason: `bad_cookie`, `bad_tag`, `unsealed`,
+//! `unsolicited` for a valid frame that is not a hello, or the frame error) and dropped
+//! without an answer: a source address on UDP can be forged, so an answer to garbage would
+//! make the server a reflector, and a task per forged address would hold connection
+//! slots, which WebSocket operators share, for the hello timeout. Two answers go without a
+//! session, both at most about twice the size of what drew them: a plain (unsealed) hello
+//! gets a bye saying that UDP peers seal their datagrams, and a hello with a good
+//! challenge nonce but a bad tag (a wrong token: the nonce shows the sender reads that
+//! address) gets a bad-token bye. Neither is sealed, so a robot takes them as a reason to
+//! report, not as proof. Datagrams for a peer whose queue is full are dropped (UDP
+//! semantics). Datagrams larger than a frame are read into a bounded buffer and reported
+//! as oversized.
 
 use std::collections::HashMap;
 use std::net::SocketAddr;
 use std::sync::Arc;
 
-use farhand_protocol::Frame;
-use farhand_protocol::message::Role;
+use farhand_protocol::message::{ByeReason, Role};
+use farhand_protocol::{Frame, Message, channel};
 use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 
 use crate::conn::{self, ConnSlot, Inbound, PeerIo, Preauth};
 use crate::hub::Hub;
+use crate::seal::{self, CookieKey, Dir, Opened, SessionKey};
 
 /// Datagrams queued per peer.
 pub const PEER_QUEUE: usize = 128;
-/// Receive buffer: larger than any frame so an oversized datagram is seen as such.
+/// Most datagrams per second that fail their tag and their CRC (line noise, or garbage sent
+/// from the peer's address) handed to the session, which counts them and NACKs what they
+/// claim to be; past it they are counted here and dropped. Far below the session's frame
+/// rate limit: what anyone can send from a forged address must never end a session as a
+/// flood.
+pub const NOISE_PER_SEC: f64 = 50.0;
+
+/// Receive buffer: larger than any sealed frame so an oversized datagram is seen as such.
 pub const RECV_BUFFER: usize = 2048;
 
 /// The transport of one UDP peer.
@@ -40,16 +56,73 @@ pub struct UdpIo {
     rx: mpsc::Receiver<Inbound>,
     socket: Arc<UdpSocket>,
     peer: SocketAddr,
+    key: SessionKey,
+    cookies: Arc<CookieKey>,
+    hub: Arc<Hub>,
+    /// Token bucket for noise handed to the session: (tokens, last refill).
+    noise: (f64, std::time::Instant),
+}
+
+impl UdpIo {
+    fn noise_allowed(&mut self) -> bool {
+        let now = std::time::Instant::now();
+        let (tokens, at) = self.noise;
+        let tokens =
+            (tokens + now.duration_since(at).as_secs_f64() * NOISE_PER_SEC).min(NOISE_PER_SEC);
+        let ok = tokens >= 1.0;
+        self.noise = (if ok { tokens - 1.0 } else { tokens }, now);
+        ok
+    }
+
+    /// A datagram that does not open under this session's key may be the sealed hello of
+    /// a new incarnation of the peer (a robot restarted on the same address and port): its
+    /// own nonces, a challenge this server issued to this address, a tag under its own key.
+    /// The connection task decides what a hello after the welcome means.
+    fn new_incarnation_hello<'a>(&self, d: &'a [u8]) -> Option<&'a [u8]> {
+        let (frame, cn, sn) = seal::hello_parts(d)?;
+        let now_s = self.hub.epoch.elapsed().as_secs();
+        if !self.cookies.check(now_s, &self.peer, &cn, &sn) {
+            return None;
+        }
+        let key = SessionKey::derive(self.hub.token.as_bytes(), &cn, &sn);
+        matches!(key.open(Dir::ToServer, d), Opened::Authentic(_)).then_some(frame)
+    }
 }
 
 impl PeerIo for UdpIo {
     async fn recv(&mut self) -> Inbound {
-        self.rx.recv().await.unwrap_or(Inbound::Closed)
+        loop {
+            match self.rx.recv().await {
+                None => return Inbound::Closed,
+                Some(Inbound::Binary(d)) => match self.key.open(Dir::ToServer, &d) {
+                    Opened::Authentic(frame) => return Inbound::Binary(frame.to_vec()),
+                    // Line noise: the session counts it (and NACKs what it claims to be).
+                    Opened::Noise(frame) if self.noise_allowed() => {
+                        return Inbound::Binary(frame.to_vec());
+                    }
+                    Opened::Noise(frame) => {
+                        let why = farhand_protocol::FrameView::new_checked(frame)
+                            .err()
+                            .map_or("crc_mismatch", |e| e.name());
+                        self.hub.metrics.frame_error(why);
+                    }
+                    Opened::Forged => {
+                        if let Some(hello) = self.new_incarnation_hello(&d) {
+                            return Inbound::Binary(hello.to_vec());
+                        }
+                        self.hub.metrics.frame_error("bad_tag");
+                        tracing::debug!(peer = %self.peer, "udp datagram with a bad tag dropped");
+                    }
+                },
+                Some(other) => return other,
+            }
+        }
     }
 
     async fn send(&mut self, bytes: Vec<u8>) -> Result<(), ()> {
+        let d = self.key.seal(Dir::ToRobot, &bytes, false);
         // A full socket buffer drops the datagram, as the network would.
-        let _ = self.socket.send_to(&bytes, self.peer).await;
+        let _ = self.socket.send_to(&d, self.peer).await;
         Ok(())
     }
 
@@ -65,6 +138,13 @@ impl PeerIo for UdpIo {
 /// Serves robots on `socket` until shutdown.
 pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
     let socket = Arc::new(socket);
+    let cookies = match CookieKey::random() {
+        Ok(k) => Arc::new(k),
+        Err(e) => {
+            tracing::error!(error = %e, "no random source for UDP challenges: UDP robots are not served");
+            return;
+        }
+    };
     let mut peers: HashMap<SocketAddr, mpsc::Sender<Inbound>> = HashMap::new();
     let mut buf = vec![0u8; RECV_BUFFER];
     let mut shutdown = hub.shutdown_watch();
@@ -84,6 +164,19 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
                 return;
             }
         };
+        let now_s = hub.epoch.elapsed().as_secs();
+        // A challenge for every init, from any address: a robot restarted on the same
+        // address and port needs one too. Stateless, and no larger than the init.
+        if let Some(cn) = seal::parse_init(&buf[..n]) {
+            let sn = cookies.issue(now_s, &from, &cn);
+            let _ = socket
+                .send_to(&seal::challenge_datagram(&cn, &sn), from)
+                .await;
+            hub.metrics
+                .udp_challenges
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            continue;
+        }
         let msg = if n >= RECV_BUFFER {
             Inbound::Oversized(n)
         } else {
@@ -97,9 +190,14 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
             peers.remove(&from);
         }
         peers.retain(|_, tx| !tx.is_closed());
-        if !may_open_session(&hub, &msg) {
-            continue;
-        }
+        let key = match judge_new_peer(&hub, &cookies, now_s, &from, &msg) {
+            NewPeer::Open(key) => key,
+            NewPeer::Answer(bytes) => {
+                let _ = socket.send_to(&bytes, from).await;
+                continue;
+            }
+            NewPeer::Drop => continue,
+        };
         let Some(slot) = ConnSlot::acquire(&hub) else {
             hub.metrics
                 .ws_refused
@@ -113,32 +211,95 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
             rx,
             socket: socket.clone(),
             peer: from,
+            key,
+            cookies: cookies.clone(),
+            hub: hub.clone(),
+            noise: (NOISE_PER_SEC, std::time::Instant::now()),
         };
         let hub = hub.clone();
         tokio::spawn(async move {
             let _slot = slot;
-            // Only a hello opens a UDP session, and it is judged at once: no pending count.
-            conn::run(hub, io, Role::Robot, Preauth::None, None, from.to_string()).await;
+            // Only a sealed hello opens a UDP session, and it is judged at once: no pending
+            // count. Its tag proved the token, so the hello's own token field may be empty.
+            conn::run(hub, io, Role::Robot, Preauth::Token, None, from.to_string()).await;
         });
     }
 }
 
-/// Whether a datagram from an address without a session may open one (see the module
-/// docs); counts why not.
-fn may_open_session(hub: &Hub, msg: &Inbound) -> bool {
-    let why = match msg {
-        Inbound::Binary(bytes) => match Frame::decode(bytes) {
-            Ok(f) if conn::opens_a_session(&f) => return true,
-            Ok(_) => "unsolicited",
-            Err(e) => e.name(),
+/// What to do with a datagram from an address without a session.
+enum NewPeer {
+    /// A sealed hello: open a session with this key.
+    Open(SessionKey),
+    /// Answer this (a bye) and drop it.
+    Answer(Vec<u8>),
+    /// Drop it (counted).
+    Drop,
+}
+
+fn unsealed_bye(reason: ByeReason, text: &str) -> Vec<u8> {
+    Frame::new(
+        channel::CONTROL,
+        0,
+        Message::Bye {
+            reason,
+            text: text.into(),
         },
-        Inbound::Oversized(_) => "oversized",
-        Inbound::Text(_) | Inbound::Closed => "unsolicited",
+    )
+    .to_bytes()
+}
+
+/// Judges a datagram from an address without a session (see the module docs); counts why
+/// it opens none.
+fn judge_new_peer(
+    hub: &Hub,
+    cookies: &CookieKey,
+    now_s: u64,
+    from: &SocketAddr,
+    msg: &Inbound,
+) -> NewPeer {
+    let bytes = match msg {
+        Inbound::Binary(b) => b,
+        Inbound::Oversized(_) => return dropped(hub, "oversized"),
+        Inbound::Text(_) | Inbound::Closed => return dropped(hub, "unsolicited"),
     };
+    if let Some((frame, cn, sn)) = seal::hello_parts(bytes) {
+        if !cookies.check(now_s, from, &cn, &sn) {
+            return dropped(hub, "bad_cookie");
+        }
+        match Frame::decode(frame) {
+            Ok(f) if conn::opens_a_session(&f) => {}
+            Ok(_) => return dropped(hub, "unsolicited"),
+            Err(e) => return dropped(hub, e.name()),
+        }
+        let key = SessionKey::derive(hub.token.as_bytes(), &cn, &sn);
+        if matches!(key.open(Dir::ToServer, bytes), Opened::Authentic(_)) {
+            return NewPeer::Open(key);
+        }
+        hub.metrics.frame_error("bad_tag");
+        tracing::info!(peer = %from, "udp hello sealed with another token: refused");
+        return NewPeer::Answer(unsealed_bye(
+            ByeReason::BadToken,
+            "the hello's tag does not match this server's token",
+        ));
+    }
+    match Frame::decode(bytes) {
+        Ok(f) if conn::opens_a_session(&f) => {
+            hub.metrics.frame_error("unsealed");
+            NewPeer::Answer(unsealed_bye(
+                ByeReason::ProtocolError,
+                "UDP datagrams must be sealed (docs/PROTOCOL.md)",
+            ))
+        }
+        Ok(_) => dropped(hub, "unsolicited"),
+        Err(e) => dropped(hub, e.name()),
+    }
+}
+
+fn dropped(hub: &Hub, why: &str) -> NewPeer {
     hub.metrics.frame_error(why);
     tracing::debug!(
         reason = why,
         "udp datagram from an address without a session dropped"
     );
-    false
+    NewPeer::Drop
 }
