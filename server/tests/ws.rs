@@ -9,6 +9,7 @@ use std::time::Duration;
 use common::{Peer, TOKEN, operator};
 use farhand_protocol::message::{ByeReason, Claim, Hello, Instruction, Op, RobotState, Role};
 use farhand_protocol::{Frame, Message, channel};
+use farhand_server::seal::{self, Dir, Opened, SealedPeer, SessionKey};
 use futures_util::SinkExt;
 use tokio_tungstenite::tungstenite::Message as WsMessage;
 
@@ -500,6 +501,42 @@ async fn shutdown_tells_robots_to_hold_and_closes_sessions() {
     server.await.unwrap();
 }
 
+/// The next datagram on `sock` (3 s at most).
+async fn datagram(sock: &tokio::net::UdpSocket, buf: &mut [u8]) -> Vec<u8> {
+    let n = tokio::time::timeout(Duration::from_secs(3), sock.recv(buf))
+        .await
+        .expect("datagram")
+        .unwrap();
+    buf[..n].to_vec()
+}
+
+/// The next message the server sealed for `peer`; panics on anything else.
+async fn sealed_recv(sock: &tokio::net::UdpSocket, peer: &mut SealedPeer) -> Message {
+    let mut buf = vec![0u8; 2048];
+    let d = datagram(sock, &mut buf).await;
+    match peer.open(&d) {
+        Opened::Authentic(f) => Frame::decode(f).unwrap().message,
+        o => panic!("not sealed for this session: {o:?}"),
+    }
+}
+
+/// No datagram within 500 ms.
+async fn silent(sock: &tokio::net::UdpSocket) {
+    let mut buf = vec![0u8; 2048];
+    let answer = tokio::time::timeout(Duration::from_millis(500), sock.recv(&mut buf)).await;
+    assert!(answer.is_err(), "answered: {answer:?}");
+}
+
+fn udp_state(time_us: u64) -> Message {
+    Message::RobotState(RobotState {
+        time_us,
+        joints: vec![0.0; 6],
+        ee: Default::default(),
+        gripper: 0.5,
+        flags: Default::default(),
+    })
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn udp_robot_transport() {
     let mut cfg = common::config(false);
@@ -508,13 +545,6 @@ async fn udp_robot_transport() {
     let server_udp = s.udp.unwrap();
     let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let mut buf = vec![0u8; 2048];
-    async fn recv(sock: &tokio::net::UdpSocket, buf: &mut [u8]) -> Message {
-        let n = tokio::time::timeout(Duration::from_secs(3), sock.recv(buf))
-            .await
-            .expect("datagram")
-            .unwrap();
-        Frame::decode(&buf[..n]).unwrap().message
-    }
     sock.connect(server_udp).await.unwrap();
     // From an address without a session, anything but a hello is counted and dropped
     // unanswered (a forged source must not draw answers or hold connection slots).
@@ -524,47 +554,81 @@ async fn udp_robot_transport() {
         .await
         .unwrap();
     sock.send(&vec![0x46; 1500]).await.unwrap();
-    let answer = tokio::time::timeout(Duration::from_millis(500), sock.recv(&mut buf)).await;
-    assert!(
-        answer.is_err(),
-        "answered an unsolicited datagram: {answer:?}"
-    );
+    silent(&sock).await;
     assert_eq!(s.hub.metrics.frame_errors("too_short"), 1, "the garbage");
     assert_eq!(
         s.hub.metrics.frame_errors("unsolicited"),
         1,
         "the heartbeat"
     );
-    let all: u64 = farhand_server::metrics::FRAME_ERRORS
-        .iter()
-        .map(|r| s.hub.metrics.frame_errors(r))
-        .sum();
-    assert_eq!(all, 3, "the 1500 bytes of 0x46 are the third");
+    let all = || -> u64 {
+        farhand_server::metrics::FRAME_ERRORS
+            .iter()
+            .map(|r| s.hub.metrics.frame_errors(r))
+            .sum()
+    };
+    assert_eq!(all(), 3, "the 1500 bytes of 0x46 are the third");
+    // A plain hello, token and all: UDP datagrams are sealed; the answer says so.
+    sock.send(&hello_bytes(Role::Robot, TOKEN, "udp-1"))
+        .await
+        .unwrap();
+    match Frame::decode(&datagram(&sock, &mut buf).await)
+        .unwrap()
+        .message
+    {
+        Message::Bye { reason, text } => {
+            assert_eq!(reason, ByeReason::ProtocolError);
+            assert!(text.contains("sealed"), "{text}");
+        }
+        m => panic!("{m:?}"),
+    }
+    assert_eq!(s.hub.metrics.frame_errors("unsealed"), 1);
+    // A hello sealed with nonces this server never issued: dropped, unanswered.
+    let made_up = SessionKey::derive(TOKEN.as_bytes(), &[1; 16], &[2; 16]);
+    let hello = hello_bytes(Role::Robot, "", "udp-1");
+    sock.send(&made_up.seal(Dir::ToServer, &hello, true))
+        .await
+        .unwrap();
+    silent(&sock).await;
+    assert_eq!(s.hub.metrics.frame_errors("bad_cookie"), 1);
     assert_eq!(
         s.hub.connections.load(std::sync::atomic::Ordering::Relaxed),
         before,
         "no connection task for them"
     );
-    // A fresh socket: hello, welcome, state.
-    let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    sock.connect(server_udp).await.unwrap();
-    sock.send(&hello_bytes(Role::Robot, TOKEN, "udp-1"))
+    // A challenge is the size of the init that drew it.
+    let init = seal::init_datagram(&[7; 16]);
+    sock.send(&init).await.unwrap();
+    let challenge = datagram(&sock, &mut buf).await;
+    assert_eq!(challenge.len(), init.len());
+    let sn = seal::parse_challenge(&challenge, &[7; 16]).expect("challenge");
+    // A hello sealed with that challenge, from another address: the cookie is bound to
+    // the address it was issued to.
+    let elsewhere = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    elsewhere.connect(server_udp).await.unwrap();
+    let k = SessionKey::derive(TOKEN.as_bytes(), &[7; 16], &sn);
+    elsewhere
+        .send(&k.seal(Dir::ToServer, &hello, true))
         .await
         .unwrap();
-    assert!(matches!(recv(&sock, &mut buf).await, Message::Welcome(_)));
-    let st = RobotState {
-        time_us: 9,
-        joints: vec![0.0; 6],
-        ee: Default::default(),
-        gripper: 0.5,
-        flags: Default::default(),
-    };
-    sock.send(&Frame::new(channel::STATE, 0, Message::RobotState(st)).to_bytes())
+    silent(&elsewhere).await;
+    assert_eq!(s.hub.metrics.frame_errors("bad_cookie"), 2);
+
+    // The real thing: handshake, sealed hello, welcome, state.
+    let mut peer = seal::handshake(&sock, TOKEN, Duration::from_secs(3))
+        .await
+        .expect("handshake");
+    sock.send(&peer.seal(&hello)).await.unwrap();
+    assert!(matches!(
+        sealed_recv(&sock, &mut peer).await,
+        Message::Welcome(_)
+    ));
+    sock.send(&peer.seal(&Frame::new(channel::STATE, 0, udp_state(9)).to_bytes()))
         .await
         .unwrap();
     // Line noise on UDP is counted and dropped, the session lives on.
     sock.send(&[0x46, 0x48, 1, 2, 3]).await.unwrap();
-    let mut bad = Frame::new(channel::STATE, 1, Message::Heartbeat).to_bytes();
+    let mut bad = peer.seal(&Frame::new(channel::STATE, 1, Message::Heartbeat).to_bytes());
     bad[8] ^= 1;
     sock.send(&bad).await.unwrap();
     let mut op = operator(&s, "udp-1").await;
@@ -576,50 +640,78 @@ async fn udp_robot_transport() {
         .await
         .is_some()
     );
-    let st = RobotState {
-        time_us: 10,
-        joints: vec![0.0; 6],
-        ee: Default::default(),
-        gripper: 0.5,
-        flags: Default::default(),
-    };
-    sock.send(&Frame::new(channel::STATE, 2, Message::RobotState(st)).to_bytes())
+    // Forged states from the robot's own address: a plain frame with a good CRC, and one
+    // sealed under another token's key. Far ahead in sequence, they would make every real
+    // state stale if they were taken.
+    let bad_tags = s.hub.metrics.frame_errors("bad_tag");
+    sock.send(&Frame::new(channel::STATE, 1_000_000, udp_state(666)).to_bytes())
+        .await
+        .unwrap();
+    let other = SessionKey::derive(b"another token", &[7; 16], &sn);
+    sock.send(&other.seal(
+        Dir::ToServer,
+        &Frame::new(channel::STATE, 2_000_000, udp_state(667)).to_bytes(),
+        false,
+    ))
+    .await
+    .unwrap();
+    sock.send(&peer.seal(&Frame::new(channel::STATE, 2, udp_state(10)).to_bytes()))
         .await
         .unwrap();
     match op
         .wait_for(10.0, |m| matches!(m, Message::RobotState(_)))
         .await
     {
-        Some(Message::RobotState(r)) => assert_eq!(r.time_us, 10),
+        Some(Message::RobotState(r)) => assert_eq!(r.time_us, 10, "a forged state got through"),
         m => panic!("{m:?}"),
     }
+    wait_until("the forgeries counted", || {
+        s.hub.metrics.frame_errors("bad_tag") == bad_tags + 2
+    })
+    .await;
     assert_eq!(s.hub.robots()[0].id, "udp-1");
-    // Instructions reach the UDP robot.
+    // Instructions reach the UDP robot, sealed.
     s.hub
         .send_instruction("udp-1", Instruction::simple(Op::Open), None)
         .unwrap();
     loop {
-        if let Message::Instruction(i) = recv(&sock, &mut buf).await {
+        if let Message::Instruction(i) = sealed_recv(&sock, &mut peer).await {
             assert_eq!(i.op, Op::Open);
             break;
         }
     }
     assert!(s.hub.metrics.frame_errors("crc_mismatch") >= 1);
-    // A wrong token over UDP.
+    // A wrong token over UDP: the challenge nonce shows the sender reads its address, so it
+    // is told (unsealed: a reason to report, not proof).
     let sock2 = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
     sock2.connect(server_udp).await.unwrap();
+    let wrong = seal::handshake(&sock2, "bad", Duration::from_secs(3))
+        .await
+        .expect("handshake");
     sock2
-        .send(&hello_bytes(Role::Robot, "bad", "udp-2"))
+        .send(&wrong.seal(&hello_bytes(Role::Robot, "", "udp-2")))
         .await
         .unwrap();
-    assert!(matches!(
-        recv(&sock2, &mut buf).await,
-        Message::Bye {
-            reason: ByeReason::BadToken,
-            ..
-        }
-    ));
+    match Frame::decode(&datagram(&sock2, &mut buf).await)
+        .unwrap()
+        .message
+    {
+        Message::Bye { reason, .. } => assert_eq!(reason, ByeReason::BadToken),
+        m => panic!("{m:?}"),
+    }
+    assert_eq!(s.hub.robots().len(), 1);
     s.shutdown().await;
+}
+
+/// Polls `f` every 10 ms for up to 10 s.
+async fn wait_until(what: &str, f: impl Fn() -> bool) {
+    for _ in 0..1000 {
+        if f() {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("{what}: not within 10 s");
 }
 
 /// One address cannot hold the session places with connections that never authenticate,
@@ -744,6 +836,7 @@ async fn a_udp_robot_restarted_on_the_same_port_is_welcomed_again() {
     // returns the messages it was delivered.
     async fn run(
         sock: &tokio::net::UdpSocket,
+        peer: &mut SealedPeer,
         wire: &mut Wire,
         secs: f64,
         state: &dyn Fn() -> Message,
@@ -754,10 +847,16 @@ async fn a_udp_robot_restarted_on_the_same_port_is_welcomed_again() {
         let mut tick = tokio::time::interval(Duration::from_millis(50));
         while tokio::time::Instant::now() < end {
             for b in wire.transmit() {
-                let _ = sock.send(&b).await;
+                let _ = sock.send(&peer.seal(&b)).await;
             }
             tokio::select! {
-                r = sock.recv(&mut buf) => if let Ok(n) = r { wire.input(&buf[..n]) },
+                r = sock.recv(&mut buf) => if let Ok(n) = r {
+                    // The old incarnation's session may still send for a while: its
+                    // datagrams do not open under this one's key.
+                    if let Opened::Authentic(f) = peer.open(&buf[..n]) {
+                        wire.input(f);
+                    }
+                },
                 _ = tick.tick() => {
                     wire.timeout();
                     let _ = wire.send(channel::STATE, state());
@@ -778,21 +877,24 @@ async fn a_udp_robot_restarted_on_the_same_port_is_welcomed_again() {
     let hello = || Hello {
         version: 1,
         role: Role::Robot,
-        token: TOKEN.into(),
+        token: String::new(),
         name: "udp-fixed".into(),
         resume: None,
     };
+    let handshake = || seal::handshake(&sock, TOKEN, Duration::from_secs(3));
+    let mut p1 = handshake().await.expect("handshake");
     let mut first = Wire::hello(tokio::time::Instant::now(), hello());
-    let got = run(&sock, &mut first, 5.0, &state).await;
+    let got = run(&sock, &mut p1, &mut first, 5.0, &state).await;
     assert!(matches!(got.last(), Some(Message::Welcome(_))), "{got:?}");
     // A second of normal work: the welcome is acknowledged, states flow.
-    let _ = run(&sock, &mut first, 1.0, &state).await;
+    let _ = run(&sock, &mut p1, &mut first, 1.0, &state).await;
     s.wait_robot("udp-fixed").await;
     let old = s.hub.robots()[0].session;
     // The process restarts: a fresh session from the same socket.
     let t0 = tokio::time::Instant::now();
+    let mut p2 = handshake().await.expect("handshake");
     let mut second = Wire::hello(tokio::time::Instant::now(), hello());
-    let got = run(&sock, &mut second, 10.0, &state).await;
+    let got = run(&sock, &mut p2, &mut second, 10.0, &state).await;
     assert!(
         matches!(got.last(), Some(Message::Welcome(_))),
         "not welcomed again within 10 s: {got:?}"
@@ -801,7 +903,7 @@ async fn a_udp_robot_restarted_on_the_same_port_is_welcomed_again() {
         !got.iter().any(|m| matches!(m, Message::Bye { .. })),
         "the new incarnation got a bye: {got:?}"
     );
-    let _ = run(&sock, &mut second, 0.5, &state).await;
+    let _ = run(&sock, &mut p2, &mut second, 0.5, &state).await;
     let robots = s.hub.robots();
     assert_eq!(robots.len(), 1);
     assert_ne!(robots[0].session, old, "still the old session");

@@ -190,6 +190,8 @@ struct Shared {
 pub struct Proxy {
     addr: SocketAddr,
     upstream_local: SocketAddr,
+    inject_client: Arc<UdpSocket>,
+    inject_up: Arc<UdpSocket>,
     shared: Arc<Mutex<Shared>>,
     wake: watch::Sender<u64>,
     stop: watch::Sender<bool>,
@@ -205,7 +207,7 @@ impl Proxy {
     /// Binds the sockets and starts forwarding (needs a tokio runtime).
     pub async fn start(config: ProxyConfig) -> Result<Proxy, ProxyError> {
         let config = config.check()?;
-        let listen = UdpSocket::bind(config.listen).await?;
+        let listen = Arc::new(UdpSocket::bind(config.listen).await?);
         let bind_any: SocketAddr = if config.upstream.is_ipv4() {
             SocketAddr::from(([0, 0, 0, 0], 0))
         } else {
@@ -216,7 +218,7 @@ impl Proxy {
         } else {
             bind_any
         };
-        let up = UdpSocket::bind(bind_up).await?;
+        let up = Arc::new(UdpSocket::bind(bind_up).await?);
         up.connect(config.upstream).await?;
         let addr = listen.local_addr()?;
         let upstream_local = up.local_addr()?;
@@ -239,6 +241,7 @@ impl Proxy {
         }));
         let (wake, wake_rx) = watch::channel(0u64);
         let (stop, stop_rx) = watch::channel(false);
+        let (inject_client, inject_up) = (listen.clone(), up.clone());
         let ev = EventLoop {
             listen,
             up,
@@ -253,6 +256,8 @@ impl Proxy {
         Ok(Proxy {
             addr,
             upstream_local,
+            inject_client,
+            inject_up,
             shared,
             wake,
             stop,
@@ -273,6 +278,20 @@ impl Proxy {
     /// The current client address, once one has sent a datagram.
     pub fn client(&self) -> Option<SocketAddr> {
         lock(&self.shared).client
+    }
+
+    /// Sends `bytes` as one datagram in direction `dir` from the proxy's own socket, as a
+    /// party on the path would (the receiver sees the address it expects): for tests of
+    /// what a forged datagram does. Not counted, not impaired. `Ok(false)` when no client
+    /// has sent yet, so there is none to send to.
+    pub async fn inject(&self, dir: Dir, bytes: &[u8]) -> std::io::Result<bool> {
+        match dir {
+            Dir::ToUpstream => self.inject_up.send(bytes).await.map(|_| true),
+            Dir::ToClient => match self.client() {
+                Some(a) => self.inject_client.send_to(bytes, a).await.map(|_| true),
+                None => Ok(false),
+            },
+        }
     }
 
     /// A snapshot of the counters.
@@ -366,8 +385,8 @@ impl DirState {
 }
 
 struct EventLoop {
-    listen: UdpSocket,
-    up: UdpSocket,
+    listen: Arc<UdpSocket>,
+    up: Arc<UdpSocket>,
     shared: Arc<Mutex<Shared>>,
     links: [DirState; 2],
     epoch: Instant,

@@ -3,8 +3,10 @@
 //! crate's [`Wire`], as every live peer runs), with a log of everything it executed.
 //!
 //! ```text
-//!   UdpSocket --recv--> Session --Message/Fitted--> ArmDriver::apply (Instruction, MotionTarget)
-//!                          | Corrupt --> bad_frames += 1 (never executed)
+//!   init/challenge (sealed UDP, the server crate's `seal`), then every datagram sealed:
+//!   UdpSocket --recv--> open (bad tag --> bad_frames += 1) --> Session
+//!   Session --Message/Fitted--> ArmDriver::apply (Instruction, MotionTarget)
+//!          | Corrupt --> bad_frames += 1 (never executed)
 //!   every control period --> ArmDriver::step --> Sample (ee, flags) into the log
 //!   at state_hz          --> RobotState (STATE) --Session--> server (or the proxy)
 //!   session timers       --> retransmissions, acks
@@ -17,8 +19,9 @@ use std::time::Duration;
 use anyhow::{Context, Result, anyhow, bail};
 use farhand_protocol::message::{Hello, Instruction, MotionTarget, Role};
 use farhand_protocol::session::Event;
-use farhand_protocol::{Message, channel};
+use farhand_protocol::{Frame, Message, channel};
 use farhand_server::agent::{ArmDriver, robot_state};
+use farhand_server::seal::{self, Opened, SealedPeer};
 use farhand_server::wire::{Wire, sleep_until_opt};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
@@ -55,8 +58,12 @@ pub struct RobotLog {
     pub samples: Vec<Sample>,
     /// Datagrams received.
     pub datagrams: u64,
-    /// Datagrams that failed validation (counted, dropped, never executed).
+    /// Datagrams that failed validation (counted, dropped, never executed): line noise the
+    /// session caught by its CRC, and `forged`.
     pub bad_frames: u64,
+    /// Datagrams whose frame passed its CRC but whose seal did not (a forgery, or a tag
+    /// hit in transit), among `bad_frames`.
+    pub forged: u64,
     /// Motion targets the session fitted into gaps (among `targets`).
     pub fitted: u64,
     /// Robot states sent.
@@ -95,7 +102,8 @@ fn lock(m: &Mutex<RobotLog>) -> MutexGuard<'_, RobotLog> {
 }
 
 impl UdpRobot {
-    /// Connects (Hello until Welcome, at most 5 tries of 1 s) and starts the arm loop.
+    /// Connects (the sealed handshake, then Hello until Welcome, within 5 s) and starts the
+    /// arm loop.
     pub async fn connect(cfg: UdpRobotConfig) -> Result<UdpRobot> {
         let bind: SocketAddr = if cfg.server.is_ipv4() {
             SocketAddr::new(
@@ -112,24 +120,45 @@ impl UdpRobot {
         let sock = UdpSocket::bind(bind).await.context("bind robot socket")?;
         sock.connect(cfg.server).await?;
         let local = sock.local_addr()?;
-        let mut wire = Wire::hello(
-            Instant::now(),
-            Hello::new(Role::Robot, &cfg.token, &cfg.robot_id),
-        );
-        let mut buf = vec![0u8; 4096];
-        // The session retransmits the hello until the welcome arrives.
         let deadline = Instant::now() + Duration::from_secs(5);
+        let mut peer = seal::handshake(&sock, &cfg.token, Duration::from_secs(5))
+            .await
+            .with_context(|| format!("sealed handshake with {}", cfg.server))?;
+        // The seal proves the token: the hello does not carry it.
+        let mut wire = Wire::hello(Instant::now(), Hello::new(Role::Robot, "", &cfg.robot_id));
+        let mut buf = vec![0u8; 4096];
+        // An unsealed bye is not proof (anyone could send it), but it says why when no
+        // welcome comes.
+        let mut hint = None;
+        // The session retransmits the hello until the welcome arrives.
         'welcome: loop {
             for b in wire.transmit() {
-                let _ = sock.send(&b).await;
+                let _ = sock.send(&peer.seal(&b)).await;
             }
             let wake = wire.deadline().map_or(deadline, |t| t.min(deadline));
             match tokio::time::timeout_at(wake, sock.recv(&mut buf)).await {
                 Err(_) if wake >= deadline => {
-                    return Err(anyhow!("no welcome from {} within 5 s", cfg.server));
+                    return Err(match hint {
+                        Some(h) => anyhow!(
+                            "no welcome from {} within 5 s; it said (unsealed): {h}",
+                            cfg.server
+                        ),
+                        None => anyhow!("no welcome from {} within 5 s", cfg.server),
+                    });
                 }
                 Err(_) => wire.timeout(),
-                Ok(Ok(n)) => wire.input(&buf[..n]),
+                Ok(Ok(n)) => match peer.open(&buf[..n]) {
+                    Opened::Authentic(f) | Opened::Noise(f) => wire.input(f),
+                    Opened::Forged => {
+                        if let Ok(Frame {
+                            message: Message::Bye { reason, text },
+                            ..
+                        }) = Frame::decode(&buf[..n])
+                        {
+                            hint = Some(format!("{reason}: {text}"));
+                        }
+                    }
+                },
                 // ICMP port unreachable while the server is not up yet.
                 Ok(Err(_)) => tokio::time::sleep(Duration::from_millis(50)).await,
             }
@@ -148,11 +177,11 @@ impl UdpRobot {
             }
         }
         for b in wire.transmit() {
-            let _ = sock.send(&b).await;
+            let _ = sock.send(&peer.seal(&b)).await;
         }
         let log = Arc::new(Mutex::new(RobotLog::default()));
         let (stop, stop_rx) = watch::channel(false);
-        let task = tokio::spawn(run(cfg, sock, wire, log.clone(), stop_rx));
+        let task = tokio::spawn(run(cfg, sock, peer, wire, log.clone(), stop_rx));
         Ok(UdpRobot {
             log,
             stop,
@@ -217,6 +246,7 @@ impl Drop for UdpRobot {
 async fn run(
     cfg: UdpRobotConfig,
     sock: UdpSocket,
+    mut peer: SealedPeer,
     mut wire: Wire,
     log: Arc<Mutex<RobotLog>>,
     mut stop: watch::Receiver<bool>,
@@ -237,8 +267,17 @@ async fn run(
             r = sock.recv(&mut buf) => {
                 let Ok(n) = r else { continue };
                 let now = Instant::now();
-                wire.input(&buf[..n]);
                 lock(&log).datagrams += 1;
+                match peer.open(&buf[..n]) {
+                    // Noise goes to the session, which counts it as the corrupt frame it is.
+                    Opened::Authentic(f) | Opened::Noise(f) => wire.input(f),
+                    Opened::Forged => {
+                        let mut l = lock(&log);
+                        l.bad_frames += 1;
+                        l.forged += 1;
+                        continue;
+                    }
+                }
                 for ev in wire.events() {
                     let mut l = lock(&log);
                     match ev {
@@ -306,7 +345,7 @@ async fn run(
             }
         }
         for b in wire.transmit() {
-            let _ = sock.send(&b).await;
+            let _ = sock.send(&peer.seal(&b)).await;
         }
     }
 }

@@ -43,7 +43,8 @@ async fn corrupted_datagrams_are_counted_and_never_executed() {
         .expect("clear");
     let corrupted = rig.proxy.counters().to_upstream.corrupted;
     // Every corrupted datagram is rejected by the server: most by the CRC, the rest by
-    // a header check the flipped bit hit first.
+    // a header check the flipped bit hit first, or by the seal when it hit the tag (an
+    // intact frame under a broken tag is counted as `bad_tag`).
     let mut crc = 0.0;
     let mut errors = 0.0;
     for _ in 0..100 {
