@@ -466,9 +466,7 @@ impl Hub {
 
     /// Checks a presented token in constant time.
     pub fn token_ok(&self, presented: &str) -> bool {
-        let a = presented.as_bytes();
-        let b = self.token.as_bytes();
-        a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+        crate::seal::ct_eq(presented.as_bytes(), self.token.as_bytes())
     }
 
     /// Subscribes to a leg's impairment parameters.

@@ -129,7 +129,8 @@ pub fn parse_challenge(d: &[u8], cn: &Nonce) -> Option<Nonce> {
     d[4 + NONCE_LEN..].try_into().ok()
 }
 
-fn ct_eq(a: &[u8], b: &[u8]) -> bool {
+/// Whether `a` and `b` are equal, in time that depends only on their lengths.
+pub fn ct_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
@@ -329,9 +330,6 @@ pub enum HandshakeError {
     /// The system's random source failed.
     #[error("random source: {0}")]
     Random(String),
-    /// The socket failed.
-    #[error("socket: {0}")]
-    Io(#[from] std::io::Error),
 }
 
 /// The robot's handshake on a connected socket: sends the init every 250 ms until a
