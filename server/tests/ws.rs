@@ -665,7 +665,7 @@ async fn udp_robot_transport() {
         Some(Message::RobotState(r)) => assert_eq!(r.time_us, 10, "a forged state got through"),
         m => panic!("{m:?}"),
     }
-    wait_until("the forgeries counted", || {
+    common::poll_until("the forgeries counted", 10, || {
         s.hub.metrics.frame_errors("bad_tag") == bad_tags + 2
     })
     .await;
@@ -701,17 +701,6 @@ async fn udp_robot_transport() {
     }
     assert_eq!(s.hub.robots().len(), 1);
     s.shutdown().await;
-}
-
-/// Polls `f` every 10 ms for up to 10 s.
-async fn wait_until(what: &str, f: impl Fn() -> bool) {
-    for _ in 0..1000 {
-        if f() {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    panic!("{what}: not within 10 s");
 }
 
 /// One address cannot hold the session places with connections that never authenticate,

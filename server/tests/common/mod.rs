@@ -81,18 +81,13 @@ impl TestServer {
 
     /// Waits until the hub lists `robot`.
     pub async fn wait_robot(&self, robot: &str) {
-        for _ in 0..500 {
-            if self
-                .hub
+        poll_until(&format!("robot {robot} to appear"), 5, || {
+            self.hub
                 .robots()
                 .iter()
                 .any(|r| r.id == robot && r.state_age_ms.is_some())
-            {
-                return;
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        panic!("robot {robot} never appeared");
+        })
+        .await;
     }
 }
 
@@ -105,14 +100,19 @@ impl TestServer {
                 .connections
                 .load(std::sync::atomic::Ordering::Relaxed)
         };
-        for _ in 0..1000 {
-            if count() <= n {
-                return;
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        panic!("still {} connections, expected at most {n}", count());
+        poll_until(&format!("at most {n} connections"), 10, || count() <= n).await;
     }
+}
+
+/// Polls `f` every 10 ms until it holds; panics after `secs` seconds.
+pub async fn poll_until(what: &str, secs: u64, f: impl Fn() -> bool) {
+    for _ in 0..secs * 100 {
+        if f() {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("{what}: not within {secs} s");
 }
 
 pub type Ws = WebSocketStream<MaybeTlsStream<TcpStream>>;
