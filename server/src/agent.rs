@@ -14,6 +14,13 @@
 //! `farhand robot --connect URL --token T` in another process). On a lost connection the
 //! arm leaves follow mode and holds; the agent reconnects with a back-off.
 //!
+//! `udp://host:port` URLs go over sealed UDP ([`crate::udp_client`], [`crate::seal`]) to a
+//! server started with `--udp`: no head-of-line blocking on a lossy link, every datagram
+//! authenticated with a key derived from the token. UDP has no connection to lose, so the
+//! link counts as lost when nothing authentic has come from the server for
+//! [`UDP_SILENCE`] (the server sends link stats every second); the agent then starts over
+//! with a new handshake, which also finds a server that restarted.
+//!
 //! `wss://` URLs go over TLS (rustls with ring), trusting the Mozilla roots of `webpki-roots`
 //! and the certificates of [`AgentConfig::ca_file`] (a private CA or a self-signed proxy):
 //! a robot reaches a server behind the same HTTPS reverse proxy as the headsets.
@@ -24,7 +31,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use farhand_protocol::message::{
-    Direction, Hello, Instruction, NamedDir, Op, Pose as WirePose, RobotState, Role, StatusFlags,
+    ByeReason, Direction, Hello, Instruction, NamedDir, Op, Pose as WirePose, RobotState, Role,
+    StatusFlags,
 };
 use farhand_protocol::session::Event;
 use farhand_protocol::{Message, channel};
@@ -36,12 +44,23 @@ use tokio_tungstenite::tungstenite::Message as WsMessage;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
 
-use crate::wire::Wire;
+use crate::seal::Opened;
+use crate::udp_client;
+use crate::wire::{Wire, sleep_until_opt};
+
+/// Without an authentic datagram from the server for this long, a UDP link is taken as
+/// lost (five of the server's once-a-second link stats in a row).
+pub const UDP_SILENCE: Duration = Duration::from_secs(5);
+
+/// How long connecting may take (the handshake, or the TCP/TLS/WebSocket setup, and the
+/// hello until the welcome).
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
 
 /// How the agent runs.
 #[derive(Debug, Clone)]
 pub struct AgentConfig {
-    /// `ws://host:port/ws/robot` or `wss://...` (the token is sent in the Hello).
+    /// `ws://host:port/ws/robot` or `wss://...` (the token is sent in the Hello), or
+    /// `udp://host:port` (sealed UDP: the token keys the seal and is never sent).
     pub url: String,
     /// More trusted certificates (PEM) for a `wss://` URL, beside the built-in web roots.
     pub ca_file: Option<PathBuf>,
@@ -299,13 +318,18 @@ pub async fn run(cfg: AgentConfig, mut shutdown: watch::Receiver<bool>) -> Resul
         }
         None
     };
+    let udp = cfg.url.starts_with("udp://");
     let mut driver = ArmDriver::new(cfg.deadman);
     let mut backoff = Duration::from_millis(200);
     loop {
         if *shutdown.borrow() {
             return Ok(());
         }
-        let r = session(&cfg, tls.clone(), &mut driver, &mut shutdown).await;
+        let r = if udp {
+            udp_session(&cfg, &mut driver, &mut shutdown).await
+        } else {
+            session(&cfg, tls.clone(), &mut driver, &mut shutdown).await
+        };
         driver.disconnected();
         match r {
             Ok(()) if !cfg.reconnect => return Ok(()),
@@ -384,33 +408,36 @@ async fn session(
             .parse()
             .context("the token cannot go in an HTTP header")?,
     );
-    let (mut ws, _) =
-        tokio_tungstenite::connect_async_tls_with_config(request, Some(wscfg), true, tls)
-            .await
-            .map_err(|e| match e {
-                // The server's reason is in the body ({"error": "wrong token"}).
-                tokio_tungstenite::tungstenite::Error::Http(resp) => {
-                    let body = resp.body().as_deref().map(String::from_utf8_lossy);
-                    anyhow!(
-                        "the server refused the connection: {} {}",
-                        resp.status(),
-                        body.unwrap_or_default()
-                    )
-                }
-                e => anyhow::Error::new(e),
-            })
-            .with_context(|| format!("cannot connect to {}", cfg.url))?;
+    let deadline = Instant::now() + CONNECT_TIMEOUT;
+    let connecting =
+        tokio_tungstenite::connect_async_tls_with_config(request, Some(wscfg), true, tls);
+    let (mut ws, _) = tokio::time::timeout_at(deadline, connecting)
+        .await
+        .map_err(|_| anyhow!("no answer within {CONNECT_TIMEOUT:?}"))
+        .with_context(|| format!("cannot connect to {}", cfg.url))?
+        .map_err(|e| match e {
+            // The server's reason is in the body ({"error": "wrong token"}).
+            tokio_tungstenite::tungstenite::Error::Http(resp) => {
+                let body = resp.body().as_deref().map(String::from_utf8_lossy);
+                anyhow!(
+                    "the server refused the connection: {} {}",
+                    resp.status(),
+                    body.unwrap_or_default()
+                )
+            }
+            e => anyhow::Error::new(e),
+        })
+        .with_context(|| format!("cannot connect to {}", cfg.url))?;
     let mut wire = Wire::hello(
         Instant::now(),
         Hello::new(Role::Robot, &cfg.token, &cfg.robot_id),
     );
     flush(&mut ws, &mut wire).await?;
-    // The welcome (or a bye), within 5 s.
-    let deadline = Instant::now() + Duration::from_secs(5);
+    // The welcome (or a bye), within the connect timeout.
     'welcome: loop {
         let m = tokio::time::timeout_at(deadline, ws.next())
             .await
-            .map_err(|_| anyhow!("no welcome within 5 s"))?
+            .map_err(|_| anyhow!("no welcome within {CONNECT_TIMEOUT:?}"))?
             .ok_or_else(|| anyhow!("closed before welcome"))??;
         let WsMessage::Binary(b) = m else { continue };
         wire.input(&b);
@@ -430,13 +457,8 @@ async fn session(
         }
     }
     flush(&mut ws, &mut wire).await?;
-    let period = Duration::from_secs_f64(driver.arm.params().control_period());
-    let mut step = tokio::time::interval(period);
-    step.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
-    let state_period = Duration::from_secs_f64(1.0 / cfg.state_hz.clamp(1.0, 200.0));
-    let mut next_state = Instant::now();
-    let mut next_stats = Instant::now() + Duration::from_secs(1);
-    let mut sent_bytes = 0u64;
+    let mut step = control_interval(driver);
+    let mut sched = Schedule::new(cfg.state_hz);
     loop {
         let due = wire.deadline();
         tokio::select! {
@@ -444,7 +466,6 @@ async fn session(
             m = ws.next() => {
                 let now = Instant::now();
                 let mut item = m;
-                let mut bye = None;
                 let mut taken = 0;
                 loop {
                     taken += 1;
@@ -463,55 +484,183 @@ async fn session(
                         None => break,
                     }
                 }
-                let mut batch = Vec::new();
-                for ev in wire.events() {
-                    match ev {
-                        Event::Message { message: Message::Bye { reason, text }, .. } => {
-                            bye = Some((reason, text));
-                        }
-                        Event::Message { message, .. } | Event::Fitted { message, .. } => {
-                            batch.push(message)
-                        }
-                        Event::Corrupt { error } => tracing::warn!(error = %error, "bad frame from the server"),
-                        Event::Skipped { .. } => {}
-                    }
-                }
+                let (batch, bye) = take_events(&mut wire);
                 driver.apply(batch, now);
                 // Acks for what arrived.
-                sent_bytes += flush(&mut ws, &mut wire).await?;
+                sched.sent_bytes += flush(&mut ws, &mut wire).await?;
                 if let Some((reason, text)) = bye {
                     tracing::info!(%reason, %text, "server said bye");
                     return Ok(());
                 }
             }
-            _ = crate::wire::sleep_until_opt(due), if due.is_some() => {
+            _ = sleep_until_opt(due), if due.is_some() => {
                 wire.timeout();
-                sent_bytes += flush(&mut ws, &mut wire).await?;
+                sched.sent_bytes += flush(&mut ws, &mut wire).await?;
+            }
+            _ = step.tick() => {
+                sched.tick(Instant::now(), driver, &mut wire);
+                sched.sent_bytes += flush(&mut ws, &mut wire).await?;
+            }
+            _ = shutdown.changed() => {
+                send_bye(&mut wire);
+                let _ = flush(&mut ws, &mut wire).await;
+                let _ = ws.close(None).await;
+                return Ok(());
+            }
+        }
+    }
+}
+
+/// The agent's control loop period (the arm's), missed ticks caught up.
+fn control_interval(driver: &ArmDriver) -> tokio::time::Interval {
+    let period = Duration::from_secs_f64(driver.arm.params().control_period());
+    let mut step = tokio::time::interval(period);
+    step.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    step
+}
+
+/// What the agent sends on its own: a robot state at `state_hz`, link stats once a second
+/// (with the bit rate it sent).
+struct Schedule {
+    state_period: Duration,
+    next_state: Instant,
+    next_stats: Instant,
+    /// Bytes sent since the last link stats.
+    sent_bytes: u64,
+}
+
+impl Schedule {
+    fn new(state_hz: f64) -> Schedule {
+        let now = Instant::now();
+        Schedule {
+            state_period: Duration::from_secs_f64(1.0 / state_hz.clamp(1.0, 200.0)),
+            next_state: now,
+            next_stats: now + Duration::from_secs(1),
+            sent_bytes: 0,
+        }
+    }
+
+    /// One control period at `now`: steps the arm and queues what is due.
+    fn tick(&mut self, now: Instant, driver: &mut ArmDriver, wire: &mut Wire) {
+        driver.step(now);
+        if now >= self.next_state {
+            self.next_state += self.state_period;
+            if self.next_state < now {
+                self.next_state = now + self.state_period;
+            }
+            let st = Message::RobotState(robot_state(&driver.arm));
+            let _ = wire.send(channel::STATE, st);
+        }
+        if now >= self.next_stats {
+            self.next_stats = now + Duration::from_secs(1);
+            let ls = wire.session().link_stats((self.sent_bytes * 8) as f32);
+            self.sent_bytes = 0;
+            let _ = wire.send(channel::STATS, Message::LinkStats(ls));
+        }
+    }
+}
+
+/// The session's events: the messages for the arm (delivered and fitted), and the
+/// server's bye if it said one. Corrupt frames were counted by the session and are
+/// logged here.
+fn take_events(wire: &mut Wire) -> (Vec<Message>, Option<(ByeReason, String)>) {
+    let mut batch = Vec::new();
+    let mut bye = None;
+    for ev in wire.events() {
+        match ev {
+            Event::Message {
+                message: Message::Bye { reason, text },
+                ..
+            } => bye = Some((reason, text)),
+            Event::Message { message, .. } | Event::Fitted { message, .. } => batch.push(message),
+            Event::Corrupt { error } => {
+                tracing::debug!(error = %error, "bad frame from the server")
+            }
+            Event::Skipped { .. } => {}
+        }
+    }
+    (batch, bye)
+}
+
+fn send_bye(wire: &mut Wire) {
+    let bye = Message::Bye {
+        reason: ByeReason::Normal,
+        text: "robot agent stopping".into(),
+    };
+    let _ = wire.send(channel::CONTROL, bye);
+}
+
+/// One connection over sealed UDP, until the server says bye, falls silent for
+/// [`UDP_SILENCE`], or shutdown.
+async fn udp_session(
+    cfg: &AgentConfig,
+    driver: &mut ArmDriver,
+    shutdown: &mut watch::Receiver<bool>,
+) -> Result<()> {
+    let server = udp_client::resolve(&cfg.url).await?;
+    let mut link = udp_client::connect(server, &cfg.token, &cfg.robot_id, CONNECT_TIMEOUT)
+        .await
+        .with_context(|| format!("cannot connect to {}", cfg.url))?;
+    tracing::info!(
+        robot = %cfg.robot_id,
+        session = link.welcome.session_id,
+        %server,
+        local = %link.local,
+        "robot connected over sealed UDP"
+    );
+    let mut step = control_interval(driver);
+    let mut sched = Schedule::new(cfg.state_hz);
+    let mut buf = vec![0u8; udp_client::RECV_BUFFER];
+    let mut heard = Instant::now();
+    let mut forged = 0u64;
+    loop {
+        let due = link.wire.deadline();
+        tokio::select! {
+            biased;
+            r = link.sock.recv(&mut buf) => {
+                let now = Instant::now();
+                match r {
+                    Ok(n) => match link.peer.open(&buf[..n]) {
+                        Opened::Authentic(f) => {
+                            heard = now;
+                            link.wire.input(f);
+                        }
+                        // Line noise: the session counts it (and NACKs what it claims to be).
+                        Opened::Noise(f) => link.wire.input(f),
+                        Opened::Forged => {
+                            forged += 1;
+                            if forged.is_power_of_two() {
+                                tracing::warn!(robot = %cfg.robot_id, forged, "datagrams with a bad seal dropped");
+                            }
+                        }
+                    },
+                    // An ICMP error for an earlier datagram: the server is away (the
+                    // silence check decides when to start over).
+                    Err(e) => tracing::debug!(error = %e, "UDP receive"),
+                }
+                let (batch, bye) = take_events(&mut link.wire);
+                driver.apply(batch, now);
+                sched.sent_bytes += link.flush().await;
+                if let Some((reason, text)) = bye {
+                    tracing::info!(%reason, %text, "server said bye");
+                    return Ok(());
+                }
+            }
+            _ = sleep_until_opt(due), if due.is_some() => {
+                link.wire.timeout();
+                sched.sent_bytes += link.flush().await;
             }
             _ = step.tick() => {
                 let now = Instant::now();
-                driver.step(now);
-                if now >= next_state {
-                    next_state += state_period;
-                    if next_state < now {
-                        next_state = now + state_period;
-                    }
-                    let st = Message::RobotState(robot_state(&driver.arm));
-                    let _ = wire.send(channel::STATE, st);
+                if now.duration_since(heard) > UDP_SILENCE {
+                    bail!("nothing authentic from {server} for {UDP_SILENCE:?}");
                 }
-                if now >= next_stats {
-                    next_stats = now + Duration::from_secs(1);
-                    let ls = wire.session().link_stats((sent_bytes * 8) as f32);
-                    sent_bytes = 0;
-                    let _ = wire.send(channel::STATS, Message::LinkStats(ls));
-                }
-                sent_bytes += flush(&mut ws, &mut wire).await?;
+                sched.tick(now, driver, &mut link.wire);
+                sched.sent_bytes += link.flush().await;
             }
             _ = shutdown.changed() => {
-                let bye = Message::Bye { reason: farhand_protocol::message::ByeReason::Normal, text: "robot agent stopping".into() };
-                let _ = wire.send(channel::CONTROL, bye);
-                let _ = flush(&mut ws, &mut wire).await;
-                let _ = ws.close(None).await;
+                send_bye(&mut link.wire);
+                link.flush().await;
                 return Ok(());
             }
         }

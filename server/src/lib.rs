@@ -22,7 +22,8 @@
 //! - [`ws`], [`udp`]: the transports; Origin/token checks on upgrade.
 //! - [`api`]: REST handlers and `/metrics`; errors as `{"error": ...}`.
 //! - [`pipeline`]: the per-operator stages (hand -> motion target, speech -> instruction).
-//! - [`agent`]: the robot agent driving `farhand_robot::SimArm`.
+//! - [`agent`]: the robot agent driving `farhand_robot::SimArm` (WebSocket or sealed UDP).
+//! - [`udp_client`]: the robot's end of a sealed UDP link (handshake, hello, welcome).
 //! - [`link`]: per-leg simulated impairment.
 //! - [`metrics`]: Prometheus counters and histogram.
 
@@ -43,5 +44,6 @@ pub mod seal;
 pub mod server;
 pub mod tls;
 pub mod udp;
+pub mod udp_client;
 pub mod wire;
 pub mod ws;

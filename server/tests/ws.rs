@@ -899,3 +899,158 @@ async fn a_udp_robot_restarted_on_the_same_port_is_welcomed_again() {
     println!("welcomed again after {:?}", t0.elapsed());
     s.shutdown().await;
 }
+
+/// A UDP relay in front of a server whose link can be cut (every datagram both ways
+/// dropped while `cut` is set). The server sees one address, the relay's.
+struct Relay {
+    addr: std::net::SocketAddr,
+    cut: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl Relay {
+    async fn start(server: std::net::SocketAddr) -> Relay {
+        use std::sync::atomic::Ordering;
+        let front = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let back = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        back.connect(server).await.unwrap();
+        let addr = front.local_addr().unwrap();
+        let cut = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let c = cut.clone();
+        let task = tokio::spawn(async move {
+            let (mut a, mut b) = (vec![0u8; 4096], vec![0u8; 4096]);
+            let mut client = None;
+            loop {
+                tokio::select! {
+                    r = front.recv_from(&mut a) => if let Ok((n, from)) = r {
+                        client = Some(from);
+                        if !c.load(Ordering::Relaxed) {
+                            let _ = back.send(&a[..n]).await;
+                        }
+                    },
+                    r = back.recv(&mut b) => if let (Ok(n), Some(to)) = (r, client)
+                        && !c.load(Ordering::Relaxed)
+                    {
+                        let _ = front.send_to(&b[..n], to).await;
+                    },
+                }
+            }
+        });
+        Relay { addr, cut, task }
+    }
+
+    fn set_cut(&self, cut: bool) {
+        self.cut.store(cut, std::sync::atomic::Ordering::Relaxed);
+    }
+}
+
+impl Drop for Relay {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+fn udp_agent(
+    url: String,
+    token: &str,
+    id: &str,
+    reconnect: bool,
+) -> farhand_server::agent::AgentConfig {
+    farhand_server::agent::AgentConfig {
+        url,
+        ca_file: None,
+        pinned_cert: None,
+        token: token.into(),
+        robot_id: id.into(),
+        deadman: Duration::from_millis(500),
+        state_hz: 30.0,
+        reconnect,
+    }
+}
+
+/// `farhand robot --connect udp://...`: the shipped agent over sealed UDP executes
+/// instructions, reports state, takes a link that fell silent as lost and starts over
+/// with a new handshake (keeping its arm where it was), and says bye when stopped.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_robot_agent_runs_over_sealed_udp_and_starts_over_after_silence() {
+    use farhand_protocol::message::{Direction, NamedDir, Unit};
+    let mut cfg = common::config(false);
+    cfg.udp = Some("127.0.0.1:0".parse().unwrap());
+    let s = common::start(cfg).await;
+    let relay = Relay::start(s.udp.unwrap()).await;
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let agent = tokio::spawn(farhand_server::agent::run(
+        udp_agent(format!("udp://{}", relay.addr), TOKEN, "udp-agent", true),
+        stop_rx,
+    ));
+    s.wait_robot("udp-agent").await;
+    let robot = || s.hub.robots().into_iter().find(|r| r.id == "udp-agent");
+    let z = || robot().map(|r| r.ee_mm[2]);
+    let first = robot().unwrap().session;
+    let z0 = z().unwrap();
+    let up = Instruction::move_by(Direction::Named(NamedDir::Up), 2.0, Unit::Cm);
+    s.hub.send_instruction("udp-agent", up, None).unwrap();
+    common::poll_until("the arm 20 mm up", 10, || {
+        z().is_some_and(|z| (z - (z0 + 20.0)).abs() < 0.5)
+    })
+    .await;
+    // Cut the link: nothing reaches the agent, which gives the link up after its silence
+    // limit and handshakes again through the same relay address once the link is back.
+    relay.set_cut(true);
+    tokio::time::sleep(farhand_server::agent::UDP_SILENCE + Duration::from_secs(1)).await;
+    relay.set_cut(false);
+    common::poll_until("a new session for the agent", 20, || {
+        robot().is_some_and(|r| r.session != first && r.state_age_ms.is_some_and(|a| a < 500))
+    })
+    .await;
+    let z1 = z().unwrap();
+    assert!(
+        (z1 - (z0 + 20.0)).abs() < 0.5,
+        "the arm moved while away: {z1} vs {z0}"
+    );
+    let down = Instruction::move_by(Direction::Named(NamedDir::Down), 2.0, Unit::Cm);
+    s.hub.send_instruction("udp-agent", down, None).unwrap();
+    common::poll_until("the arm back down", 10, || {
+        z().is_some_and(|z| (z - z0).abs() < 0.5)
+    })
+    .await;
+    assert!(
+        s.hub.metrics.frame_errors("bad_tag") == 0,
+        "an authentic datagram was refused"
+    );
+    // Stopped, the agent says bye and the robot is gone at once (not after a timeout).
+    stop_tx.send(true).unwrap();
+    tokio::time::timeout(Duration::from_secs(5), agent)
+        .await
+        .expect("the agent stops")
+        .unwrap()
+        .expect("a clean stop");
+    common::poll_until("the robot unlisted", 3, || robot().is_none()).await;
+    s.shutdown().await;
+}
+
+/// A wrong token over UDP: the agent does not get in and says why.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_robot_agent_with_a_wrong_token_over_udp_says_why() {
+    let mut cfg = common::config(false);
+    cfg.udp = Some("127.0.0.1:0".parse().unwrap());
+    let s = common::start(cfg).await;
+    let (_stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let url = format!("udp://{}", s.udp.unwrap());
+    let e = farhand_server::agent::run(udp_agent(url, "not-the-token", "udp-bad", false), stop_rx)
+        .await
+        .expect_err("refused");
+    let text = format!("{e:#}");
+    assert!(text.contains("bad_token"), "{text}");
+    assert!(s.hub.robots().is_empty());
+    // Nothing listening: the handshake gives up with a clear error.
+    let silent = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let url = format!("udp://{}", silent.local_addr().unwrap());
+    let (_stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let e = farhand_server::agent::run(udp_agent(url, TOKEN, "udp-none", false), stop_rx)
+        .await
+        .expect_err("no server");
+    let text = format!("{e:#}");
+    assert!(text.contains("no challenge"), "{text}");
+    s.shutdown().await;
+}

@@ -3,7 +3,7 @@
 //! crate's [`Wire`], as every live peer runs), with a log of everything it executed.
 //!
 //! ```text
-//!   init/challenge (sealed UDP, the server crate's `seal`), then every datagram sealed:
+//!   init/challenge, hello/welcome (the server crate's `udp_client`), then every datagram sealed:
 //!   UdpSocket --recv--> open (bad tag --> bad_frames += 1) --> Session
 //!   Session --Message/Fitted--> ArmDriver::apply (Instruction, MotionTarget)
 //!          | Corrupt --> bad_frames += 1 (never executed)
@@ -16,12 +16,13 @@ use std::net::SocketAddr;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-use anyhow::{Context, Result, anyhow, bail};
-use farhand_protocol::message::{Hello, Instruction, MotionTarget, Role};
+use anyhow::Result;
+use farhand_protocol::message::{Instruction, MotionTarget};
 use farhand_protocol::session::Event;
-use farhand_protocol::{Frame, Message, channel};
-use farhand_server::agent::{ArmDriver, robot_state};
-use farhand_server::seal::{self, Opened, SealedPeer};
+use farhand_protocol::{Message, channel};
+use farhand_server::agent::{ArmDriver, CONNECT_TIMEOUT, robot_state};
+use farhand_server::seal::{Opened, SealedPeer};
+use farhand_server::udp_client::{self, UdpLink};
 use farhand_server::wire::{Wire, sleep_until_opt};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
@@ -102,83 +103,18 @@ fn lock(m: &Mutex<RobotLog>) -> MutexGuard<'_, RobotLog> {
 }
 
 impl UdpRobot {
-    /// Connects (the sealed handshake, then Hello until Welcome, within 5 s) and starts the
-    /// arm loop.
+    /// Connects (the sealed handshake, then Hello until Welcome, within the agent's
+    /// connect timeout) and starts the arm loop.
     pub async fn connect(cfg: UdpRobotConfig) -> Result<UdpRobot> {
-        let bind: SocketAddr = if cfg.server.is_ipv4() {
-            SocketAddr::new(
-                if cfg.server.ip().is_loopback() {
-                    cfg.server.ip()
-                } else {
-                    [0, 0, 0, 0].into()
-                },
-                0,
-            )
-        } else {
-            SocketAddr::from(([0u16; 8], 0))
-        };
-        let sock = UdpSocket::bind(bind).await.context("bind robot socket")?;
-        sock.connect(cfg.server).await?;
-        let local = sock.local_addr()?;
-        let deadline = Instant::now() + Duration::from_secs(5);
-        let mut peer = seal::handshake(&sock, &cfg.token, Duration::from_secs(5))
-            .await
-            .with_context(|| format!("sealed handshake with {}", cfg.server))?;
-        // The seal proves the token: the hello does not carry it.
-        let mut wire = Wire::hello(Instant::now(), Hello::new(Role::Robot, "", &cfg.robot_id));
-        let mut buf = vec![0u8; 4096];
-        // An unsealed bye is not proof (anyone could send it), but it says why when no
-        // welcome comes.
-        let mut hint = None;
-        // The session retransmits the hello until the welcome arrives.
-        'welcome: loop {
-            for b in wire.transmit() {
-                let _ = sock.send(&peer.seal(&b)).await;
-            }
-            let wake = wire.deadline().map_or(deadline, |t| t.min(deadline));
-            match tokio::time::timeout_at(wake, sock.recv(&mut buf)).await {
-                Err(_) if wake >= deadline => {
-                    return Err(match hint {
-                        Some(h) => anyhow!(
-                            "no welcome from {} within 5 s; it said (unsealed): {h}",
-                            cfg.server
-                        ),
-                        None => anyhow!("no welcome from {} within 5 s", cfg.server),
-                    });
-                }
-                Err(_) => wire.timeout(),
-                Ok(Ok(n)) => match peer.open(&buf[..n]) {
-                    Opened::Authentic(f) | Opened::Noise(f) => wire.input(f),
-                    Opened::Forged => {
-                        if let Ok(Frame {
-                            message: Message::Bye { reason, text },
-                            ..
-                        }) = Frame::decode(&buf[..n])
-                        {
-                            hint = Some(format!("{reason}: {text}"));
-                        }
-                    }
-                },
-                // ICMP port unreachable while the server is not up yet.
-                Ok(Err(_)) => tokio::time::sleep(Duration::from_millis(50)).await,
-            }
-            for ev in wire.events() {
-                match ev {
-                    Event::Message {
-                        message: Message::Welcome(_),
-                        ..
-                    } => break 'welcome,
-                    Event::Message {
-                        message: Message::Bye { reason, text },
-                        ..
-                    } => bail!("refused: {reason}: {text}"),
-                    _ => {}
-                }
-            }
-        }
-        for b in wire.transmit() {
-            let _ = sock.send(&peer.seal(&b)).await;
-        }
+        let link =
+            udp_client::connect(cfg.server, &cfg.token, &cfg.robot_id, CONNECT_TIMEOUT).await?;
+        let UdpLink {
+            sock,
+            peer,
+            wire,
+            local,
+            ..
+        } = link;
         let log = Arc::new(Mutex::new(RobotLog::default()));
         let (stop, stop_rx) = watch::channel(false);
         let task = tokio::spawn(run(cfg, sock, peer, wire, log.clone(), stop_rx));

@@ -12,7 +12,8 @@ use crate::agent::{self, AgentConfig};
 pub struct RobotArgs {
     /// Server robot endpoint, e.g. ws://127.0.0.1:8080/ws/robot, or wss://host/ws/robot
     /// through an HTTPS reverse proxy (a bare http(s):// or ws(s):// host:port gets
-    /// /ws/robot appended).
+    /// /ws/robot appended), or udp://host:port for sealed UDP to a server started with
+    /// --udp (the best choice on a lossy link: no head-of-line blocking).
     #[arg(long, env = "FARHAND_CONNECT")]
     pub connect: String,
     /// More trusted CA certificates (PEM file) for a wss:// endpoint whose certificate is
@@ -45,8 +46,12 @@ pub fn robot_url(connect: &str) -> Result<String> {
         format!("wss://{rest}")
     } else if u.starts_with("ws://") || u.starts_with("wss://") {
         u.to_string()
+    } else if u.starts_with("udp://") {
+        // Resolved when connecting (a name may resolve later); its form is checked now.
+        crate::udp_client::host_port(u)?;
+        return Ok(u.to_string());
     } else {
-        bail!("--connect must be a ws://, wss://, http:// or https:// URL, got {u:?}");
+        bail!("--connect must be a ws://, wss://, http://, https:// or udp:// URL, got {u:?}");
     };
     let (scheme, rest) = u.split_once("://").unwrap_or(("ws", &u));
     Ok(if rest.contains('/') && !rest.ends_with('/') {
@@ -114,5 +119,8 @@ mod tests {
         );
         assert_eq!(robot_url("wss://h/ws/robot").unwrap(), "wss://h/ws/robot");
         assert!(robot_url("h:1").is_err());
+        assert_eq!(robot_url(" udp://h:9000 ").unwrap(), "udp://h:9000");
+        assert!(robot_url("udp://h").is_err());
+        assert!(robot_url("udp://h:9000/ws/robot").is_err());
     }
 }

@@ -164,7 +164,7 @@ pub fn run(args: ServeArgs) -> Result<std::process::ExitCode> {
         banner += &format!("  dashboard: {web}://{http}/dashboard.html?token={token}\n");
         banner += &format!("  robots:    {ws}://{http}/ws/robot (token {token})\n");
         if let Some(u) = listeners.udp.as_ref().and_then(|u| u.local_addr().ok()) {
-            banner += &format!("  robots:    udp://{u}\n");
+            banner += &format!("  robots:    udp://{u} (sealed UDP, token {token})\n");
         }
         if let Some(tls) = &listeners.tls {
             banner += &format!(
