@@ -1616,7 +1616,8 @@ mod tuning {
     /// Exploration of the UKF bank (RMS relative to raw per speed, lag, jitter relative to
     /// raw); run with `SEED=2 SQ=1e-9 Q1=1e-3 Q2=0.1 Q3=5 cargo test --release -p
     /// farhand-perception tune_ukf -- --ignored --nocapture` (comma lists sweep; `Q2` is a
-    /// middle mode added to the default three, `Q2=0` leaves it out).
+    /// middle mode added to the default three, `Q2=0` leaves it out; `RHO` and `VREF` the
+    /// cross-track ratio and speed of the moving modes listed in `RHOMODES`, default 1,2,3).
     #[test]
     #[ignore]
     fn tune_ukf() {
@@ -1643,22 +1644,36 @@ mod tuning {
                         }
                         // Q2=0 leaves the middle mode out (the default three-mode bank).
                         modes.retain(|m| m.process_density > 0.0);
-                        let p = UkfParams {
-                            modes,
-                            ..bench_ukf_params()
-                        };
-                        let mut line = format!("still {sq:e} q {q1:e} {q2:e} {q3:e}:");
-                        for (i, (tr, d)) in streams.iter().enumerate() {
-                            let out = run_candidate(&Candidate::Ukf(p.clone()), d).unwrap();
-                            let m = metrics(tr, d, &out);
-                            line += &format!(
-                                " | rms/raw {:.3} lag {:.2} jit/raw {:.3}",
-                                rms_mm(&m.sums) / rms_mm(&raw[i].sums),
-                                m.lag_ms,
-                                jitter_mm(&m.sums) / jitter_mm(&raw[i].sums)
-                            );
+                        for rho in env("RHO", "0.1") {
+                            for vref in env("VREF", "0.01") {
+                                let mut modes = modes.clone();
+                                let which = env("RHOMODES", "1,2,3");
+                                for (k, m) in modes.iter_mut().enumerate() {
+                                    if which.contains(&(k as f64)) {
+                                        m.cross_track_ratio = rho;
+                                        m.cross_track_speed_m_s = vref;
+                                    }
+                                }
+                                let p = UkfParams {
+                                    modes,
+                                    ..bench_ukf_params()
+                                };
+                                let mut line = format!(
+                                    "still {sq:e} q {q1:e} {q2:e} {q3:e} rho {rho} vref {vref}:"
+                                );
+                                for (i, (tr, d)) in streams.iter().enumerate() {
+                                    let out = run_candidate(&Candidate::Ukf(p.clone()), d).unwrap();
+                                    let m = metrics(tr, d, &out);
+                                    line += &format!(
+                                        " | rms/raw {:.3} lag {:.2} jit/raw {:.3}",
+                                        rms_mm(&m.sums) / rms_mm(&raw[i].sums),
+                                        m.lag_ms,
+                                        jitter_mm(&m.sums) / jitter_mm(&raw[i].sums)
+                                    );
+                                }
+                                println!("{line}");
+                            }
                         }
-                        println!("{line}");
                     }
                 }
             }
@@ -1899,8 +1914,10 @@ mod goal_tests {
     fn ukf_bank_error_relative_to_raw_per_speed() {
         let bank = figures(&bench_ukf_params());
         let single = figures(&UkfParams::single_model());
-        // measured 0.472 / 0.578 / 0.655; the single-model filter 0.60 / 0.72 / 0.92
-        let limits = [0.50, 0.60, 0.68];
+        // measured 0.455 / 0.562 / 0.630 (0.476 / 0.576 / 0.653 with the same noise in every
+        // direction, `UkfMode::cross_track_ratio` 1, which these limits refuse); the
+        // single-model filter 0.60 / 0.72 / 0.92
+        let limits = [0.47, 0.57, 0.645];
         let frame_ms = 1000.0 / 90.0;
         for (i, (b, s)) in bank.iter().zip(&single).enumerate() {
             assert!(b.ratio <= limits[i], "speed {i}: rms/raw {:.3}", b.ratio);
@@ -1929,7 +1946,8 @@ mod goal_tests {
             assert!(r.phase_scheduled_ratio < r.rest_or_moving_ratio, "{r:?}");
             assert!(r.ukf_ratio > r.phase_scheduled_ratio, "{r:?}");
             // within 10 % of the best fixed linear filter told exactly when the hand moves
-            // (measured 8 %, 7 %, 1 % at slow, medium, fast)
+            // (measured 4 % and 4 % above it at slow and medium, 3 % below at fast, where the
+            // cross-track shaping, which is not linear, gets under it)
             assert!(r.ukf_ratio <= r.rest_or_moving_ratio * 1.10, "{r:?}");
         }
         // At fast speed even that oracle cannot halve the raw error.
@@ -2091,5 +2109,86 @@ mod goal_tests {
         };
         let r = head_motion_rates(&cfg, &no_orth, seed).unwrap();
         assert!(r.caught < with.caught, "{r:?}");
+    }
+}
+
+#[cfg(test)]
+mod breakdown {
+    use super::*;
+
+    /// Where the UKF's error lies, along and across the path, by stroke tenth (or, with
+    /// `BYSHAPE=1`, lines and arcs, middle and ends): `RHO=1 cargo test --release -p
+    /// farhand-perception ukf_error_breakdown -- --ignored --nocapture` (`RHO` overrides the
+    /// moving modes' cross-track ratio).
+    #[test]
+    #[ignore]
+    fn ukf_error_breakdown() {
+        let mut p = bench_ukf_params();
+        if let Ok(rho) = std::env::var("RHO") {
+            for m in p.modes.iter_mut().skip(1) {
+                m.cross_track_ratio = rho.parse().unwrap();
+            }
+        }
+        let cfg = FilterBenchConfig::default();
+        for (tr, d) in make_streams(&cfg) {
+            let raw = run_candidate(&Candidate::Raw, &d).unwrap();
+            let out = run_candidate(&Candidate::Ukf(p.clone()), &d).unwrap();
+            // buckets: 0 rest<0.5s, 1 rest settled, 2.. moving deciles; along/cross
+            let mut e = [[0.0f64; 4]; 12];
+            let mut n = [0usize; 12];
+            let mut total = [0.0f64; 2];
+            for (k, m) in d.iter().enumerate() {
+                if m.corrupt {
+                    continue;
+                }
+                let (tp, _) = tr.eval(m.t);
+                let (seg, rest, since) = tr.phase(m.t);
+                let s = &tr.segs[seg];
+                let b = if rest {
+                    if since < 0.5 { 0 } else { 1 }
+                } else if std::env::var("BYSHAPE").is_ok() {
+                    let mid = (since / (s.t1 - s.t0) - 0.5).abs() < 0.3;
+                    match (s.shape, mid) {
+                        (Shape::Line(..), true) => 2,
+                        (Shape::Line(..), false) => 3,
+                        (_, true) => 4,
+                        (_, false) => 5,
+                    }
+                } else {
+                    2 + ((since / (s.t1 - s.t0)) * 10.0).floor().clamp(0.0, 9.0) as usize
+                };
+                let (ta, _) = tr.eval(m.t + 1e-4);
+                let dv = ta - tp;
+                let u = if dv.norm() > 1e-9 {
+                    dv / dv.norm()
+                } else {
+                    Vector3::x()
+                };
+                for (w, o) in [(0, &out), (2, &raw)] {
+                    let err = o[k].0 - tp;
+                    let along = err.dot(&u);
+                    e[b][w] += along * along;
+                    e[b][w + 1] += err.norm_squared() - along * along;
+                }
+                total[0] += (out[k].0 - tp).norm_squared();
+                total[1] += (raw[k].0 - tp).norm_squared();
+                n[b] += 1;
+            }
+            println!("overall ratio {:.3}", (total[0] / total[1]).sqrt());
+            for b in 0..12 {
+                if n[b] == 0 {
+                    continue;
+                }
+                println!(
+                    "bucket {b:2} n {:5} share of ukf err2 {:.3} | along rms {:.3} mm (raw {:.3}) cross rms {:.3} mm (raw {:.3})",
+                    n[b],
+                    (e[b][0] + e[b][1]) / total[0],
+                    (e[b][0] / n[b] as f64).sqrt() * 1e3,
+                    (e[b][2] / n[b] as f64).sqrt() * 1e3,
+                    (e[b][1] / n[b] as f64).sqrt() * 1e3,
+                    (e[b][3] / n[b] as f64).sqrt() * 1e3,
+                );
+            }
+        }
     }
 }

@@ -52,6 +52,21 @@
 //!      --mu_j ~ c_j N(e_j; 0, S_j)--> output: moment-matched mixture (x, P)
 //! ```
 //!
+//! Cross-track shaping. A hand moving along a path changes its speed much more than its
+//! direction, so each moving mode's white jerk is shaped by the direction `u` of that mode's
+//! velocity: `Q = Q_axis (x) A`, `A = I - s (1 - rho) (I - u u')`, with `rho = 0.1`
+//! ([`UkfMode::cross_track_ratio`]) and `s = v^2 / (v^2 + (0.01 m/s)^2)` fading it out as the
+//! hand slows (the direction of a hand at rest means nothing). The noise across the path is
+//! then averaged over longer than the noise along it. Measured on the bench (RMS error /
+//! raw at slow / medium / fast): 0.476 / 0.576 / 0.653 without, 0.455 / 0.562 / 0.630 with;
+//! in the unit test, error across straight strokes -8 %, semicircles overall -1 %. Stronger
+//! shaping (`rho = 0.001`) gains more on the bench (0.446 / 0.549 / 0.628), whose paths are
+//! half straight lines, but follows semicircles 11 % worse, whose centripetal acceleration
+//! the cross-track jerk must build: real hands rarely move that straight, so it is not the
+//! default. The shaping couples the axes through the estimated direction, so the filter
+//! is no longer linear in the measurements (which is how it gets under the per-axis linear
+//! bound of `bench::causal_linear_bounds` at fast speed).
+//!
 //! Only the mixture's mean is formed at each step; its covariance, which nothing in the
 //! filter reads, is formed from the modes when [`Ukf::covariance`] is called.
 //!
@@ -133,6 +148,16 @@ pub struct UkfMode {
     /// Relative share of the other modes' switching probability that goes to this mode
     /// (1 for every mode: evenly).
     pub entry_weight: f64,
+    /// Share of the white jerk across the direction of motion, as a fraction of the jerk
+    /// along it (1: the same in every direction, the paper's model). A hand moving along a
+    /// path changes its speed far more than its direction, so below 1 the filter averages
+    /// the cross-track noise over longer than the along-track noise. Only for
+    /// [`MotionModel::ConstantAcceleration`]; the direction is the mode's velocity, and the
+    /// shaping fades out as the speed falls below `cross_track_speed_m_s`.
+    pub cross_track_ratio: f64,
+    /// Speed (m/s) at which half of the cross-track shaping applies (it goes with
+    /// `v^2 / (v^2 + this^2)`): below it the direction of motion is not known well enough.
+    pub cross_track_speed_m_s: f64,
 }
 
 /// The default bank: a held hand (the tracker's noise at rest, 0.2 mm), smooth motion,
@@ -153,6 +178,8 @@ pub fn default_modes() -> Vec<UkfMode> {
         measurement_std_m: 0.0004,
         mean_sojourn_s,
         entry_weight,
+        cross_track_ratio: 0.1,
+        cross_track_speed_m_s: 0.01,
     };
     vec![
         UkfMode {
@@ -161,6 +188,8 @@ pub fn default_modes() -> Vec<UkfMode> {
             measurement_std_m: 0.0002,
             mean_sojourn_s: 3.0,
             entry_weight: 1.0,
+            cross_track_ratio: 1.0,
+            cross_track_speed_m_s: 0.01,
         },
         moving(1e-3, 1.0, 1.0),
         moving(5.0, 0.3, 1.0),
@@ -289,6 +318,13 @@ impl UkfParams {
             check_range("modes.measurement_std_m", m.measurement_std_m, 1e-12, 1.0)?;
             check_range("modes.mean_sojourn_s", m.mean_sojourn_s, 1e-3, 1e6)?;
             check_range("modes.entry_weight", m.entry_weight, 1e-9, 1e9)?;
+            check_range("modes.cross_track_ratio", m.cross_track_ratio, 1e-6, 1.0)?;
+            check_range(
+                "modes.cross_track_speed_m_s",
+                m.cross_track_speed_m_s,
+                1e-6,
+                10.0,
+            )?;
         }
         let n = N as f64;
         let lambda = self.alpha * self.alpha * (n + self.kappa) - n;
@@ -512,6 +548,24 @@ fn process_noise_block(model: MotionModel, dt: f64, q: f64) -> Mat3 {
     }
 }
 
+/// The spatial shape `A` of a mode's process noise (`Q = q (x) A`), or `None` for the
+/// identity: `A = I - s (1 - rho) (I - u u')` with `u` the direction of the velocity,
+/// `rho` the cross-track ratio and `s = v^2 / (v^2 + v_ref^2)`.
+fn cross_track_shape(mode: &UkfMode, x: &State) -> Option<Mat3> {
+    if mode.model != MotionModel::ConstantAcceleration || mode.cross_track_ratio >= 1.0 {
+        return None;
+    }
+    let v = velocity_of(x);
+    let v2 = v.norm_squared();
+    let vref2 = mode.cross_track_speed_m_s * mode.cross_track_speed_m_s;
+    if v2 <= 0.0 || !v2.is_finite() {
+        return None;
+    }
+    let s = v2 / (v2 + vref2) * (1.0 - mode.cross_track_ratio);
+    let uu = v * v.transpose() / v2;
+    Some(Mat3::identity() - (Mat3::identity() - uu) * s)
+}
+
 fn position_of(x: &State) -> Vector3<f64> {
     Vector3::new(x[0], x[3], x[6])
 }
@@ -544,17 +598,27 @@ fn sigma_factor(w: &Weights, p: &mut Cov, repairs: &mut u64) -> Cov {
     l
 }
 
-/// Unscented time update (eq 19-25) of (x, P) over `dt` with process noise `q` (the
-/// per-axis block of the block-diagonal process noise).
+/// Process noise over one step: `block (x) shape`, entry `(3i + r, 3j + c)` is
+/// `block[r][c] shape[i][j]`; without a shape (the identity) block diagonal.
+#[derive(Debug, Clone, Copy)]
+struct ProcessNoise {
+    /// Per-axis block ([`process_noise_block`]).
+    block: Mat3,
+    /// Spatial shape ([`cross_track_shape`]).
+    shape: Option<Mat3>,
+}
+
+/// Unscented time update (eq 19-25) of (x, P) over `dt` with process noise `noise`.
 fn ut_predict(
     w: &Weights,
     x: &mut State,
     p: &mut Cov,
     model: MotionModel,
     dt: f64,
-    q: &Mat3,
+    noise: &ProcessNoise,
     repairs: &mut u64,
 ) {
+    let q = &noise.block;
     // Sigma points (eq 19-20) through the transition (eq 21); the 2n paired points are
     // stored by state row, `dev[r][i]`, for the sums below.
     let l = sigma_factor(w, p, repairs);
@@ -604,11 +668,31 @@ fn ut_predict(
             acc[(r, c)] = (part[0] + part[1]) * w.wi + w.wc0 * d0[r] * d0[c];
         }
     }
-    for axis in 0..3 {
-        let o = axis * 3;
-        for c in 0..3 {
-            for r in c..3 {
-                acc[(o + r, o + c)] += q[(r, c)];
+    match &noise.shape {
+        None => {
+            for axis in 0..3 {
+                let o = axis * 3;
+                for c in 0..3 {
+                    for r in c..3 {
+                        acc[(o + r, o + c)] += q[(r, c)];
+                    }
+                }
+            }
+        }
+        // Q = q (x) A: entry (3i + r, 3j + c) is q[r][c] A[i][j].
+        Some(a) => {
+            for ai in 0..3 {
+                for aj in 0..=ai {
+                    let s = a[(ai, aj)];
+                    for r in 0..3 {
+                        for c in 0..3 {
+                            let (row, col) = (ai * 3 + r, aj * 3 + c);
+                            if row >= col {
+                                acc[(row, col)] += q[(r, c)] * s;
+                            }
+                        }
+                    }
+                }
             }
         }
     }
@@ -908,7 +992,10 @@ impl Ukf {
                 &mut self.p,
                 MotionModel::ConstantAcceleration,
                 dt,
-                &qm,
+                &ProcessNoise {
+                    block: qm,
+                    shape: None,
+                },
                 &mut self.cholesky_repairs,
             );
         } else {
@@ -1013,14 +1100,17 @@ impl Ukf {
         if dt > 0.0 {
             for j in 0..m {
                 let mode = &self.params.modes[j];
-                let q = process_noise_block(mode.model, dt, mode.process_density);
+                let noise = ProcessNoise {
+                    block: process_noise_block(mode.model, dt, mode.process_density),
+                    shape: cross_track_shape(mode, &self.bank_x[j]),
+                };
                 ut_predict(
                     &self.w,
                     &mut self.bank_x[j],
                     &mut self.bank_p[j],
                     mode.model,
                     dt,
-                    &q,
+                    &noise,
                     &mut self.cholesky_repairs,
                 );
             }
@@ -1379,34 +1469,47 @@ mod tests {
                 let p0 = spd(seed);
                 let dt = 0.011;
                 let qb = process_noise_block(model, dt, 0.7);
-                // reference: nalgebra's factor of (n + lambda) P, the weighted sums of eq
-                // 21-25 term by term, the full block-diagonal Q
-                let l = nalgebra::Cholesky::new(p0 * (N as f64 + w.lambda))
-                    .unwrap()
-                    .l();
-                let mut pts = vec![x];
-                pts.extend((0..N).map(|i| x + l.column(i)));
-                pts.extend((0..N).map(|i| x - l.column(i)));
-                let prop: Vec<State> = pts.iter().map(|c| transition(model, c, dt)).collect();
-                let mut mean = State::zeros();
-                for (i, y) in prop.iter().enumerate() {
-                    mean += y * w.of(i).0;
+                let v = Vector3::new(0.3, -0.1, 0.2);
+                let a = Mat3::identity()
+                    - (Mat3::identity() - v * v.transpose() / v.norm_squared()) * 0.6;
+                for shape in [None, Some(a)] {
+                    // reference: nalgebra's factor of (n + lambda) P, the weighted sums of eq
+                    // 21-25 term by term, the full Q (block diagonal, or the Kronecker product
+                    // with the shape)
+                    let l = nalgebra::Cholesky::new(p0 * (N as f64 + w.lambda))
+                        .unwrap()
+                        .l();
+                    let mut pts = vec![x];
+                    pts.extend((0..N).map(|i| x + l.column(i)));
+                    pts.extend((0..N).map(|i| x - l.column(i)));
+                    let prop: Vec<State> = pts.iter().map(|c| transition(model, c, dt)).collect();
+                    let mut mean = State::zeros();
+                    for (i, y) in prop.iter().enumerate() {
+                        mean += y * w.of(i).0;
+                    }
+                    let mut cov = Cov::zeros();
+                    let sh = shape.unwrap_or_else(Mat3::identity);
+                    for i in 0..3 {
+                        for j in 0..3 {
+                            cov.fixed_view_mut::<3, 3>(i * 3, j * 3)
+                                .copy_from(&(qb * sh[(i, j)]));
+                        }
+                    }
+                    for (i, y) in prop.iter().enumerate() {
+                        let d = y - mean;
+                        cov += d * d.transpose() * w.of(i).1;
+                    }
+                    let (mut xs, mut ps, mut repairs) = (x, p0, 0);
+                    let noise = ProcessNoise { block: qb, shape };
+                    ut_predict(&w, &mut xs, &mut ps, model, dt, &noise, &mut repairs);
+                    assert_eq!(repairs, 0);
+                    assert!((xs - mean).amax() <= 1e-13 * mean.amax(), "{model:?}");
+                    assert!(
+                        (ps - cov).amax() <= 1e-12 * cov.amax(),
+                        "{model:?} {shape:?}"
+                    );
+                    assert_eq!(ps, ps.transpose());
                 }
-                let mut cov = Cov::zeros();
-                for axis in 0..3 {
-                    cov.fixed_view_mut::<3, 3>(axis * 3, axis * 3)
-                        .copy_from(&qb);
-                }
-                for (i, y) in prop.iter().enumerate() {
-                    let d = y - mean;
-                    cov += d * d.transpose() * w.of(i).1;
-                }
-                let (mut xs, mut ps, mut repairs) = (x, p0, 0);
-                ut_predict(&w, &mut xs, &mut ps, model, dt, &qb, &mut repairs);
-                assert_eq!(repairs, 0);
-                assert!((xs - mean).amax() <= 1e-13 * mean.amax(), "{model:?}");
-                assert!((ps - cov).amax() <= 1e-12 * cov.amax(), "{model:?}");
-                assert_eq!(ps, ps.transpose());
             }
         }
     }
@@ -1482,6 +1585,88 @@ mod tests {
         assert_eq!(f.cholesky_repairs(), 0);
     }
 
+    /// Straight strokes and semicircles (minimum-jerk, 0.2 m/s mean, 0.4 mm noise, rests
+    /// between): (RMS error across the path, RMS error overall) over the strokes, in mm.
+    fn stroke_errors(cross_track_ratio: f64, arc: bool) -> (f64, f64) {
+        let mut params = UkfParams::default();
+        for m in &mut params.modes {
+            if m.model == MotionModel::ConstantAcceleration {
+                m.cross_track_ratio = cross_track_ratio;
+            }
+        }
+        let mut f = params.check().unwrap();
+        let mut rng = crate::rng::SeededRng::new(11);
+        let dt = 1.0 / 90.0;
+        let (len, dur) = if arc {
+            (
+                core::f64::consts::PI * 0.1,
+                core::f64::consts::PI * 0.1 / 0.2,
+            )
+        } else {
+            (0.2, 1.0)
+        };
+        let path = |k: usize, s: f64| -> Vector3<f64> {
+            // stroke k goes forward (even) or back (odd)
+            let s = if k.is_multiple_of(2) { s } else { 1.0 - s };
+            if arc {
+                let a = core::f64::consts::PI * (1.0 - s);
+                Vector3::new(0.1 * a.cos(), 1.0, 0.1 * a.sin())
+            } else {
+                Vector3::new(-0.1 + len * s, 1.0, 0.0)
+            }
+        };
+        let (mut cross2, mut all2, mut n) = (0.0, 0.0, 0usize);
+        let mut t = 0.0;
+        for k in 0..16 {
+            let rest = path(k, 0.0);
+            for _ in 0..90 {
+                let z = rest + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 2e-4;
+                f.update(t, &z).unwrap();
+                t += dt;
+            }
+            let steps = (dur / dt) as usize;
+            for i in 0..=steps {
+                let u = i as f64 / steps as f64;
+                let s = u * u * u * (10.0 - 15.0 * u + 6.0 * u * u);
+                let truth = path(k, s);
+                let z = truth + Vector3::new(rng.normal(), rng.normal(), rng.normal()) * 4e-4;
+                f.update(t, &z).unwrap();
+                t += dt;
+                if (0.1..=0.9).contains(&u) {
+                    let tangent =
+                        (path(k, (s + 1e-6).min(1.0)) - path(k, (s - 1e-6).max(0.0))).normalize();
+                    let e = f.position() - truth;
+                    let along = e.dot(&tangent);
+                    cross2 += e.norm_squared() - along * along;
+                    all2 += e.norm_squared();
+                    n += 1;
+                }
+            }
+        }
+        let rms = |x: f64| (x / n as f64).sqrt() * 1e3;
+        (rms(cross2), rms(all2))
+    }
+
+    #[test]
+    fn cross_track_shaping_averages_across_the_path_and_still_follows_curves() {
+        let shaped = UkfParams::default().modes[1].cross_track_ratio;
+        assert!(shaped < 1.0);
+        let (line_iso, line_iso_all) = stroke_errors(1.0, false);
+        let (line, line_all) = stroke_errors(shaped, false);
+        // measured: 0.372 -> 0.344 mm across the path, 0.487 -> 0.460 mm overall
+        assert!(line < 0.95 * line_iso, "line across: {line} vs {line_iso}");
+        assert!(
+            line_all < 0.97 * line_iso_all,
+            "line: {line_all} vs {line_iso_all}"
+        );
+        // a semicircle (centripetal acceleration up to 1.4 m/s^2, which the cross-track
+        // jerk must build) is followed no worse: measured 0.488 -> 0.481 mm. (A ratio of
+        // 0.001 takes the line to 0.424 mm but the semicircle to 0.542.)
+        let (_, arc_iso) = stroke_errors(1.0, true);
+        let (_, arc) = stroke_errors(shaped, true);
+        assert!(arc <= arc_iso, "arc: {arc} vs {arc_iso}");
+    }
+
     #[test]
     fn bank_probabilities_follow_the_motion() {
         let mut f = UkfParams::default().check().unwrap();
@@ -1507,7 +1692,8 @@ mod tests {
         let mu = f.mode_probabilities();
         assert!(mu[0] < 0.01, "{mu:?}");
         assert!(mu[2] > 0.5, "{mu:?}");
-        // the brisk-reach mode (entered rarely) is not needed for it
+        // the brisk-reach mode (entered rarely) is not needed for it (measured 9e-4; 1e-4
+        // without the cross-track shaping, which takes some of the volume of its spread)
         assert!(mu[3] < 0.01, "{mu:?}");
         let u = t - dt - t0;
         assert!((f.position().x - (p0.x + 0.5 * u * u)).abs() < 1e-3);
