@@ -158,6 +158,78 @@ pub fn fingerprint(cert: &CertificateDer<'_>) -> String {
         .join(":")
 }
 
+/// The validity period of a certificate: X.509 `notBefore` and `notAfter`, read from its
+/// DER with `yasna` (the DER reader `rcgen` builds on; rustls checks validity only in a
+/// client's handshake and does not expose it).
+pub fn validity(cert: &CertificateDer<'_>) -> Result<(time::OffsetDateTime, time::OffsetDateTime)> {
+    use yasna::{BERReader, Tag, tags};
+    fn read_time(r: BERReader<'_, '_>) -> yasna::ASN1Result<time::OffsetDateTime> {
+        if r.lookahead_tag()? == tags::TAG_UTCTIME {
+            r.read_utctime().map(|t| *t.datetime())
+        } else {
+            r.read_generalized_time().map(|t| *t.datetime())
+        }
+    }
+    yasna::parse_der(cert.as_ref(), |r| {
+        r.read_sequence(|r| {
+            let tbs = r.next().read_sequence(|r| {
+                r.read_optional(|r| r.read_tagged(Tag::context(0), |r| r.read_i64()))?;
+                r.next().read_bigint_bytes()?; // serial number
+                r.next().read_der()?; // signature algorithm
+                r.next().read_der()?; // issuer
+                let v = r
+                    .next()
+                    .read_sequence(|r| Ok((read_time(r.next())?, read_time(r.next())?)))?;
+                // subject, key, and the optional unique ids and extensions
+                while r.read_optional(|r| r.read_der())?.is_some() {}
+                Ok(v)
+            })?;
+            r.next().read_der()?; // signature algorithm
+            r.next().read_der()?; // signature
+            Ok(tbs)
+        })
+    })
+    .map_err(|e| anyhow::anyhow!("the certificate's DER does not parse: {e}"))
+}
+
+/// Days before its end from which a certificate's coming expiry is warned of.
+pub const EXPIRY_WARNING_DAYS: i64 = 14;
+
+/// What to say about a certificate valid from `not_before` to `not_after` at `now`: a
+/// line for the banner, and a warning when browsers refuse it (not yet valid, expired)
+/// or will within [`EXPIRY_WARNING_DAYS`].
+pub fn validity_note(
+    not_before: time::OffsetDateTime,
+    not_after: time::OffsetDateTime,
+    now: time::OffsetDateTime,
+) -> (String, Option<String>) {
+    let date = |t: time::OffsetDateTime| t.date().to_string();
+    let remaining = not_after - now;
+    // Days begun: a certificate made for 5 days has 5 left, not 4 and some hours.
+    let left = (remaining.whole_seconds() + 86_399).div_euclid(86_400);
+    let line = format!("valid until {} ({left} days)", date(not_after));
+    let renew = "make a new one with `farhand cert` (browsers and robots refuse it)";
+    let warning = if now < not_before {
+        Some(format!(
+            "the TLS certificate is not valid before {}: check this machine's clock, or {renew}",
+            date(not_before)
+        ))
+    } else if now > not_after {
+        Some(format!(
+            "the TLS certificate expired on {}: {renew}",
+            date(not_after)
+        ))
+    } else if remaining < time::Duration::days(EXPIRY_WARNING_DAYS) {
+        Some(format!(
+            "the TLS certificate expires on {} (in {left} days): make a new one with `farhand cert`",
+            date(not_after)
+        ))
+    } else {
+        None
+    };
+    (line, warning)
+}
+
 /// TLS client settings that accept exactly `cert` as the server's certificate, whatever
 /// names it holds and whoever signed it (the handshake's signatures are still checked, so
 /// only the holder of its key can be the server). The built-in robot uses it to reach its
@@ -236,6 +308,46 @@ mod tests {
         std::fs::write(&c, &s.cert_pem).unwrap();
         std::fs::write(&k, &s.key_pem).unwrap();
         (c, k, s)
+    }
+
+    #[test]
+    fn a_certificates_validity_is_read_and_its_expiry_told() {
+        let now = 1_800_000_000;
+        let s = self_signed(&["robot.example".to_string()], now, 30).unwrap();
+        let der = CertificateDer::from_pem_slice(s.cert_pem.as_bytes()).unwrap();
+        let (from, until) = validity(&der).unwrap();
+        assert_eq!(from.unix_timestamp(), now - 86_400);
+        assert_eq!(until.unix_timestamp(), now + 30 * 86_400);
+        let at =
+            |days: i64| time::OffsetDateTime::from_unix_timestamp(now + days * 86_400).unwrap();
+        let (line, warning) = validity_note(from, until, at(0));
+        assert_eq!(line, format!("valid until {} (30 days)", until.date()));
+        let minute_later = time::OffsetDateTime::from_unix_timestamp(now + 60).unwrap();
+        assert_eq!(validity_note(from, until, minute_later).0, line);
+        assert_eq!(warning, None);
+        let soon = validity_note(from, until, at(25)).1.unwrap();
+        assert!(
+            soon.contains("expires on") && soon.contains("in 5 days"),
+            "{soon}"
+        );
+        let expired = validity_note(from, until, at(31)).1.unwrap();
+        assert!(expired.contains("expired on"), "{expired}");
+        let early = validity_note(from, until, at(-2)).1.unwrap();
+        assert!(early.contains("not valid before"), "{early}");
+        // Past 2049 the dates are GeneralizedTime, not UTCTime.
+        let later = 2_600_000_000;
+        let s = self_signed(&["robot.example".to_string()], later, 10).unwrap();
+        let der2050 = CertificateDer::from_pem_slice(s.cert_pem.as_bytes()).unwrap();
+        let (_, until) = validity(&der2050).unwrap();
+        assert_eq!(until.unix_timestamp(), later + 10 * 86_400);
+        // Not a certificate, or a cut one: an error, never a panic.
+        for bad in [
+            &b""[..],
+            b"\x30\x03\x02\x01\x01",
+            &der.as_ref()[..der.len() / 2],
+        ] {
+            assert!(validity(&CertificateDer::from(bad.to_vec())).is_err());
+        }
     }
 
     fn tmp(name: &str) -> std::path::PathBuf {

@@ -171,6 +171,17 @@ pub fn run(args: ServeArgs) -> Result<std::process::ExitCode> {
                 "  TLS:       certificate SHA-256 {}\n",
                 crate::tls::fingerprint(&tls.cert)
             );
+            match crate::tls::validity(&tls.cert) {
+                Ok((from, until)) => {
+                    let (line, warning) =
+                        crate::tls::validity_note(from, until, time::OffsetDateTime::now_utc());
+                    banner += &format!("             {line}\n");
+                    if let Some(w) = warning {
+                        tracing::warn!("{w}");
+                    }
+                }
+                Err(e) => tracing::warn!(error = %e, "cannot read the TLS certificate's validity"),
+            }
         }
         banner +=
             &format!("  api:       {curl} {web}://{http}/api/robots   (Ctrl-C or SIGTERM stops)\n");
