@@ -14,6 +14,7 @@ use std::collections::VecDeque;
 use farhand_protocol::Message;
 use farhand_protocol::channel;
 use farhand_protocol::message::{Feedback, Hand, HandFrame, Instruction, Op, RobotState};
+use farhand_protocol::pacer::Pacer;
 use glam::{Vec2, Vec3};
 
 use crate::arm::ArmModel;
@@ -56,6 +57,9 @@ pub const PATH_POINTS: usize = 600;
 pub const GHOST_RTT_MS: f32 = 80.0;
 /// Hand frames per second sent per hand.
 pub const HAND_RATE_HZ: f32 = 60.0;
+/// On an uplink that queues them, hand frames go at least every this many (7.5 Hz: one
+/// hand's frames and the viewer pose then need about 25 kb/s with TCP/IP framing).
+pub const HAND_MAX_STRIDE: u32 = 8;
 /// Desktop hand speed under the keyboard, metres per second.
 pub const KEY_SPEED: f32 = 0.25;
 /// A left fingertip this close to the status lamp's surface touches it, metres.
@@ -98,6 +102,11 @@ pub struct LinkView {
     pub client_bad_frames: u64,
     /// The client's sending rate, bits per second.
     pub client_wire_bps: Option<f32>,
+    /// The right hand's frames go every n-th (1: all; more while the uplink queues them,
+    /// [`farhand_protocol::pacer::Pacer`]).
+    pub hand_stride: u32,
+    /// Hand frames the pacer held back so far.
+    pub hand_frames_paced: u64,
 }
 
 /// The fused instruction as shown.
@@ -157,6 +166,9 @@ pub struct Status {
     pub lamp_center: [f32; 3],
     /// The left index fingertip, client space, while the left hand is tracked.
     pub left_index_tip: Option<[f32; 3]>,
+    /// The right index fingertip, client space, while the right hand is tracked (what
+    /// "record" takes during calibration).
+    pub right_index_tip: Option<[f32; 3]>,
 }
 
 /// `[op, dir, val, unit]` as text.
@@ -208,6 +220,10 @@ pub struct App {
     replay: Option<(Replay, u64)>,
     last_tick: Option<u64>,
     hand_frames_sent: u64,
+    /// Per hand (left, right): which frames go while the uplink queues them.
+    pacers: [Pacer; 2],
+    /// Pace the hand stream (on unless a test turns it off to compare).
+    pacing: bool,
     last_viewer_us: Option<u64>,
     error: Option<String>,
     close_requests: VecDeque<String>,
@@ -251,6 +267,11 @@ impl App {
             replay: None,
             last_tick: None,
             hand_frames_sent: 0,
+            pacers: [
+                Pacer::with_max_stride(HAND_MAX_STRIDE),
+                Pacer::with_max_stride(HAND_MAX_STRIDE),
+            ],
+            pacing: true,
             last_viewer_us: None,
             error: None,
             close_requests: VecDeque::new(),
@@ -406,7 +427,11 @@ impl App {
             }
         }
         let streamed = f.hand == Hand::Right || self.stream_left;
-        if streamed && self.link.is_ready() && self.gate.admit(f.hand, now_us) {
+        if streamed
+            && self.link.is_ready()
+            && self.gate.admit(f.hand, now_us)
+            && (!self.pacing || self.pacers[slot].admit(now_us, self.link.srtt_us()))
+        {
             self.hand_frames_sent += 1;
             // One channel per hand: the receiver fits gaps within one hand's stream.
             let ch = match f.hand {
@@ -431,7 +456,13 @@ impl App {
         {
             return;
         }
-        let period = (1e6 / HAND_RATE_HZ) as u64;
+        // The viewer pose goes with the (right) hand's frames, paced with them.
+        let stride = if self.pacing {
+            u64::from(self.pacers[1].stride())
+        } else {
+            1
+        };
+        let period = (1e6 / HAND_RATE_HZ) as u64 * stride;
         if self
             .last_viewer_us
             .is_some_and(|t| now_us < t.saturating_add(period * 9 / 10))
@@ -670,6 +701,8 @@ impl App {
                 client_duplicates: st.duplicates,
                 client_bad_frames: st.bad_frames,
                 client_wire_bps: st.wire_bps,
+                hand_stride: self.pacers[1].stride(),
+                hand_frames_paced: self.pacers.iter().map(Pacer::skipped).sum(),
             },
             heard: self.heard.clone(),
             gesture: self.gesture.clone(),
@@ -698,6 +731,10 @@ impl App {
             lamp: self.lamp(),
             lamp_center: scene::lamp_center(&self.placement).to_array(),
             left_index_tip: self.hands[0]
+                .as_ref()
+                .and_then(|h| h.joints.as_ref())
+                .map(|j| j[hand::INDEX_TIP]),
+            right_index_tip: self.hands[1]
                 .as_ref()
                 .and_then(|h| h.joints.as_ref())
                 .map(|j| j[hand::INDEX_TIP]),
@@ -889,6 +926,119 @@ mod tests {
             })
             .filter(|s| !matches!(s.message, Message::Ack | Message::Nack(_)))
             .collect()
+    }
+
+    /// Streams the right hand at 60 Hz (and the viewer pose) for `secs` through an uplink of
+    /// `rate_bps` that queues without loss (TCP: a browser's WebSocket never refuses a
+    /// send), 10 ms each way; returns, for the hand frames the server received in the last
+    /// half of the run, their age on arrival (ms) and how many arrived.
+    fn through_a_slow_uplink(pacing: bool, rate_bps: f64, secs: u64) -> (Vec<f64>, usize) {
+        let state = |t: u64| RobotState {
+            time_us: t,
+            joints: vec![0.0; 6],
+            ee: Pose {
+                position: [0.4, 0.0, 0.3],
+                orientation: [0.0, 1.0, 0.0, 0.0],
+            },
+            gripper: 1.0,
+            flags: StatusFlags::default(),
+        };
+        let (mut app, mut srv) = ready();
+        app.pacing = pacing;
+        let mut up: VecDeque<(u64, Vec<u8>)> = VecDeque::new();
+        let mut down: VecDeque<(u64, Vec<u8>)> = VecDeque::new();
+        let mut free_at = 0u64;
+        let mut ages = Vec::new();
+        let end = secs * 1_000_000;
+        let mut next_hand = 10_000u64;
+        let mut t = 10_000u64;
+        while t < end {
+            if t >= next_hand {
+                next_hand += 16_667;
+                let pose = farhand_protocol::message::Pose {
+                    position: [0.0, 1.6, 0.0],
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                };
+                app.viewer(t, pose);
+                let x = (t as f32 / 1e6).sin() * 0.1;
+                app.hand_frame(t, hand::synthetic_hand(t, [x, 1.0, -0.3], false));
+            }
+            app.tick(t);
+            while let Some(b) = app.link().poll_transmit() {
+                // 66 bytes of TCP/IP and WebSocket framing per message
+                let start = free_at.max(t);
+                free_at = start + ((b.len() + 66) as f64 * 8.0 / rate_bps * 1e6) as u64;
+                up.push_back((free_at + 10_000, b));
+            }
+            while up.front().is_some_and(|(at, _)| *at <= t) {
+                let (_, b) = up.pop_front().unwrap();
+                srv.handle_input(Time(t), &b);
+            }
+            srv.handle_timeout(Time(t));
+            if t.is_multiple_of(1_000_000) {
+                // the server's link figures once a second (its keepalive)
+                let ls = srv.link_stats(0.0);
+                srv.send(channel::STATS, Message::LinkStats(ls)).unwrap();
+            }
+            if t.is_multiple_of(33_000) {
+                // the claimed robot's state at 30 Hz (which carries the acks)
+                srv.send(channel::STATE, Message::RobotState(state(t)))
+                    .unwrap();
+            }
+            while let Some(e) = srv.poll_event() {
+                if let farhand_protocol::session::Event::Message {
+                    message: Message::HandFrame(f),
+                    ..
+                } = e
+                    && t >= end / 2
+                {
+                    ages.push((t - f.time_us) as f64 / 1000.0);
+                }
+            }
+            while let Some(b) = srv.poll_transmit(Time(t)) {
+                down.push_back((t + 10_000, b));
+            }
+            while down.front().is_some_and(|(at, _)| *at <= t) {
+                let (_, b) = down.pop_front().unwrap();
+                app.link().on_bytes(t, &b);
+            }
+            t += 1_000;
+        }
+        let n = ages.len();
+        ages.sort_by(f64::total_cmp);
+        (ages, n)
+    }
+
+    #[test]
+    fn hand_frames_are_thinned_when_the_uplink_queues_them() {
+        let pct = |a: &[f64], q: f64| a[((a.len() - 1) as f64 * q) as usize];
+        let mut figures = Vec::new();
+        for rate in [1e6, 100e3, 45e3] {
+            let (plain, n_plain) = through_a_slow_uplink(false, rate, 30);
+            let (paced, n_paced) = through_a_slow_uplink(true, rate, 30);
+            eprintln!(
+                "{:.0} kb/s: unpaced {n_plain} frames, age p50 {:.0} p95 {:.0} ms; paced {n_paced}, p50 {:.0} p95 {:.0} ms",
+                rate / 1e3,
+                pct(&plain, 0.5),
+                pct(&plain, 0.95),
+                pct(&paced, 0.5),
+                pct(&paced, 0.95)
+            );
+            figures.push((n_plain, pct(&plain, 0.5), n_paced, pct(&paced, 0.95)));
+        }
+        // A fast path keeps every frame (measured 900 of 900 in the last 15 s, 14 ms).
+        let (n_plain, _, n_paced, p95) = figures[0];
+        assert_eq!(n_paced, n_plain);
+        assert!(p95 < 30.0, "{p95} ms");
+        // Slow paths: unpaced, every frame waits behind the earlier ones (measured 10 s at
+        // 100 kb/s, 17 s at 45 kb/s); paced, fewer frames arrive fresh (measured 225 at 41 ms,
+        // 164 at p95 78 ms).
+        for (i, bound) in [(1, 150.0), (2, 250.0)] {
+            let (_, plain_p50, n_paced, p95) = figures[i];
+            assert!(plain_p50 > 5_000.0, "{i}: unpaced p50 {plain_p50} ms");
+            assert!(p95 < bound, "{i}: paced p95 {p95} ms");
+            assert!(n_paced >= 100, "{i}: {n_paced} frames");
+        }
     }
 
     #[test]

@@ -619,6 +619,11 @@ impl Link {
         self.events.pop_front()
     }
 
+    /// The session's smoothed round-trip time (microseconds), once measured.
+    pub fn srtt_us(&self) -> Option<u64> {
+        self.session.as_ref().and_then(Session::srtt_us)
+    }
+
     /// Figures for the page.
     pub fn status(&self) -> LinkStatus {
         let totals = self

@@ -42,6 +42,7 @@ pub mod frame;
 pub mod linkbench;
 pub mod message;
 pub mod netsim;
+pub mod pacer;
 pub mod pair;
 pub mod session;
 mod wire;

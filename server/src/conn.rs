@@ -27,6 +27,7 @@ use std::time::Duration;
 use farhand_protocol::message::{
     ByeReason, Feedback, GestureText, Instruction, Op, Role, SpeechText, Welcome,
 };
+use farhand_protocol::pacer::Pacer;
 use farhand_protocol::session::{Event, FitConfig, SendError};
 use farhand_protocol::{Frame, FrameError, Message, VERSION, channel, frame::MAX_FRAME};
 use tokio::time::{Instant, sleep_until};
@@ -38,7 +39,6 @@ const LINGER: Duration = Duration::from_secs(1);
 
 use crate::hub::{Hub, Outgoing, PeerRx, peer_queues};
 use crate::link::{Impairment, Leg};
-use crate::pacer::MotionPacer;
 use crate::perceive::{Perceived, Understood};
 use crate::pipeline::{IntentStage, OperatorPipeline, describe};
 use crate::wire::{Wire, earliest, sleep_until_opt};
@@ -356,8 +356,9 @@ struct Conn {
     motion_seq: u32,
     motion_ingress: std::collections::VecDeque<(u32, Instant)>,
     reported: farhand_protocol::session::Stats,
-    /// Which motion targets go to a robot when its path queues them ([`MotionPacer`]).
-    pacer: MotionPacer,
+    /// Which motion targets go to a robot when its path queues them
+    /// ([`farhand_protocol::pacer::Pacer`]).
+    pacer: Pacer,
     /// `pacer.skipped()` already added to the metrics.
     paced_reported: u64,
     /// When the peer was first seen to have acknowledged every control message, the
@@ -390,12 +391,24 @@ impl Conn {
         message: Message,
         ingress: Option<Instant>,
     ) -> Result<(), (ByeReason, String)> {
-        if channel == channel::MOTION
-            && !self
+        if channel == channel::MOTION {
+            let before = self.pacer.stride();
+            let send = self
                 .pacer
-                .admit(Instant::now(), self.wire.session().srtt_us())
-        {
-            return Ok(());
+                .admit(self.wire.now().0, self.wire.session().srtt_us());
+            let stride = self.pacer.stride();
+            if stride != before {
+                let srtt_ms = self.wire.session().srtt_us().unwrap_or(0) / 1000;
+                tracing::info!(
+                    stride,
+                    srtt_ms,
+                    "motion to the robot paced {}",
+                    if stride > before { "down" } else { "up" }
+                );
+            }
+            if !send {
+                return Ok(());
+            }
         }
         match self.wire.send(channel, message) {
             Ok(()) => {
@@ -558,7 +571,7 @@ pub async fn run<I: PeerIo>(
         motion_seq: 0,
         motion_ingress: Default::default(),
         reported: Default::default(),
-        pacer: MotionPacer::default(),
+        pacer: Pacer::default(),
         paced_reported: 0,
     };
     // The hello opens the session's control channel (so a retransmitted copy is a

@@ -37,7 +37,6 @@ pub mod http;
 pub mod hub;
 pub mod link;
 pub mod metrics;
-pub mod pacer;
 pub mod perceive;
 pub mod pipeline;
 pub mod seal;

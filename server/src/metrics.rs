@@ -134,7 +134,7 @@ pub struct Metrics {
     /// Samples given up on (gaps too long to fit): the receiver resumed from fresh data.
     pub skipped_samples: AtomicU64,
     /// Motion targets not sent to robots because their path was queueing them
-    /// ([`crate::pacer::MotionPacer`]).
+    /// ([`farhand_protocol::pacer::Pacer`]).
     pub paced_targets: AtomicU64,
     /// Duplicate or too-late frames and samples dropped by sessions.
     pub duplicates: AtomicU64,

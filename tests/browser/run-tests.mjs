@@ -79,6 +79,9 @@ async function test(name, fn) {
     results.push({ name, ok: false, ms: Date.now() - t0, error: String(e.stack || e) });
     console.log(`FAIL ${name}: ${e.stack || e}`);
   }
+  // A test that failed half-way leaves its page open, still controlling the robot: close
+  // it, so the next test is judged on its own.
+  for (const p of context.pages()) await p.close().catch(() => {});
 }
 
 async function connectedPage(url) {
@@ -253,7 +256,12 @@ await test('calibration', async () => {
     await page.click('#calibrate');
     for (const p of points) {
       await page.evaluate((t) => window.farhand.client.place_fingertip(t[0], t[1], t[2]), p);
-      await sleep(250);
+      // "record" takes the tip of the latest hand frame, made on the next animation frame
+      // (which a loaded machine can delay by far more than a fixed sleep)
+      await until('the fingertip at the corner', () => page.evaluate((t) => {
+        const r = window.farhand.status().right_index_tip;
+        return r && Math.hypot(r[0] - t[0], r[1] - t[1], r[2] - t[2]) < 1e-4;
+      }, p), 10000);
       await page.click('#record');
     }
     const c = await until('the server\'s calibration answer', () => page.evaluate(() => {

@@ -1,4 +1,5 @@
-//! Delay-based rate adaptation of the motion stream to a robot.
+//! Delay-based rate adaptation of a latest-wins sample stream: the server's motion targets
+//! to a robot, and the client's hand frames to the server.
 //!
 //! Motion targets go one per frame with redundant copies of the previous ones (the session's
 //! live configuration): that rides out loss well, but needs about 50-80 kb/s at 60-90 Hz.
@@ -28,46 +29,49 @@
 //!  send the target when count % stride == 0
 //! ```
 //!
+//! The same holds for an operator's hand frames (60 Hz, about 200 bytes each, over 100 kb/s
+//! with framing) on a slow uplink: a browser's WebSocket never refuses a send, so without
+//! pacing every frame waits behind the earlier ones, in the browser and in the socket.
+//!
 //! Written here rather than taken from a congestion-control crate: the only knob is which
 //! trajectory samples to send (the session's frames, acks and RTT estimate stay as they are),
-//! and the signal is the RTT the session already measures.
+//! and the signal is the RTT the session already measures. Times are microseconds on the
+//! caller's clock (the session's); the pacer reads no clock.
 
-use std::time::Duration;
-
-use tokio::time::Instant;
-
-/// Most targets skipped between two sent ones, plus one.
+/// Most samples skipped between two sent ones, plus one, by default (motion targets to a
+/// robot, which interpolates between the targets it gets).
 pub const MAX_STRIDE: u32 = 4;
 /// Queueing delay tolerated before the pacer slows the stream (microseconds).
 pub const QUEUE_BUDGET_US: u64 = 50_000;
 /// An RTT this much lower than at the previous check means the queue is draining
 /// (microseconds).
 const DRAIN_MARGIN_US: u64 = 2_000;
-/// Time from the first RTT sample before the pacer judges the path.
-const WARM_UP: Duration = Duration::from_secs(1);
-/// How often the RTT is compared with its minimum.
-const CHECK: Duration = Duration::from_millis(200);
-/// Length of each of the two windows of the minimum RTT.
-const WINDOW: Duration = Duration::from_secs(15);
-/// Shortest and longest wait on an empty queue before sending more again.
-const PROBE_MIN: Duration = Duration::from_secs(2);
-const PROBE_MAX: Duration = Duration::from_secs(30);
+/// Time from the first RTT sample before the pacer judges the path (microseconds).
+const WARM_UP: u64 = 1_000_000;
+/// How often the RTT is compared with its minimum (microseconds).
+const CHECK: u64 = 200_000;
+/// Length of each of the two windows of the minimum RTT (microseconds).
+const WINDOW: u64 = 15_000_000;
+/// Shortest and longest wait on an empty queue before sending more again (microseconds).
+const PROBE_MIN: u64 = 2_000_000;
+const PROBE_MAX: u64 = 30_000_000;
 
-/// The motion pacer of one robot connection.
+/// The pacer of one stream (a robot connection's motion targets, one hand's frames).
 #[derive(Debug, Clone)]
-pub struct MotionPacer {
+pub struct Pacer {
     stride: u32,
+    max_stride: u32,
     count: u64,
     skipped: u64,
     /// Minimum RTT of the previous and of the current window (microseconds).
     min: [Option<u64>; 2],
-    window_start: Option<Instant>,
-    next_check: Option<Instant>,
-    calm_since: Option<Instant>,
-    probe_after: Duration,
+    window_start: Option<u64>,
+    next_check: Option<u64>,
+    calm_since: Option<u64>,
+    probe_after: u64,
     /// The last change sent more (a probe): a queue now means the probe failed.
     probing: bool,
-    hold_until: Option<Instant>,
+    hold_until: Option<u64>,
     /// The lowest RTT of the previous check interval.
     last_rtt: Option<u64>,
     /// The lowest RTT since the last check.
@@ -76,13 +80,14 @@ pub struct MotionPacer {
     seen: Option<u64>,
     sampled: bool,
     /// When the first RTT arrived.
-    first_seen: Option<Instant>,
+    first_seen: Option<u64>,
 }
 
-impl Default for MotionPacer {
+impl Default for Pacer {
     fn default() -> Self {
-        MotionPacer {
+        Pacer {
             stride: 1,
+            max_stride: MAX_STRIDE,
             count: 0,
             skipped: 0,
             min: [None, None],
@@ -101,20 +106,29 @@ impl Default for MotionPacer {
     }
 }
 
-impl MotionPacer {
-    /// Sends every `stride`-th target (1: all of them).
+impl Pacer {
+    /// A pacer that sends at least every `max_stride`-th sample (at least 1).
+    pub fn with_max_stride(max_stride: u32) -> Self {
+        Pacer {
+            max_stride: max_stride.max(1),
+            ..Pacer::default()
+        }
+    }
+
+    /// Sends every `stride`-th sample (1: all of them).
     pub fn stride(&self) -> u32 {
         self.stride
     }
 
-    /// Targets not sent so far.
+    /// Samples not sent so far.
     pub fn skipped(&self) -> u64 {
         self.skipped
     }
 
-    /// Whether to send the next target, given the session's smoothed RTT (`None` before the
-    /// first RTT sample).
-    pub fn admit(&mut self, now: Instant, srtt_us: Option<u64>) -> bool {
+    /// Whether to send the next sample at `now_us`, given the session's smoothed RTT
+    /// (`None` before the first RTT sample).
+    pub fn admit(&mut self, now_us: u64, srtt_us: Option<u64>) -> bool {
+        let now = now_us;
         if let Some(r) = srtt_us {
             self.observe(now, r);
         }
@@ -126,7 +140,7 @@ impl MotionPacer {
         send
     }
 
-    fn observe(&mut self, now: Instant, rtt: u64) {
+    fn observe(&mut self, now: u64, rtt: u64) {
         // the lowest RTT since the last check: a standing queue keeps it high, a single late
         // ack (a peer that acks one channel only when it next sends) does not
         self.lowest = Some(self.lowest.map_or(rtt, |m| m.min(rtt)));
@@ -142,11 +156,11 @@ impl MotionPacer {
         let fresh = std::mem::take(&mut self.sampled);
         // the session's first RTT samples (the handshake) are not what the stream sees: the
         // minimum starts after a warm-up, from the per-check lowest values
-        if now.duration_since(first) < WARM_UP {
+        if now.saturating_sub(first) < WARM_UP {
             return;
         }
         let start = *self.window_start.get_or_insert(now);
-        if now.duration_since(start) >= WINDOW {
+        if now.saturating_sub(start) >= WINDOW {
             self.min = [self.min[1], None];
             self.window_start = Some(now);
         }
@@ -162,30 +176,24 @@ impl MotionPacer {
             if fresh
                 && !draining
                 && self.hold_until.is_none_or(|t| now >= t)
-                && self.stride < MAX_STRIDE
+                && self.stride < self.max_stride
             {
-                self.stride += 1;
+                self.stride = (self.stride * 2).min(self.max_stride);
                 self.count = 0;
                 if std::mem::take(&mut self.probing) {
                     self.probe_after = (self.probe_after * 2).min(PROBE_MAX);
                 }
                 // let the change reach the queue before judging it
-                self.hold_until = Some(now + Duration::from_micros(rtt) + CHECK);
-                tracing::info!(
-                    stride = self.stride,
-                    queue_ms = queue / 1000,
-                    "motion paced down"
-                );
+                self.hold_until = Some(now + rtt + CHECK);
             }
         } else if queue < budget / 3 {
             let since = *self.calm_since.get_or_insert(now);
-            let calm = now.duration_since(since);
+            let calm = now.saturating_sub(since);
             if self.stride > 1 && calm >= self.probe_after {
                 self.stride -= 1;
                 self.count = 0;
                 self.calm_since = None;
                 self.probing = true;
-                tracing::info!(stride = self.stride, "motion paced up");
             } else if self.stride == 1 && calm >= PROBE_MAX {
                 // a long calm at the full rate: the path is fast again
                 self.probe_after = PROBE_MIN;
@@ -203,22 +211,22 @@ mod tests {
 
     /// Feeds `secs` of 60 Hz targets with the RTT `rtt(t)` (plus up to 0.6 ms of sampling
     /// noise, as a smoothed RTT moves with every sample); returns the targets sent.
-    fn run(p: &mut MotionPacer, t0: Instant, secs: f64, rtt: impl Fn(f64) -> u64) -> usize {
+    fn run(p: &mut Pacer, t0: u64, secs: f64, rtt: impl Fn(f64) -> u64) -> usize {
         let n = (secs * 60.0) as usize;
         (0..n)
             .filter(|i| {
                 let t = *i as f64 / 60.0;
                 let noise = (*i as u64 * 7919 % 7) * 100;
-                p.admit(t0 + Duration::from_secs_f64(t), Some(rtt(t) + noise))
+                p.admit(t0 + (t * 1e6) as u64, Some(rtt(t) + noise))
             })
             .count()
     }
 
     #[test]
     fn a_path_without_queueing_gets_every_target() {
-        let mut p = MotionPacer::default();
+        let mut p = Pacer::default();
         // jitter of 20 ms around 5 ms: below the budget
-        let sent = run(&mut p, Instant::now(), 60.0, |t| {
+        let sent = run(&mut p, 1_000_000_000, 60.0, |t| {
             5_000 + (((t * 7.0).sin() + 1.0) * 10_000.0) as u64
         });
         assert_eq!(sent, 3600);
@@ -228,39 +236,39 @@ mod tests {
 
     #[test]
     fn a_standing_queue_slows_the_stream_and_an_empty_one_brings_it_back() {
-        let mut p = MotionPacer::default();
-        let t0 = Instant::now();
+        let mut p = Pacer::default();
+        let t0 = 1_000_000_000;
         run(&mut p, t0, 5.0, |_| 4_000);
         // the queue fills: 385 ms of it
-        let sent = run(&mut p, t0 + Duration::from_secs(5), 3.0, |_| 389_000);
+        let sent = run(&mut p, t0 + 5_000_000, 3.0, |_| 389_000);
         assert!(p.stride() > 1, "stride {}", p.stride());
         assert!(sent < 180, "sent {sent} of 180");
         // and drains: after the probe wait the pacer sends every target again
-        run(&mut p, t0 + Duration::from_secs(8), 40.0, |_| 4_000);
+        run(&mut p, t0 + 8_000_000, 40.0, |_| 4_000);
         assert_eq!(p.stride(), 1);
     }
 
     #[test]
     fn the_stride_is_bounded_and_grows_at_most_once_per_rtt() {
-        let mut p = MotionPacer::default();
-        let t0 = Instant::now();
+        let mut p = Pacer::default();
+        let t0 = 1_000_000_000;
         run(&mut p, t0, 2.0, |_| 10_000);
-        run(&mut p, t0 + Duration::from_secs(2), 0.5, |_| 900_000);
+        run(&mut p, t0 + 2_000_000, 0.5, |_| 900_000);
         // one step within the first RTT (0.9 s) of the queue showing
         assert_eq!(p.stride(), 2);
-        run(&mut p, t0 + Duration::from_millis(2500), 20.0, |_| 900_000);
+        run(&mut p, t0 + 2_500_000, 20.0, |_| 900_000);
         assert_eq!(p.stride(), MAX_STRIDE);
     }
 
     #[test]
     fn a_draining_queue_is_not_slowed_further() {
-        let mut p = MotionPacer::default();
-        let t0 = Instant::now();
+        let mut p = Pacer::default();
+        let t0 = 1_000_000_000;
         run(&mut p, t0, 2.0, |_| 5_000);
-        run(&mut p, t0 + Duration::from_secs(2), 0.3, |_| 400_000);
+        run(&mut p, t0 + 2_000_000, 0.3, |_| 400_000);
         assert_eq!(p.stride(), 2);
         // the queue drains by 100 ms a second: above the budget for 3 s, but falling
-        run(&mut p, t0 + Duration::from_millis(2300), 3.0, |t| {
+        run(&mut p, t0 + 2_300_000, 3.0, |t| {
             400_000 - (t * 100_000.0) as u64
         });
         assert_eq!(p.stride(), 2);
@@ -268,18 +276,15 @@ mod tests {
 
     #[test]
     fn an_rtt_without_new_samples_does_not_slow_the_stream_further() {
-        let mut p = MotionPacer::default();
-        let t0 = Instant::now();
+        let mut p = Pacer::default();
+        let t0 = 1_000_000_000;
         run(&mut p, t0, 2.0, |_| 5_000);
         // samples showing a queue for 0.6 s, then none for 5 s
-        run(&mut p, t0 + Duration::from_secs(2), 0.6, |_| 400_000);
+        run(&mut p, t0 + 2_000_000, 0.6, |_| 400_000);
         let stride = p.stride();
         assert!(stride > 1);
         for i in 0..300 {
-            p.admit(
-                t0 + Duration::from_millis(2600) + Duration::from_millis(i * 17),
-                Some(400_000),
-            );
+            p.admit(t0 + 2_600_000 + i * 17_000, Some(400_000));
         }
         assert_eq!(p.stride(), stride);
     }
@@ -288,10 +293,10 @@ mod tests {
     fn a_late_ack_is_not_a_queue() {
         // a peer that acks a slow channel only when it next sends: the smoothed RTT jumps to
         // 77 ms and decays over the next samples, within one check interval
-        let mut p = MotionPacer::default();
-        let t0 = Instant::now();
+        let mut p = Pacer::default();
+        let t0 = 1_000_000_000;
         run(&mut p, t0, 2.0, |_| 200);
-        run(&mut p, t0 + Duration::from_secs(2), 10.0, |t| {
+        run(&mut p, t0 + 2_000_000, 10.0, |t| {
             let since = (t * 60.0) as u64 % 30;
             200 + 77_000 / (1 << since.min(16))
         });
@@ -302,8 +307,8 @@ mod tests {
     #[test]
     fn long_paths_tolerate_more_jitter() {
         // a 600 ms path (satellite) jittering by 100 ms: a quarter of the minimum is the budget
-        let mut p = MotionPacer::default();
-        run(&mut p, Instant::now(), 30.0, |t| {
+        let mut p = Pacer::default();
+        run(&mut p, 1_000_000_000, 30.0, |t| {
             600_000 + (((t * 3.0).sin() + 1.0) * 50_000.0) as u64
         });
         assert_eq!(p.stride(), 1);
