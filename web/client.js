@@ -59,6 +59,9 @@ let ws = null;
 const wsUrl = `${location.protocol === 'https:' ? 'wss' : 'ws'}://${location.host}/ws/operator${token ? `?token=${encodeURIComponent(token)}` : ''}`;
 function flush() {
   if (!ws || ws.readyState !== WebSocket.OPEN) return;
+  // What the socket has not passed on of earlier sends (read before this flush's, which
+  // count until the browser hands them over): a backlog means the uplink is too narrow.
+  client.set_send_backlog(ws.bufferedAmount);
   for (let b = client.poll_transmit(); b !== undefined; b = client.poll_transmit()) ws.send(b);
 }
 function pump() {

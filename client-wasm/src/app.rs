@@ -57,6 +57,9 @@ pub const PATH_POINTS: usize = 600;
 pub const GHOST_RTT_MS: f32 = 80.0;
 /// Hand frames per second sent per hand.
 pub const HAND_RATE_HZ: f32 = 60.0;
+/// A socket holding back more than this many bytes of earlier sends shows a narrow uplink
+/// (a fast one passes each flush's few hundred bytes on within the event loop's next turn).
+pub const SEND_BACKLOG_NARROW: u64 = 8 * 1024;
 /// On an uplink that queues them, hand frames go at least every this many (7.5 Hz: one
 /// hand's frames and the viewer pose then need about 25 kb/s with TCP/IP framing).
 pub const HAND_MAX_STRIDE: u32 = 8;
@@ -102,10 +105,10 @@ pub struct LinkView {
     pub client_bad_frames: u64,
     /// The client's sending rate, bits per second.
     pub client_wire_bps: Option<f32>,
-    /// The right hand's frames go every n-th (1: all; more while the uplink queues them,
-    /// [`farhand_protocol::pacer::Pacer`]).
+    /// The right hand's frame interval is stretched this many times (1: not paced; more
+    /// while a narrow uplink queues them, [`farhand_protocol::pacer::Pacer`]).
     pub hand_stride: u32,
-    /// Hand frames the pacer held back so far.
+    /// Hand frames held back so far while the stream was paced.
     pub hand_frames_paced: u64,
 }
 
@@ -220,10 +223,16 @@ pub struct App {
     replay: Option<(Replay, u64)>,
     last_tick: Option<u64>,
     hand_frames_sent: u64,
+    hand_frames_paced: u64,
     /// Per hand (left, right): which frames go while the uplink queues them.
     pacers: [Pacer; 2],
     /// Pace the hand stream (on unless a test turns it off to compare).
     pacing: bool,
+    /// The socket has held back more than [`SEND_BACKLOG_NARROW`] on this connection (the
+    /// uplink is narrower than the stream): from then on the pacers' strides apply. Until then a high RTT is taken
+    /// for what it then is, the page's own delays (slow rendering handles acks late), not
+    /// a queue this stream could shorten.
+    uplink_narrow: bool,
     last_viewer_us: Option<u64>,
     error: Option<String>,
     close_requests: VecDeque<String>,
@@ -267,11 +276,13 @@ impl App {
             replay: None,
             last_tick: None,
             hand_frames_sent: 0,
+            hand_frames_paced: 0,
             pacers: [
                 Pacer::with_max_stride(HAND_MAX_STRIDE),
                 Pacer::with_max_stride(HAND_MAX_STRIDE),
             ],
             pacing: true,
+            uplink_narrow: false,
             last_viewer_us: None,
             error: None,
             close_requests: VecDeque::new(),
@@ -313,7 +324,11 @@ impl App {
         while let Some(ev) = self.link.poll_event() {
             match ev {
                 LinkEvent::Message(m) => self.on_message(m),
-                LinkEvent::Ready { .. } => self.error = None,
+                LinkEvent::Ready { .. } => {
+                    self.error = None;
+                    // a new socket, perhaps over another network: no backlog seen on it yet
+                    self.uplink_narrow = false;
+                }
                 LinkEvent::ClaimRefused(r) => self.error = Some(format!("claim refused: {r}")),
                 LinkEvent::Bye(reason, text) => {
                     self.error = Some(format!("server closed: {} {text}", reason.name()));
@@ -427,11 +442,19 @@ impl App {
             }
         }
         let streamed = f.hand == Hand::Right || self.stream_left;
-        if streamed
-            && self.link.is_ready()
-            && self.gate.admit(f.hand, now_us)
-            && (!self.pacing || self.pacers[slot].admit(now_us, self.link.srtt_us()))
-        {
+        // Paced by rate, not by count: the gate's interval stretches by the pacer's stride,
+        // so a page that makes few frames (slow rendering, whose own delays also show in
+        // the RTT) keeps them all.
+        if self.pacing {
+            self.pacers[slot].observe(now_us, self.link.srtt_us());
+        }
+        let stride = self.hand_stride(slot);
+        let admitted =
+            streamed && self.link.is_ready() && self.gate.admit_scaled(f.hand, now_us, stride);
+        if streamed && !admitted && stride > 1 {
+            self.hand_frames_paced += 1;
+        }
+        if admitted {
             self.hand_frames_sent += 1;
             // One channel per hand: the receiver fits gaps within one hand's stream.
             let ch = match f.hand {
@@ -457,11 +480,7 @@ impl App {
             return;
         }
         // The viewer pose goes with the (right) hand's frames, paced with them.
-        let stride = if self.pacing {
-            u64::from(self.pacers[1].stride())
-        } else {
-            1
-        };
+        let stride = u64::from(self.hand_stride(1));
         let period = (1e6 / HAND_RATE_HZ) as u64 * stride;
         if self
             .last_viewer_us
@@ -476,6 +495,22 @@ impl App {
         };
         self.link
             .send(now_us, channel::VIEWER, Message::ViewerPose(v));
+    }
+
+    /// Bytes the socket holds unsent of earlier sends (`bufferedAmount` before a flush).
+    pub fn set_send_backlog(&mut self, bytes: u64) {
+        if bytes > SEND_BACKLOG_NARROW && self.link.is_ready() {
+            self.uplink_narrow = true;
+        }
+    }
+
+    /// The factor on hand `slot`'s frame interval (1: not paced).
+    fn hand_stride(&self, slot: usize) -> u32 {
+        if self.pacing && self.uplink_narrow {
+            self.pacers[slot].stride()
+        } else {
+            1
+        }
     }
 
     /// Forgets a hand that lost tracking.
@@ -701,8 +736,8 @@ impl App {
                 client_duplicates: st.duplicates,
                 client_bad_frames: st.bad_frames,
                 client_wire_bps: st.wire_bps,
-                hand_stride: self.pacers[1].stride(),
-                hand_frames_paced: self.pacers.iter().map(Pacer::skipped).sum(),
+                hand_stride: self.hand_stride(1),
+                hand_frames_paced: self.hand_frames_paced,
             },
             heard: self.heard.clone(),
             gesture: self.gesture.clone(),
@@ -933,6 +968,22 @@ mod tests {
     /// send), 10 ms each way; returns, for the hand frames the server received in the last
     /// half of the run, their age on arrival (ms) and how many arrived.
     fn through_a_slow_uplink(pacing: bool, rate_bps: f64, secs: u64) -> (Vec<f64>, usize) {
+        let (ages, n, _) = through_a_link(pacing, rate_bps, secs, 16_667, |_| 10_000, false);
+        (ages, n)
+    }
+
+    /// [`through_a_slow_uplink`] with hand frames every `hand_period_us` and the server's
+    /// datagrams reaching the client `down_delay_us(t)` after they leave (a page busy
+    /// rendering handles them late); also returns the client. The socket's send buffer in
+    /// the kernel holds 16 KB: bytes queued beyond it are the page's `bufferedAmount`.
+    fn through_a_link(
+        pacing: bool,
+        rate_bps: f64,
+        secs: u64,
+        hand_period_us: u64,
+        down_delay_us: impl Fn(u64) -> u64,
+        narrow: bool,
+    ) -> (Vec<f64>, usize, App) {
         let state = |t: u64| RobotState {
             time_us: t,
             joints: vec![0.0; 6],
@@ -945,7 +996,12 @@ mod tests {
         };
         let (mut app, mut srv) = ready();
         app.pacing = pacing;
-        let mut up: VecDeque<(u64, Vec<u8>)> = VecDeque::new();
+        if narrow {
+            // the socket has held bytes back before: the uplink is known to be narrow
+            app.set_send_backlog(SEND_BACKLOG_NARROW + 1);
+        }
+        // (leaves the bottleneck, arrives, bytes)
+        let mut up: VecDeque<(u64, u64, Vec<u8>)> = VecDeque::new();
         let mut down: VecDeque<(u64, Vec<u8>)> = VecDeque::new();
         let mut free_at = 0u64;
         let mut ages = Vec::new();
@@ -954,7 +1010,7 @@ mod tests {
         let mut t = 10_000u64;
         while t < end {
             if t >= next_hand {
-                next_hand += 16_667;
+                next_hand += hand_period_us;
                 let pose = farhand_protocol::message::Pose {
                     position: [0.0, 1.6, 0.0],
                     orientation: [0.0, 0.0, 0.0, 1.0],
@@ -968,10 +1024,16 @@ mod tests {
                 // 66 bytes of TCP/IP and WebSocket framing per message
                 let start = free_at.max(t);
                 free_at = start + ((b.len() + 66) as f64 * 8.0 / rate_bps * 1e6) as u64;
-                up.push_back((free_at + 10_000, b));
+                up.push_back((free_at, free_at + 10_000, b));
             }
-            while up.front().is_some_and(|(at, _)| *at <= t) {
-                let (_, b) = up.pop_front().unwrap();
+            let queued: usize = up
+                .iter()
+                .filter(|(leaves, _, _)| *leaves > t)
+                .map(|(_, _, b)| b.len() + 66)
+                .sum();
+            app.set_send_backlog(queued.saturating_sub(16 * 1024) as u64);
+            while up.front().is_some_and(|(_, at, _)| *at <= t) {
+                let (_, _, b) = up.pop_front().unwrap();
                 srv.handle_input(Time(t), &b);
             }
             srv.handle_timeout(Time(t));
@@ -996,7 +1058,7 @@ mod tests {
                 }
             }
             while let Some(b) = srv.poll_transmit(Time(t)) {
-                down.push_back((t + 10_000, b));
+                down.push_back((t + down_delay_us(t), b));
             }
             while down.front().is_some_and(|(at, _)| *at <= t) {
                 let (_, b) = down.pop_front().unwrap();
@@ -1006,7 +1068,7 @@ mod tests {
         }
         let n = ages.len();
         ages.sort_by(f64::total_cmp);
-        (ages, n)
+        (ages, n, app)
     }
 
     #[test]
@@ -1031,14 +1093,62 @@ mod tests {
         assert_eq!(n_paced, n_plain);
         assert!(p95 < 30.0, "{p95} ms");
         // Slow paths: unpaced, every frame waits behind the earlier ones (measured 10 s at
-        // 100 kb/s, 17 s at 45 kb/s); paced, fewer frames arrive fresh (measured 225 at 41 ms,
-        // 164 at p95 78 ms).
+        // 100 kb/s, 17 s at 45 kb/s); paced, fewer frames arrive fresh (measured 225 at 32 ms,
+        // 149 at p95 114 ms).
         for (i, bound) in [(1, 150.0), (2, 250.0)] {
             let (_, plain_p50, n_paced, p95) = figures[i];
             assert!(plain_p50 > 5_000.0, "{i}: unpaced p50 {plain_p50} ms");
             assert!(p95 < bound, "{i}: paced p95 {p95} ms");
             assert!(n_paced >= 100, "{i}: {n_paced} frames");
         }
+    }
+
+    #[test]
+    fn a_slow_page_on_a_fast_link_is_not_paced() {
+        // A page rendering slowly handles the server's acks late: its RTT rises from 20 ms
+        // to 300 ms after 3 s, but its socket never holds bytes back, so nothing is paced,
+        // at 60 Hz nor at 6 Hz.
+        for (period, frames) in [(16_667, 1200), (166_667, 120)] {
+            let (_, _, app) = through_a_link(
+                true,
+                1e6,
+                20,
+                period,
+                |t| if t < 3_000_000 { 10_000 } else { 290_000 },
+                false,
+            );
+            let st = app.status();
+            assert_eq!(st.link.hand_stride, 1, "{:?}", st.link);
+            assert_eq!(st.link.hand_frames_paced, 0, "{:?}", st.link);
+            assert_eq!(st.hand_frames_sent, frames);
+        }
+    }
+
+    #[test]
+    fn a_paced_page_that_makes_few_frames_keeps_them_all() {
+        // 6 hand frames a second over an uplink that has held bytes back once, the RTT then
+        // rising to 300 ms: the pacer stretches the frame interval, and a page making frames
+        // slower than the stretched rate still sends every one (counting frames would
+        // send every n-th of them).
+        let (_, n, app) = through_a_link(
+            true,
+            1e6,
+            20,
+            166_667,
+            |t| {
+                if t < 3_000_000 { 10_000 } else { 290_000 }
+            },
+            true,
+        );
+        let st = app.status();
+        assert!(
+            st.link.hand_stride > 1,
+            "the pacer did not react: {:?}",
+            st.link
+        );
+        assert_eq!(st.hand_frames_sent, 120, "{:?}", st.link);
+        // the last 10 s at 6 Hz (a frame either way at the window's edge)
+        assert!((59..=61).contains(&n), "{n} frames");
     }
 
     #[test]

@@ -144,9 +144,14 @@ impl RateGate {
     /// Whether a frame of `hand` at `now_us` goes out. A small tolerance keeps a 60 Hz
     /// display from dropping every other frame of a 60 Hz gate.
     pub fn admit(&mut self, hand: Hand, now_us: u64) -> bool {
+        self.admit_scaled(hand, now_us, 1)
+    }
+
+    /// [`RateGate::admit`] with the interval stretched `factor` times (a paced stream).
+    pub fn admit_scaled(&mut self, hand: Hand, now_us: u64, factor: u32) -> bool {
+        let interval = self.interval_us * u64::from(factor.max(1));
         let slot = &mut self.last[usize::from(hand == Hand::Right)];
-        let ok = slot
-            .is_none_or(|t| now_us.saturating_sub(t) + self.interval_us / 8 >= self.interval_us);
+        let ok = slot.is_none_or(|t| now_us.saturating_sub(t) + interval / 8 >= interval);
         if ok {
             *slot = Some(now_us);
         }

@@ -126,12 +126,9 @@ impl Pacer {
     }
 
     /// Whether to send the next sample at `now_us`, given the session's smoothed RTT
-    /// (`None` before the first RTT sample).
+    /// (`None` before the first RTT sample): every [`Pacer::stride`]-th sample goes.
     pub fn admit(&mut self, now_us: u64, srtt_us: Option<u64>) -> bool {
-        let now = now_us;
-        if let Some(r) = srtt_us {
-            self.observe(now, r);
-        }
+        self.observe(now_us, srtt_us);
         let send = self.count.is_multiple_of(u64::from(self.stride));
         self.count += 1;
         if !send {
@@ -140,7 +137,17 @@ impl Pacer {
         send
     }
 
-    fn observe(&mut self, now: u64, rtt: u64) {
+    /// Takes the session's smoothed RTT at `now_us` into account without deciding about a
+    /// sample: for a stream gated by rate rather than by count, which stretches its sample
+    /// interval by [`Pacer::stride`] (a client whose own frame rate is already low then
+    /// loses nothing).
+    pub fn observe(&mut self, now_us: u64, srtt_us: Option<u64>) {
+        if let Some(r) = srtt_us {
+            self.judge(now_us, r);
+        }
+    }
+
+    fn judge(&mut self, now: u64, rtt: u64) {
         // the lowest RTT since the last check: a standing queue keeps it high, a single late
         // ack (a peer that acks one channel only when it next sends) does not
         self.lowest = Some(self.lowest.map_or(rtt, |m| m.min(rtt)));

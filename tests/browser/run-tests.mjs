@@ -252,17 +252,27 @@ await test('reconnect', async () => {
 // plate's size: refused with the reason, the scene stays where (2) put it.
 await test('calibration', async () => {
   const { page, errors } = await connectedPage(q());
-  const round = async (points) => {
+  // Each point is taken by holding the fingertip still on it for a second (the headset
+  // flow), or, with `click`, by the "record" button as soon as the fingertip is there. (A
+  // click after the fingertip has been still for a second records the point a second time:
+  // on a loaded machine the click can come that late, so only the last round, whose points
+  // are refused either way, clicks.)
+  const round = async (points, click = false) => {
     await page.click('#calibrate');
-    for (const p of points) {
+    for (const [i, p] of points.entries()) {
       await page.evaluate((t) => window.farhand.client.place_fingertip(t[0], t[1], t[2]), p);
-      // "record" takes the tip of the latest hand frame, made on the next animation frame
-      // (which a loaded machine can delay by far more than a fixed sleep)
-      await until('the fingertip at the corner', () => page.evaluate((t) => {
-        const r = window.farhand.status().right_index_tip;
-        return r && Math.hypot(r[0] - t[0], r[1] - t[1], r[2] - t[2]) < 1e-4;
-      }, p), 10000);
-      await page.click('#record');
+      if (click) {
+        // "record" takes the tip of the latest hand frame, made on the next animation frame
+        await until('the fingertip at the corner', () => page.evaluate((t) => {
+          const r = window.farhand.status().right_index_tip;
+          return r && Math.hypot(r[0] - t[0], r[1] - t[1], r[2] - t[2]) < 1e-4;
+        }, p), 10000);
+        await page.click('#record');
+      }
+      await until(`point ${i + 1} taken`, () => page.evaluate((k) => {
+        const c = window.farhand.status().calibration;
+        return c.state !== 'touching' || c.index > k;
+      }, i), 10000);
     }
     const c = await until('the server\'s calibration answer', () => page.evaluate(() => {
       const c = window.farhand.status().calibration;
@@ -287,7 +297,7 @@ await test('calibration', async () => {
   check(shifted.c.ok && shifted.c.residual_mm < 1, `shifted corners: ${JSON.stringify(shifted.c)}`);
   const d = shifted.lamp.map((v, i) => v - lamp0[i]);
   check(Math.abs(d[0] - 0.05) < 0.003 && Math.abs(d[1]) < 0.003 && Math.abs(d[2]) < 0.003, `the scene moved [${d.map((v) => v.toFixed(4))}] m, expected [0.05, 0, 0]`);
-  const wrong = await round([[0.0, 1.2, -0.4], [0.05, 1.2, -0.4], [0.05, 1.2, -0.3], [0.0, 1.25, -0.3]]);
+  const wrong = await round([[0.0, 1.2, -0.4], [0.05, 1.2, -0.4], [0.05, 1.2, -0.3], [0.0, 1.25, -0.3]], true);
   check(!wrong.c.ok && /failed/.test(wrong.text), `a wrong shape: ${JSON.stringify(wrong.c)}, page "${wrong.text}"`);
   check(moved(wrong.lamp, shifted.lamp) < 0.002, 'a refused calibration moved the scene');
   await page.evaluate(() => window.farhand.client.set_driving(false));
@@ -314,7 +324,12 @@ await test('game', async () => {
   const game = async () => (await fetch(`${BASE}/api/robots/${ROBOT}/game`)).json();
   for (const [k, text] of throws.entries()) {
     await page.evaluate((t) => window.farhand.client.replay(performance.now(), t), text);
-    await until(`round ${k + 1} over`, async () => ((await game()).rounds.length > k ? true : null), 15000);
+    try {
+      await until(`round ${k + 1} over`, async () => ((await game()).rounds.length > k ? true : null), 15000);
+    } catch (e) {
+      const s = await page.evaluate(() => { const s = window.farhand.status(); return { sent: s.hand_frames_sent, stride: s.link.hand_stride, paced: s.link.hand_frames_paced, rtt_ms: s.link.client_rtt_ms }; });
+      throw new Error(`${e.message}; page: ${JSON.stringify(s)}, game: ${JSON.stringify(await game())}`);
+    }
     // The game's cooldown between rounds, without a hand.
     await sleep(1300);
   }

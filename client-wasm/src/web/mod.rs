@@ -151,6 +151,13 @@ impl Client {
         self.app.link().on_bytes(us(now_ms), bytes);
     }
 
+    /// Bytes the socket holds unsent of earlier sends (`WebSocket.bufferedAmount`, read
+    /// before a flush): a backlog of more than [`crate::app::SEND_BACKLOG_NARROW`] means
+    /// the uplink is narrower than what the page sends.
+    pub fn set_send_backlog(&mut self, bytes: f64) {
+        self.app.set_send_backlog(bytes.max(0.0) as u64);
+    }
+
     /// The next frame to send, if any.
     pub fn poll_transmit(&mut self) -> Option<Vec<u8>> {
         self.app.link().poll_transmit()
