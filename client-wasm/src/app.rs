@@ -174,6 +174,14 @@ pub struct Status {
     pub right_index_tip: Option<[f32; 3]>,
 }
 
+/// One pacer per hand (left, right) for a new connection.
+fn hand_pacers() -> [Pacer; 2] {
+    [
+        Pacer::with_max_stride(HAND_MAX_STRIDE),
+        Pacer::with_max_stride(HAND_MAX_STRIDE),
+    ]
+}
+
 /// `[op, dir, val, unit]` as text.
 pub fn describe(i: &Instruction) -> String {
     let dir = match i.dir {
@@ -229,9 +237,9 @@ pub struct App {
     /// Pace the hand stream (on unless a test turns it off to compare).
     pacing: bool,
     /// The socket has held back more than [`SEND_BACKLOG_NARROW`] on this connection (the
-    /// uplink is narrower than the stream): from then on the pacers' strides apply. Until then a high RTT is taken
-    /// for what it then is, the page's own delays (slow rendering handles acks late), not
-    /// a queue this stream could shorten.
+    /// uplink is narrower than the stream): from then on the pacers' strides apply. Until
+    /// then a high RTT is taken for what it then is, the page's own delays (slow rendering
+    /// handles acks late), not a queue this stream could shorten.
     uplink_narrow: bool,
     last_viewer_us: Option<u64>,
     error: Option<String>,
@@ -277,10 +285,7 @@ impl App {
             last_tick: None,
             hand_frames_sent: 0,
             hand_frames_paced: 0,
-            pacers: [
-                Pacer::with_max_stride(HAND_MAX_STRIDE),
-                Pacer::with_max_stride(HAND_MAX_STRIDE),
-            ],
+            pacers: hand_pacers(),
             pacing: true,
             uplink_narrow: false,
             last_viewer_us: None,
@@ -326,8 +331,10 @@ impl App {
                 LinkEvent::Message(m) => self.on_message(m),
                 LinkEvent::Ready { .. } => {
                     self.error = None;
-                    // a new socket, perhaps over another network: no backlog seen on it yet
+                    // a new socket, perhaps over another network: no backlog seen on it yet,
+                    // and the old path's RTT is no baseline for it
                     self.uplink_narrow = false;
+                    self.pacers = hand_pacers();
                 }
                 LinkEvent::ClaimRefused(r) => self.error = Some(format!("claim refused: {r}")),
                 LinkEvent::Bye(reason, text) => {
