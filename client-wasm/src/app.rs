@@ -110,6 +110,9 @@ pub struct LinkView {
     pub hand_stride: u32,
     /// Hand frames held back so far while the stream was paced.
     pub hand_frames_paced: u64,
+    /// The largest backlog the socket has held of earlier sends on this connection, bytes
+    /// (above [`SEND_BACKLOG_NARROW`], the uplink is taken as narrow).
+    pub send_backlog_max: u64,
 }
 
 /// The fused instruction as shown.
@@ -241,6 +244,7 @@ pub struct App {
     /// then a high RTT is taken for what it then is, the page's own delays (slow rendering
     /// handles acks late), not a queue this stream could shorten.
     uplink_narrow: bool,
+    send_backlog_max: u64,
     last_viewer_us: Option<u64>,
     error: Option<String>,
     close_requests: VecDeque<String>,
@@ -288,6 +292,7 @@ impl App {
             pacers: hand_pacers(),
             pacing: true,
             uplink_narrow: false,
+            send_backlog_max: 0,
             last_viewer_us: None,
             error: None,
             close_requests: VecDeque::new(),
@@ -334,6 +339,7 @@ impl App {
                     // a new socket, perhaps over another network: no backlog seen on it yet,
                     // and the old path's RTT is no baseline for it
                     self.uplink_narrow = false;
+                    self.send_backlog_max = 0;
                     self.pacers = hand_pacers();
                 }
                 LinkEvent::ClaimRefused(r) => self.error = Some(format!("claim refused: {r}")),
@@ -506,7 +512,11 @@ impl App {
 
     /// Bytes the socket holds unsent of earlier sends (`bufferedAmount` before a flush).
     pub fn set_send_backlog(&mut self, bytes: u64) {
-        if bytes > SEND_BACKLOG_NARROW && self.link.is_ready() {
+        if !self.link.is_ready() {
+            return;
+        }
+        self.send_backlog_max = self.send_backlog_max.max(bytes);
+        if bytes > SEND_BACKLOG_NARROW {
             self.uplink_narrow = true;
         }
     }
@@ -745,6 +755,7 @@ impl App {
                 client_wire_bps: st.wire_bps,
                 hand_stride: self.hand_stride(1),
                 hand_frames_paced: self.hand_frames_paced,
+                send_backlog_max: self.send_backlog_max,
             },
             heard: self.heard.clone(),
             gesture: self.gesture.clone(),

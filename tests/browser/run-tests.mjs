@@ -197,6 +197,9 @@ async function immersive(mode, shot, engage) {
   const end = await settled(600);
   await screenshot(page, shot.replace('.png', '-after-follow.png'));
   const sent = await page.evaluate(() => window.farhand.status().hand_frames_sent);
+  // A loopback link passes everything on: the page must not have paced its hand frames,
+  // however late a busy page handled the acks (its RTT).
+  const link = await page.evaluate(() => window.farhand.status().link);
   await page.evaluate(() => window.farhand.say('stop_follow'));
   await page.evaluate(() => window.farhand.exitXR());
   await page.close();
@@ -206,7 +209,8 @@ async function immersive(mode, shot, engage) {
   const err = Math.hypot(d[0] - expect[0], d[1] - expect[1], d[2] - expect[2]);
   check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
   check(err <= FOLLOW_TOL_MM, `robot moved [${d.map((c) => c.toFixed(1))}] mm, expected [${expect}] +- ${FOLLOW_TOL_MM} mm`);
-  return `follow by ${engage === 'lamp' ? 'touching the lamp' : 'command'}, eyes ${left}/${right} robot px, ${sent} hand frames, robot moved [${d.map((c) => c.toFixed(1)).join(', ')}] mm (error ${err.toFixed(1)} mm), ${file}`;
+  check(link.hand_stride === 1 && link.hand_frames_paced === 0, `hand frames paced on loopback: ${JSON.stringify(link)}`);
+  return `follow by ${engage === 'lamp' ? 'touching the lamp' : 'command'}, eyes ${left}/${right} robot px, ${sent} hand frames (none paced, send backlog at most ${link.send_backlog_max} B, rtt ${link.client_rtt_ms?.toFixed(0)} ms), robot moved [${d.map((c) => c.toFixed(1)).join(', ')}] mm (error ${err.toFixed(1)} mm), ${file}`;
 }
 
 await test('vr', () => immersive('immersive-vr', 'immersive-vr.png', 'say'));
