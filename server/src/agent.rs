@@ -512,25 +512,28 @@ async fn session(
 }
 
 /// The agent's control loop period (the arm's), missed ticks caught up.
-fn control_interval(driver: &ArmDriver) -> tokio::time::Interval {
+pub fn control_interval(driver: &ArmDriver) -> tokio::time::Interval {
     let period = Duration::from_secs_f64(driver.arm.params().control_period());
     let mut step = tokio::time::interval(period);
     step.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     step
 }
 
-/// What the agent sends on its own: a robot state at `state_hz`, link stats once a second
-/// (with the bit rate it sent).
-struct Schedule {
+/// What a robot sends on its own: a robot state at `state_hz`, link stats once a second
+/// (with the bit rate it sent). The agent's transports and the test suite's UDP robot
+/// share it.
+#[derive(Debug)]
+pub struct Schedule {
     state_period: Duration,
     next_state: Instant,
     next_stats: Instant,
-    /// Bytes sent since the last link stats.
-    sent_bytes: u64,
+    /// Bytes sent since the last link stats (the caller adds what it writes).
+    pub sent_bytes: u64,
 }
 
 impl Schedule {
-    fn new(state_hz: f64) -> Schedule {
+    /// States at `state_hz` (clamped to 1..=200), the first at once.
+    pub fn new(state_hz: f64) -> Schedule {
         let now = Instant::now();
         Schedule {
             state_period: Duration::from_secs_f64(1.0 / state_hz.clamp(1.0, 200.0)),
@@ -540,10 +543,12 @@ impl Schedule {
         }
     }
 
-    /// One control period at `now`: steps the arm and queues what is due.
-    fn tick(&mut self, now: Instant, driver: &mut ArmDriver, wire: &mut Wire) {
+    /// One control period at `now`: steps the arm and queues what is due; whether a robot
+    /// state was queued.
+    pub fn tick(&mut self, now: Instant, driver: &mut ArmDriver, wire: &mut Wire) -> bool {
         driver.step(now);
-        if now >= self.next_state {
+        let state_due = now >= self.next_state;
+        if state_due {
             self.next_state += self.state_period;
             if self.next_state < now {
                 self.next_state = now + self.state_period;
@@ -557,6 +562,7 @@ impl Schedule {
             self.sent_bytes = 0;
             let _ = wire.send(channel::STATS, Message::LinkStats(ls));
         }
+        state_due
     }
 }
 

@@ -17,14 +17,13 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
 use anyhow::Result;
+use farhand_protocol::Message;
 use farhand_protocol::message::{Instruction, MotionTarget};
 use farhand_protocol::session::Event;
-use farhand_protocol::{Message, channel};
-use farhand_server::agent::{ArmDriver, CONNECT_TIMEOUT, robot_state};
-use farhand_server::seal::{Opened, SealedPeer};
+use farhand_server::agent::{ArmDriver, CONNECT_TIMEOUT, Schedule, control_interval};
+use farhand_server::seal::Opened;
 use farhand_server::udp_client::{self, UdpLink};
-use farhand_server::wire::{Wire, sleep_until_opt};
-use tokio::net::UdpSocket;
+use farhand_server::wire::sleep_until_opt;
 use tokio::sync::watch;
 use tokio::time::Instant;
 
@@ -108,16 +107,10 @@ impl UdpRobot {
     pub async fn connect(cfg: UdpRobotConfig) -> Result<UdpRobot> {
         let link =
             udp_client::connect(cfg.server, &cfg.token, &cfg.robot_id, CONNECT_TIMEOUT).await?;
-        let UdpLink {
-            sock,
-            peer,
-            wire,
-            local,
-            ..
-        } = link;
+        let local = link.local;
         let log = Arc::new(Mutex::new(RobotLog::default()));
         let (stop, stop_rx) = watch::channel(false);
-        let task = tokio::spawn(run(cfg, sock, peer, wire, log.clone(), stop_rx));
+        let task = tokio::spawn(run(cfg, link, log.clone(), stop_rx));
         Ok(UdpRobot {
             log,
             stop,
@@ -181,21 +174,18 @@ impl Drop for UdpRobot {
 
 async fn run(
     cfg: UdpRobotConfig,
-    sock: UdpSocket,
-    mut peer: SealedPeer,
-    mut wire: Wire,
+    mut link: UdpLink,
     log: Arc<Mutex<RobotLog>>,
     mut stop: watch::Receiver<bool>,
 ) {
     let mut driver = ArmDriver::new(cfg.deadman);
-    let period = Duration::from_secs_f64(driver.arm.params().control_period());
-    let mut step = tokio::time::interval(period);
-    step.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
-    let state_period = Duration::from_secs_f64(1.0 / cfg.state_hz.clamp(1.0, 200.0));
-    let mut next_state = Instant::now();
-    let mut next_stats = Instant::now() + Duration::from_secs(1);
-    let mut buf = vec![0u8; 4096];
+    let mut step = control_interval(&driver);
+    let mut sched = Schedule::new(cfg.state_hz);
+    let mut buf = vec![0u8; udp_client::RECV_BUFFER];
     loop {
+        let UdpLink {
+            sock, peer, wire, ..
+        } = &mut link;
         let due = wire.deadline();
         tokio::select! {
             biased;
@@ -247,41 +237,21 @@ async fn run(
             _ = sleep_until_opt(due), if due.is_some() => wire.timeout(),
             _ = step.tick() => {
                 let now = Instant::now();
-                driver.step(now);
+                let state_sent = sched.tick(now, &mut driver, wire);
                 let s = driver.arm.status();
-                let send_state = {
-                    let mut l = lock(&log);
-                    if l.samples.len() < MAX_SAMPLES {
-                        l.samples.push(Sample {
-                            at: now,
-                            ee: s.ee.position,
-                            following: s.flags.following,
-                            deadman: s.flags.deadman_hold,
-                            moving: s.flags.moving,
-                        });
-                    }
-                    let due = now >= next_state;
-                    if due {
-                        l.states_sent += 1;
-                    }
-                    due
-                };
-                if send_state {
-                    next_state += state_period;
-                    if next_state < now {
-                        next_state = now + state_period;
-                    }
-                    let _ = wire.send(channel::STATE, Message::RobotState(robot_state(&driver.arm)));
+                let mut l = lock(&log);
+                if l.samples.len() < MAX_SAMPLES {
+                    l.samples.push(Sample {
+                        at: now,
+                        ee: s.ee.position,
+                        following: s.flags.following,
+                        deadman: s.flags.deadman_hold,
+                        moving: s.flags.moving,
+                    });
                 }
-                if now >= next_stats {
-                    next_stats = now + Duration::from_secs(1);
-                    let ls = wire.session().link_stats(0.0);
-                    let _ = wire.send(channel::STATS, Message::LinkStats(ls));
-                }
+                l.states_sent += u64::from(state_sent);
             }
         }
-        for b in wire.transmit() {
-            let _ = sock.send(&peer.seal(&b)).await;
-        }
+        sched.sent_bytes += link.flush().await;
     }
 }
