@@ -1,5 +1,5 @@
 //! Delay-based rate adaptation of a latest-wins sample stream: the server's motion targets
-//! to a robot, and the client's hand frames to the server.
+//! to a robot and robot states to an operator, and the client's hand frames to the server.
 //!
 //! Motion targets go one per frame with redundant copies of the previous ones (the session's
 //! live configuration): that rides out loss well, but needs about 50-80 kb/s at 60-90 Hz.
@@ -32,6 +32,12 @@
 //! The same holds for an operator's hand frames (60 Hz, about 200 bytes each, over 100 kb/s
 //! with framing) on a slow uplink: a browser's WebSocket never refuses a send, so without
 //! pacing every frame waits behind the earlier ones, in the browser and in the socket.
+//! And for the robot states the server sends an operator (30 Hz) over a narrow downlink,
+//! where TCP queues whatever the path cannot carry: measured through a 12 kb/s relay
+//! (`tests/tests/narrow_downlink.rs`), the operator saw the arm arrive 4.8 s, then 8 s,
+//! after the server did; paced, 0.13-0.58 s. The RTT there includes the page's own
+//! lateness in answering (a busy page answers 150 ms late on loopback), so that stream
+//! gets a larger budget ([`Pacer::with_queue_budget`]).
 //!
 //! Written here rather than taken from a congestion-control crate: the only knob is which
 //! trajectory samples to send (the session's frames, acks and RTT estimate stay as they are),
@@ -61,6 +67,8 @@ const PROBE_MAX: u64 = 30_000_000;
 pub struct Pacer {
     stride: u32,
     max_stride: u32,
+    /// Queueing delay tolerated before the pacer slows the stream (microseconds).
+    budget: u64,
     count: u64,
     skipped: u64,
     /// Minimum RTT of the previous and of the current window (microseconds).
@@ -88,6 +96,7 @@ impl Default for Pacer {
         Pacer {
             stride: 1,
             max_stride: MAX_STRIDE,
+            budget: QUEUE_BUDGET_US,
             count: 0,
             skipped: 0,
             min: [None, None],
@@ -112,6 +121,15 @@ impl Pacer {
         Pacer {
             max_stride: max_stride.max(1),
             ..Pacer::default()
+        }
+    }
+
+    /// The same pacer tolerating `budget_us` of queueing delay (at least 1 ms) instead of
+    /// [`QUEUE_BUDGET_US`], for a stream whose receiver can wait longer.
+    pub fn with_queue_budget(self, budget_us: u64) -> Self {
+        Pacer {
+            budget: budget_us.max(1_000),
+            ..self
         }
     }
 
@@ -173,7 +191,7 @@ impl Pacer {
         }
         self.min[1] = Some(self.min[1].map_or(rtt, |m| m.min(rtt)));
         let min = self.min.iter().flatten().min().copied().unwrap_or(rtt);
-        let budget = QUEUE_BUDGET_US.max(min / 4);
+        let budget = self.budget.max(min / 4);
         let queue = rtt.saturating_sub(min);
         // a queue that is already draining needs no further slowing
         let draining = self.last_rtt.is_some_and(|l| rtt + DRAIN_MARGIN_US < l);
@@ -253,6 +271,25 @@ mod tests {
         // and drains: after the probe wait the pacer sends every target again
         run(&mut p, t0 + 8_000_000, 40.0, |_| 4_000);
         assert_eq!(p.stride(), 1);
+    }
+
+    #[test]
+    fn a_larger_budget_tolerates_a_late_receiver_but_not_a_standing_queue() {
+        let t0 = 1_000_000_000;
+        // a receiver that answers 150 ms late from some point on: over the default
+        // budget, within a 250 ms one
+        let mut strict = Pacer::default();
+        let mut lenient = Pacer::default().with_queue_budget(250_000);
+        for p in [&mut strict, &mut lenient] {
+            run(p, t0, 3.0, |_| 5_000);
+            run(p, t0 + 3_000_000, 3.0, |_| 155_000);
+        }
+        assert!(strict.stride() > 1, "stride {}", strict.stride());
+        assert_eq!(lenient.stride(), 1);
+        assert_eq!(lenient.skipped(), 0);
+        // a queue of 400 ms is over either
+        run(&mut lenient, t0 + 6_000_000, 3.0, |_| 405_000);
+        assert!(lenient.stride() > 1, "stride {}", lenient.stride());
     }
 
     #[test]
