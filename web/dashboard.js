@@ -92,13 +92,18 @@ document.addEventListener("submit", async (ev) => {
   }
 });
 
+function stride(n) {
+  return n == null ? "" : n === 1 ? "all" : `1 in ${n} (paced)`;
+}
+
 function renderSessions() {
   $("#sessions tbody").innerHTML = sessions.map((s) =>
     `<tr><td>${s.id}</td><td>${esc(s.role)}</td><td>${esc(s.name)}</td><td>${esc(s.transport)}</td><td>${esc(s.remote)}</td>` +
     `<td>${esc(s.robot ?? "-")}</td><td>${s.controller ? "yes" : ""}</td><td>${s.queue_depth}</td>` +
     `<td>${s.rtt_ms == null ? "-" : fmt(s.rtt_ms, 1)}</td>` +
-    // The server's motion pacer thins targets to a robot whose path queues.
-    `<td>${s.motion_stride == null ? "" : s.motion_stride === 1 ? "all" : `1 in ${s.motion_stride} (paced)`}</td>` +
+    // The server's pacers thin motion targets to a robot, and robot states to an
+    // operator, whose path queues them.
+    `<td>${stride(s.motion_stride ?? s.state_stride)}</td>` +
     `<td>${fmt(s.age_s, 0)}</td></tr>`).join("");
 }
 

@@ -338,6 +338,33 @@ struct Tally {
     bytes: u64,
 }
 
+/// Most robot states skipped between two sent to an operator, plus one: at 30 Hz, at least
+/// about 4 states a second still reach an operator behind the narrowest downlink.
+pub const STATE_MAX_STRIDE: u32 = 8;
+
+/// Queueing delay of robot states to an operator before the server thins them
+/// (microseconds). Larger than the motion pacer's because the RTT an operator's session
+/// measures includes the page's own lateness in answering, which is no queue in the path and
+/// which thinning cannot shorten: the emulated headset page of the browser tests answers
+/// 150-160 ms late on this 2-core machine while it renders. A person watching the arm
+/// notices a quarter of a second; seconds (a narrow downlink unpaced) are what this stops.
+pub const STATE_QUEUE_BUDGET_US: u64 = 250_000;
+
+/// The stream the server thins when a connection's path queues it: motion targets to a
+/// robot (which interpolates between the targets it gets), robot states to an operator
+/// (latest wins: a state that waits behind older ones only shows the arm late). Measured
+/// without it through a 12 kb/s downlink that queues in TCP's buffers
+/// (`tests/tests/narrow_downlink.rs`): the operator saw the arm arrive 4.8 s, then 8.0 s, after the
+/// server did. Other streams are never thinned: reliable messages are few, and link stats
+/// go once a second.
+fn paced_channel(role: Role) -> Option<u8> {
+    match role {
+        Role::Robot => Some(channel::MOTION),
+        Role::Operator => Some(channel::STATE),
+        _ => None,
+    }
+}
+
 enum Flow {
     Continue,
     Bye(ByeReason, String),
@@ -356,7 +383,8 @@ struct Conn {
     motion_seq: u32,
     motion_ingress: std::collections::VecDeque<(u32, Instant)>,
     reported: farhand_protocol::session::Stats,
-    /// Which motion targets go to a robot when its path queues them
+    /// Which samples of the connection's paced stream ([`paced_channel`]: motion targets
+    /// to a robot, robot states to an operator) go out when its path queues them
     /// ([`farhand_protocol::pacer::Pacer`]).
     pacer: Pacer,
     /// `pacer.skipped()` already added to the metrics.
@@ -391,7 +419,7 @@ impl Conn {
         message: Message,
         ingress: Option<Instant>,
     ) -> Result<(), (ByeReason, String)> {
-        if channel == channel::MOTION {
+        if Some(channel) == paced_channel(self.role) {
             let before = self.pacer.stride();
             let send = self
                 .pacer
@@ -400,9 +428,12 @@ impl Conn {
             if stride != before {
                 let srtt_ms = self.wire.session().srtt_us().unwrap_or(0) / 1000;
                 tracing::info!(
+                    session = self.session,
                     stride,
                     srtt_ms,
-                    "motion to the robot paced {}",
+                    "{} to the {} paced {}",
+                    channel::name(channel),
+                    self.role.name(),
                     if stride > before { "down" } else { "up" }
                 );
             }
@@ -509,9 +540,12 @@ impl Conn {
         hub.metrics.session(&s, &self.reported);
         self.reported = s;
         let paced = self.pacer.skipped();
-        hub.metrics
-            .paced_targets
-            .fetch_add(paced - self.paced_reported, Relaxed);
+        let counter = if self.role == Role::Robot {
+            &hub.metrics.paced_targets
+        } else {
+            &hub.metrics.paced_states
+        };
+        counter.fetch_add(paced - self.paced_reported, Relaxed);
         self.paced_reported = paced;
         self.legs.report(hub);
     }
@@ -571,7 +605,11 @@ pub async fn run<I: PeerIo>(
         motion_seq: 0,
         motion_ingress: Default::default(),
         reported: Default::default(),
-        pacer: Pacer::default(),
+        pacer: if endpoint == Role::Robot {
+            Pacer::default()
+        } else {
+            Pacer::with_max_stride(STATE_MAX_STRIDE).with_queue_budget(STATE_QUEUE_BUDGET_US)
+        },
         paced_reported: 0,
     };
     // The hello opens the session's control channel (so a retransmitted copy is a
@@ -803,7 +841,7 @@ async fn drive<I: PeerIo>(
                 if let Some(rtt) = conn.wire.session().srtt_us() {
                     hub.set_rtt(session, Duration::from_micros(rtt));
                 }
-                hub.set_motion_stride(session, conn.pacer.stride());
+                hub.set_stride(session, conn.pacer.stride());
                 // Every peer gets the link figures once a second (for operators: the
                 // page's link quality; for all: a keepalive).
                 let stats = conn.wire.session().link_stats((conn.tally.bytes * 8) as f32);

@@ -181,8 +181,9 @@ struct SessionEntry {
     /// Set when the connection dropped; the session may be resumed until then + grace.
     detached_at: Option<Instant>,
     rtt: Option<Duration>,
-    /// A robot connection's motion pacing: every n-th target sent (1: all).
-    motion_stride: u32,
+    /// The pacing of the connection's paced stream (motion targets to a robot, robot
+    /// states to an operator): every n-th sample sent (1: all).
+    stride: u32,
 }
 
 #[derive(Debug, Default)]
@@ -247,6 +248,8 @@ pub struct SessionView {
     pub rtt_ms: Option<f64>,
     /// Robots: the motion pacer sends every n-th target (1: all of them).
     pub motion_stride: Option<u32>,
+    /// Operators: the state pacer sends every n-th robot state (1: all of them).
+    pub state_stride: Option<u32>,
 }
 
 /// What `register` hands back.
@@ -636,7 +639,7 @@ impl Hub {
                     opened: now,
                     detached_at: None,
                     rtt: None,
-                    motion_stride: 1,
+                    stride: 1,
                 },
             );
             drop(inner);
@@ -676,7 +679,7 @@ impl Hub {
                 opened: now,
                 detached_at: None,
                 rtt: None,
-                motion_stride: 1,
+                stride: 1,
             },
         );
         drop(inner);
@@ -945,10 +948,11 @@ impl Hub {
         }
     }
 
-    /// Records a robot connection's motion pacing (see [`SessionView::motion_stride`]).
-    pub fn set_motion_stride(&self, session: u64, stride: u32) {
+    /// Records a connection's pacing (see [`SessionView::motion_stride`] and
+    /// [`SessionView::state_stride`]).
+    pub fn set_stride(&self, session: u64, stride: u32) {
         if let Some(s) = self.lock().sessions.get_mut(&session) {
-            s.motion_stride = stride;
+            s.stride = stride;
         }
     }
 
@@ -1014,7 +1018,8 @@ impl Hub {
                 detached: s.detached_at.is_some(),
                 queue_depth: s.tx.as_ref().map_or(0, PeerTx::depth),
                 rtt_ms: s.rtt.map(|r| r.as_secs_f64() * 1e3),
-                motion_stride: (s.role == Role::Robot).then_some(s.motion_stride),
+                motion_stride: (s.role == Role::Robot).then_some(s.stride),
+                state_stride: (s.role == Role::Operator).then_some(s.stride),
             })
             .collect()
     }
@@ -1052,7 +1057,7 @@ impl Hub {
                 opened: Instant::now(),
                 detached_at: None,
                 rtt: None,
-                motion_stride: 1,
+                stride: 1,
             },
         );
         session

@@ -136,6 +136,8 @@ pub struct Metrics {
     /// Motion targets not sent to robots because their path was queueing them
     /// ([`farhand_protocol::pacer::Pacer`]).
     pub paced_targets: AtomicU64,
+    /// Robot states not sent to operators because their path was queueing them.
+    pub paced_states: AtomicU64,
     /// Duplicate or too-late frames and samples dropped by sessions.
     pub duplicates: AtomicU64,
     /// NACKs sent by sessions.
@@ -318,6 +320,12 @@ impl Metrics {
             "farhand_paced_motion_targets_total",
             "Motion targets not sent to robots whose path was queueing them.",
             self.paced_targets.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_paced_states_total",
+            "Robot states not sent to operators whose path was queueing them.",
+            self.paced_states.load(Relaxed),
         );
         counter(
             &mut o,

@@ -168,8 +168,10 @@ async fn claim_watch_and_state_fan_out() {
         sessions
             .iter()
             .filter(|x| x.role == "operator")
-            .all(|x| x.motion_stride.is_none())
+            .all(|x| x.motion_stride.is_none() && x.state_stride == Some(1)),
+        "loopback operators get every state: {sessions:?}"
     );
+    assert_eq!(robot.state_stride, None);
     s.shutdown().await;
 }
 
