@@ -62,6 +62,15 @@ async function settled(quietMs = 800, timeoutMs = 20000) {
 
 function check(cond, msg) { if (!cond) throw new Error(msg); }
 
+// Robot states the server's pacer held back from operators so far (`/metrics`).
+async function pacedStates() {
+  const r = await fetch(`${BASE}/metrics`);
+  if (!r.ok) throw new Error(`GET /metrics: ${r.status}`);
+  const m = (await r.text()).match(/^farhand_paced_states_total (\d+)/m);
+  if (!m) throw new Error('farhand_paced_states_total missing from /metrics');
+  return Number(m[1]);
+}
+
 const proxy = await startProxy(new URL(BASE), Number(args['proxy-port'] || 0));
 const PAGE = `http://127.0.0.1:${proxy.port}/`;
 const q = (extra = '') => `${PAGE}?token=${encodeURIComponent(TOKEN)}${extra}`;
@@ -142,6 +151,7 @@ await test('typed', async () => {
 // left index fingertip touches the status lamp, as a headset operator without a keyboard does).
 async function immersive(mode, shot, engage) {
   await reset();
+  const pacedBefore = await pacedStates();
   const { page, errors } = await connectedPage(q('&emulate=quest3'));
   // Head behind and above the robot so both eyes see it.
   await page.evaluate(() => window.farhand.emulator.position.set(0.0, 1.55, 0.9));
@@ -200,6 +210,8 @@ async function immersive(mode, shot, engage) {
   // A loopback link passes everything on: the page must not have paced its hand frames,
   // however late a busy page handled the acks (its RTT).
   const link = await page.evaluate(() => window.farhand.status().link);
+  // Nor may the server have paced the robot states it sent the page.
+  const statesPaced = (await pacedStates()) - pacedBefore;
   await page.evaluate(() => window.farhand.say('stop_follow'));
   await page.evaluate(() => window.farhand.exitXR());
   await page.close();
@@ -210,7 +222,8 @@ async function immersive(mode, shot, engage) {
   check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
   check(err <= FOLLOW_TOL_MM, `robot moved [${d.map((c) => c.toFixed(1))}] mm, expected [${expect}] +- ${FOLLOW_TOL_MM} mm`);
   check(link.hand_stride === 1 && link.hand_frames_paced === 0, `hand frames paced on loopback: ${JSON.stringify(link)}`);
-  return `follow by ${engage === 'lamp' ? 'touching the lamp' : 'command'}, eyes ${left}/${right} robot px, ${sent} hand frames (none paced, send backlog at most ${link.send_backlog_max} B, rtt ${link.client_rtt_ms?.toFixed(0)} ms), robot moved [${d.map((c) => c.toFixed(1)).join(', ')}] mm (error ${err.toFixed(1)} mm), ${file}`;
+  check(statesPaced === 0, `${statesPaced} robot states paced on loopback`);
+  return `follow by ${engage === 'lamp' ? 'touching the lamp' : 'command'}, eyes ${left}/${right} robot px, ${sent} hand frames (none paced, send backlog at most ${link.send_backlog_max} B, rtt ${link.client_rtt_ms?.toFixed(0)} ms), no robot state paced, robot moved [${d.map((c) => c.toFixed(1)).join(', ')}] mm (error ${err.toFixed(1)} mm), ${file}`;
 }
 
 await test('vr', () => immersive('immersive-vr', 'immersive-vr.png', 'say'));

@@ -22,6 +22,7 @@
 //! - [`robot`]: a robot agent over UDP with an execution log.
 //! - [`operator`]: a scripted operator over a real WebSocket.
 //! - [`http`]: a minimal HTTP/1.1 client and a `/metrics` reader.
+//! - [`throttle`]: a TCP relay with a narrow, deep downlink (a slow link to a browser).
 //! - [`rig`]: server + proxy + robot wired together for the scenarios in `tests/`.
 //! - `farhand-netns-peer` (a binary): the server or the robot as a process, for
 //!   `tests/kernel_impaired_link.rs`, which runs them in two network namespaces joined by a
@@ -39,3 +40,4 @@ pub mod proxy;
 pub mod rig;
 pub mod robot;
 pub mod server;
+pub mod throttle;

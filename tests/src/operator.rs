@@ -37,7 +37,13 @@ pub struct OperatorInbox {
     pub feedback: u64,
     /// The last claim result.
     pub claim: Option<ClaimResult>,
+    /// When each of the last [`STATE_LOG`] robot states arrived, and its end-effector
+    /// position (metres, base frame).
+    pub state_log: std::collections::VecDeque<(Instant, [f32; 3])>,
 }
+
+/// Robot states kept in [`OperatorInbox::state_log`].
+pub const STATE_LOG: usize = 4096;
 
 /// A connected operator; closes when dropped.
 #[derive(Debug)]
@@ -200,7 +206,13 @@ async fn drive(
                 let mut i = inbox.lock().unwrap_or_else(|e| e.into_inner());
                 i.frames += 1;
                 match message {
-                    Message::RobotState(_) => i.states += 1,
+                    Message::RobotState(s) => {
+                        i.states += 1;
+                        if i.state_log.len() == STATE_LOG {
+                            i.state_log.pop_front();
+                        }
+                        i.state_log.push_back((Instant::now(), s.ee.position));
+                    }
                     Message::Feedback(_) => i.feedback += 1,
                     Message::ClaimResult(r) => i.claim = Some(r),
                     _ => {}
