@@ -162,6 +162,11 @@ impl<'a> Reader<'a> {
         quat_unpack(raw)
     }
 
+    /// Whether every byte has been read (for a trailing field that earlier encoders omit).
+    pub(crate) fn is_empty(&self) -> bool {
+        self.buf.is_empty()
+    }
+
     pub(crate) fn finish(self) -> Result<(), Malformed> {
         if self.buf.is_empty() {
             Ok(())

@@ -227,7 +227,7 @@ proptest! {
             }),
             Message::LinkStats(LinkStats {
                 rtt_ms: f, loss: 0.5, wire_bps: f, fitted: counts.0, retransmitted: counts.1,
-                corrupt: counts.2,
+                corrupt: counts.2, host_delay_ms: f,
             }),
         ];
         for m in msgs {
@@ -327,4 +327,36 @@ fn quaternion_quantization_error_is_within_the_documented_bound() {
     }
     println!("worst quaternion quantization angle over the sweep: {worst:e} rad");
     assert!(worst <= QUAT_TOL_RAD, "worst angle {worst} rad");
+}
+
+#[test]
+fn link_stats_of_an_earlier_peer_decode_without_the_host_delay() {
+    let s = LinkStats {
+        rtt_ms: 12.5,
+        loss: 0.01,
+        wire_bps: 41_000.0,
+        fitted: 3,
+        retransmitted: 2,
+        corrupt: 1,
+        host_delay_ms: 150.0,
+    };
+    let mut payload = Vec::new();
+    Message::LinkStats(s).encode(&mut payload);
+    assert_eq!(payload.len(), 28);
+    assert_eq!(
+        Message::decode(Kind::LinkStats, &payload),
+        Ok(Message::LinkStats(s))
+    );
+    // the 24-byte form: no host delay measured
+    assert_eq!(
+        Message::decode(Kind::LinkStats, &payload[..24]),
+        Ok(Message::LinkStats(LinkStats {
+            host_delay_ms: 0.0,
+            ..s
+        }))
+    );
+    // anything between is malformed, and so is a non-finite delay
+    assert!(Message::decode(Kind::LinkStats, &payload[..26]).is_err());
+    payload[24..].copy_from_slice(&f32::NAN.to_le_bytes());
+    assert!(Message::decode(Kind::LinkStats, &payload).is_err());
 }

@@ -335,7 +335,8 @@ impl CalibrationResult {
 
 /// Link quality as one side measures it.
 /// Wire layout: `rtt_ms f32`, `loss f32`, `wire_bps f32`, `fitted u32`,
-/// `retransmitted u32`, `corrupt u32`.
+/// `retransmitted u32`, `corrupt u32`, `host_delay_ms f32` (absent in the 24-byte form of
+/// earlier peers: read as 0).
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct LinkStats {
     /// Smoothed round-trip time, milliseconds.
@@ -350,6 +351,13 @@ pub struct LinkStats {
     pub retransmitted: u32,
     /// Frames dropped for a bad CRC.
     pub corrupt: u32,
+    /// How late the sender itself has been handling what it receives, at most over its
+    /// last few seconds (a browser page busy rendering runs its timers and socket events
+    /// late), milliseconds; 0 when it does not measure it. Every RTT measured against the
+    /// sender includes this delay, which no queue in the path explains; the frame header
+    /// has no ack-delay field, so it travels here.
+    #[serde(default)]
+    pub host_delay_ms: f32,
 }
 
 impl LinkStats {
@@ -360,6 +368,7 @@ impl LinkStats {
         w.u32(self.fitted);
         w.u32(self.retransmitted);
         w.u32(self.corrupt);
+        w.f32(self.host_delay_ms);
     }
 
     pub(crate) fn decode(r: &mut Reader<'_>) -> Result<Self, Malformed> {
@@ -370,6 +379,7 @@ impl LinkStats {
             fitted: r.u32()?,
             retransmitted: r.u32()?,
             corrupt: r.u32()?,
+            host_delay_ms: if r.is_empty() { 0.0 } else { r.f32()? },
         })
     }
 }

@@ -867,6 +867,7 @@ impl Session {
             fitted: u32::try_from(s.fitted).unwrap_or(u32::MAX),
             retransmitted: u32::try_from(s.retransmissions).unwrap_or(u32::MAX),
             corrupt: u32::try_from(s.corrupt).unwrap_or(u32::MAX),
+            host_delay_ms: 0.0,
         }
     }
 

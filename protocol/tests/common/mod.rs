@@ -142,6 +142,7 @@ pub fn samples() -> Vec<Message> {
             fitted: 3,
             retransmitted: 2,
             corrupt: 1,
+            host_delay_ms: 120.0,
         }),
         Message::ViewerPose(ViewerPose {
             time_us: 1_700_000_123_456,
