@@ -90,6 +90,15 @@ function pump() {
   armTimer();
 }
 setInterval(pump, 100);
+// The page's own lateness: a busy page (slow rendering) runs timers and handles acks late,
+// which raises the RTT without any queue in the path; the client discounts it before it
+// takes a high RTT for a narrow uplink.
+let lagProbeAt = now();
+setInterval(() => {
+  const t = now();
+  client.set_page_lag(t, t - lagProbeAt - 100);
+  lagProbeAt = t;
+}, 100);
 // One timer at the link's next deadline (acks, retransmissions), besides the 100 ms pump.
 let timer = null;
 let timerAt = Infinity;

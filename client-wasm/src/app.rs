@@ -60,6 +60,15 @@ pub const HAND_RATE_HZ: f32 = 60.0;
 /// A socket holding back more than this many bytes of earlier sends shows a narrow uplink
 /// (a fast one passes each flush's few hundred bytes on within the event loop's next turn).
 pub const SEND_BACKLOG_NARROW: u64 = 8 * 1024;
+/// A session RTT this far above its lowest on this connection, beyond what the page's own
+/// lateness explains ([`App::set_page_lag`]), shows a queue in the path (microseconds): on
+/// a real narrow uplink the bytes wait in the network and the kernel, not in
+/// `bufferedAmount` (measured in Chromium through a 1 kB/s link: the backlog never passed
+/// 300 bytes while the RTT reached 13 s).
+pub const RTT_QUEUE_NARROW_US: u64 = 250_000;
+/// How long the page's lateness is remembered: the largest of this window counts
+/// (microseconds).
+pub const PAGE_LAG_WINDOW_US: u64 = 3_000_000;
 /// On an uplink that queues them, hand frames go at least every this many (7.5 Hz: one
 /// hand's frames and the viewer pose then need about 25 kb/s with TCP/IP framing).
 pub const HAND_MAX_STRIDE: u32 = 8;
@@ -113,6 +122,11 @@ pub struct LinkView {
     /// The largest backlog the socket has held of earlier sends on this connection, bytes
     /// (above [`SEND_BACKLOG_NARROW`], the uplink is taken as narrow).
     pub send_backlog_max: u64,
+    /// The uplink is taken as narrow on this connection (by the backlog or by the RTT):
+    /// the hand stream is paced.
+    pub uplink_narrow: bool,
+    /// The largest lateness of the page's timers over the last few seconds, ms.
+    pub page_lag_ms: f32,
 }
 
 /// The fused instruction as shown.
@@ -239,11 +253,17 @@ pub struct App {
     pacers: [Pacer; 2],
     /// Pace the hand stream (on unless a test turns it off to compare).
     pacing: bool,
-    /// The socket has held back more than [`SEND_BACKLOG_NARROW`] on this connection (the
-    /// uplink is narrower than the stream): from then on the pacers' strides apply. Until
-    /// then a high RTT is taken for what it then is, the page's own delays (slow rendering
-    /// handles acks late), not a queue this stream could shorten.
+    /// The socket has held back more than [`SEND_BACKLOG_NARROW`] on this connection, or
+    /// the RTT rose more than [`RTT_QUEUE_NARROW_US`] above its lowest beyond the page's own
+    /// lateness (the uplink is narrower than the stream): from then on the pacers' strides
+    /// apply. Until then a high RTT is taken for what it then is, the page's own delays
+    /// (slow rendering handles acks late), not a queue this stream could shorten.
     uplink_narrow: bool,
+    /// The lowest session RTT on this connection (microseconds).
+    rtt_floor_us: Option<u64>,
+    /// The page's recent lateness: (when, how late its timers ran), microseconds, over
+    /// [`PAGE_LAG_WINDOW_US`].
+    page_lag: VecDeque<(u64, u64)>,
     send_backlog_max: u64,
     last_viewer_us: Option<u64>,
     error: Option<String>,
@@ -292,6 +312,8 @@ impl App {
             pacers: hand_pacers(),
             pacing: true,
             uplink_narrow: false,
+            rtt_floor_us: None,
+            page_lag: VecDeque::new(),
             send_backlog_max: 0,
             last_viewer_us: None,
             error: None,
@@ -339,6 +361,7 @@ impl App {
                     // a new socket, perhaps over another network: no backlog seen on it yet,
                     // and the old path's RTT is no baseline for it
                     self.uplink_narrow = false;
+                    self.rtt_floor_us = None;
                     self.send_backlog_max = 0;
                     self.pacers = hand_pacers();
                 }
@@ -460,6 +483,7 @@ impl App {
         // the RTT) keeps them all.
         if self.pacing {
             self.pacers[slot].observe(now_us, self.link.srtt_us());
+            self.judge_rtt(now_us);
         }
         let stride = self.hand_stride(slot);
         let admitted =
@@ -517,6 +541,51 @@ impl App {
         }
         self.send_backlog_max = self.send_backlog_max.max(bytes);
         if bytes > SEND_BACKLOG_NARROW {
+            self.uplink_narrow = true;
+        }
+    }
+
+    /// How late the page's timers ran just now (microseconds): a page busy rendering
+    /// handles everything late, acks included, which raises the RTT without any queue in
+    /// the path.
+    pub fn set_page_lag(&mut self, now_us: u64, lag_us: u64) {
+        while self
+            .page_lag
+            .front()
+            .is_some_and(|(t, _)| now_us.saturating_sub(*t) > PAGE_LAG_WINDOW_US)
+        {
+            self.page_lag.pop_front();
+        }
+        if self.page_lag.len() >= 256 {
+            self.page_lag.pop_front();
+        }
+        self.page_lag.push_back((now_us, lag_us));
+        let lag_ms = self.page_lag_us(now_us) as f32 / 1000.0;
+        self.link.set_host_delay_ms(lag_ms);
+    }
+
+    /// The largest lateness of the page's timers over the last [`PAGE_LAG_WINDOW_US`].
+    fn page_lag_us(&self, now_us: u64) -> u64 {
+        self.page_lag
+            .iter()
+            .filter(|(t, _)| now_us.saturating_sub(*t) <= PAGE_LAG_WINDOW_US)
+            .map(|(_, l)| *l)
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// Takes the uplink for narrow when the RTT stands far above its lowest on this
+    /// connection and the page's own lateness does not explain it.
+    fn judge_rtt(&mut self, now_us: u64) {
+        let Some(rtt) = self.link.srtt_us() else {
+            return;
+        };
+        let floor = self.rtt_floor_us.map_or(rtt, |f| f.min(rtt));
+        self.rtt_floor_us = Some(floor);
+        let unexplained = rtt
+            .saturating_sub(floor)
+            .saturating_sub(self.page_lag_us(now_us));
+        if unexplained > RTT_QUEUE_NARROW_US {
             self.uplink_narrow = true;
         }
     }
@@ -756,6 +825,8 @@ impl App {
                 hand_stride: self.hand_stride(1),
                 hand_frames_paced: self.hand_frames_paced,
                 send_backlog_max: self.send_backlog_max,
+                uplink_narrow: self.uplink_narrow,
+                page_lag_ms: self.page_lag_us(self.last_tick.unwrap_or(0)) as f32 / 1000.0,
             },
             heard: self.heard.clone(),
             gesture: self.gesture.clone(),
@@ -986,22 +1057,57 @@ mod tests {
     /// send), 10 ms each way; returns, for the hand frames the server received in the last
     /// half of the run, their age on arrival (ms) and how many arrived.
     fn through_a_slow_uplink(pacing: bool, rate_bps: f64, secs: u64) -> (Vec<f64>, usize) {
-        let (ages, n, _) = through_a_link(pacing, rate_bps, secs, 16_667, |_| 10_000, false);
+        let (ages, n, _) = through_a_link(&Run::new(pacing, rate_bps, secs));
         (ages, n)
     }
 
-    /// [`through_a_slow_uplink`] with hand frames every `hand_period_us` and the server's
-    /// datagrams reaching the client `down_delay_us(t)` after they leave (a page busy
-    /// rendering handles them late); also returns the client. The socket's send buffer in
-    /// the kernel holds 16 KB: bytes queued beyond it are the page's `bufferedAmount`.
-    fn through_a_link(
+    /// One run of [`through_a_link`].
+    struct Run {
         pacing: bool,
         rate_bps: f64,
         secs: u64,
+        /// Hand frames every this many microseconds.
         hand_period_us: u64,
-        down_delay_us: impl Fn(u64) -> u64,
+        /// The server's datagrams reach the client this long after they leave (a page
+        /// busy rendering handles them late).
+        down_delay_us: fn(u64) -> u64,
+        /// The page then reports its timers that late (less the path's 10 ms).
+        lag_reported: bool,
+        /// The socket has held bytes back before the run.
         narrow: bool,
-    ) -> (Vec<f64>, usize, App) {
+        /// Bytes the kernel takes from the socket before the rest shows in
+        /// `bufferedAmount` (`usize::MAX`: the queue is all in the network).
+        kernel_buffer: usize,
+    }
+
+    impl Run {
+        /// Hand frames at 60 Hz, 10 ms each way, a 16 KB send buffer in the kernel.
+        fn new(pacing: bool, rate_bps: f64, secs: u64) -> Run {
+            Run {
+                pacing,
+                rate_bps,
+                secs,
+                hand_period_us: 16_667,
+                down_delay_us: |_| 10_000,
+                lag_reported: false,
+                narrow: false,
+                kernel_buffer: 16 * 1024,
+            }
+        }
+    }
+
+    /// [`through_a_slow_uplink`] as `run` says; also returns the client.
+    fn through_a_link(run: &Run) -> (Vec<f64>, usize, App) {
+        let &Run {
+            pacing,
+            rate_bps,
+            secs,
+            hand_period_us,
+            down_delay_us,
+            lag_reported,
+            narrow,
+            kernel_buffer,
+        } = run;
         let state = |t: u64| RobotState {
             time_us: t,
             joints: vec![0.0; 6],
@@ -1049,7 +1155,10 @@ mod tests {
                 .filter(|(leaves, _, _)| *leaves > t)
                 .map(|(_, _, b)| b.len() + 66)
                 .sum();
-            app.set_send_backlog(queued.saturating_sub(16 * 1024) as u64);
+            app.set_send_backlog(queued.saturating_sub(kernel_buffer) as u64);
+            if lag_reported && t.is_multiple_of(100_000) {
+                app.set_page_lag(t, down_delay_us(t).saturating_sub(10_000));
+            }
             while up.front().is_some_and(|(_, at, _)| *at <= t) {
                 let (_, _, b) = up.pop_front().unwrap();
                 srv.handle_input(Time(t), &b);
@@ -1124,22 +1233,67 @@ mod tests {
     #[test]
     fn a_slow_page_on_a_fast_link_is_not_paced() {
         // A page rendering slowly handles the server's acks late: its RTT rises from 20 ms
-        // to 300 ms after 3 s, but its socket never holds bytes back, so nothing is paced,
-        // at 60 Hz nor at 6 Hz.
+        // to 300 ms after 3 s, but its socket never holds bytes back and its timers run as
+        // late as the acks are handled, so nothing is paced, at 60 Hz nor at 6 Hz.
         for (period, frames) in [(16_667, 1200), (166_667, 120)] {
-            let (_, _, app) = through_a_link(
-                true,
-                1e6,
-                20,
-                period,
-                |t| if t < 3_000_000 { 10_000 } else { 290_000 },
-                false,
-            );
+            let (_, _, app) = through_a_link(&Run {
+                hand_period_us: period,
+                down_delay_us: |t| if t < 3_000_000 { 10_000 } else { 290_000 },
+                lag_reported: true,
+                ..Run::new(true, 1e6, 20)
+            });
             let st = app.status();
             assert_eq!(st.link.hand_stride, 1, "{:?}", st.link);
             assert_eq!(st.link.hand_frames_paced, 0, "{:?}", st.link);
+            assert!(!st.link.uplink_narrow, "{:?}", st.link);
+            assert!(st.link.page_lag_ms >= 270.0, "{:?}", st.link);
             assert_eq!(st.hand_frames_sent, frames);
         }
+        // Without its lateness the RTT alone would have been taken for a queue.
+        let (_, _, app) = through_a_link(&Run {
+            down_delay_us: |t| if t < 3_000_000 { 10_000 } else { 290_000 },
+            ..Run::new(true, 1e6, 20)
+        });
+        assert!(app.status().link.uplink_narrow);
+    }
+
+    #[test]
+    fn a_queue_in_the_network_is_found_by_the_rtt() {
+        // The bytes wait in the network and the kernel, never in `bufferedAmount` (as
+        // measured in Chromium behind a narrow link): the RTT beyond the page's lateness
+        // arms the pacer.
+        let pct = |a: &[f64], q: f64| a[((a.len() - 1) as f64 * q) as usize];
+        let deep = |pacing| Run {
+            kernel_buffer: usize::MAX,
+            lag_reported: true,
+            ..Run::new(pacing, 45e3, 30)
+        };
+        let (plain, _, _) = through_a_link(&deep(false));
+        let (paced, n, app) = through_a_link(&deep(true));
+        let st = app.status();
+        eprintln!(
+            "45 kb/s, queue in the network: unpaced p50 {:.0} ms; paced {n} frames, p50 {:.0} p95 {:.0} ms, {:?}",
+            pct(&plain, 0.5),
+            pct(&paced, 0.5),
+            pct(&paced, 0.95),
+            st.link
+        );
+        assert!(
+            pct(&plain, 0.5) > 5_000.0,
+            "unpaced p50 {}",
+            pct(&plain, 0.5)
+        );
+        assert!(
+            st.link.uplink_narrow && st.link.send_backlog_max == 0,
+            "{:?}",
+            st.link
+        );
+        assert!(
+            pct(&paced, 0.95) < 500.0,
+            "paced p95 {} ms",
+            pct(&paced, 0.95)
+        );
+        assert!(n >= 100, "{n} frames");
     }
 
     #[test]
@@ -1148,16 +1302,12 @@ mod tests {
         // rising to 300 ms: the pacer stretches the frame interval, and a page making frames
         // slower than the stretched rate still sends every one (counting frames would
         // send every n-th of them).
-        let (_, n, app) = through_a_link(
-            true,
-            1e6,
-            20,
-            166_667,
-            |t| {
-                if t < 3_000_000 { 10_000 } else { 290_000 }
-            },
-            true,
-        );
+        let (_, n, app) = through_a_link(&Run {
+            hand_period_us: 166_667,
+            down_delay_us: |t| if t < 3_000_000 { 10_000 } else { 290_000 },
+            narrow: true,
+            ..Run::new(true, 1e6, 20)
+        });
         let st = app.status();
         assert!(
             st.link.hand_stride > 1,
@@ -1446,6 +1596,7 @@ mod tests {
             fitted: 4,
             retransmitted: 2,
             corrupt: 1,
+            host_delay_ms: 0.0,
         };
         serve(
             &mut app,

@@ -204,6 +204,8 @@ pub struct Link {
     session: Option<Session>,
     report_at: u64,
     report_bytes: u64,
+    /// The page's own lateness the link reports ([`LinkStats::host_delay_ms`]), ms.
+    host_delay_ms: f32,
     out: VecDeque<Vec<u8>>,
     pending: VecDeque<(u8, Message)>,
     events: VecDeque<LinkEvent>,
@@ -240,6 +242,7 @@ impl Link {
             session: None,
             report_at: 0,
             report_bytes: 0,
+            host_delay_ms: 0.0,
             out: VecDeque::new(),
             pending: VecDeque::new(),
             events: VecDeque::new(),
@@ -507,6 +510,12 @@ impl Link {
         self.control(now_us, channel::CONTROL, claim);
     }
 
+    /// How late the page has been handling what it receives, at most over its last few
+    /// seconds (ms): reported to the server with the link figures, whose RTT includes it.
+    pub fn set_host_delay_ms(&mut self, ms: f32) {
+        self.host_delay_ms = if ms.is_finite() { ms.max(0.0) } else { 0.0 };
+    }
+
     /// The link report: the session's figures, with the bytes sent since the last report
     /// as the wire rate.
     fn report(&mut self, now_us: u64) {
@@ -515,7 +524,10 @@ impl Link {
         };
         let elapsed = now_us.saturating_sub(self.report_at).max(1);
         let wire_bps = (self.report_bytes as f64 * 8.0 * 1e6 / elapsed as f64) as f32;
-        let stats = s.link_stats(wire_bps);
+        let stats = LinkStats {
+            host_delay_ms: self.host_delay_ms,
+            ..s.link_stats(wire_bps)
+        };
         self.report_at = now_us;
         self.report_bytes = 0;
         self.status.wire_bps = Some(wire_bps);
@@ -1282,6 +1294,7 @@ mod tests {
             fitted: 3,
             retransmitted: 1,
             corrupt: 0,
+            host_delay_ms: 0.0,
         };
         srv.send(
             now + 10_000,

@@ -158,6 +158,12 @@ impl Client {
         self.app.set_send_backlog(bytes.max(0.0) as u64);
     }
 
+    /// How late the page's timers ran (ms past when they were due): its own lateness,
+    /// which the link's RTT includes.
+    pub fn set_page_lag(&mut self, now_ms: f64, lag_ms: f64) {
+        self.app.set_page_lag(us(now_ms), us(lag_ms.max(0.0)));
+    }
+
     /// The next frame to send, if any.
     pub fn poll_transmit(&mut self) -> Option<Vec<u8>> {
         self.app.link().poll_transmit()
