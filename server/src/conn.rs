@@ -346,8 +346,11 @@ pub const STATE_MAX_STRIDE: u32 = 8;
 /// (microseconds). Larger than the motion pacer's because the RTT an operator's session
 /// measures includes the page's own lateness in answering, which is no queue in the path and
 /// which thinning cannot shorten: the emulated headset page of the browser tests answers
-/// 150-160 ms late on this 2-core machine while it renders. A person watching the arm
-/// notices a quarter of a second; seconds (a narrow downlink unpaced) are what this stops.
+/// 150-160 ms late on this 2-core machine while it renders, and up to 0.8 s with the machine
+/// loaded. The page reports that lateness (`LinkStats::host_delay_ms`, the largest over 3 s)
+/// and the pacer takes it off the RTT; the budget covers what that estimate misses. A person
+/// watching the arm notices a quarter of a second; seconds (a narrow downlink unpaced) are
+/// what this stops.
 pub const STATE_QUEUE_BUDGET_US: u64 = 250_000;
 
 /// The stream the server thins when a connection's path queues it: motion targets to a
@@ -389,6 +392,10 @@ struct Conn {
     pacer: Pacer,
     /// `pacer.skipped()` already added to the metrics.
     paced_reported: u64,
+    /// How late the peer says it handles what it receives
+    /// ([`farhand_protocol::message::LinkStats::host_delay_ms`]; a busy browser page),
+    /// microseconds: the pacer takes it off the RTT, as no queue in the path explains it.
+    peer_host_delay_us: u64,
     /// When the peer was first seen to have acknowledged every control message, the
     /// welcome among them (see [`restarted_peer`]).
     welcome_acked_at: Option<Instant>,
@@ -421,9 +428,12 @@ impl Conn {
     ) -> Result<(), (ByeReason, String)> {
         if Some(channel) == paced_channel(self.role) {
             let before = self.pacer.stride();
-            let send = self
-                .pacer
-                .admit(self.wire.now().0, self.wire.session().srtt_us());
+            let rtt = self
+                .wire
+                .session()
+                .srtt_us()
+                .map(|r| r.saturating_sub(self.peer_host_delay_us));
+            let send = self.pacer.admit(self.wire.now().0, rtt);
             let stride = self.pacer.stride();
             if stride != before {
                 let srtt_ms = self.wire.session().srtt_us().unwrap_or(0) / 1000;
@@ -611,6 +621,7 @@ pub async fn run<I: PeerIo>(
             Pacer::with_max_stride(STATE_MAX_STRIDE).with_queue_budget(STATE_QUEUE_BUDGET_US)
         },
         paced_reported: 0,
+        peer_host_delay_us: 0,
     };
     // The hello opens the session's control channel (so a retransmitted copy is a
     // duplicate); it was handled above.
@@ -923,6 +934,18 @@ pub fn opens_a_session(f: &Frame) -> bool {
 /// How long after the welcome was acknowledged a hello means the peer restarted.
 pub const RESTART_AFTER: Duration = Duration::from_secs(1);
 
+/// Most host delay a peer's report is taken for (microseconds).
+pub const MAX_HOST_DELAY_US: u64 = 10_000_000;
+
+/// A peer's reported host delay (ms) in microseconds, within 0..=[`MAX_HOST_DELAY_US`].
+fn host_delay_us(ms: f32) -> u64 {
+    if ms.is_finite() && ms > 0.0 {
+        ((f64::from(ms) * 1000.0) as u64).min(MAX_HOST_DELAY_US)
+    } else {
+        0
+    }
+}
+
 /// Handles what the session delivered.
 fn on_events(
     hub: &Arc<Hub>,
@@ -942,6 +965,9 @@ fn on_events(
                 seq,
                 message,
             } => {
+                if let Message::LinkStats(s) = &message {
+                    conn.peer_host_delay_us = host_delay_us(s.host_delay_ms);
+                }
                 let measured = conn.wire.session().srtt_us().is_some();
                 on_message(
                     hub,
@@ -1252,4 +1278,19 @@ fn speech(hub: &Hub, session: u64, o: &mut OperatorState, s: &SpeechText) {
             },
         },
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_reported_host_delay_is_bounded() {
+        assert_eq!(host_delay_us(150.0), 150_000);
+        assert_eq!(host_delay_us(0.0), 0);
+        assert_eq!(host_delay_us(-5.0), 0);
+        assert_eq!(host_delay_us(f32::NAN), 0);
+        assert_eq!(host_delay_us(f32::INFINITY), 0);
+        assert_eq!(host_delay_us(1e9), MAX_HOST_DELAY_US);
+    }
 }
