@@ -1,7 +1,7 @@
 // Browser end-to-end tests of the operator page against a running `farhand serve`.
 //
 //   node run-tests.mjs --base http://127.0.0.1:PORT --token TOKEN [--tls-port PORT]
-//     [--only desktop,typed,vr,ar,reconnect,calibration,game,dashboard,https]
+//     [--only desktop,typed,vr,ar,narrow,reconnect,calibration,game,dashboard,https]
 //
 // The page is loaded through a small TCP proxy (proxy.mjs) so a test can drop the client's
 // sockets the way a flaky link or a restarting server would. Robot state is read from the
@@ -228,6 +228,58 @@ async function immersive(mode, shot, engage) {
 
 await test('vr', () => immersive('immersive-vr', 'immersive-vr.png', 'say'));
 await test('ar', () => immersive('immersive-ar', 'immersive-ar.png', 'lamp'));
+
+// A narrow link in front of the page (the proxy's token buckets; the rest waits in the
+// kernel's socket buffers, as in a deep bottleneck, never in the page's bufferedAmount):
+// about half of what the desktop hand's frames (one per rendered frame: about 17 a second
+// in this headless browser, 3.6 kB/s) and the robot's 30 Hz states (2.4 kB/s) need, as the
+// paper's 45 kb/s is for a headset's 60 Hz hand frames. The page paces its hand frames, the
+// server its robot states, and the robot still ends where the hand ended, soon after.
+const NARROW_UP = 2000; // bytes/s, page to server (16 kb/s)
+const NARROW_DOWN = 1500; // bytes/s, server to page (12 kb/s)
+const NARROW_LAG_MS = 3000; // the robot where the hand stopped, at most this long after
+await test('narrow', async () => {
+  await reset();
+  const pacedBefore = await pacedStates();
+  const { page, errors } = await connectedPage(q());
+  const tip = (p) => page.evaluate(([x, y, z]) => window.farhand.client.place_fingertip(x, y, z), p);
+  await tip([0.0, 1.2, -0.4]);
+  await page.evaluate(() => window.farhand.say('follow'));
+  await until('follow mode', async () => (await robot()).status === 'following', 10000);
+  const start = await settled(600);
+  proxy.setRates({ up: NARROW_UP, down: NARROW_DOWN });
+  const t0 = Date.now();
+  const bytes0 = proxy.bytes();
+  const sent0 = await page.evaluate(() => window.farhand.status().hand_frames_sent);
+  // 10 s of the hand wandering around where it was, then it stops 10 cm right and 5 cm up.
+  for (let i = 0; Date.now() - t0 < 10000; i++) {
+    await tip([0.04 * Math.sin(i / 6), 1.2 + 0.03 * Math.sin(i / 9), -0.4]);
+    await sleep(30);
+  }
+  await tip([0.1, 1.25, -0.4]);
+  const tLast = Date.now();
+  const sent = (await page.evaluate(() => window.farhand.status().hand_frames_sent)) - sent0;
+  const expect = [start[0], start[1] - 100, start[2] + 50];
+  const arrived = await until('the robot where the hand stopped', async () => {
+    const r = (await robot()).ee_mm;
+    return Math.hypot(r[0] - expect[0], r[1] - expect[1], r[2] - expect[2]) <= 3 ? Date.now() : null;
+  }, 30000, 20).catch(async (e) => {
+    throw new Error(`${e.message}; robot ${JSON.stringify((await robot()).ee_mm)}, expected ${expect}; page ${JSON.stringify(await page.evaluate(() => window.farhand.status().link))}`);
+  });
+  const link = await page.evaluate(() => window.farhand.status().link);
+  const statesPaced = (await pacedStates()) - pacedBefore;
+  const bytes1 = proxy.bytes();
+  const secs = (Date.now() - t0) / 1000;
+  proxy.setRates({});
+  await page.evaluate(() => window.farhand.say('stop_follow'));
+  await page.close();
+  const lag = arrived - tLast;
+  check(errors.length === 0, `console errors: ${JSON.stringify(errors)}`);
+  // Unthrottled the robot arrives about 0.7 s after the hand stops (its speed limits and
+  // the filter); with neither pacer, 9 s (measured).
+  check(lag <= NARROW_LAG_MS, `the robot arrived ${lag} ms after the hand stopped (at most ${NARROW_LAG_MS}); page ${JSON.stringify(link)}`);
+  return `uplink ${NARROW_UP} B/s (carried ${((bytes1.up - bytes0.up) / secs).toFixed(0)}), downlink ${NARROW_DOWN} B/s (carried ${((bytes1.down - bytes0.down) / secs).toFixed(0)}): ${sent} hand frames sent, ${link.hand_frames_paced} paced (narrow ${link.uplink_narrow}, stride ${link.hand_stride}, send backlog at most ${link.send_backlog_max} B, rtt ${link.client_rtt_ms?.toFixed(0)} ms, page lag ${link.page_lag_ms?.toFixed(0)} ms), ${statesPaced} robot states paced; the robot arrived ${lag} ms after the hand stopped`;
+});
 
 await test('reconnect', async () => {
   const { page, errors } = await connectedPage(q());

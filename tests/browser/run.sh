@@ -3,7 +3,7 @@
 # `farhand serve` on a free port with a fixed token (and a second one serving HTTPS with a
 # certificate from `farhand cert`), runs run-tests.mjs in headless Chromium, stops them.
 # Everything is bounded in time. Screenshots land in artifacts/.
-# Usage: tests/browser/run.sh [--only desktop,typed,vr,ar,reconnect,calibration,game,dashboard,https]
+# Usage: tests/browser/run.sh [--only desktop,typed,vr,ar,narrow,reconnect,calibration,game,dashboard,https]
 set -euo pipefail
 HERE=$(cd "$(dirname "$0")" && pwd)
 ROOT=$(cd "$HERE/../.." && pwd)
