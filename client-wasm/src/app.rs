@@ -482,7 +482,10 @@ impl App {
         // so a page that makes few frames (slow rendering, whose own delays also show in
         // the RTT) keeps them all.
         if self.pacing {
-            self.pacers[slot].observe(now_us, self.link.srtt_us());
+            // The page's own lateness is no queue the stream could shorten.
+            let lag = self.page_lag_us(now_us);
+            let rtt = self.link.srtt_us().map(|r| r.saturating_sub(lag));
+            self.pacers[slot].observe(now_us, rtt);
             self.judge_rtt(now_us);
         }
         let stride = self.hand_stride(slot);
@@ -1249,6 +1252,17 @@ mod tests {
             assert!(st.link.page_lag_ms >= 270.0, "{:?}", st.link);
             assert_eq!(st.hand_frames_sent, frames);
         }
+        // Nor once the uplink has been seen narrow: the pacer judges the RTT less the
+        // page's lateness.
+        let (_, _, app) = through_a_link(&Run {
+            down_delay_us: |t| if t < 3_000_000 { 10_000 } else { 290_000 },
+            lag_reported: true,
+            narrow: true,
+            ..Run::new(true, 1e6, 20)
+        });
+        let st = app.status();
+        assert_eq!(st.link.hand_stride, 1, "{:?}", st.link);
+        assert_eq!(st.link.hand_frames_paced, 0, "{:?}", st.link);
         // Without its lateness the RTT alone would have been taken for a queue.
         let (_, _, app) = through_a_link(&Run {
             down_delay_us: |t| if t < 3_000_000 { 10_000 } else { 290_000 },
