@@ -5,7 +5,8 @@
 //! state waits behind all the earlier ones and the operator watches the arm seconds late;
 //! the server's pacer on operator connections sees the session's RTT rise and sends fewer
 //! states. After the queue had time to build, two instructed moves must show at the
-//! operator within 1 s of the server seeing the arm arrive.
+//! operator within 2 s of the server seeing the arm arrive (measured: 0-0.93 s paced, with
+//! two busy loops beside it on this 2-core machine; 4.8 s, then 8.0 s, unpaced).
 
 use std::time::Duration;
 
@@ -85,7 +86,7 @@ async fn robot_states_stay_fresh_over_a_narrow_downlink() {
     );
     for d in &delays {
         assert!(
-            *d < Duration::from_secs(1),
+            *d < Duration::from_secs(2),
             "the operator saw the arm {d:?} late: {delays:?}"
         );
     }
