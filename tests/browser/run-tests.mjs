@@ -387,18 +387,31 @@ await test('game', async () => {
   const file = new URL('./fixtures/throws.jsonl', import.meta.url).pathname;
   const throws = fs.readFileSync(file, 'utf8').split(/^# throw.*$/m).map((t) => t.trim()).filter((t) => t);
   check(throws.length === 3, `${throws.length} throws in ${file}`);
+  // A player holds the throw until the robot has answered: each recording (2.55 s, the
+  // fist from its start) goes on with its last frame for up to 1.5 s more, until the round
+  // is over. Without the hold a
+  // slowly rendering page armed the third round so late (its fist held to the end) that
+  // the recording ended before the rock counted (CI, 12 frames a second).
+  const held = (text) => {
+    const lines = text.split('\n').filter((l) => l.trim() && !l.startsWith('#'));
+    const last = JSON.parse(lines.at(-1));
+    for (let i = 1; i <= 30; i++) lines.push(JSON.stringify({ ...last, time_us: last.time_us + 50000 * i }));
+    return lines.join('\n');
+  };
   const { page, errors } = await connectedPage(q());
   await page.click('#game-toggle');
   await until('the game to be on', () => page.evaluate(() => /make a fist/.test(document.getElementById('game').textContent)), 5000);
   const game = async () => (await fetch(`${BASE}/api/robots/${ROBOT}/game`)).json();
   for (const [k, text] of throws.entries()) {
-    await page.evaluate((t) => window.farhand.client.replay(performance.now(), t), text);
+    await page.evaluate((t) => window.farhand.client.replay(performance.now(), t), held(text));
     try {
       await until(`round ${k + 1} over`, async () => ((await game()).rounds.length > k ? true : null), 15000);
     } catch (e) {
       const s = await page.evaluate(() => { const s = window.farhand.status(); return { sent: s.hand_frames_sent, stride: s.link.hand_stride, paced: s.link.hand_frames_paced, rtt_ms: s.link.client_rtt_ms }; });
       throw new Error(`${e.message}; page: ${JSON.stringify(s)}, game: ${JSON.stringify(await game())}`);
     }
+    // The robot has answered: the hand drops (the hold stops).
+    await page.evaluate(() => window.farhand.client.stop_replay());
     // The game's cooldown between rounds, without a hand.
     await sleep(1300);
   }
