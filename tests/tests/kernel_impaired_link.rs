@@ -290,6 +290,12 @@ fn instructions_execute_exactly_once_over_a_kernel_impaired_link() {
         std::thread::sleep(Duration::from_millis(200));
     }
     let end = ee(&robot.ask("settled"));
+    // The peers keep sending (states, stats) while the counters are read: the kernel's
+    // count of rewrites is read before and after the peers' counts, which must lie between.
+    let rewritten_before = (
+        Net::counter(&net.robot_ns, "corrupted"),
+        Net::counter(&net.server_ns, "corrupted"),
+    );
     let log = robot.ask("log");
     let metrics = server.ask("metrics");
     let (lost_r, corrupt_r, dup_s) = (
@@ -334,20 +340,23 @@ fn instructions_execute_exactly_once_over_a_kernel_impaired_link() {
         );
     }
     // The kernel did impair both directions, and every rewritten datagram that reached a
-    // peer was caught there (a rewrite finds the byte already 0x5a once in 256: one allowed).
+    // peer was caught there (a rewrite finds the byte already 0x5a once in 256: one allowed;
+    // rewrites between the two readings of the kernel's counter may or may not be counted).
     assert!(
         lost_r + lost_s > 0 && dup_s + dup_r > 0,
         "impairment inactive"
     );
     assert!(corrupt_r > 0 && corrupt_s > 0, "no datagram was rewritten");
     assert!(
-        bad <= corrupt_r && bad + 1 >= corrupt_r,
-        "robot: {bad} of {corrupt_r}"
+        bad <= corrupt_r && bad + 1 >= rewritten_before.0,
+        "robot: {bad} of {} to {corrupt_r}",
+        rewritten_before.0
     );
     let crc = crc as u64;
     assert!(
-        crc <= corrupt_s && crc + 1 >= corrupt_s,
-        "server: {crc} of {corrupt_s}"
+        crc <= corrupt_s && crc + 1 >= rewritten_before.1,
+        "server: {crc} of {} to {corrupt_s}",
+        rewritten_before.1
     );
 
     // The semicircle (r = 100 mm in 3 s) from 60 Hz hand frames, through the same loss,
