@@ -331,15 +331,14 @@ fn quaternion_quantization_error_is_within_the_documented_bound() {
 
 #[test]
 fn link_stats_of_an_earlier_peer_decode_without_the_host_delay() {
-    let s = LinkStats {
-        rtt_ms: 12.5,
-        loss: 0.01,
-        wire_bps: 41_000.0,
-        fitted: 3,
-        retransmitted: 2,
-        corrupt: 1,
-        host_delay_ms: 150.0,
-    };
+    let s = sample_frames()
+        .into_iter()
+        .find_map(|f| match f.message {
+            Message::LinkStats(s) => Some(s),
+            _ => None,
+        })
+        .expect("a link stats sample");
+    assert!(s.host_delay_ms > 0.0);
     let mut payload = Vec::new();
     Message::LinkStats(s).encode(&mut payload);
     assert_eq!(payload.len(), 28);
