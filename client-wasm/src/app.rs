@@ -486,7 +486,7 @@ impl App {
             let lag = self.page_lag_us(now_us);
             let rtt = self.link.srtt_us().map(|r| r.saturating_sub(lag));
             self.pacers[slot].observe(now_us, rtt);
-            self.judge_rtt(now_us);
+            self.judge_rtt(lag);
         }
         let stride = self.hand_stride(slot);
         let admitted =
@@ -578,16 +578,14 @@ impl App {
     }
 
     /// Takes the uplink for narrow when the RTT stands far above its lowest on this
-    /// connection and the page's own lateness does not explain it.
-    fn judge_rtt(&mut self, now_us: u64) {
+    /// connection and the page's own lateness (`lag_us`) does not explain it.
+    fn judge_rtt(&mut self, lag_us: u64) {
         let Some(rtt) = self.link.srtt_us() else {
             return;
         };
         let floor = self.rtt_floor_us.map_or(rtt, |f| f.min(rtt));
         self.rtt_floor_us = Some(floor);
-        let unexplained = rtt
-            .saturating_sub(floor)
-            .saturating_sub(self.page_lag_us(now_us));
+        let unexplained = rtt.saturating_sub(floor).saturating_sub(lag_us);
         if unexplained > RTT_QUEUE_NARROW_US {
             self.uplink_narrow = true;
         }
