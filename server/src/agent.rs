@@ -78,6 +78,8 @@ pub struct AgentConfig {
     pub state_hz: f64,
     /// Reconnect after a lost connection (else return).
     pub reconnect: bool,
+    /// How a `udp://` link is sealed ([`crate::seal`]; unused over WebSocket).
+    pub udp_seal: crate::seal::SealMode,
 }
 
 /// Converts a wire instruction (with units) into arm commands (SI, base frame).
@@ -604,14 +606,21 @@ async fn udp_session(
     shutdown: &mut watch::Receiver<bool>,
 ) -> Result<()> {
     let server = udp_client::resolve(&cfg.url).await?;
-    let mut link = udp_client::connect(server, &cfg.token, &cfg.robot_id, CONNECT_TIMEOUT)
-        .await
-        .with_context(|| format!("cannot connect to {}", cfg.url))?;
+    let mut link = udp_client::connect(
+        server,
+        &cfg.token,
+        cfg.udp_seal,
+        &cfg.robot_id,
+        CONNECT_TIMEOUT,
+    )
+    .await
+    .with_context(|| format!("cannot connect to {}", cfg.url))?;
     tracing::info!(
         robot = %cfg.robot_id,
         session = link.welcome.session_id,
         %server,
         local = %link.local,
+        seal = %link.peer.mode(),
         "robot connected over sealed UDP"
     );
     let mut step = control_interval(driver);
@@ -629,7 +638,7 @@ async fn udp_session(
                     Ok(n) => match link.peer.open(&buf[..n]) {
                         Opened::Authentic(f) => {
                             heard = now;
-                            link.wire.input(f);
+                            link.wire.input(&f);
                         }
                         // Line noise: the session counts it (and NACKs what it claims to be).
                         Opened::Noise(f) => link.wire.input(f),

@@ -65,6 +65,8 @@ pub struct ServerConfig {
     pub resume_grace_ms: u64,
     /// The head-motion test on XR operators' hands.
     pub head_motion: HeadMotionMode,
+    /// Which sealed UDP robots are accepted.
+    pub udp_seal: UdpSealPolicy,
     /// PEM certificate chain to serve HTTPS and `wss://` with (with [`Self::tls_key`]);
     /// none: plain HTTP.
     pub tls_cert: Option<PathBuf>,
@@ -96,6 +98,18 @@ impl HeadMotionMode {
             HeadMotionMode::Off => None,
         }
     }
+}
+
+/// Which sealed UDP robots a server accepts (`any` or `encrypted` in the file and on the
+/// command line; [`crate::seal`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum UdpSealPolicy {
+    /// Authenticated or encrypted, as each robot chooses.
+    #[default]
+    Any,
+    /// Encrypted only: an authenticated-only robot is refused with a bye saying so.
+    Encrypted,
 }
 
 /// The workspace's `web/` directory as seen at build time.
@@ -133,6 +147,7 @@ impl Default for ServerConfig {
             idle_timeout_ms: 15_000,
             resume_grace_ms: 15_000,
             head_motion: HeadMotionMode::Short,
+            udp_seal: UdpSealPolicy::Any,
             tls_cert: None,
             tls_key: None,
         }
@@ -350,6 +365,15 @@ mod tests {
             let e = ServerConfig::from_toml(one).unwrap().check().unwrap_err();
             assert!(e.to_string().contains("give both"), "{one}: {e}");
         }
+    }
+
+    #[test]
+    fn udp_seal_policies() {
+        assert_eq!(ServerConfig::default().udp_seal, UdpSealPolicy::Any);
+        let c = ServerConfig::from_toml("udp_seal = \"encrypted\"").unwrap();
+        assert_eq!(c.udp_seal, UdpSealPolicy::Encrypted);
+        let bad = ServerConfig::from_toml("udp_seal = \"plain\"").unwrap_err();
+        assert!(bad.to_string().contains("udp_seal"), "{bad}");
     }
 
     #[test]

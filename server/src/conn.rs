@@ -64,7 +64,8 @@ pub trait PeerIo: Send {
     fn send(&mut self, bytes: Vec<u8>) -> impl Future<Output = Result<(), ()>> + Send;
     /// Closes the transport (after a bye).
     fn close(&mut self) -> impl Future<Output = ()> + Send;
-    /// `websocket` or `udp`.
+    /// `websocket`, or `udp (authenticated)` / `udp (encrypted)` (its seal): shown to
+    /// dashboards; a name starting with `udp` is a datagram transport.
     fn transport(&self) -> &'static str;
 }
 
@@ -607,7 +608,7 @@ pub async fn run<I: PeerIo>(
     let mut conn = Conn {
         session,
         role: endpoint,
-        lossy: io.transport() == "udp",
+        lossy: io.transport().starts_with("udp"),
         welcome_acked_at: None,
         wire: Wire::new(hub.epoch),
         legs: Legs::new(&hub, leg, session),
@@ -658,8 +659,8 @@ pub async fn run<I: PeerIo>(
         // same address and port (a restarted robot), which would take this session's bye
         // for one of its own: it goes without one, and the address is free for the next
         // hello.
-        let silent_udp =
-            matches!(reason, ByeReason::Timeout | ByeReason::Replaced) && io.transport() == "udp";
+        let silent_udp = matches!(reason, ByeReason::Timeout | ByeReason::Replaced)
+            && io.transport().starts_with("udp");
         if !silent_udp
             && conn.queue(channel::CONTROL, bye, None).is_ok()
             && conn.pump(&hub, &mut io).await.is_ok()

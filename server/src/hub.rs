@@ -229,7 +229,7 @@ pub struct SessionView {
     pub role: &'static str,
     /// Peer name.
     pub name: String,
-    /// `websocket` or `udp`.
+    /// `websocket`, `udp (encrypted)` or `udp (authenticated)`.
     pub transport: &'static str,
     /// Remote address.
     pub remote: String,

@@ -21,7 +21,7 @@ use farhand_protocol::message::ByeReason;
 const CHANNELS: usize = 9;
 
 /// Frame decode error names, as `FrameError::name`.
-pub const FRAME_ERRORS: [&str; 14] = [
+pub const FRAME_ERRORS: [&str; 15] = [
     "too_short",
     "bad_magic",
     "unsupported_version",
@@ -34,10 +34,12 @@ pub const FRAME_ERRORS: [&str; 14] = [
     "text_message",
     "unsolicited",
     // Sealed UDP ([`crate::seal`]): a frame whose tag fails, a plain frame where a sealed
-    // one is due, a hello whose challenge nonce this server did not issue (or too long ago).
+    // one is due, a hello whose challenge nonce this server did not issue (or too long ago),
+    // an authenticated-only hello where the server takes encrypted robots only.
     "bad_tag",
     "unsealed",
     "bad_cookie",
+    "unencrypted",
 ];
 
 /// Upper bounds of the relay latency histogram, seconds.

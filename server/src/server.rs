@@ -140,6 +140,7 @@ pub async fn run(
             deadman: hub.config.deadman(),
             state_hz: 30.0,
             reconnect: true,
+            udp_seal: Default::default(),
         };
         let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
         let task = tokio::spawn(async move {

@@ -34,9 +34,10 @@ use farhand_protocol::{Frame, Message, channel};
 use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 
+use crate::config::UdpSealPolicy;
 use crate::conn::{self, ConnSlot, Inbound, PeerIo, Preauth};
 use crate::hub::Hub;
-use crate::seal::{self, CookieKey, Dir, Opened, SessionKey};
+use crate::seal::{self, CookieKey, Dir, Opened, SealMode, SessionKey};
 
 /// Datagrams queued per peer.
 pub const PEER_QUEUE: usize = 128;
@@ -78,14 +79,17 @@ impl UdpIo {
     /// a new incarnation of the peer (a robot restarted on the same address and port): its
     /// own nonces, a challenge this server issued to this address, a tag under its own key.
     /// The connection task decides what a hello after the welcome means.
-    fn new_incarnation_hello<'a>(&self, d: &'a [u8]) -> Option<&'a [u8]> {
-        let (frame, cn, sn) = seal::hello_parts(d)?;
+    fn new_incarnation_hello(&self, d: &[u8]) -> Option<Vec<u8>> {
+        let p = seal::hello_parts(d)?;
         let now_s = self.hub.epoch.elapsed().as_secs();
-        if !self.cookies.check(now_s, &self.peer, &cn, &sn) {
+        if !self.cookies.check(now_s, &self.peer, p.mode, &p.cn, &p.sn) {
             return None;
         }
-        let key = SessionKey::derive(self.hub.token.as_bytes(), &cn, &sn);
-        matches!(key.open(Dir::ToServer, d), Opened::Authentic(_)).then_some(frame)
+        let mut key = SessionKey::derive(self.hub.token.as_bytes(), p.mode, &p.cn, &p.sn);
+        match key.open(Dir::ToServer, d) {
+            Opened::Authentic(frame) => Some(frame.into_owned()),
+            _ => None,
+        }
     }
 }
 
@@ -94,26 +98,34 @@ impl PeerIo for UdpIo {
         loop {
             match self.rx.recv().await {
                 None => return Inbound::Closed,
-                Some(Inbound::Binary(d)) => match self.key.open(Dir::ToServer, &d) {
-                    Opened::Authentic(frame) => return Inbound::Binary(frame.to_vec()),
-                    // Line noise: the session counts it (and NACKs what it claims to be).
-                    Opened::Noise(frame) if self.noise_allowed() => {
-                        return Inbound::Binary(frame.to_vec());
+                Some(Inbound::Binary(d)) => {
+                    let opened = self.key.open(Dir::ToServer, &d);
+                    // Not this session's: it may be the hello of a new incarnation, in
+                    // either mode (asked before noise: an encrypted hello does not pass its
+                    // CRC as it stands).
+                    if !matches!(opened, Opened::Authentic(_))
+                        && let Some(hello) = self.new_incarnation_hello(&d)
+                    {
+                        return Inbound::Binary(hello);
                     }
-                    Opened::Noise(frame) => {
-                        let why = farhand_protocol::FrameView::new_checked(frame)
-                            .err()
-                            .map_or("crc_mismatch", |e| e.name());
-                        self.hub.metrics.frame_error(why);
-                    }
-                    Opened::Forged => {
-                        if let Some(hello) = self.new_incarnation_hello(&d) {
-                            return Inbound::Binary(hello.to_vec());
+                    match opened {
+                        Opened::Authentic(frame) => return Inbound::Binary(frame.into_owned()),
+                        // Line noise: the session counts it (and NACKs what it claims to be).
+                        Opened::Noise(frame) if self.noise_allowed() => {
+                            return Inbound::Binary(frame.to_vec());
                         }
-                        self.hub.metrics.frame_error("bad_tag");
-                        tracing::debug!(peer = %self.peer, "udp datagram with a bad tag dropped");
+                        Opened::Noise(frame) => {
+                            let why = farhand_protocol::FrameView::new_checked(frame)
+                                .err()
+                                .map_or("crc_mismatch", |e| e.name());
+                            self.hub.metrics.frame_error(why);
+                        }
+                        Opened::Forged => {
+                            self.hub.metrics.frame_error("bad_tag");
+                            tracing::debug!(peer = %self.peer, "udp datagram with a bad seal dropped");
+                        }
                     }
-                },
+                }
                 Some(other) => return other,
             }
         }
@@ -131,7 +143,10 @@ impl PeerIo for UdpIo {
     }
 
     fn transport(&self) -> &'static str {
-        "udp"
+        match self.key.mode() {
+            SealMode::Authenticated => "udp (authenticated)",
+            SealMode::Encrypted => "udp (encrypted)",
+        }
     }
 }
 
@@ -167,10 +182,10 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
         let now_s = hub.epoch.elapsed().as_secs();
         // A challenge for every init, from any address: a robot restarted on the same
         // address and port needs one too. Stateless, and no larger than the init.
-        if let Some(cn) = seal::parse_init(&buf[..n]) {
-            let sn = cookies.issue(now_s, &from, &cn);
+        if let Some((mode, cn)) = seal::parse_init(&buf[..n]) {
+            let sn = cookies.issue(now_s, &from, mode, &cn);
             let _ = socket
-                .send_to(&seal::challenge_datagram(&cn, &sn), from)
+                .send_to(&seal::challenge_datagram(mode, &cn, &sn), from)
                 .await;
             hub.metrics
                 .udp_challenges
@@ -191,7 +206,7 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
         }
         peers.retain(|_, tx| !tx.is_closed());
         let key = match judge_new_peer(&hub, &cookies, now_s, &from, &msg) {
-            NewPeer::Open(key) => key,
+            NewPeer::Open(key) => *key,
             NewPeer::Answer(bytes) => {
                 let _ = socket.send_to(&bytes, from).await;
                 continue;
@@ -228,8 +243,8 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
 
 /// What to do with a datagram from an address without a session.
 enum NewPeer {
-    /// A sealed hello: open a session with this key.
-    Open(SessionKey),
+    /// A sealed hello: open a session with this key (boxed: keys are large).
+    Open(Box<SessionKey>),
     /// Answer this (a bye) and drop it.
     Answer(Vec<u8>),
     /// Drop it (counted).
@@ -262,25 +277,43 @@ fn judge_new_peer(
         Inbound::Oversized(_) => return dropped(hub, "oversized"),
         Inbound::Text(_) | Inbound::Closed => return dropped(hub, "unsolicited"),
     };
-    if let Some((frame, cn, sn)) = seal::hello_parts(bytes) {
-        if !cookies.check(now_s, from, &cn, &sn) {
+    if let Some(p) = seal::hello_parts(bytes) {
+        if !cookies.check(now_s, from, p.mode, &p.cn, &p.sn) {
             return dropped(hub, "bad_cookie");
         }
-        match Frame::decode(frame) {
-            Ok(f) if conn::opens_a_session(&f) => {}
-            Ok(_) => return dropped(hub, "unsolicited"),
-            Err(e) => return dropped(hub, e.name()),
+        // An authenticated hello is judged as a frame before its tag is computed; an
+        // encrypted one can be read only once it has opened.
+        if p.mode == SealMode::Authenticated
+            && let Some(not_hello) = not_a_hello(hub, p.frame)
+        {
+            return not_hello;
         }
-        let key = SessionKey::derive(hub.token.as_bytes(), &cn, &sn);
-        if matches!(key.open(Dir::ToServer, bytes), Opened::Authentic(_)) {
-            return NewPeer::Open(key);
+        let mut key = SessionKey::derive(hub.token.as_bytes(), p.mode, &p.cn, &p.sn);
+        let Opened::Authentic(frame) = key.open(Dir::ToServer, bytes) else {
+            hub.metrics.frame_error("bad_tag");
+            tracing::info!(peer = %from, seal = %p.mode, "udp hello sealed with another token: refused");
+            return NewPeer::Answer(unsealed_bye(
+                ByeReason::BadToken,
+                match p.mode {
+                    SealMode::Authenticated => "the hello's tag does not match this server's token",
+                    SealMode::Encrypted => {
+                        "the hello does not open under this server's token (or it was damaged on the way)"
+                    }
+                },
+            ));
+        };
+        if let Some(not_hello) = not_a_hello(hub, &frame) {
+            return not_hello;
         }
-        hub.metrics.frame_error("bad_tag");
-        tracing::info!(peer = %from, "udp hello sealed with another token: refused");
-        return NewPeer::Answer(unsealed_bye(
-            ByeReason::BadToken,
-            "the hello's tag does not match this server's token",
-        ));
+        if p.mode == SealMode::Authenticated && hub.config.udp_seal == UdpSealPolicy::Encrypted {
+            hub.metrics.frame_error("unencrypted");
+            tracing::info!(peer = %from, "udp robot without encryption refused (udp_seal = encrypted)");
+            return NewPeer::Answer(unsealed_bye(
+                ByeReason::ProtocolError,
+                "this server takes encrypted UDP robots only (farhand robot --seal encrypted)",
+            ));
+        }
+        return NewPeer::Open(Box::new(key));
     }
     match Frame::decode(bytes) {
         Ok(f) if conn::opens_a_session(&f) => {
@@ -292,6 +325,15 @@ fn judge_new_peer(
         }
         Ok(_) => dropped(hub, "unsolicited"),
         Err(e) => dropped(hub, e.name()),
+    }
+}
+
+/// `None` when `frame` is a hello that may open a session; else what to do with it.
+fn not_a_hello(hub: &Hub, frame: &[u8]) -> Option<NewPeer> {
+    match Frame::decode(frame) {
+        Ok(f) if conn::opens_a_session(&f) => None,
+        Ok(_) => Some(dropped(hub, "unsolicited")),
+        Err(e) => Some(dropped(hub, e.name())),
     }
 }
 

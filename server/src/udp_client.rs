@@ -5,7 +5,7 @@
 //!
 //! ```text
 //!   udp://host:port --lookup--> SocketAddr --bind (loopback for a loopback server)--> connect
-//!   INIT --> CHALLENGE --> SealedPeer (key from the token)
+//!   INIT --> CHALLENGE --> SealedPeer (key from the token, authenticated or encrypted)
 //!   Hello (no token: the seal proves it) as frame 0 of CONTROL, retransmitted by the
 //!   session until Welcome (or a sealed Bye), within the timeout
 //! ```
@@ -24,7 +24,7 @@ use farhand_protocol::{Frame, Message};
 use tokio::net::UdpSocket;
 use tokio::time::Instant;
 
-use crate::seal::{self, Opened, SealedPeer};
+use crate::seal::{self, Opened, SealMode, SealedPeer};
 use crate::wire::Wire;
 
 /// Receive buffer of the robot's socket (larger than any sealed frame).
@@ -77,11 +77,12 @@ pub async fn resolve(url: &str) -> Result<SocketAddr> {
         .ok_or_else(|| anyhow!("{hostport} resolves to no address"))
 }
 
-/// Connects as robot `robot_id`: the sealed handshake, then the hello until the welcome,
-/// all within `timeout`.
+/// Connects as robot `robot_id`: the sealed handshake (in `mode`), then the hello until
+/// the welcome, all within `timeout`.
 pub async fn connect(
     server: SocketAddr,
     token: &str,
+    mode: SealMode,
     robot_id: &str,
     timeout: Duration,
 ) -> Result<UdpLink> {
@@ -98,7 +99,7 @@ pub async fn connect(
         .with_context(|| format!("cannot address {server}"))?;
     let local = sock.local_addr()?;
     let deadline = Instant::now() + timeout;
-    let mut peer = seal::handshake(&sock, token, timeout)
+    let mut peer = seal::handshake(&sock, token, mode, timeout)
         .await
         .with_context(|| format!("sealed handshake with {server}"))?;
     // The seal proves the token: the hello does not carry it.
@@ -122,7 +123,8 @@ pub async fn connect(
             }
             Err(_) => wire.timeout(),
             Ok(Ok(n)) => match peer.open(&buf[..n]) {
-                Opened::Authentic(f) | Opened::Noise(f) => wire.input(f),
+                Opened::Authentic(f) => wire.input(&f),
+                Opened::Noise(f) => wire.input(f),
                 Opened::Forged => {
                     if let Ok(Frame {
                         message: Message::Bye { reason, text },

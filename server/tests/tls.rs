@@ -113,6 +113,7 @@ fn agent_config(url: String, ca_file: Option<std::path::PathBuf>, id: &str) -> A
         deadman: Duration::from_millis(500),
         state_hz: 30.0,
         reconnect: false,
+        udp_seal: Default::default(),
     }
 }
 

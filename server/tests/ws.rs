@@ -9,7 +9,7 @@ use std::time::Duration;
 use common::{Peer, TOKEN, operator};
 use farhand_protocol::message::{ByeReason, Claim, Hello, Instruction, Op, RobotState, Role};
 use farhand_protocol::{Frame, Message, channel};
-use farhand_server::seal::{self, Dir, Opened, SealedPeer, SessionKey};
+use farhand_server::seal::{self, Dir, Opened, SealMode, SealedPeer, SessionKey};
 use futures_util::SinkExt;
 use tokio_tungstenite::tungstenite::Message as WsMessage;
 
@@ -517,7 +517,7 @@ async fn sealed_recv(sock: &tokio::net::UdpSocket, peer: &mut SealedPeer) -> Mes
     let mut buf = vec![0u8; 2048];
     let d = datagram(sock, &mut buf).await;
     match peer.open(&d) {
-        Opened::Authentic(f) => Frame::decode(f).unwrap().message,
+        Opened::Authentic(f) => Frame::decode(&f).unwrap().message,
         o => panic!("not sealed for this session: {o:?}"),
     }
 }
@@ -586,7 +586,10 @@ async fn udp_robot_transport() {
     }
     assert_eq!(s.hub.metrics.frame_errors("unsealed"), 1);
     // A hello sealed with nonces this server never issued: dropped, unanswered.
-    let made_up = SessionKey::derive(TOKEN.as_bytes(), &[1; 16], &[2; 16]);
+    // This test's robot seals in the authenticated mode, whose line noise the session
+    // sees as corrupt frames (the encrypted mode is at its end).
+    const A: SealMode = SealMode::Authenticated;
+    let mut made_up = SessionKey::derive(TOKEN.as_bytes(), A, &[1; 16], &[2; 16]);
     let hello = hello_bytes(Role::Robot, "", "udp-1");
     sock.send(&made_up.seal(Dir::ToServer, &hello, true))
         .await
@@ -599,16 +602,16 @@ async fn udp_robot_transport() {
         "no connection task for them"
     );
     // A challenge is the size of the init that drew it.
-    let init = seal::init_datagram(&[7; 16]);
+    let init = seal::init_datagram(A, &[7; 16]);
     sock.send(&init).await.unwrap();
     let challenge = datagram(&sock, &mut buf).await;
     assert_eq!(challenge.len(), init.len());
-    let sn = seal::parse_challenge(&challenge, &[7; 16]).expect("challenge");
+    let sn = seal::parse_challenge(&challenge, A, &[7; 16]).expect("challenge");
     // A hello sealed with that challenge, from another address: the cookie is bound to
     // the address it was issued to.
     let elsewhere = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
     elsewhere.connect(server_udp).await.unwrap();
-    let k = SessionKey::derive(TOKEN.as_bytes(), &[7; 16], &sn);
+    let mut k = SessionKey::derive(TOKEN.as_bytes(), A, &[7; 16], &sn);
     elsewhere
         .send(&k.seal(Dir::ToServer, &hello, true))
         .await
@@ -617,7 +620,7 @@ async fn udp_robot_transport() {
     assert_eq!(s.hub.metrics.frame_errors("bad_cookie"), 2);
 
     // The real thing: handshake, sealed hello, welcome, state.
-    let mut peer = seal::handshake(&sock, TOKEN, Duration::from_secs(3))
+    let mut peer = seal::handshake(&sock, TOKEN, A, Duration::from_secs(3))
         .await
         .expect("handshake");
     sock.send(&peer.seal(&hello)).await.unwrap();
@@ -649,7 +652,7 @@ async fn udp_robot_transport() {
     sock.send(&Frame::new(channel::STATE, 1_000_000, udp_state(666)).to_bytes())
         .await
         .unwrap();
-    let other = SessionKey::derive(b"another token", &[7; 16], &sn);
+    let mut other = SessionKey::derive(b"another token", A, &[7; 16], &sn);
     sock.send(&other.seal(
         Dir::ToServer,
         &Frame::new(channel::STATE, 2_000_000, udp_state(667)).to_bytes(),
@@ -687,7 +690,7 @@ async fn udp_robot_transport() {
     // is told (unsealed: a reason to report, not proof).
     let sock2 = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
     sock2.connect(server_udp).await.unwrap();
-    let wrong = seal::handshake(&sock2, "bad", Duration::from_secs(3))
+    let mut wrong = seal::handshake(&sock2, "bad", A, Duration::from_secs(3))
         .await
         .expect("handshake");
     sock2
@@ -699,6 +702,27 @@ async fn udp_robot_transport() {
         .message
     {
         Message::Bye { reason, .. } => assert_eq!(reason, ByeReason::BadToken),
+        m => panic!("{m:?}"),
+    }
+    // The same in the encrypted mode: its hello cannot be read before it opens, so the bye
+    // says that it did not.
+    let sock3 = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    sock3.connect(server_udp).await.unwrap();
+    let mut wrong = seal::handshake(&sock3, "bad", SealMode::Encrypted, Duration::from_secs(3))
+        .await
+        .expect("handshake");
+    sock3
+        .send(&wrong.seal(&hello_bytes(Role::Robot, "", "udp-3")))
+        .await
+        .unwrap();
+    match Frame::decode(&datagram(&sock3, &mut buf).await)
+        .unwrap()
+        .message
+    {
+        Message::Bye { reason, text } => {
+            assert_eq!(reason, ByeReason::BadToken);
+            assert!(text.contains("does not open"), "{text}");
+        }
         m => panic!("{m:?}"),
     }
     assert_eq!(s.hub.robots().len(), 1);
@@ -738,6 +762,7 @@ async fn unauthenticated_connections_and_dashboards_cannot_take_the_sessions_pla
             deadman: Duration::from_millis(500),
             state_hz: 30.0,
             reconnect: false,
+            udp_seal: Default::default(),
         },
         stop_rx,
     ));
@@ -845,7 +870,7 @@ async fn a_udp_robot_restarted_on_the_same_port_is_welcomed_again() {
                     // The old incarnation's session may still send for a while: its
                     // datagrams do not open under this one's key.
                     if let Opened::Authentic(f) = peer.open(&buf[..n]) {
-                        wire.input(f);
+                        wire.input(&f);
                     }
                 },
                 _ = tick.tick() => {
@@ -872,8 +897,10 @@ async fn a_udp_robot_restarted_on_the_same_port_is_welcomed_again() {
         name: "udp-fixed".into(),
         resume: None,
     };
-    let handshake = || seal::handshake(&sock, TOKEN, Duration::from_secs(3));
-    let mut p1 = handshake().await.expect("handshake");
+    let handshake = |mode| seal::handshake(&sock, TOKEN, mode, Duration::from_secs(3));
+    // The first incarnation seals authenticated, the restarted one encrypted (as after an
+    // upgrade): a new incarnation's hello is recognised in either mode.
+    let mut p1 = handshake(SealMode::Authenticated).await.expect("handshake");
     let mut first = Wire::hello(tokio::time::Instant::now(), hello());
     let got = run(&sock, &mut p1, &mut first, 5.0, &state).await;
     assert!(matches!(got.last(), Some(Message::Welcome(_))), "{got:?}");
@@ -883,7 +910,7 @@ async fn a_udp_robot_restarted_on_the_same_port_is_welcomed_again() {
     let old = s.hub.robots()[0].session;
     // The process restarts: a fresh session from the same socket.
     let t0 = tokio::time::Instant::now();
-    let mut p2 = handshake().await.expect("handshake");
+    let mut p2 = handshake(SealMode::Encrypted).await.expect("handshake");
     let mut second = Wire::hello(tokio::time::Instant::now(), hello());
     let got = run(&sock, &mut p2, &mut second, 10.0, &state).await;
     assert!(
@@ -967,6 +994,7 @@ fn udp_agent(
         deadman: Duration::from_millis(500),
         state_hz: 30.0,
         reconnect,
+        udp_seal: Default::default(),
     }
 }
 
@@ -990,6 +1018,14 @@ async fn the_robot_agent_runs_over_sealed_udp_and_starts_over_after_silence() {
     let z = || robot().map(|r| r.ee_mm[2]);
     let first = robot().unwrap().session;
     let z0 = z().unwrap();
+    // The agent's default seal, as the dashboard's session table shows it.
+    let transport = s
+        .hub
+        .sessions()
+        .into_iter()
+        .find(|v| v.id == first)
+        .map(|v| v.transport);
+    assert_eq!(transport, Some("udp (encrypted)"));
     let up = Instruction::move_by(Direction::Named(NamedDir::Up), 2.0, Unit::Cm);
     s.hub.send_instruction("udp-agent", up, None).unwrap();
     common::poll_until("the arm 20 mm up", 10, || {

@@ -81,7 +81,13 @@ pub struct ProxyConfig {
     pub seed: u64,
     /// Most packets held by one direction; beyond it new packets are dropped and counted.
     pub max_in_flight: usize,
+    /// Keep a copy of the first this many datagrams received in each direction (what a
+    /// party on the path sees; [`Proxy::captured`]); at most [`MAX_CAPTURE`].
+    pub capture: usize,
 }
+
+/// Most datagrams a proxy keeps per direction for [`Proxy::captured`].
+pub const MAX_CAPTURE: usize = 100_000;
 
 impl ProxyConfig {
     /// A transparent proxy on `127.0.0.1:0` in front of `upstream`.
@@ -93,6 +99,7 @@ impl ProxyConfig {
             to_client: LinkParams::perfect(),
             seed: 1,
             max_in_flight: DEFAULT_MAX_IN_FLIGHT,
+            capture: 0,
         }
     }
 
@@ -109,6 +116,12 @@ impl ProxyConfig {
             return Err(ProxyError::Config(format!(
                 "max_in_flight must be in 1..=1000000, got {}",
                 self.max_in_flight
+            )));
+        }
+        if self.capture > MAX_CAPTURE {
+            return Err(ProxyError::Config(format!(
+                "capture must be at most {MAX_CAPTURE}, got {}",
+                self.capture
             )));
         }
         let to_upstream = self.to_upstream.clone().check()?;
@@ -183,6 +196,9 @@ struct Shared {
     pending: [Option<LinkParams>; 2],
     blackout_until: Option<Instant>,
     client: Option<SocketAddr>,
+    /// Copies of the first datagrams received, per direction, and how many to keep.
+    captured: [Vec<Vec<u8>>; 2],
+    capture: usize,
 }
 
 /// A running proxy; stops when dropped or on [`Proxy::shutdown`].
@@ -238,6 +254,8 @@ impl Proxy {
             pending: [None, None],
             blackout_until: None,
             client: None,
+            captured: [Vec::new(), Vec::new()],
+            capture: config.capture,
         }));
         let (wake, wake_rx) = watch::channel(0u64);
         let (stop, stop_rx) = watch::channel(false);
@@ -292,6 +310,12 @@ impl Proxy {
                 None => Ok(false),
             },
         }
+    }
+
+    /// Copies of the first datagrams received in direction `dir`, as they came (before
+    /// any impairment), up to [`ProxyConfig::capture`].
+    pub fn captured(&self, dir: Dir) -> Vec<Vec<u8>> {
+        lock(&self.shared).captured[dir.index()].clone()
     }
 
     /// A snapshot of the counters.
@@ -438,6 +462,9 @@ impl EventLoop {
         let st = &mut self.links[dir.index()];
         let full = st.in_flight() >= self.max_in_flight;
         let mut s = lock(&self.shared);
+        if s.captured[dir.index()].len() < s.capture {
+            s.captured[dir.index()].push(bytes.clone());
+        }
         let c = s.counters.dir_mut(dir);
         c.received += 1;
         if bytes.len() > MAX_DATAGRAM {

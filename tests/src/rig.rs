@@ -6,6 +6,7 @@ use std::time::Duration;
 use anyhow::Result;
 use farhand_protocol::message::{Direction, NamedDir};
 use farhand_protocol::netsim::LinkParams;
+use farhand_server::seal::SealMode;
 
 use crate::proxy::{Proxy, ProxyConfig};
 use crate::robot::{UdpRobot, UdpRobotConfig};
@@ -48,6 +49,10 @@ pub fn moves_executed() -> Vec<(Option<Direction>, Option<f32>)> {
         .collect()
 }
 
+/// Datagrams the rig's proxy keeps a copy of per direction, from the first
+/// ([`Proxy::captured`]): the handshake and some seconds of traffic.
+pub const CAPTURE: usize = 2000;
+
 /// Id of the robot the rig connects.
 pub const ROBOT: &str = "udp-1";
 
@@ -64,11 +69,18 @@ pub struct Rig {
 
 impl Rig {
     /// Starts the server (dead-man `deadman_ms`), the proxy (transparent, seed `seed`)
-    /// and the robot, and waits until the server has the robot's first state.
+    /// and the robot with the default (encrypted) seal, and waits until the server has the
+    /// robot's first state.
     pub async fn start(deadman_ms: u64, seed: u64) -> Result<Rig> {
+        Rig::start_sealed(deadman_ms, seed, SealMode::default()).await
+    }
+
+    /// [`Rig::start`] with the robot's link sealed in `seal`.
+    pub async fn start_sealed(deadman_ms: u64, seed: u64, seal: SealMode) -> Result<Rig> {
         let server = TestServer::start(test_config(deadman_ms)).await?;
         let proxy = Proxy::start(ProxyConfig {
             seed,
+            capture: CAPTURE,
             ..ProxyConfig::new(server.udp)
         })
         .await?;
@@ -78,6 +90,7 @@ impl Rig {
             robot_id: ROBOT.into(),
             deadman: Duration::from_millis(deadman_ms),
             state_hz: 30.0,
+            seal,
         })
         .await?;
         wait_for("robot state at the server", Duration::from_secs(5), || {

@@ -21,7 +21,7 @@ use farhand_protocol::Message;
 use farhand_protocol::message::{Instruction, MotionTarget};
 use farhand_protocol::session::Event;
 use farhand_server::agent::{ArmDriver, CONNECT_TIMEOUT, Schedule, control_interval};
-use farhand_server::seal::Opened;
+use farhand_server::seal::{Opened, SealMode};
 use farhand_server::udp_client::{self, UdpLink};
 use farhand_server::wire::sleep_until_opt;
 use tokio::sync::watch;
@@ -85,6 +85,8 @@ pub struct UdpRobotConfig {
     pub deadman: Duration,
     /// Robot state rate, Hz.
     pub state_hz: f64,
+    /// How the link is sealed.
+    pub seal: SealMode,
 }
 
 /// A running UDP robot; stops when dropped.
@@ -105,8 +107,14 @@ impl UdpRobot {
     /// Connects (the sealed handshake, then Hello until Welcome, within the agent's
     /// connect timeout) and starts the arm loop.
     pub async fn connect(cfg: UdpRobotConfig) -> Result<UdpRobot> {
-        let link =
-            udp_client::connect(cfg.server, &cfg.token, &cfg.robot_id, CONNECT_TIMEOUT).await?;
+        let link = udp_client::connect(
+            cfg.server,
+            &cfg.token,
+            cfg.seal,
+            &cfg.robot_id,
+            CONNECT_TIMEOUT,
+        )
+        .await?;
         let local = link.local;
         let log = Arc::new(Mutex::new(RobotLog::default()));
         let (stop, stop_rx) = watch::channel(false);
@@ -195,8 +203,9 @@ async fn run(
                 let now = Instant::now();
                 lock(&log).datagrams += 1;
                 match peer.open(&buf[..n]) {
+                    Opened::Authentic(f) => wire.input(&f),
                     // Noise goes to the session, which counts it as the corrupt frame it is.
-                    Opened::Authentic(f) | Opened::Noise(f) => wire.input(f),
+                    Opened::Noise(f) => wire.input(f),
                     Opened::Forged => {
                         let mut l = lock(&log);
                         l.bad_frames += 1;

@@ -1,18 +1,30 @@
-//! (c) Corrupted datagrams are counted (the server's `farhand_crc_failures_total` rises
-//! for corrupted robot states) and never executed (the robot drops corrupted
-//! instructions; the arm does not move until clean copies arrive). Once the link is
-//! clean, the session's retransmissions deliver every instruction exactly once, in order.
+//! (c) Corrupted datagrams are counted (on an authenticated link the server's
+//! `farhand_crc_failures_total` rises for corrupted robot states; on an encrypted one the
+//! CRC is under the cipher and they fail the seal, `bad_tag`) and never executed (the
+//! robot drops corrupted instructions; the arm does not move until clean copies arrive).
+//! Once the link is clean, the session's retransmissions deliver every instruction exactly
+//! once, in order. Both seal modes.
 
 use std::time::Duration;
 
 use farhand_protocol::netsim::LinkParams;
+use farhand_server::seal::SealMode;
 use farhand_tests::proxy::Dir;
 use farhand_tests::rig::{ROBOT, Rig};
 use farhand_tests::server::wait_for;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn corrupted_datagrams_are_counted_and_never_executed() {
-    let rig = Rig::start(500, 11).await.expect("rig");
+async fn corrupted_datagrams_are_counted_and_never_executed_authenticated() {
+    corrupted_datagrams_are_counted_and_never_executed(SealMode::Authenticated).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn corrupted_datagrams_are_counted_and_never_executed_encrypted() {
+    corrupted_datagrams_are_counted_and_never_executed(SealMode::Encrypted).await;
+}
+
+async fn corrupted_datagrams_are_counted_and_never_executed(mode: SealMode) {
+    let rig = Rig::start_sealed(500, 11, mode).await.expect("rig");
     let start = rig.settled(Duration::from_secs(5)).await.expect("settle");
     let crc0 = rig
         .server
@@ -42,9 +54,10 @@ async fn corrupted_datagrams_are_counted_and_never_executed() {
         .set_params(Dir::ToUpstream, LinkParams::perfect())
         .expect("clear");
     let corrupted = rig.proxy.counters().to_upstream.corrupted;
-    // Every corrupted datagram is rejected by the server: most by the CRC, the rest by
-    // a header check the flipped bit hit first, or by the seal when it hit the tag (an
-    // intact frame under a broken tag is counted as `bad_tag`).
+    // Every corrupted datagram is rejected by the server. Authenticated: most by the CRC,
+    // the rest by a header check the flipped bit hit first, or by the seal when it hit the
+    // tag (an intact frame under a broken tag is counted as `bad_tag`). Encrypted: all by
+    // the seal.
     let mut crc = 0.0;
     let mut errors = 0.0;
     for _ in 0..100 {
@@ -66,10 +79,21 @@ async fn corrupted_datagrams_are_counted_and_never_executed() {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     eprintln!(
-        "robot->server: corrupted {corrupted}, server crc failures {crc}, frame errors {errors}"
+        "{mode}: robot->server: corrupted {corrupted}, server crc failures {crc}, frame errors {errors}"
     );
-    assert!(crc >= 1.0, "crc counter did not rise");
-    assert!(crc <= corrupted as f64);
+    match mode {
+        SealMode::Authenticated => {
+            assert!(crc >= 1.0, "crc counter did not rise");
+            assert!(crc <= corrupted as f64);
+        }
+        SealMode::Encrypted => {
+            assert_eq!(crc, 0.0, "a CRC read under the cipher");
+            assert_eq!(
+                rig.server.hub.metrics.frame_errors("bad_tag") as f64,
+                corrupted as f64
+            );
+        }
+    }
     assert_eq!(
         errors, corrupted as f64,
         "every corrupted frame rejected, no more"
@@ -99,7 +123,7 @@ async fn corrupted_datagrams_are_counted_and_never_executed() {
     let held = rig.settled(Duration::from_secs(3)).await.expect("settle");
     let executed = rig.robot.log().instructions.len();
     eprintln!(
-        "server->robot: corrupted {}, robot bad frames {}, executed {executed}",
+        "{mode}: server->robot: corrupted {}, robot bad frames {}, executed {executed}",
         rig.proxy.counters().to_client.corrupted,
         rig.robot.log().bad_frames - bad0
     );

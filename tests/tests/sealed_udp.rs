@@ -1,13 +1,17 @@
-//! Sealed UDP against a party on the path: frames with a correct CRC that nobody with the
-//! token sealed, injected from the proxy's own sockets (so each side sees them come from
-//! the address it expects), are counted and never executed or shown, and the streams they
-//! tried to push ahead carry on. A robot with a wrong token is told why.
+//! Sealed UDP against a party on the path, in both seal modes: frames with a correct CRC
+//! that nobody with the token sealed, injected from the proxy's own sockets (so each side
+//! sees them come from the address it expects), are counted and never executed or shown,
+//! and the streams they tried to push ahead carry on. What the path sees of an encrypted
+//! link (no robot id, no instruction, no frame that checks) against an authenticated one
+//! (all of it). A robot with a wrong token, or without encryption where the server requires
+//! it, is told why.
 
 use std::time::Duration;
 
 use farhand_protocol::message::{Instruction, Op, RobotState};
-use farhand_protocol::{Frame, Message, channel};
-use farhand_server::seal::{Dir as SealDir, SessionKey};
+use farhand_protocol::{Frame, FrameView, Message, channel};
+use farhand_server::config::UdpSealPolicy;
+use farhand_server::seal::{self, Dir as SealDir, SealMode, SessionKey};
 use farhand_tests::proxy::Dir;
 use farhand_tests::rig::{ROBOT, Rig};
 use farhand_tests::robot::{UdpRobot, UdpRobotConfig};
@@ -29,11 +33,20 @@ fn forged_state(seq: u32) -> Vec<u8> {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn forged_datagrams_on_the_path_are_never_executed() {
-    let rig = Rig::start(500, 3).await.expect("rig");
+async fn forged_datagrams_on_the_path_are_never_executed_encrypted() {
+    forged_datagrams_are_never_executed(SealMode::Encrypted).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn forged_datagrams_on_the_path_are_never_executed_authenticated() {
+    forged_datagrams_are_never_executed(SealMode::Authenticated).await;
+}
+
+async fn forged_datagrams_are_never_executed(mode: SealMode) {
+    let rig = Rig::start_sealed(500, 3, mode).await.expect("rig");
     let start = rig.settled(Duration::from_secs(5)).await.expect("settle");
     // Sealed with the right token but made-up nonces: a key of no session.
-    let stranger = SessionKey::derive(TOKEN.as_bytes(), &[5; 16], &[6; 16]);
+    let mut stranger = SessionKey::derive(TOKEN.as_bytes(), mode, &[5; 16], &[6; 16]);
     let bad_tag0 = rig.server.hub.metrics.frame_errors("bad_tag");
     let mut to_robot = 0u64;
     let mut to_server = 0u64;
@@ -72,7 +85,7 @@ async fn forged_datagrams_on_the_path_are_never_executed() {
     .expect("server count");
     let log = rig.robot.snapshot();
     eprintln!(
-        "forged to the robot {to_robot}: counted {}, executed {}; forged to the server {to_server}: counted {}",
+        "{mode}: forged to the robot {to_robot}: counted {}, executed {}; forged to the server {to_server}: counted {}",
         log.forged,
         log.instructions.len(),
         server_bad()
@@ -144,6 +157,7 @@ async fn a_robot_with_a_wrong_token_is_told_why() {
         robot_id: ROBOT.into(),
         deadman: Duration::from_millis(500),
         state_hz: 30.0,
+        seal: SealMode::Encrypted,
     })
     .await
     .expect_err("connected with a wrong token");
@@ -151,5 +165,121 @@ async fn a_robot_with_a_wrong_token_is_told_why() {
     eprintln!("{text}");
     assert!(text.contains("bad_token"), "{text}");
     assert!(server.robot_view(ROBOT).is_none());
+    server.shutdown().await;
+}
+
+/// What a party on the path reads of a link sealed in `mode`, after an instruction with a
+/// value of its own (3.7 cm) went to the robot.
+#[derive(Debug)]
+struct OnThePath {
+    /// Sealed datagrams seen (both directions, the handshake's init and challenge aside).
+    sealed: usize,
+    /// Of those, datagrams whose frame passes its CRC as it stands: readable frames.
+    readable: usize,
+    /// The robot's id (in its hello) seen in a datagram to the server.
+    robot_id_seen: bool,
+    /// The instruction's value (its f32) seen in a datagram to the robot.
+    value_seen: bool,
+    /// Every sealed datagram starts with a frame header (channel, sequence and acks are
+    /// readable in both modes).
+    headers_readable: bool,
+}
+
+async fn on_the_path(mode: SealMode) -> OnThePath {
+    let rig = Rig::start_sealed(500, 9, mode).await.expect("rig");
+    rig.settled(Duration::from_secs(5)).await.expect("settle");
+    rig.server
+        .instruct(ROBOT, "move 3.7 cm left")
+        .await
+        .expect("instruct");
+    let i = wait_for("the instruction", Duration::from_secs(10), || {
+        rig.robot
+            .log()
+            .instructions
+            .first()
+            .map(|(_, _, i)| i.clone())
+    })
+    .await
+    .expect("executed");
+    assert_eq!(i.val, Some(3.7), "{i:?}");
+    // The move and the states that report it.
+    rig.settled(Duration::from_secs(10)).await.expect("settle");
+    let value = 3.7f32.to_le_bytes();
+    let contains = |d: &[u8], pat: &[u8]| d.windows(pat.len()).any(|w| w == pat);
+    let handshake = |d: &[u8]| {
+        d.len() == seal::HANDSHAKE_LEN && (d.starts_with(b"FHI") || d.starts_with(b"FHC"))
+    };
+    let up = rig.proxy.captured(Dir::ToUpstream);
+    let down = rig.proxy.captured(Dir::ToClient);
+    let sealed: Vec<&Vec<u8>> = up.iter().chain(&down).filter(|d| !handshake(d)).collect();
+    let readable = sealed
+        .iter()
+        .filter(|d| seal::split_frame(d).is_some_and(|(f, _)| FrameView::new_checked(f).is_ok()))
+        .count();
+    let headers_readable = sealed
+        .iter()
+        .all(|d| d.starts_with(&farhand_protocol::frame::MAGIC));
+    OnThePath {
+        sealed: sealed.len(),
+        readable,
+        robot_id_seen: up.iter().any(|d| contains(d, ROBOT.as_bytes())),
+        value_seen: down.iter().any(|d| contains(d, &value)),
+        headers_readable,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_encrypted_link_shows_the_path_no_frame_it_carries() {
+    let auth = on_the_path(SealMode::Authenticated).await;
+    eprintln!("authenticated: {auth:?}");
+    assert!(auth.sealed > 20, "{auth:?}");
+    assert_eq!(
+        auth.readable, auth.sealed,
+        "authenticated frames are readable"
+    );
+    assert!(auth.robot_id_seen && auth.value_seen, "{auth:?}");
+    assert!(auth.headers_readable);
+    let enc = on_the_path(SealMode::Encrypted).await;
+    eprintln!("encrypted: {enc:?}");
+    assert!(enc.sealed > 20, "{enc:?}");
+    assert_eq!(enc.readable, 0, "a frame readable on an encrypted link");
+    assert!(!enc.robot_id_seen, "the robot's id on the path");
+    assert!(!enc.value_seen, "the instruction's value on the path");
+    assert!(enc.headers_readable);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_server_that_requires_encryption_tells_an_authenticated_robot_why() {
+    let mut cfg = test_config(500);
+    cfg.udp_seal = UdpSealPolicy::Encrypted;
+    let server = TestServer::start(cfg).await.expect("server");
+    let robot = |seal| UdpRobotConfig {
+        server: server.udp,
+        token: TOKEN.into(),
+        robot_id: ROBOT.into(),
+        deadman: Duration::from_millis(500),
+        state_hz: 30.0,
+        seal,
+    };
+    let err = UdpRobot::connect(robot(SealMode::Authenticated))
+        .await
+        .expect_err("connected without encryption");
+    let text = format!("{err:#}");
+    eprintln!("{text}");
+    assert!(text.contains("encrypted UDP robots only"), "{text}");
+    assert!(server.robot_view(ROBOT).is_none());
+    // One for each copy of the hello the robot's session sent before it gave up.
+    assert!(server.hub.metrics.frame_errors("unencrypted") >= 1);
+    let r = UdpRobot::connect(robot(SealMode::Encrypted))
+        .await
+        .expect("an encrypted robot");
+    wait_for("the robot's state", Duration::from_secs(5), || {
+        server
+            .robot_view(ROBOT)
+            .filter(|v| v.state_age_ms.is_some())
+    })
+    .await
+    .expect("state");
+    r.shutdown().await;
     server.shutdown().await;
 }

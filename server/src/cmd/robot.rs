@@ -35,6 +35,10 @@ pub struct RobotArgs {
     /// Exit when the connection ends instead of reconnecting.
     #[arg(long)]
     pub once: bool,
+    /// How a udp:// link is sealed: encrypted (ChaCha20-Poly1305, 20 bytes per datagram) or
+    /// authenticated (an HMAC tag, 8 bytes; readable on the path, for the narrowest links).
+    #[arg(long, env = "FARHAND_SEAL", value_enum, default_value_t = crate::seal::SealMode::Encrypted)]
+    pub seal: crate::seal::SealMode,
 }
 
 /// Normalises a server address to its robot endpoint URL.
@@ -79,6 +83,7 @@ pub fn run(args: RobotArgs) -> Result<std::process::ExitCode> {
         deadman: Duration::from_millis(args.deadman_ms.clamp(10, 60_000)),
         state_hz: args.state_hz,
         reconnect: !args.once,
+        udp_seal: args.seal,
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)

@@ -17,7 +17,7 @@ pub struct ServeArgs {
     /// sim_robot_id, deadman_ms, link_operator, link_robot, max_connections, max_dashboards,
     /// max_pending_per_ip, max_http_connections, max_http_per_ip, header_timeout_ms,
     /// max_msgs_per_sec, max_msgs_burst, hello_timeout_ms, idle_timeout_ms,
-    /// resume_grace_ms, head_motion, tls_cert, tls_key).
+    /// resume_grace_ms, head_motion, udp_seal, tls_cert, tls_key).
     #[arg(long, env = "FARHAND_CONFIG")]
     pub config: Option<PathBuf>,
     /// HTTP and WebSocket listen address [default: 127.0.0.1:8080].
@@ -32,6 +32,10 @@ pub struct ServeArgs {
     /// Also accept robots over UDP on this address (one frame per datagram).
     #[arg(long, env = "FARHAND_UDP")]
     pub udp: Option<SocketAddr>,
+    /// Which UDP robots to accept: any (authenticated or encrypted, as each robot chooses)
+    /// or encrypted (refuse robots started with --seal authenticated) [default: any].
+    #[arg(long, env = "FARHAND_UDP_SEAL", value_enum)]
+    pub udp_seal: Option<crate::config::UdpSealPolicy>,
     /// Extra allowed WebSocket Origin (repeatable), e.g. https://host:8443.
     #[arg(
         long = "allow-origin",
@@ -94,6 +98,9 @@ impl ServeArgs {
         }
         if let Some(v) = self.udp {
             c.udp = Some(v);
+        }
+        if let Some(v) = self.udp_seal {
+            c.udp_seal = v;
         }
         c.allowed_origins
             .extend(self.allowed_origins.iter().cloned());
@@ -164,7 +171,11 @@ pub fn run(args: ServeArgs) -> Result<std::process::ExitCode> {
         banner += &format!("  dashboard: {web}://{http}/dashboard.html?token={token}\n");
         banner += &format!("  robots:    {ws}://{http}/ws/robot (token {token})\n");
         if let Some(u) = listeners.udp.as_ref().and_then(|u| u.local_addr().ok()) {
-            banner += &format!("  robots:    udp://{u} (sealed UDP, token {token})\n");
+            let seal = match hub.config.udp_seal {
+                crate::config::UdpSealPolicy::Any => "sealed UDP",
+                crate::config::UdpSealPolicy::Encrypted => "sealed UDP, encrypted only",
+            };
+            banner += &format!("  robots:    udp://{u} ({seal}, token {token})\n");
         }
         if let Some(tls) = &listeners.tls {
             banner += &format!(

@@ -27,6 +27,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow};
 use clap::{Parser, Subcommand};
+use farhand_server::seal::SealMode;
 use farhand_tests::operator::{Operator, semicircle};
 use farhand_tests::rig::ROBOT;
 use farhand_tests::robot::{UdpRobot, UdpRobotConfig};
@@ -245,6 +246,9 @@ async fn robot(server: SocketAddr) -> Result<()> {
         robot_id: ROBOT.into(),
         deadman: Duration::from_millis(DEADMAN_MS),
         state_hz: 30.0,
+        // The test compares the kernel's rewrites with the CRC failures the server counts:
+        // under encryption the CRC is not readable, so this link is authenticated only.
+        seal: SealMode::Authenticated,
     })
     .await?;
     say(&json!({ "connected": r.local.to_string() }));
