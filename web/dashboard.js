@@ -104,6 +104,7 @@ function renderSessions() {
     // The server's pacers thin motion targets to a robot, and robot states to an
     // operator, whose path queues them.
     `<td>${stride(s.motion_stride ?? s.state_stride)}</td>` +
+    `<td>${s.hand_late_ms == null ? "" : fmt(s.hand_late_ms, 0) + (s.hand_too_late ? " (held)" : "")}</td>` +
     `<td>${fmt(s.age_s, 0)}</td></tr>`).join("");
 }
 
@@ -114,7 +115,9 @@ function renderMetrics(m) {
     ["motion targets to robots", m.motion_targets],
     ["instructions", m.instructions],
     ["CRC failures", m.crc_failures],
-    ["UDP datagrams refused as not sealed with the token (bad tag, unsealed, bad challenge)", m.udp_auth_failures ?? 0],
+    ["UDP datagrams refused as not sealed with the token (bad tag, unsealed, bad challenge, unencrypted)", m.udp_auth_failures ?? 0],
+    // Frames that waited so long on a slow uplink that the arm held instead of following them.
+    ["operators' hand frames too late to follow", m.late_hand_frames ?? 0],
     ["retransmitted / fitted / skipped (protocol sessions)", `${m.retransmissions ?? 0} / ${m.fitted_samples ?? 0} / ${m.skipped_samples ?? 0}`],
     ["relay latency p50 / p99 (bucket upper bound)", `${m.relay_latency_p50_le_s != null ? fmt(m.relay_latency_p50_le_s * 1e6, 0) + " µs" : "-"} / ${m.relay_latency_p99_le_s != null ? fmt(m.relay_latency_p99_le_s * 1e6, 0) + " µs" : "-"}`],
     ["connections (operators and robots / dashboards)", `${m.connections ?? 0} / ${m.dashboards ?? 0}`],

@@ -39,6 +39,7 @@
 pub mod channel;
 pub mod fit;
 pub mod frame;
+pub mod lateness;
 pub mod linkbench;
 pub mod message;
 pub mod netsim;

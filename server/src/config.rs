@@ -32,6 +32,13 @@ pub struct ServerConfig {
     pub sim_robot_id: String,
     /// Dead-man timeout: no fresh operator data for this long while following -> hold.
     pub deadman_ms: u64,
+    /// An operator's hand frame that reaches the server this much later than the stream's
+    /// quickest ([`farhand_protocol::lateness`]) is not followed, milliseconds: on a path
+    /// too slow for the hand stream the robot holds (dead-man) instead of replaying the
+    /// hand seconds late, and the operator is told. 2 s by default: a page at its largest
+    /// stride behind a 16 kb/s uplink (the browser test `narrow`) runs up to about 1.3 s
+    /// late and is still followed; what this stops is a queue that keeps growing.
+    pub max_hand_lateness_ms: u64,
     /// Link preset applied to the operator leg at start.
     pub link_operator: String,
     /// Link preset applied to the robot leg at start.
@@ -55,7 +62,10 @@ pub struct ServerConfig {
     pub header_timeout_ms: u64,
     /// Sustained frames per second one peer may send.
     pub max_msgs_per_sec: f64,
-    /// Burst of frames one peer may send above the sustained rate.
+    /// Burst of frames one peer may send above the sustained rate. Large enough for the
+    /// backlog a narrow link releases at once when it widens (an operator's 60 Hz hand
+    /// frames queued for several seconds, `tests/tests/late_hand_frames.rs`): a burst of
+    /// 200 ended such a session as a flood.
     pub max_msgs_burst: f64,
     /// Time a new connection has to send its Hello, milliseconds.
     pub hello_timeout_ms: u64,
@@ -133,6 +143,7 @@ impl Default for ServerConfig {
             sim_robot: true,
             sim_robot_id: "sim-1".to_string(),
             deadman_ms: 500,
+            max_hand_lateness_ms: 2000,
             link_operator: "lan".to_string(),
             link_robot: "lan".to_string(),
             max_connections: 64,
@@ -142,7 +153,7 @@ impl Default for ServerConfig {
             max_http_per_ip: 256,
             header_timeout_ms: 10_000,
             max_msgs_per_sec: 400.0,
-            max_msgs_burst: 200.0,
+            max_msgs_burst: 1000.0,
             hello_timeout_ms: 5_000,
             idle_timeout_ms: 15_000,
             resume_grace_ms: 15_000,
@@ -213,6 +224,12 @@ impl ServerConfig {
             return bad(format!(
                 "deadman_ms must be in 10..=60000, got {}",
                 self.deadman_ms
+            ));
+        }
+        if !(50..=60_000).contains(&self.max_hand_lateness_ms) {
+            return bad(format!(
+                "max_hand_lateness_ms must be in 50..=60000, got {}",
+                self.max_hand_lateness_ms
             ));
         }
         for (leg, p) in [
@@ -294,6 +311,11 @@ impl ServerConfig {
         }
     }
 
+    /// The most an operator's hand frame may be late and still be followed.
+    pub fn max_hand_lateness(&self) -> Duration {
+        Duration::from_millis(self.max_hand_lateness_ms)
+    }
+
     /// The dead-man timeout.
     pub fn deadman(&self) -> Duration {
         Duration::from_millis(self.deadman_ms)
@@ -364,6 +386,20 @@ mod tests {
         for one in ["tls_cert = \"c.pem\"", "tls_key = \"k.pem\""] {
             let e = ServerConfig::from_toml(one).unwrap().check().unwrap_err();
             assert!(e.to_string().contains("give both"), "{one}: {e}");
+        }
+    }
+
+    #[test]
+    fn hand_lateness_limit() {
+        assert_eq!(
+            ServerConfig::default().max_hand_lateness(),
+            Duration::from_secs(2)
+        );
+        let c = ServerConfig::from_toml("max_hand_lateness_ms = 500").unwrap();
+        assert!(c.check().is_ok());
+        for bad in ["max_hand_lateness_ms = 10", "max_hand_lateness_ms = 600000"] {
+            let e = ServerConfig::from_toml(bad).unwrap().check().unwrap_err();
+            assert!(e.to_string().contains("max_hand_lateness_ms"), "{e}");
         }
     }
 

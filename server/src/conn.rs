@@ -24,6 +24,7 @@ use std::sync::atomic::AtomicUsize;
 use std::sync::atomic::Ordering::Relaxed;
 use std::time::Duration;
 
+use farhand_protocol::lateness::Lateness;
 use farhand_protocol::message::{
     ByeReason, Feedback, GestureText, Instruction, Op, Role, SpeechText, Welcome,
 };
@@ -331,7 +332,16 @@ struct OperatorState {
     hand_count: u64,
     /// The finger-guessing game while the controlled robot's game mode is on.
     game: Option<(String, farhand_gesture::game::Game)>,
+    /// How late the hand frames arrive, from their capture times.
+    lateness: Lateness,
+    /// Hand frames are arriving too late to be followed.
+    too_late: bool,
+    /// When the operator was last told about it.
+    late_told: Option<Instant>,
 }
+
+/// How often an operator whose hand frames stay too late is told again.
+pub const LATE_FEEDBACK_EVERY: Duration = Duration::from_secs(3);
 
 /// Counters for the peer's link statistics.
 #[derive(Default)]
@@ -761,6 +771,9 @@ async fn drive<I: PeerIo>(
         last_gesture: None,
         hand_count: 0,
         game: None,
+        lateness: Lateness::new(),
+        too_late: false,
+        late_told: None,
     });
     macro_rules! pump {
         () => {
@@ -1042,6 +1055,76 @@ fn on_message(
     }
 }
 
+/// Whether a hand frame captured at `capture_us` (the operator's clock) and arriving now is
+/// fresh enough to be followed ([`crate::config::ServerConfig::max_hand_lateness_ms`]; after
+/// a hold, half of it);
+/// tells the operator when its frames turn too late (again every
+/// [`LATE_FEEDBACK_EVERY`] while they stay so) and when they are followed again.
+fn timely(
+    hub: &Hub,
+    session: u64,
+    o: &mut OperatorState,
+    capture_us: u64,
+    arrival_us: u64,
+    now: Instant,
+) -> bool {
+    let late = Duration::from_micros(o.lateness.observe(capture_us, arrival_us));
+    let limit = hub.config.max_hand_lateness();
+    // Once held, the frames must come back under half the limit: no flapping at the edge,
+    // and following starts again from frames that are fresh.
+    let too_late = late > if o.too_late { limit / 2 } else { limit };
+    if too_late {
+        hub.metrics.late_hand_frames.fetch_add(1, Relaxed);
+    }
+    let changed = too_late != o.too_late;
+    o.too_late = too_late;
+    // For dashboards, at a tenth of the hand rate (and whenever it changes).
+    if changed || o.hand_count.is_multiple_of(10) {
+        hub.set_hand_lateness(session, late, too_late);
+    }
+    let due = o
+        .late_told
+        .is_none_or(|t| now.duration_since(t) >= LATE_FEEDBACK_EVERY);
+    // Told only to an operator that drives a robot: the arm is what holds.
+    if (changed || (too_late && due)) && hub.controlled_robot(session).is_some() {
+        o.late_told = Some(now);
+        let reason = if too_late {
+            format!(
+                "the arm holds: your hand frames reach the server {:.1} s late (limit {:.1} s); \
+                 the link is too slow for them",
+                late.as_secs_f64(),
+                limit.as_secs_f64()
+            )
+        } else {
+            format!(
+                "hand frames on time again ({:.2} s late): following",
+                late.as_secs_f64()
+            )
+        };
+        if too_late {
+            tracing::info!(
+                session,
+                late_ms = late.as_millis() as u64,
+                "hand frames too late to follow"
+            );
+        }
+        feedback(
+            hub,
+            session,
+            Feedback {
+                time_us: hub.now_us(),
+                heard: "hand following".into(),
+                gesture: None,
+                understood: false,
+                instruction: None,
+                reason,
+                confidence: 1.0,
+            },
+        );
+    }
+    !too_late
+}
+
 fn feedback(hub: &Hub, session: u64, f: Feedback) {
     if let Some(tx) = hub_tx(hub, session) {
         tx.send(&hub.metrics, channel::COMMAND, Message::Feedback(f), None);
@@ -1079,7 +1162,9 @@ fn operator_message(
                 );
             }
             o.hand_count += 1;
-            let out = o.pipeline.on_hand(&h, hub.now_us());
+            let arrival = hub.now_us();
+            let follow = timely(hub, session, o, h.time_us, arrival, now);
+            let out = o.pipeline.on_hand(&h, arrival);
             // Raw and filtered palm to dashboards at a tenth of the hand rate.
             if o.hand_count.is_multiple_of(10)
                 && let Some(f) = out.filtered
@@ -1108,7 +1193,8 @@ fn operator_message(
             }
             let playing = play(hub, session, o, out.shape.as_ref());
             // While the game is on, the gripper shows the robot's throw: no motion targets.
-            if let Some(t) = out.target.filter(|_| !playing) {
+            // A frame too late is filtered but not followed: the robot holds on its dead-man.
+            if let Some(t) = out.target.filter(|_| !playing && follow) {
                 hub.send_motion(session, t, now);
             }
             Flow::Continue

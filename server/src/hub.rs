@@ -184,6 +184,8 @@ struct SessionEntry {
     /// The pacing of the connection's paced stream (motion targets to a robot, robot
     /// states to an operator): every n-th sample sent (1: all).
     stride: u32,
+    /// An operator's hand lateness and whether it is over the limit.
+    hand_late: Option<(Duration, bool)>,
 }
 
 #[derive(Debug, Default)]
@@ -250,6 +252,11 @@ pub struct SessionView {
     pub motion_stride: Option<u32>,
     /// Operators: the state pacer sends every n-th robot state (1: all of them).
     pub state_stride: Option<u32>,
+    /// Operators: how late their hand frames reach the server, milliseconds, once
+    /// streaming (`farhand_protocol::lateness`).
+    pub hand_late_ms: Option<f64>,
+    /// Operators: their hand frames are too late to be followed (the arm holds).
+    pub hand_too_late: bool,
 }
 
 /// What `register` hands back.
@@ -640,6 +647,7 @@ impl Hub {
                     detached_at: None,
                     rtt: None,
                     stride: 1,
+                    hand_late: None,
                 },
             );
             drop(inner);
@@ -680,6 +688,7 @@ impl Hub {
                 detached_at: None,
                 rtt: None,
                 stride: 1,
+                hand_late: None,
             },
         );
         drop(inner);
@@ -948,6 +957,13 @@ impl Hub {
         }
     }
 
+    /// Records how late an operator's hand frames arrive ([`SessionView::hand_late_ms`]).
+    pub fn set_hand_lateness(&self, session: u64, late: Duration, too_late: bool) {
+        if let Some(s) = self.lock().sessions.get_mut(&session) {
+            s.hand_late = Some((late, too_late));
+        }
+    }
+
     /// Records a connection's pacing (see [`SessionView::motion_stride`] and
     /// [`SessionView::state_stride`]).
     pub fn set_stride(&self, session: u64, stride: u32) {
@@ -1020,6 +1036,8 @@ impl Hub {
                 rtt_ms: s.rtt.map(|r| r.as_secs_f64() * 1e3),
                 motion_stride: (s.role == Role::Robot).then_some(s.stride),
                 state_stride: (s.role == Role::Operator).then_some(s.stride),
+                hand_late_ms: s.hand_late.map(|(l, _)| l.as_secs_f64() * 1e3),
+                hand_too_late: s.hand_late.is_some_and(|(_, t)| t),
             })
             .collect()
     }
@@ -1058,6 +1076,7 @@ impl Hub {
                 detached_at: None,
                 rtt: None,
                 stride: 1,
+                hand_late: None,
             },
         );
         session

@@ -140,6 +140,9 @@ pub struct Metrics {
     pub paced_targets: AtomicU64,
     /// Robot states not sent to operators because their path was queueing them.
     pub paced_states: AtomicU64,
+    /// Operators' hand frames not followed because they arrived too late
+    /// ([`crate::config::ServerConfig::max_hand_lateness_ms`]).
+    pub late_hand_frames: AtomicU64,
     /// Duplicate or too-late frames and samples dropped by sessions.
     pub duplicates: AtomicU64,
     /// NACKs sent by sessions.
@@ -328,6 +331,12 @@ impl Metrics {
             "farhand_paced_states_total",
             "Robot states not sent to operators whose path was queueing them.",
             self.paced_states.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_late_hand_frames_total",
+            "Operators' hand frames not followed because they reached the server too late.",
+            self.late_hand_frames.load(Relaxed),
         );
         counter(
             &mut o,

@@ -63,13 +63,24 @@ async function settled(quietMs = 800, timeoutMs = 20000) {
 function check(cond, msg) { if (!cond) throw new Error(msg); }
 
 // Robot states the server's pacer held back from operators so far (`/metrics`).
-async function pacedStates() {
+async function counter(name) {
   const r = await fetch(`${BASE}/metrics`);
   if (!r.ok) throw new Error(`GET /metrics: ${r.status}`);
-  const m = (await r.text()).match(/^farhand_paced_states_total (\d+)/m);
-  if (!m) throw new Error('farhand_paced_states_total missing from /metrics');
+  const m = (await r.text()).match(new RegExp(`^${name} (\\d+)`, 'm'));
+  if (!m) throw new Error(`${name} missing from /metrics`);
   return Number(m[1]);
 }
+
+// The largest lateness of an operator's hand frames the server reports now (ms).
+async function handLateMs() {
+  const r = await fetch(`${BASE}/api/sessions`);
+  if (!r.ok) throw new Error(`GET /api/sessions: ${r.status}`);
+  return Math.max(0, ...(await r.json()).map((s) => s.hand_late_ms ?? 0));
+}
+
+const pacedStates = () => counter('farhand_paced_states_total');
+// Hand frames the server did not follow because they reached it too late.
+const lateHandFrames = () => counter('farhand_late_hand_frames_total');
 
 const proxy = await startProxy(new URL(BASE), Number(args['proxy-port'] || 0));
 const PAGE = `http://127.0.0.1:${proxy.port}/`;
@@ -241,6 +252,7 @@ const NARROW_LAG_MS = 3000; // the robot where the hand stopped, at most this lo
 await test('narrow', async () => {
   await reset();
   const pacedBefore = await pacedStates();
+  const lateBefore = await lateHandFrames();
   const { page, errors } = await connectedPage(q());
   const tip = (p) => page.evaluate(([x, y, z]) => window.farhand.client.place_fingertip(x, y, z), p);
   await tip([0.0, 1.2, -0.4]);
@@ -252,8 +264,10 @@ await test('narrow', async () => {
   const bytes0 = proxy.bytes();
   const sent0 = await page.evaluate(() => window.farhand.status().hand_frames_sent);
   // 10 s of the hand wandering around where it was, then it stops 10 cm right and 5 cm up.
+  let lateMax = 0;
   for (let i = 0; Date.now() - t0 < 10000; i++) {
     await tip([0.04 * Math.sin(i / 6), 1.2 + 0.03 * Math.sin(i / 9), -0.4]);
+    if (i % 16 === 0) lateMax = Math.max(lateMax, await handLateMs());
     await sleep(30);
   }
   await tip([0.1, 1.25, -0.4]);
@@ -268,6 +282,7 @@ await test('narrow', async () => {
   });
   const link = await page.evaluate(() => window.farhand.status().link);
   const statesPaced = (await pacedStates()) - pacedBefore;
+  const late = (await lateHandFrames()) - lateBefore;
   const bytes1 = proxy.bytes();
   const secs = (Date.now() - t0) / 1000;
   proxy.setRates({});
@@ -278,7 +293,7 @@ await test('narrow', async () => {
   // Unthrottled the robot arrives about 0.7 s after the hand stops (its speed limits and
   // the filter); with neither pacer, 9 s (measured).
   check(lag <= NARROW_LAG_MS, `the robot arrived ${lag} ms after the hand stopped (at most ${NARROW_LAG_MS}); page ${JSON.stringify(link)}`);
-  return `uplink ${NARROW_UP} B/s (carried ${((bytes1.up - bytes0.up) / secs).toFixed(0)}), downlink ${NARROW_DOWN} B/s (carried ${((bytes1.down - bytes0.down) / secs).toFixed(0)}): ${sent} hand frames sent, ${link.hand_frames_paced} paced (narrow ${link.uplink_narrow}, stride ${link.hand_stride}, send backlog at most ${link.send_backlog_max} B, rtt ${link.client_rtt_ms?.toFixed(0)} ms, page lag ${link.page_lag_ms?.toFixed(0)} ms), ${statesPaced} robot states paced; the robot arrived ${lag} ms after the hand stopped`;
+  return `uplink ${NARROW_UP} B/s (carried ${((bytes1.up - bytes0.up) / secs).toFixed(0)}), downlink ${NARROW_DOWN} B/s (carried ${((bytes1.down - bytes0.down) / secs).toFixed(0)}): ${sent} hand frames sent, ${link.hand_frames_paced} paced (narrow ${link.uplink_narrow}, stride ${link.hand_stride}, send backlog at most ${link.send_backlog_max} B, rtt ${link.client_rtt_ms?.toFixed(0)} ms, page lag ${link.page_lag_ms?.toFixed(0)} ms), ${statesPaced} robot states paced, ${late} hand frames too late to follow (the latest ${lateMax.toFixed(0)} ms late); the robot arrived ${lag} ms after the hand stopped`;
 });
 
 await test('reconnect', async () => {

@@ -35,12 +35,17 @@ pub struct OperatorInbox {
     pub states: u64,
     /// Feedback messages received.
     pub feedback: u64,
+    /// The reasons of the last [`FEEDBACK_LOG`] feedback messages, with their arrival.
+    pub feedback_log: std::collections::VecDeque<(Instant, String)>,
     /// The last claim result.
     pub claim: Option<ClaimResult>,
     /// When each of the last [`STATE_LOG`] robot states arrived, and its end-effector
     /// position (metres, base frame).
     pub state_log: std::collections::VecDeque<(Instant, [f32; 3])>,
 }
+
+/// Feedback reasons kept in [`OperatorInbox::feedback_log`].
+pub const FEEDBACK_LOG: usize = 256;
 
 /// Robot states kept in [`OperatorInbox::state_log`].
 pub const STATE_LOG: usize = 4096;
@@ -213,7 +218,13 @@ async fn drive(
                         }
                         i.state_log.push_back((Instant::now(), s.ee.position));
                     }
-                    Message::Feedback(_) => i.feedback += 1,
+                    Message::Feedback(f) => {
+                        i.feedback += 1;
+                        if i.feedback_log.len() == FEEDBACK_LOG {
+                            i.feedback_log.pop_front();
+                        }
+                        i.feedback_log.push_back((Instant::now(), f.reason.clone()));
+                    }
                     Message::ClaimResult(r) => i.claim = Some(r),
                     _ => {}
                 }

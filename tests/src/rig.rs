@@ -6,6 +6,7 @@ use std::time::Duration;
 use anyhow::Result;
 use farhand_protocol::message::{Direction, NamedDir};
 use farhand_protocol::netsim::LinkParams;
+use farhand_server::config::ServerConfig;
 use farhand_server::seal::SealMode;
 
 use crate::proxy::{Proxy, ProxyConfig};
@@ -77,7 +78,14 @@ impl Rig {
 
     /// [`Rig::start`] with the robot's link sealed in `seal`.
     pub async fn start_sealed(deadman_ms: u64, seed: u64, seal: SealMode) -> Result<Rig> {
-        let server = TestServer::start(test_config(deadman_ms)).await?;
+        Rig::start_with(test_config(deadman_ms), seed, seal).await
+    }
+
+    /// [`Rig::start_sealed`] with the server's configuration `config` (the robot's dead-man
+    /// is the server's).
+    pub async fn start_with(config: ServerConfig, seed: u64, seal: SealMode) -> Result<Rig> {
+        let deadman_ms = config.deadman_ms;
+        let server = TestServer::start(config).await?;
         let proxy = Proxy::start(ProxyConfig {
             seed,
             capture: CAPTURE,

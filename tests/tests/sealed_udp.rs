@@ -102,7 +102,7 @@ async fn forged_datagrams_are_never_executed(mode: SealMode) {
         "every forgery counted at the server"
     );
     // A flood from the robot's address, far over the session's frame rate limit (400/s,
-    // burst 200): forgeries and garbage that fails its CRC too. Nothing anyone can send
+    // burst 1000): forgeries and garbage that fails its CRC too. Nothing anyone can send
     // from a forged address may end the session as a flood.
     let session = rig.server.robot_view(ROBOT).expect("robot").session;
     let noise = {

@@ -14,7 +14,7 @@ use crate::hub::Hub;
 #[derive(Debug, Args, Default, Clone)]
 pub struct ServeArgs {
     /// TOML configuration file (keys: addr, token, web_dir, udp, allowed_origins, sim_robot,
-    /// sim_robot_id, deadman_ms, link_operator, link_robot, max_connections, max_dashboards,
+    /// sim_robot_id, deadman_ms, max_hand_lateness_ms, link_operator, link_robot, max_connections, max_dashboards,
     /// max_pending_per_ip, max_http_connections, max_http_per_ip, header_timeout_ms,
     /// max_msgs_per_sec, max_msgs_burst, hello_timeout_ms, idle_timeout_ms,
     /// resume_grace_ms, head_motion, udp_seal, tls_cert, tls_key).
@@ -53,6 +53,10 @@ pub struct ServeArgs {
     /// [default: 500].
     #[arg(long, env = "FARHAND_DEADMAN_MS")]
     pub deadman_ms: Option<u64>,
+    /// A hand frame that reaches the server this many ms later than the operator's quickest
+    /// is not followed (the arm holds and the operator is told) [default: 2000].
+    #[arg(long, env = "FARHAND_MAX_HAND_LATENESS_MS")]
+    pub max_hand_lateness_ms: Option<u64>,
     /// Link preset of the operator leg at start: lan, wifi, cellular, satellite, paper
     /// [default: lan].
     #[arg(long, env = "FARHAND_LINK_OPERATOR")]
@@ -112,6 +116,9 @@ impl ServeArgs {
         }
         if let Some(v) = self.deadman_ms {
             c.deadman_ms = v;
+        }
+        if let Some(v) = self.max_hand_lateness_ms {
+            c.max_hand_lateness_ms = v;
         }
         if let Some(v) = &self.link_operator {
             c.link_operator = v.clone();
