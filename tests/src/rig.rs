@@ -114,6 +114,16 @@ impl Rig {
         })
     }
 
+    /// Puts the robot in follow mode and waits until it reports following (3 s at most).
+    pub async fn follow(&self) -> Result<()> {
+        self.server.instruct(ROBOT, "follow").await?;
+        wait_for("follow mode", Duration::from_secs(3), || {
+            self.robot.last().filter(|s| s.following)
+        })
+        .await?;
+        Ok(())
+    }
+
     /// Applies the same impairment in both directions.
     pub fn impair(&self, p: LinkParams) -> Result<()> {
         Ok(self.proxy.set_both(p)?)

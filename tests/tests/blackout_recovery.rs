@@ -29,12 +29,7 @@ async fn blackout_holds_then_resumes_from_fresh_data() {
     let mut op = Operator::connect(rig.server.http, TOKEN, ROBOT)
         .await
         .expect("operator");
-    rig.server.instruct(ROBOT, "follow").await.expect("follow");
-    wait_for("follow mode", Duration::from_secs(3), || {
-        rig.robot.last().filter(|s| s.following)
-    })
-    .await
-    .expect("following");
+    rig.follow().await.expect("following");
     let reg = Registration::default();
     let p1 = at(0.0, 0.0);
     // Out of reach of the link, the hand goes to the operator's right (robot -y) ...

@@ -15,7 +15,7 @@ use std::time::Duration;
 use farhand_server::seal::SealMode;
 use farhand_tests::operator::{Operator, semicircle};
 use farhand_tests::rig::{ROBOT, Rig};
-use farhand_tests::server::{TOKEN, test_config, wait_for};
+use farhand_tests::server::{TOKEN, test_config};
 use farhand_tests::throttle::Throttle;
 use tokio::time::{Instant, MissedTickBehavior, interval};
 
@@ -57,12 +57,7 @@ async fn run(max_hand_lateness_ms: u64) -> Outcome {
     let mut op = Operator::connect(throttle.addr(), TOKEN, ROBOT)
         .await
         .expect("operator");
-    rig.server.instruct(ROBOT, "follow").await.expect("follow");
-    wait_for("follow mode", Duration::from_secs(3), || {
-        rig.robot.last().filter(|s| s.following)
-    })
-    .await
-    .expect("following");
+    rig.follow().await.expect("following");
     let t0 = Instant::now();
     let us = |t: Instant| t.duration_since(t0).as_micros() as u64;
     let mut tick = interval(Duration::from_secs_f64(1.0 / HZ));

@@ -8,7 +8,7 @@ use farhand_protocol::netsim::LinkParams;
 use farhand_tests::operator::Operator;
 use farhand_tests::operator::semicircle::{self, palm};
 use farhand_tests::rig::{ROBOT, Rig};
-use farhand_tests::server::{TOKEN, wait_for};
+use farhand_tests::server::TOKEN;
 use tokio::time::{Instant, MissedTickBehavior, interval};
 
 /// Hand frame rate, Hz.
@@ -34,12 +34,7 @@ async fn semicircle_is_followed_at_five_percent_bursty_loss() {
     let mut op = Operator::connect(rig.server.http, TOKEN, ROBOT)
         .await
         .expect("operator");
-    rig.server.instruct(ROBOT, "follow").await.expect("follow");
-    wait_for("follow mode", Duration::from_secs(3), || {
-        rig.robot.last().filter(|s| s.following)
-    })
-    .await
-    .expect("following");
+    rig.follow().await.expect("following");
     // The path in the robot frame, densely sampled.
     let path = semicircle::path();
     rig.impair(LinkParams {
