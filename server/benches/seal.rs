@@ -7,7 +7,9 @@ use std::hint::black_box;
 use criterion::{Criterion, criterion_group, criterion_main};
 use farhand_protocol::message::MotionTarget;
 use farhand_protocol::{Frame, FrameView, Message, channel};
-use farhand_server::seal::{Dir, SealMode, SessionKey};
+use farhand_server::seal::{
+    CookieKey, Dir, Ephemeral, Exchange, Init, SealMode, SessionKey, hello_parts, parse_challenge,
+};
 
 fn bench(c: &mut Criterion) {
     let frame = Frame::new(
@@ -21,8 +23,38 @@ fn bench(c: &mut Criterion) {
     )
     .to_bytes();
     let name = format!("{}B", frame.len());
+    let token: &[u8] = b"a token of 32 hex digits........";
     c.bench_function(&format!("crc_check/{name}"), |b| {
         b.iter(|| FrameView::new_checked(black_box(&frame)).is_ok())
+    });
+    // The server's side of an encrypted handshake, per hello: the cookie check, its
+    // window's X25519 key, the exchange and the key derivation.
+    let cookies = CookieKey::random().expect("random");
+    let addr: std::net::SocketAddr = "127.0.0.1:4000".parse().expect("addr");
+    let robot = Ephemeral::from_secret([7; 32]);
+    let init = Init {
+        mode: SealMode::Encrypted,
+        cn: [1; 16],
+        robot_public: Some(robot.public()),
+    };
+    let (sn, server) = parse_challenge(&cookies.challenge(0, &addr, &init), init.mode, &init.cn)
+        .expect("challenge");
+    let server = server.expect("server key");
+    let exchange = Exchange {
+        shared: robot.shared(&server).expect("shared"),
+        robot: robot.public(),
+        server,
+    };
+    let hello = SessionKey::derive_with(token, init.mode, &init.cn, &sn, Some(&exchange)).seal(
+        Dir::ToServer,
+        &frame,
+        true,
+    );
+    c.bench_function("session_key/encrypted", |b| {
+        b.iter(|| {
+            let parts = hello_parts(black_box(&hello)).expect("parts");
+            cookies.session_key(0, &addr, token, &parts).is_some()
+        })
     });
     for mode in SealMode::ALL {
         let mut key = SessionKey::derive(

@@ -1,6 +1,6 @@
 //! Sealed UDP: every datagram between the server and a UDP robot is authenticated with a
-//! key derived from the access token and both ends' nonces, and by default encrypted; the
-//! token itself never crosses the network.
+//! per-session key and by default encrypted; the access token keys it but never crosses the
+//! network.
 //!
 //! The frame's CRC32 catches line noise, not intent: anyone who can put a datagram on the
 //! path with the robot's (or the server's) address could otherwise inject robot states,
@@ -10,48 +10,61 @@
 //! ([`SealMode`], `farhand robot --seal`; a server can refuse the first with
 //! `--udp-seal encrypted`):
 //!
-//! * `authenticated` (version 1): an 8-byte tag, HMAC-SHA256 over the whole datagram. What
-//!   the robot streams (joint angles, targets, instructions) is readable on the path, but
-//!   nothing on the path can forge, alter or replay it into another session.
-//! * `encrypted` (version 2, the robot's default): ChaCha20-Poly1305. The frame's header
-//!   (channel, sequence, acks, length: what routing and loss recovery need) stays readable
-//!   and is authenticated; the payload and the CRC are encrypted. 20 bytes per datagram:
-//!   a 4-byte counter and the 16-byte Poly1305 tag.
+//! * `authenticated` (version 1): an 8-byte tag, HMAC-SHA256 over the whole datagram, keyed
+//!   from the token and both nonces. What the robot streams (joint angles, targets,
+//!   instructions) is readable on the path, but nothing on the path can forge, alter or
+//!   replay it into another session.
+//! * `encrypted` (version 2, the robot's default): ChaCha20-Poly1305, keyed from the token,
+//!   both nonces and an X25519 exchange, so that whoever records a session and learns the
+//!   token later still cannot read it. The frame's header (channel, sequence, acks, length:
+//!   what routing and loss recovery need) stays readable and is authenticated; the payload
+//!   and the CRC are encrypted. 20 bytes per datagram: a 4-byte counter and the 16-byte tag.
 //!
 //! ```text
 //!   robot                                              server
-//!   INIT  "FHI" v cn[16] 0[16]            ------>      (stateless) sn = HMAC(secret, window | addr | v | cn)
-//!                                          <------      CHALLENGE "FHC" v cn[16] sn[16]
-//!   k = HMAC-SHA256(token, "farhand sealed udp v<v>" | cn | sn)
-//!   hello frame | cn | sn | seal          ------>      checks sn (this or the last window), derives k,
-//!                                                       checks the seal, opens the session
+//!   INIT  "FHI" v cn[16] [R] 0[16]        ------>      (stateless) sn = HMAC(secret, window | addr | v | cn | R)
+//!                                          <------      CHALLENGE "FHC" v cn[16] sn[16] [S]
+//!   v = 1: k = HMAC-SHA256(token, "farhand sealed udp v1" | cn | sn)
+//!   v = 2: k = HMAC-SHA256(token, "farhand sealed udp v2" | cn | sn | X25519(r, S) | R | S)
+//!          R = the robot's fresh X25519 public key (secret r, one per handshake);
+//!          S = the server's for the cookie window, its secret derived from the server's
+//!              per-run secret and the window (so the server still keeps no state)
+//!   hello frame | cn | sn | [R] | seal    ------>      checks sn (this or the last window), derives k
+//!                                                       (v2: X25519(s, R)), checks the seal, opens the session
 //!                                          <------      frame | seal
 //!   frame | seal (once a sealed answer came)  <----->
 //!
 //!   v = 1, authenticated: seal = HMAC-SHA256(k, direction | everything before the seal)[..8]
 //!                         direction: 1 robot -> server, 2 server -> robot
 //!   v = 2, encrypted:     k_dir = HMAC-SHA256(k, "to server" | "to robot"), one key each way
-//!                         datagram = header | ChaCha20(payload | crc) | [cn | sn] | ctr[4] | tag[16]
+//!                         datagram = header | ChaCha20(payload | crc) | [cn | sn | R] | ctr[4] | tag[16]
 //!                         nonce = 0[4] | counter (u64 LE; the datagram carries its low 32 bits)
-//!                         associated data = header | [cn | sn] | ctr
+//!                         associated data = header | [cn | sn | R] | ctr
 //! ```
 //!
-//! * The init and the challenge are the same size (36 bytes), so a forged source address
-//!   draws no amplification; the server keeps no state for an init. The challenge nonce
-//!   `sn` is a cookie bound to the address, the mode, the robot's nonce and a 30 s window,
-//!   so a captured hello is useless from another address and after a minute.
-//! * Each session has its own key (fresh `cn` from the robot, fresh `sn` from the server),
-//!   and the key label names the mode, so a datagram of one mode never opens in the other.
-//!   Within a session, a replayed datagram is a duplicate to the protocol session (the seal
-//!   covers the header's channel and sequence); the direction byte (authenticated) or the
-//!   key per direction (encrypted) keeps a datagram from being reflected to its sender.
+//! * The init and the challenge are the same size (36 bytes authenticated, 68 encrypted),
+//!   so a forged source address draws no amplification; the server keeps no state for an
+//!   init. The challenge nonce `sn` is a cookie bound to the address, the mode, the robot's
+//!   nonce and public key and a 30 s window, so a captured hello is useless from another
+//!   address and after a minute. The server does the X25519 only for a hello whose cookie
+//!   holds, and refuses a public key of small order (an all-zero shared secret).
+//! * Forward secrecy: the robot's secret lives for one handshake; the server's for a
+//!   window is recomputable from its per-run secret, so a recording of a session is safe
+//!   from anyone who learns the token, and, once the server process has ended, from anyone
+//!   at all; not from someone who reads the running server's memory.
+//! * Each session has its own key (fresh `cn` and `R` from the robot, fresh `sn` from the
+//!   server), and the key label names the mode, so a datagram of one mode never opens in
+//!   the other. Within a session, a replayed datagram is a duplicate to the protocol
+//!   session (the seal covers the header's channel and sequence); the direction byte
+//!   (authenticated) or the key per direction (encrypted) keeps a datagram from being
+//!   reflected to its sender.
 //! * Encrypted: each direction's counter starts at 0 and counts every datagram sealed, so
 //!   no nonce repeats under a key (2^64 datagrams). The receiver takes the full counter
 //!   nearest above the highest it has opened with the low 32 bits the datagram carries (as
 //!   QUIC expands packet numbers); a wrong guess fails the tag, as a forgery would.
-//! * Until the robot has received one authentic datagram, it appends `cn | sn` to every
-//!   datagram (so the hello, and its retransmissions, carry what the server needs to check
-//!   it); after that only the seal.
+//! * Until the robot has received one authentic datagram, it appends `cn | sn` (and `R`)
+//!   to every datagram (so the hello, and its retransmissions, carry what the server needs
+//!   to check it); after that only the seal.
 //! * Authenticated: a datagram whose tag fails is dropped (counted as `bad_tag`) unless its
 //!   frame also fails its CRC: that is line noise, handed to the protocol session as the
 //!   corrupt frame it is (counted, NACKed when its claimed sequence is in the window, never
@@ -61,10 +74,12 @@
 //!   accepts has always passed its seal.
 //! * A forgery succeeds with probability 2^-64 (authenticated) or about 2^-100
 //!   (Poly1305) per datagram sent, and each one costs the forger a datagram. Overhead per
-//!   datagram: 8 bytes authenticated, 20 encrypted (40 and 52 on the datagrams before the
-//!   first answer).
+//!   datagram: 8 bytes authenticated, 20 encrypted (40 and 84 on the robot's datagrams
+//!   before the first answer).
 //!
-//! HMAC-SHA256 and ChaCha20-Poly1305 come from `ring`, already in the build for TLS.
+//! HMAC-SHA256 and ChaCha20-Poly1305 come from `ring`, already in the build for TLS;
+//! X25519 from `x25519-dalek`, because the server's window key must be derived from its
+//! secret (stateless challenges) and ring's X25519 keys are random and single-use.
 
 use std::borrow::Cow;
 use std::net::SocketAddr;
@@ -86,14 +101,18 @@ pub const COUNTER_LEN: usize = 4;
 pub const AEAD_TAG_LEN: usize = 16;
 /// What an encrypted datagram carries after the (encrypted) frame.
 pub const ENCRYPTED_TRAILER: usize = COUNTER_LEN + AEAD_TAG_LEN;
-/// Length of an init and of a challenge.
-pub const HANDSHAKE_LEN: usize = 4 + 2 * NONCE_LEN;
+/// Length of an X25519 public key.
+pub const PUBLIC_LEN: usize = 32;
 /// Seconds a challenge cookie is issued for (it is accepted in this window and the next).
 pub const COOKIE_WINDOW_S: u64 = 30;
 
 const INIT_MAGIC: &[u8; 3] = b"FHI";
 const CHALLENGE_MAGIC: &[u8; 3] = b"FHC";
 const COOKIE_LABEL: &[u8] = b"farhand udp cookie v1";
+const EPHEMERAL_LABEL: &[u8] = b"farhand udp ephemeral v2";
+
+/// An X25519 public key.
+pub type Public = [u8; PUBLIC_LEN];
 
 /// A nonce.
 pub type Nonce = [u8; NONCE_LEN];
@@ -140,14 +159,29 @@ impl SealMode {
         }
     }
 
-    /// Bytes the seal adds to a frame: `long` for the datagrams that also carry the nonces.
+    /// Bytes the seal adds to a frame: `long` for the robot's datagrams that also carry
+    /// the nonces (and, encrypted, its public key).
     pub fn overhead(self, long: bool) -> usize {
-        let nonces = if long { 2 * NONCE_LEN } else { 0 };
-        nonces
-            + match self {
-                SealMode::Authenticated => TAG_LEN,
-                SealMode::Encrypted => ENCRYPTED_TRAILER,
-            }
+        let long = if long { self.long_prefix_len() } else { 0 };
+        long + match self {
+            SealMode::Authenticated => TAG_LEN,
+            SealMode::Encrypted => ENCRYPTED_TRAILER,
+        }
+    }
+
+    fn long_prefix_len(self) -> usize {
+        match self {
+            SealMode::Authenticated => 2 * NONCE_LEN,
+            SealMode::Encrypted => 2 * NONCE_LEN + PUBLIC_LEN,
+        }
+    }
+
+    /// Length of an init and of a challenge in this mode (the two are the same size).
+    pub fn handshake_len(self) -> usize {
+        match self {
+            SealMode::Authenticated => 4 + 2 * NONCE_LEN,
+            SealMode::Encrypted => 4 + 2 * NONCE_LEN + PUBLIC_LEN,
+        }
     }
 }
 
@@ -182,46 +216,153 @@ pub fn random_nonce() -> Result<Nonce, getrandom::Error> {
     Ok(n)
 }
 
-/// The robot's init: asks for a challenge for a session sealed in `mode`.
-pub fn init_datagram(mode: SealMode, cn: &Nonce) -> [u8; HANDSHAKE_LEN] {
-    let mut d = [0u8; HANDSHAKE_LEN];
-    d[..3].copy_from_slice(INIT_MAGIC);
-    d[3] = mode.version();
-    d[4..4 + NONCE_LEN].copy_from_slice(cn);
-    d
+/// An X25519 key pair for one handshake: the robot's, or the server's for one cookie window.
+pub struct Ephemeral {
+    secret: [u8; 32],
+    public: Public,
 }
 
-/// The mode and the robot's nonce, when `d` is an init.
-pub fn parse_init(d: &[u8]) -> Option<(SealMode, Nonce)> {
-    if d.len() != HANDSHAKE_LEN || &d[..3] != INIT_MAGIC {
-        return None;
+impl std::fmt::Debug for Ephemeral {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Ephemeral(..)")
     }
-    Some((
-        SealMode::from_version(d[3])?,
-        d[4..4 + NONCE_LEN].try_into().ok()?,
-    ))
 }
 
-/// The server's challenge to the init with `mode` and `cn`.
-pub fn challenge_datagram(mode: SealMode, cn: &Nonce, sn: &Nonce) -> [u8; HANDSHAKE_LEN] {
-    let mut d = [0u8; HANDSHAKE_LEN];
-    d[..3].copy_from_slice(CHALLENGE_MAGIC);
-    d[3] = mode.version();
-    d[4..4 + NONCE_LEN].copy_from_slice(cn);
-    d[4 + NONCE_LEN..].copy_from_slice(sn);
+impl Ephemeral {
+    /// A fresh key pair from the system's random source.
+    pub fn random() -> Result<Ephemeral, getrandom::Error> {
+        let mut secret = [0u8; 32];
+        getrandom::fill(&mut secret)?;
+        Ok(Ephemeral::from_secret(secret))
+    }
+
+    /// The key pair of a secret (clamped as X25519 does).
+    pub fn from_secret(secret: [u8; 32]) -> Ephemeral {
+        let public = x25519_dalek::x25519(secret, x25519_dalek::X25519_BASEPOINT_BYTES);
+        Ephemeral { secret, public }
+    }
+
+    /// The public key.
+    pub fn public(&self) -> Public {
+        self.public
+    }
+
+    /// The shared secret with `theirs`; `None` for a point of small order, whose result
+    /// does not depend on this secret (all zeros).
+    pub fn shared(&self, theirs: &Public) -> Option<[u8; 32]> {
+        let s = x25519_dalek::x25519(self.secret, *theirs);
+        (!ct_eq(&s, &[0u8; 32])).then_some(s)
+    }
+}
+
+/// What an encrypted session's key is made from besides the token and the nonces: the
+/// X25519 exchange of the handshake.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Exchange {
+    /// The shared secret.
+    pub shared: [u8; 32],
+    /// The robot's public key.
+    pub robot: Public,
+    /// The server's public key (of the cookie window the challenge came from).
+    pub server: Public,
+}
+
+/// A robot's init: the mode it asks for, its nonce and (encrypted) its public key.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Init {
+    /// The seal mode asked for.
+    pub mode: SealMode,
+    /// The robot's nonce.
+    pub cn: Nonce,
+    /// The robot's public key ([`SealMode::Encrypted`]).
+    pub robot_public: Option<Public>,
+}
+
+impl Init {
+    /// The init datagram: `"FHI" v | cn | [robot public] | 16 zero bytes`, as long as the
+    /// challenge it draws.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut d = Vec::with_capacity(self.mode.handshake_len());
+        d.extend_from_slice(INIT_MAGIC);
+        d.push(self.mode.version());
+        d.extend_from_slice(&self.cn);
+        if let (SealMode::Encrypted, Some(p)) = (self.mode, &self.robot_public) {
+            d.extend_from_slice(p);
+        }
+        d.resize(self.mode.handshake_len(), 0);
+        d
+    }
+
+    /// The init `d` is, if it is one.
+    pub fn parse(d: &[u8]) -> Option<Init> {
+        if d.len() < 4 || &d[..3] != INIT_MAGIC {
+            return None;
+        }
+        let mode = SealMode::from_version(d[3])?;
+        if d.len() != mode.handshake_len() {
+            return None;
+        }
+        let cn = d[4..4 + NONCE_LEN].try_into().ok()?;
+        let robot_public = match mode {
+            SealMode::Authenticated => None,
+            SealMode::Encrypted => Some(
+                d[4 + NONCE_LEN..4 + NONCE_LEN + PUBLIC_LEN]
+                    .try_into()
+                    .ok()?,
+            ),
+        };
+        Some(Init {
+            mode,
+            cn,
+            robot_public,
+        })
+    }
+}
+
+/// The server's challenge to the init with `mode` and `cn`: `"FHC" v | cn | sn | [server
+/// public]`.
+pub fn challenge_datagram(
+    mode: SealMode,
+    cn: &Nonce,
+    sn: &Nonce,
+    server_public: Option<&Public>,
+) -> Vec<u8> {
+    let mut d = Vec::with_capacity(mode.handshake_len());
+    d.extend_from_slice(CHALLENGE_MAGIC);
+    d.push(mode.version());
+    d.extend_from_slice(cn);
+    d.extend_from_slice(sn);
+    if let (SealMode::Encrypted, Some(p)) = (mode, server_public) {
+        d.extend_from_slice(p);
+    }
+    d.resize(mode.handshake_len(), 0);
     d
 }
 
-/// The server's nonce, when `d` is a challenge to the init with `mode` and `cn`.
-pub fn parse_challenge(d: &[u8], mode: SealMode, cn: &Nonce) -> Option<Nonce> {
-    if d.len() != HANDSHAKE_LEN
+/// The server's nonce (and, encrypted, its public key), when `d` is a challenge to the
+/// init with `mode` and `cn`.
+pub fn parse_challenge(d: &[u8], mode: SealMode, cn: &Nonce) -> Option<(Nonce, Option<Public>)> {
+    if d.len() != mode.handshake_len()
         || &d[..3] != CHALLENGE_MAGIC
         || d[3] != mode.version()
         || &d[4..4 + NONCE_LEN] != cn
     {
         return None;
     }
-    d[4 + NONCE_LEN..].try_into().ok()
+    let sn = d[4 + NONCE_LEN..4 + 2 * NONCE_LEN].try_into().ok()?;
+    let public = match mode {
+        SealMode::Authenticated => None,
+        SealMode::Encrypted => Some(d[4 + 2 * NONCE_LEN..].try_into().ok()?),
+    };
+    Some((sn, public))
+}
+
+/// Whether `d` is an init or a challenge (of either mode).
+pub fn is_handshake(d: &[u8]) -> bool {
+    Init::parse(d).is_some()
+        || SealMode::ALL.into_iter().any(|m| {
+            d.len() == m.handshake_len() && d.starts_with(CHALLENGE_MAGIC) && d[3] == m.version()
+        })
 }
 
 /// Whether `a` and `b` are equal, in time that depends only on their lengths.
@@ -246,7 +387,14 @@ impl CookieKey {
         Ok(CookieKey(hmac::Key::new(hmac::HMAC_SHA256, &k)))
     }
 
-    fn cookie(&self, window: u64, addr: &SocketAddr, mode: SealMode, cn: &Nonce) -> Nonce {
+    fn cookie(
+        &self,
+        window: u64,
+        addr: &SocketAddr,
+        mode: SealMode,
+        cn: &Nonce,
+        robot_public: Option<&Public>,
+    ) -> Nonce {
         let mut c = hmac::Context::with_key(&self.0);
         c.update(COOKIE_LABEL);
         c.update(&window.to_le_bytes());
@@ -257,30 +405,92 @@ impl CookieKey {
         c.update(&addr.port().to_le_bytes());
         c.update(&[mode.version()]);
         c.update(cn);
+        if let Some(p) = robot_public {
+            c.update(p);
+        }
         let t = c.sign();
         let mut n = [0u8; NONCE_LEN];
         n.copy_from_slice(&t.as_ref()[..NONCE_LEN]);
         n
     }
 
-    /// The challenge nonce for an init from `addr` at server time `now_s`.
-    pub fn issue(&self, now_s: u64, addr: &SocketAddr, mode: SealMode, cn: &Nonce) -> Nonce {
-        self.cookie(now_s / COOKIE_WINDOW_S, addr, mode, cn)
+    /// The server's key pair of cookie window `window` (derived, not stored: the server
+    /// keeps no state for an init).
+    fn ephemeral(&self, window: u64) -> Ephemeral {
+        let mut c = hmac::Context::with_key(&self.0);
+        c.update(EPHEMERAL_LABEL);
+        c.update(&window.to_le_bytes());
+        let mut secret = [0u8; 32];
+        secret.copy_from_slice(c.sign().as_ref());
+        Ephemeral::from_secret(secret)
     }
 
-    /// Whether `sn` was issued to `addr` for `mode` and `cn` in this window or the one
-    /// before.
+    /// The challenge nonce for `init` from `addr` at server time `now_s`.
+    pub fn issue(&self, now_s: u64, addr: &SocketAddr, init: &Init) -> Nonce {
+        self.cookie(
+            now_s / COOKIE_WINDOW_S,
+            addr,
+            init.mode,
+            &init.cn,
+            init.robot_public.as_ref(),
+        )
+    }
+
+    /// The whole challenge datagram for `init` from `addr` at `now_s`.
+    pub fn challenge(&self, now_s: u64, addr: &SocketAddr, init: &Init) -> Vec<u8> {
+        let sn = self.issue(now_s, addr, init);
+        let public = self.ephemeral(now_s / COOKIE_WINDOW_S).public();
+        challenge_datagram(init.mode, &init.cn, &sn, Some(&public))
+    }
+
+    /// The cookie window in which `sn` was issued to `addr` for this mode, nonce and
+    /// public key: this one or the one before.
     pub fn check(
         &self,
         now_s: u64,
         addr: &SocketAddr,
         mode: SealMode,
         cn: &Nonce,
+        robot_public: Option<&Public>,
         sn: &Nonce,
-    ) -> bool {
+    ) -> Option<u64> {
         let w = now_s / COOKIE_WINDOW_S;
-        ct_eq(&self.cookie(w, addr, mode, cn), sn)
-            || (w > 0 && ct_eq(&self.cookie(w - 1, addr, mode, cn), sn))
+        [Some(w), w.checked_sub(1)]
+            .into_iter()
+            .flatten()
+            .find(|&w| ct_eq(&self.cookie(w, addr, mode, cn, robot_public), sn))
+    }
+
+    /// The session key a sealed hello (its parts `p`, from `addr`, at `now_s`) would be
+    /// sealed with: `None` unless its cookie was issued to that address in this window or
+    /// the last (and, encrypted, its public key makes a contributory exchange).
+    pub fn session_key(
+        &self,
+        now_s: u64,
+        addr: &SocketAddr,
+        token: &[u8],
+        p: &HelloParts<'_>,
+    ) -> Option<SessionKey> {
+        let window = self.check(now_s, addr, p.mode, &p.cn, p.robot_public.as_ref(), &p.sn)?;
+        let exchange = match (p.mode, p.robot_public) {
+            (SealMode::Authenticated, _) => None,
+            (SealMode::Encrypted, Some(robot)) => {
+                let e = self.ephemeral(window);
+                Some(Exchange {
+                    shared: e.shared(&robot)?,
+                    robot,
+                    server: e.public(),
+                })
+            }
+            (SealMode::Encrypted, None) => return None,
+        };
+        Some(SessionKey::derive_with(
+            token,
+            p.mode,
+            &p.cn,
+            &p.sn,
+            exchange.as_ref(),
+        ))
     }
 }
 
@@ -302,19 +512,30 @@ pub struct HelloParts<'a> {
     pub cn: Nonce,
     /// The server's nonce.
     pub sn: Nonce,
+    /// The robot's public key ([`SealMode::Encrypted`]).
+    pub robot_public: Option<Public>,
 }
 
-/// The parts of a long-trailer datagram (the hello): mode, frame and nonces.
+/// The parts of a long-trailer datagram (the hello): mode, frame, nonces, public key.
 pub fn hello_parts(d: &[u8]) -> Option<HelloParts<'_>> {
     let (frame, trailer) = split_frame(d)?;
     let mode = SealMode::ALL
         .into_iter()
         .find(|m| trailer.len() == m.overhead(true))?;
+    let robot_public = match mode {
+        SealMode::Authenticated => None,
+        SealMode::Encrypted => Some(
+            trailer[2 * NONCE_LEN..2 * NONCE_LEN + PUBLIC_LEN]
+                .try_into()
+                .ok()?,
+        ),
+    };
     Some(HelloParts {
         mode,
         frame,
         cn: trailer[..NONCE_LEN].try_into().ok()?,
         sn: trailer[NONCE_LEN..2 * NONCE_LEN].try_into().ok()?,
+        robot_public,
     })
 }
 
@@ -355,8 +576,9 @@ impl AeadKeys {
 pub struct SessionKey {
     mode: SealMode,
     keys: Keys,
-    cn: Nonce,
-    sn: Nonce,
+    /// What the robot's datagrams carry before the seal until the server has answered:
+    /// `cn | sn`, and encrypted the robot's public key.
+    long: Vec<u8>,
     /// Encrypted: datagrams sealed so far (the next counter).
     sealed: u64,
     /// Encrypted: the highest counter opened.
@@ -403,12 +625,32 @@ fn aead_nonce(counter: u64) -> aead::Nonce {
 }
 
 impl SessionKey {
-    /// The key of the session sealed in `mode` with these nonces under `token`.
+    /// The key of the session sealed in `mode` with these nonces under `token` and no key
+    /// exchange: every authenticated session's; an encrypted one always has an exchange
+    /// ([`SessionKey::derive_with`]), so this makes a key no encrypted session uses.
     pub fn derive(token: &[u8], mode: SealMode, cn: &Nonce, sn: &Nonce) -> SessionKey {
+        SessionKey::derive_with(token, mode, cn, sn, None)
+    }
+
+    /// The key of the session sealed in `mode` with these nonces under `token`, and (the
+    /// encrypted mode) the handshake's X25519 exchange: k = HMAC-SHA256(token, label | cn |
+    /// sn | shared | robot public | server public).
+    pub fn derive_with(
+        token: &[u8],
+        mode: SealMode,
+        cn: &Nonce,
+        sn: &Nonce,
+        exchange: Option<&Exchange>,
+    ) -> SessionKey {
         let mut c = hmac::Context::with_key(&hmac::Key::new(hmac::HMAC_SHA256, token));
         c.update(mode.key_label());
         c.update(cn);
         c.update(sn);
+        if let Some(x) = exchange {
+            c.update(&x.shared);
+            c.update(&x.robot);
+            c.update(&x.server);
+        }
         let k = hmac::Key::new(hmac::HMAC_SHA256, c.sign().as_ref());
         let keys = match mode {
             SealMode::Authenticated => Keys::Mac(k),
@@ -417,11 +659,16 @@ impl SessionKey {
                 to_robot: direction_key(&k, b"to robot"),
             })),
         };
+        let mut long = Vec::with_capacity(mode.long_prefix_len());
+        long.extend_from_slice(cn);
+        long.extend_from_slice(sn);
+        if mode == SealMode::Encrypted {
+            long.extend_from_slice(&exchange.map_or([0u8; PUBLIC_LEN], |x| x.robot));
+        }
         SessionKey {
             mode,
             keys,
-            cn: *cn,
-            sn: *sn,
+            long,
             sealed: 0,
             highest: None,
         }
@@ -437,8 +684,7 @@ impl SessionKey {
         let mut d = Vec::with_capacity(frame.len() + self.mode.overhead(true));
         d.extend_from_slice(frame);
         if long {
-            d.extend_from_slice(&self.cn);
-            d.extend_from_slice(&self.sn);
+            d.extend_from_slice(&self.long);
         }
         match &self.keys {
             Keys::Mac(k) => {
@@ -472,7 +718,7 @@ impl SessionKey {
     /// Checks (and in [`SealMode::Encrypted`] decrypts) a datagram that went `dir`.
     pub fn open<'a>(&mut self, dir: Dir, d: &'a [u8]) -> Opened<'a> {
         match &self.keys {
-            Keys::Mac(k) => open_mac(k, &self.cn, &self.sn, dir, d),
+            Keys::Mac(k) => open_mac(k, &self.long, dir, d),
             Keys::Aead(keys) => {
                 let key = keys.get(dir);
                 let Some((frame, trailer)) = split_frame(d) else {
@@ -481,8 +727,7 @@ impl SessionKey {
                 let nonces_ok = match trailer.len() {
                     ENCRYPTED_TRAILER => true,
                     n if n == SealMode::Encrypted.overhead(true) => {
-                        ct_eq(&trailer[..NONCE_LEN], &self.cn)
-                            && ct_eq(&trailer[NONCE_LEN..2 * NONCE_LEN], &self.sn)
+                        ct_eq(&trailer[..self.long.len()], &self.long)
                     }
                     _ => false,
                 };
@@ -536,14 +781,12 @@ fn mac_tag(k: &hmac::Key, dir: Dir, body: &[u8]) -> [u8; TAG_LEN] {
     t
 }
 
-fn open_mac<'a>(k: &hmac::Key, cn: &Nonce, sn: &Nonce, dir: Dir, d: &'a [u8]) -> Opened<'a> {
+fn open_mac<'a>(k: &hmac::Key, long: &[u8], dir: Dir, d: &'a [u8]) -> Opened<'a> {
     let split = split_frame(d);
     let authentic = match split {
         Some((frame, trailer)) if trailer.len() == TAG_LEN || trailer.len() == LONG_TRAILER => {
             let (body, tag) = d.split_at(d.len() - TAG_LEN);
-            let nonces_ok = trailer.len() == TAG_LEN
-                || (ct_eq(&trailer[..NONCE_LEN], cn)
-                    && ct_eq(&trailer[NONCE_LEN..2 * NONCE_LEN], sn));
+            let nonces_ok = trailer.len() == TAG_LEN || ct_eq(&trailer[..long.len()], long);
             (nonces_ok && ct_eq(&mac_tag(k, dir, body), tag)).then_some(frame)
         }
         _ => None,
@@ -615,15 +858,26 @@ pub enum HandshakeError {
 }
 
 /// The robot's handshake on a connected socket: sends the init for `mode` every 250 ms
-/// until a matching challenge comes, then derives the session key.
+/// until a matching challenge comes, then derives the session key (encrypted: from a fresh
+/// X25519 exchange with the server's key in the challenge).
 pub async fn handshake(
     sock: &tokio::net::UdpSocket,
     token: &str,
     mode: SealMode,
     timeout: Duration,
 ) -> Result<SealedPeer, HandshakeError> {
-    let cn = random_nonce().map_err(|e| HandshakeError::Random(e.to_string()))?;
-    let init = init_datagram(mode, &cn);
+    let random = |e: getrandom::Error| HandshakeError::Random(e.to_string());
+    let cn = random_nonce().map_err(random)?;
+    let ephemeral = match mode {
+        SealMode::Authenticated => None,
+        SealMode::Encrypted => Some(Ephemeral::random().map_err(random)?),
+    };
+    let init = Init {
+        mode,
+        cn,
+        robot_public: ephemeral.as_ref().map(Ephemeral::public),
+    }
+    .to_bytes();
     let deadline = tokio::time::Instant::now() + timeout;
     let mut buf = [0u8; 2048];
     loop {
@@ -634,14 +888,29 @@ pub async fn handshake(
             match tokio::time::timeout_at(retry, sock.recv(&mut buf)).await {
                 Err(_) => break,
                 Ok(Ok(n)) => {
-                    if let Some(sn) = parse_challenge(&buf[..n], mode, &cn) {
-                        return Ok(SealedPeer::new(SessionKey::derive(
-                            token.as_bytes(),
-                            mode,
-                            &cn,
-                            &sn,
-                        )));
-                    }
+                    let Some((sn, server)) = parse_challenge(&buf[..n], mode, &cn) else {
+                        continue;
+                    };
+                    let exchange = match (&ephemeral, server) {
+                        (None, _) => None,
+                        (Some(e), Some(server)) => match e.shared(&server) {
+                            Some(shared) => Some(Exchange {
+                                shared,
+                                robot: e.public(),
+                                server,
+                            }),
+                            // A point of small order: no challenge of a real server.
+                            None => continue,
+                        },
+                        (Some(_), None) => continue,
+                    };
+                    return Ok(SealedPeer::new(SessionKey::derive_with(
+                        token.as_bytes(),
+                        mode,
+                        &cn,
+                        &sn,
+                        exchange.as_ref(),
+                    )));
                 }
                 Ok(Err(_)) => {
                     tokio::time::sleep_until(retry).await;
@@ -853,35 +1122,154 @@ mod tests {
         }
     }
 
+    fn init(mode: SealMode, cn: Nonce, robot: &Ephemeral) -> Init {
+        Init {
+            mode,
+            cn,
+            robot_public: (mode == SealMode::Encrypted).then(|| robot.public()),
+        }
+    }
+
     #[test]
     fn handshake_datagrams_and_cookies() {
         let cn = [9; NONCE_LEN];
+        let robot = Ephemeral::from_secret([3; 32]);
         let cookies = CookieKey::random().unwrap();
         let a: SocketAddr = "127.0.0.1:4000".parse().unwrap();
         let b: SocketAddr = "127.0.0.1:4001".parse().unwrap();
         for mode in SealMode::ALL {
-            let init = init_datagram(mode, &cn);
-            assert_eq!(parse_init(&init), Some((mode, cn)));
-            assert_eq!(parse_init(&init[..20]), None);
-            let sn = cookies.issue(100, &a, mode, &cn);
-            let ch = challenge_datagram(mode, &cn, &sn);
-            assert_eq!(ch.len(), init.len(), "no amplification");
-            assert_eq!(parse_challenge(&ch, mode, &cn), Some(sn));
+            let i = init(mode, cn, &robot);
+            let d = i.to_bytes();
+            assert_eq!(d.len(), mode.handshake_len());
+            assert_eq!(Init::parse(&d), Some(i));
+            assert_eq!(Init::parse(&d[..20]), None);
+            let ch = cookies.challenge(100, &a, &i);
+            assert_eq!(ch.len(), d.len(), "no amplification");
+            assert!(is_handshake(&d) && is_handshake(&ch));
+            let (sn, server) = parse_challenge(&ch, mode, &cn).unwrap();
+            assert_eq!(sn, cookies.issue(100, &a, &i));
+            assert_eq!(server.is_some(), mode == SealMode::Encrypted);
             assert_eq!(parse_challenge(&ch, mode, &[8; NONCE_LEN]), None);
-            assert!(cookies.check(100, &a, mode, &cn, &sn));
-            assert!(cookies.check(100 + COOKIE_WINDOW_S, &a, mode, &cn, &sn));
-            assert!(!cookies.check(100 + 2 * COOKIE_WINDOW_S, &a, mode, &cn, &sn));
-            assert!(!cookies.check(100, &b, mode, &cn, &sn));
-            assert!(!cookies.check(100, &a, mode, &[8; NONCE_LEN], &sn));
+            let pk = i.robot_public;
+            assert_eq!(cookies.check(100, &a, mode, &cn, pk.as_ref(), &sn), Some(3));
+            assert_eq!(
+                cookies.check(100 + COOKIE_WINDOW_S, &a, mode, &cn, pk.as_ref(), &sn),
+                Some(3)
+            );
+            assert!(
+                cookies
+                    .check(100 + 2 * COOKIE_WINDOW_S, &a, mode, &cn, pk.as_ref(), &sn)
+                    .is_none()
+            );
+            assert!(
+                cookies
+                    .check(100, &b, mode, &cn, pk.as_ref(), &sn)
+                    .is_none()
+            );
+            assert!(
+                cookies
+                    .check(100, &a, mode, &[8; NONCE_LEN], pk.as_ref(), &sn)
+                    .is_none()
+            );
         }
-        // A cookie and a challenge are for one mode.
-        let sn = cookies.issue(100, &a, SealMode::Encrypted, &cn);
-        assert!(!cookies.check(100, &a, SealMode::Authenticated, &cn, &sn));
-        let ch = challenge_datagram(SealMode::Encrypted, &cn, &sn);
+        // A cookie and a challenge are for one mode, and (encrypted) one public key.
+        let i = init(SealMode::Encrypted, cn, &robot);
+        let sn = cookies.issue(100, &a, &i);
+        assert!(
+            cookies
+                .check(100, &a, SealMode::Authenticated, &cn, None, &sn)
+                .is_none()
+        );
+        let other = Ephemeral::from_secret([4; 32]).public();
+        assert!(
+            cookies
+                .check(100, &a, SealMode::Encrypted, &cn, Some(&other), &sn)
+                .is_none()
+        );
+        let ch = cookies.challenge(100, &a, &i);
         assert_eq!(parse_challenge(&ch, SealMode::Authenticated, &cn), None);
-        let mut unknown = init_datagram(SealMode::Encrypted, &cn);
+        let mut unknown = i.to_bytes();
         unknown[3] = 9;
-        assert_eq!(parse_init(&unknown), None);
+        assert_eq!(Init::parse(&unknown), None);
+    }
+
+    /// The robot's and the server's ends of one encrypted handshake.
+    fn encrypted_pair(token: &str, cookies: &CookieKey) -> (SealedPeer, Vec<u8>, SessionKey) {
+        let a: SocketAddr = "127.0.0.1:4000".parse().unwrap();
+        let robot = Ephemeral::from_secret([7; 32]);
+        let i = init(SealMode::Encrypted, [1; NONCE_LEN], &robot);
+        let (sn, server) =
+            parse_challenge(&cookies.challenge(100, &a, &i), SealMode::Encrypted, &i.cn).unwrap();
+        let server = server.unwrap();
+        let exchange = Exchange {
+            shared: robot.shared(&server).unwrap(),
+            robot: robot.public(),
+            server,
+        };
+        let mut peer = SealedPeer::new(SessionKey::derive_with(
+            token.as_bytes(),
+            SealMode::Encrypted,
+            &i.cn,
+            &sn,
+            Some(&exchange),
+        ));
+        let hello = peer.seal(&frame());
+        let parts = hello_parts(&hello).unwrap();
+        let key = cookies
+            .session_key(100, &a, b"secret", &parts)
+            .expect("the cookie holds");
+        (peer, hello, key)
+    }
+
+    #[test]
+    fn an_encrypted_session_keys_from_an_x25519_exchange_not_from_the_token_alone() {
+        let cookies = CookieKey::random().unwrap();
+        let (mut peer, hello, mut server) = encrypted_pair("secret", &cookies);
+        assert_eq!(
+            hello.len(),
+            frame().len() + SealMode::Encrypted.overhead(true)
+        );
+        assert!(opens(&server.open(Dir::ToServer, &hello), &frame()));
+        assert!(opens(
+            &peer.open(&server.seal(Dir::ToRobot, &frame(), false)),
+            &frame()
+        ));
+        // What someone who recorded the session and learns the token later can compute
+        // from the datagrams: the token, both nonces, both public keys, but no shared secret.
+        let parts = hello_parts(&hello).unwrap();
+        let mut recorder = SessionKey::derive(b"secret", SealMode::Encrypted, &parts.cn, &parts.sn);
+        assert_eq!(recorder.open(Dir::ToServer, &hello), Opened::Forged);
+        // A wrong token on the robot's side fails at the server.
+        let (_, hello, mut server) = encrypted_pair("wrong", &cookies);
+        assert_eq!(server.open(Dir::ToServer, &hello), Opened::Forged);
+    }
+
+    #[test]
+    fn a_public_key_of_small_order_makes_no_session() {
+        let cookies = CookieKey::random().unwrap();
+        let a: SocketAddr = "127.0.0.1:4000".parse().unwrap();
+        // 0 and 1 are points of small order: X25519 with them is all zeros for any secret.
+        for bad in [[0u8; 32], {
+            let mut one = [0u8; 32];
+            one[0] = 1;
+            one
+        }] {
+            assert_eq!(Ephemeral::from_secret([5; 32]).shared(&bad), None);
+            let i = Init {
+                mode: SealMode::Encrypted,
+                cn: [2; NONCE_LEN],
+                robot_public: Some(bad),
+            };
+            let sn = cookies.issue(100, &a, &i);
+            let mut d = frame();
+            d.extend_from_slice(&i.cn);
+            d.extend_from_slice(&sn);
+            d.extend_from_slice(&bad);
+            d.extend_from_slice(&[0; ENCRYPTED_TRAILER]);
+            let parts = hello_parts(&d).unwrap();
+            assert_eq!(parts.robot_public, Some(bad));
+            assert!(cookies.session_key(100, &a, b"secret", &parts).is_none());
+        }
     }
 
     #[test]

@@ -45,7 +45,8 @@ pub const PEER_QUEUE: usize = 128;
 /// from the peer's address) handed to the session, which counts them and NACKs what they
 /// claim to be; past it they are counted here and dropped. Far below the session's frame
 /// rate limit: what anyone can send from a forged address must never end a session as a
-/// flood.
+/// flood. The same budget bounds the checks of datagrams that look like a new incarnation's
+/// hello (an X25519 exchange each, when encrypted).
 pub const NOISE_PER_SEC: f64 = 50.0;
 
 /// Receive buffer: larger than any sealed frame so an oversized datagram is seen as such.
@@ -82,10 +83,9 @@ impl UdpIo {
     fn new_incarnation_hello(&self, d: &[u8]) -> Option<Vec<u8>> {
         let p = seal::hello_parts(d)?;
         let now_s = self.hub.epoch.elapsed().as_secs();
-        if !self.cookies.check(now_s, &self.peer, p.mode, &p.cn, &p.sn) {
-            return None;
-        }
-        let mut key = SessionKey::derive(self.hub.token.as_bytes(), p.mode, &p.cn, &p.sn);
+        let mut key = self
+            .cookies
+            .session_key(now_s, &self.peer, self.hub.token.as_bytes(), &p)?;
         match key.open(Dir::ToServer, d) {
             Opened::Authentic(frame) => Some(frame.into_owned()),
             _ => None,
@@ -102,8 +102,11 @@ impl PeerIo for UdpIo {
                     let opened = self.key.open(Dir::ToServer, &d);
                     // Not this session's: it may be the hello of a new incarnation, in
                     // either mode (asked before noise: an encrypted hello does not pass its
-                    // CRC as it stands).
+                    // CRC as it stands). Checking one costs an X25519 exchange (about
+                    // 0.1 ms), so such checks share the noise budget.
                     if !matches!(opened, Opened::Authentic(_))
+                        && seal::hello_parts(&d).is_some()
+                        && self.noise_allowed()
                         && let Some(hello) = self.new_incarnation_hello(&d)
                     {
                         return Inbound::Binary(hello);
@@ -182,10 +185,9 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
         let now_s = hub.epoch.elapsed().as_secs();
         // A challenge for every init, from any address: a robot restarted on the same
         // address and port needs one too. Stateless, and no larger than the init.
-        if let Some((mode, cn)) = seal::parse_init(&buf[..n]) {
-            let sn = cookies.issue(now_s, &from, mode, &cn);
+        if let Some(init) = seal::Init::parse(&buf[..n]) {
             let _ = socket
-                .send_to(&seal::challenge_datagram(mode, &cn, &sn), from)
+                .send_to(&cookies.challenge(now_s, &from, &init), from)
                 .await;
             hub.metrics
                 .udp_challenges
@@ -278,7 +280,10 @@ fn judge_new_peer(
         Inbound::Text(_) | Inbound::Closed => return dropped(hub, "unsolicited"),
     };
     if let Some(p) = seal::hello_parts(bytes) {
-        if !cookies.check(now_s, from, p.mode, &p.cn, &p.sn) {
+        if cookies
+            .check(now_s, from, p.mode, &p.cn, p.robot_public.as_ref(), &p.sn)
+            .is_none()
+        {
             return dropped(hub, "bad_cookie");
         }
         // An authenticated hello is judged as a frame before its tag is computed; an
@@ -288,11 +293,10 @@ fn judge_new_peer(
         {
             return not_hello;
         }
-        let mut key = SessionKey::derive(hub.token.as_bytes(), p.mode, &p.cn, &p.sn);
-        let Opened::Authentic(frame) = key.open(Dir::ToServer, bytes) else {
+        let refuse = || {
             hub.metrics.frame_error("bad_tag");
             tracing::info!(peer = %from, seal = %p.mode, "udp hello sealed with another token: refused");
-            return NewPeer::Answer(unsealed_bye(
+            NewPeer::Answer(unsealed_bye(
                 ByeReason::BadToken,
                 match p.mode {
                     SealMode::Authenticated => "the hello's tag does not match this server's token",
@@ -300,7 +304,15 @@ fn judge_new_peer(
                         "the hello does not open under this server's token (or it was damaged on the way)"
                     }
                 },
-            ));
+            ))
+        };
+        // The cookie holds; no key here is an encrypted hello whose public key makes no
+        // exchange (a point of small order): as good as a wrong token.
+        let Some(mut key) = cookies.session_key(now_s, from, hub.token.as_bytes(), &p) else {
+            return refuse();
+        };
+        let Opened::Authentic(frame) = key.open(Dir::ToServer, bytes) else {
+            return refuse();
         };
         if let Some(not_hello) = not_a_hello(hub, &frame) {
             return not_hello;

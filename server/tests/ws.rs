@@ -601,12 +601,28 @@ async fn udp_robot_transport() {
         before,
         "no connection task for them"
     );
-    // A challenge is the size of the init that drew it.
-    let init = seal::init_datagram(A, &[7; 16]);
-    sock.send(&init).await.unwrap();
-    let challenge = datagram(&sock, &mut buf).await;
-    assert_eq!(challenge.len(), init.len());
-    let sn = seal::parse_challenge(&challenge, A, &[7; 16]).expect("challenge");
+    // A challenge is the size of the init that drew it, in both modes.
+    let robot_key = seal::Ephemeral::from_secret([9; 32]);
+    for mode in SealMode::ALL {
+        let init = seal::Init {
+            mode,
+            cn: [7; 16],
+            robot_public: (mode == SealMode::Encrypted).then(|| robot_key.public()),
+        }
+        .to_bytes();
+        sock.send(&init).await.unwrap();
+        let challenge = datagram(&sock, &mut buf).await;
+        assert_eq!(challenge.len(), init.len(), "{mode}");
+        assert!(seal::parse_challenge(&challenge, mode, &[7; 16]).is_some());
+    }
+    let init = seal::Init {
+        mode: A,
+        cn: [7; 16],
+        robot_public: None,
+    };
+    sock.send(&init.to_bytes()).await.unwrap();
+    let (sn, _) =
+        seal::parse_challenge(&datagram(&sock, &mut buf).await, A, &[7; 16]).expect("challenge");
     // A hello sealed with that challenge, from another address: the cookie is bound to
     // the address it was issued to.
     let elsewhere = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();

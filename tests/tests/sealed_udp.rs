@@ -206,9 +206,7 @@ async fn on_the_path(mode: SealMode) -> OnThePath {
     rig.settled(Duration::from_secs(10)).await.expect("settle");
     let value = 3.7f32.to_le_bytes();
     let contains = |d: &[u8], pat: &[u8]| d.windows(pat.len()).any(|w| w == pat);
-    let handshake = |d: &[u8]| {
-        d.len() == seal::HANDSHAKE_LEN && (d.starts_with(b"FHI") || d.starts_with(b"FHC"))
-    };
+    let handshake = seal::is_handshake;
     let up = rig.proxy.captured(Dir::ToUpstream);
     let down = rig.proxy.captured(Dir::ToClient);
     let sealed: Vec<&Vec<u8>> = up.iter().chain(&down).filter(|d| !handshake(d)).collect();
