@@ -66,8 +66,12 @@ pub trait PeerIo: Send {
     /// Closes the transport (after a bye).
     fn close(&mut self) -> impl Future<Output = ()> + Send;
     /// `websocket`, or `udp (authenticated)` / `udp (encrypted)` (its seal): shown to
-    /// dashboards; a name starting with `udp` is a datagram transport.
+    /// dashboards.
     fn transport(&self) -> &'static str;
+    /// A datagram transport (UDP): lossy, and a peer's address is its only identity.
+    fn is_datagram(&self) -> bool {
+        false
+    }
 }
 
 /// How the upgrade request was authenticated.
@@ -618,7 +622,7 @@ pub async fn run<I: PeerIo>(
     let mut conn = Conn {
         session,
         role: endpoint,
-        lossy: io.transport().starts_with("udp"),
+        lossy: io.is_datagram(),
         welcome_acked_at: None,
         wire: Wire::new(hub.epoch),
         legs: Legs::new(&hub, leg, session),
@@ -669,8 +673,8 @@ pub async fn run<I: PeerIo>(
         // same address and port (a restarted robot), which would take this session's bye
         // for one of its own: it goes without one, and the address is free for the next
         // hello.
-        let silent_udp = matches!(reason, ByeReason::Timeout | ByeReason::Replaced)
-            && io.transport().starts_with("udp");
+        let silent_udp =
+            matches!(reason, ByeReason::Timeout | ByeReason::Replaced) && io.is_datagram();
         if !silent_udp
             && conn.queue(channel::CONTROL, bye, None).is_ok()
             && conn.pump(&hub, &mut io).await.is_ok()

@@ -21,7 +21,7 @@ use farhand_protocol::message::ByeReason;
 const CHANNELS: usize = 9;
 
 /// Frame decode error names, as `FrameError::name`.
-pub const FRAME_ERRORS: [&str; 15] = [
+pub const FRAME_ERRORS: [&str; 16] = [
     "too_short",
     "bad_magic",
     "unsupported_version",
@@ -35,11 +35,13 @@ pub const FRAME_ERRORS: [&str; 15] = [
     "unsolicited",
     // Sealed UDP ([`crate::seal`]): a frame whose tag fails, a plain frame where a sealed
     // one is due, a hello whose challenge nonce this server did not issue (or too long ago),
-    // an authenticated-only hello where the server takes encrypted robots only.
+    // an authenticated-only hello where the server takes encrypted robots only, an
+    // encrypted hello over the server's budget of key exchanges.
     "bad_tag",
     "unsealed",
     "bad_cookie",
     "unencrypted",
+    "hello_rate",
 ];
 
 /// Upper bounds of the relay latency histogram, seconds.

@@ -371,7 +371,12 @@ pub fn ct_eq(a: &[u8], b: &[u8]) -> bool {
 }
 
 /// The server's cookie key: challenges are computed, not stored.
-pub struct CookieKey(hmac::Key);
+pub struct CookieKey {
+    key: hmac::Key,
+    /// The server's key pairs of the latest cookie windows asked for (computing one costs
+    /// a scalar multiplication, which an init must not cost: inits are unauthenticated).
+    windows: std::sync::Mutex<Vec<(u64, std::sync::Arc<Ephemeral>)>>,
+}
 
 impl std::fmt::Debug for CookieKey {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -384,7 +389,10 @@ impl CookieKey {
     pub fn random() -> Result<CookieKey, getrandom::Error> {
         let mut k = [0u8; 32];
         getrandom::fill(&mut k)?;
-        Ok(CookieKey(hmac::Key::new(hmac::HMAC_SHA256, &k)))
+        Ok(CookieKey {
+            key: hmac::Key::new(hmac::HMAC_SHA256, &k),
+            windows: std::sync::Mutex::new(Vec::new()),
+        })
     }
 
     fn cookie(
@@ -395,7 +403,7 @@ impl CookieKey {
         cn: &Nonce,
         robot_public: Option<&Public>,
     ) -> Nonce {
-        let mut c = hmac::Context::with_key(&self.0);
+        let mut c = hmac::Context::with_key(&self.key);
         c.update(COOKIE_LABEL);
         c.update(&window.to_le_bytes());
         match addr {
@@ -416,13 +424,23 @@ impl CookieKey {
 
     /// The server's key pair of cookie window `window` (derived, not stored: the server
     /// keeps no state for an init).
-    fn ephemeral(&self, window: u64) -> Ephemeral {
-        let mut c = hmac::Context::with_key(&self.0);
+    fn ephemeral(&self, window: u64) -> std::sync::Arc<Ephemeral> {
+        let mut cache = self.windows.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, e)) = cache.iter().find(|(w, _)| *w == window) {
+            return e.clone();
+        }
+        let mut c = hmac::Context::with_key(&self.key);
         c.update(EPHEMERAL_LABEL);
         c.update(&window.to_le_bytes());
         let mut secret = [0u8; 32];
         secret.copy_from_slice(c.sign().as_ref());
-        Ephemeral::from_secret(secret)
+        let e = std::sync::Arc::new(Ephemeral::from_secret(secret));
+        // The two windows a cookie is accepted in: an older one is dropped (and with it
+        // that window's secret, but for the per-run key it is derived from).
+        cache.push((window, e.clone()));
+        cache.sort_by_key(|(w, _)| std::cmp::Reverse(*w));
+        cache.truncate(2);
+        e
     }
 
     /// The challenge nonce for `init` from `addr` at server time `now_s`.

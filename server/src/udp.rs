@@ -13,6 +13,7 @@
 //! minute, and a tag under the key both ends derive from the token) and only while the
 //! connection limit allows. Anything else from an address without a session is counted
 //! (`farhand_frame_errors_total` by reason: `bad_cookie`, `bad_tag`, `unsealed`,
+//! `unencrypted`, `hello_rate` for encrypted hellos over the budget of key exchanges,
 //! `unsolicited` for a valid frame that is not a hello, or the frame error) and dropped
 //! without an answer: a source address on UDP can be forged, so an answer to garbage would
 //! make the server a reflector, and a task per forged address would hold connection
@@ -49,6 +50,41 @@ pub const PEER_QUEUE: usize = 128;
 /// hello (an X25519 exchange each, when encrypted).
 pub const NOISE_PER_SEC: f64 = 50.0;
 
+/// Most encrypted hellos a second, from addresses without a session, whose X25519 exchange
+/// the server computes (about 60 us each: what a sender without the token can make it do
+/// with hellos from its own address); past it they are counted (`hello_rate`) and dropped,
+/// and a real robot's session sends its hello again.
+pub const HELLO_EXCHANGES_PER_SEC: f64 = 200.0;
+
+/// A token bucket of `rate` a second, as deep as one second's worth.
+#[derive(Debug)]
+struct Bucket {
+    tokens: f64,
+    rate: f64,
+    at: std::time::Instant,
+}
+
+impl Bucket {
+    fn new(rate: f64) -> Bucket {
+        Bucket {
+            tokens: rate,
+            rate,
+            at: std::time::Instant::now(),
+        }
+    }
+
+    fn take(&mut self, now: std::time::Instant) -> bool {
+        self.tokens =
+            (self.tokens + now.duration_since(self.at).as_secs_f64() * self.rate).min(self.rate);
+        self.at = now;
+        let ok = self.tokens >= 1.0;
+        if ok {
+            self.tokens -= 1.0;
+        }
+        ok
+    }
+}
+
 /// Receive buffer: larger than any sealed frame so an oversized datagram is seen as such.
 pub const RECV_BUFFER: usize = 2048;
 
@@ -61,19 +97,13 @@ pub struct UdpIo {
     key: SessionKey,
     cookies: Arc<CookieKey>,
     hub: Arc<Hub>,
-    /// Token bucket for noise handed to the session: (tokens, last refill).
-    noise: (f64, std::time::Instant),
+    /// Noise handed to the session (and new-incarnation checks), per second.
+    noise: Bucket,
 }
 
 impl UdpIo {
     fn noise_allowed(&mut self) -> bool {
-        let now = std::time::Instant::now();
-        let (tokens, at) = self.noise;
-        let tokens =
-            (tokens + now.duration_since(at).as_secs_f64() * NOISE_PER_SEC).min(NOISE_PER_SEC);
-        let ok = tokens >= 1.0;
-        self.noise = (if ok { tokens - 1.0 } else { tokens }, now);
-        ok
+        self.noise.take(std::time::Instant::now())
     }
 
     /// A datagram that does not open under this session's key may be the sealed hello of
@@ -145,6 +175,10 @@ impl PeerIo for UdpIo {
         self.rx.close();
     }
 
+    fn is_datagram(&self) -> bool {
+        true
+    }
+
     fn transport(&self) -> &'static str {
         match self.key.mode() {
             SealMode::Authenticated => "udp (authenticated)",
@@ -164,6 +198,7 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
         }
     };
     let mut peers: HashMap<SocketAddr, mpsc::Sender<Inbound>> = HashMap::new();
+    let mut exchanges = Bucket::new(HELLO_EXCHANGES_PER_SEC);
     let mut buf = vec![0u8; RECV_BUFFER];
     let mut shutdown = hub.shutdown_watch();
     loop {
@@ -207,7 +242,7 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
             peers.remove(&from);
         }
         peers.retain(|_, tx| !tx.is_closed());
-        let key = match judge_new_peer(&hub, &cookies, now_s, &from, &msg) {
+        let key = match judge_new_peer(&hub, &cookies, &mut exchanges, now_s, &from, &msg) {
             NewPeer::Open(key) => *key,
             NewPeer::Answer(bytes) => {
                 let _ = socket.send_to(&bytes, from).await;
@@ -231,7 +266,7 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
             key,
             cookies: cookies.clone(),
             hub: hub.clone(),
-            noise: (NOISE_PER_SEC, std::time::Instant::now()),
+            noise: Bucket::new(NOISE_PER_SEC),
         };
         let hub = hub.clone();
         tokio::spawn(async move {
@@ -270,6 +305,7 @@ fn unsealed_bye(reason: ByeReason, text: &str) -> Vec<u8> {
 fn judge_new_peer(
     hub: &Hub,
     cookies: &CookieKey,
+    exchanges: &mut Bucket,
     now_s: u64,
     from: &SocketAddr,
     msg: &Inbound,
@@ -306,6 +342,9 @@ fn judge_new_peer(
                 },
             ))
         };
+        if p.mode == SealMode::Encrypted && !exchanges.take(std::time::Instant::now()) {
+            return dropped(hub, "hello_rate");
+        }
         // The cookie holds; no key here is an encrypted hello whose public key makes no
         // exchange (a point of small order): as good as a wrong token.
         let Some(mut key) = cookies.session_key(now_s, from, hub.token.as_bytes(), &p) else {

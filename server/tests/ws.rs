@@ -745,6 +745,58 @@ async fn udp_robot_transport() {
     s.shutdown().await;
 }
 
+/// An encrypted hello costs the server an X25519 exchange, and a sender without the token can
+/// send as many as it likes from its own address (a good cookie, a wrong key): past the
+/// budget they are counted and dropped, and a real robot gets in once the flood stops.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn encrypted_hellos_beyond_the_exchange_budget_are_dropped() {
+    let mut cfg = common::config(false);
+    cfg.udp = Some("127.0.0.1:0".parse().unwrap());
+    let s = common::start(cfg).await;
+    let server_udp = s.udp.unwrap();
+    let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    sock.connect(server_udp).await.unwrap();
+    let mut wrong = seal::handshake(
+        &sock,
+        "not the token",
+        SealMode::Encrypted,
+        Duration::from_secs(3),
+    )
+    .await
+    .expect("handshake");
+    let hello = wrong.seal(&hello_bytes(Role::Robot, "", "udp-flood"));
+    let n = 3 * farhand_server::udp::HELLO_EXCHANGES_PER_SEC as usize;
+    for _ in 0..n {
+        let _ = sock.send(&hello).await;
+    }
+    common::poll_until("the hellos judged", 10, || {
+        s.hub.metrics.frame_errors("hello_rate") >= 1
+    })
+    .await;
+    let (refused, dropped) = (
+        s.hub.metrics.frame_errors("bad_tag"),
+        s.hub.metrics.frame_errors("hello_rate"),
+    );
+    println!(
+        "{n} hellos with a wrong key: {refused} exchanged and refused, {dropped} over the budget"
+    );
+    assert!(refused >= 1 && refused < n as u64, "{refused}");
+    // The budget refills: a robot with the token is welcomed.
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let mut peer = seal::handshake(&sock, TOKEN, SealMode::Encrypted, Duration::from_secs(3))
+        .await
+        .expect("handshake");
+    sock.send(&peer.seal(&hello_bytes(Role::Robot, "", "udp-after")))
+        .await
+        .unwrap();
+    loop {
+        if let Message::Welcome(_) = sealed_recv(&sock, &mut peer).await {
+            break;
+        }
+    }
+    s.shutdown().await;
+}
+
 /// One address cannot hold the session places with connections that never authenticate,
 /// and dashboards (read-only, no token needed) have a pool of their own.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
