@@ -44,6 +44,53 @@ pub struct OperatorInbox {
     pub state_log: std::collections::VecDeque<(Instant, [f32; 3])>,
 }
 
+/// The clock of a scripted hand stream: frames at a fixed rate (a late tick is skipped, as a
+/// tracker drops a frame), each stamped with its capture time in microseconds since the
+/// clock started.
+#[derive(Debug)]
+pub struct HandClock {
+    /// When the clock started: capture times count from here.
+    pub t0: Instant,
+    tick: tokio::time::Interval,
+}
+
+impl HandClock {
+    /// A clock of `hz` frames a second, starting now.
+    pub fn new(hz: f64) -> HandClock {
+        let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / hz));
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+        HandClock {
+            t0: Instant::now(),
+            tick,
+        }
+    }
+
+    /// The capture time of `t` (microseconds since the start).
+    pub fn us(&self, t: Instant) -> u64 {
+        t.duration_since(self.t0).as_micros() as u64
+    }
+
+    /// Waits for the next frame's time and returns its capture time.
+    pub async fn next(&mut self) -> u64 {
+        self.tick.tick().await;
+        self.us(Instant::now())
+    }
+
+    /// Sends `frames` frames with the palm held at `position`.
+    pub async fn hold(
+        &mut self,
+        op: &mut Operator,
+        position: [f32; 3],
+        frames: usize,
+    ) -> Result<()> {
+        for _ in 0..frames {
+            let t = self.next().await;
+            op.hand(position, t).await?;
+        }
+        Ok(())
+    }
+}
+
 /// Feedback reasons kept in [`OperatorInbox::feedback_log`].
 pub const FEEDBACK_LOG: usize = 256;
 

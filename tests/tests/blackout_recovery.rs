@@ -5,10 +5,10 @@
 use std::time::Duration;
 
 use farhand_server::pipeline::{DEFAULT_CLIENT_ANCHOR, Registration};
-use farhand_tests::operator::Operator;
+use farhand_tests::operator::{HandClock, Operator};
 use farhand_tests::rig::{ROBOT, Rig};
 use farhand_tests::server::{TOKEN, wait_for};
-use tokio::time::{Instant, MissedTickBehavior, interval};
+use tokio::time::Instant;
 
 const DEADMAN_MS: u64 = 300;
 const BLACKOUT: Duration = Duration::from_millis(2500);
@@ -37,14 +37,11 @@ async fn blackout_holds_then_resumes_from_fresh_data() {
     // ... and then up (robot +z), where it is when the link returns.
     let p3 = at(0.0, 0.08);
     let (r1, r3) = (reg.map_point(p1), reg.map_point(p3));
-    let t0 = Instant::now();
-    let us = |t: Instant| t.duration_since(t0).as_micros() as u64;
-    let mut tick = interval(Duration::from_secs_f64(1.0 / HZ));
-    tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
-    for _ in 0..(1.5 * HZ) as usize {
-        tick.tick().await;
-        op.hand(p1, us(Instant::now())).await.expect("send");
-    }
+    let mut clock = HandClock::new(HZ);
+    clock
+        .hold(&mut op, p1, (1.5 * HZ) as usize)
+        .await
+        .expect("send");
     let before = rig.robot.last().expect("sample");
     assert!(dist(before.ee, r1) < 2e-3, "not at p1: {:?}", before.ee);
     assert!(!before.deadman);
@@ -63,27 +60,27 @@ async fn blackout_holds_then_resumes_from_fresh_data() {
     let span = BLACKOUT - Duration::from_millis(40);
     let mut i = 0;
     while b0.elapsed() < span && i < 2 * n {
-        tick.tick().await;
+        let t = clock.next().await;
         let f = b0.elapsed().as_secs_f64() / span.as_secs_f64();
         let p = if f < 0.35 {
             lerp(p1, p2, f / 0.35)
         } else {
             lerp(p2, p3, (f - 0.35) / 0.3)
         };
-        op.hand(p, us(Instant::now())).await.expect("send");
+        op.hand(p, t).await.expect("send");
         i += 1;
     }
-    let last_stale_us = us(Instant::now());
+    let last_stale_us = clock.us(Instant::now());
     wait_for("blackout end", BLACKOUT, || {
         (!rig.proxy.in_blackout()).then_some(())
     })
     .await
     .expect("blackout ends");
     let b1 = Instant::now();
-    for _ in 0..(1.5 * HZ) as usize {
-        tick.tick().await;
-        op.hand(p3, us(Instant::now())).await.expect("send");
-    }
+    clock
+        .hold(&mut op, p3, (1.5 * HZ) as usize)
+        .await
+        .expect("send");
     let log = rig.robot.snapshot();
     // Dead-man within its timeout plus slack, and a hold while it lasts.
     let trip = log

@@ -10,14 +10,12 @@
 //! robot targets captured many seconds earlier: the control that makes this test able to
 //! fail.
 
-use std::time::Duration;
-
 use farhand_server::seal::SealMode;
-use farhand_tests::operator::{Operator, semicircle};
+use farhand_tests::operator::{HandClock, Operator, semicircle};
 use farhand_tests::rig::{ROBOT, Rig};
 use farhand_tests::server::{TOKEN, test_config};
 use farhand_tests::throttle::Throttle;
-use tokio::time::{Instant, MissedTickBehavior, interval};
+use tokio::time::Instant;
 
 /// Hand frame rate.
 const HZ: f64 = 60.0;
@@ -58,35 +56,31 @@ async fn run(max_hand_lateness_ms: u64) -> Outcome {
         .await
         .expect("operator");
     rig.follow().await.expect("following");
-    let t0 = Instant::now();
-    let us = |t: Instant| t.duration_since(t0).as_micros() as u64;
-    let mut tick = interval(Duration::from_secs_f64(1.0 / HZ));
-    tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
-    for _ in 0..(1.5 * HZ) as usize {
-        tick.tick().await;
-        op.hand(semicircle::palm(0.0), us(Instant::now()))
-            .await
-            .expect("send");
-    }
+    let mut clock = HandClock::new(HZ);
+    let t0 = clock.t0;
+    clock
+        .hold(&mut op, semicircle::palm(0.0), (1.5 * HZ) as usize)
+        .await
+        .expect("send");
     throttle.set_up_rate(UP_BYTES_PER_S);
     let narrowed = Instant::now();
     let n = (NARROW_S * HZ) as usize;
     for i in 0..n {
-        tick.tick().await;
+        let t = clock.next().await;
         // Back and forth along the semicircle, once a second.
         let phase = (i as f64 / HZ).fract();
         let theta = std::f64::consts::PI * (1.0 - (2.0 * phase - 1.0).abs());
-        op.hand(semicircle::palm(theta), us(Instant::now()))
-            .await
-            .expect("send");
+        op.hand(semicircle::palm(theta), t).await.expect("send");
     }
     throttle.set_up_rate(0);
-    for _ in 0..(WIDE_S * HZ) as usize {
-        tick.tick().await;
-        op.hand(semicircle::palm(std::f64::consts::PI), us(Instant::now()))
-            .await
-            .expect("send");
-    }
+    clock
+        .hold(
+            &mut op,
+            semicircle::palm(std::f64::consts::PI),
+            (WIDE_S * HZ) as usize,
+        )
+        .await
+        .expect("send");
     let log = rig.robot.snapshot();
     let after: Vec<f64> = log
         .targets

@@ -5,11 +5,11 @@
 use std::time::Duration;
 
 use farhand_protocol::netsim::LinkParams;
-use farhand_tests::operator::Operator;
 use farhand_tests::operator::semicircle::{self, palm};
+use farhand_tests::operator::{HandClock, Operator};
 use farhand_tests::rig::{ROBOT, Rig};
 use farhand_tests::server::TOKEN;
-use tokio::time::{Instant, MissedTickBehavior, interval};
+use tokio::time::Instant;
 
 /// Hand frame rate, Hz.
 const HZ: f64 = 60.0;
@@ -44,16 +44,12 @@ async fn semicircle_is_followed_at_five_percent_bursty_loss() {
         ..LinkParams::default()
     })
     .expect("impair");
-    let t0 = Instant::now();
-    let us = |t: Instant| t.duration_since(t0).as_micros() as u64;
-    let mut tick = interval(Duration::from_secs_f64(1.0 / HZ));
-    tick.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut clock = HandClock::new(HZ);
     // Lead-in: hold at the start point until the arm is there (bounded).
-    let lead_in = (1.5 * HZ) as usize;
-    for _ in 0..lead_in {
-        tick.tick().await;
-        op.hand(palm(0.0), us(Instant::now())).await.expect("send");
-    }
+    clock
+        .hold(&mut op, palm(0.0), (1.5 * HZ) as usize)
+        .await
+        .expect("send");
     let start_err = dist(rig.robot.last().expect("sample").ee, path[0]);
     assert!(
         start_err < 3e-3,
@@ -62,19 +58,15 @@ async fn semicircle_is_followed_at_five_percent_bursty_loss() {
     let trace_start = Instant::now();
     let n = (TRACE_S * HZ) as usize;
     for i in 0..=n {
-        tick.tick().await;
+        let t = clock.next().await;
         let theta = std::f64::consts::PI * i as f64 / n as f64;
-        op.hand(palm(theta), us(Instant::now()))
-            .await
-            .expect("send");
+        op.hand(palm(theta), t).await.expect("send");
     }
     let trace_end = Instant::now();
-    for _ in 0..(0.5 * HZ) as usize {
-        tick.tick().await;
-        op.hand(palm(std::f64::consts::PI), us(Instant::now()))
-            .await
-            .expect("send");
-    }
+    clock
+        .hold(&mut op, palm(std::f64::consts::PI), (0.5 * HZ) as usize)
+        .await
+        .expect("send");
     let log = rig.robot.snapshot();
     let errs: Vec<f64> = log
         .samples
