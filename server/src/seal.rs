@@ -490,6 +490,17 @@ impl CookieKey {
         p: &HelloParts<'_>,
     ) -> Option<SessionKey> {
         let window = self.check(now_s, addr, p.mode, &p.cn, p.robot_public.as_ref(), &p.sn)?;
+        self.session_key_in(window, token, p)
+    }
+
+    /// [`CookieKey::session_key`] for a hello whose cookie [`CookieKey::check`] found
+    /// issued in `window`.
+    pub fn session_key_in(
+        &self,
+        window: u64,
+        token: &[u8],
+        p: &HelloParts<'_>,
+    ) -> Option<SessionKey> {
         let exchange = match (p.mode, p.robot_public) {
             (SealMode::Authenticated, _) => None,
             (SealMode::Encrypted, Some(robot)) => {

@@ -316,12 +316,11 @@ fn judge_new_peer(
         Inbound::Text(_) | Inbound::Closed => return dropped(hub, "unsolicited"),
     };
     if let Some(p) = seal::hello_parts(bytes) {
-        if cookies
-            .check(now_s, from, p.mode, &p.cn, p.robot_public.as_ref(), &p.sn)
-            .is_none()
-        {
+        let Some(window) =
+            cookies.check(now_s, from, p.mode, &p.cn, p.robot_public.as_ref(), &p.sn)
+        else {
             return dropped(hub, "bad_cookie");
-        }
+        };
         // An authenticated hello is judged as a frame before its tag is computed; an
         // encrypted one can be read only once it has opened.
         if p.mode == SealMode::Authenticated
@@ -347,7 +346,7 @@ fn judge_new_peer(
         }
         // The cookie holds; no key here is an encrypted hello whose public key makes no
         // exchange (a point of small order): as good as a wrong token.
-        let Some(mut key) = cookies.session_key(now_s, from, hub.token.as_bytes(), &p) else {
+        let Some(mut key) = cookies.session_key_in(window, hub.token.as_bytes(), &p) else {
             return refuse();
         };
         let Opened::Authentic(frame) = key.open(Dir::ToServer, bytes) else {
