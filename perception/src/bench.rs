@@ -29,6 +29,9 @@
 //! for the headset reference a control stream whose head motion is perfectly compensated,
 //! where every flag would discard real hand motion. `ukf_bounds` ([`causal_linear_bounds`])
 //! puts the UKF next to oracle causal linear filters fitted to the truth.
+//! `pipeline_breakdown` splits the pipeline's error into the samples where it re-acquires
+//! (blends from the held pose after a dropout or relocation, so the arm never jumps) and
+//! the ones where it tracks: nearly all of the `pipeline` row's error is the former.
 //! The `particle` row is the paper's combination (UKF position, particle-filter
 //! orientation; its cost is the particle filter's alone); `pipeline` is the whole
 //! [`crate::pipeline::OperatorPipeline`] (gates, hold and blend on track
@@ -380,6 +383,66 @@ pub struct FilterBenchReport {
     /// Oracle lower bounds for causal linear filtering, per speed (see
     /// [`causal_linear_bounds`]).
     pub ukf_bounds: Vec<CausalBoundRow>,
+    /// The `pipeline` row's error split into re-acquisition and tracking, per speed.
+    pub pipeline_breakdown: Vec<PipelineBreakdownRow>,
+}
+
+/// Where the whole pipeline's error comes from, at one speed. After a dropout or a
+/// relocation the pipeline does not jump to the new measurement: it blends from the held
+/// pose over `reacquire_blend_s`, so the arm never jumps; a hand that moved on during the
+/// dropout is behind the truth for that blend. Those samples are counted apart from the
+/// ones where the pipeline simply tracks.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct PipelineBreakdownRow {
+    /// `slow`, `medium` or `fast`.
+    pub speed: String,
+    /// Clean samples evaluated (as in the `pipeline` row).
+    pub samples: usize,
+    /// RMS error over all of them (mm): the `pipeline` row at this speed.
+    pub rms_mm: f64,
+    /// Samples at which the filter was re-initialised or the output was blending from the
+    /// held pose.
+    pub reacquiring_samples: usize,
+    /// RMS error over those samples (mm).
+    pub reacquiring_rms_mm: f64,
+    /// Their share of the squared error.
+    pub reacquiring_error_share: f64,
+    /// RMS error over the other samples (mm): the pipeline while it tracks.
+    pub tracking_rms_mm: f64,
+}
+
+/// Splits the pipeline's error at each speed into re-acquisition and tracking.
+fn pipeline_breakdown(
+    params: &PipelineParams,
+    streams: &[(Trajectory, Vec<Meas>)],
+    names: &[&str],
+) -> Result<Vec<PipelineBreakdownRow>> {
+    let mut rows = Vec::new();
+    for ((traj, data), name) in streams.iter().zip(names) {
+        let mut pipe = params.check()?;
+        let (mut se, mut n) = ([0.0f64; 2], [0usize; 2]);
+        for m in data {
+            let o = pipe.push(&PalmSample::new(m.t, m.p, m.q))?;
+            if m.corrupt {
+                continue;
+            }
+            let k = usize::from(o.flags.blending || o.flags.reinitialized);
+            se[k] += (o.position - traj.eval(m.t).0).norm_squared();
+            n[k] += 1;
+        }
+        let rms = |se: f64, n: usize| (se / n.max(1) as f64).sqrt() * 1e3;
+        let total = se[0] + se[1];
+        rows.push(PipelineBreakdownRow {
+            speed: (*name).into(),
+            samples: n[0] + n[1],
+            rms_mm: rms(total, n[0] + n[1]),
+            reacquiring_samples: n[1],
+            reacquiring_rms_mm: rms(se[1], n[1]),
+            reacquiring_error_share: if total > 0.0 { se[1] / total } else { 0.0 },
+            tracking_rms_mm: rms(se[0], n[0]),
+        });
+    }
+    Ok(rows)
 }
 
 /// How close to the raw error a causal linear filter can get on the bench's motion, per
@@ -1366,7 +1429,7 @@ pub fn run_filter_bench(
             "particle",
             Candidate::Particle(ukf.clone(), particle.clone()),
         ),
-        ("pipeline", Candidate::Pipeline(Box::new(pipeline))),
+        ("pipeline", Candidate::Pipeline(Box::new(pipeline.clone()))),
     ];
     let mut rows = Vec::new();
     let mut per_speed = Vec::new();
@@ -1451,6 +1514,7 @@ pub fn run_filter_bench(
         goals,
         ukf_params: ukf.clone(),
         ukf_bounds: causal_linear_bounds(cfg, &ukf)?,
+        pipeline_breakdown: pipeline_breakdown(&pipeline, &streams, &names)?,
     })
 }
 

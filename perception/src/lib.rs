@@ -47,7 +47,7 @@ pub mod ukf;
 
 pub use bench::{
     CausalBoundRow, FilterBenchConfig, FilterBenchReport, FilterBenchRow, HeadMotionRates,
-    OneEuroSweepPoint, causal_linear_bounds, run_filter_bench,
+    OneEuroSweepPoint, PipelineBreakdownRow, causal_linear_bounds, run_filter_bench,
 };
 pub use error::{PerceptionError, Result};
 pub use fingertip_kf::{FingertipKf, FingertipKfParams};

@@ -84,6 +84,31 @@ fn report_has_every_filter_and_the_json_contract() {
         .find(|r| r.filter == "moving_average")
         .expect("ma");
     assert!(ma.lag_ms > 15.0 && ma.lag_ms < 35.0, "{}", ma.lag_ms);
+    // the pipeline's breakdown adds up to its row, speed by speed
+    assert_eq!(r.pipeline_breakdown.len(), 3);
+    for b in &r.pipeline_breakdown {
+        let row = r
+            .per_speed
+            .iter()
+            .find(|p| p.filter == "pipeline" && p.speed == b.speed)
+            .expect("pipeline row");
+        assert!(
+            (b.rms_mm - row.rms_mm).abs() < 1e-9,
+            "{} vs {}",
+            b.rms_mm,
+            row.rms_mm
+        );
+        let n = b.samples as f64;
+        let k = b.reacquiring_samples as f64;
+        let mixed =
+            ((b.reacquiring_rms_mm.powi(2) * k + b.tracking_rms_mm.powi(2) * (n - k)) / n).sqrt();
+        assert!(
+            (mixed - b.rms_mm).abs() < 1e-9 * b.rms_mm.max(1.0),
+            "{mixed} vs {}",
+            b.rms_mm
+        );
+        assert!((0.0..=1.0).contains(&b.reacquiring_error_share));
+    }
 }
 
 #[test]

@@ -292,6 +292,44 @@ fn filter_tables(r: &FilterBenchReport) -> String {
             ));
         }
     }
+    s.push_str(&format!(
+        "\nUKF against oracle causal linear filters fitted to the truth ({}-sample history, jitter-free copies of the streams), RMS error / raw:\n",
+        r.ukf_bounds.first().map_or(0, |b| b.history)
+    ));
+    s.push_str(&format!(
+        "{:<8} {:>8} {:>8} {:>8} {:>12} {:>12}\n",
+        "speed", "samples", "raw_mm", "ukf", "rest/moving", "stroke-phase"
+    ));
+    for b in &r.ukf_bounds {
+        s.push_str(&format!(
+            "{:<8} {:>8} {:>8.3} {:>8.3} {:>12.3} {:>12.3}\n",
+            b.speed,
+            b.samples,
+            b.raw_rms_mm,
+            b.ukf_ratio,
+            b.rest_or_moving_ratio,
+            b.phase_scheduled_ratio
+        ));
+    }
+    s.push_str(
+        "\npipeline error: re-acquiring (blending from the held pose after a dropout or relocation) and tracking:\n",
+    );
+    s.push_str(&format!(
+        "{:<8} {:>8} {:>8} {:>12} {:>12} {:>8} {:>12}\n",
+        "speed", "samples", "rms_mm", "reacquiring", "reacq_mm", "share", "tracking_mm"
+    ));
+    for b in &r.pipeline_breakdown {
+        s.push_str(&format!(
+            "{:<8} {:>8} {:>8.3} {:>12} {:>12.3} {:>7.1}% {:>12.3}\n",
+            b.speed,
+            b.samples,
+            b.rms_mm,
+            b.reacquiring_samples,
+            b.reacquiring_rms_mm,
+            b.reacquiring_error_share * 100.0,
+            b.tracking_rms_mm
+        ));
+    }
     let reg = &r.registration;
     s.push_str(&format!(
         "\nregistration (4 corners of 30 x 20 cm, 1 mm noise): rotation error mean {:.3} deg (p95 {:.3}), translation error mean {:.3} mm (p95 {:.3})\n",
