@@ -37,8 +37,12 @@ fn bench(c: &mut Criterion) {
         cn: [1; 16],
         robot_public: Some(robot.public()),
     };
-    let (sn, server) = parse_challenge(&cookies.challenge(0, &addr, &init), init.mode, &init.cn)
-        .expect("challenge");
+    let (sn, server) = parse_challenge(
+        &cookies.challenge(0, &addr, &init).expect("challenge"),
+        init.mode,
+        &init.cn,
+    )
+    .expect("challenge");
     let server = server.expect("server key");
     let exchange = Exchange {
         shared: robot.shared(&server).expect("shared"),

@@ -27,8 +27,9 @@
 //!   v = 1: k = HMAC-SHA256(token, "farhand sealed udp v1" | cn | sn)
 //!   v = 2: k = HMAC-SHA256(token, "farhand sealed udp v2" | cn | sn | X25519(r, S) | R | S)
 //!          R = the robot's fresh X25519 public key (secret r, one per handshake);
-//!          S = the server's for the cookie window, its secret derived from the server's
-//!              per-run secret and the window (so the server still keeps no state)
+//!          S = the server's for the cookie window: drawn at random when the window's
+//!              first challenge goes out, forgotten when its cookies expire (one key pair
+//!              per 30 s, not per init: an init still costs the server no state)
 //!   hello frame | cn | sn | [R] | seal    ------>      checks sn (this or the last window), derives k
 //!                                                       (v2: X25519(s, R)), checks the seal, opens the session
 //!                                          <------      frame | seal
@@ -49,9 +50,10 @@
 //!   address and after a minute. The server does the X25519 only for a hello whose cookie
 //!   holds, and refuses a public key of small order (an all-zero shared secret).
 //! * Forward secrecy: the robot's secret lives for one handshake; the server's for a
-//!   window is recomputable from its per-run secret, so a recording of a session is safe
-//!   from anyone who learns the token, and, once the server process has ended, from anyone
-//!   at all; not from someone who reads the running server's memory.
+//!   window lives for the two windows its cookies are accepted in (at most a minute) and is
+//!   wiped from memory when dropped, so a recording of a session is safe from anyone who
+//!   learns the token, and, a minute after its handshake, from anyone who reads the server's
+//!   memory too (the session's own keys live as long as the session).
 //! * Each session has its own key (fresh `cn` and `R` from the robot, fresh `sn` from the
 //!   server), and the key label names the mode, so a datagram of one mode never opens in
 //!   the other. Within a session, a replayed datagram is a duplicate to the protocol
@@ -78,8 +80,8 @@
 //!   before the first answer).
 //!
 //! HMAC-SHA256 and ChaCha20-Poly1305 come from `ring`, already in the build for TLS;
-//! X25519 from `x25519-dalek`, because the server's window key must be derived from its
-//! secret (stateless challenges) and ring's X25519 keys are random and single-use.
+//! X25519 from `x25519-dalek`, because the server's window key answers many handshakes
+//! (ring's X25519 private keys are single-use); `zeroize` wipes the X25519 secrets.
 
 use std::borrow::Cow;
 use std::net::SocketAddr;
@@ -109,7 +111,6 @@ pub const COOKIE_WINDOW_S: u64 = 30;
 const INIT_MAGIC: &[u8; 3] = b"FHI";
 const CHALLENGE_MAGIC: &[u8; 3] = b"FHC";
 const COOKIE_LABEL: &[u8] = b"farhand udp cookie v1";
-const EPHEMERAL_LABEL: &[u8] = b"farhand udp ephemeral v2";
 
 /// An X25519 public key.
 pub type Public = [u8; PUBLIC_LEN];
@@ -225,6 +226,12 @@ pub struct Ephemeral {
 impl std::fmt::Debug for Ephemeral {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str("Ephemeral(..)")
+    }
+}
+
+impl Drop for Ephemeral {
+    fn drop(&mut self) {
+        zeroize::Zeroize::zeroize(&mut self.secret);
     }
 }
 
@@ -373,8 +380,9 @@ pub fn ct_eq(a: &[u8], b: &[u8]) -> bool {
 /// The server's cookie key: challenges are computed, not stored.
 pub struct CookieKey {
     key: hmac::Key,
-    /// The server's key pairs of the latest cookie windows asked for (computing one costs
-    /// a scalar multiplication, which an init must not cost: inits are unauthenticated).
+    /// The server's X25519 key pairs of the latest two cookie windows (newest first): made
+    /// when a window's first challenge goes out, dropped (and wiped) when a newer window
+    /// pushes it out, which is when its cookies are no longer accepted.
     windows: std::sync::Mutex<Vec<(u64, std::sync::Arc<Ephemeral>)>>,
 }
 
@@ -422,25 +430,24 @@ impl CookieKey {
         n
     }
 
-    /// The server's key pair of cookie window `window` (derived, not stored: the server
-    /// keeps no state for an init).
-    fn ephemeral(&self, window: u64) -> std::sync::Arc<Ephemeral> {
+    /// The server's key pair of cookie window `window`, made (at random) when `create`
+    /// and the window has none yet; `None` when it has none (it expired, or was never
+    /// asked for) or the system's random source failed.
+    fn window_key(&self, window: u64, create: bool) -> Option<std::sync::Arc<Ephemeral>> {
         let mut cache = self.windows.lock().unwrap_or_else(|e| e.into_inner());
         if let Some((_, e)) = cache.iter().find(|(w, _)| *w == window) {
-            return e.clone();
+            return Some(e.clone());
         }
-        let mut c = hmac::Context::with_key(&self.key);
-        c.update(EPHEMERAL_LABEL);
-        c.update(&window.to_le_bytes());
-        let mut secret = [0u8; 32];
-        secret.copy_from_slice(c.sign().as_ref());
-        let e = std::sync::Arc::new(Ephemeral::from_secret(secret));
-        // The two windows a cookie is accepted in: an older one is dropped (and with it
-        // that window's secret, but for the per-run key it is derived from).
+        if !create {
+            return None;
+        }
+        let e = std::sync::Arc::new(Ephemeral::random().ok()?);
+        // The two windows a cookie is accepted in; an older one is dropped, and with it
+        // that window's secret.
         cache.push((window, e.clone()));
         cache.sort_by_key(|(w, _)| std::cmp::Reverse(*w));
         cache.truncate(2);
-        e
+        Some(e)
     }
 
     /// The challenge nonce for `init` from `addr` at server time `now_s`.
@@ -454,11 +461,12 @@ impl CookieKey {
         )
     }
 
-    /// The whole challenge datagram for `init` from `addr` at `now_s`.
-    pub fn challenge(&self, now_s: u64, addr: &SocketAddr, init: &Init) -> Vec<u8> {
+    /// The whole challenge datagram for `init` from `addr` at `now_s`; `None` only if the
+    /// system's random source fails when the window's key pair is made.
+    pub fn challenge(&self, now_s: u64, addr: &SocketAddr, init: &Init) -> Option<Vec<u8>> {
         let sn = self.issue(now_s, addr, init);
-        let public = self.ephemeral(now_s / COOKIE_WINDOW_S).public();
-        challenge_datagram(init.mode, &init.cn, &sn, Some(&public))
+        let public = self.window_key(now_s / COOKIE_WINDOW_S, true)?.public();
+        Some(challenge_datagram(init.mode, &init.cn, &sn, Some(&public)))
     }
 
     /// The cookie window in which `sn` was issued to `addr` for this mode, nonce and
@@ -504,7 +512,7 @@ impl CookieKey {
         let exchange = match (p.mode, p.robot_public) {
             (SealMode::Authenticated, _) => None,
             (SealMode::Encrypted, Some(robot)) => {
-                let e = self.ephemeral(window);
+                let e = self.window_key(window, false)?;
                 Some(Exchange {
                     shared: e.shared(&robot)?,
                     robot,
@@ -1172,7 +1180,7 @@ mod tests {
             assert_eq!(d.len(), mode.handshake_len());
             assert_eq!(Init::parse(&d), Some(i));
             assert_eq!(Init::parse(&d[..20]), None);
-            let ch = cookies.challenge(100, &a, &i);
+            let ch = cookies.challenge(100, &a, &i).unwrap();
             assert_eq!(ch.len(), d.len(), "no amplification");
             assert!(is_handshake(&d) && is_handshake(&ch));
             let (sn, server) = parse_challenge(&ch, mode, &cn).unwrap();
@@ -1215,7 +1223,7 @@ mod tests {
                 .check(100, &a, SealMode::Encrypted, &cn, Some(&other), &sn)
                 .is_none()
         );
-        let ch = cookies.challenge(100, &a, &i);
+        let ch = cookies.challenge(100, &a, &i).unwrap();
         assert_eq!(parse_challenge(&ch, SealMode::Authenticated, &cn), None);
         let mut unknown = i.to_bytes();
         unknown[3] = 9;
@@ -1227,8 +1235,12 @@ mod tests {
         let a: SocketAddr = "127.0.0.1:4000".parse().unwrap();
         let robot = Ephemeral::from_secret([7; 32]);
         let i = init(SealMode::Encrypted, [1; NONCE_LEN], &robot);
-        let (sn, server) =
-            parse_challenge(&cookies.challenge(100, &a, &i), SealMode::Encrypted, &i.cn).unwrap();
+        let (sn, server) = parse_challenge(
+            &cookies.challenge(100, &a, &i).unwrap(),
+            SealMode::Encrypted,
+            &i.cn,
+        )
+        .unwrap();
         let server = server.unwrap();
         let exchange = Exchange {
             shared: robot.shared(&server).unwrap(),
@@ -1271,6 +1283,64 @@ mod tests {
         // A wrong token on the robot's side fails at the server.
         let (_, hello, mut server) = encrypted_pair("wrong", &cookies);
         assert_eq!(server.open(Dir::ToServer, &hello), Opened::Forged);
+    }
+
+    #[test]
+    fn the_server_window_key_is_random_and_forgotten_when_its_cookies_expire() {
+        let a: SocketAddr = "127.0.0.1:4000".parse().unwrap();
+        let robot = Ephemeral::from_secret([7; 32]);
+        let i = init(SealMode::Encrypted, [1; NONCE_LEN], &robot);
+        let server_key = |c: &CookieKey, now_s: u64| {
+            parse_challenge(
+                &c.challenge(now_s, &a, &i).unwrap(),
+                SealMode::Encrypted,
+                &i.cn,
+            )
+            .unwrap()
+            .1
+            .unwrap()
+        };
+        let (c1, c2) = (CookieKey::random().unwrap(), CookieKey::random().unwrap());
+        // one key pair per window, not derived: two runs (or two windows) differ
+        assert_eq!(server_key(&c1, 100), server_key(&c1, 101));
+        assert_ne!(server_key(&c1, 100), server_key(&c2, 100));
+        assert_ne!(server_key(&c1, 100), server_key(&c1, 100 + COOKIE_WINDOW_S));
+        // A hello answering a challenge of window 3 (t = 100) keys while its cookie holds...
+        let c = CookieKey::random().unwrap();
+        let server = server_key(&c, 100);
+        let sn = c.issue(100, &a, &i);
+        let exchange = Exchange {
+            shared: robot.shared(&server).unwrap(),
+            robot: robot.public(),
+            server,
+        };
+        let mut peer = SealedPeer::new(SessionKey::derive_with(
+            b"secret",
+            SealMode::Encrypted,
+            &i.cn,
+            &sn,
+            Some(&exchange),
+        ));
+        let hello = peer.seal(&frame());
+        let parts = hello_parts(&hello).unwrap();
+        let later = 100 + COOKIE_WINDOW_S;
+        let _ = server_key(&c, later); // the next window's first challenge
+        let mut key = c
+            .session_key(later, &a, b"secret", &parts)
+            .expect("cookie holds");
+        assert!(opens(&key.open(Dir::ToServer, &hello), &frame()));
+        // ...and once a third window's key is made, window 3's secret is gone: even a
+        // cookie check that still passed could not make the session key again.
+        let _ = server_key(&c, 100 + 2 * COOKIE_WINDOW_S);
+        assert!(c.session_key_in(3, b"secret", &parts).is_none());
+        let mut other = c
+            .session_key_in(4, b"secret", &parts)
+            .expect("window 4 has a key");
+        assert_eq!(
+            other.open(Dir::ToServer, &hello),
+            Opened::Forged,
+            "another window's key"
+        );
     }
 
     #[test]

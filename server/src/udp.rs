@@ -221,9 +221,11 @@ pub async fn serve(hub: Arc<Hub>, socket: UdpSocket) {
         // A challenge for every init, from any address: a robot restarted on the same
         // address and port needs one too. Stateless, and no larger than the init.
         if let Some(init) = seal::Init::parse(&buf[..n]) {
-            let _ = socket
-                .send_to(&cookies.challenge(now_s, &from, &init), from)
-                .await;
+            let Some(challenge) = cookies.challenge(now_s, &from, &init) else {
+                tracing::warn!("udp: no random key for this cookie window; init unanswered");
+                continue;
+            };
+            let _ = socket.send_to(&challenge, from).await;
             hub.metrics
                 .udp_challenges
                 .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
