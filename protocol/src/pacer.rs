@@ -23,7 +23,7 @@
 //!
 //! ```text
 //!  admit(now, srtt) per target --> windowed min RTT (15-30 s) --> queue = srtt - min
-//!     queue > budget, not draining -> stride + 1 (at most once per RTT); after a failed
+//!     queue > budget, not draining -> stride x 2 (at most once per RTT); after a failed
 //!                                     probe, wait x 2
 //!     queue < budget / 3  -> after the probe wait: stride - 1
 //!  send the target when count % stride == 0
