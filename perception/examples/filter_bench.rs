@@ -60,18 +60,6 @@ fn main() {
                 );
             }
             println!();
-            for b in &report.pipeline_breakdown {
-                println!(
-                    "pipeline {:<7} rms {:.3} | re-acquiring {} samples, {:.3} mm, {:.1} % of the squared error | tracking {:.3} mm",
-                    b.speed,
-                    b.rms_mm,
-                    b.reacquiring_samples,
-                    b.reacquiring_rms_mm,
-                    b.reacquiring_error_share * 100.0,
-                    b.tracking_rms_mm
-                );
-            }
-            println!();
             match serde_json::to_string_pretty(&serde_json::json!({
                 "one_euro_tuned": report.one_euro_tuned,
                 "head_motion": report.head_motion,

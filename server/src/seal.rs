@@ -1307,21 +1307,7 @@ mod tests {
         assert_ne!(server_key(&c1, 100), server_key(&c1, 100 + COOKIE_WINDOW_S));
         // A hello answering a challenge of window 3 (t = 100) keys while its cookie holds...
         let c = CookieKey::random().unwrap();
-        let server = server_key(&c, 100);
-        let sn = c.issue(100, &a, &i);
-        let exchange = Exchange {
-            shared: robot.shared(&server).unwrap(),
-            robot: robot.public(),
-            server,
-        };
-        let mut peer = SealedPeer::new(SessionKey::derive_with(
-            b"secret",
-            SealMode::Encrypted,
-            &i.cn,
-            &sn,
-            Some(&exchange),
-        ));
-        let hello = peer.seal(&frame());
+        let (_, hello, _) = encrypted_pair("secret", &c);
         let parts = hello_parts(&hello).unwrap();
         let later = 100 + COOKIE_WINDOW_S;
         let _ = server_key(&c, later); // the next window's first challenge
