@@ -72,6 +72,12 @@ pub const PAGE_LAG_WINDOW_US: u64 = 3_000_000;
 /// On an uplink that queues them, hand frames go at least every this many (7.5 Hz: one
 /// hand's frames and the viewer pose then need about 25 kb/s with TCP/IP framing).
 pub const HAND_MAX_STRIDE: u32 = 8;
+/// At [`HAND_MAX_STRIDE`], when even every 8th frame is more than the uplink carries, only
+/// every this many of the frames sent carry the 25 joints (200 bytes a frame with them, 50
+/// without): the arm follows the palm, which every frame carries. Gestures then see joints
+/// about twice a second, too seldom for the shape recogniser (it starts over after 0.2 s
+/// without), and a pinch moves the gripper that much later.
+pub const NARROW_JOINTS_EVERY: u32 = 4;
 /// Desktop hand speed under the keyboard, metres per second.
 pub const KEY_SPEED: f32 = 0.25;
 /// A left fingertip this close to the status lamp's surface touches it, metres.
@@ -119,6 +125,9 @@ pub struct LinkView {
     pub hand_stride: u32,
     /// Hand frames held back so far while the stream was paced.
     pub hand_frames_paced: u64,
+    /// Hand frames sent without their joints so far, at the largest stride
+    /// ([`NARROW_JOINTS_EVERY`]).
+    pub hand_joints_thinned: u64,
     /// The largest backlog the socket has held of earlier sends on this connection, bytes
     /// (above [`SEND_BACKLOG_NARROW`], the uplink is taken as narrow).
     pub send_backlog_max: u64,
@@ -249,10 +258,15 @@ pub struct App {
     last_tick: Option<u64>,
     hand_frames_sent: u64,
     hand_frames_paced: u64,
+    hand_joints_thinned: u64,
+    /// Per hand (left, right): frames sent without joints since the last with them.
+    joints_skipped: [u32; 2],
     /// Per hand (left, right): which frames go while the uplink queues them.
     pacers: [Pacer; 2],
     /// Pace the hand stream (on unless a test turns it off to compare).
     pacing: bool,
+    /// Thin the joints at the largest stride (on unless a test turns it off to compare).
+    thin_joints: bool,
     /// The socket has held back more than [`SEND_BACKLOG_NARROW`] on this connection, or
     /// the RTT rose more than [`RTT_QUEUE_NARROW_US`] above its lowest beyond the page's own
     /// lateness (the uplink is narrower than the stream): from then on the pacers' strides
@@ -309,8 +323,11 @@ impl App {
             last_tick: None,
             hand_frames_sent: 0,
             hand_frames_paced: 0,
+            hand_joints_thinned: 0,
+            joints_skipped: [0; 2],
             pacers: hand_pacers(),
             pacing: true,
+            thin_joints: true,
             uplink_narrow: false,
             rtt_floor_us: None,
             page_lag: VecDeque::new(),
@@ -501,7 +518,20 @@ impl App {
                 Hand::Right => channel::HAND,
                 Hand::Left => channel::HAND_LEFT,
             };
-            self.link.send(now_us, ch, Message::HandFrame(f.clone()));
+            let mut out = f.clone();
+            if self.thin_joints && stride >= HAND_MAX_STRIDE && out.joints.is_some() {
+                // Even the largest stride is more than the uplink carries: thin the joints.
+                if self.joints_skipped[slot] + 1 < NARROW_JOINTS_EVERY {
+                    out.joints = None;
+                    self.joints_skipped[slot] += 1;
+                    self.hand_joints_thinned += 1;
+                } else {
+                    self.joints_skipped[slot] = 0;
+                }
+            } else {
+                self.joints_skipped[slot] = 0;
+            }
+            self.link.send(now_us, ch, Message::HandFrame(out));
         }
         self.hands[slot] = Some(f);
     }
@@ -825,6 +855,7 @@ impl App {
                 client_wire_bps: st.wire_bps,
                 hand_stride: self.hand_stride(1),
                 hand_frames_paced: self.hand_frames_paced,
+                hand_joints_thinned: self.hand_joints_thinned,
                 send_backlog_max: self.send_backlog_max,
                 uplink_narrow: self.uplink_narrow,
                 page_lag_ms: self.page_lag_us(self.last_tick.unwrap_or(0)) as f32 / 1000.0,
@@ -1079,6 +1110,11 @@ mod tests {
         /// Bytes the kernel takes from the socket before the rest shows in
         /// `bufferedAmount` (`usize::MAX`: the queue is all in the network).
         kernel_buffer: usize,
+        /// Thin the joints at the largest stride.
+        thin_joints: bool,
+        /// Send the viewer pose with the hand frames (an immersive session; a desktop
+        /// page has none).
+        viewer: bool,
     }
 
     impl Run {
@@ -1093,6 +1129,8 @@ mod tests {
                 lag_reported: false,
                 narrow: false,
                 kernel_buffer: 16 * 1024,
+                thin_joints: true,
+                viewer: true,
             }
         }
     }
@@ -1108,6 +1146,8 @@ mod tests {
             lag_reported,
             narrow,
             kernel_buffer,
+            thin_joints,
+            viewer,
         } = run;
         let state = |t: u64| RobotState {
             time_us: t,
@@ -1121,6 +1161,7 @@ mod tests {
         };
         let (mut app, mut srv) = ready();
         app.pacing = pacing;
+        app.thin_joints = thin_joints;
         if narrow {
             // the socket has held bytes back before: the uplink is known to be narrow
             app.set_send_backlog(SEND_BACKLOG_NARROW + 1);
@@ -1140,7 +1181,9 @@ mod tests {
                     position: [0.0, 1.6, 0.0],
                     orientation: [0.0, 0.0, 0.0, 1.0],
                 };
-                app.viewer(t, pose);
+                if viewer {
+                    app.viewer(t, pose);
+                }
                 let x = (t as f32 / 1e6).sin() * 0.1;
                 app.hand_frame(t, hand::synthetic_hand(t, [x, 1.0, -0.3], false));
             }
@@ -1229,6 +1272,52 @@ mod tests {
             assert!(p95 < bound, "{i}: paced p95 {p95} ms");
             assert!(n_paced >= 100, "{i}: {n_paced} frames");
         }
+    }
+
+    #[test]
+    fn joints_are_thinned_when_even_the_largest_stride_queues() {
+        // A desktop page (about 17 frames a second, joints and all, no viewer pose) behind
+        // 16 kb/s: at every 8th frame the stream still needs about what the link carries,
+        // so the queue only grows; with the joints on every 4th frame sent it drains.
+        let pct = |a: &[f64], q: f64| a[((a.len() - 1) as f64 * q) as usize];
+        let desktop = |rate_bps, thin_joints| Run {
+            hand_period_us: 59_000,
+            viewer: false,
+            thin_joints,
+            ..Run::new(true, rate_bps, 60)
+        };
+        let (whole, n_whole, _) = through_a_link(&desktop(16e3, false));
+        let (thinned, n, app) = through_a_link(&desktop(16e3, true));
+        let st = app.status();
+        eprintln!(
+            "16 kb/s: joints on every frame {n_whole} frames in the last 30 s, p50 {:.0} ms; thinned {n}, p50 {:.0} p95 {:.0} ms, {:?}",
+            pct(&whole, 0.5),
+            pct(&thinned, 0.5),
+            pct(&thinned, 0.95),
+            st.link
+        );
+        // measured: 214 frames, p50 10.1 s; thinned 253, p50 83 ms, p95 179 ms
+        assert!(pct(&whole, 0.5) > 3_000.0, "p50 {} ms", pct(&whole, 0.5));
+        assert!(
+            pct(&thinned, 0.95) < 500.0,
+            "p95 {} ms",
+            pct(&thinned, 0.95)
+        );
+        assert!(n >= 200, "{n} frames");
+        let thin = st.link.hand_joints_thinned;
+        assert!(
+            thin > 0 && thin < st.hand_frames_sent,
+            "{thin} of {}",
+            st.hand_frames_sent
+        );
+        // where the largest stride is not reached, every frame keeps its joints
+        let (_, _, app) = through_a_link(&desktop(45e3, true));
+        assert_eq!(
+            app.status().link.hand_joints_thinned,
+            0,
+            "{:?}",
+            app.status().link
+        );
     }
 
     #[test]

@@ -293,7 +293,7 @@ await test('narrow', async () => {
   // Unthrottled the robot arrives about 0.7 s after the hand stops (its speed limits and
   // the filter); with neither pacer, 9 s (measured).
   check(lag <= NARROW_LAG_MS, `the robot arrived ${lag} ms after the hand stopped (at most ${NARROW_LAG_MS}); page ${JSON.stringify(link)}`);
-  return `uplink ${NARROW_UP} B/s (carried ${((bytes1.up - bytes0.up) / secs).toFixed(0)}), downlink ${NARROW_DOWN} B/s (carried ${((bytes1.down - bytes0.down) / secs).toFixed(0)}): ${sent} hand frames sent, ${link.hand_frames_paced} paced (narrow ${link.uplink_narrow}, stride ${link.hand_stride}, send backlog at most ${link.send_backlog_max} B, rtt ${link.client_rtt_ms?.toFixed(0)} ms, page lag ${link.page_lag_ms?.toFixed(0)} ms), ${statesPaced} robot states paced, ${late} hand frames too late to follow (the latest ${lateMax.toFixed(0)} ms late); the robot arrived ${lag} ms after the hand stopped`;
+  return `uplink ${NARROW_UP} B/s (carried ${((bytes1.up - bytes0.up) / secs).toFixed(0)}), downlink ${NARROW_DOWN} B/s (carried ${((bytes1.down - bytes0.down) / secs).toFixed(0)}): ${sent} hand frames sent, ${link.hand_frames_paced} paced, ${link.hand_joints_thinned} without joints (narrow ${link.uplink_narrow}, stride ${link.hand_stride}, send backlog at most ${link.send_backlog_max} B, rtt ${link.client_rtt_ms?.toFixed(0)} ms, page lag ${link.page_lag_ms?.toFixed(0)} ms), ${statesPaced} robot states paced, ${late} hand frames too late to follow (the latest ${lateMax.toFixed(0)} ms late); the robot arrived ${lag} ms after the hand stopped`;
 });
 
 await test('reconnect', async () => {
