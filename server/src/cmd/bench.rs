@@ -336,11 +336,25 @@ fn filter_tables(r: &FilterBenchReport) -> String {
         reg.rot_err_deg_mean, reg.rot_err_deg_p95, reg.trans_err_mm_mean, reg.trans_err_mm_p95
     ));
     let g = &r.goals;
+    // the UKF's RMS error over the raw measurement's, per speed, beside its goal
+    let ratios: Vec<String> = r
+        .per_speed
+        .iter()
+        .filter(|u| u.filter == "ukf")
+        .filter_map(|u| {
+            let raw = r
+                .per_speed
+                .iter()
+                .find(|w| w.filter == "raw" && w.speed == u.speed)?;
+            Some(format!("{} {:.3}", u.speed, u.rms_mm / raw.rms_mm))
+        })
+        .collect();
+    let rms_goal = format!(
+        "UKF RMS <= half of raw at every speed ({})",
+        ratios.join(", ")
+    );
     let goals = [
-        (
-            "UKF RMS <= half of raw at every speed",
-            g.ukf_rms_half_of_raw_every_speed,
-        ),
+        (rms_goal.as_str(), g.ukf_rms_half_of_raw_every_speed),
         ("UKF lag <= one frame at 90 Hz", g.ukf_lag_within_one_frame),
         (
             "UKF jitter at rest >= 5x lower than raw",
@@ -362,4 +376,54 @@ fn filter_tables(r: &FilterBenchReport) -> String {
         ));
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn filter_tables_show_every_section_and_the_ratios_beside_the_rms_goal() {
+        let cfg = FilterBenchConfig {
+            duration_s: 8.0,
+            head_motion_min_episodes: 2,
+            timing_repeats: 1,
+            particles: 50,
+            registration_trials: 20,
+            one_euro_min_cutoffs: vec![1.0],
+            one_euro_betas: vec![0.0, 20.0],
+            ..FilterBenchConfig::default()
+        };
+        let mut clock = 0u64;
+        let mut now = move || {
+            clock += 1000;
+            clock
+        };
+        let report = run_filter_bench(&cfg, &mut now).expect("bench");
+        let t = filter_tables(&report);
+        for row in &report.rows {
+            assert!(t.contains(&row.filter), "{} missing:\n{t}", row.filter);
+        }
+        assert!(t.contains("oracle causal linear filters"), "{t}");
+        assert!(t.contains("pipeline error: re-acquiring"), "{t}");
+        let goal = t
+            .lines()
+            .find(|l| l.contains("UKF RMS <= half of raw"))
+            .expect("the RMS goal line");
+        // one ratio per speed, each the per-speed rows' quotient
+        for s in ["slow", "medium", "fast"] {
+            let rms = |f: &str| {
+                report
+                    .per_speed
+                    .iter()
+                    .find(|r| r.filter == f && r.speed == s)
+                    .map(|r| r.rms_mm)
+                    .expect("row")
+            };
+            let want = format!("{s} {:.3}", rms("ukf") / rms("raw"));
+            assert!(goal.contains(&want), "{want} not in {goal}");
+        }
+        let pass = report.goals.ukf_rms_half_of_raw_every_speed;
+        assert_eq!(goal.starts_with("[pass]"), pass, "{goal}");
+    }
 }
