@@ -1,5 +1,5 @@
-//! Runs the filter benchmark and prints the report as JSON (the `farhand bench filter`
-//! logic without the server). Usage: `cargo run --release -p farhand-perception --example
+//! Runs the filter benchmark and prints the filter rows and the rest of the report as JSON
+//! (the `farhand bench filter` logic without the server; its text tables are the server's). Usage: `cargo run --release -p farhand-perception --example
 //! filter_bench -- [seed] [duration_s]`.
 
 use farhand_perception::{FilterBenchConfig, run_filter_bench};
@@ -44,27 +44,13 @@ fn main() {
                 );
             }
             println!();
-            println!(
-                "causal linear bounds (oracle FIR, {}-sample history, jitter-free copies of the streams), ratios to raw:",
-                report.ukf_bounds.first().map_or(0, |b| b.history)
-            );
-            for b in &report.ukf_bounds {
-                println!(
-                    "{:<7} samples {:>5} raw {:.3} mm | ukf {:.3} | rest/moving oracle {:.3} | phase-scheduled oracle {:.3}",
-                    b.speed,
-                    b.samples,
-                    b.raw_rms_mm,
-                    b.ukf_ratio,
-                    b.rest_or_moving_ratio,
-                    b.phase_scheduled_ratio
-                );
-            }
-            println!();
             match serde_json::to_string_pretty(&serde_json::json!({
                 "one_euro_tuned": report.one_euro_tuned,
                 "head_motion": report.head_motion,
                 "registration": report.registration,
                 "goals": report.goals,
+                "ukf_bounds": report.ukf_bounds,
+                "pipeline_breakdown": report.pipeline_breakdown,
             })) {
                 Ok(s) => println!("{s}"),
                 Err(e) => eprintln!("json: {e}"),
