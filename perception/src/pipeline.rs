@@ -13,6 +13,7 @@
 //!  states:  Tracking --no sample for coast--> Coasting (hold) --lost_after_s--> Lost (hold)
 //!           Coasting/Lost --sample near hold--> Tracking (continue)
 //!           Lost or too many gated jumps --> re-initialise, blend over reacquire_blend_s
+//!           gated samples that move as a hand can (manoeuvre rule) --> re-initialise moving, blend
 //! ```
 //!
 //! Head motion with WebXR joints: the detector's gain `g` says how much of the headset's
@@ -56,6 +57,25 @@
 //! over `reacquire_blend_s`; isolated jumps are rejected by the UKF innovation gate and by
 //! an angle gate on orientation, and only a jump that persists for
 //! `max_consecutive_rejects` samples is taken as a real relocation (then blended).
+//!
+//! Gated samples are not only glitches. A hand that turns round faster than the bank's
+//! models allow (a reversal from one frame to the next, a stalled client's longer step)
+//! is gated too, and while it is the filter predicts on at its old velocity, while the
+//! bank's mode weights, which only accepted samples move, stay where they were. Measured on
+//! a hand going back and forth along a 10 cm semicircle at 0.63 m/s, 60 Hz with every 13th
+//! frame late (`a_sharp_reversal_is_followed_not_extrapolated`): the output ran 21 cm off
+//! the path before two rules were added. (1) Gated samples count as missing for the output
+//! once they have gone on for longer than `coast_after_s`: the pose is held, not
+//! extrapolated, and faded back in afterwards. (2) The manoeuvre rule: a run of gated
+//! samples that starts where the hand could have got to from the last accepted sample
+//! (at 1.5x the speed it had there, or `manoeuvre_start_step_m` from rest), whose steps are
+//! no faster than `manoeuvre_max_speed_m_s` and whose newest three samples bend no sharper
+//! than `manoeuvre_max_accel_m_s2`, is the hand; from its second sample the filter starts
+//! over there with the run's velocity (then blended). A tracker glitch is a step in
+//! position (2-8 cm on the bench), so it fails the first test and is still gated for up to
+//! `max_consecutive_rejects` samples (`a_glitch_that_persists_is_not_taken_for_a_manoeuvre`).
+//! With both, the semicircle stays within 13 mm of the path (the fades after the turns and
+//! the stalls), and `farhand bench filter` prints the same figures as without them.
 
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -174,6 +194,20 @@ pub struct PipelineParams {
     pub max_consecutive_rejects: u32,
     /// Orientation samples farther than this (rad) from the estimate are gated.
     pub orientation_gate_rad: f64,
+    /// Manoeuvre rule: gated samples that continue from the last accepted one without a
+    /// jump and move as a hand can (steps no faster than `manoeuvre_max_speed_m_s`, bends no
+    /// sharper than `manoeuvre_max_accel_m_s2`, both with this allowance (m) for noise) are a
+    /// motion the filter's model did not expect (a sharp turn or reversal), not a glitch: from
+    /// the second such sample the filter starts over there, moving (module docs).
+    pub manoeuvre_tolerance_m: f64,
+    /// Manoeuvre rule: how much farther (m) than the hand's speed there explains the first
+    /// gated sample may be from the last accepted one (a hand that starts abruptly from
+    /// rest); a tracker glitch is a larger step (2-8 cm on the bench).
+    pub manoeuvre_start_step_m: f64,
+    /// Manoeuvre rule: fastest step (m/s) between gated samples taken as the hand's.
+    pub manoeuvre_max_speed_m_s: f64,
+    /// Manoeuvre rule: sharpest bend (m/s^2) over three samples taken as the hand's.
+    pub manoeuvre_max_accel_m_s2: f64,
     /// WebXR head-motion compensation: time constant (s) with which the offset taken off
     /// the tracker's positions decays once the head is still (slower than
     /// `min_head_speed`).
@@ -195,6 +229,10 @@ impl Default for PipelineParams {
             reacquire_blend_s: 0.15,
             max_consecutive_rejects: 8,
             orientation_gate_rad: 1.0,
+            manoeuvre_tolerance_m: 0.003,
+            manoeuvre_start_step_m: 0.012,
+            manoeuvre_max_speed_m_s: 3.0,
+            manoeuvre_max_accel_m_s2: 40.0,
             head_release_s: 0.5,
             head_max_offset_m: 0.04,
         }
@@ -226,6 +264,30 @@ impl PipelineParams {
             0.01,
             core::f64::consts::PI,
         )?;
+        check_range(
+            "manoeuvre_tolerance_m",
+            self.manoeuvre_tolerance_m,
+            0.0,
+            0.1,
+        )?;
+        check_range(
+            "manoeuvre_start_step_m",
+            self.manoeuvre_start_step_m,
+            0.0,
+            0.1,
+        )?;
+        check_range(
+            "manoeuvre_max_speed_m_s",
+            self.manoeuvre_max_speed_m_s,
+            0.0,
+            100.0,
+        )?;
+        check_range(
+            "manoeuvre_max_accel_m_s2",
+            self.manoeuvre_max_accel_m_s2,
+            0.0,
+            10_000.0,
+        )?;
         check_positive("head_release_s", self.head_release_s)?;
         check_range("head_max_offset_m", self.head_max_offset_m, 0.0, 1.0)?;
         Ok(OperatorPipeline {
@@ -240,6 +302,9 @@ impl PipelineParams {
             blend: None,
             rejects: 0,
             orient_rejects: 0,
+            anchor: None,
+            run: Vec::new(),
+            holding_for_rejects: false,
             state: TrackState::Idle,
             head_offset: Vector3::zeros(),
         })
@@ -308,6 +373,14 @@ pub struct OperatorPipeline {
     blend: Option<Blend>,
     rejects: u32,
     orient_rejects: u32,
+    /// The last accepted position (after the head offset): time, position, and the speed
+    /// the hand had there (m/s; the larger of the filter's and that of the accepted
+    /// positions: a filter held at rest by gated samples has lost its own).
+    anchor: Option<(f64, Vector3<f64>, f64)>,
+    /// Gated positions since the anchor (at most `max_consecutive_rejects`).
+    run: Vec<(f64, Vector3<f64>)>,
+    /// The output is held because samples have been gated for longer than `coast_after_s`.
+    holding_for_rejects: bool,
     state: TrackState,
     /// Head-coupled displacement taken off the tracker's positions (WebXR mode).
     head_offset: Vector3<f64>,
@@ -375,9 +448,60 @@ impl OperatorPipeline {
         Ok(self.held_output(t, None, PoseFlags::default()))
     }
 
+    /// Whether the gated samples since the last accepted one are a manoeuvre (the
+    /// manoeuvre rule of [`PipelineParams::manoeuvre_tolerance_m`]) rather than a glitch.
+    fn manoeuvre(&self) -> bool {
+        let p = &self.params;
+        let tol = p.manoeuvre_tolerance_m;
+        let (Some((ta, za, va)), [(t1, r1), ..]) = (self.anchor, self.run.as_slice()) else {
+            return false;
+        };
+        if self.run.len() < 2 || *t1 <= ta {
+            return false;
+        }
+        // No jump where the run starts: its first sample is where the hand could have got
+        // to at the speed it had, or starting from rest.
+        if (r1 - za).norm() > va * (t1 - ta) * 1.5 + p.manoeuvre_start_step_m {
+            return false;
+        }
+        // Every step of the run is one a hand can make.
+        let steps_ok = self.run.windows(2).all(|w| {
+            let dt = w[1].0 - w[0].0;
+            dt > 0.0 && (w[1].1 - w[0].1).norm() <= p.manoeuvre_max_speed_m_s * dt + tol
+        });
+        if !steps_ok {
+            return false;
+        }
+        // The newest three samples (the anchor counting as one) bend no sharper than a
+        // hand's acceleration: the newest lies near the line through the two before it.
+        let n = self.run.len();
+        let (t0, z0) = if n >= 3 { self.run[n - 3] } else { (ta, za) };
+        let ((tb, zb), (tc, zc)) = (self.run[n - 2], self.run[n - 1]);
+        let (dt1, dt2) = (tb - t0, tc - tb);
+        if dt1 <= 0.0 || dt2 <= 0.0 {
+            return false;
+        }
+        let predicted = zb + (zb - z0) * (dt2 / dt1);
+        (zc - predicted).norm() <= tol + p.manoeuvre_max_accel_m_s2 * dt2 * (dt1 + dt2) / 2.0
+    }
+
     fn reinitialize(&mut self, s: &PalmSample) -> Result<()> {
+        self.reinitialize_moving(s, None)
+    }
+
+    /// Starts the filters over at `s`, moving with `velocity` when given.
+    fn reinitialize_moving(
+        &mut self,
+        s: &PalmSample,
+        velocity: Option<Vector3<f64>>,
+    ) -> Result<()> {
         self.ukf.reset();
-        self.ukf.initialize(s.t, &s.position)?;
+        match velocity {
+            Some(v) => self.ukf.initialize_moving(s.t, &s.position, &v)?,
+            None => self.ukf.initialize(s.t, &s.position)?,
+        }
+        self.anchor = Some((s.t, s.position, velocity.map_or(0.0, |v| v.norm())));
+        self.run.clear();
         self.orientation.initialize(s.t, &s.orientation)?;
         if let Some(h) = self.head.as_mut() {
             h.reset();
@@ -509,16 +633,37 @@ impl OperatorPipeline {
                     }
                 }
             }
+            let mut manoeuvre_velocity = None;
             if let Some(v) = substitute {
                 self.ukf.update_velocity(t, &v)?;
                 self.rejects = 0;
+                self.run.clear();
+                self.anchor = None;
             } else {
-                let up = self.ukf.update(t, &(s.position - self.head_offset))?;
+                let z = s.position - self.head_offset;
+                let up = self.ukf.update(t, &z)?;
                 if up.accepted {
                     self.rejects = 0;
+                    self.run.clear();
+                    let mut speed = self.ukf.velocity().norm();
+                    if let Some((ta, za, _)) = self.anchor
+                        && t > ta
+                        && t - ta <= 2.0 * self.params.coast_after_s
+                    {
+                        speed = speed.max((z - za).norm() / (t - ta));
+                    }
+                    self.anchor = Some((t, z, speed.min(self.params.manoeuvre_max_speed_m_s)));
                 } else {
                     flags.rejected_jump = true;
                     self.rejects += 1;
+                    if self.run.len() < self.params.max_consecutive_rejects as usize {
+                        self.run.push((t, z));
+                    }
+                    if self.manoeuvre() {
+                        let n = self.run.len();
+                        let ((tb, zb), (tc, zc)) = (self.run[n - 2], self.run[n - 1]);
+                        manoeuvre_velocity = Some((zc - zb) / (tc - tb));
+                    }
                 }
             }
             // Orientation.
@@ -537,10 +682,11 @@ impl OperatorPipeline {
                 }
             };
             self.orientation.update(t, &input)?;
-            if self.rejects >= self.params.max_consecutive_rejects
+            if manoeuvre_velocity.is_some()
+                || self.rejects >= self.params.max_consecutive_rejects
                 || self.orient_rejects >= self.params.max_consecutive_rejects
             {
-                self.reinitialize(&s_norm)?;
+                self.reinitialize_moving(&s_norm, manoeuvre_velocity)?;
                 flags.reinitialized = true;
             }
         }
@@ -551,6 +697,31 @@ impl OperatorPipeline {
         self.last_t = Some(t);
         self.state = TrackState::Tracking;
 
+        // Gated samples count as missing for the output once they have gone on for longer
+        // than `coast_after_s`: the pose is held rather than extrapolated further from the
+        // last accepted one, and faded back in when the filter takes samples again.
+        let since_accepted = self.anchor.map(|(ta, _, _)| t - ta);
+        if flags.rejected_jump
+            && !flags.reinitialized
+            && since_accepted.is_none_or(|g| g > self.params.coast_after_s)
+            && self.held.is_some()
+        {
+            self.holding_for_rejects = true;
+            return Ok(self.held_output(t, Some(*s), flags));
+        }
+        if self.holding_for_rejects {
+            self.holding_for_rejects = false;
+            if self.blend.is_none()
+                && self.params.reacquire_blend_s > 0.0
+                && let Some((from_p, from_q)) = self.held
+            {
+                self.blend = Some(Blend {
+                    start_t: t,
+                    from_p,
+                    from_q,
+                });
+            }
+        }
         let mut p = self.ukf.position();
         let mut q = self.orientation.estimate();
         let mut v = self.ukf.velocity();

@@ -911,6 +911,25 @@ impl Ukf {
         Ok(())
     }
 
+    /// Initialises at a position moving with velocity `v` (m/s; zero acceleration), with
+    /// the same covariance as [`Ukf::initialize`]: for a hand that was already moving when
+    /// the track started over (the pipeline's manoeuvre rule), so the first samples after
+    /// it are not gated as a jump from a hand at rest.
+    pub fn initialize_moving(&mut self, t: f64, z: &Vector3<f64>, v: &Vector3<f64>) -> Result<()> {
+        if !crate::quat::vec_finite(v) {
+            return Err(PerceptionError::NonFinite { what: "velocity" });
+        }
+        self.initialize(t, z)?;
+        for axis in 0..3 {
+            self.x[axis * 3 + 1] = v[axis];
+        }
+        let m = self.params.modes.len();
+        for j in 0..m {
+            self.bank_x[j] = self.x;
+        }
+        Ok(())
+    }
+
     /// State mean (eq 12 ordering).
     pub fn state(&self) -> [f64; N] {
         self.x.into()

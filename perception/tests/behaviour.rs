@@ -533,6 +533,118 @@ fn a_single_glitch_does_not_move_the_output() {
     assert!(pipe.push(&bad).is_err());
 }
 
+/// Palm on a semicircle of radius 10 cm at angle `theta`.
+fn on_semicircle(theta: f64) -> Vector3<f64> {
+    Vector3::new(0.1 * theta.cos(), 1.2 + 0.1 * theta.sin(), -0.4)
+}
+
+/// Distance from `p` to the semicircle of [`on_semicircle`].
+fn off_semicircle(p: &Vector3<f64>) -> f64 {
+    (0..=2000)
+        .map(|i| (on_semicircle(std::f64::consts::PI * f64::from(i) / 2000.0) - p).norm())
+        .fold(f64::INFINITY, f64::min)
+}
+
+#[test]
+fn a_sharp_reversal_is_followed_not_extrapolated() {
+    // Back and forth along the semicircle once a second (0.63 m/s, turning round at each
+    // end from one frame to the next), 60 Hz with every 13th frame three frames late, as a
+    // stalled client sends: the gate rejects the samples after each turn, which a filter
+    // that extrapolates while it rejects follows 20 cm off the path.
+    let params = PipelineParams {
+        particle: None,
+        ..PipelineParams::default()
+    };
+    let mut pipe = params.check().unwrap();
+    let q = UnitQuaternion::identity();
+    let step = 1.0 / 60.0;
+    let mut t = 0.0;
+    let mut worst = 0.0f64;
+    let mut settled_worst = 0.0f64;
+    let mut manoeuvres = 0;
+    let mut stalled_at = 0.0;
+    let mut checked = 0;
+    for k in 0..600 {
+        if k % 13 == 0 {
+            t += 4.0 * step;
+            stalled_at = t;
+        } else {
+            t += step;
+        }
+        let since = (t - 1.0f64).max(0.0);
+        let theta = std::f64::consts::PI * (1.0 - (2.0 * since.fract() - 1.0).abs());
+        let z = on_semicircle(theta);
+        let o = pipe.push(&PalmSample::new(t, z, q)).unwrap();
+        manoeuvres += usize::from(o.flags.reinitialized);
+        worst = worst.max(off_semicircle(&o.position));
+        // A quarter of a second after each turn the output is back on the hand (away from
+        // the stalls, after which it fades in from the pose it held over the gap).
+        let phase = (since * 2.0).fract();
+        if since > 0.0 && (0.5..0.95).contains(&phase) && t - stalled_at > 0.17 {
+            settled_worst = settled_worst.max((o.position - z).norm());
+            checked += 1;
+        }
+    }
+    assert!(
+        worst < 0.02,
+        "the output strayed {:.1} mm off the path",
+        worst * 1e3
+    );
+    assert!(
+        settled_worst < 0.002,
+        "{:.2} mm behind the hand between turns",
+        settled_worst * 1e3
+    );
+    assert!(checked > 20, "{checked}");
+    assert!(manoeuvres > 0, "no turn was taken as a manoeuvre");
+}
+
+#[test]
+fn a_glitch_that_persists_is_not_taken_for_a_manoeuvre() {
+    // A hand moving at 0.4 m/s; the tracker puts it 2.5 cm ahead for three frames (as a
+    // swapped or re-detected hand does), along its own direction of motion.
+    let params = PipelineParams {
+        particle: None,
+        ..PipelineParams::default()
+    };
+    let mut pipe = params.check().unwrap();
+    let q = UnitQuaternion::identity();
+    // At rest, then 2 m/s^2 for 0.2 s, then 0.4 m/s.
+    let hand = |t: f64| {
+        let u = (t - 1.0).max(0.0);
+        let x = if u < 0.2 {
+            u * u
+        } else {
+            0.04 + 0.4 * (u - 0.2)
+        };
+        Vector3::new(x, 1.0, -0.4)
+    };
+    let mut worst = 0.0f64;
+    let mut t = 0.0;
+    for k in 0..270 {
+        t = f64::from(k) * DT;
+        let mut z = hand(t);
+        if (200..203).contains(&k) {
+            z.x += 0.025;
+        }
+        let o = pipe.push(&PalmSample::new(t, z, q)).unwrap();
+        if (200..203).contains(&k) {
+            assert!(o.flags.rejected_jump, "glitch sample {k} taken");
+            assert!(
+                !o.flags.reinitialized,
+                "glitch sample {k} taken for a manoeuvre"
+            );
+        }
+        worst = worst.max((o.position - hand(t)).norm());
+    }
+    assert!(t > 2.9);
+    assert!(
+        worst < 0.005,
+        "the output moved {:.1} mm off the hand",
+        worst * 1e3
+    );
+}
+
 /// Flags per head-motion bump while the hand itself accelerates along x (0.5 m/s^2 over
 /// the bump, a brisk stroke) and the head moves sideways; `coupling` of the head's motion
 /// leaks into the world-fixed joints.

@@ -65,11 +65,14 @@ async fn run(max_hand_lateness_ms: u64) -> Outcome {
     throttle.set_up_rate(UP_BYTES_PER_S);
     let narrowed = Instant::now();
     let n = (NARROW_S * HZ) as usize;
-    for i in 0..n {
+    let mut start_us = None;
+    for _ in 0..n {
         let t = clock.next().await;
-        // Back and forth along the semicircle, once a second.
-        let phase = (i as f64 / HZ).fract();
-        let theta = std::f64::consts::PI * (1.0 - (2.0 * phase - 1.0).abs());
+        // Back and forth along the semicircle, once a second. The hand is where it is at the
+        // frame's capture time (a tick the runtime skipped is a longer step, as for a real
+        // hand), so the filter sees a hand that moves as one can.
+        let since = (t - *start_us.get_or_insert(t)) as f64 * 1e-6;
+        let theta = std::f64::consts::PI * (1.0 - (2.0 * since.fract() - 1.0).abs());
         op.hand(semicircle::palm(theta), t).await.expect("send");
     }
     throttle.set_up_rate(0);

@@ -56,11 +56,19 @@ async fn semicircle_is_followed_at_five_percent_bursty_loss() {
         "arm not at the start point: {start_err} m"
     );
     let trace_start = Instant::now();
-    let n = (TRACE_S * HZ) as usize;
-    for i in 0..=n {
+    // The hand is where it is at each frame's capture time (a tick the runtime skipped is a
+    // longer step, as for a real hand); the trace ends at the end point.
+    let mut start_us = None;
+    let mut sent = 0usize;
+    loop {
         let t = clock.next().await;
-        let theta = std::f64::consts::PI * i as f64 / n as f64;
+        sent += 1;
+        let since = (t - *start_us.get_or_insert(t)) as f64 * 1e-6;
+        let theta = std::f64::consts::PI * (since / TRACE_S).min(1.0);
         op.hand(palm(theta), t).await.expect("send");
+        if since >= TRACE_S {
+            break;
+        }
     }
     let trace_end = Instant::now();
     clock
@@ -88,7 +96,7 @@ async fn semicircle_is_followed_at_five_percent_bursty_loss() {
          targets during trace {targets} of {}; path error rms {:.2} mm max {:.2} mm over {} samples; end error {:.2} mm",
         c.lost,
         c.received,
-        n + 1,
+        sent,
         rms * 1e3,
         max * 1e3,
         errs.len(),
