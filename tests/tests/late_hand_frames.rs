@@ -41,6 +41,9 @@ struct Outcome {
     end_error_m: f64,
     /// The robot held on its dead-man at some point after the uplink narrowed.
     held: bool,
+    /// Of the motion targets made from the hand frames sent while the uplink was narrow,
+    /// the largest distance from the hand's path (m).
+    off_path_m: f64,
 }
 
 async fn run(max_hand_lateness_ms: u64) -> Outcome {
@@ -66,6 +69,7 @@ async fn run(max_hand_lateness_ms: u64) -> Outcome {
     let narrowed = Instant::now();
     let n = (NARROW_S * HZ) as usize;
     let mut start_us = None;
+    let mut last_us = 0;
     for _ in 0..n {
         let t = clock.next().await;
         // Back and forth along the semicircle, once a second. The hand is where it is at the
@@ -74,6 +78,7 @@ async fn run(max_hand_lateness_ms: u64) -> Outcome {
         let since = (t - *start_us.get_or_insert(t)) as f64 * 1e-6;
         let theta = std::f64::consts::PI * (1.0 - (2.0 * since.fract() - 1.0).abs());
         op.hand(semicircle::palm(theta), t).await.expect("send");
+        last_us = t;
     }
     throttle.set_up_rate(0);
     clock
@@ -92,6 +97,13 @@ async fn run(max_hand_lateness_ms: u64) -> Outcome {
         .map(|(at, t)| at.duration_since(t0).as_secs_f64() - t.time_us as f64 * 1e-6)
         .collect();
     let path = semicircle::path();
+    let narrow_us = start_us.unwrap_or(0)..=last_us;
+    let off_path_m = log
+        .targets
+        .iter()
+        .filter(|(_, t)| narrow_us.contains(&t.time_us))
+        .map(|(_, t)| semicircle::distance(&path, t.pose.position.map(f64::from)))
+        .fold(0.0, f64::max);
     let end = log.samples.last().expect("sample").ee;
     let goal = path[path.len() - 1];
     let end_error_m = (0..3)
@@ -119,6 +131,7 @@ async fn run(max_hand_lateness_ms: u64) -> Outcome {
         told,
         end_error_m,
         held,
+        off_path_m,
     }
 }
 
@@ -141,6 +154,16 @@ async fn hand_frames_too_late_are_not_followed() {
     assert!(limited.held, "the robot did not hold");
     assert!(limited.late_frames > 0.0);
     assert_eq!(control.late_frames, 0.0);
+    // Late or not, what the robot is sent stays on the hand's path: the hand turns round
+    // from one frame to the next, which the server's filter must follow, not extrapolate
+    // (the fades after its turns are the margin).
+    for o in [&limited, &control] {
+        assert!(
+            o.off_path_m < 0.05,
+            "a motion target {:.0} mm off the hand's path",
+            o.off_path_m * 1e3
+        );
+    }
     assert!(
         limited.told.iter().any(|r| r.contains("the arm holds")),
         "{:?}",
