@@ -68,14 +68,21 @@
 //! once they have gone on for longer than `coast_after_s`: the pose is held, not
 //! extrapolated, and faded back in afterwards. (2) The manoeuvre rule: a run of gated
 //! samples that starts where the hand could have got to from the last accepted sample
-//! (at 1.5x the speed it had there, or `manoeuvre_start_step_m` from rest), whose steps are
+//! (at 1.5x the speed it had there, or `manoeuvre_start_step_m` from rest, or on the line
+//! through that sample and the one before it, bent no sharper than a hand), whose steps are
 //! no faster than `manoeuvre_max_speed_m_s` and whose newest three samples bend no sharper
 //! than `manoeuvre_max_accel_m_s2`, is the hand; from its second sample the filter starts
 //! over there with the run's velocity (then blended). A tracker glitch is a step in
 //! position (2-8 cm on the bench), so it fails the first test and is still gated for up to
 //! `max_consecutive_rejects` samples (`a_glitch_that_persists_is_not_taken_for_a_manoeuvre`).
 //! With both, the semicircle stays within 13 mm of the path (the fades after the turns and
-//! the stalls), and `farhand bench filter` prints the same figures as without them.
+//! the stalls), and `farhand bench filter` prints the same figures as without them. The
+//! property test `a_hand_like_path_is_followed_at_irregular_rates` (random paths up to about
+//! 2.5 m/s and 40 m/s^2, seen at an irregular 33-125 Hz) holds the output within 30 mm of
+//! the hand; without the rules a quarter of such paths were followed over 13 cm off. (Tried
+//! and not kept: widening the UKF's smallest gated innovation with the step, `a dt^2 / 2`,
+//! for brisk hands at low rates; it let the first sample after an abrupt start through
+//! the gate, after which the bank swung between modes for a quarter of a second.)
 
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -204,7 +211,8 @@ pub struct PipelineParams {
     /// gated sample may be from the last accepted one (a hand that starts abruptly from
     /// rest); a tracker glitch is a larger step (2-8 cm on the bench).
     pub manoeuvre_start_step_m: f64,
-    /// Manoeuvre rule: fastest step (m/s) between gated samples taken as the hand's.
+    /// Manoeuvre rule: fastest step (m/s) between gated samples taken as the hand's (0
+    /// turns the rule off).
     pub manoeuvre_max_speed_m_s: f64,
     /// Manoeuvre rule: sharpest bend (m/s^2) over three samples taken as the hand's.
     pub manoeuvre_max_accel_m_s2: f64,
@@ -303,8 +311,11 @@ impl PipelineParams {
             rejects: 0,
             orient_rejects: 0,
             anchor: None,
+            before_anchor: None,
+            last_position: None,
             run: Vec::new(),
-            holding_for_rejects: false,
+            holding_for_rejects: None,
+            held_t: None,
             state: TrackState::Idle,
             head_offset: Vector3::zeros(),
         })
@@ -377,10 +388,17 @@ pub struct OperatorPipeline {
     /// the hand had there (m/s; the larger of the filter's and that of the accepted
     /// positions: a filter held at rest by gated samples has lost its own).
     anchor: Option<(f64, Vector3<f64>, f64)>,
+    /// The position (after the head offset) before the anchor's, gated or not.
+    before_anchor: Option<(f64, Vector3<f64>)>,
+    /// The last position fed to the filter (after the head offset), gated or not.
+    last_position: Option<(f64, Vector3<f64>)>,
     /// Gated positions since the anchor (at most `max_consecutive_rejects`).
     run: Vec<(f64, Vector3<f64>)>,
-    /// The output is held because samples have been gated for longer than `coast_after_s`.
-    holding_for_rejects: bool,
+    /// Since when (s) the output is held because samples have been gated for longer than
+    /// `coast_after_s`: the time of the pose it holds.
+    holding_for_rejects: Option<f64>,
+    /// Time of the pose in `held`.
+    held_t: Option<f64>,
     state: TrackState,
     /// Head-coupled displacement taken off the tracker's positions (WebXR mode).
     head_offset: Vector3<f64>,
@@ -456,12 +474,22 @@ impl OperatorPipeline {
         let (Some((ta, za, va)), [(t1, r1), ..]) = (self.anchor, self.run.as_slice()) else {
             return false;
         };
-        if self.run.len() < 2 || *t1 <= ta {
+        if self.run.len() < 2 || *t1 <= ta || p.manoeuvre_max_speed_m_s <= 0.0 {
             return false;
         }
         // No jump where the run starts: its first sample is where the hand could have got
-        // to at the speed it had, or starting from rest.
-        if (r1 - za).norm() > va * (t1 - ta) * 1.5 + p.manoeuvre_start_step_m {
+        // to at the speed it had, or starting from rest; or it continues the line through the
+        // anchor and the sample before it (gated or not: a filter that has lost the hand
+        // knows its speed no better) with no sharper bend than a hand's.
+        let by_speed = (r1 - za).norm() <= va * (t1 - ta) * 1.5 + p.manoeuvre_start_step_m;
+        let by_line = self.before_anchor.is_some_and(|(t0, z0)| {
+            let (dt0, dt1) = (ta - t0, t1 - ta);
+            dt0 > 0.0
+                && (za - z0).norm() <= p.manoeuvre_max_speed_m_s * dt0 + tol
+                && (r1 - (za + (za - z0) * (dt1 / dt0))).norm()
+                    <= tol + p.manoeuvre_max_accel_m_s2 * dt1 * (dt0 + dt1) / 2.0
+        });
+        if !by_speed && !by_line {
             return false;
         }
         // Every step of the run is one a hand can make.
@@ -501,12 +529,18 @@ impl OperatorPipeline {
             None => self.ukf.initialize(s.t, &s.position)?,
         }
         self.anchor = Some((s.t, s.position, velocity.map_or(0.0, |v| v.norm())));
+        self.before_anchor = None;
+        self.last_position = Some((s.t, s.position));
         self.run.clear();
         self.orientation.initialize(s.t, &s.orientation)?;
         if let Some(h) = self.head.as_mut() {
             h.reset();
         }
-        if let Some((p, q)) = self.held
+        // A filter started over on a manoeuvre starts where its run of samples put the hand,
+        // which is where the hand went from the held pose: no fade (it would trail a fast
+        // hand by what it moved while held); after a dropout or a relocation, one.
+        if velocity.is_none()
+            && let Some((p, q)) = self.held
             && self.params.reacquire_blend_s > 0.0
         {
             self.blend = Some(Blend {
@@ -581,6 +615,7 @@ impl OperatorPipeline {
                 from_q: q,
             });
         }
+        let mut manoeuvre_velocity = None;
         if lost {
             self.reinitialize(&s_norm)?;
             flags.reinitialized = true;
@@ -633,7 +668,7 @@ impl OperatorPipeline {
                     }
                 }
             }
-            let mut manoeuvre_velocity = None;
+
             if let Some(v) = substitute {
                 self.ukf.update_velocity(t, &v)?;
                 self.rejects = 0;
@@ -653,6 +688,7 @@ impl OperatorPipeline {
                         speed = speed.max((z - za).norm() / (t - ta));
                     }
                     self.anchor = Some((t, z, speed.min(self.params.manoeuvre_max_speed_m_s)));
+                    self.before_anchor = self.last_position;
                 } else {
                     flags.rejected_jump = true;
                     self.rejects += 1;
@@ -665,6 +701,7 @@ impl OperatorPipeline {
                         manoeuvre_velocity = Some((zc - zb) / (tc - tb));
                     }
                 }
+                self.last_position = Some((t, z));
             }
             // Orientation.
             let est = self.orientation.estimate();
@@ -706,17 +743,27 @@ impl OperatorPipeline {
             && since_accepted.is_none_or(|g| g > self.params.coast_after_s)
             && self.held.is_some()
         {
-            self.holding_for_rejects = true;
+            if self.holding_for_rejects.is_none() {
+                self.holding_for_rejects = Some(self.held_t.unwrap_or(t));
+            }
             return Ok(self.held_output(t, Some(*s), flags));
         }
-        if self.holding_for_rejects {
-            self.holding_for_rejects = false;
-            if self.blend.is_none()
+        let manoeuvre = manoeuvre_velocity.is_some();
+        if let Some(since) = self.holding_for_rejects.take() {
+            // Faded in from the held pose, counted from when it was produced (as after a
+            // short gap), unless a manoeuvre restarted the filter where the hand is.
+            if !manoeuvre
+                && self.blend.is_none()
                 && self.params.reacquire_blend_s > 0.0
                 && let Some((from_p, from_q)) = self.held
             {
+                let start_t = if t - since <= self.params.reacquire_blend_s {
+                    since
+                } else {
+                    t
+                };
                 self.blend = Some(Blend {
-                    start_t: t,
+                    start_t,
                     from_p,
                     from_q,
                 });
@@ -742,6 +789,7 @@ impl OperatorPipeline {
             }
         }
         self.held = Some((p, q));
+        self.held_t = Some(t);
         Ok(PipelineOutput {
             t,
             position: p,

@@ -453,9 +453,11 @@ fn a_brisk_reach_is_followed_not_gated() {
         worst < 0.005 && rejected == 0,
         "{worst} m, {rejected} rejected"
     );
-    // the bank without its brisk-reach mode took the reach for a jump
+    // the bank without its brisk-reach mode (and without the pipeline's manoeuvre rule,
+    // which would take the gated samples for the hand after two) took the reach for a jump
     let mut three = PipelineParams::default();
     three.ukf.modes.truncate(3);
+    three.manoeuvre_max_speed_m_s = 0.0;
     let (worst3, rejected3) = run(&three);
     assert!(
         worst3 > 0.05 && rejected3 > 0,

@@ -137,3 +137,71 @@ proptest! {
         prop_assert!(o.orientation.angle_to(&q) < 0.02);
     }
 }
+
+/// A hand-like path: per axis, three sinusoids (0.2-4.2 Hz) whose amplitudes keep each
+/// axis's acceleration under 40/3 m/s^2 each (so the hand moves at up to about 2.5 m/s and
+/// accelerates at up to about 40 m/s^2), starting at rest offset zero.
+fn hand_path() -> impl Strategy<Value = Vec<(usize, f64, f64, f64)>> {
+    prop::collection::vec(
+        (
+            0usize..3,
+            0.0f64..1.0,
+            0.2f64..4.2,
+            0.0f64..std::f64::consts::TAU,
+        ),
+        9,
+    )
+    .prop_map(|c| {
+        c.into_iter()
+            .map(|(axis, a, f, phase)| {
+                let w = 2.0 * std::f64::consts::PI * f;
+                (axis, a * (40.0 / 3.0 / (w * w)).min(0.15), w, phase)
+            })
+            .collect()
+    })
+}
+
+fn hand_at(path: &[(usize, f64, f64, f64)], t: f64) -> Vector3<f64> {
+    let mut p = Vector3::new(0.0, 1.2, -0.4);
+    for &(axis, a, w, phase) in path {
+        p[axis] += a * ((w * t + phase).sin() - phase.sin());
+    }
+    p
+}
+
+proptest! {
+    // A fixed sample of paths: over 5000 random ones (8-30 ms steps) the worst error of a
+    // path was 1.2 mm at the median, 16 mm at p99, 30 mm at p99.9 and 61 mm at most (5 over
+    // 30 mm); without the pipeline's manoeuvre rule and its hold while gating, 310 mm at p90
+    // and 899 mm at most (1144 over 30 mm). A random seed would make the rare tail a flake.
+    #![proptest_config(ProptestConfig {
+        cases: 64,
+        failure_persistence: None,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(20_261_221),
+        ..ProptestConfig::default()
+    })]
+
+    /// Any hand-like motion seen at an irregular 33-125 Hz with the tracker's noise is
+    /// followed: the gate may refuse samples of a brisk hand, but the output does not run
+    /// off from it (within 30 mm on this sample of paths).
+    #[test]
+    fn a_hand_like_path_is_followed_at_irregular_rates(
+        path in hand_path(),
+        steps in prop::collection::vec(0.008f64..0.03, 300),
+        noise in prop::collection::vec(vec3(), 300),
+    ) {
+        let params = PipelineParams { particle: None, ..PipelineParams::default() };
+        let mut pipe = params.check().unwrap();
+        let q = UnitQuaternion::identity();
+        let mut t = 0.0;
+        for (dt, n) in steps.iter().zip(&noise) {
+            t += dt;
+            let truth = hand_at(&path, t);
+            // vec3() spans +-5: scaled to about the tracker's 0.4 mm
+            let z = truth + n * 0.4e-3 / 2.9;
+            let o = pipe.push(&PalmSample::new(t, z, q)).unwrap();
+            let e = (o.position - truth).norm();
+            prop_assert!(e < 0.03, "{:.1} mm off the hand at {t:.3} s", e * 1e3);
+        }
+    }
+}
