@@ -118,6 +118,7 @@ function renderMetrics(m) {
     ["UDP datagrams refused as not sealed with the token (bad tag, unsealed, bad challenge, unencrypted)", m.udp_auth_failures ?? 0],
     // Frames that waited so long on a slow uplink that the arm held instead of following them.
     ["operators' hand frames too late to follow", m.late_hand_frames ?? 0],
+    ["hand filter: positions refused as jumps / restarts", `${m.hand_samples_gated ?? 0} / ${m.hand_filter_restarts ?? 0}`],
     ["retransmitted / fitted / skipped (protocol sessions)", `${m.retransmissions ?? 0} / ${m.fitted_samples ?? 0} / ${m.skipped_samples ?? 0}`],
     ["relay latency p50 / p99 (bucket upper bound)", `${m.relay_latency_p50_le_s != null ? fmt(m.relay_latency_p50_le_s * 1e6, 0) + " µs" : "-"} / ${m.relay_latency_p99_le_s != null ? fmt(m.relay_latency_p99_le_s * 1e6, 0) + " µs" : "-"}`],
     ["connections (operators and robots / dashboards)", `${m.connections ?? 0} / ${m.dashboards ?? 0}`],

@@ -348,6 +348,8 @@ pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
         "crc_failures": m.frame_errors("crc_mismatch"),
         "udp_auth_failures": m.frame_errors("bad_tag") + m.frame_errors("unsealed") + m.frame_errors("bad_cookie") + m.frame_errors("unencrypted"),
         "late_hand_frames": m.late_hand_frames.load(Relaxed),
+        "hand_samples_gated": m.hand_samples_gated.load(Relaxed),
+        "hand_filter_restarts": m.hand_filter_restarts.load(Relaxed),
         "retransmissions": m.retransmissions.load(Relaxed),
         "fitted_samples": m.fitted_samples.load(Relaxed),
         "skipped_samples": m.skipped_samples.load(Relaxed),

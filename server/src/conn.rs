@@ -1169,6 +1169,12 @@ fn operator_message(
             let arrival = hub.now_us();
             let follow = timely(hub, session, o, h.time_us, arrival, now);
             let out = o.pipeline.on_hand(&h, arrival);
+            if out.gated {
+                hub.metrics.hand_samples_gated.fetch_add(1, Relaxed);
+            }
+            if out.restarted {
+                hub.metrics.hand_filter_restarts.fetch_add(1, Relaxed);
+            }
             // Raw and filtered palm to dashboards at a tenth of the hand rate.
             if o.hand_count.is_multiple_of(10)
                 && let Some(f) = out.filtered
@@ -1182,6 +1188,7 @@ fn operator_message(
                     "filtered": f,
                     "head_r2": out.head_motion.map(|(r2, _)| r2),
                     "head_motion": out.head_motion.map(|(_, m)| m),
+                    "gated": out.gated,
                 }));
             }
             if let Some(g) = out.gesture {

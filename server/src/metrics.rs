@@ -145,6 +145,11 @@ pub struct Metrics {
     /// Operators' hand frames not followed because they arrived too late
     /// ([`crate::config::ServerConfig::max_hand_lateness_ms`]).
     pub late_hand_frames: AtomicU64,
+    /// Palm positions the operators' hand filters refused as jumps.
+    pub hand_samples_gated: AtomicU64,
+    /// Times an operator's hand filter started over (a dropout, a relocation or a
+    /// manoeuvre: `farhand_perception::pipeline`).
+    pub hand_filter_restarts: AtomicU64,
     /// Duplicate or too-late frames and samples dropped by sessions.
     pub duplicates: AtomicU64,
     /// NACKs sent by sessions.
@@ -339,6 +344,18 @@ impl Metrics {
             "farhand_late_hand_frames_total",
             "Operators' hand frames not followed because they reached the server too late.",
             self.late_hand_frames.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_hand_samples_gated_total",
+            "Palm positions the operators' hand filters refused as jumps.",
+            self.hand_samples_gated.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_hand_filter_restarts_total",
+            "Times an operator's hand filter started over (dropout, relocation or manoeuvre).",
+            self.hand_filter_restarts.load(Relaxed),
         );
         counter(
             &mut o,

@@ -151,12 +151,20 @@ impl Perceived {
     }
 }
 
+/// One hand's filtered palm: the pose (client space), the head-motion test's R² and verdict
+/// when it ran, and the filter's flags.
+struct FilteredPalm {
+    pose: Pose,
+    head: Option<(f64, bool)>,
+    flags: farhand_perception::PoseFlags,
+}
+
 fn v3(p: [f32; 3]) -> Vector3<f64> {
     Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]))
 }
 
 impl Perceived {
-    fn filter_palm(&mut self, frame: &HandFrame) -> Option<(Pose, Option<(f64, bool)>)> {
+    fn filter_palm(&mut self, frame: &HandFrame) -> Option<FilteredPalm> {
         let t = frame.time_us as f64 * 1e-6;
         let h = usize::from(frame.hand == Hand::Right);
         if self.last_t[h].is_some_and(|last| t <= last) {
@@ -186,13 +194,14 @@ impl Perceived {
             return None;
         }
         let (p, q) = (out.position, out.orientation);
-        Some((
-            Pose {
+        Some(FilteredPalm {
+            pose: Pose {
                 position: [p.x as f32, p.y as f32, p.z as f32],
                 orientation: [q.i as f32, q.j as f32, q.k as f32, q.w as f32],
             },
-            out.head_r2.map(|r2| (r2, out.flags.head_motion)),
-        ))
+            head: out.head_r2.map(|r2| (r2, out.flags.head_motion)),
+            flags: out.flags,
+        })
     }
 
     fn recognise(
@@ -266,11 +275,18 @@ impl OperatorPipeline for Perceived {
         let mut shape = None;
         out.gesture = self.recognise(frame, &mut shape);
         out.shape = shape;
-        let Some((filtered, head)) = self.filter_palm(frame) else {
+        let Some(FilteredPalm {
+            pose: filtered,
+            head,
+            flags,
+        }) = self.filter_palm(frame)
+        else {
             return out;
         };
         out.filtered = Some(filtered);
         out.head_motion = head;
+        out.gated = flags.rejected_jump;
+        out.restarted = flags.reinitialized;
         let reg = self.base.registration();
         let p = reg.map_point(filtered.position);
         let q = reg.map_orientation(filtered.orientation);

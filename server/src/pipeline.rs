@@ -134,6 +134,10 @@ pub struct PipelineOutput {
     /// The head-motion test's R² and verdict for this frame, when it ran (it needs the
     /// headset pose).
     pub head_motion: Option<(f64, bool)>,
+    /// The filter refused this frame's palm position as a jump.
+    pub gated: bool,
+    /// The filter started over at this frame (a dropout, a relocation or a manoeuvre).
+    pub restarted: bool,
 }
 
 /// One hand-shape prediction.
@@ -224,6 +228,8 @@ impl OperatorPipeline for PassThrough {
             gesture: None,
             shape: None,
             head_motion: None,
+            gated: false,
+            restarted: false,
         }
     }
 

@@ -35,6 +35,8 @@ struct Outcome {
     targets: usize,
     /// The server's count of hand frames not followed.
     late_frames: f64,
+    /// The server's count of hand filter restarts.
+    restarts: f64,
     /// What the operator was told about its hand frames.
     told: Vec<String>,
     /// The arm's distance from the end of the path at the end (m).
@@ -116,6 +118,11 @@ async fn run(max_hand_lateness_ms: u64) -> Outcome {
         .metric("farhand_late_hand_frames_total")
         .await
         .expect("metric");
+    let restarts = rig
+        .server
+        .metric("farhand_hand_filter_restarts_total")
+        .await
+        .expect("metric");
     let told = op
         .inbox()
         .feedback_log
@@ -128,6 +135,7 @@ async fn run(max_hand_lateness_ms: u64) -> Outcome {
         worst_s: after.iter().copied().fold(0.0, f64::max),
         targets: after.len(),
         late_frames,
+        restarts,
         told,
         end_error_m,
         held,
@@ -158,6 +166,8 @@ async fn hand_frames_too_late_are_not_followed() {
     // from one frame to the next, which the server's filter must follow, not extrapolate
     // (the fades after its turns are the margin).
     for o in [&limited, &control] {
+        // ... by taking the gated samples after each turn for a manoeuvre
+        assert!(o.restarts >= 4.0, "{o:?}");
         assert!(
             o.off_path_m < 0.05,
             "a motion target {:.0} mm off the hand's path",
