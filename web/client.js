@@ -300,7 +300,7 @@ function showStatus() {
   $('conn-text').textContent = s.connected ? `${s.controller ? 'connected' : 'watching (another session controls the robot)'} · ${s.mode}` : `${s.link.phase || 'offline'} · ${s.mode}`;
   const l = s.link;
   // Figures from both ends: the server's session (its LinkStats) and this page's own.
-  $('link').textContent = `rtt ${fmt(l.rtt_ms, 1, ' ms')} · loss ${l.loss == null ? '–' : (100 * l.loss).toFixed(1) + ' %'} · fitted ${l.fitted}/${l.client_fitted} · retransmitted ${l.retransmitted}/${l.client_retransmitted} (server/here) · bad frames ${l.client_bad_frames} · reconnects ${Math.max(0, l.connects - 1)}${l.hand_stride > 1 ? ` · hand frames every ${l.hand_stride}th (uplink queueing)` : ''}${l.hand_joints_thinned > 0 ? ` · ${l.hand_joints_thinned} sent without joints` : ''}`;
+  $('link').textContent = `rtt ${fmt(l.rtt_ms, 1, ' ms')} · loss ${l.loss == null ? '–' : (100 * l.loss).toFixed(1) + ' %'} · fitted ${l.fitted}/${l.client_fitted} · retransmitted ${l.retransmitted}/${l.client_retransmitted} (server/here) · bad frames ${l.client_bad_frames} · reconnects ${Math.max(0, l.connects - 1)}${l.hand_stride > 1 ? ` · hand frames every ${l.hand_stride}th (uplink queueing)` : ''}${l.hand_joints_thinned > 0 ? ` · ${l.hand_joints_thinned} sent without joints` : ''}${l.viewer_poses_thinned > 0 ? ` · ${l.viewer_poses_thinned} headset poses not sent` : ''}`;
   const ee = s.ee_mm ? s.ee_mm.map((c) => c.toFixed(0)).join(', ') : '–';
   $('robot').textContent = `robot ${s.robot || robotId} · tool [${ee}] mm ${s.robot_flags.join(' ')}`;
   $('heard').textContent = s.heard || '–';

@@ -128,6 +128,9 @@ pub struct LinkView {
     /// Hand frames sent without their joints so far, at the largest stride
     /// ([`NARROW_JOINTS_EVERY`]).
     pub hand_joints_thinned: u64,
+    /// Headset poses not sent so far because they would have gone with frames whose joints
+    /// were thinned ([`NARROW_JOINTS_EVERY`]).
+    pub viewer_poses_thinned: u64,
     /// The largest backlog the socket has held of earlier sends on this connection, bytes
     /// (above [`SEND_BACKLOG_NARROW`], the uplink is taken as narrow).
     pub send_backlog_max: u64,
@@ -259,6 +262,7 @@ pub struct App {
     hand_frames_sent: u64,
     hand_frames_paced: u64,
     hand_joints_thinned: u64,
+    viewer_poses_thinned: u64,
     /// Per hand (left, right): frames sent without joints since the last with them.
     joints_skipped: [u32; 2],
     /// Per hand (left, right): which frames go while the uplink queues them.
@@ -324,6 +328,7 @@ impl App {
             hand_frames_sent: 0,
             hand_frames_paced: 0,
             hand_joints_thinned: 0,
+            viewer_poses_thinned: 0,
             joints_skipped: [0; 2],
             pacers: hand_pacers(),
             pacing: true,
@@ -549,9 +554,11 @@ impl App {
         {
             return;
         }
-        // The viewer pose goes with the (right) hand's frames, paced with them.
-        let stride = u64::from(self.hand_stride(1));
-        let period = (1e6 / HAND_RATE_HZ) as u64 * stride;
+        // The viewer pose goes with the (right) hand's frames, paced with them; where their
+        // joints are thinned, only with the frames that keep them (the server's head-motion
+        // test then runs on those).
+        let stride = self.hand_stride(1);
+        let period = (1e6 / HAND_RATE_HZ) as u64 * u64::from(stride);
         if self
             .last_viewer_us
             .is_some_and(|t| now_us < t.saturating_add(period * 9 / 10))
@@ -559,6 +566,13 @@ impl App {
             return;
         }
         self.last_viewer_us = Some(now_us);
+        if self.thin_joints
+            && stride >= HAND_MAX_STRIDE
+            && self.joints_skipped[1] + 1 < NARROW_JOINTS_EVERY
+        {
+            self.viewer_poses_thinned += 1;
+            return;
+        }
         let v = farhand_protocol::message::ViewerPose {
             time_us: now_us,
             pose: pose.normalized(),
@@ -856,6 +870,7 @@ impl App {
                 hand_stride: self.hand_stride(1),
                 hand_frames_paced: self.hand_frames_paced,
                 hand_joints_thinned: self.hand_joints_thinned,
+                viewer_poses_thinned: self.viewer_poses_thinned,
                 send_backlog_max: self.send_backlog_max,
                 uplink_narrow: self.uplink_narrow,
                 page_lag_ms: self.page_lag_us(self.last_tick.unwrap_or(0)) as f32 / 1000.0,
@@ -1318,6 +1333,30 @@ mod tests {
             "{:?}",
             app.status().link
         );
+    }
+
+    #[test]
+    fn viewer_poses_are_thinned_with_the_joints() {
+        // An immersive session (60 Hz, joints and the headset pose) behind 24 kb/s: at the
+        // largest stride with the joints thinned, the headset pose on every frame sent still
+        // kept the queue growing (measured: p50 5.2 s, p95 7.5 s in the last 30 s); sent only
+        // with the frames that keep their joints, it drains.
+        let pct = |a: &[f64], q: f64| a[((a.len() - 1) as f64 * q) as usize];
+        let (ages, n, app) = through_a_link(&Run::new(true, 24e3, 60));
+        let st = app.status().link;
+        eprintln!(
+            "XR 24 kb/s: {n} frames in the last 30 s, p50 {:.0} ms, p95 {:.0} ms; {st:?}",
+            pct(&ages, 0.5),
+            pct(&ages, 0.95)
+        );
+        // measured: 242 frames, p50 49 ms, p95 136 ms; 299 headset poses not sent
+        assert!(pct(&ages, 0.95) < 500.0, "p95 {} ms", pct(&ages, 0.95));
+        assert!(n >= 150, "{n} frames");
+        assert!(st.viewer_poses_thinned > 0, "{st:?}");
+        assert!(st.hand_joints_thinned > 0, "{st:?}");
+        // where the largest stride is not reached, every period's headset pose goes
+        let (_, _, app) = through_a_link(&Run::new(true, 1e6, 10));
+        assert_eq!(app.status().link.viewer_poses_thinned, 0);
     }
 
     #[test]
