@@ -1360,6 +1360,26 @@ mod tests {
     }
 
     #[test]
+    fn an_uplink_too_slow_for_the_largest_stride_is_not_probed_into() {
+        // An immersive session behind 16 kb/s for two minutes: the first seconds, before the
+        // stream is paced, leave a queue that drains for a minute or more; the pacer's
+        // minimum RTT windows (15-30 s) once took that queue for the path's delay and probed
+        // back to every frame into it (measured: p50 38 s in the last minute, stride 1 at 60
+        // s); now it stays at the largest stride until the queue is gone.
+        let pct = |a: &[f64], q: f64| a[((a.len() - 1) as f64 * q) as usize];
+        let (ages, n, app) = through_a_link(&Run::new(true, 16e3, 120));
+        let st = app.status().link;
+        eprintln!(
+            "XR 16 kb/s: {n} frames in the last minute, p50 {:.0} ms, p95 {:.0} ms; {st:?}",
+            pct(&ages, 0.5),
+            pct(&ages, 0.95)
+        );
+        // measured: 546 frames, p50 616 ms, p95 7.4 s (the queue's last seconds)
+        assert!(pct(&ages, 0.5) < 2_000.0, "p50 {} ms", pct(&ages, 0.5));
+        assert_eq!(st.hand_stride, HAND_MAX_STRIDE, "{st:?}");
+    }
+
+    #[test]
     fn a_slow_page_on_a_fast_link_is_not_paced() {
         // A page rendering slowly handles the server's acks late: its RTT rises from 20 ms
         // to 300 ms after 3 s, but its socket never holds bytes back and its timers run as

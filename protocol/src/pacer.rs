@@ -26,6 +26,7 @@
 //!     queue > budget, not draining -> stride x 2 (at most once per RTT); after a failed
 //!                                     probe, wait x 2
 //!     queue < budget / 3  -> after the probe wait: stride - 1
+//!  a window spent queued at the largest stride keeps the older window's minimum
 //!  send the target when count % stride == 0
 //! ```
 //!
@@ -186,7 +187,17 @@ impl Pacer {
         }
         let start = *self.window_start.get_or_insert(now);
         if now.saturating_sub(start) >= WINDOW {
-            self.min = [self.min[1], None];
+            // A window spent queued at the largest stride says the stream still does not
+            // fit, not that the path got slower: its minimum does not replace the older one
+            // (else a queue standing longer than the windows becomes the floor, and the
+            // stream probes back into it).
+            let queued_throughout = self.stride >= self.max_stride
+                && matches!(self.min, [Some(old), Some(cur)] if cur > old + self.budget.max(old / 4));
+            self.min = if queued_throughout {
+                [self.min[0], None]
+            } else {
+                [self.min[1], None]
+            };
             self.window_start = Some(now);
         }
         self.min[1] = Some(self.min[1].map_or(rtt, |m| m.min(rtt)));
@@ -346,6 +357,22 @@ mod tests {
         });
         assert_eq!(p.stride(), 1);
         assert_eq!(p.skipped(), 0);
+    }
+
+    #[test]
+    fn a_queue_standing_longer_than_the_windows_does_not_become_the_floor() {
+        // a path too slow for even every fourth target: the queue stands at 500 ms for a
+        // minute whatever the stride; the pacer stays at its largest stride instead of taking
+        // the queued RTT for the path's (which, two windows on, made it probe back to every
+        // target: stride 1 here before)
+        let mut p = Pacer::default();
+        let t0 = 1_000_000_000;
+        run(&mut p, t0, 5.0, |_| 20_000);
+        run(&mut p, t0 + 5_000_000, 60.0, |_| 520_000);
+        assert_eq!(p.stride(), MAX_STRIDE);
+        // once it drains, the older minimum still stands and the stream comes back
+        run(&mut p, t0 + 65_000_000, 60.0, |_| 20_000);
+        assert_eq!(p.stride(), 1);
     }
 
     #[test]
