@@ -556,7 +556,7 @@ impl App {
         }
         // The viewer pose goes with the (right) hand's frames, paced with them; where their
         // joints are thinned, only with the frames that keep them (the server's head-motion
-        // test then runs on those).
+        // test then runs on those). Without a tracked right hand it is not thinned.
         let stride = self.hand_stride(1);
         let period = (1e6 / HAND_RATE_HZ) as u64 * u64::from(stride);
         if self
@@ -568,6 +568,7 @@ impl App {
         self.last_viewer_us = Some(now_us);
         if self.thin_joints
             && stride >= HAND_MAX_STRIDE
+            && self.hands[1].is_some()
             && self.joints_skipped[1] + 1 < NARROW_JOINTS_EVERY
         {
             self.viewer_poses_thinned += 1;
