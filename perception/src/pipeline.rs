@@ -308,7 +308,6 @@ impl PipelineParams {
             last_head: None,
             held: None,
             blend: None,
-            rejects: 0,
             orient_rejects: 0,
             anchor: None,
             before_anchor: None,
@@ -382,7 +381,6 @@ pub struct OperatorPipeline {
     last_head: Option<(f64, Vector3<f64>)>,
     held: Option<(Vector3<f64>, UnitQuaternion<f64>)>,
     blend: Option<Blend>,
-    rejects: u32,
     orient_rejects: u32,
     /// The last accepted position (after the head offset): time, position, and the speed
     /// the hand had there (m/s; the larger of the filter's and that of the accepted
@@ -392,7 +390,8 @@ pub struct OperatorPipeline {
     before_anchor: Option<(f64, Vector3<f64>)>,
     /// The last position fed to the filter (after the head offset), gated or not.
     last_position: Option<(f64, Vector3<f64>)>,
-    /// Gated positions since the anchor (at most `max_consecutive_rejects`).
+    /// Gated positions since the anchor, the consecutive rejections (at most
+    /// `max_consecutive_rejects`).
     run: Vec<(f64, Vector3<f64>)>,
     /// Since when (s) the output is held because samples have been gated for longer than
     /// `coast_after_s`: the time of the pose it holds.
@@ -549,7 +548,6 @@ impl OperatorPipeline {
                 from_q: q,
             });
         }
-        self.rejects = 0;
         self.orient_rejects = 0;
         self.head_offset = Vector3::zeros();
         Ok(())
@@ -671,14 +669,12 @@ impl OperatorPipeline {
 
             if let Some(v) = substitute {
                 self.ukf.update_velocity(t, &v)?;
-                self.rejects = 0;
                 self.run.clear();
                 self.anchor = None;
             } else {
                 let z = s.position - self.head_offset;
                 let up = self.ukf.update(t, &z)?;
                 if up.accepted {
-                    self.rejects = 0;
                     self.run.clear();
                     let mut speed = self.ukf.velocity().norm();
                     if let Some((ta, za, _)) = self.anchor
@@ -691,7 +687,6 @@ impl OperatorPipeline {
                     self.before_anchor = self.last_position;
                 } else {
                     flags.rejected_jump = true;
-                    self.rejects += 1;
                     if self.run.len() < self.params.max_consecutive_rejects as usize {
                         self.run.push((t, z));
                     }
@@ -720,7 +715,7 @@ impl OperatorPipeline {
             };
             self.orientation.update(t, &input)?;
             if manoeuvre_velocity.is_some()
-                || self.rejects >= self.params.max_consecutive_rejects
+                || self.run.len() >= self.params.max_consecutive_rejects as usize
                 || self.orient_rejects >= self.params.max_consecutive_rejects
             {
                 self.reinitialize_moving(&s_norm, manoeuvre_velocity)?;
