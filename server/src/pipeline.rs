@@ -26,8 +26,9 @@
 //! rotations are expressed in the robot frame by the same rotation and applied on top of
 //! the neutral tool orientation (the arm's home tool orientation).
 
+use farhand_intent::slots::{Limits, Quantity};
 use farhand_protocol::message::{
-    CalibrationResult, CalibrationSample, Direction, GestureText, HandFrame, Instruction,
+    CalibrationResult, CalibrationSample, Direction, GestureText, HandFrame, Instruction, MAX_PATH,
     MotionTarget, Op, Pose, SpeechText, Unit,
 };
 use nalgebra::{Matrix3, Quaternion, Rotation3, UnitQuaternion, Vector3};
@@ -337,7 +338,12 @@ pub fn describe(i: &Instruction) -> String {
     s
 }
 
-/// Checks that an instruction's parts fit its op.
+/// Checks that an instruction's parts fit its op and stay within the safety limits the
+/// speech parser holds spoken instructions to (`farhand_intent::slots::Limits`: a move of
+/// 0.5 mm to 0.5 m, a rotation of 0.5 to 180 deg), so an instruction sent as JSON or by a
+/// client is refused for the same reasons as the same words spoken: a value beyond a limit
+/// is refused with the reason, never clipped. The confidence must lie in `[0, 1]`, and a
+/// `follow` path holds at most `MAX_PATH` displacements of at most the largest move each.
 pub fn validate_instruction(i: &Instruction) -> Result<(), String> {
     let finite = i.val.is_none_or(f32::is_finite)
         && i.confidence.is_finite()
@@ -349,6 +355,32 @@ pub fn validate_instruction(i: &Instruction) -> Result<(), String> {
     if !finite {
         return Err("numbers must be finite".into());
     }
+    if !(0.0..=1.0).contains(&i.confidence) {
+        return Err(format!("confidence {} is outside [0, 1]", i.confidence));
+    }
+    let limits = Limits::default();
+    if i.path.len() > MAX_PATH {
+        return Err(format!(
+            "a path holds at most {MAX_PATH} displacements, not {}",
+            i.path.len()
+        ));
+    }
+    if let Some(d) = i.path.iter().find(|d| {
+        let n = d.iter().map(|c| f64::from(*c).powi(2)).sum::<f64>().sqrt();
+        n > limits.max_move_m
+    }) {
+        return Err(format!(
+            "path displacement [{:.3}, {:.3}, {:.3}] m is beyond the {} m limit",
+            d[0], d[1], d[2], limits.max_move_m
+        ));
+    }
+    let quantity = || match (i.val, i.unit) {
+        (Some(val), Some(unit)) => Some(Quantity {
+            val: f64::from(val),
+            unit,
+        }),
+        _ => None,
+    };
     match i.op {
         Op::Move => {
             let dir_ok = match i.dir {
@@ -359,13 +391,13 @@ pub fn validate_instruction(i: &Instruction) -> Result<(), String> {
             if !dir_ok {
                 return Err("move needs a linear direction (left, right, up, down, forward, back or a vector)".into());
             }
-            match (i.val, i.unit) {
-                (Some(_), Some(u)) if u.is_length() => Ok(()),
+            match quantity() {
+                Some(q) if q.unit.is_length() => limits.check_move(&q),
                 _ => Err("move needs a value with a length unit (mm, cm, m, in)".into()),
             }
         }
-        Op::Rotate => match (i.val, i.unit) {
-            (Some(_), Some(Unit::Deg)) => Ok(()),
+        Op::Rotate => match quantity() {
+            Some(q) if q.unit == Unit::Deg => limits.check_rotate(&q),
             _ => Err("rotate needs a value in deg".into()),
         },
         _ => Ok(()),
@@ -375,6 +407,40 @@ pub fn validate_instruction(i: &Instruction) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn instructions_are_held_to_the_spoken_limits() {
+        use farhand_protocol::message::NamedDir;
+        let mv = |val, unit| Instruction::move_by(Direction::Named(NamedDir::Left), val, unit);
+        assert_eq!(validate_instruction(&mv(0.5, Unit::M)), Ok(()));
+        assert_eq!(validate_instruction(&mv(0.5, Unit::Mm)), Ok(()));
+        let e = validate_instruction(&mv(51.0, Unit::Cm)).unwrap_err();
+        assert!(e.contains("51 cm is beyond the 0.5 m limit"), "{e}");
+        assert!(validate_instruction(&mv(-1.0, Unit::Cm)).is_err());
+        assert!(validate_instruction(&mv(0.2, Unit::Mm)).is_err());
+        let e = validate_instruction(&mv(2.0, Unit::Deg)).unwrap_err();
+        assert!(e.contains("length unit"), "{e}");
+        let mut rot = Instruction::simple(Op::Rotate);
+        rot.dir = Some(Direction::Named(NamedDir::Cw));
+        rot.val = Some(180.0);
+        rot.unit = Some(Unit::Deg);
+        assert_eq!(validate_instruction(&rot), Ok(()));
+        rot.val = Some(181.0);
+        assert!(validate_instruction(&rot).is_err());
+        let mut low = mv(1.0, Unit::Cm);
+        low.confidence = -0.1;
+        assert!(
+            validate_instruction(&low)
+                .unwrap_err()
+                .contains("outside [0, 1]")
+        );
+        let mut follow = Instruction::simple(Op::Follow);
+        follow.path = vec![[0.0, 0.1, 0.0]; MAX_PATH];
+        assert_eq!(validate_instruction(&follow), Ok(()));
+        follow.path.push([0.0, 0.1, 0.0]);
+        let e = validate_instruction(&follow).unwrap_err();
+        assert!(e.contains("at most 32"), "{e}");
+    }
 
     #[test]
     fn default_registration_maps_anchor_and_axes() {

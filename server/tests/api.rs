@@ -229,6 +229,43 @@ async fn instruction_errors() {
         ),
         ("not json", t, StatusCode::BAD_REQUEST, "invalid JSON"),
         ("", t, StatusCode::BAD_REQUEST, "invalid JSON"),
+        // A structured instruction is held to the limits the spoken one is.
+        (
+            r#"{"op":"move","dir":"left","val":100,"unit":"m","source":"api","confidence":1}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "100 m is beyond the 0.5 m limit",
+        ),
+        (
+            r#"{"op":"move","dir":"up","val":-5,"unit":"cm","source":"api","confidence":1}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "cannot be negative",
+        ),
+        (
+            r#"{"op":"move","dir":"up","val":0.1,"unit":"mm","source":"api","confidence":1}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "too small to move",
+        ),
+        (
+            r#"{"op":"rotate","dir":"cw","val":720,"unit":"deg","source":"api","confidence":1}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "720 deg is beyond the 180 deg limit",
+        ),
+        (
+            r#"{"op":"move","dir":"left","val":2,"unit":"cm","source":"api","confidence":7}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "confidence 7 is outside [0, 1]",
+        ),
+        (
+            r#"{"op":"follow","source":"api","confidence":1,"path":[[0.0,0.0,0.9]]}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "beyond the 0.5 m limit",
+        ),
     ] {
         let (s, v, _) = call(&h, "POST", "/api/robots/sim-1/instruction", token, body).await;
         assert_eq!(s, status, "{body}: {v}");
