@@ -31,7 +31,7 @@ use std::net::SocketAddr;
 use std::sync::Arc;
 
 use farhand_protocol::message::{ByeReason, Role};
-use farhand_protocol::{Frame, Message, channel};
+use farhand_protocol::{Frame, Message, channel, frame::MAX_FRAME};
 use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 
@@ -143,6 +143,12 @@ impl PeerIo for UdpIo {
                     }
                     match opened {
                         Opened::Authentic(frame) => return Inbound::Binary(frame.into_owned()),
+                        // Longer than any frame: not the peer's (its frames are checked
+                        // before they are sealed), and what fails the seal never ends the
+                        // session, so it is counted and dropped.
+                        Opened::Noise(frame) if frame.len() > MAX_FRAME => {
+                            self.hub.metrics.frame_error("oversized");
+                        }
                         // Line noise: the session counts it (and NACKs what it claims to be).
                         Opened::Noise(frame) if self.noise_allowed() => {
                             return Inbound::Binary(frame.to_vec());
@@ -158,6 +164,12 @@ impl PeerIo for UdpIo {
                             tracing::debug!(peer = %self.peer, "udp datagram with a bad seal dropped");
                         }
                     }
+                }
+                // Anyone can send a datagram from the peer's address: one too long to
+                // open is counted and dropped, never taken as the peer's protocol error.
+                Some(Inbound::Oversized(n)) => {
+                    self.hub.metrics.frame_error("oversized");
+                    tracing::debug!(peer = %self.peer, bytes = n, "oversized udp datagram dropped");
                 }
                 Some(other) => return other,
             }

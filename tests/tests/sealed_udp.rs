@@ -115,6 +115,24 @@ async fn forged_datagrams_are_never_executed(mode: SealMode) {
             rig.proxy.inject(Dir::ToUpstream, d).await.expect("inject");
         }
     }
+    // Datagrams longer than any frame: over the server's receive buffer (2048 bytes), and
+    // longer than a frame once a tag is taken off (in authenticated mode such garbage
+    // fails both its tag and its CRC: line noise). Either once ended the session with a
+    // protocol error.
+    let oversized0 = rig.server.hub.metrics.frame_errors("oversized");
+    for len in [3000, 1500, 2048, 1237] {
+        rig.proxy
+            .inject(Dir::ToUpstream, &vec![0u8; len])
+            .await
+            .expect("inject");
+    }
+    wait_for(
+        "the oversized datagrams counted",
+        Duration::from_secs(5),
+        || (rig.server.hub.metrics.frame_errors("oversized") >= oversized0 + 2).then_some(()),
+    )
+    .await
+    .expect("oversized count");
     // The real streams go on: fresh robot states (not the forged ones), and the next
     // real instruction is executed, once.
     let fresh = wait_for("a fresh robot state", Duration::from_secs(5), || {
