@@ -93,23 +93,48 @@ fn authorize(hub: &Hub, headers: &HeaderMap, query: &TokenQuery) -> Result<(), A
 
 /// A request body of at most [`MAX_BODY`] bytes (the router's `DefaultBodyLimit`), read like
 /// axum's `Bytes` but refused with the API's JSON error (413 for a larger body) instead of
-/// axum's plain-text one.
+/// axum's plain-text one. The body has the request head's deadline (`header_timeout_ms`)
+/// to arrive whole: a body announced and then not sent is answered 408 and its connection
+/// closed, so it cannot hold a connection place.
 pub struct Body(Bytes);
 
-impl<S: Send + Sync> axum::extract::FromRequest<S> for Body {
+impl axum::extract::FromRequest<Arc<Hub>> for Body {
     type Rejection = ApiError;
 
-    async fn from_request(req: axum::extract::Request, state: &S) -> Result<Self, ApiError> {
-        Bytes::from_request(req, state)
-            .await
-            .map(Body)
-            .map_err(|e| match e.status() {
-                StatusCode::PAYLOAD_TOO_LARGE => ApiError::new(
-                    StatusCode::PAYLOAD_TOO_LARGE,
-                    format!("body larger than {MAX_BODY} bytes"),
-                ),
-                status => ApiError::new(status, e.body_text()),
-            })
+    async fn from_request(req: axum::extract::Request, hub: &Arc<Hub>) -> Result<Self, ApiError> {
+        let limit = std::time::Duration::from_millis(hub.config.header_timeout_ms);
+        let Ok(read) = tokio::time::timeout(limit, Bytes::from_request(req, hub)).await else {
+            hub.metrics.http_body_timeouts.fetch_add(1, Relaxed);
+            return Err(ApiError::new(
+                StatusCode::REQUEST_TIMEOUT,
+                format!("body not received within {} ms", limit.as_millis()),
+            ));
+        };
+        read.map(Body).map_err(|e| match e.status() {
+            StatusCode::PAYLOAD_TOO_LARGE => ApiError::new(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                format!("body larger than {MAX_BODY} bytes"),
+            ),
+            status => ApiError::new(status, e.body_text()),
+        })
+    }
+}
+
+/// A write's token check (`Authorization: Bearer T` or `?token=T`), as an extractor that
+/// runs before [`Body`]: a request without the token is answered 401 at once, its body
+/// never read.
+pub struct Authorized;
+
+impl axum::extract::FromRequestParts<Arc<Hub>> for Authorized {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        hub: &Arc<Hub>,
+    ) -> Result<Self, ApiError> {
+        let query = Query::<TokenQuery>::try_from_uri(&parts.uri)
+            .map_err(|e| ApiError::bad(format!("invalid query: {}", e.body_text())))?;
+        authorize(hub, &parts.headers, &query).map(|()| Authorized)
     }
 }
 
@@ -185,11 +210,9 @@ struct GameBody {
 pub async fn put_game(
     State(hub): State<Arc<Hub>>,
     Path(id): Path<String>,
-    headers: HeaderMap,
-    Query(query): Query<TokenQuery>,
+    _: Authorized,
     Body(body): Body,
 ) -> Result<Response, ApiError> {
-    authorize(&hub, &headers, &query)?;
     let b: GameBody = parse_json(&body).map_err(|e| {
         ApiError::new(
             e.status,
@@ -217,11 +240,9 @@ enum InstructionBody {
 pub async fn instruction(
     State(hub): State<Arc<Hub>>,
     Path(id): Path<String>,
-    headers: HeaderMap,
-    Query(query): Query<TokenQuery>,
+    _: Authorized,
     Body(body): Body,
 ) -> Result<Response, ApiError> {
-    authorize(&hub, &headers, &query)?;
     let parsed: InstructionBody = parse_json(&body).map_err(|e| {
         if e.status == StatusCode::BAD_REQUEST {
             ApiError::bad(format!(
@@ -286,11 +307,9 @@ struct PresetBody {
 pub async fn put_link(
     State(hub): State<Arc<Hub>>,
     Path(leg): Path<String>,
-    headers: HeaderMap,
-    Query(query): Query<TokenQuery>,
+    _: Authorized,
     Body(body): Body,
 ) -> Result<Response, ApiError> {
-    authorize(&hub, &headers, &query)?;
     let leg = Leg::parse(&leg).ok_or_else(|| {
         ApiError::new(
             StatusCode::NOT_FOUND,
@@ -363,6 +382,7 @@ pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
         "http_connections": m.http_connections.load(Relaxed),
         "http_refused": m.http_refused.load(Relaxed),
         "http_header_timeouts": m.http_header_timeouts.load(Relaxed),
+        "http_body_timeouts": m.http_body_timeouts.load(Relaxed),
         "tls_handshake_failures": m.tls_handshake_failures.load(Relaxed),
         "ws_refused": m.ws_refused.load(Relaxed),
         "sessions": hub.sessions(),

@@ -28,6 +28,7 @@
 //!      +--> task: [TLS handshake --failed or slow--> closed (farhand_tls_handshake_failures_total)]
 //!                 hyper http1 (timer, header deadline, upgrades) --> app router
 //!                   head too slow --> closed      (farhand_http_header_timeouts_total)
+//!                   API body too slow --> 408, closed (farhand_http_body_timeouts_total)
 //! ```
 
 use std::collections::HashMap;

@@ -175,6 +175,8 @@ pub struct Metrics {
     pub http_refused: AtomicU64,
     /// TCP connections closed because a request head did not arrive in time.
     pub http_header_timeouts: AtomicU64,
+    /// API requests answered 408 because their body did not arrive in time.
+    pub http_body_timeouts: AtomicU64,
     /// TLS handshakes that failed or did not finish in time ([`crate::tls`]).
     pub tls_handshake_failures: AtomicU64,
     /// Challenges sent to UDP inits ([`crate::seal`]).
@@ -444,6 +446,12 @@ impl Metrics {
             "farhand_http_header_timeouts_total",
             "TCP connections closed because a request head did not arrive in time.",
             self.http_header_timeouts.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_http_body_timeouts_total",
+            "API requests answered 408 because their body did not arrive in time.",
+            self.http_body_timeouts.load(Relaxed),
         );
         counter(
             &mut o,

@@ -98,6 +98,47 @@ async fn a_request_head_that_does_not_arrive_in_time_is_closed_and_others_are_se
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_body_that_does_not_arrive_in_time_is_answered_408_and_closed() {
+    let server = common::start(farhand_server::config::ServerConfig {
+        header_timeout_ms: 500,
+        ..common::config(false)
+    })
+    .await;
+    let head = |token: &str| {
+        format!(
+            "POST /api/robots/sim-1/instruction HTTP/1.1\r\nhost: farhand\r\n{token}\
+             content-type: application/json\r\ncontent-length: 100\r\n\r\n{{"
+        )
+    };
+    // With the token: a whole head, one byte of the hundred announced, then nothing. The
+    // head's deadline is over once it has arrived, so the body has one of its own.
+    let mut slow = connect_from(server.addr, [127, 0, 0, 1]).await;
+    let auth = format!("authorization: Bearer {TOKEN}\r\n");
+    slow.write_all(head(&auth).as_bytes()).await.unwrap();
+    // Without it: answered at once, the body never waited for.
+    let mut anonymous = connect_from(server.addr, [127, 0, 0, 1]).await;
+    anonymous.write_all(head("").as_bytes()).await.unwrap();
+    let started = tokio::time::Instant::now();
+    let answer = read_all(&mut anonymous).await;
+    assert!(answer.starts_with("HTTP/1.1 401"), "{answer}");
+    let answer = read_all(&mut slow).await;
+    assert!(answer.starts_with("HTTP/1.1 408"), "{answer}");
+    assert!(
+        answer.contains("body not received within 500 ms"),
+        "{answer}"
+    );
+    assert!(
+        started.elapsed() < Duration::from_millis(2500),
+        "answered after {:?}",
+        started.elapsed()
+    );
+    assert_eq!(server.hub.metrics.http_body_timeouts.load(Relaxed), 1);
+    // Both connections are closed: their places come back.
+    wait_open(&server, 0).await;
+    server.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn connections_over_the_caps_are_refused_with_503_and_places_come_back() {
     let server = common::start(farhand_server::config::ServerConfig {
         max_http_connections: 6,
