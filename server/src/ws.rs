@@ -30,6 +30,12 @@ use crate::hub::Hub;
 pub const WS_MESSAGE_LIMIT: usize = 64 * 1024;
 /// Read buffer of a WebSocket connection (see DESIGN.md, performance notes).
 pub const WS_READ_BUFFER: usize = 4 * 1024;
+/// Largest message or frame a dashboard may send (it sends nothing but control frames;
+/// anything larger closes it before its payload is buffered).
+pub const DASHBOARD_MESSAGE_LIMIT: usize = 4 * 1024;
+/// A dashboard that takes no event for this long (it stopped reading, or its link did) is
+/// closed, so that it does not keep its place in the dashboards' pool.
+pub const DASHBOARD_SEND_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// The query of an upgrade request.
 #[derive(Debug, Deserialize, Default)]
@@ -226,7 +232,8 @@ pub async fn dashboard(
         return json_error(StatusCode::SERVICE_UNAVAILABLE, "too many dashboards");
     };
     ws.read_buffer_size(WS_READ_BUFFER)
-        .max_message_size(WS_MESSAGE_LIMIT)
+        .max_message_size(DASHBOARD_MESSAGE_LIMIT)
+        .max_frame_size(DASHBOARD_MESSAGE_LIMIT)
         .on_upgrade(move |socket| async move {
             let _slot = slot;
             run_dashboard(hub, socket, remote).await;
@@ -250,15 +257,11 @@ async fn run_dashboard(hub: Arc<Hub>, mut socket: WebSocket, remote: String) {
         "recent_events": recent,
     });
     let mut tick = tokio::time::interval(Duration::from_secs(1));
-    if socket
-        .send(WsMessage::Text(snapshot.to_string().into()))
-        .await
-        .is_ok()
-    {
+    if send_dashboard(&mut socket, snapshot.to_string()).await {
         loop {
             let msg = tokio::select! {
                 _ = shutdown.changed() => {
-                    let _ = socket.send(WsMessage::Text(serde_json::json!({"type": "bye", "reason": "shutdown"}).to_string().into())).await;
+                    send_dashboard(&mut socket, serde_json::json!({"type": "bye", "reason": "shutdown"}).to_string()).await;
                     break;
                 }
                 ev = events.recv() => match ev {
@@ -274,11 +277,24 @@ async fn run_dashboard(hub: Arc<Hub>, mut socket: WebSocket, remote: String) {
                     Some(Ok(_)) => continue,
                 },
             };
-            if socket.send(WsMessage::Text(msg.into())).await.is_err() {
+            if !send_dashboard(&mut socket, msg).await {
                 break;
             }
         }
     }
-    let _ = socket.send(WsMessage::Close(None)).await;
+    let _ = tokio::time::timeout(Duration::from_secs(1), socket.send(WsMessage::Close(None))).await;
     hub.unregister(session);
+}
+
+/// Sends one event to a dashboard within [`DASHBOARD_SEND_TIMEOUT`]; false when it failed
+/// or took longer (the dashboard is then closed).
+async fn send_dashboard(socket: &mut WebSocket, text: String) -> bool {
+    matches!(
+        tokio::time::timeout(
+            DASHBOARD_SEND_TIMEOUT,
+            socket.send(WsMessage::Text(text.into()))
+        )
+        .await,
+        Ok(Ok(()))
+    )
 }

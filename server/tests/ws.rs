@@ -884,6 +884,55 @@ async fn unauthenticated_connections_and_dashboards_cannot_take_the_sessions_pla
     s.shutdown().await;
 }
 
+/// A dashboard sends nothing but control frames: one that announces a large frame is closed
+/// before its payload is read (the server once buffered up to 16 MiB of it per dashboard,
+/// with no token needed), and its place in the dashboards' pool comes back.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dashboard_announcing_a_large_frame_is_closed_before_its_payload() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let s = common::start(common::config(false)).await;
+    let mut tcp = tokio::net::TcpStream::connect(s.addr).await.unwrap();
+    tcp.write_all(
+        b"GET /ws/dashboard HTTP/1.1\r\nhost: farhand\r\nupgrade: websocket\r\n\
+          connection: upgrade\r\nsec-websocket-version: 13\r\n\
+          sec-websocket-key: dGhlIHNhbXBsZSBub25jZQ==\r\n\r\n",
+    )
+    .await
+    .unwrap();
+    let mut head = Vec::new();
+    let mut b = [0u8; 1];
+    while !head.ends_with(b"\r\n\r\n") {
+        tcp.read_exact(&mut b).await.unwrap();
+        head.push(b[0]);
+    }
+    assert!(
+        head.starts_with(b"HTTP/1.1 101"),
+        "{}",
+        String::from_utf8_lossy(&head)
+    );
+    let open = || {
+        s.hub
+            .dashboard_connections
+            .load(std::sync::atomic::Ordering::Relaxed)
+    };
+    assert_eq!(open(), 1);
+    // A masked binary frame of 1 MiB: its header, the mask and 100 bytes of the payload.
+    let mut frame = vec![0x82u8, 0xff];
+    frame.extend_from_slice(&(1u64 << 20).to_be_bytes());
+    frame.extend_from_slice(&[1, 2, 3, 4]);
+    frame.extend_from_slice(&[0u8; 100]);
+    tcp.write_all(&frame).await.unwrap();
+    // The server closes the connection (after the snapshot and perhaps a close frame).
+    let mut rest = Vec::new();
+    let ended = tokio::time::timeout(Duration::from_secs(3), tcp.read_to_end(&mut rest)).await;
+    assert!(
+        ended.is_ok(),
+        "the dashboard was not closed; it waits for the payload"
+    );
+    common::poll_until("the dashboard's place to come back", 5, || open() == 0).await;
+    s.shutdown().await;
+}
+
 /// The operator's session is alive (no bye) for a second.
 async fn still_served_or_idle(p: &mut Peer) {
     assert!(
