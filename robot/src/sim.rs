@@ -20,8 +20,9 @@
 //! (100 rad/s² by default), so a joint moving at up to `stop_deceleration * dt` (1 rad/s at the
 //! default 100 Hz) stands still after one control period. `Stop` is an emergency stop: it cancels
 //! the plan and follow mode and stays latched — every motion command and `Resume` are refused with
-//! [`SimError::EStopLatched`] — until `Reset`. `Pause` keeps the plan; `Resume` continues it from
-//! where the arm stands. A stale operator holds the arm (flag `deadman_hold`) until it is fresh
+//! [`SimError::EStopLatched`] — until `Reset`; the gripper's fingers stop where they are too.
+//! `Pause` keeps the plan (and the fingers' target); `Resume` continues it from where the arm
+//! stands. A stale operator holds the arm (flag `deadman_hold`) until it is fresh
 //! again; the timeout that decides freshness belongs to the caller.
 //!
 //! Following over a real link: targets often arrive late and several at once (a stalled link,
@@ -303,6 +304,10 @@ pub struct SimArm {
     fresh: bool,
     protective: bool,
     speed_scale: f64,
+    /// The speed scale the joints' velocity caps use: follows `speed_scale` up at once and
+    /// down no faster than the linear acceleration limit slows the tool, so that `Slower`
+    /// in mid-move brakes the arm at that limit rather than in one control period.
+    limit_scale: f64,
     gripper: GripperState,
     undo: Vec<Isometry3<f64>>,
     contacts: Vec<Contact>,
@@ -348,6 +353,7 @@ impl SimArm {
         let mut arm = Self {
             gripper: GripperState::open(&params.gripper),
             speed_scale: params.default_speed_scale,
+            limit_scale: params.default_speed_scale,
             model,
             scene,
             ik,
@@ -549,13 +555,11 @@ impl SimArm {
         let start = self.reference_pose();
         let from = self.tcp;
         self.validate_line(&from, &goal)?;
-        if remember {
+        if remember && self.p.undo_depth > 0 {
             if self.undo.len() >= self.p.undo_depth {
                 self.undo.remove(0);
             }
-            if self.p.undo_depth > 0 {
-                self.undo.push(start);
-            }
+            self.undo.push(start);
         }
         self.plan = Plan::Linear(Box::new(Linear {
             start: self.tcp,
@@ -576,6 +580,8 @@ impl SimArm {
             Command::Stop => {
                 self.estop = true;
                 self.plan = Plan::Idle;
+                // The fingers stop where they are, and do not go on after the reset.
+                self.gripper.target = self.gripper.opening;
                 Ok(())
             }
             Command::Reset => {
@@ -718,7 +724,20 @@ impl SimArm {
             });
         }
         self.time += dt;
-        self.gripper.step(&self.p.gripper, dt);
+        let ramp = self.p.max_linear_acceleration / self.p.max_linear_speed * dt;
+        self.limit_scale = if self.speed_scale >= self.limit_scale {
+            self.speed_scale
+        } else {
+            (self.limit_scale - ramp).max(self.speed_scale)
+        };
+        // The fingers are an actuator like the joints: they stand while the arm is stopped or
+        // paused, the states in which a gripper command is refused. A stale operator stream
+        // (dead-man) and a protective stop do not hold them: gripper commands are
+        // instructions of their own, accepted then (opening the fingers after a collision
+        // releases what they hold).
+        if !(self.estop || self.paused) {
+            self.gripper.step(&self.p.gripper, dt);
+        }
         let before = self.tcp.translation.vector;
         if self.held() {
             self.brake(dt);
@@ -807,9 +826,14 @@ impl SimArm {
                     l.s = 1.0;
                 } else {
                     let r = 1.0 - l.s;
-                    let sd = (l.s_dot + amax * dt)
-                        .min(vmax)
-                        .min(brake_speed(r, amax, dt));
+                    // Over a lowered speed limit (`Slower`, `SetSpeed` in mid-move) it slows
+                    // down at the acceleration limit, not in one step.
+                    let cruise = if l.s_dot > vmax {
+                        (l.s_dot - amax * dt).max(vmax)
+                    } else {
+                        (l.s_dot + amax * dt).min(vmax)
+                    };
+                    let sd = cruise.min(brake_speed(r, amax, dt));
                     l.s_dot = sd;
                     l.s = if r <= sd * dt { 1.0 } else { l.s + sd * dt };
                 }
@@ -906,7 +930,7 @@ impl SimArm {
         let mut kv: f64 = 1.0;
         for i in 0..DOF {
             let j = &joints[i];
-            let vmax = j.max_velocity * self.speed_scale;
+            let vmax = j.max_velocity * self.limit_scale;
             let e = self.q_goal[i] - self.q[i];
             let v_ff = (self.q_goal[i] - self.q_goal_prev[i]) / dt;
             // error not explained by the goal's own motion this step

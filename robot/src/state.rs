@@ -28,7 +28,8 @@ impl Pose {
         }
     }
 
-    /// Convert to an isometry; `None` if a number is not finite or the quaternion is zero.
+    /// Convert to an isometry; `None` if a number is not finite or the quaternion is zero or
+    /// so large that its norm is not finite.
     pub fn to_isometry(&self) -> Option<Isometry3<f64>> {
         let [x, y, z] = self.position;
         let [qx, qy, qz, qw] = self.quaternion;
@@ -36,7 +37,9 @@ impl Pose {
             return None;
         }
         let q = Quaternion::new(qw, qx, qy, qz);
-        if q.norm() < 1e-9 {
+        // A norm that overflows (components near f64::MAX) would normalise to zero.
+        let n = q.norm();
+        if !(n.is_finite() && n >= 1e-9) {
             return None;
         }
         Some(Isometry3::from_parts(
@@ -275,6 +278,20 @@ pub struct RobotStatus {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_quaternion_whose_norm_overflows_is_refused() {
+        let p = |q| Pose {
+            position: [0.4, 0.0, 0.3],
+            quaternion: q,
+        };
+        assert!(p([1e300, 1e300, 0.0, 0.0]).to_isometry().is_none());
+        assert!(p([0.0, 0.0, 0.0, 1e-12]).to_isometry().is_none());
+        let big = p([0.0, 0.0, 0.0, 1e150])
+            .to_isometry()
+            .expect("finite norm");
+        assert!(big.rotation.angle() < 1e-12);
+    }
 
     #[test]
     fn pose_round_trip_and_bad_input() {

@@ -737,3 +737,89 @@ fn follow_stops_at_the_last_target_without_overshoot() {
         text.join(", ")
     );
 }
+
+#[test]
+fn the_fingers_stand_while_stopped_or_paused() {
+    // Emergency stop: the fingers stop where they are and do not go on after the reset.
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::Gripper(GripperCommand::Close))
+        .unwrap();
+    run(&mut arm, 0.1);
+    arm.command(Command::Stop).unwrap();
+    let at = arm.status().gripper.opening;
+    assert!(at > 0.01 && at < 0.079, "{at}");
+    run(&mut arm, 1.0);
+    assert_eq!(arm.status().gripper.opening, at);
+    arm.command(Command::Reset).unwrap();
+    run(&mut arm, 1.0);
+    assert_eq!(arm.status().gripper.opening, at);
+    // Pause: they stand, and go on to the target on resume.
+    arm.command(Command::Gripper(GripperCommand::Open)).unwrap();
+    run(&mut arm, 0.1);
+    arm.command(Command::Pause).unwrap();
+    let at = arm.status().gripper.opening;
+    run(&mut arm, 1.0);
+    assert_eq!(arm.status().gripper.opening, at);
+    arm.command(Command::Resume).unwrap();
+    run(&mut arm, 1.0);
+    assert!((arm.status().gripper.opening - 0.08).abs() < 1e-9);
+    // A stale operator stream does not hold them: a gripper command is its own instruction.
+    arm.set_operator_fresh(false);
+    arm.command(Command::Gripper(GripperCommand::Close))
+        .unwrap();
+    run(&mut arm, 1.0);
+    assert_eq!(arm.status().gripper.opening, 0.0);
+}
+
+#[test]
+fn slowing_down_in_mid_move_keeps_to_the_acceleration_limit() {
+    for slower in [Command::Slower, Command::SetSpeed(0.05)] {
+        let mut arm = SimArm::farhand_default();
+        let limit = arm.params().max_linear_acceleration;
+        arm.command(Command::SetSpeed(1.0)).unwrap();
+        arm.command(Command::MoveBy {
+            delta: [0.0, 0.25, 0.0],
+        })
+        .unwrap();
+        let start = pos(&arm);
+        let mut prev = start;
+        let mut v_prev: Option<Vector3<f64>> = None;
+        let mut worst: f64 = 0.0;
+        let mut steps = 0;
+        while !arm.is_settled() {
+            if steps == 50 {
+                arm.command(slower.clone()).unwrap();
+            }
+            arm.step(DT).unwrap();
+            steps += 1;
+            let p = pos(&arm);
+            let v = (p - prev) / DT;
+            if let Some(vp) = v_prev {
+                worst = worst.max((v - vp).norm() / DT);
+            }
+            v_prev = Some(v);
+            prev = p;
+            assert!(steps < 5000, "not settled");
+        }
+        assert!(
+            worst <= limit * 1.05,
+            "{slower:?}: {worst} m/s^2 against a limit of {limit}"
+        );
+        assert!((pos(&arm).y - start.y - 0.25).abs() < 1e-4);
+    }
+}
+
+#[test]
+fn an_arm_that_keeps_no_undo_moves_and_has_nothing_to_undo() {
+    let params = SimParams {
+        undo_depth: 0,
+        ..SimParams::default()
+    };
+    let mut arm = SimArm::new(ArmModel::farhand_arm(), Scene::empty(), params).unwrap();
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.02, 0.0],
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 5.0);
+    assert_eq!(arm.command(Command::Undo), Err(SimError::NothingToUndo));
+}
