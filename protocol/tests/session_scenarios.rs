@@ -257,6 +257,91 @@ fn with_a_deadline_a_long_gap_is_fitted_when_no_resend_comes() {
 }
 
 #[test]
+fn with_a_deadline_no_sample_is_held_longer_than_it_after_gaps_close_together() {
+    // 40 samples at 90 Hz, 20 ms each way; samples 10-14 and 16-20 are lost with every
+    // resend. Sample 15 waits behind the first gap and 21 on behind the second, which was
+    // found (and NACKed) while the first was open: the second's deadline once started when
+    // the first was fitted, and 21 was held 133 ms against the 100 ms deadline.
+    let fit = FitConfig {
+        long_gap: LongGap::Deadline { after_us: 100_000 },
+        batch: 1,
+        redundancy: 0,
+        max_batch_delay_us: 0,
+        ..FitConfig::recommended(3)
+    };
+    let cfg = SessionConfig {
+        channels: [(2u8, Policy::Fit(fit)), (5u8, Policy::Latest)].into(),
+        ..SessionConfig::default()
+    };
+    let mut a = Session::new(cfg.clone()).unwrap();
+    let mut b = Session::new(cfg).unwrap();
+    let lost = |q: u32| (10..15).contains(&q) || (16..21).contains(&q);
+    let mut delivered: Vec<(u64, u32)> = Vec::new();
+    let mut arrived = std::collections::BTreeMap::new();
+    let (mut to_b, mut to_a): (Vec<(u64, Vec<u8>)>, Vec<(u64, Vec<u8>)>) = (vec![], vec![]);
+    let mut k = 0u32;
+    for t in (0..2_000_000u64).step_by(1000) {
+        let now = Time::from_us(t);
+        if k < 40 && t >= 300_000 + u64::from(k) * 11_111 {
+            a.send(2, target(k)).unwrap();
+            k += 1;
+        }
+        a.handle_timeout(now);
+        b.handle_timeout(now);
+        // b sends on a channel of its own so that a has an RTT estimate, and acks ride on it
+        if t % 10_000 == 0 {
+            b.send(5, speech(t)).unwrap();
+        }
+        for (at, x) in std::mem::take(&mut to_b) {
+            if at <= t {
+                b.handle_input(now, &x);
+            } else {
+                to_b.push((at, x));
+            }
+        }
+        while let Some(x) = a.poll_transmit(now) {
+            let (_, samples) = farhand_protocol::session::decode_datagram(&x).unwrap();
+            if samples.iter().any(|(q, _)| lost(*q)) {
+                continue;
+            }
+            for (q, _) in &samples {
+                arrived.entry(*q).or_insert(t + 20_000);
+            }
+            to_b.push((t + 20_000, x));
+        }
+        while let Some(x) = b.poll_transmit(now) {
+            to_a.push((t + 20_000, x));
+        }
+        for (at, x) in std::mem::take(&mut to_a) {
+            if at <= t {
+                a.handle_input(now, &x);
+            } else {
+                to_a.push((at, x));
+            }
+        }
+        while let Some(e) = b.poll_event() {
+            if let Event::Message {
+                channel: 2, seq, ..
+            } = e
+            {
+                delivered.push((t, seq));
+            }
+        }
+    }
+    assert_eq!(
+        delivered.len(),
+        30,
+        "every sample that arrived is delivered"
+    );
+    let (held, seq) = delivered
+        .iter()
+        .map(|(t, q)| (t - arrived[q], *q))
+        .max()
+        .unwrap();
+    assert!(held <= 101_000, "sample {seq} held {held} us");
+}
+
+#[test]
 fn redundancy_recovers_a_lost_bundle_without_fitting() {
     let p = run_fit(fit_cfg(FitConfig::recommended(3)), 90, &[29, 32], 10.0);
     let b = p.b.stats();

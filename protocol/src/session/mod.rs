@@ -617,7 +617,8 @@ struct FitTx {
 #[derive(Debug, Default)]
 struct FitRx {
     next: Option<u32>,
-    buf: BTreeMap<u32, Message>,
+    /// Held samples, with the time each arrived.
+    buf: BTreeMap<u32, (Message, Time)>,
     hist: VecDeque<(u32, Message)>,
     gap_since: Option<(u32, Time)>,
     renack_at: Option<Time>,
@@ -1235,6 +1236,7 @@ impl Session {
     }
 
     fn on_sample(&mut self, i: usize, seq: u32, m: Message) {
+        let now = self.now;
         let Chan::Fit { rx, .. } = &mut self.chans[i] else {
             return;
         };
@@ -1250,7 +1252,7 @@ impl Session {
             self.stats.duplicates += 1;
             return;
         }
-        rx.buf.insert(seq, m);
+        rx.buf.insert(seq, (m, now));
     }
 
     fn process_fit(&mut self, i: usize) {
@@ -1264,7 +1266,7 @@ impl Session {
         rx.renack_at = None;
         rx.dirty = false;
         loop {
-            if let Some(m) = rx.buf.remove(&next) {
+            if let Some((m, _)) = rx.buf.remove(&next) {
                 rx.hist.push_back((next, m.clone()));
                 if rx.hist.len() > 3 {
                     rx.hist.pop_front();
@@ -1283,10 +1285,10 @@ impl Session {
                 break;
             };
             let n = b - next;
-            let since = match rx.gap_since {
-                Some((s, t)) if s == next => t,
-                _ => now,
-            };
+            // The deadline runs from the arrival of the oldest sample held behind the gap:
+            // a gap found while an earlier one was still open has had its samples waiting
+            // since then, and none may wait longer than the deadline.
+            let since = rx.buf.values().map(|(_, t)| *t).min().unwrap_or(now);
             // With XOR parity on a deadline, a gap waits (up to the deadline) for the
             // parity frame that can rebuild it, even when it is short enough to fit.
             let deadline_passed = match cfg.long_gap {
@@ -1369,7 +1371,7 @@ impl Session {
     ) {
         let n = b - a;
         let before: Vec<Sample> = rx.hist.iter().filter_map(|(_, m)| to_sample(m)).collect();
-        let after_msgs: Vec<&Message> = rx.buf.range(b..).take(2).map(|(_, m)| m).collect();
+        let after_msgs: Vec<&Message> = rx.buf.range(b..).take(2).map(|(_, (m, _))| m).collect();
         let after: Vec<Sample> = after_msgs.iter().filter_map(|m| to_sample(m)).collect();
         let template = rx
             .hist
