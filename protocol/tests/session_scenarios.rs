@@ -278,7 +278,9 @@ fn with_a_deadline_no_sample_is_held_longer_than_it_after_gaps_close_together() 
     let lost = |q: u32| (10..15).contains(&q) || (16..21).contains(&q);
     let mut delivered: Vec<(u64, u32)> = Vec::new();
     let mut arrived = std::collections::BTreeMap::new();
-    let (mut to_b, mut to_a): (Vec<(u64, Vec<u8>)>, Vec<(u64, Vec<u8>)>) = (vec![], vec![]);
+    // (arrives at, datagram) each way
+    let mut to_b: Vec<(u64, Vec<u8>)> = Vec::new();
+    let mut to_a: Vec<(u64, Vec<u8>)> = Vec::new();
     let mut k = 0u32;
     for t in (0..2_000_000u64).step_by(1000) {
         let now = Time::from_us(t);
