@@ -155,6 +155,7 @@ function onEvent(e) {
   switch (e.type) {
     case "snapshot":
       robots.clear();
+      hands.clear();
       for (const r of e.robots) robots.set(r.id, r);
       sessions = e.sessions;
       link = e.link;
@@ -192,6 +193,11 @@ function onEvent(e) {
       if (e.event) logEvent(e.event);
       break;
     }
+    case "lagged":
+      // Events were missed: start over from a fresh snapshot.
+      logEvent(e);
+      if (socket) socket.close();
+      break;
     case "session_close":
       for (const [id, r] of robots) if (r.session === e.session) robots.delete(id);
       for (const [k, h] of hands) if (h.session === e.session) hands.delete(k);
@@ -202,8 +208,11 @@ function onEvent(e) {
   }
 }
 
+let socket = null;
+
 function connect() {
   const ws = new WebSocket((location.protocol === "https:" ? "wss://" : "ws://") + location.host + "/ws/dashboard");
+  socket = ws;
   ws.onopen = () => { $("#conn").textContent = "live"; $("#conn").className = "pill ok"; };
   ws.onmessage = (m) => { try { onEvent(JSON.parse(m.data)); } catch (err) { logEvent({ error: String(err) }); } };
   ws.onclose = () => {

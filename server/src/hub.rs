@@ -735,8 +735,25 @@ impl Hub {
                     .robots
                     .get(&name)
                     .is_some_and(|r| r.session == session)
+                    && let Some(gone) = inner.robots.remove(&name)
                 {
-                    inner.robots.remove(&name);
+                    // Its operators are told: their claim ended with the robot's session
+                    // (a page claims again and gets it back when the robot returns).
+                    let notice = ClaimResult {
+                        robot_id: name.clone(),
+                        granted: false,
+                        controller: false,
+                        reason: "robot disconnected".into(),
+                    };
+                    for op in gone.controller.iter().chain(gone.watchers.iter()) {
+                        if let Some(tx) = inner.sessions.get(op).and_then(|e| e.tx.as_ref()) {
+                            tx.send_urgent(
+                                &self.metrics,
+                                channel::CONTROL,
+                                Message::ClaimResult(notice.clone()),
+                            );
+                        }
+                    }
                 }
             }
             Role::Operator if !self.shutting_down() => {
@@ -847,6 +864,7 @@ impl Hub {
         let status = status_name(&state.flags);
         robot.state = Some(state.clone());
         robot.state_at = Some(Instant::now());
+        let controller = robot.controller;
         let targets: Vec<u64> = robot
             .controller
             .into_iter()
@@ -872,6 +890,10 @@ impl Hub {
                 o.insert("type".into(), "robot_state".into());
                 o.insert("robot".into(), name.into());
                 o.insert("status".into(), status.into());
+                // the robot's session (a dashboard drops the row when it closes) and who
+                // controls it now
+                o.insert("session".into(), session.into());
+                o.insert("controller".into(), controller.into());
             }
             self.stream_event(&v);
         }

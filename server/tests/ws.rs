@@ -1209,3 +1209,59 @@ async fn the_robot_agent_with_a_wrong_token_over_udp_says_why() {
     assert!(text.contains("no challenge"), "{text}");
     s.shutdown().await;
 }
+
+/// A robot whose session ends takes its claims with it, and its controller and watchers
+/// are told so (they once went on believing they held it, and the page claimed nothing
+/// when the robot came back); claiming again once it is back gives control again.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_operators_of_a_robot_that_leaves_are_told_and_can_claim_it_again() {
+    let s = common::start(common::config(false)).await;
+    let connect_robot = || async {
+        let mut robot = Peer::connect(&s.url("/ws/robot")).await;
+        assert!(matches!(
+            robot.hello(Role::Robot, TOKEN, "arm-9").await,
+            Message::Welcome(_)
+        ));
+        robot
+    };
+    let robot = connect_robot().await;
+    let claimed = |controller: bool| move |m: &Message| matches!(m, Message::ClaimResult(r) if r.granted && r.controller == controller);
+    let mut ctl = operator(&s, "arm-9").await;
+    assert!(ctl.wait_for(2.0, claimed(true)).await.is_some());
+    let mut watcher = Peer::connect(&s.url("/ws/operator")).await;
+    watcher.hello(Role::Operator, TOKEN, "w").await;
+    watcher
+        .send(
+            channel::CONTROL,
+            Message::Claim(Claim {
+                robot_id: "arm-9".into(),
+                watch: true,
+            }),
+        )
+        .await;
+    assert!(watcher.wait_for(2.0, claimed(false)).await.is_some());
+    drop(robot);
+    let gone = |m: &Message| {
+        matches!(m, Message::ClaimResult(r)
+            if !r.granted && r.robot_id == "arm-9" && r.reason == "robot disconnected")
+    };
+    assert!(
+        ctl.wait_for(5.0, gone).await.is_some(),
+        "controller not told"
+    );
+    assert!(
+        watcher.wait_for(5.0, gone).await.is_some(),
+        "watcher not told"
+    );
+    let _robot = connect_robot().await;
+    ctl.send(
+        channel::CONTROL,
+        Message::Claim(Claim {
+            robot_id: "arm-9".into(),
+            watch: false,
+        }),
+    )
+    .await;
+    assert!(ctl.wait_for(2.0, claimed(true)).await.is_some());
+    s.shutdown().await;
+}
