@@ -10,6 +10,9 @@ import init, { Client } from './pkg/farhand_client.js';
 
 const params = new URLSearchParams(location.search);
 const token = params.get('token') || '';
+// What the page itself could not do (speech, a replay file, XR, the game); shown beside the
+// client's own error, never overwritten by it.
+let pageError = '';
 const robotId = params.get('robot') || 'sim-1';
 const startMode = params.get('mode') || 'desktop';
 const emulate = params.get('emulate');
@@ -56,7 +59,11 @@ console.info(`farhand client on ${client.adapter()}`);
 
 // ---- connection: the socket is I/O only; Link (Rust) decides when to open and what to send.
 let ws = null;
-const wsUrl = `${location.protocol === 'https:' ? 'wss' : 'ws'}://${location.host}/ws/operator${token ? `?token=${encodeURIComponent(token)}` : ''}`;
+// The token goes in the session's hello, not the URL: a wrong one is then answered with a
+// bye the page shows (a refused upgrade looks like any failed connection to a page).
+const wsUrl = `${location.protocol === 'https:' ? 'wss' : 'ws'}://${location.host}/ws/operator`;
+// Sockets in a row that closed without opening (the server down or unreachable).
+let failedOpens = 0;
 function flush() {
   if (!ws || ws.readyState !== WebSocket.OPEN) return;
   // What the socket has not passed on of earlier sends (read before this flush's, which
@@ -67,12 +74,18 @@ function flush() {
 function pump() {
   client.tick(now());
   for (let why = client.take_close_request(); why !== undefined; why = client.take_close_request()) {
-    if (ws) { ws.onclose = null; ws.close(1000, why.slice(0, 100)); ws = null; }
+    if (ws) {
+      const s = ws;
+      ws = null;
+      s.onclose = null;
+      // the reason is already cut to the 123 bytes a close frame holds
+      try { s.close(1000, why); } catch (e) { try { s.close(); } catch (_) { /* closed */ } }
+    }
   }
   if (!ws && client.wants_socket(now())) {
     const s = new WebSocket(wsUrl);
     s.binaryType = 'arraybuffer';
-    s.onopen = () => { client.on_open(now()); flush(); };
+    s.onopen = () => { s.everOpened = true; failedOpens = 0; client.on_open(now()); flush(); };
     s.onmessage = (ev) => {
       if (ev.data instanceof ArrayBuffer) {
         client.on_bytes(now(), new Uint8Array(ev.data));
@@ -82,7 +95,10 @@ function pump() {
         armTimer();
       }
     };
-    s.onclose = () => { if (ws === s) { ws = null; client.on_close(now()); } };
+    s.onclose = () => {
+      if (!s.everOpened) failedOpens += 1;
+      if (ws === s) { ws = null; client.on_close(now()); }
+    };
     s.onerror = () => {};
     ws = s;
   }
@@ -146,7 +162,7 @@ if (SR) {
         transcript(r[0].transcript, r.isFinal, 'speech', r[0].confidence || 0);
       }
     };
-    rec.onerror = (ev) => { $('error').textContent = `speech: ${ev.error} (use the text box)`; };
+    rec.onerror = (ev) => { pageError = `speech: ${ev.error} (use the text box)`; };
     rec.onend = () => { rec = null; $('mic').classList.remove('on'); };
     rec.start();
     $('mic').classList.add('on');
@@ -176,7 +192,8 @@ $('record').addEventListener('click', () => { client.calibrate_record(now()); fl
 $('replay').addEventListener('change', async (ev) => {
   const f = ev.target.files[0];
   if (!f) return;
-  try { client.replay(now(), await f.text()); } catch (e) { $('error').textContent = `replay: ${e}`; }
+  pageError = '';
+  try { client.replay(now(), await f.text()); } catch (e) { pageError = `replay: ${e}`; }
   ev.target.value = '';
 });
 
@@ -280,7 +297,7 @@ async function setupXRButtons() {
     try {
       if (await navigator.xr.isSessionSupported(mode)) {
         $(id).hidden = false;
-        $(id).addEventListener('click', () => enterXR(mode).catch((e) => { $('error').textContent = String(e); }));
+        $(id).addEventListener('click', () => enterXR(mode).catch((e) => { pageError = String(e); }));
       }
     } catch { /* not supported */ }
   }
@@ -297,12 +314,14 @@ function fmt(v, digits, unit = '') { return v === null || v === undefined ? '–
 function showStatus() {
   const s = status();
   $('conn-dot').classList.toggle('ok', s.connected);
-  $('conn-text').textContent = s.connected ? `${s.controller ? 'connected' : 'watching (another session controls the robot)'} · ${s.mode}` : `${s.link.phase || 'offline'} · ${s.mode}`;
+  const notControlling = s.claim_refused && /disconnected|unknown robot/.test(s.claim_refused)
+    ? 'robot not connected' : 'watching (another session controls the robot)';
+  $('conn-text').textContent = s.connected ? `${s.controller ? 'connected' : notControlling} · ${s.mode}` : `${s.link.phase || 'offline'} · ${s.mode}`;
   const l = s.link;
   // Figures from both ends: the server's session (its LinkStats) and this page's own.
   $('link').textContent = `rtt ${fmt(l.rtt_ms, 1, ' ms')} · loss ${l.loss == null ? '–' : (100 * l.loss).toFixed(1) + ' %'} · fitted ${l.fitted}/${l.client_fitted} · retransmitted ${l.retransmitted}/${l.client_retransmitted} (server/here) · bad frames ${l.client_bad_frames} · reconnects ${Math.max(0, l.connects - 1)}${l.hand_stride > 1 ? ` · hand frames every ${l.hand_stride}th (uplink queueing)` : ''}${l.hand_joints_thinned > 0 ? ` · ${l.hand_joints_thinned} sent without joints` : ''}${l.viewer_poses_thinned > 0 ? ` · ${l.viewer_poses_thinned} headset poses not sent` : ''}`;
   const ee = s.ee_mm ? s.ee_mm.map((c) => c.toFixed(0)).join(', ') : '–';
-  $('robot').textContent = `robot ${s.robot || robotId} · tool [${ee}] mm ${s.robot_flags.join(' ')}`;
+  $('robot').textContent = `robot ${s.robot || robotId} · tool [${ee}] mm ${s.robot_silent && s.connected ? 'no state from the robot' : s.robot_flags.join(' ')}`;
   $('heard').textContent = s.heard || '–';
   $('gesture').textContent = s.gesture ? `${s.gesture[0]} (${(100 * s.gesture[1]).toFixed(0)} %)` : '–';
   const fb = s.feedback;
@@ -315,7 +334,8 @@ function showStatus() {
     : '–');
   $('cue').textContent = s.cue ? `hand: ${s.cue}` : '';
   $('drive').classList.toggle('on', s.driving);
-  $('error').textContent = s.error || '';
+  const unreachable = !s.connected && failedOpens >= 3 ? `no connection to the server (${failedOpens} attempts in a row)` : '';
+  $('error').textContent = [s.error, pageError, unreachable].filter(Boolean).join(' · ');
 }
 setInterval(showStatus, 200);
 
@@ -347,10 +367,11 @@ async function game(on) {
   });
   const g = await r.json();
   if (!r.ok) throw new Error(g.error || `HTTP ${r.status}`);
+  if (pageError.startsWith('game:')) pageError = '';
   showGame(g);
   return g;
 }
-$('game-toggle').addEventListener('click', () => game(!gameOn).catch((e) => { $('error').textContent = `game: ${e.message}`; }));
+$('game-toggle').addEventListener('click', () => game(!gameOn).catch((e) => { pageError = `game: ${e.message}`; }));
 setInterval(() => { if (gameOn) game().catch(() => {}); }, 250);
 
 window.farhand = {
@@ -365,4 +386,4 @@ window.farhand = {
 
 await setupXRButtons();
 requestAnimationFrame(desktopLoop);
-if (startMode !== 'desktop') enterXR(startMode).catch((e) => { $('error').textContent = String(e); });
+if (startMode !== 'desktop') enterXR(startMode).catch((e) => { pageError = String(e); });

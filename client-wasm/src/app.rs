@@ -78,6 +78,12 @@ pub const HAND_MAX_STRIDE: u32 = 8;
 /// about twice a second, too seldom for the shape recogniser (it starts over after 0.2 s
 /// without), and a pinch moves the gripper that much later.
 pub const NARROW_JOINTS_EVERY: u32 = 4;
+/// A robot state older than this (microseconds) is no longer shown as the robot's status:
+/// its flags are cleared and the lamp goes dark (30 Hz states; a robot that left or a link
+/// that stalled).
+pub const ROBOT_SILENT_US: u64 = 2_000_000;
+/// Most bytes of a WebSocket close reason (RFC 6455: 125 bytes of payload less the code).
+pub const CLOSE_REASON_MAX: usize = 123;
 /// Desktop hand speed under the keyboard, metres per second.
 pub const KEY_SPEED: f32 = 0.25;
 /// A left fingertip this close to the status lamp's surface touches it, metres.
@@ -181,8 +187,14 @@ pub struct Status {
     pub calibration: CalibState,
     /// Robot end-effector in its base frame, millimetres.
     pub ee_mm: Option<[f32; 3]>,
-    /// Robot status flags as names.
+    /// Robot status flags as names (none once its state is older than
+    /// [`ROBOT_SILENT_US`]: the page shows nothing it does not know).
     pub robot_flags: Vec<&'static str>,
+    /// No robot state for [`ROBOT_SILENT_US`] while connected, or none yet.
+    pub robot_silent: bool,
+    /// Why the last claim was refused or ended (`"robot disconnected"`, `"unknown robot
+    /// ..."`, who controls it); none once a claim is granted.
+    pub claim_refused: Option<String>,
     /// Hand frames sent.
     pub hand_frames_sent: u64,
     /// Desktop hand driving on.
@@ -244,6 +256,9 @@ pub struct App {
     arm: ArmModel,
     placement: Placement,
     robot: Option<RobotState>,
+    /// When the last robot state arrived (the tick's time).
+    robot_at: Option<u64>,
+    claim_refused: Option<String>,
     actual: VecDeque<Vec3>,
     commanded: VecDeque<(u64, Vec3)>,
     hands: [Option<HandFrame>; 2],
@@ -307,6 +322,8 @@ impl App {
             arm: ArmModel::farhand_arm()?,
             placement,
             robot: None,
+            robot_at: None,
+            claim_refused: None,
             actual: VecDeque::new(),
             commanded: VecDeque::new(),
             hands: [None, None],
@@ -351,9 +368,20 @@ impl App {
         &mut self.link
     }
 
-    /// A socket close the shim should perform, if any.
+    /// A socket close the shim should perform, if any, with its reason cut (on a character
+    /// boundary) to the [`CLOSE_REASON_MAX`] bytes a WebSocket close frame holds: a longer
+    /// one makes the browser's `close` throw, which once left the page without a socket and
+    /// never reconnecting (a server's bye text may be 200 bytes).
     pub fn take_close_request(&mut self) -> Option<String> {
-        self.close_requests.pop_front()
+        let mut why = self.close_requests.pop_front()?;
+        if why.len() > CLOSE_REASON_MAX {
+            let mut end = CLOSE_REASON_MAX;
+            while !why.is_char_boundary(end) {
+                end -= 1;
+            }
+            why.truncate(end);
+        }
+        Some(why)
     }
 
     /// The display mode.
@@ -411,6 +439,21 @@ impl App {
                     self.actual.push_back(ee);
                 }
                 self.robot = Some(s);
+                self.robot_at = self.last_tick;
+            }
+            Message::ClaimResult(r) => {
+                if r.granted {
+                    self.claim_refused = None;
+                    if self
+                        .error
+                        .as_deref()
+                        .is_some_and(|e| e.starts_with("claim refused"))
+                    {
+                        self.error = None;
+                    }
+                } else {
+                    self.claim_refused = Some(r.reason);
+                }
             }
             Message::Feedback(f) => {
                 self.feedback = Some(f);
@@ -811,12 +854,24 @@ impl App {
                 .feedback_at
                 .zip(self.last_tick)
                 .is_some_and(|(at, now)| now.saturating_sub(at) < scene::NOT_UNDERSTOOD_SHOWN_US);
+        // Dark, as offline, while no state comes from the robot: the lamp claims nothing of
+        // a robot it does not hear.
+        let robot = self.fresh_robot();
         Lamp::of(
-            st.connected,
+            st.connected && robot.is_some(),
             st.controller,
-            self.robot.as_ref().map(|r| &r.flags),
+            robot.map(|r| &r.flags),
             not_understood,
         )
+    }
+
+    /// The last robot state, while it is younger than [`ROBOT_SILENT_US`].
+    fn fresh_robot(&self) -> Option<&RobotState> {
+        let now = self.last_tick?;
+        let at = self.robot_at?;
+        self.robot
+            .as_ref()
+            .filter(|_| now.saturating_sub(at) <= ROBOT_SILENT_US)
     }
 
     fn rtt_ms(&self) -> Option<f32> {
@@ -831,7 +886,7 @@ impl App {
     /// What the page shows.
     pub fn status(&self) -> Status {
         let st = self.link.status();
-        let flags = self.robot.as_ref().map_or(Vec::new(), |r| {
+        let flags = self.fresh_robot().map_or(Vec::new(), |r| {
             let f = r.flags;
             [
                 (f.moving, "moving"),
@@ -896,6 +951,8 @@ impl App {
                 .as_ref()
                 .map(|r| r.ee.position.map(|c| c * 1000.0)),
             robot_flags: flags,
+            robot_silent: self.fresh_robot().is_none(),
+            claim_refused: self.claim_refused.clone(),
             hand_frames_sent: self.hand_frames_sent,
             driving: self.desktop.driving,
             replaying: self.replay.is_some(),
@@ -918,7 +975,8 @@ impl App {
 mod tests {
     use super::*;
     use farhand_protocol::message::{
-        ClaimResult, Direction, NamedDir, Op, Pose, StatusFlags, TranscriptSource, Unit, Welcome,
+        ByeReason, ClaimResult, Direction, NamedDir, Op, Pose, StatusFlags, TranscriptSource, Unit,
+        Welcome,
     };
     use farhand_protocol::session::{Session, SessionConfig, Time, decode_datagram};
 
@@ -1069,6 +1127,80 @@ mod tests {
             app.status().heard.as_deref(),
             Some("lamp touched: stop_follow")
         );
+    }
+
+    #[test]
+    fn a_robot_that_goes_quiet_or_leaves_is_not_shown_as_it_was() {
+        let (mut app, mut srv) = ready();
+        let mut st = RobotState {
+            time_us: 1,
+            joints: vec![0.0; 6],
+            ee: Pose::default(),
+            gripper: 1.0,
+            flags: StatusFlags::default(),
+        };
+        st.flags.following = true;
+        serve(
+            &mut app,
+            &mut srv,
+            10_000,
+            channel::STATE,
+            Message::RobotState(st),
+        );
+        app.tick(10_000);
+        let s = app.status();
+        assert_eq!(s.robot_flags, vec!["following"]);
+        assert!(!s.robot_silent);
+        assert_eq!(s.lamp, Lamp::Following);
+        // No state for longer than ROBOT_SILENT_US: nothing is claimed of the robot.
+        app.tick(10_000 + ROBOT_SILENT_US + 1);
+        let s = app.status();
+        assert!(s.robot_flags.is_empty(), "{:?}", s.robot_flags);
+        assert!(s.robot_silent);
+        assert_eq!(s.lamp, Lamp::Offline);
+        // The server says the robot left: not the controller, and why.
+        let gone = Message::ClaimResult(ClaimResult {
+            robot_id: "sim-1".into(),
+            granted: false,
+            controller: false,
+            reason: "robot disconnected".into(),
+        });
+        serve(&mut app, &mut srv, 2_100_000, channel::CONTROL, gone);
+        app.tick(2_100_000);
+        let s = app.status();
+        assert!(!s.controller);
+        assert_eq!(s.claim_refused.as_deref(), Some("robot disconnected"));
+        // A later claim granted clears it (and a "claim refused" error with it).
+        app.error = Some("claim refused: unknown robot \"sim-1\"".into());
+        let back = Message::ClaimResult(ClaimResult {
+            robot_id: "sim-1".into(),
+            granted: true,
+            controller: true,
+            reason: String::new(),
+        });
+        serve(&mut app, &mut srv, 2_200_000, channel::CONTROL, back);
+        app.tick(2_200_000);
+        let s = app.status();
+        assert!(s.controller);
+        assert_eq!(s.claim_refused, None);
+        assert_eq!(s.error, None);
+    }
+
+    #[test]
+    fn a_long_bye_text_is_cut_to_what_a_close_frame_holds() {
+        let (mut app, mut srv) = ready();
+        let text = "é".repeat(66); // 132 bytes
+        let bye = Message::Bye {
+            reason: ByeReason::Timeout,
+            text: text.clone(),
+        };
+        serve(&mut app, &mut srv, 10_000, channel::CONTROL, bye);
+        app.tick(10_000);
+        let why = app.take_close_request().expect("a close request");
+        assert!(why.len() <= CLOSE_REASON_MAX, "{} bytes", why.len());
+        assert_eq!(why, "é".repeat(61));
+        // And the server's link figures go with the session.
+        assert_eq!(app.status().link.loss, None);
     }
 
     /// The server sends `m` on `ch`; its datagrams reach the client.

@@ -312,6 +312,8 @@ impl Link {
     pub fn on_close(&mut self, now_us: u64) {
         self.retire_session();
         self.out.clear();
+        // The server's figures were of the session that ended: not shown while offline.
+        self.status.server = None;
         if matches!(self.phase, Phase::Refused | Phase::Closed) {
             return;
         }

@@ -324,7 +324,20 @@ await test('reconnect', async () => {
   check(sockErrors.length === 0, `console errors: ${JSON.stringify(sockErrors)}`);
   check(s1.robot === ROBOT, `robot after reconnect: ${s1.robot}`);
   check(lampOffline === 'offline', `lamp ${lampOffline} while disconnected`);
-  return `lamp offline while disconnected, connects ${s0.link.connects} -> ${s1.link.connects}, resumed ${s1.link.resumes}, feedback "${fb.text}"`;
+  // A wrong token: the server's bye says so on the page, which stops reconnecting (the
+  // token once went in the socket's URL, refused before the upgrade, and the page retried
+  // for good saying only "connecting").
+  const { page: wrong } = await open(context, `${PAGE}?token=wrong-token`);
+  const refused = await until('the page to be refused', () => wrong.evaluate(() => {
+    const s = window.farhand.status();
+    return s.link.phase === 'refused' ? s : null;
+  }), 10000);
+  await sleep(2000);
+  const after = await wrong.evaluate(() => ({ s: window.farhand.status(), shown: document.getElementById('error').textContent }));
+  await wrong.close();
+  check(/bad_token/.test(after.shown), `error shown for a wrong token: "${after.shown}"`);
+  check(after.s.link.connects === refused.link.connects, `reconnected after the refusal: ${refused.link.connects} -> ${after.s.link.connects}`);
+  return `lamp offline while disconnected, connects ${s0.link.connects} -> ${s1.link.connects}, resumed ${s1.link.resumes}, feedback "${fb.text}"; wrong token: "${after.shown}"`;
 });
 
 // Calibration (the paper's coordinate registration) from the page: the desktop hand's index
