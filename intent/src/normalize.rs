@@ -409,7 +409,19 @@ fn split_raw(text: &str) -> Vec<String> {
             out.push("percent".into());
             continue;
         }
-        if (c == '.' || c == ',') && prev.is_ascii_digit() && next.is_ascii_digit() {
+        if c == ',' && prev.is_ascii_digit() && next.is_ascii_digit() {
+            // "1,000": a comma before exactly three digits separates thousands (as speech
+            // recognisers write them); "2,5" is a decimal comma.
+            let digits = chars[i + 1..]
+                .iter()
+                .take_while(|d| d.is_ascii_digit())
+                .count();
+            if digits != 3 {
+                cur.push('.');
+            }
+            continue;
+        }
+        if c == '.' && prev.is_ascii_digit() && next.is_ascii_digit() {
             cur.push('.');
             continue;
         }

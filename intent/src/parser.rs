@@ -295,11 +295,14 @@ impl IntentParser {
                 "that sounds like a question, not a command",
             ));
         }
-        // Safety net: an unsure or out-of-domain reading that still says "stop" (or "halt",
-        // "freeze", "abort", "emergency") as a word of its own stops the robot. A false stop is
-        // harmless; a missed one is not.
+        // Safety net: an utterance that says "stop" (or "halt", "freeze", "abort",
+        // "emergency") as a word of its own stops the robot, whatever else it says ("move
+        // left 5 cm, stop!", "halt, move left"; a question is none: "why did you stop"), unless it is read, surely,
+        // as pausing or ending follow mode ("stop following"). A false stop is harmless; a
+        // missed one is not.
         let unsure = c.op.is_none() || p < self.params.min_confidence;
-        if unsure && a.words.iter().any(|w| STOP_WORDS.contains(&w.as_str())) {
+        let stopping = matches!(c.op, Some(Op::Stop | Op::Pause | Op::StopFollow)) && !unsure;
+        if !stopping && a.words.iter().any(|w| STOP_WORDS.contains(&w.as_str())) {
             let p_stop = self.model.probabilities(&a.features)[Op::Stop as usize - 1];
             return Ready(IntentResult {
                 understood: true,
@@ -334,6 +337,13 @@ impl IntentParser {
                 Some(op),
                 p,
                 "a negated command is not executed",
+            ));
+        }
+        if a.withdrawn && !matches!(op, Op::Stop | Op::Pause | Op::StopFollow | Op::Undo) {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "that sounds taken back (no, cancel, scratch that): not executed",
             ));
         }
         let ok = |dir, val: Option<f64>, unit| IntentResult {

@@ -170,8 +170,13 @@ pub struct Analysis {
     pub vague: bool,
     /// The sentence is a question.
     pub question: bool,
-    /// The sentence is negated ("do not", "never").
+    /// The sentence is negated ("do not", "never", "avoid", "refrain from").
     pub negated: bool,
+    /// The sentence takes a command back or says no ("no", "nope", "cancel that", "scratch
+    /// that", "just kidding", "never mind", "forget it"): only the ops that themselves stop
+    /// or take back (stop, pause, stop following, undo: "no more following", "cancel the
+    /// last move") survive it.
+    pub withdrawn: bool,
     /// The sentence ends where a sentence cannot end ("move it to the").
     pub incomplete: bool,
 }
@@ -275,8 +280,17 @@ pub fn analyse(text: &str) -> Analysis {
                 if VAGUE.contains(&w.as_str()) {
                     a.vague = true;
                 }
-                if matches!(w.as_str(), "not" | "never" | "nt") {
+                if matches!(
+                    w.as_str(),
+                    "not" | "never" | "nt" | "avoid" | "avoiding" | "refrain"
+                ) {
                     a.negated = true;
+                }
+                if matches!(
+                    w.as_str(),
+                    "no" | "nope" | "cancel" | "scratch" | "kidding" | "nevermind" | "forget"
+                ) {
+                    a.withdrawn = true;
                 }
                 a.features.push(w.clone());
             }

@@ -236,3 +236,76 @@ fn arbitrary_text_never_panics_and_never_exceeds_the_limits() {
     let long = "move ten centimetres left ".repeat(2000);
     let _ = p.parse(&long, None);
 }
+
+#[test]
+fn a_stop_word_stops_whatever_else_is_said() {
+    let p = p();
+    for text in [
+        "move left 5 cm stop",
+        "move left 5 cm, stop!",
+        "stop, move left 5 cm",
+        "halt move left 5 cm",
+        "abort move left 5 cm",
+        "move left 5 cm, emergency",
+        "move left 5 cm freeze",
+        "rotate 90 degrees clockwise stop",
+        "open the gripper stop",
+    ] {
+        let r = p.parse(text, None);
+        assert!(r.understood && r.op == Some(Op::Stop), "{text:?}: {r:?}");
+    }
+    // Pausing and ending follow mode stay what they are.
+    let r = p.parse("stop following my hand", None);
+    assert_eq!(r.op, Some(Op::StopFollow), "{r:?}");
+    let r = p.parse("pause", None);
+    assert_eq!(r.op, Some(Op::Pause), "{r:?}");
+}
+
+#[test]
+fn a_command_negated_or_taken_back_is_not_executed() {
+    let p = p();
+    for text in [
+        "under no circumstances move left 5 cm",
+        "no need to move left 5 cm",
+        "avoid moving left 5 cm",
+        "refrain from moving left 5 cm",
+        "move up 5 cm cancel that",
+        "move up 5 cm scratch that",
+        "move up 5 cm nope",
+        "move up 5 cm just kidding",
+        "move left 5 cm no wait",
+        "open the gripper, no",
+    ] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?} was executed: {r:?}");
+    }
+    // What takes back or stops survives its own words.
+    for (text, op) in [
+        ("cancel the last move", Op::Undo),
+        ("no more following please", Op::StopFollow),
+        ("no no stop", Op::Stop),
+    ] {
+        let r = p.parse(text, None);
+        assert!(r.understood && r.op == Some(op), "{text:?}: {r:?}");
+    }
+}
+
+#[test]
+fn a_thousands_comma_is_not_a_decimal_point() {
+    let p = p();
+    for text in [
+        "move up 1,000 mm",
+        "move left 5,000 mm",
+        "move up 12,345 mm",
+    ] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?}: {r:?}");
+        let why = r.reason.unwrap_or_default();
+        assert!(why.contains("beyond the 0.5 m limit"), "{text:?}: {why}");
+    }
+    let r = p.parse("rotate 1,800 degrees clockwise", None);
+    assert!(!r.understood, "{r:?}");
+    // A decimal comma is still one.
+    let r = p.parse("move left 2,5 cm", None);
+    assert_eq!((r.val, r.unit), (Some(2.5), Some(Unit::Cm)), "{r:?}");
+}

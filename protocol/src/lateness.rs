@@ -25,6 +25,13 @@
 /// How fast the reference may rise: parts per million of the time that passes.
 pub const DRIFT_PPM: u64 = 200;
 
+/// A capture time this far (microseconds) before the latest one seen starts the stream
+/// over: the sender's clock stepped back (a restarted page), or the latest was no true
+/// capture time (a sample stamped an hour ahead). Either would otherwise leave the
+/// reference far below every later delay, and every later sample late for good. Samples of
+/// an honest stream come in capture order within a frame or two (the two hands' channels).
+pub const STEP_BACK_US: u64 = 1_000_000;
+
 /// The lateness of one stream (one operator's hand frames).
 #[derive(Debug, Clone, Default)]
 pub struct Lateness {
@@ -33,6 +40,8 @@ pub struct Lateness {
     reference: Option<i128>,
     /// The previous arrival (receiver microseconds).
     last_arrival: u64,
+    /// The latest capture time seen (sender microseconds).
+    last_capture: u64,
     /// The last lateness computed (microseconds).
     last: u64,
 }
@@ -45,9 +54,14 @@ impl Lateness {
 
     /// Takes a sample captured at `capture_us` (sender clock) that arrived at `arrival_us`
     /// (receiver clock) and returns its lateness in microseconds: how much longer than the
-    /// quickest sample of the stream it took. Any pair of times is accepted; a sender clock
-    /// that jumps backwards only makes later samples look late.
+    /// quickest sample of the stream it took. Any pair of times is accepted; a capture time
+    /// more than [`STEP_BACK_US`] before the latest starts the stream over.
     pub fn observe(&mut self, capture_us: u64, arrival_us: u64) -> u64 {
+        if capture_us.saturating_add(STEP_BACK_US) < self.last_capture {
+            self.reference = None;
+            self.last_capture = 0;
+        }
+        self.last_capture = self.last_capture.max(capture_us);
         let d = i128::from(arrival_us) - i128::from(capture_us);
         let reference = match self.reference {
             None => d,
@@ -73,6 +87,37 @@ impl Lateness {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn a_sample_stamped_far_ahead_or_a_clock_stepped_back_is_not_late_for_good() {
+        for step in [3_600_000_000i64, -10_000_000] {
+            let mut l = Lateness::new();
+            let at = |k: u64| 20_000_000 + k * 11_111;
+            for k in 0..100 {
+                assert!(l.observe(at(k), at(k) + 30_000) < 1_000);
+            }
+            if step > 0 {
+                // one sample stamped an hour ahead, then the stream as before
+                l.observe(at(100) + step as u64, at(100) + 30_000);
+                for k in 101..200 {
+                    assert!(l.observe(at(k), at(k) + 30_000) < 1_000, "sample {k}");
+                }
+            } else {
+                // the sender's clock goes back 10 s and runs on from there
+                for k in 100..200 {
+                    let capture = at(k) - 10_000_000;
+                    assert!(l.observe(capture, at(k) + 30_000) < 1_000, "sample {k}");
+                }
+            }
+        }
+        // The two hands' streams a frame apart are no step back: a queue is still measured.
+        let mut l = Lateness::new();
+        l.observe(100_000, 130_000);
+        l.observe(111_111, 141_111);
+        // (less the reference's allowed rise over the half second: 0.1 ms)
+        let late = l.observe(100_000, 630_000);
+        assert!((499_000..=500_000).contains(&late), "{late}");
+    }
 
     #[test]
     fn a_constant_offset_and_path_delay_are_not_lateness() {
