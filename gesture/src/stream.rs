@@ -67,6 +67,19 @@ impl HandStream {
         t: f64,
         joints: &Joints,
     ) -> Result<Option<Prediction>, GestureError> {
+        self.push_frame(model, t, joints, true)
+    }
+
+    /// [`StreamClassifier::push`], running the model only when `predict` is true: a kept
+    /// frame always joins the window, so a caller that budgets the model's runs (the
+    /// server, against a peer that sends many samples at once) keeps the window whole.
+    pub fn push_frame(
+        &mut self,
+        model: &LstmModel,
+        t: f64,
+        joints: &Joints,
+        predict: bool,
+    ) -> Result<Option<Prediction>, GestureError> {
         let meta = model.meta();
         let InputKind::Hand3d {
             feature_set,
@@ -109,7 +122,7 @@ impl HandStream {
         while self.window.len() > meta.seq_len {
             self.window.pop_front();
         }
-        if self.window.len() < meta.seq_len {
+        if self.window.len() < meta.seq_len || !predict {
             return Ok(None);
         }
         self.flat.clear();

@@ -93,6 +93,8 @@ pub struct Perceived {
     /// Calibration and the pinch-driven gripper are the pass-through stage's.
     base: PassThrough,
     streams: [HandStream; 2],
+    /// How many hand-shape model runs each hand may still make (by arrival time).
+    shape_budget: [ShapeBudget; 2],
     /// Current candidate shape per hand: (shape, first time, count, confidence).
     candidate: [Option<(Shape, f64, usize, f32)>; 2],
     /// Last shape reported per hand.
@@ -144,10 +146,52 @@ impl Perceived {
                 HandStream::new(Handedness::Left),
                 HandStream::new(Handedness::Right),
             ],
+            shape_budget: [ShapeBudget::default(), ShapeBudget::default()],
             candidate: [None, None],
             reported: [None, None],
             viewer: None,
         })
+    }
+}
+
+/// Most hand-shape model runs per hand and second, by arrival time (the model takes frames
+/// at 20 Hz of capture time, so an honest stream needs 20; a page catching up after a
+/// stall needs more for a while).
+pub const SHAPE_RUNS_PER_S: f64 = 50.0;
+/// Runs a hand may make at once (a second of frames a stalled link releases together).
+pub const SHAPE_RUNS_BURST: f64 = 20.0;
+
+/// A token bucket over the hand-shape model's runs, in the server's microseconds. The model
+/// (an LSTM over a window of frames, about 40 us) runs on every frame kept at 20 Hz of
+/// *capture* time, which the peer chooses: one datagram carrying a bundle and a gap the
+/// session fits, stamped 50 ms apart, once made it run 30 times or more. Over the budget the
+/// frame still joins the window; the model just does not run on it.
+#[derive(Debug, Clone, Copy)]
+struct ShapeBudget {
+    tokens: f64,
+    at: Option<u64>,
+}
+
+impl Default for ShapeBudget {
+    fn default() -> Self {
+        ShapeBudget {
+            tokens: SHAPE_RUNS_BURST,
+            at: None,
+        }
+    }
+}
+
+impl ShapeBudget {
+    /// Refills to `now_us` and says whether a run is allowed.
+    fn available(&mut self, now_us: u64) -> bool {
+        let dt = self.at.map_or(0, |a| now_us.saturating_sub(a)) as f64 * 1e-6;
+        self.at = Some(self.at.map_or(now_us, |a| a.max(now_us)));
+        self.tokens = (self.tokens + dt * SHAPE_RUNS_PER_S).min(SHAPE_RUNS_BURST);
+        self.tokens >= 1.0
+    }
+
+    fn spend(&mut self) {
+        self.tokens -= 1.0;
     }
 }
 
@@ -207,14 +251,19 @@ impl Perceived {
     fn recognise(
         &mut self,
         frame: &HandFrame,
+        now_us: u64,
         shape_out: &mut Option<crate::pipeline::ShapePrediction>,
     ) -> Option<GestureText> {
         let joints = frame.joints.as_ref()?;
         let model = shape_model()?;
         let h = usize::from(frame.hand == Hand::Right);
         let t = frame.time_us as f64 * 1e-6;
-        let pred = match self.streams[h].push(model, t, joints) {
-            Ok(Some(p)) => p,
+        let predict = self.shape_budget[h].available(now_us);
+        let pred = match self.streams[h].push_frame(model, t, joints, predict) {
+            Ok(Some(p)) => {
+                self.shape_budget[h].spend();
+                p
+            }
             Ok(None) => return None,
             Err(_) => {
                 self.streams[h].reset();
@@ -273,7 +322,7 @@ impl OperatorPipeline for Perceived {
     fn on_hand(&mut self, frame: &HandFrame, now_us: u64) -> PipelineOutput {
         let mut out = self.base.on_hand(frame, now_us);
         let mut shape = None;
-        out.gesture = self.recognise(frame, &mut shape);
+        out.gesture = self.recognise(frame, now_us, &mut shape);
         out.shape = shape;
         let Some(FilteredPalm {
             pose: filtered,
@@ -389,6 +438,58 @@ mod tests {
             source: TranscriptSource::Typed,
             confidence: 1.0,
         }
+    }
+
+    #[test]
+    fn the_hand_shape_model_runs_within_its_budget_however_the_frames_are_stamped() {
+        let trials = farhand_gesture::synth::SynthParams {
+            seed: 3,
+            first_player: 900,
+            players: 1,
+            repeats: 1,
+            targets: vec![Shape::Rock],
+            pre_frames: 60,
+            post_frames: 12,
+            left_fraction: 0.0,
+            relaxed_start: 0.0,
+            ..farhand_gesture::synth::SynthParams::default()
+        }
+        .generate()
+        .unwrap();
+        let frames = &trials[0].frames;
+        assert!(frames.len() >= 60);
+        let frame = |k: usize, time_us: u64| HandFrame {
+            hand: Hand::Right,
+            time_us,
+            confidence: 1.0,
+            palm: Pose {
+                position: frames[k][0],
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+            joints: Some(Box::new(frames[k])),
+        };
+        let runs = |p: &mut Perceived, arrival: &dyn Fn(usize) -> u64| {
+            (0..60)
+                .filter(|&k| {
+                    let f = frame(k, 1_000_000 + k as u64 * 50_000);
+                    p.on_hand(&f, arrival(k)).shape.is_some()
+                })
+                .count()
+        };
+        // An honest 20 Hz stream arriving as captured: the model runs on every frame once
+        // its window is full.
+        let honest = runs(&mut Perceived::default(), &|k| {
+            1_000_000 + k as u64 * 50_000
+        });
+        // The same 60 frames, 3 s of capture time, arriving at once (a bundle and a fitted
+        // gap): at most the burst.
+        let at_once = runs(&mut Perceived::default(), &|_| 5_000_000);
+        eprintln!("hand-shape model runs: honest stream {honest}, all at once {at_once}");
+        assert!(honest >= 40, "{honest} runs of an honest stream");
+        assert!(
+            at_once <= SHAPE_RUNS_BURST as usize,
+            "{at_once} runs at once"
+        );
     }
 
     /// A frame of `hand` with the palm at `position`, neutral orientation, no joints.

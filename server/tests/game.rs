@@ -93,8 +93,10 @@ async fn the_gripper_answers_the_predicted_throw() {
             };
             op.send(channel::HAND, Message::HandFrame(f)).await;
             t += dt;
-            // Under the frame rate limit (400/s); drains what the server sends.
-            tokio::time::sleep(Duration::from_millis(4)).await;
+            // Twice the capture rate (20 Hz): within the server's budget of hand-shape model
+            // runs by arrival time (50 a second, bursts of 20), which a faster sender would
+            // exceed; drains what the server sends.
+            tokio::time::sleep(Duration::from_millis(25)).await;
             while op.recv(0.0005).await.is_some() {}
         }
         // The cooldown between rounds, without a hand.
