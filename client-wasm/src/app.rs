@@ -421,6 +421,13 @@ impl App {
                 }
                 LinkEvent::CloseSocket(why) => self.close_requests.push_back(why),
                 LinkEvent::BadFrame(e) => self.error = Some(format!("bad frame: {e}")),
+                LinkEvent::Expired(n) => {
+                    self.error = Some(format!(
+                        "{n} command{} typed while the link was down not sent: older than {} s",
+                        if n == 1 { "" } else { "s" },
+                        crate::link::PENDING_MAX_AGE_US / 1_000_000
+                    ));
+                }
             }
         }
         if self.mode == Mode::Desktop {

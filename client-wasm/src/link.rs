@@ -49,6 +49,10 @@ use farhand_protocol::{FrameError, Message, VERSION};
 
 /// Most reliable messages kept while disconnected.
 pub const MAX_PENDING: usize = 64;
+/// A command waiting for the link longer than this (microseconds) is dropped, never sent:
+/// "move 10 cm left" typed while the link was down must not move the arm when it comes
+/// back a minute later. The page says how many were dropped.
+pub const PENDING_MAX_AGE_US: u64 = 10_000_000;
 /// First reconnect delay.
 pub const BACKOFF_MIN_US: u64 = 250_000;
 /// Longest reconnect delay.
@@ -112,6 +116,8 @@ pub enum LinkEvent {
     CloseSocket(String),
     /// A datagram failed validation and was dropped.
     BadFrame(FrameError),
+    /// Commands waited for the link longer than [`PENDING_MAX_AGE_US`] and were dropped.
+    Expired(usize),
 }
 
 /// Link figures for the page. Counters run over the link's whole life (all sockets).
@@ -207,7 +213,8 @@ pub struct Link {
     /// The page's own lateness the link reports ([`LinkStats::host_delay_ms`]), ms.
     host_delay_ms: f32,
     out: VecDeque<Vec<u8>>,
-    pending: VecDeque<(u8, Message)>,
+    /// Reliable messages waiting for a ready session, with the time each was queued.
+    pending: VecDeque<(u8, Message, u64)>,
     events: VecDeque<LinkEvent>,
     status: LinkStatus,
     past: Totals,
@@ -217,11 +224,11 @@ fn reliable(ch: u8) -> bool {
     ch == channel::CONTROL || ch == channel::COMMAND
 }
 
-fn push_bounded(q: &mut VecDeque<(u8, Message)>, ch: u8, msg: Message) {
+fn push_bounded(q: &mut VecDeque<(u8, Message, u64)>, ch: u8, msg: Message, now_us: u64) {
     if q.len() >= MAX_PENDING {
         q.pop_front();
     }
-    q.push_back((ch, msg));
+    q.push_back((ch, msg, now_us));
 }
 
 impl Link {
@@ -338,7 +345,7 @@ impl Link {
     /// heartbeats) and unknown channels are dropped.
     pub fn send(&mut self, now_us: u64, ch: u8, msg: Message) {
         if reliable(ch) {
-            push_bounded(&mut self.pending, ch, msg);
+            push_bounded(&mut self.pending, ch, msg, now_us);
             if self.phase == Phase::Ready {
                 self.flush(now_us);
             }
@@ -589,7 +596,14 @@ impl Link {
         if self.phase != Phase::Ready {
             return;
         }
-        while let Some((ch, m)) = self.pending.front() {
+        let before = self.pending.len();
+        self.pending
+            .retain(|(_, _, at)| now_us.saturating_sub(*at) <= PENDING_MAX_AGE_US);
+        let expired = before - self.pending.len();
+        if expired > 0 {
+            self.events.push_back(LinkEvent::Expired(expired));
+        }
+        while let Some((ch, m, _)) = self.pending.front() {
             match self.push(now_us, *ch, m.clone()) {
                 Err(SendError::Backpressure { .. }) => break,
                 // Sent, or refused for good (misuse of a reserved kind): either way done.
@@ -1037,6 +1051,28 @@ mod tests {
         let got = srv.recv(t + 3_000, &mut link);
         assert_eq!(messages(&got), vec![&typed("stop")]);
         assert_eq!((got[0].0, got[0].1), (channel::COMMAND, 0));
+    }
+
+    #[test]
+    fn commands_that_waited_too_long_for_the_link_are_dropped_not_sent() {
+        let mut link = Link::new(cfg(), 0);
+        connect(&mut link, 0, 7);
+        link.on_close(100_000);
+        link.send(150_000, channel::COMMAND, typed("move 10 cm left"));
+        let late = 150_000 + PENDING_MAX_AGE_US;
+        link.send(
+            late - 1_000_000,
+            channel::COMMAND,
+            typed("open the gripper"),
+        );
+        // The link comes back after the first waited longer than the limit.
+        let mut srv = connect(&mut link, late + 1, 7);
+        let got = srv.recv(late + 3_000, &mut link);
+        assert_eq!(messages(&got), vec![&typed("open the gripper")]);
+        assert!(
+            std::iter::from_fn(|| link.poll_event()).any(|e| e == LinkEvent::Expired(1)),
+            "the page is told"
+        );
     }
 
     #[test]
