@@ -346,6 +346,26 @@ impl IntentParser {
                 "that sounds taken back (no, cancel, scratch that): not executed",
             ));
         }
+        if a.repeated && matches!(op, Op::Move | Op::Rotate) {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "one move at a time: say it again to repeat it",
+            ));
+        }
+        let two = match op {
+            Op::Move | Op::Rotate => a.gripper_words,
+            // a distance or an angle is a motion's ("drop it" alone is the gripper's)
+            Op::Open | Op::Close | Op::HalfOpen => !a.quantities.is_empty(),
+            _ => false,
+        };
+        if two {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "one instruction at a time: I heard the gripper and a motion",
+            ));
+        }
         let ok = |dir, val: Option<f64>, unit| IntentResult {
             understood: true,
             op: Some(op),

@@ -177,8 +177,29 @@ pub struct Analysis {
     /// or take back (stop, pause, stop following, undo: "no more following", "cancel the
     /// last move") survive it.
     pub withdrawn: bool,
+    /// The sentence asks for a repetition the instruction cannot carry ("twice",
+    /// "repeatedly", "forever", "keep moving").
+    pub repeated: bool,
+    /// The sentence names a gripper action ("open", "close", "grab", "release", "grip"):
+    /// with a move or a rotation, two instructions in one ("move the gripper left" is one).
+    pub gripper_words: bool,
     /// The sentence ends where a sentence cannot end ("move it to the").
     pub incomplete: bool,
+}
+
+/// "and a half" / "and a quarter" after a quantity's unit ("a foot and a half", "40 cm and
+/// a half"): the fraction of the unit it adds and the words it takes; (0, 0) otherwise.
+fn and_a_fraction(rest: &[String]) -> (f64, usize) {
+    let w = |k: usize| rest.get(k).map(String::as_str);
+    if w(0) != Some("and") || !matches!(w(1), Some("a" | "an" | "one")) {
+        return (0.0, 0);
+    }
+    match w(2) {
+        Some("half") => (0.5, 3),
+        Some("quarter") => (0.25, 3),
+        Some("third") => (1.0 / 3.0, 3),
+        _ => (0.0, 0),
+    }
 }
 
 /// Tags normalised words into slot tokens. Also returns the word index of each token.
@@ -211,15 +232,23 @@ fn tag(words: &[String]) -> (Vec<Tok>, Option<usize>) {
                 .is_some_and(|w| unit_of(w).is_some() && w != "in" && w != "m");
         if article_unit {
             let (unit, f) = unit_of(&words[i + 1]).unwrap_or((Unit::Cm, 1.0));
-            toks.push(Tok::Quantity(Quantity { val: f, unit }));
-            i += 2;
+            let (extra, m) = and_a_fraction(&words[i + 2..]);
+            toks.push(Tok::Quantity(Quantity {
+                val: f * (1.0 + extra),
+                unit,
+            }));
+            i += 2 + m;
             continue;
         }
         if let Some((v, n)) = parse_number(words, i) {
             let next = words.get(i + n).map(String::as_str).unwrap_or("");
             if let Some((unit, f)) = unit_of(next) {
-                toks.push(Tok::Quantity(Quantity { val: v * f, unit }));
-                i += n + 1;
+                let (extra, m) = and_a_fraction(&words[i + n + 1..]);
+                toks.push(Tok::Quantity(Quantity {
+                    val: (v + extra) * f,
+                    unit,
+                }));
+                i += n + 1 + m;
                 continue;
             }
             // fraction idioms without a unit stay words ("half open")
@@ -291,6 +320,15 @@ pub fn analyse(text: &str) -> Analysis {
                     "no" | "nope" | "cancel" | "scratch" | "kidding" | "nevermind" | "forget"
                 ) {
                     a.withdrawn = true;
+                }
+                if matches!(
+                    w.as_str(),
+                    "twice" | "thrice" | "repeatedly" | "forever" | "continuously" | "keep"
+                ) {
+                    a.repeated = true;
+                }
+                if matches!(w.as_str(), "open" | "close" | "grab" | "release" | "grip") {
+                    a.gripper_words = true;
                 }
                 a.features.push(w.clone());
             }

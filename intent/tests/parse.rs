@@ -309,3 +309,31 @@ fn a_thousands_comma_is_not_a_decimal_point() {
     let r = p.parse("move left 2,5 cm", None);
     assert_eq!((r.val, r.unit), (Some(2.5), Some(Unit::Cm)), "{r:?}");
 }
+
+#[test]
+fn a_fraction_after_the_unit_counts_and_nothing_said_is_dropped() {
+    let p = p();
+    for (text, val, unit) in [
+        ("move up a foot and a half", 18.0, Unit::In),
+        ("move up an inch and a half", 1.5, Unit::In),
+        ("move up 4 cm and a half", 4.5, Unit::Cm),
+        ("move the gripper 5 cm left", 5.0, Unit::Cm),
+    ] {
+        let r = p.parse(text, None);
+        assert!(r.understood, "{text:?}: {r:?}");
+        assert_eq!((r.val, r.unit), (Some(val), Some(unit)), "{text:?}");
+    }
+    let r = p.parse("rotate the gripper 90 degrees clockwise", None);
+    assert!(r.understood && r.op == Some(Op::Rotate), "{r:?}");
+    // Two instructions in one, or a repetition, are refused rather than half done.
+    for text in [
+        "close the gripper and move up 4 cm",
+        "move left 5 cm and open the gripper",
+        "move left 5 cm twice",
+        "keep moving left 5 cm",
+        "rotate 90 degrees clockwise repeatedly",
+    ] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?} was executed: {r:?}");
+    }
+}
