@@ -101,24 +101,11 @@ async fn forged_datagrams_are_never_executed(mode: SealMode) {
         to_server,
         "every forgery counted at the server"
     );
-    // A flood from the robot's address, far over the session's frame rate limit (400/s,
-    // burst 1000): forgeries and garbage that fails its CRC too. Nothing anyone can send
-    // from a forged address may end the session as a flood.
     let session = rig.server.robot_view(ROBOT).expect("robot").session;
-    let noise = {
-        let mut f = forged_state(5);
-        f[12] ^= 0xff;
-        stranger.seal(SealDir::ToServer, &f, false)
-    };
-    for _ in 0..1000 {
-        for d in [&forged_state(2_000_000), &noise] {
-            rig.proxy.inject(Dir::ToUpstream, d).await.expect("inject");
-        }
-    }
     // Datagrams longer than any frame: over the server's receive buffer (2048 bytes), and
-    // longer than a frame once a tag is taken off (in authenticated mode such garbage
-    // fails both its tag and its CRC: line noise). Either once ended the session with a
-    // protocol error.
+    // longer than a frame once a tag is taken off (in authenticated mode such garbage fails
+    // both its tag and its CRC: line noise). Either once ended the session with a protocol
+    // error. Sent before the flood below, which may fill the peer's queue.
     let oversized0 = rig.server.hub.metrics.frame_errors("oversized");
     for len in [3000, 1500, 2048, 1237] {
         rig.proxy
@@ -133,6 +120,19 @@ async fn forged_datagrams_are_never_executed(mode: SealMode) {
     )
     .await
     .expect("oversized count");
+    // A flood from the robot's address, far over the session's frame rate limit (400/s,
+    // burst 1000): forgeries and garbage that fails its CRC too. Nothing anyone can send
+    // from a forged address may end the session as a flood.
+    let noise = {
+        let mut f = forged_state(5);
+        f[12] ^= 0xff;
+        stranger.seal(SealDir::ToServer, &f, false)
+    };
+    for _ in 0..1000 {
+        for d in [&forged_state(2_000_000), &noise] {
+            rig.proxy.inject(Dir::ToUpstream, d).await.expect("inject");
+        }
+    }
     // The real streams go on: fresh robot states (not the forged ones), and the next
     // real instruction is executed, once.
     let fresh = wait_for("a fresh robot state", Duration::from_secs(5), || {
