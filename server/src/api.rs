@@ -393,3 +393,12 @@ pub fn metrics_summary(hub: &Hub) -> serde_json::Value {
 pub async fn not_found() -> ApiError {
     ApiError::new(StatusCode::NOT_FOUND, "no such endpoint")
 }
+
+/// A known path with a method it does not take (`DELETE /api/robots`): 405 with the same
+/// JSON error as every other.
+pub async fn method_not_allowed(method: axum::http::Method) -> ApiError {
+    ApiError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        format!("{method} is not allowed here"),
+    )
+}

@@ -48,7 +48,11 @@ pub enum Command {
 /// Runs a parsed command line and returns the process exit code.
 pub fn run(cli: Cli) -> ExitCode {
     let result = match cli.command {
-        None => cmd::serve::run(cmd::serve::ServeArgs::default()),
+        // As `farhand serve` with no flags, so its FARHAND_* environment applies too.
+        None => match Cli::parse_from(["farhand", "serve"]).command {
+            Some(Command::Serve(a)) => cmd::serve::run(*a),
+            _ => cmd::serve::run(cmd::serve::ServeArgs::default()),
+        },
         Some(Command::Serve(a)) => cmd::serve::run(*a),
         Some(Command::Robot(a)) => cmd::robot::run(a),
         Some(Command::Cert(a)) => cmd::cert::run(a),

@@ -53,6 +53,7 @@ pub fn app(hub: Arc<Hub>) -> Router {
         .route("/ws/robot", get(ws::robot))
         .route("/ws/dashboard", get(ws::dashboard))
         .fallback_service(static_files)
+        .method_not_allowed_fallback(api::method_not_allowed)
         .layer(DefaultBodyLimit::max(api::MAX_BODY))
         .layer(axum::middleware::from_fn_with_state(
             hub.clone(),

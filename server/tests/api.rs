@@ -274,6 +274,23 @@ async fn instruction_errors() {
 }
 
 #[tokio::test]
+async fn a_method_a_path_does_not_take_gets_the_json_error() {
+    let h = hub();
+    for (method, uri) in [
+        ("DELETE", "/api/robots"),
+        ("GET", "/api/robots/sim-1/instruction"),
+        ("POST", "/metrics"),
+    ] {
+        let (s, v, _) = call(&h, method, uri, None, "").await;
+        assert_eq!(s, StatusCode::METHOD_NOT_ALLOWED, "{method} {uri}");
+        assert!(
+            error_of(&v).contains("is not allowed here"),
+            "{method} {uri}: {v}"
+        );
+    }
+}
+
+#[tokio::test]
 async fn metrics_text() {
     let h = hub();
     h.metrics.frame_in(3, 50);

@@ -6,6 +6,7 @@
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
+use farhand_protocol::session::{BUNDLE_KIND, PARITY_KIND, decode_datagram};
 use farhand_protocol::{Frame, FrameError, FrameView};
 use std::io::{Read, Write};
 use std::path::PathBuf;
@@ -116,6 +117,47 @@ pub fn inspect(text: &str, compact: bool, out: &mut impl Write) -> Result<bool> 
                 continue;
             }
         };
+        let kind = FrameView::new_checked(&bytes).ok().map(|v| v.kind_byte());
+        if matches!(kind, Some(BUNDLE_KIND | PARITY_KIND)) {
+            // The session's own frames: a bundle of samples, or the XOR parity of a group.
+            match decode_datagram(&bytes) {
+                Ok((channel, samples)) if kind == Some(BUNDLE_KIND) => {
+                    let first = samples.first().map_or(0, |(s, _)| *s);
+                    writeln!(
+                        out,
+                        "line {}: ok: {} bytes, channel {} ({}), bundle of {} samples from seq {first}",
+                        n + 1,
+                        bytes.len(),
+                        channel,
+                        farhand_protocol::channel::name(channel),
+                        samples.len()
+                    )?;
+                    let v: Vec<serde_json::Value> = samples
+                        .iter()
+                        .map(|(seq, m)| serde_json::json!({"seq": seq, "message": m}))
+                        .collect();
+                    let json = if compact {
+                        serde_json::to_string(&v)?
+                    } else {
+                        serde_json::to_string_pretty(&v)?
+                    };
+                    writeln!(out, "{json}")?;
+                }
+                Ok((channel, _)) => writeln!(
+                    out,
+                    "line {}: ok: {} bytes, channel {} ({}), parity of a group of bundles (rebuilds one lost)",
+                    n + 1,
+                    bytes.len(),
+                    channel,
+                    farhand_protocol::channel::name(channel)
+                )?,
+                Err(e) => {
+                    all_ok = false;
+                    writeln!(out, "line {}: error ({}): {e}", n + 1, e.name())?;
+                }
+            }
+            continue;
+        }
         match Frame::decode(&bytes) {
             Ok(frame) => {
                 let json = if compact {
@@ -188,6 +230,42 @@ mod tests {
         assert!(out.contains("line 2: error (crc_mismatch)"), "{out}");
         assert!(out.contains("line 3: error (too_short)"), "{out}");
         assert!(out.contains("line 4: error: not hex"), "{out}");
+    }
+
+    #[test]
+    fn inspect_decodes_the_sessions_bundles() {
+        use farhand_protocol::message::{MotionTarget, Pose};
+        use farhand_protocol::session::{Session, SessionConfig, Time};
+        let mut a = Session::new(SessionConfig::live()).unwrap();
+        let mut datagrams = Vec::new();
+        for k in 0..3u64 {
+            let target = MotionTarget {
+                time_us: k * 11_111,
+                pose: Pose {
+                    position: [0.4, 0.01 * k as f32, 0.3],
+                    orientation: [0.0, 1.0, 0.0, 0.0],
+                },
+                gripper: 1.0,
+            };
+            a.send(
+                farhand_protocol::channel::MOTION,
+                Message::MotionTarget(target),
+            )
+            .unwrap();
+            while let Some(b) = a.poll_transmit(Time::from_us(k * 11_111 + 5_000)) {
+                datagrams.push(b);
+            }
+        }
+        let last = datagrams.last().expect("a datagram");
+        assert_eq!(
+            FrameView::new_checked(last).unwrap().kind_byte(),
+            BUNDLE_KIND
+        );
+        let mut out = Vec::new();
+        assert!(inspect(&hex::encode(last), true, &mut out).unwrap());
+        let out = String::from_utf8(out).unwrap();
+        assert!(out.contains("channel 2 (motion), bundle of"), "{out}");
+        assert!(out.contains("\"seq\":2"), "{out}");
     }
 
     #[test]

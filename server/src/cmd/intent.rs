@@ -19,7 +19,7 @@ const MAX_INPUT: u64 = 64 * 1024 * 1024;
 pub struct IntentArgs {
     /// The utterance (omit with --jsonl).
     pub text: Option<String>,
-    /// A pointing direction [x, y, z] in the robot frame bound to the utterance, e.g. 1,0,0.
+    /// A pointing direction [x, y, z] in the robot frame bound to the utterance, e.g. `--point 1 0 0`.
     #[arg(long, value_delimiter = ',', num_args = 3, allow_hyphen_values = true)]
     pub point: Option<Vec<f32>>,
     /// Read JSON Lines on standard input and write one result line per input line.
