@@ -4,15 +4,22 @@
 //!   WebSocket /ws/robot, one protocol session (crate::wire::Wire) per connection
 //!                        <-- Hello(robot, id, token) / Welcome
 //!     MotionTarget (MOTION)  --> SimArm::push_target   (while following; refreshes dead-man)
-//!     Instruction (COMMAND)  --> to_commands (units -> SI) --> SimArm::command
-//!                                stop/pause in a batch are applied before anything else
+//!     Instruction (COMMAND)  --> to_commands (units -> SI) --> SimArm::command, in order
+//!                                (a batch is applied whole before the next step, so a stop
+//!                                in it takes effect at once and nothing before it outlives it)
 //!     every control period   --> SimArm::step(dt), set_operator_fresh(stream age <= deadman)
 //!     at state_hz            --> RobotState (STATE)
 //! ```
 //!
 //! `farhand serve` starts it in-process over a real local WebSocket (the same code path as
 //! `farhand robot --connect URL --token T` in another process). On a lost connection the
-//! arm leaves follow mode and holds; the agent reconnects with a back-off.
+//! arm leaves follow mode and pauses a move under way (nobody could stop it otherwise); the
+//! agent reconnects with a back-off that starts over after a session that was welcomed,
+//! with jitter. A WebSocket too counts as lost after [`WS_SILENCE`] without a byte from the
+//! server (a half-open TCP connection would otherwise wait for the kernel's timeout), and
+//! its datagrams go out through a writer task with a bounded queue: a socket backed up
+//! never stops the arm's control loop (what does not fit is dropped, as a network drops
+//! it, and the session recovers what must arrive).
 //!
 //! `udp://host:port` URLs go over sealed UDP ([`crate::udp_client`], [`crate::seal`]) to a
 //! server started with `--udp`: no head-of-line blocking on a lossy link, every datagram
@@ -51,6 +58,15 @@ use crate::wire::{Wire, sleep_until_opt};
 /// Without an authentic datagram from the server for this long, a UDP link is taken as
 /// lost (five of the server's once-a-second link stats in a row).
 pub const UDP_SILENCE: Duration = Duration::from_secs(5);
+
+/// Without a byte from the server for this long, a WebSocket is taken as lost (ten of its
+/// once-a-second link stats; TCP delivers what it can, so this is a dead path or peer, not
+/// loss; below the server's own idle timeout of 15 s).
+pub const WS_SILENCE: Duration = Duration::from_secs(10);
+
+/// Datagrams waiting for a WebSocket's writer; past it they are dropped (a robot's uplink
+/// too narrow for its state stream), never waited for.
+pub const WS_WRITE_QUEUE: usize = 256;
 
 /// How long connecting may take (the handshake, or the TCP/TLS/WebSocket setup, and the
 /// hello until the welcome).
@@ -207,6 +223,8 @@ pub struct ArmDriver {
     last_target: Option<Instant>,
     was_following: bool,
     gripper: Option<GripperCommand>,
+    /// Sessions the server welcomed (the back-off starts over after one).
+    pub welcomed: u64,
 }
 
 impl ArmDriver {
@@ -218,15 +236,16 @@ impl ArmDriver {
             last_target: None,
             was_following: false,
             gripper: None,
+            welcomed: 0,
         }
     }
 
-    /// Applies a batch of messages from the server: stop and pause first.
+    /// Applies a batch of messages from the server in the order they were sent. The whole
+    /// batch is applied before the arm's next step, so a stop in it takes effect at once;
+    /// applying a stop ahead of what came before it once let an earlier `resume` clear it
+    /// (a lost datagram delivers a resume and the stop after it together).
     pub fn apply(&mut self, batch: Vec<Message>, now: Instant) {
-        let (safety, rest): (Vec<_>, Vec<_>) = batch.into_iter().partition(
-            |m| matches!(m, Message::Instruction(i) if matches!(i.op, Op::Stop | Op::Pause)),
-        );
-        for m in safety.into_iter().chain(rest) {
+        for m in batch {
             match m {
                 Message::Instruction(i) => self.instruction(&i, now),
                 Message::MotionTarget(t) => self.target(&t, now),
@@ -266,9 +285,10 @@ impl ArmDriver {
         // An unreachable or out-of-box target is refused by the arm and reported.
         let _ = self.arm.push_target(&pose);
         let g = gripper_command(t.gripper);
-        if self.gripper != Some(g) {
+        // Recorded only once the arm took it (it refuses the gripper while paused), so the
+        // hand's gripper is sent again until it is.
+        if self.gripper != Some(g) && self.arm.command(Command::Gripper(g)).is_ok() {
             self.gripper = Some(g);
-            let _ = self.arm.command(Command::Gripper(g));
         }
     }
 
@@ -290,10 +310,14 @@ impl ArmDriver {
         }
     }
 
-    /// The connection is gone: leave follow mode and hold.
+    /// The connection is gone: leave follow mode, and pause a move under way (nobody could
+    /// stop it; the operator resumes it once back).
     pub fn disconnected(&mut self) {
-        if self.arm.status().flags.following {
+        let flags = self.arm.status().flags;
+        if flags.following {
             let _ = self.arm.command(Command::StopFollow);
+        } else if flags.moving && !flags.paused && !flags.estop {
+            let _ = self.arm.command(Command::Pause);
         }
         self.gripper = None;
     }
@@ -322,11 +346,18 @@ pub async fn run(cfg: AgentConfig, mut shutdown: watch::Receiver<bool>) -> Resul
     };
     let udp = cfg.url.starts_with("udp://");
     let mut driver = ArmDriver::new(cfg.deadman);
-    let mut backoff = Duration::from_millis(200);
+    let mut backoff = BACKOFF_MIN;
+    // The jitter's seed: the clock's nanoseconds and the process (never zero).
+    let mut jitter = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::from(d.subsec_nanos()))
+        ^ (u64::from(std::process::id()) << 32)
+        | 1;
     loop {
         if *shutdown.borrow() {
             return Ok(());
         }
+        let welcomed_before = driver.welcomed;
         let r = if udp {
             udp_session(&cfg, &mut driver, &mut shutdown).await
         } else {
@@ -344,16 +375,30 @@ pub async fn run(cfg: AgentConfig, mut shutdown: watch::Receiver<bool>) -> Resul
         if *shutdown.borrow() {
             return Ok(());
         }
+        // A session that was welcomed starts the back-off over; failures in a row double it.
+        if driver.welcomed > welcomed_before {
+            backoff = BACKOFF_MIN;
+        }
+        // Up to a quarter more, so that robots cut off together do not come back together.
+        jitter ^= jitter << 13;
+        jitter ^= jitter >> 7;
+        jitter ^= jitter << 17;
+        let spread = backoff.mul_f64((jitter % 1000) as f64 / 4000.0);
         // Keep the arm stepping (holding) while disconnected.
-        let until = Instant::now() + backoff;
+        let until = Instant::now() + backoff + spread;
         let period = Duration::from_secs_f64(driver.arm.params().control_period());
         while Instant::now() < until {
             tokio::time::sleep(period).await;
             driver.step(Instant::now());
         }
-        backoff = (backoff * 2).min(Duration::from_secs(5));
+        backoff = (backoff * 2).min(BACKOFF_MAX);
     }
 }
+
+/// First reconnect delay, and the delay after a session that was welcomed.
+pub const BACKOFF_MIN: Duration = Duration::from_millis(200);
+/// Longest reconnect delay.
+pub const BACKOFF_MAX: Duration = Duration::from_secs(5);
 
 /// The TLS client settings of a `wss://` connection: TLS 1.2 and 1.3 with ring, trusting
 /// the web roots and the certificates in `ca_file`.
@@ -448,6 +493,7 @@ async fn session(
                 match message {
                     Message::Welcome(w) => {
                         tracing::info!(robot = %cfg.robot_id, session = w.session_id, "robot connected");
+                        driver.welcomed += 1;
                         break 'welcome;
                     }
                     Message::Bye { reason, text } => {
@@ -458,15 +504,21 @@ async fn session(
             }
         }
     }
-    flush(&mut ws, &mut wire).await?;
+    tokio::time::timeout_at(deadline, flush(&mut ws, &mut wire))
+        .await
+        .map_err(|_| anyhow!("the server took nothing within {CONNECT_TIMEOUT:?}"))??;
+    let (sink, mut stream) = ws.split();
+    let mut out = Writer::spawn(sink);
     let mut step = control_interval(driver);
     let mut sched = Schedule::new(cfg.state_hz);
+    let mut heard = Instant::now();
     loop {
         let due = wire.deadline();
         tokio::select! {
             biased;
-            m = ws.next() => {
+            m = stream.next() => {
                 let now = Instant::now();
+                heard = now;
                 let mut item = m;
                 let mut taken = 0;
                 loop {
@@ -481,7 +533,7 @@ async fn session(
                     if taken >= 64 {
                         break;
                     }
-                    match ws.next().now_or_never() {
+                    match stream.next().now_or_never() {
                         Some(next) => item = next,
                         None => break,
                     }
@@ -489,7 +541,7 @@ async fn session(
                 let (batch, bye) = take_events(&mut wire);
                 driver.apply(batch, now);
                 // Acks for what arrived.
-                sched.sent_bytes += flush(&mut ws, &mut wire).await?;
+                sched.sent_bytes += out.queue(&mut wire)?;
                 if let Some((reason, text)) = bye {
                     tracing::info!(%reason, %text, "server said bye");
                     return Ok(());
@@ -497,19 +549,96 @@ async fn session(
             }
             _ = sleep_until_opt(due), if due.is_some() => {
                 wire.timeout();
-                sched.sent_bytes += flush(&mut ws, &mut wire).await?;
+                sched.sent_bytes += out.queue(&mut wire)?;
             }
             _ = step.tick() => {
-                sched.tick(Instant::now(), driver, &mut wire);
-                sched.sent_bytes += flush(&mut ws, &mut wire).await?;
+                let now = Instant::now();
+                if now.duration_since(heard) > WS_SILENCE {
+                    bail!("nothing from the server for {WS_SILENCE:?}: the link is lost");
+                }
+                sched.tick(now, driver, &mut wire);
+                sched.sent_bytes += out.queue(&mut wire)?;
             }
             _ = shutdown.changed() => {
                 send_bye(&mut wire);
-                let _ = flush(&mut ws, &mut wire).await;
-                let _ = ws.close(None).await;
+                let _ = out.queue(&mut wire);
+                out.close(Duration::from_secs(1)).await;
                 return Ok(());
             }
         }
+    }
+}
+
+/// A WebSocket's sending half in a task of its own, fed through a bounded queue, so that a
+/// socket backed up never blocks the control loop. The task ends with the writer.
+struct Writer {
+    tx: Option<tokio::sync::mpsc::Sender<WsMessage>>,
+    task: tokio::task::JoinHandle<()>,
+    dropped: u64,
+}
+
+impl Writer {
+    fn spawn<S>(mut sink: S) -> Writer
+    where
+        S: futures_util::Sink<WsMessage> + Unpin + Send + 'static,
+    {
+        let (tx, mut rx) = tokio::sync::mpsc::channel::<WsMessage>(WS_WRITE_QUEUE);
+        let task = tokio::spawn(async move {
+            while let Some(m) = rx.recv().await {
+                let close = matches!(m, WsMessage::Close(_));
+                if sink.send(m).await.is_err() || close {
+                    break;
+                }
+            }
+        });
+        Writer {
+            tx: Some(tx),
+            task,
+            dropped: 0,
+        }
+    }
+
+    /// Queues what the session has to send; returns the bytes queued. A full queue drops
+    /// the datagram (counted, as a network would); a writer that ended is an error.
+    fn queue(&mut self, wire: &mut Wire) -> Result<u64> {
+        let Some(tx) = &self.tx else {
+            bail!("the connection's writer has stopped");
+        };
+        let mut n = 0;
+        for b in wire.transmit() {
+            let len = b.len() as u64;
+            match tx.try_send(WsMessage::Binary(b.into())) {
+                Ok(()) => n += len,
+                Err(tokio::sync::mpsc::error::TrySendError::Full(_)) => {
+                    self.dropped += 1;
+                    if self.dropped.is_power_of_two() {
+                        tracing::warn!(
+                            dropped = self.dropped,
+                            "the uplink is backed up: datagrams dropped"
+                        );
+                    }
+                }
+                Err(tokio::sync::mpsc::error::TrySendError::Closed(_)) => {
+                    bail!("the connection's writer has stopped (the socket failed)");
+                }
+            }
+        }
+        Ok(n)
+    }
+
+    /// Sends a close after what is queued and waits up to `grace` for it to go.
+    async fn close(mut self, grace: Duration) {
+        if let Some(tx) = self.tx.take() {
+            let _ = tx.try_send(WsMessage::Close(None));
+        }
+        let _ = tokio::time::timeout(grace, &mut self.task).await;
+    }
+}
+
+impl Drop for Writer {
+    fn drop(&mut self) {
+        // A socket backed up for good would hold the task on its last send.
+        self.task.abort();
     }
 }
 
@@ -615,6 +744,7 @@ async fn udp_session(
     )
     .await
     .with_context(|| format!("cannot connect to {}", cfg.url))?;
+    driver.welcomed += 1;
     tracing::info!(
         robot = %cfg.robot_id,
         session = link.welcome.session_id,
@@ -700,7 +830,102 @@ where
 
 #[cfg(test)]
 mod tests {
-    use super::error_chain;
+    use super::*;
+
+    fn instr(op: Op) -> Message {
+        Message::Instruction(Instruction::simple(op))
+    }
+
+    fn move_up_5cm() -> Message {
+        Message::Instruction(Instruction::move_by(
+            farhand_protocol::message::Direction::Named(NamedDir::Up),
+            5.0,
+            farhand_protocol::message::Unit::Cm,
+        ))
+    }
+
+    fn run_for(d: &mut ArmDriver, now: &mut Instant, secs: f64) {
+        let period = Duration::from_secs_f64(d.arm.params().control_period());
+        for _ in 0..(secs / period.as_secs_f64()) as usize {
+            *now += period;
+            d.step(*now);
+        }
+    }
+
+    #[test]
+    fn a_batch_is_applied_in_order_so_nothing_before_a_stop_outlives_it() {
+        let mut now = Instant::now();
+        // A resume and a stop delivered together (the resume's datagram was lost): stopped.
+        let mut d = ArmDriver::new(Duration::from_millis(300));
+        d.apply(vec![instr(Op::Resume), instr(Op::Stop)], now);
+        assert!(d.arm.status().flags.estop);
+        // From a latched stop: resume, a move, and a stop again: latched, and still.
+        let start = d.arm.tcp_pose().translation.vector;
+        d.apply(vec![instr(Op::Resume), move_up_5cm(), instr(Op::Stop)], now);
+        run_for(&mut d, &mut now, 3.0);
+        assert!(d.arm.status().flags.estop);
+        let moved = (d.arm.tcp_pose().translation.vector - start).norm();
+        assert!(moved < 1e-6, "moved {moved} m after the stop");
+        // A pause last holds a move sent before it in the same batch, which resume finishes.
+        let mut d = ArmDriver::new(Duration::from_millis(300));
+        let start = d.arm.tcp_pose().translation.vector;
+        d.apply(vec![move_up_5cm(), instr(Op::Pause)], now);
+        run_for(&mut d, &mut now, 2.0);
+        assert!(d.arm.status().flags.paused);
+        assert!((d.arm.tcp_pose().translation.vector - start).norm() < 1e-6);
+        d.apply(vec![instr(Op::Resume)], now);
+        run_for(&mut d, &mut now, 3.0);
+        let up = d.arm.tcp_pose().translation.vector.z - start.z;
+        assert!((up - 0.05).abs() < 1e-3, "moved up {up} m");
+    }
+
+    #[test]
+    fn the_hands_gripper_is_sent_again_after_a_pause_refused_it() {
+        let mut now = Instant::now();
+        let mut d = ArmDriver::new(Duration::from_millis(300));
+        let target = |gripper: f32, t: u64| {
+            let tcp = SimArm::farhand_default().tcp_pose();
+            Message::MotionTarget(farhand_protocol::message::MotionTarget {
+                time_us: t,
+                pose: farhand_protocol::message::Pose {
+                    position: tcp.translation.vector.map(|v| v as f32).into(),
+                    orientation: tcp.rotation.coords.map(|v| v as f32).into(),
+                },
+                gripper,
+            })
+        };
+        d.apply(vec![instr(Op::Follow)], now);
+        d.apply(vec![target(1.0, 1)], now);
+        d.apply(vec![instr(Op::Pause)], now);
+        // The hand closes while paused: refused by the arm.
+        for k in 0..10 {
+            d.apply(vec![target(0.0, 2 + k)], now);
+            run_for(&mut d, &mut now, 0.05);
+        }
+        d.apply(vec![instr(Op::Resume)], now);
+        for k in 0..40 {
+            d.apply(vec![target(0.0, 20 + k)], now);
+            run_for(&mut d, &mut now, 0.05);
+        }
+        let opening = d.arm.status().gripper.opening;
+        assert!(opening < 1e-6, "gripper still open: {opening} m");
+    }
+
+    #[test]
+    fn a_lost_connection_pauses_a_move_under_way() {
+        let mut now = Instant::now();
+        let mut d = ArmDriver::new(Duration::from_millis(300));
+        let start = d.arm.tcp_pose().translation.vector;
+        d.apply(vec![move_up_5cm()], now);
+        run_for(&mut d, &mut now, 0.1);
+        d.disconnected();
+        let at = d.arm.tcp_pose().translation.vector;
+        run_for(&mut d, &mut now, 3.0);
+        let after = (d.arm.tcp_pose().translation.vector - at).norm();
+        assert!(after < 5e-3, "moved {after} m after the link was lost");
+        assert!(d.arm.status().flags.paused);
+        assert!((at - start).norm() < 0.05);
+    }
 
     #[test]
     fn an_error_chain_names_each_cause_once() {

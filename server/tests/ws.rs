@@ -1265,3 +1265,81 @@ async fn the_operators_of_a_robot_that_leaves_are_told_and_can_claim_it_again() 
     assert!(ctl.wait_for(2.0, claimed(true)).await.is_some());
     s.shutdown().await;
 }
+
+/// A robot's WebSocket whose path goes silent both ways (a half-open TCP connection: no
+/// reset, no bytes) is given up after `WS_SILENCE` rather than the kernel's TCP timeout of
+/// many minutes, while the server closed its end at its idle timeout.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_whose_websocket_goes_silent_gives_it_up() {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let s = common::start(common::config(false)).await;
+    let frozen = Arc::new(AtomicBool::new(false));
+    let relay = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let relay_addr = relay.local_addr().unwrap();
+    let upstream = s.addr;
+    let f = frozen.clone();
+    tokio::spawn(async move {
+        let (client, _) = relay.accept().await.unwrap();
+        let server = tokio::net::TcpStream::connect(upstream).await.unwrap();
+        let (cr, cw) = client.into_split();
+        let (sr, sw) = server.into_split();
+        // Copies until frozen; then holds both connections open and silent.
+        let pipe = |mut r: tokio::net::tcp::OwnedReadHalf,
+                    mut w: tokio::net::tcp::OwnedWriteHalf,
+                    f: Arc<AtomicBool>| async move {
+            let mut buf = vec![0u8; 4096];
+            loop {
+                let n = match r.read(&mut buf).await {
+                    Ok(0) | Err(_) => break,
+                    Ok(n) => n,
+                };
+                if f.load(Relaxed) {
+                    tokio::time::sleep(Duration::from_secs(60)).await;
+                    break;
+                }
+                if w.write_all(&buf[..n]).await.is_err() {
+                    break;
+                }
+            }
+            (r, w)
+        };
+        let a = tokio::spawn(pipe(cr, sw, f.clone()));
+        let b = tokio::spawn(pipe(sr, cw, f));
+        let _ = tokio::join!(a, b);
+    });
+    let (_stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let agent = tokio::spawn(farhand_server::agent::run(
+        farhand_server::agent::AgentConfig {
+            url: format!("ws://{relay_addr}/ws/robot"),
+            ca_file: None,
+            pinned_cert: None,
+            token: TOKEN.into(),
+            robot_id: "arm-quiet".into(),
+            deadman: Duration::from_millis(500),
+            state_hz: 30.0,
+            reconnect: false,
+            udp_seal: Default::default(),
+        },
+        stop_rx,
+    ));
+    s.wait_robot("arm-quiet").await;
+    frozen.store(true, Relaxed);
+    let t0 = tokio::time::Instant::now();
+    let ended = tokio::time::timeout(Duration::from_secs(20), agent)
+        .await
+        .expect("the agent still waits on a silent connection")
+        .unwrap();
+    let e = ended.expect_err("a silent link is an error");
+    assert!(
+        format!("{e:#}").contains("nothing from the server"),
+        "{e:#}"
+    );
+    let after = t0.elapsed();
+    assert!(
+        after >= farhand_server::agent::WS_SILENCE - Duration::from_secs(2),
+        "gave up after {after:?}"
+    );
+    s.shutdown().await;
+}
