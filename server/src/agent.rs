@@ -225,7 +225,17 @@ pub struct ArmDriver {
     gripper: Option<GripperCommand>,
     /// Sessions the server welcomed (the back-off starts over after one).
     pub welcomed: u64,
+    /// The motion targets' lateness (capture to arrival, less the quickest).
+    lateness: farhand_protocol::lateness::Lateness,
+    epoch: Instant,
+    /// Targets not followed for being later than [`MAX_TARGET_LATENESS`].
+    pub late_targets: u64,
 }
+
+/// A motion target arriving later than this beyond the stream's quickest is not followed
+/// (the server already holds hand frames late past its `max_hand_lateness_ms`, 2 s by
+/// default; this catches what waited on the robot's own leg).
+pub const MAX_TARGET_LATENESS: Duration = Duration::from_secs(3);
 
 impl ArmDriver {
     /// A driver of the default FH-6 arm.
@@ -237,6 +247,9 @@ impl ArmDriver {
             was_following: false,
             gripper: None,
             welcomed: 0,
+            lateness: farhand_protocol::lateness::Lateness::new(),
+            epoch: Instant::now(),
+            late_targets: 0,
         }
     }
 
@@ -275,6 +288,16 @@ impl ArmDriver {
 
     fn target(&mut self, t: &farhand_protocol::message::MotionTarget, now: Instant) {
         if !self.arm.status().flags.following {
+            return;
+        }
+        // How late against the quickest target of the stream (capture time on the
+        // operator's clock, arrival on this one): a stalled connection releases a backlog
+        // of old targets at once, which would replay the hand's path seconds late. Those
+        // are not followed (nor do they feed the dead-man, so the arm holds).
+        let arrival = now.duration_since(self.epoch).as_micros() as u64;
+        let late = Duration::from_micros(self.lateness.observe(t.time_us, arrival));
+        if late > MAX_TARGET_LATENESS {
+            self.late_targets += 1;
             return;
         }
         let pose = Pose::new(
@@ -909,6 +932,42 @@ mod tests {
         }
         let opening = d.arm.status().gripper.opening;
         assert!(opening < 1e-6, "gripper still open: {opening} m");
+    }
+
+    #[test]
+    fn targets_released_late_by_a_stalled_connection_are_not_followed() {
+        let t0 = Instant::now();
+        let mut d = ArmDriver::new(Duration::from_millis(300));
+        let tcp = d.arm.tcp_pose();
+        let target = |time_us: u64| {
+            Message::MotionTarget(farhand_protocol::message::MotionTarget {
+                time_us,
+                pose: farhand_protocol::message::Pose {
+                    position: tcp.translation.vector.map(|v| v as f32).into(),
+                    orientation: tcp.rotation.coords.map(|v| v as f32).into(),
+                },
+                gripper: 1.0,
+            })
+        };
+        d.apply(vec![instr(Op::Follow)], t0);
+        // A second of targets at 90 Hz arriving 20 ms after capture (operator clock 7 s ahead).
+        let capture = |k: u64| 7_000_000 + k * 11_111;
+        for k in 0..90 {
+            let at = t0 + Duration::from_micros(k * 11_111 + 20_000);
+            d.apply(vec![target(capture(k))], at);
+        }
+        assert_eq!(d.late_targets, 0);
+        // Then four seconds of targets held back and released together.
+        let released = t0 + Duration::from_micros(90 * 11_111 + 4_000_000 + 20_000);
+        let held: Vec<Message> = (90..450).map(|k| target(capture(k))).collect();
+        d.apply(held, released);
+        // Those more than 3 s late are not followed (about the first second's 90); the rest are.
+        assert!(
+            (80..=100).contains(&d.late_targets),
+            "{} late",
+            d.late_targets
+        );
+        assert_eq!(d.last_target, Some(released));
     }
 
     #[test]
