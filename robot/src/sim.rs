@@ -789,7 +789,9 @@ impl SimArm {
 
     /// The joint goal for this step from the plan.
     fn plan_goal(&mut self, dt: f64) -> Joints {
-        let scale = self.speed_scale;
+        // The plans' speed limits too come down no faster than the tool may brake (a
+        // lowered speed in mid-move or while following).
+        let scale = self.limit_scale;
         let (vl, vw) = (
             self.p.max_linear_speed * scale,
             self.p.max_angular_speed * scale,

@@ -823,3 +823,42 @@ fn an_arm_that_keeps_no_undo_moves_and_has_nothing_to_undo() {
     run_until_settled(&mut arm, 5.0);
     assert_eq!(arm.command(Command::Undo), Err(SimError::NothingToUndo));
 }
+
+#[test]
+fn slowing_down_while_following_keeps_to_the_acceleration_limit() {
+    let mut arm = SimArm::farhand_default();
+    let limit = arm.params().max_linear_acceleration;
+    arm.command(Command::SetSpeed(1.0)).unwrap();
+    let start = pos(&arm);
+    let q = arm.tcp_pose().rotation.coords;
+    let quat = [q.x, q.y, q.z, q.w];
+    arm.command(Command::Follow).unwrap();
+    // A hand moving 0.3 m/s along +y, targets at 90 Hz; the speed drops to 5 % after 0.5 s.
+    let (mut t, mut next, mut worst) = (0.0f64, 0.0f64, 0.0f64);
+    let mut prev = pos(&arm);
+    let mut v_prev: Option<Vector3<f64>> = None;
+    while t < 1.5 {
+        if t >= next {
+            let y = 0.3 * next.min(0.8);
+            arm.push_target(&Pose::new([start.x, start.y + y, start.z], quat))
+                .unwrap();
+            next += 1.0 / 90.0;
+        }
+        if (t - 0.5).abs() < DT / 2.0 {
+            arm.command(Command::SetSpeed(0.05)).unwrap();
+        }
+        arm.step(DT).unwrap();
+        t += DT;
+        let p = pos(&arm);
+        let v = (p - prev) / DT;
+        if let Some(vp) = v_prev {
+            worst = worst.max((v - vp).norm() / DT);
+        }
+        v_prev = Some(v);
+        prev = p;
+    }
+    assert!(
+        worst <= limit * 1.05,
+        "{worst} m/s^2 against a limit of {limit}"
+    );
+}

@@ -274,8 +274,18 @@ impl ArmDriver {
             Ok(cmds) => {
                 for c in cmds {
                     if matches!(c, Command::Follow) {
-                        // The stream gets one dead-man period to start.
+                        // The stream gets one dead-man period to start, and its lateness
+                        // is its own (another page's clock started elsewhere).
                         self.last_target = Some(now);
+                        self.lateness = farhand_protocol::lateness::Lateness::new();
+                    }
+                    if matches!(
+                        c,
+                        Command::Stop | Command::Reset | Command::Resume | Command::Follow
+                    ) {
+                        // The fingers may have stopped short of the hand's last command:
+                        // send the hand's gripper afresh.
+                        self.gripper = None;
                     }
                     if let Err(e) = self.arm.command(c) {
                         tracing::debug!(error = %e, "command refused");
@@ -343,6 +353,7 @@ impl ArmDriver {
             let _ = self.arm.command(Command::Pause);
         }
         self.gripper = None;
+        self.lateness = farhand_protocol::lateness::Lateness::new();
     }
 }
 
@@ -968,6 +979,69 @@ mod tests {
             d.late_targets
         );
         assert_eq!(d.last_target, Some(released));
+    }
+
+    fn hold_target(d: &ArmDriver, time_us: u64, gripper: f32) -> Message {
+        let tcp = d.arm.tcp_pose();
+        Message::MotionTarget(farhand_protocol::message::MotionTarget {
+            time_us,
+            pose: farhand_protocol::message::Pose {
+                position: tcp.translation.vector.map(|v| v as f32).into(),
+                orientation: tcp.rotation.coords.map(|v| v as f32).into(),
+            },
+            gripper,
+        })
+    }
+
+    #[test]
+    fn a_second_page_with_its_own_clock_is_followed() {
+        let t0 = Instant::now();
+        let mut d = ArmDriver::new(Duration::from_millis(300));
+        // Page A: capture times from its load, as the arm's clock sees them.
+        d.apply(vec![instr(Op::Follow)], t0);
+        for k in 0..90u64 {
+            let m = hold_target(&d, 10_000_000 + k * 11_111, 1.0);
+            d.apply(vec![m], t0 + Duration::from_micros(k * 11_111));
+        }
+        d.apply(vec![instr(Op::StopFollow)], t0 + Duration::from_secs(2));
+        // Page B, loaded 100 s later: its capture times are 100 s "behind", yet ahead of
+        // A's last, so they do not look like a clock stepped back.
+        let later = t0 + Duration::from_secs(200);
+        d.apply(vec![instr(Op::Follow)], later);
+        for k in 0..90u64 {
+            let m = hold_target(&d, 100_000_000 + k * 11_111, 1.0);
+            d.apply(vec![m], later + Duration::from_micros(k * 11_111));
+        }
+        assert_eq!(d.late_targets, 0);
+        assert_eq!(
+            d.last_target,
+            Some(later + Duration::from_micros(89 * 11_111))
+        );
+    }
+
+    #[test]
+    fn after_a_stop_the_hands_gripper_is_sent_afresh() {
+        let mut now = Instant::now();
+        let mut d = ArmDriver::new(Duration::from_millis(300));
+        d.apply(vec![instr(Op::Follow)], now);
+        let m = hold_target(&d, 1, 0.0);
+        d.apply(vec![m], now);
+        run_for(&mut d, &mut now, 0.1);
+        // Stopped while the fingers travel: they stand half-way.
+        d.apply(vec![instr(Op::Stop)], now);
+        let stood = d.arm.status().gripper.opening;
+        assert!(stood > 0.01, "{stood}");
+        d.apply(vec![instr(Op::Resume), instr(Op::Follow)], now);
+        for k in 0..40 {
+            let m = hold_target(&d, 10 + k, 0.0);
+            d.apply(vec![m], now);
+            run_for(&mut d, &mut now, 0.05);
+        }
+        let opening = d.arm.status().gripper.opening;
+        assert!(
+            opening < 1e-6,
+            "the hand still pinches, the gripper at {opening} m"
+        );
     }
 
     #[test]
