@@ -410,13 +410,15 @@ fn split_raw(text: &str) -> Vec<String> {
             continue;
         }
         if c == ',' && prev.is_ascii_digit() && next.is_ascii_digit() {
-            // "1,000": a comma before exactly three digits separates thousands (as speech
-            // recognisers write them); "2,5" is a decimal comma.
+            // "1,000": a comma before exactly three digits, after a number that does not
+            // start with 0, separates thousands (as speech recognisers write them); "2,5"
+            // and "0,125" are decimal commas.
             let digits = chars[i + 1..]
                 .iter()
                 .take_while(|d| d.is_ascii_digit())
                 .count();
-            if digits != 3 {
+            let thousands = digits == 3 && !cur.starts_with('0') && !cur.contains('.');
+            if !thousands {
                 cur.push('.');
             }
             continue;

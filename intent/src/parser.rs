@@ -256,9 +256,11 @@ impl IntentParser {
     /// Parses one utterance with an optional simultaneous pointing direction.
     ///
     /// Rejections come first (nothing heard, no known words, a question, out of domain, low
-    /// confidence, cut off, negated, missing or conflicting slots, beyond the limits) with one
-    /// exception: an utterance with a word of [`STOP_WORDS`] that the classifier is unsure of
-    /// becomes `stop` (with the classifier's probability of `stop` as its confidence).
+    /// confidence, cut off, negated or taken back, missing or conflicting slots, two
+    /// instructions in one, a repetition, beyond the limits) with one exception: an utterance
+    /// (not a question) with a word of [`STOP_WORDS`] becomes `stop` unless the classifier
+    /// surely reads it as stop, pause or stop following (with the classifier's probability
+    /// of `stop` as its confidence).
     pub fn parse(&self, text: &str, pointing: Option<[f32; 3]>) -> IntentResult {
         match self.analyse_text(text) {
             Outcome::Ready(r) => r,

@@ -303,31 +303,67 @@ pub fn analyse(text: &str) -> Analysis {
         deictic,
         ..Analysis::default()
     };
-    for t in &toks {
+    // Whether a slot (a quantity or a direction) came before token `k`: "avoid" before the
+    // command negates it ("avoid moving left"), after it states a purpose ("move up to
+    // avoid the table").
+    let mut slot_seen = false;
+    let mut keep_state = false;
+    for (k, t) in toks.iter().enumerate() {
+        if matches!(t, Tok::Quantity(_) | Tok::Dir(..)) {
+            slot_seen = true;
+        }
+        let next = toks.get(k + 1).and_then(|t| match t {
+            Tok::Word(w) => Some(w.as_str()),
+            _ => None,
+        });
         match t {
             Tok::Word(w) => {
                 if VAGUE.contains(&w.as_str()) {
                     a.vague = true;
                 }
-                if matches!(
-                    w.as_str(),
-                    "not" | "never" | "nt" | "avoid" | "avoiding" | "refrain"
-                ) {
+                let negation = match w.as_str() {
+                    "not" | "never" | "nt" => true,
+                    "avoid" | "avoiding" | "refrain" => !slot_seen,
+                    _ => false,
+                };
+                if negation {
                     a.negated = true;
                 }
-                if matches!(
-                    w.as_str(),
-                    "no" | "nope" | "cancel" | "scratch" | "kidding" | "nevermind" | "forget"
-                ) {
+                // "no problem", "no rush": politeness, not a no
+                let polite = w == "no"
+                    && matches!(
+                        next,
+                        Some("problem" | "rush" | "hurry" | "worries" | "worry")
+                    );
+                if !polite
+                    && matches!(
+                        w.as_str(),
+                        "no" | "nope" | "cancel" | "scratch" | "kidding" | "nevermind" | "forget"
+                    )
+                {
                     a.withdrawn = true;
                 }
-                if matches!(
-                    w.as_str(),
-                    "twice" | "thrice" | "repeatedly" | "forever" | "continuously" | "keep"
-                ) {
+                // "keep moving", "keep going": not "keep the gripper closed"
+                let keep_on = w == "keep"
+                    && matches!(
+                        next,
+                        Some("moving" | "going" | "rotating" | "turning" | "on" | "doing")
+                    );
+                if keep_on
+                    || matches!(
+                        w.as_str(),
+                        "twice" | "thrice" | "repeatedly" | "forever" | "continuously"
+                    )
+                {
                     a.repeated = true;
                 }
-                if matches!(w.as_str(), "open" | "close" | "grab" | "release" | "grip") {
+                // "keep the gripper closed" states how it stays, asks for no action
+                if w == "keep" && !keep_on {
+                    keep_state = true;
+                }
+                if !keep_state
+                    && matches!(w.as_str(), "open" | "close" | "grab" | "release" | "grip")
+                {
                     a.gripper_words = true;
                 }
                 a.features.push(w.clone());

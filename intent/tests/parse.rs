@@ -337,3 +337,24 @@ fn a_fraction_after_the_unit_counts_and_nothing_said_is_dropped() {
         assert!(!r.understood, "{text:?} was executed: {r:?}");
     }
 }
+
+#[test]
+fn politeness_purposes_and_decimal_commas_are_not_refusals() {
+    let p = p();
+    for (text, val, unit) in [
+        ("no problem, move left 5 cm", 5.0, Unit::Cm),
+        ("move left 5 cm, no rush", 5.0, Unit::Cm),
+        ("move up 5 cm to avoid the table", 5.0, Unit::Cm),
+        ("move left 5 cm, keep the gripper closed", 5.0, Unit::Cm),
+        ("move left 0,125 m", 0.125, Unit::M),
+        ("move up 1,5 cm", 1.5, Unit::Cm),
+    ] {
+        let r = p.parse(text, None);
+        assert!(r.understood, "{text:?}: {r:?}");
+        assert_eq!((r.val, r.unit), (Some(val), Some(unit)), "{text:?}");
+    }
+    // "0,200 mm" is 0.2 mm: too small, refused (not 200 mm).
+    let r = p.parse("move left 0,200 mm", None);
+    assert!(!r.understood, "{r:?}");
+    assert!(r.reason.unwrap_or_default().contains("too small"));
+}
