@@ -157,6 +157,7 @@ if (SR) {
     rec.continuous = true;
     rec.interimResults = true;
     rec.onresult = (ev) => {
+      if (pageError.startsWith('speech:')) pageError = '';
       for (let i = ev.resultIndex; i < ev.results.length; i++) {
         const r = ev.results[i];
         transcript(r[0].transcript, r.isFinal, 'speech', r[0].confidence || 0);

@@ -78,10 +78,13 @@ pub const HAND_MAX_STRIDE: u32 = 8;
 /// about twice a second, too seldom for the shape recogniser (it starts over after 0.2 s
 /// without), and a pinch moves the gripper that much later.
 pub const NARROW_JOINTS_EVERY: u32 = 4;
-/// A robot state older than this (microseconds) is no longer shown as the robot's status:
-/// its flags are cleared and the lamp goes dark (30 Hz states; a robot that left or a link
-/// that stalled).
+/// A robot state older than this (microseconds), or than three of the intervals the states
+/// came at (a robot sending 2 a second, thinned by the server to every 8th: 4 s), up to
+/// [`ROBOT_SILENT_MAX_US`], is no longer shown as the robot's status: its flags are cleared
+/// and the lamp goes dark (a robot that left or a link that stalled).
 pub const ROBOT_SILENT_US: u64 = 2_000_000;
+/// The longest a robot state is shown for, however slowly they come (microseconds).
+pub const ROBOT_SILENT_MAX_US: u64 = 15_000_000;
 /// Most bytes of a WebSocket close reason (RFC 6455: 125 bytes of payload less the code).
 pub const CLOSE_REASON_MAX: usize = 123;
 /// Desktop hand speed under the keyboard, metres per second.
@@ -256,8 +259,9 @@ pub struct App {
     arm: ArmModel,
     placement: Placement,
     robot: Option<RobotState>,
-    /// When the last robot state arrived (the tick's time).
+    /// When the last robot state arrived (the tick's time), and the interval before it.
     robot_at: Option<u64>,
+    robot_interval: u64,
     claim_refused: Option<String>,
     actual: VecDeque<Vec3>,
     commanded: VecDeque<(u64, Vec3)>,
@@ -323,6 +327,7 @@ impl App {
             placement,
             robot: None,
             robot_at: None,
+            robot_interval: 0,
             claim_refused: None,
             actual: VecDeque::new(),
             commanded: VecDeque::new(),
@@ -446,6 +451,9 @@ impl App {
                     self.actual.push_back(ee);
                 }
                 self.robot = Some(s);
+                if let (Some(prev), Some(now)) = (self.robot_at, self.last_tick) {
+                    self.robot_interval = now.saturating_sub(prev);
+                }
                 self.robot_at = self.last_tick;
             }
             Message::ClaimResult(r) => {
@@ -876,9 +884,13 @@ impl App {
     fn fresh_robot(&self) -> Option<&RobotState> {
         let now = self.last_tick?;
         let at = self.robot_at?;
+        let limit = self
+            .robot_interval
+            .saturating_mul(3)
+            .clamp(ROBOT_SILENT_US, ROBOT_SILENT_MAX_US);
         self.robot
             .as_ref()
-            .filter(|_| now.saturating_sub(at) <= ROBOT_SILENT_US)
+            .filter(|_| now.saturating_sub(at) <= limit)
     }
 
     fn rtt_ms(&self) -> Option<f32> {
@@ -1191,6 +1203,38 @@ mod tests {
         assert!(s.controller);
         assert_eq!(s.claim_refused, None);
         assert_eq!(s.error, None);
+    }
+
+    #[test]
+    fn slow_robot_states_are_not_taken_for_silence() {
+        // A robot sending 2 states a second, thinned by the server to every 8th: one every
+        // 4 s. Between two of them the robot is still shown.
+        let (mut app, mut srv) = ready();
+        let mut st = RobotState {
+            time_us: 1,
+            joints: vec![0.0; 6],
+            ee: Pose::default(),
+            gripper: 1.0,
+            flags: StatusFlags::default(),
+        };
+        st.flags.following = true;
+        for k in 0..3u64 {
+            let t = 10_000 + k * 4_000_000;
+            serve(
+                &mut app,
+                &mut srv,
+                t,
+                channel::STATE,
+                Message::RobotState(st.clone()),
+            );
+            app.tick(t);
+        }
+        let last = 10_000 + 8_000_000;
+        app.tick(last + 3_500_000);
+        assert!(!app.status().robot_silent);
+        assert_eq!(app.status().robot_flags, vec!["following"]);
+        app.tick(last + 12_500_000);
+        assert!(app.status().robot_silent);
     }
 
     #[test]

@@ -51,8 +51,33 @@ use farhand_protocol::{FrameError, Message, VERSION};
 pub const MAX_PENDING: usize = 64;
 /// A command waiting for the link longer than this (microseconds) is dropped, never sent:
 /// "move 10 cm left" typed while the link was down must not move the arm when it comes
-/// back a minute later. The page says how many were dropped.
+/// back a minute later. The page says how many were dropped. A stop or a pause is never
+/// dropped (sending one late is harmless; losing one is not).
 pub const PENDING_MAX_AGE_US: u64 = 10_000_000;
+
+/// Whether a queued message stops or pauses the robot: a stop or pause instruction, or a
+/// transcript with a stop word (the server's parser makes it a stop).
+fn stops(m: &Message) -> bool {
+    match m {
+        Message::Instruction(i) => matches!(
+            i.op,
+            farhand_protocol::message::Op::Stop | farhand_protocol::message::Op::Pause
+        ),
+        Message::SpeechText(t) => t.text.split(|c: char| !c.is_alphanumeric()).any(|w| {
+            [
+                "stop",
+                "halt",
+                "freeze",
+                "abort",
+                "emergency",
+                "estop",
+                "pause",
+            ]
+            .contains(&w.to_lowercase().as_str())
+        }),
+        _ => false,
+    }
+}
 /// First reconnect delay.
 pub const BACKOFF_MIN_US: u64 = 250_000;
 /// Longest reconnect delay.
@@ -598,7 +623,7 @@ impl Link {
         }
         let before = self.pending.len();
         self.pending
-            .retain(|(_, _, at)| now_us.saturating_sub(*at) <= PENDING_MAX_AGE_US);
+            .retain(|(_, m, at)| now_us.saturating_sub(*at) <= PENDING_MAX_AGE_US || stops(m));
         let expired = before - self.pending.len();
         if expired > 0 {
             self.events.push_back(LinkEvent::Expired(expired));
@@ -1059,6 +1084,7 @@ mod tests {
         connect(&mut link, 0, 7);
         link.on_close(100_000);
         link.send(150_000, channel::COMMAND, typed("move 10 cm left"));
+        link.send(150_000, channel::COMMAND, typed("Stop!"));
         let late = 150_000 + PENDING_MAX_AGE_US;
         link.send(
             late - 1_000_000,
@@ -1068,7 +1094,11 @@ mod tests {
         // The link comes back after the first waited longer than the limit.
         let mut srv = connect(&mut link, late + 1, 7);
         let got = srv.recv(late + 3_000, &mut link);
-        assert_eq!(messages(&got), vec![&typed("open the gripper")]);
+        // A stop is sent however long it waited.
+        assert_eq!(
+            messages(&got),
+            vec![&typed("Stop!"), &typed("open the gripper")]
+        );
         assert!(
             std::iter::from_fn(|| link.poll_event()).any(|e| e == LinkEvent::Expired(1)),
             "the page is told"
