@@ -771,6 +771,34 @@ fn the_fingers_stand_while_stopped_or_paused() {
     assert_eq!(arm.status().gripper.opening, 0.0);
 }
 
+/// The tool's largest acceleration over the steps it is shown, from its positions.
+struct AccelMeter {
+    prev: Vector3<f64>,
+    v_prev: Option<Vector3<f64>>,
+    worst: f64,
+}
+
+impl AccelMeter {
+    fn new(arm: &SimArm) -> Self {
+        AccelMeter {
+            prev: pos(arm),
+            v_prev: None,
+            worst: 0.0,
+        }
+    }
+
+    /// After one step of `DT`.
+    fn step(&mut self, arm: &SimArm) {
+        let p = pos(arm);
+        let v = (p - self.prev) / DT;
+        if let Some(vp) = self.v_prev {
+            self.worst = self.worst.max((v - vp).norm() / DT);
+        }
+        self.v_prev = Some(v);
+        self.prev = p;
+    }
+}
+
 #[test]
 fn slowing_down_in_mid_move_keeps_to_the_acceleration_limit() {
     for slower in [Command::Slower, Command::SetSpeed(0.05)] {
@@ -782,9 +810,7 @@ fn slowing_down_in_mid_move_keeps_to_the_acceleration_limit() {
         })
         .unwrap();
         let start = pos(&arm);
-        let mut prev = start;
-        let mut v_prev: Option<Vector3<f64>> = None;
-        let mut worst: f64 = 0.0;
+        let mut meter = AccelMeter::new(&arm);
         let mut steps = 0;
         while !arm.is_settled() {
             if steps == 50 {
@@ -792,15 +818,10 @@ fn slowing_down_in_mid_move_keeps_to_the_acceleration_limit() {
             }
             arm.step(DT).unwrap();
             steps += 1;
-            let p = pos(&arm);
-            let v = (p - prev) / DT;
-            if let Some(vp) = v_prev {
-                worst = worst.max((v - vp).norm() / DT);
-            }
-            v_prev = Some(v);
-            prev = p;
+            meter.step(&arm);
             assert!(steps < 5000, "not settled");
         }
+        let worst = meter.worst;
         assert!(
             worst <= limit * 1.05,
             "{slower:?}: {worst} m/s^2 against a limit of {limit}"
@@ -834,9 +855,8 @@ fn slowing_down_while_following_keeps_to_the_acceleration_limit() {
     let quat = [q.x, q.y, q.z, q.w];
     arm.command(Command::Follow).unwrap();
     // A hand moving 0.3 m/s along +y, targets at 90 Hz; the speed drops to 5 % after 0.5 s.
-    let (mut t, mut next, mut worst) = (0.0f64, 0.0f64, 0.0f64);
-    let mut prev = pos(&arm);
-    let mut v_prev: Option<Vector3<f64>> = None;
+    let (mut t, mut next) = (0.0f64, 0.0f64);
+    let mut meter = AccelMeter::new(&arm);
     while t < 1.5 {
         if t >= next {
             let y = 0.3 * next.min(0.8);
@@ -849,14 +869,9 @@ fn slowing_down_while_following_keeps_to_the_acceleration_limit() {
         }
         arm.step(DT).unwrap();
         t += DT;
-        let p = pos(&arm);
-        let v = (p - prev) / DT;
-        if let Some(vp) = v_prev {
-            worst = worst.max((v - vp).norm() / DT);
-        }
-        v_prev = Some(v);
-        prev = p;
+        meter.step(&arm);
     }
+    let worst = meter.worst;
     assert!(
         worst <= limit * 1.05,
         "{worst} m/s^2 against a limit of {limit}"

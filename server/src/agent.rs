@@ -886,6 +886,18 @@ mod tests {
         }
     }
 
+    fn hold_target(d: &ArmDriver, time_us: u64, gripper: f32) -> Message {
+        let tcp = d.arm.tcp_pose();
+        Message::MotionTarget(farhand_protocol::message::MotionTarget {
+            time_us,
+            pose: farhand_protocol::message::Pose {
+                position: tcp.translation.vector.map(|v| v as f32).into(),
+                orientation: tcp.rotation.coords.map(|v| v as f32).into(),
+            },
+            gripper,
+        })
+    }
+
     #[test]
     fn a_batch_is_applied_in_order_so_nothing_before_a_stop_outlives_it() {
         let mut now = Instant::now();
@@ -917,28 +929,17 @@ mod tests {
     fn the_hands_gripper_is_sent_again_after_a_pause_refused_it() {
         let mut now = Instant::now();
         let mut d = ArmDriver::new(Duration::from_millis(300));
-        let target = |gripper: f32, t: u64| {
-            let tcp = SimArm::farhand_default().tcp_pose();
-            Message::MotionTarget(farhand_protocol::message::MotionTarget {
-                time_us: t,
-                pose: farhand_protocol::message::Pose {
-                    position: tcp.translation.vector.map(|v| v as f32).into(),
-                    orientation: tcp.rotation.coords.map(|v| v as f32).into(),
-                },
-                gripper,
-            })
-        };
         d.apply(vec![instr(Op::Follow)], now);
-        d.apply(vec![target(1.0, 1)], now);
+        d.apply(vec![hold_target(&d, 1, 1.0)], now);
         d.apply(vec![instr(Op::Pause)], now);
         // The hand closes while paused: refused by the arm.
         for k in 0..10 {
-            d.apply(vec![target(0.0, 2 + k)], now);
+            d.apply(vec![hold_target(&d, 2 + k, 0.0)], now);
             run_for(&mut d, &mut now, 0.05);
         }
         d.apply(vec![instr(Op::Resume)], now);
         for k in 0..40 {
-            d.apply(vec![target(0.0, 20 + k)], now);
+            d.apply(vec![hold_target(&d, 20 + k, 0.0)], now);
             run_for(&mut d, &mut now, 0.05);
         }
         let opening = d.arm.status().gripper.opening;
@@ -949,28 +950,20 @@ mod tests {
     fn targets_released_late_by_a_stalled_connection_are_not_followed() {
         let t0 = Instant::now();
         let mut d = ArmDriver::new(Duration::from_millis(300));
-        let tcp = d.arm.tcp_pose();
-        let target = |time_us: u64| {
-            Message::MotionTarget(farhand_protocol::message::MotionTarget {
-                time_us,
-                pose: farhand_protocol::message::Pose {
-                    position: tcp.translation.vector.map(|v| v as f32).into(),
-                    orientation: tcp.rotation.coords.map(|v| v as f32).into(),
-                },
-                gripper: 1.0,
-            })
-        };
         d.apply(vec![instr(Op::Follow)], t0);
         // A second of targets at 90 Hz arriving 20 ms after capture (operator clock 7 s ahead).
         let capture = |k: u64| 7_000_000 + k * 11_111;
         for k in 0..90 {
             let at = t0 + Duration::from_micros(k * 11_111 + 20_000);
-            d.apply(vec![target(capture(k))], at);
+            let m = hold_target(&d, capture(k), 1.0);
+            d.apply(vec![m], at);
         }
         assert_eq!(d.late_targets, 0);
         // Then four seconds of targets held back and released together.
         let released = t0 + Duration::from_micros(90 * 11_111 + 4_000_000 + 20_000);
-        let held: Vec<Message> = (90..450).map(|k| target(capture(k))).collect();
+        let held: Vec<Message> = (90..450)
+            .map(|k| hold_target(&d, capture(k), 1.0))
+            .collect();
         d.apply(held, released);
         // Those more than 3 s late are not followed (about the first second's 90); the rest are.
         assert!(
@@ -979,18 +972,6 @@ mod tests {
             d.late_targets
         );
         assert_eq!(d.last_target, Some(released));
-    }
-
-    fn hold_target(d: &ArmDriver, time_us: u64, gripper: f32) -> Message {
-        let tcp = d.arm.tcp_pose();
-        Message::MotionTarget(farhand_protocol::message::MotionTarget {
-            time_us,
-            pose: farhand_protocol::message::Pose {
-                position: tcp.translation.vector.map(|v| v as f32).into(),
-                orientation: tcp.rotation.coords.map(|v| v as f32).into(),
-            },
-            gripper,
-        })
     }
 
     #[test]
