@@ -1334,6 +1334,11 @@ mod tests {
         }
     }
 
+    /// The `q` quantile of sorted `a` (nearest rank below).
+    fn pct(a: &[f64], q: f64) -> f64 {
+        a[((a.len() - 1) as f64 * q) as usize]
+    }
+
     /// [`through_a_slow_uplink`] as `run` says; also returns the client.
     fn through_a_link(run: &Run) -> (Vec<f64>, usize, App) {
         let &Run {
@@ -1443,7 +1448,6 @@ mod tests {
 
     #[test]
     fn hand_frames_are_thinned_when_the_uplink_queues_them() {
-        let pct = |a: &[f64], q: f64| a[((a.len() - 1) as f64 * q) as usize];
         let mut figures = Vec::new();
         for rate in [1e6, 100e3, 45e3] {
             let (plain, n_plain) = through_a_slow_uplink(false, rate, 30);
@@ -1478,7 +1482,6 @@ mod tests {
         // A desktop page (about 17 frames a second, joints and all, no viewer pose) behind
         // 16 kb/s: at every 8th frame the stream still needs about what the link carries,
         // so the queue only grows; with the joints on every 4th frame sent it drains.
-        let pct = |a: &[f64], q: f64| a[((a.len() - 1) as f64 * q) as usize];
         let desktop = |rate_bps, thin_joints| Run {
             hand_period_us: 59_000,
             viewer: false,
@@ -1525,7 +1528,6 @@ mod tests {
         // largest stride with the joints thinned, the headset pose on every frame sent still
         // kept the queue growing (measured: p50 5.2 s, p95 7.5 s in the last 30 s); sent only
         // with the frames that keep their joints, it drains.
-        let pct = |a: &[f64], q: f64| a[((a.len() - 1) as f64 * q) as usize];
         let (ages, n, app) = through_a_link(&Run::new(true, 24e3, 60));
         let st = app.status().link;
         eprintln!(
@@ -1550,7 +1552,6 @@ mod tests {
         // minimum RTT windows (15-30 s) once took that queue for the path's delay and probed
         // back to every frame into it (measured: p50 38 s in the last minute, stride 1 at 60
         // s); now it stays at the largest stride until the queue is gone.
-        let pct = |a: &[f64], q: f64| a[((a.len() - 1) as f64 * q) as usize];
         let (ages, n, app) = through_a_link(&Run::new(true, 16e3, 120));
         let st = app.status().link;
         eprintln!(
@@ -1606,7 +1607,6 @@ mod tests {
         // The bytes wait in the network and the kernel, never in `bufferedAmount` (as
         // measured in Chromium behind a narrow link): the RTT beyond the page's lateness
         // arms the pacer.
-        let pct = |a: &[f64], q: f64| a[((a.len() - 1) as f64 * q) as usize];
         let deep = |pacing| Run {
             kernel_buffer: usize::MAX,
             lag_reported: true,

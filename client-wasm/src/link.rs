@@ -56,7 +56,9 @@ pub const MAX_PENDING: usize = 64;
 pub const PENDING_MAX_AGE_US: u64 = 10_000_000;
 
 /// Whether a queued message stops or pauses the robot: a stop or pause instruction, or a
-/// transcript with a stop word (the server's parser makes it a stop).
+/// transcript with a stop word (the server's parser makes it a stop; the words are
+/// `farhand_intent::parser::STOP_WORDS` and "pause", written out here because the client
+/// does not build the parser into its wasm).
 fn stops(m: &Message) -> bool {
     match m {
         Message::Instruction(i) => matches!(

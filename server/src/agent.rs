@@ -381,12 +381,13 @@ pub async fn run(cfg: AgentConfig, mut shutdown: watch::Receiver<bool>) -> Resul
     let udp = cfg.url.starts_with("udp://");
     let mut driver = ArmDriver::new(cfg.deadman);
     let mut backoff = BACKOFF_MIN;
-    // The jitter's seed: the clock's nanoseconds and the process (never zero).
-    let mut jitter = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| u64::from(d.subsec_nanos()))
-        ^ (u64::from(std::process::id()) << 32)
-        | 1;
+    // The jitter's generator, seeded by the clock's nanoseconds and the process.
+    let mut jitter = farhand_protocol::netsim::Rng::new(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| u64::from(d.subsec_nanos()))
+            ^ (u64::from(std::process::id()) << 32),
+    );
     loop {
         if *shutdown.borrow() {
             return Ok(());
@@ -414,10 +415,7 @@ pub async fn run(cfg: AgentConfig, mut shutdown: watch::Receiver<bool>) -> Resul
             backoff = BACKOFF_MIN;
         }
         // Up to a quarter more, so that robots cut off together do not come back together.
-        jitter ^= jitter << 13;
-        jitter ^= jitter >> 7;
-        jitter ^= jitter << 17;
-        let spread = backoff.mul_f64((jitter % 1000) as f64 / 4000.0);
+        let spread = backoff.mul_f64(jitter.f64() / 4.0);
         // Keep the arm stepping (holding) while disconnected.
         let until = Instant::now() + backoff + spread;
         let period = Duration::from_secs_f64(driver.arm.params().control_period());

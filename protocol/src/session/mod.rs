@@ -620,7 +620,8 @@ struct FitRx {
     /// Held samples, with the time each arrived.
     buf: BTreeMap<u32, (Message, Time)>,
     hist: VecDeque<(u32, Message)>,
-    gap_since: Option<(u32, Time)>,
+    /// When the samples held behind the open gap started waiting (its deadline's start).
+    gap_since: Option<Time>,
     renack_at: Option<Time>,
     nacked: BTreeMap<u32, Time>,
     ack_dirty: bool,
@@ -987,7 +988,7 @@ impl Session {
                     rx.dirty
                         || rx.renack_at.is_some_and(|t| t <= now)
                         || match (cfg.long_gap, rx.gap_since) {
-                            (LongGap::Deadline { after_us }, Some((_, since))) => {
+                            (LongGap::Deadline { after_us }, Some(since)) => {
                                 since.plus(after_us) <= now
                             }
                             _ => false,
@@ -1026,7 +1027,7 @@ impl Session {
                     if let Some(s) = tx.pending_since {
                         at(s.plus(cfg.max_batch_delay_us));
                     }
-                    if let Some((_, since)) = rx.gap_since {
+                    if let Some(since) = rx.gap_since {
                         if let LongGap::Deadline { after_us } = cfg.long_gap {
                             at(since.plus(after_us));
                         }
@@ -1316,7 +1317,7 @@ impl Session {
                 rx.gap_since = None;
                 continue;
             }
-            rx.gap_since = Some((next, since));
+            rx.gap_since = Some(since);
             if n <= cfg.n0 {
                 // Short gap held only for parity: no NACK.
                 break;
