@@ -368,6 +368,13 @@ impl IntentParser {
                 "one instruction at a time: I heard the gripper and a motion",
             ));
         }
+        if a.foreign_object && matches!(op, Op::Open | Op::Close | Op::HalfOpen) {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "only the gripper opens and closes here",
+            ));
+        }
         let ok = |dir, val: Option<f64>, unit| IntentResult {
             understood: true,
             op: Some(op),

@@ -135,6 +135,52 @@ const VAGUE: &[&str] = &[
     "more", "further",
 ];
 
+/// What a gripper's "open"/"close" may have for its object after "the", "my", ...: the
+/// gripper's own names, and the words that qualify it ("the robot hand").
+const GRIPPER_NOUNS: &[&str] = &[
+    "gripper", "claw", "claws", "hand", "hands", "jaw", "jaws", "finger", "fingers", "grip",
+    "pincer", "pincers", "pincher", "pinchers", "tongs", "tool", "end", "effector", "robot",
+    "robots", "robotic", "arm", "arms",
+];
+
+/// Words after "open the" / "close that" that are not an object ("open that up", "close
+/// this gently", "open a little").
+const NOT_AN_OBJECT: &[&str] = &[
+    "up", "please", "now", "all", "fully", "wide", "halfway", "half", "again", "bit", "little",
+    "tad", "way", "more", "quickly", "slowly", "gently", "right", "for",
+];
+
+/// Determiners that put an object after "open" or "close".
+const DETERMINERS: &[&str] = &[
+    "the", "a", "an", "that", "this", "those", "these", "my", "your", "its", "his", "her", "our",
+    "their",
+];
+
+/// Whether "open"/"close"/"shut" at `i` has an object that is not the gripper ("open the
+/// door", "close the window", "open a new tab"): within three words of the determiner no
+/// gripper noun.
+fn foreign_object(words: &[String], i: usize) -> bool {
+    let mut j = i + 1;
+    if words.get(j).is_some_and(|w| w == "up") {
+        j += 1;
+    }
+    if !words
+        .get(j)
+        .is_some_and(|w| DETERMINERS.contains(&w.as_str()))
+    {
+        return false;
+    }
+    let Some(head) = words.get(j + 1) else {
+        return false;
+    };
+    if NOT_AN_OBJECT.contains(&head.as_str()) || !head.chars().all(|c| c.is_ascii_alphabetic()) {
+        return false;
+    }
+    !words[j + 1..words.len().min(j + 4)]
+        .iter()
+        .any(|w| GRIPPER_NOUNS.contains(&w.as_str()))
+}
+
 /// One token after slot tagging.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) enum Tok {
@@ -183,6 +229,9 @@ pub struct Analysis {
     /// The sentence names a gripper action ("open", "close", "grab", "release", "grip"):
     /// with a move or a rotation, two instructions in one ("move the gripper left" is one).
     pub gripper_words: bool,
+    /// "Open" or "close" has an object that is not the gripper ("open the door", "close the
+    /// window"): nothing for the robot.
+    pub foreign_object: bool,
     /// The sentence ends where a sentence cannot end ("move it to the").
     pub incomplete: bool,
 }
@@ -402,6 +451,10 @@ pub fn analyse(text: &str) -> Analysis {
             first,
             "do" | "can" | "could" | "would" | "will" | "shall" | "should" | "may" | "might"
         ) && matches!(second, "i" | "we" | "you" | "they" | "it" | "he" | "she"));
+    a.foreign_object = words
+        .iter()
+        .enumerate()
+        .any(|(i, w)| matches!(w.as_str(), "open" | "close" | "shut") && foreign_object(&words, i));
     a.incomplete = words.last().is_some_and(|w| DANGLING.contains(&w.as_str()))
         && !matches!(toks.last(), Some(Tok::Deictic));
     a.words = words;
@@ -580,6 +633,36 @@ mod tests {
         assert_eq!(d.features.join(" "), "move <num> <len> <deictic>");
         assert_eq!(analyse("go over there").deictic, Some(1));
         assert_eq!(analyse("all right move left").dirs, vec![NamedDir::Left]);
+    }
+
+    #[test]
+    fn an_object_other_than_the_gripper_is_foreign() {
+        for s in [
+            "open the fridge",
+            "close the window please",
+            "open up the door",
+            "shut the door",
+            "open a new tab",
+            "close my email",
+        ] {
+            assert!(analyse(s).foreign_object, "{s}");
+        }
+        for s in [
+            "open the gripper",
+            "close the claw on it",
+            "open your hand",
+            "open the robot's hand",
+            "close the gripper around the cup",
+            "open that up",
+            "open it",
+            "close on the block",
+            "open a little",
+            "open the gripper half way",
+            "close the end effector",
+            "close",
+        ] {
+            assert!(!analyse(s).foreign_object, "{s}");
+        }
     }
 
     #[test]

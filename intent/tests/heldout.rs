@@ -54,7 +54,8 @@ fn embedded_model_is_valid_and_trained_on_the_committed_corpus() {
 fn second_split_meets_the_goals() {
     // data/heldout_blind.jsonl was written after the first split and first evaluated untouched
     // (98.65 % exact, 94.74 % OOD rejected); two general fixes followed ("X's closed" read as
-    // "X is closed", the hedge "or so"). "open the fridge" is still read as `open`.
+    // "X is closed", the hedge "or so"), then a third: "open"/"close" with an object that is
+    // not the gripper ("open the fridge") is refused.
     let p = IntentParser::default();
     let r = eval_jsonl(&p, include_str!("../data/heldout_blind.jsonl")).unwrap();
     assert!(r.lines >= 120);
