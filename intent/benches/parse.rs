@@ -10,6 +10,7 @@ const UTTERANCES: &[&str] = &[
     "what's the weather like today",
     "move 5 cm in this direction",
     "open the gripper halfway",
+    "okay so close the gripper and then go home and then calibrate it",
 ];
 
 fn bench(c: &mut Criterion) {

@@ -35,8 +35,10 @@
 //! Data and model: `data/train.jsonl` is [`corpus::generate`] with default parameters (templates
 //! plus `data/handwritten.tsv`); `models/intent.json` is [`train`] on it with default parameters
 //! (`cargo run --release -p farhand-intent --example train` rewrites both, bit for bit);
-//! [`IntentParser::default`] embeds that model at compile time. `data/heldout.jsonl` and
-//! `data/heldout_blind.jsonl` are evaluation splits written separately from the templates.
+//! [`IntentParser::default`] embeds that model at compile time. `data/heldout.jsonl`,
+//! `data/heldout_blind.jsonl`, `data/heldout_blind2.jsonl` and `data/heldout_blind3.jsonl` are
+//! evaluation splits written separately from the templates (the last two by sessions that saw
+//! neither the parser nor its data; `tests/heldout.rs` records their first scores).
 
 #![warn(missing_docs)]
 

@@ -152,6 +152,18 @@ const PHRASES: &[(&[&str], &[&str])] = &[
     (&["in", "front"], &["forward"]),
     (&["towards", "the", "front"], &["forward"]),
     (&["to", "the", "back"], &["back"]),
+    (&["closer", "to", "the", "ground"], &["down"]),
+    (&["closer", "to", "the", "floor"], &["down"]),
+    (&["closer", "to", "the", "table"], &["down"]),
+    (&["nearer", "the", "ground"], &["down"]),
+    (&["nearer", "the", "floor"], &["down"]),
+    (&["toward", "the", "ground"], &["down"]),
+    (&["towards", "the", "ground"], &["down"]),
+    (&["toward", "the", "floor"], &["down"]),
+    (&["towards", "the", "floor"], &["down"]),
+    (&["closer", "to", "the", "ceiling"], &["up"]),
+    (&["toward", "the", "ceiling"], &["up"]),
+    (&["towards", "the", "ceiling"], &["up"]),
     (&["towards", "the", "back"], &["back"]),
 ];
 
@@ -231,6 +243,7 @@ const WORDS: &[(&str, &str)] = &[
     ("cloze", "close"),
     ("clothes", "close"),
     ("closed", "close"),
+    ("cease", "stop"),
     ("griper", "gripper"),
     ("grippers", "gripper"),
     ("grabber", "gripper"),
@@ -310,6 +323,62 @@ const CONTRACTIONS: &[(&str, &str)] = &[
     ("wanna", "want to"),
     ("gotta", "got to"),
     ("lemme", "let me"),
+];
+
+/// Words after which a leading "right" is a discourse marker ("right, carry on").
+const DISCOURSE_RIGHT_BEFORE: &[&str] = &[
+    "then",
+    "so",
+    "now",
+    "ok",
+    "okay",
+    "lets",
+    "let",
+    "carry",
+    "continue",
+    "keep",
+    "go",
+    "move",
+    "turn",
+    "rotate",
+    "twist",
+    "spin",
+    "open",
+    "close",
+    "shut",
+    "grab",
+    "release",
+    "bring",
+    "put",
+    "push",
+    "pull",
+    "shift",
+    "slide",
+    "nudge",
+    "lift",
+    "raise",
+    "lower",
+    "drop",
+    "stop",
+    "pause",
+    "wait",
+    "hold",
+    "follow",
+    "track",
+    "resume",
+    "home",
+    "undo",
+    "calibrate",
+    "slow",
+    "speed",
+    "please",
+    "could",
+    "can",
+    "would",
+    "i",
+    "we",
+    "you",
+    "next",
 ];
 
 /// Words after which "X's" reads "X is" rather than a possessive.
@@ -565,6 +634,18 @@ pub fn normalize(text: &str) -> Vec<String> {
             }
         }
     }
+    // 6. a leading "right" before a command or a discourse word is "all right", no
+    //    direction ("right, carry on", "right then, go home"; "right 5 cm" keeps it)
+    if words.len() >= 2
+        && words[0] == "right"
+        && DISCOURSE_RIGHT_BEFORE.contains(&words[1].as_str())
+    {
+        words.remove(0);
+    }
+    // 7. "inch is" ending an utterance is the recogniser's "inches" ("move right 2 inch is")
+    if words.len() >= 2 && words[words.len() - 2] == "inch" && words[words.len() - 1] == "is" {
+        words.pop();
+    }
     words.truncate(MAX_TOKENS);
     words
 }
@@ -633,6 +714,10 @@ mod tests {
         assert_eq!(n("what's that"), "what is that");
         assert_eq!(n("the gripper's closed"), "the gripper is close");
         assert_eq!(n("the gripper's jaws"), "the gripper jaws");
+        assert_eq!(n("right, carry on"), "carry on");
+        assert_eq!(n("right 5 cm"), "right 5 cm");
+        assert_eq!(n("move right 2 inch is"), "move right 2 inch");
+        assert_eq!(n("a centimetre closer to the ground"), "a centimeter down");
         assert_eq!(n("up four centimetres or so"), "up four centimeter");
     }
 

@@ -164,17 +164,31 @@ fn idiom(t: &[String], i: usize) -> Option<(f64, usize)> {
         "half" => Some(0.5),
         "quarter" => Some(0.25),
         "third" => Some(1.0 / 3.0),
+        "fifth" => Some(0.2),
+        "sixth" => Some(1.0 / 6.0),
+        "eighth" => Some(0.125),
+        "tenth" => Some(0.1),
         _ => None,
     };
-    // "a quarter of a", "three quarters of an"
-    if art(w0) && w1 == "quarter" && w2 == "of" && art(w3) {
-        return Some((0.25, 4));
+    let three_quarters = w0 == "three" && matches!(w1, "quarters" | "quarter");
+    // "a quarter of a", "an eighth of a", "a tenth of a", "three quarters of an"
+    if art(w0)
+        && w1 != "half"
+        && let Some(f) = frac(w1)
+        && w2 == "of"
+        && art(w3)
+    {
+        return Some((f, 4));
     }
-    if w0 == "three" && w1 == "quarters" && w2 == "of" && art(w3) {
+    if three_quarters && w2 == "of" && art(w3) {
         return Some((0.75, 4));
     }
-    if w0 == "quarter" && w1 == "of" && art(w2) {
-        return Some((0.25, 3));
+    if w0 != "half"
+        && let Some(f) = frac(w0)
+        && w1 == "of"
+        && art(w2)
+    {
+        return Some((f, 3));
     }
     if w0 == "half" && w1 == "of" && art(w2) {
         return Some((0.5, 3));
@@ -187,7 +201,7 @@ fn idiom(t: &[String], i: usize) -> Option<(f64, usize)> {
     {
         return Some((f, 2));
     }
-    if w0 == "three" && w1 == "quarters" {
+    if three_quarters {
         return Some((0.75, 2));
     }
     if let Some(f) = frac(w0) {
@@ -324,6 +338,9 @@ mod tests {
         assert_eq!(p("a couple cm"), Some((2.0, 2)));
         assert_eq!(p("a dozen mm"), Some((12.0, 2)));
         assert_eq!(p("quarter turn"), Some((0.25, 1)));
+        assert_eq!(p("an eighth of a turn"), Some((0.125, 4)));
+        assert_eq!(p("a tenth of a meter"), Some((0.1, 4)));
+        assert_eq!(p("three quarter turn"), Some((0.75, 2)));
     }
 
     #[test]

@@ -5,6 +5,9 @@
 //!  text ─> slots::analyse ─> nothing heard / too few known words / question ───────> rejected
 //!                │           classify: ood, or confidence < min_confidence ─────────> rejected
 //!                │           cut-off or negated sentence (unless stop/pause) ───────> rejected
+//!                │           taken back, repeated, two ops in its clauses ("close the
+//!                │           gripper and go home"), "open the door", follow without
+//!                │           follow words, carry on with a direction ──────────────> rejected
 //!                ▼
 //!           op slots:  move   = one distance (limits) + one direction | deictic ─> NeedsPoint
 //!                      rotate = one angle (limits) + cw/ccw (left = ccw, right = cw)
@@ -25,6 +28,32 @@ use crate::slots::{Analysis, Limits, analyse, fmt_val};
 
 /// Words that stop the robot even when the classifier is unsure (see [`IntentParser::parse`]).
 pub const STOP_WORDS: &[&str] = &["stop", "halt", "freeze", "abort", "emergency", "estop"];
+
+/// Words of which a follow instruction needs one ("follow", "track", "copy", "mirror", "come
+/// with me", "do what my hand does").
+const FOLLOW_CUES: &[&str] = &[
+    "follow",
+    "following",
+    "track",
+    "tracking",
+    "copy",
+    "copying",
+    "mirror",
+    "mirroring",
+    "mimic",
+    "mimicking",
+    "imitate",
+    "imitating",
+    "shadow",
+    "shadowing",
+    "trace",
+    "tracing",
+    "stick",
+    "along",
+    "goes",
+    "does",
+    "with",
+];
 
 /// The reason given when a deictic command gets no pointing gesture.
 pub const WHICH_DIRECTION: &str = "which direction? point while you speak";
@@ -268,6 +297,32 @@ impl IntentParser {
         }
     }
 
+    /// Two different ops in the clauses of one utterance ("close the gripper and go home",
+    /// "slow down, then follow my hand"): each clause between "and", "then", "also" and
+    /// "plus" is classified on its own, and two that are each surely an op, different ones,
+    /// make two instructions in one. Quantities are single tokens by now, so "two and a half
+    /// centimetres" is one clause.
+    fn clause_ops(&self, features: &[String]) -> Option<(Op, Op)> {
+        let mut ops: Vec<Op> = Vec::new();
+        for clause in features.split(|f| matches!(f.as_str(), "and" | "then" | "also" | "plus")) {
+            if clause.is_empty() {
+                continue;
+            }
+            let c = self.model.classify(clause);
+            if let Some(op) = c.op
+                && c.known_ngrams > 0
+                && c.probability >= self.params.min_confidence
+                && !ops.contains(&op)
+            {
+                ops.push(op);
+            }
+        }
+        match ops.as_slice() {
+            [first, second, ..] => Some((*first, *second)),
+            _ => None,
+        }
+    }
+
     fn decide(&self, a: &Analysis) -> Outcome {
         use Outcome::Ready;
         if a.words.is_empty() {
@@ -368,6 +423,38 @@ impl IntentParser {
                 "one instruction at a time: I heard the gripper and a motion",
             ));
         }
+        if !matches!(op, Op::Stop | Op::Pause | Op::StopFollow)
+            && let Some((first, second)) = self.clause_ops(&a.features)
+        {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                format!("one instruction at a time: I heard {first} and {second}"),
+            ));
+        }
+        // "keep going left", "go left": a move without a distance, not carrying on ("go
+        // ahead", "back to work" are)
+        let sideways = a.dirs.iter().any(|d| {
+            matches!(
+                d,
+                NamedDir::Left | NamedDir::Right | NamedDir::Up | NamedDir::Down
+            )
+        });
+        if op == Op::Resume && (sideways || !a.rots.is_empty() || !a.quantities.is_empty()) {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "carry on takes no direction: to move, say how far",
+            ));
+        }
+        // following the hand needs words that say so ("my hand is getting tired" does not)
+        if op == Op::Follow && !a.words.iter().any(|w| FOLLOW_CUES.contains(&w.as_str())) {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "to follow your hand, say \"follow my hand\"",
+            ));
+        }
         if a.foreign_object && matches!(op, Op::Open | Op::Close | Op::HalfOpen) {
             return Ready(IntentResult::rejected(
                 Some(op),
@@ -389,6 +476,8 @@ impl IntentParser {
             Op::Move => {
                 let q = match a.quantities.as_slice() {
                     [q] => *q,
+                    // a repair that says the same again ("five mil, five millimetres")
+                    [q, rest @ ..] if rest.iter().all(|r| r == q) => *q,
                     [] if !a.bare_numbers.is_empty() => {
                         return no(format!(
                             "{} what? say mm, cm, m or inches",

@@ -67,7 +67,7 @@ fn dir_of(w: &str) -> Option<(NamedDir, bool)> {
         "forward" | "forth" | "front" => (NamedDir::Forward, false),
         "advance" => (NamedDir::Forward, true),
         "back" | "rear" => (NamedDir::Back, false),
-        "retract" | "withdraw" => (NamedDir::Back, true),
+        "retract" | "withdraw" | "retreat" => (NamedDir::Back, true),
         _ => return None,
     })
 }
@@ -223,8 +223,9 @@ pub struct Analysis {
     /// or take back (stop, pause, stop following, undo: "no more following", "cancel the
     /// last move") survive it.
     pub withdrawn: bool,
-    /// The sentence asks for a repetition the instruction cannot carry ("twice",
-    /// "repeatedly", "forever", "keep moving").
+    /// The sentence asks for a repetition or a condition the instruction cannot carry
+    /// ("twice", "repeatedly", "forever", "keep moving", "keep nudging it", "over and over",
+    /// "every second", "until it touches").
     pub repeated: bool,
     /// The sentence names a gripper action ("open", "close", "grab", "release", "grip"):
     /// with a move or a rotation, two instructions in one ("move the gripper left" is one).
@@ -249,6 +250,14 @@ fn and_a_fraction(rest: &[String]) -> (f64, usize) {
         Some("third") => (1.0 / 3.0, 3),
         _ => (0.0, 0),
     }
+}
+
+/// The words among the `n` tokens after token `k` (slot tokens are skipped).
+fn words_after(toks: &[Tok], k: usize, n: usize) -> impl Iterator<Item = &str> {
+    toks.iter().skip(k + 1).take(n).filter_map(|t| match t {
+        Tok::Word(w) => Some(w.as_str()),
+        _ => None,
+    })
 }
 
 /// Tags normalised words into slot tokens. Also returns the word index of each token.
@@ -302,8 +311,22 @@ fn tag(words: &[String]) -> (Vec<Tok>, Option<usize>) {
             }
             // fraction idioms without a unit stay words ("half open")
             let first = words[i].as_str();
-            let idiomatic = matches!(first, "half" | "quarter" | "a" | "an" | "couple" | "third")
-                || (first == "three" && words.get(i + 1).is_some_and(|w| w == "quarters"));
+            let idiomatic = matches!(
+                first,
+                "half"
+                    | "quarter"
+                    | "a"
+                    | "an"
+                    | "couple"
+                    | "third"
+                    | "fifth"
+                    | "sixth"
+                    | "eighth"
+                    | "tenth"
+            ) || (first == "three"
+                && words
+                    .get(i + 1)
+                    .is_some_and(|w| w == "quarters" || w == "quarter"));
             if !idiomatic {
                 toks.push(Tok::Number(v));
                 i += n;
@@ -324,7 +347,9 @@ fn tag(words: &[String]) -> (Vec<Tok>, Option<usize>) {
             i += 1;
             continue;
         }
-        if let Some((d, verb)) = dir_of(w) {
+        // "where you left off" is no direction
+        let left_off = w == "left" && words.get(i + 1).is_some_and(|n| n == "off");
+        if let Some((d, verb)) = dir_of(w).filter(|_| !left_off) {
             let prev = if i > 0 { words[i - 1].as_str() } else { "" };
             let phrasal = matches!(d, NamedDir::Up | NamedDir::Down) && PHRASAL.contains(&prev);
             // "lower the speed": a verb form followed by speed words is not a direction
@@ -392,16 +417,36 @@ pub fn analyse(text: &str) -> Analysis {
                 {
                     a.withdrawn = true;
                 }
-                // "keep moving", "keep going": not "keep the gripper closed"
+                // "keep moving", "keep nudging it": not "keep the gripper closed"
                 let keep_on = w == "keep"
-                    && matches!(
-                        next,
-                        Some("moving" | "going" | "rotating" | "turning" | "on" | "doing")
-                    );
+                    && next.is_some_and(|n| n == "on" || (n.len() > 4 && n.ends_with("ing")));
+                // "every second", "every 2 seconds", "each time"
+                let every = matches!(w.as_str(), "every" | "each")
+                    && words_after(&toks, k, 2).any(|n| {
+                        matches!(
+                            n,
+                            "second" | "seconds" | "minute" | "minutes" | "time" | "times"
+                        )
+                    });
+                // "over and over", "again and again"
+                let over_again = matches!(w.as_str(), "over" | "again")
+                    && next == Some("and")
+                    && words_after(&toks, k, 2).nth(1) == Some(w.as_str());
                 if keep_on
+                    || every
+                    || over_again
                     || matches!(
                         w.as_str(),
-                        "twice" | "thrice" | "repeatedly" | "forever" | "continuously"
+                        "twice"
+                            | "thrice"
+                            | "repeatedly"
+                            | "forever"
+                            | "continuously"
+                            | "constantly"
+                            | "nonstop"
+                            | "endlessly"
+                            | "indefinitely"
+                            | "until"
                     )
                 {
                     a.repeated = true;
@@ -596,6 +641,9 @@ mod tests {
         assert_eq!(q("one foot"), vec![(12.0, Unit::In)]);
         assert_eq!(q("half a foot"), vec![(6.0, Unit::In)]);
         assert_eq!(q("a quarter turn"), vec![(90.0, Unit::Deg)]);
+        assert_eq!(q("an eighth of a turn"), vec![(45.0, Unit::Deg)]);
+        assert_eq!(q("three quarter turn"), vec![(270.0, Unit::Deg)]);
+        assert_eq!(q("up by a tenth of a meter"), vec![(0.1, Unit::M)]);
         assert_eq!(q("half a turn"), vec![(180.0, Unit::Deg)]);
         let r = q("1.5 radians");
         assert!((r[0].0 - 85.943669).abs() < 1e-5 && r[0].1 == Unit::Deg);

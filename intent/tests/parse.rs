@@ -358,3 +358,87 @@ fn politeness_purposes_and_decimal_commas_are_not_refusals() {
     assert!(!r.understood, "{r:?}");
     assert!(r.reason.unwrap_or_default().contains("too small"));
 }
+
+#[test]
+fn two_instructions_repetitions_and_foreign_objects_are_refused() {
+    let p = p();
+    for text in [
+        // two ops in one utterance
+        "close the gripper and go home",
+        "slow down and follow my hand",
+        "open the gripper and then close it",
+        "go home then calibrate",
+        // a repetition or a condition the instruction cannot carry
+        "move right 1 cm over and over",
+        "keep nudging it forward 2 mm every second",
+        "move up 2 cm every 5 seconds",
+        "move left 3 cm until it touches the box",
+        // carrying on with a direction is a move without a distance
+        "go left um",
+        "keep going left",
+        "keep rotating clockwise",
+        // not the gripper, not the hand to follow
+        "open the fridge",
+        "close the window",
+        "my hand is getting tired",
+    ] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?} was executed: {r:?}");
+    }
+    // one instruction, whatever the "and"
+    for (text, op) in [
+        ("move it two and a half centimetres left", Op::Move),
+        ("right, carry on", Op::Resume),
+        ("okay continue where you left off", Op::Resume),
+        ("come with me", Op::Follow),
+        ("do what my hand does", Op::Follow),
+        ("cease following my hand", Op::StopFollow),
+        ("stop and go home", Op::Stop),
+    ] {
+        let r = p.parse(text, None);
+        assert!(r.understood && r.op == Some(op), "{text:?}: {r:?}");
+    }
+}
+
+#[test]
+fn fractions_repairs_and_indirect_requests_are_read() {
+    let p = p();
+    for (text, dir, val, unit) in [
+        ("up by a tenth of a metre", NamedDir::Up, 0.1, Unit::M),
+        (
+            "an eighth of a turn clockwise",
+            NamedDir::Cw,
+            45.0,
+            Unit::Deg,
+        ),
+        (
+            "let's go down like five mil, five millimetres",
+            NamedDir::Down,
+            5.0,
+            Unit::Mm,
+        ),
+        ("retreat three inches", NamedDir::Back, 3.0, Unit::In),
+        (
+            "bring it a centimetre closer to the ground",
+            NamedDir::Down,
+            1.0,
+            Unit::Cm,
+        ),
+        ("move right 2 inch is", NamedDir::Right, 2.0, Unit::In),
+        (
+            "I need it rotated 35 degrees counterclockwise",
+            NamedDir::Ccw,
+            35.0,
+            Unit::Deg,
+        ),
+    ] {
+        let r = p.parse(text, None);
+        assert!(r.understood, "{text:?}: {r:?}");
+        assert_eq!(r.dir, Some(Direction::Named(dir)), "{text:?}");
+        assert_eq!(r.val, Some(val as f32), "{text:?}");
+        assert_eq!(r.unit, Some(unit), "{text:?}");
+    }
+    // three quarters of a turn is beyond the limit, not a quarter turn
+    let r = p.parse("three quarter turn clockwise", None);
+    assert!(!r.understood && r.op == Some(Op::Rotate), "{r:?}");
+}
