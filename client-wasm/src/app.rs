@@ -70,8 +70,14 @@ pub const RTT_QUEUE_NARROW_US: u64 = 250_000;
 /// (microseconds).
 pub const PAGE_LAG_WINDOW_US: u64 = 3_000_000;
 /// On an uplink that queues them, hand frames go at least every this many (7.5 Hz: one
-/// hand's frames and the viewer pose then need about 25 kb/s with TCP/IP framing).
+/// hand's frames and the viewer pose then need about 25 kb/s with TCP/IP framing), unless
+/// the queue still grows there (see [`HAND_OVERLOAD`]).
 pub const HAND_MAX_STRIDE: u32 = 8;
+/// An uplink too slow even for every [`HAND_MAX_STRIDE`]-th frame with the joints thinned
+/// (an immersive session behind 12 kb/s) gets every 16th or 32nd frame (about 4 or 2 a
+/// second at 60 Hz) while its queue grows, rather than a queue that grows by the second:
+/// the arm then moves between poses a quarter to half a second apart.
+pub const HAND_OVERLOAD: u32 = 4;
 /// At [`HAND_MAX_STRIDE`], when even every 8th frame is more than the uplink carries, only
 /// every this many of the frames sent carry the 25 joints (200 bytes a frame with them, 50
 /// without): the arm follows the palm, which every frame carries. Gestures then see joints
@@ -221,8 +227,8 @@ pub struct Status {
 /// One pacer per hand (left, right) for a new connection.
 fn hand_pacers() -> [Pacer; 2] {
     [
-        Pacer::with_max_stride(HAND_MAX_STRIDE),
-        Pacer::with_max_stride(HAND_MAX_STRIDE),
+        Pacer::with_max_stride(HAND_MAX_STRIDE).with_overload(HAND_OVERLOAD),
+        Pacer::with_max_stride(HAND_MAX_STRIDE).with_overload(HAND_OVERLOAD),
     ]
 }
 
@@ -1481,7 +1487,9 @@ mod tests {
     fn joints_are_thinned_when_even_the_largest_stride_queues() {
         // A desktop page (about 17 frames a second, joints and all, no viewer pose) behind
         // 16 kb/s: at every 8th frame the stream still needs about what the link carries,
-        // so the queue only grows; with the joints on every 4th frame sent it drains.
+        // so the queue only grows (it did, to a p50 of 10 s, before the overload stride) and
+        // only fewer frames drain it; with the joints on every 4th frame sent it drains at
+        // every 8th frame, and more frames arrive fresh.
         let desktop = |rate_bps, thin_joints| Run {
             hand_period_us: 59_000,
             viewer: false,
@@ -1498,8 +1506,8 @@ mod tests {
             pct(&thinned, 0.95),
             st.link
         );
-        // measured: 214 frames, p50 10.1 s; thinned 253, p50 83 ms, p95 179 ms
-        assert!(pct(&whole, 0.5) > 3_000.0, "p50 {} ms", pct(&whole, 0.5));
+        // measured: 147 frames, p50 143 ms; thinned 255, p50 83 ms, p95 177 ms
+        assert!(n > n_whole * 3 / 2, "{n} against {n_whole} frames");
         assert!(
             pct(&thinned, 0.95) < 500.0,
             "p95 {} ms",
@@ -1535,7 +1543,7 @@ mod tests {
             pct(&ages, 0.5),
             pct(&ages, 0.95)
         );
-        // measured: 242 frames, p50 49 ms, p95 136 ms; 299 headset poses not sent
+        // measured: 242 frames, p50 49 ms, p95 136-164 ms; 299 headset poses not sent
         assert!(pct(&ages, 0.95) < 500.0, "p95 {} ms", pct(&ages, 0.95));
         assert!(n >= 150, "{n} frames");
         assert!(st.viewer_poses_thinned > 0, "{st:?}");
@@ -1559,9 +1567,29 @@ mod tests {
             pct(&ages, 0.5),
             pct(&ages, 0.95)
         );
-        // measured: 546 frames, p50 616 ms, p95 7.4 s (the queue's last seconds)
+        // measured: 451 frames, p50 84 ms, p95 210 ms (546, 616 ms and 7.4 s, the queue's
+        // last seconds, before the overload stride drained the first seconds' backlog)
         assert!(pct(&ages, 0.5) < 2_000.0, "p50 {} ms", pct(&ages, 0.5));
         assert_eq!(st.hand_stride, HAND_MAX_STRIDE, "{st:?}");
+    }
+
+    #[test]
+    fn an_uplink_too_slow_for_thinned_frames_gets_fewer_rather_than_a_growing_queue() {
+        // An immersive session behind 12 kb/s for two minutes: every 8th frame with the
+        // joints and headset pose thinned is still more than the link carries, and the queue
+        // grew for as long as the session ran (measured: p50 27.8 s, p95 28.9 s in the last
+        // minute); past that stride the pacer halves the rate again while the queue grows.
+        let (ages, n, app) = through_a_link(&Run::new(true, 12e3, 120));
+        let st = app.status().link;
+        eprintln!(
+            "XR 12 kb/s: {n} frames in the last minute, p50 {:.0} ms, p95 {:.0} ms; {st:?}",
+            pct(&ages, 0.5),
+            pct(&ages, 0.95)
+        );
+        // measured: 378 frames, p50 328 ms, p95 1.17 s
+        assert!(pct(&ages, 0.5) < 1_000.0, "p50 {} ms", pct(&ages, 0.5));
+        assert!(pct(&ages, 0.95) < 3_000.0, "p95 {} ms", pct(&ages, 0.95));
+        assert!(n >= 100, "{n} frames");
     }
 
     #[test]

@@ -27,6 +27,8 @@
 //!                                     probe, wait x 2
 //!     queue < budget / 3  -> after the probe wait: stride - 1
 //!  a window spent queued at the largest stride keeps the older window's minimum
+//!  with_overload(k): at the largest stride, queue still growing over 2 s -> stride x 2
+//!                    (up to k x the largest); probes back halve that first
 //!  send the target when count % stride == 0
 //! ```
 //!
@@ -59,6 +61,8 @@ const WARM_UP: u64 = 1_000_000;
 const CHECK: u64 = 200_000;
 /// Length of each of the two windows of the minimum RTT (microseconds).
 const WINDOW: u64 = 15_000_000;
+/// Span over which a queue that grows at the largest stride is measured (microseconds).
+const GROWTH_SPAN: u64 = 2_000_000;
 /// Shortest and longest wait on an empty queue before sending more again (microseconds).
 const PROBE_MIN: u64 = 2_000_000;
 const PROBE_MAX: u64 = 30_000_000;
@@ -68,6 +72,11 @@ const PROBE_MAX: u64 = 30_000_000;
 pub struct Pacer {
     stride: u32,
     max_stride: u32,
+    /// Beyond the largest stride, a factor for a path that cannot carry even that (1: none).
+    overload: u32,
+    max_overload: u32,
+    /// When and at what RTT the stream reached its largest stride (or last judged growth).
+    growth_from: Option<(u64, u64)>,
     /// Queueing delay tolerated before the pacer slows the stream (microseconds).
     budget: u64,
     count: u64,
@@ -97,6 +106,9 @@ impl Default for Pacer {
         Pacer {
             stride: 1,
             max_stride: MAX_STRIDE,
+            overload: 1,
+            max_overload: 1,
+            growth_from: None,
             budget: QUEUE_BUDGET_US,
             count: 0,
             skipped: 0,
@@ -125,6 +137,17 @@ impl Pacer {
         }
     }
 
+    /// The same pacer going on past its largest stride, up to `limit` times it, on a path
+    /// that cannot carry even that: while at the largest stride the queue still grows (its
+    /// lowest RTT rises by more than twice the budget over two seconds), the stride doubles
+    /// again; once the queue has gone, the probes back halve it first.
+    pub fn with_overload(self, limit: u32) -> Self {
+        Pacer {
+            max_overload: limit.max(1),
+            ..self
+        }
+    }
+
     /// The same pacer tolerating `budget_us` of queueing delay (at least 1 ms) instead of
     /// [`QUEUE_BUDGET_US`], for a stream whose receiver can wait longer.
     pub fn with_queue_budget(self, budget_us: u64) -> Self {
@@ -136,7 +159,7 @@ impl Pacer {
 
     /// Sends every `stride`-th sample (1: all of them).
     pub fn stride(&self) -> u32 {
-        self.stride
+        self.stride * self.overload
     }
 
     /// Samples not sent so far.
@@ -148,7 +171,7 @@ impl Pacer {
     /// (`None` before the first RTT sample): every [`Pacer::stride`]-th sample goes.
     pub fn admit(&mut self, now_us: u64, srtt_us: Option<u64>) -> bool {
         self.observe(now_us, srtt_us);
-        let send = self.count.is_multiple_of(u64::from(self.stride));
+        let send = self.count.is_multiple_of(u64::from(self.stride()));
         self.count += 1;
         if !send {
             self.skipped += 1;
@@ -207,6 +230,7 @@ impl Pacer {
         // a queue that is already draining needs no further slowing
         let draining = self.last_rtt.is_some_and(|l| rtt + DRAIN_MARGIN_US < l);
         self.last_rtt = Some(rtt);
+        self.judge_overload(now, rtt, queue, budget);
         if queue > budget {
             self.calm_since = None;
             if fresh
@@ -225,7 +249,13 @@ impl Pacer {
         } else if queue < budget / 3 {
             let since = *self.calm_since.get_or_insert(now);
             let calm = now.saturating_sub(since);
-            if self.stride > 1 && calm >= self.probe_after {
+            if self.overload > 1 && calm >= self.probe_after {
+                self.overload /= 2;
+                self.count = 0;
+                self.calm_since = None;
+                self.probing = true;
+                self.growth_from = None;
+            } else if self.stride > 1 && calm >= self.probe_after {
                 self.stride -= 1;
                 self.count = 0;
                 self.calm_since = None;
@@ -237,6 +267,32 @@ impl Pacer {
             }
         } else {
             self.calm_since = None;
+        }
+    }
+}
+
+impl Pacer {
+    /// At the largest stride, a queue that keeps growing doubles the overload factor.
+    fn judge_overload(&mut self, now: u64, rtt: u64, queue: u64, budget: u64) {
+        if self.max_overload <= 1 || self.stride < self.max_stride {
+            self.growth_from = None;
+            return;
+        }
+        let (since, from) = *self.growth_from.get_or_insert((now, rtt));
+        if now.saturating_sub(since) < GROWTH_SPAN {
+            return;
+        }
+        let growing = queue > budget && rtt > from + 2 * budget;
+        if growing && self.overload < self.max_overload {
+            self.overload *= 2;
+            self.count = 0;
+            if std::mem::take(&mut self.probing) {
+                self.probe_after = (self.probe_after * 2).min(PROBE_MAX);
+            }
+            // the change reaches the queue after one RTT; growth is judged again from then
+            self.growth_from = Some((now + rtt, rtt));
+        } else {
+            self.growth_from = Some((now, rtt));
         }
     }
 }
@@ -282,6 +338,30 @@ mod tests {
         // and drains: after the probe wait the pacer sends every target again
         run(&mut p, t0 + 8_000_000, 40.0, |_| 4_000);
         assert_eq!(p.stride(), 1);
+    }
+
+    #[test]
+    fn a_queue_that_grows_at_the_largest_stride_is_met_with_fewer_samples_only_with_overload() {
+        let t0 = 1_000_000_000;
+        // 5 s calm, then a queue that grows by 200 ms every second, whatever the stride
+        let growing = |t: f64| 20_000 + ((t - 5.0).max(0.0) * 200_000.0) as u64;
+        let mut plain = Pacer::with_max_stride(8);
+        let mut over = Pacer::with_max_stride(8).with_overload(4);
+        run(&mut plain, t0, 30.0, growing);
+        run(&mut over, t0, 30.0, growing);
+        assert_eq!(plain.stride(), 8);
+        assert_eq!(over.stride(), 32);
+        // a queue that stands (or drains) at the largest stride is no reason for more
+        let mut standing = Pacer::with_max_stride(8).with_overload(4);
+        run(&mut standing, t0, 30.0, |t| {
+            if t < 5.0 { 20_000 } else { 420_000 }
+        });
+        assert_eq!(standing.stride(), 8);
+        // once the queue is gone, the probes back undo the overload first, then the stride
+        run(&mut over, t0 + 30_000_000, 3.0, |_| 20_000);
+        assert_eq!(over.stride(), 16);
+        run(&mut over, t0 + 33_000_000, 120.0, |_| 20_000);
+        assert_eq!(over.stride(), 1);
     }
 
     #[test]
