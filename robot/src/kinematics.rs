@@ -106,6 +106,12 @@ impl Default for IkParams {
                 [0.0, -0.2, 0.9, 0.0, 0.87, 0.0],
                 [0.0, 0.3, 0.3, 0.0, 0.97, 0.0],
                 [0.0, 0.6, 0.2, 0.0, 0.77, 0.0],
+                // the wrist bent the other way: targets close to the base at table height
+                // (x 0.20-0.23 m, z under 2 cm, tool nearly straight down), where descents
+                // from the seeds above stop a few millimetres short
+                [0.0, 0.9, 0.9, 0.0, -0.3, 0.0],
+                [0.0, 0.6, 1.2, 0.0, -0.6, 0.0],
+                [0.0, 1.0, 0.6, 0.0, -0.2, 0.0],
             ],
         }
     }

@@ -53,6 +53,44 @@ fn ik_round_trip_over_the_workspace_grid() {
     assert!(r.max_orientation_error_rad < 1e-3);
 }
 
+#[test]
+fn ik_reaches_the_corner_close_to_the_base_at_table_height() {
+    // x 0.20-0.30 m, z 0-2 cm, tool within 0.3 rad of straight down, from home: 3 of 20 000
+    // such targets (x 0.20-0.23 m, nearly straight down) stopped 4 mm short from every seed
+    // until the seeds had the wrist bent the other way too (found by the round-trip property)
+    let model = ArmModel::farhand_arm();
+    let solver = IkSolver::default();
+    let home = SimParams::default().home;
+    let mut x = 777u64;
+    let mut unit = || {
+        x = x
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (x >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut failed = Vec::new();
+    for _ in 0..20_000 {
+        let p = Vector3::new(0.20 + unit() * 0.1, -0.3 + unit() * 0.6, unit() * 0.02);
+        let (yaw, tilt) = ((unit() - 0.5) * 3.0, (unit() - 0.5) * 0.6);
+        let target = Isometry3::from_parts(Translation3::from(p), tool_down(yaw, tilt));
+        if solver.solve(&model, &target, &home).is_err() {
+            failed.push((p, yaw, tilt));
+        }
+    }
+    assert!(
+        failed.is_empty(),
+        "{} failed: {:?}",
+        failed.len(),
+        &failed[..failed.len().min(3)]
+    );
+    // the case the property found
+    let near = Isometry3::from_parts(
+        Translation3::new(0.2212, 0.1135, 0.0),
+        tool_down(0.0, 0.0593),
+    );
+    assert!(solver.solve(&model, &near, &home).is_ok());
+}
+
 proptest! {
     #![proptest_config(ProptestConfig { cases: 200, ..ProptestConfig::default() })]
 
