@@ -325,15 +325,12 @@ const CONTRACTIONS: &[(&str, &str)] = &[
     ("lemme", "let me"),
 ];
 
-/// Words after which a leading "right" is a discourse marker ("right, carry on").
-const DISCOURSE_RIGHT_BEFORE: &[&str] = &[
-    "then",
-    "so",
-    "now",
-    "ok",
-    "okay",
-    "lets",
-    "let",
+/// Words after which a leading "right" is a discourse marker ("right then, go home").
+const DISCOURSE_RIGHT_BEFORE: &[&str] = &["then", "so", "ok", "okay", "lets", "let", "please"];
+
+/// Words after which a leading "right" set off by a comma is a discourse marker ("right,
+/// carry on").
+const COMMAND_RIGHT_BEFORE: &[&str] = &[
     "carry",
     "continue",
     "keep",
@@ -371,14 +368,12 @@ const DISCOURSE_RIGHT_BEFORE: &[&str] = &[
     "calibrate",
     "slow",
     "speed",
-    "please",
     "could",
     "can",
     "would",
     "i",
     "we",
-    "you",
-    "next",
+    "now",
 ];
 
 /// Words after which "X's" reads "X is" rather than a possessive.
@@ -634,11 +629,17 @@ pub fn normalize(text: &str) -> Vec<String> {
             }
         }
     }
-    // 6. a leading "right" before a command or a discourse word is "all right", no
-    //    direction ("right, carry on", "right then, go home"; "right 5 cm" keeps it)
+    // 6. a leading "right" set off by a comma before a command, or before a discourse word,
+    //    is "all right", no direction ("right, carry on", "right then, go home"; "right 5
+    //    cm" and "right lift it", which is refused for its two directions, keep it)
+    let set_off = text
+        .trim_start()
+        .get(..6)
+        .is_some_and(|h| h.eq_ignore_ascii_case("right,") || h.eq_ignore_ascii_case("right."));
     if words.len() >= 2
         && words[0] == "right"
-        && DISCOURSE_RIGHT_BEFORE.contains(&words[1].as_str())
+        && (DISCOURSE_RIGHT_BEFORE.contains(&words[1].as_str())
+            || (set_off && COMMAND_RIGHT_BEFORE.contains(&words[1].as_str())))
     {
         words.remove(0);
     }
@@ -716,6 +717,8 @@ mod tests {
         assert_eq!(n("the gripper's jaws"), "the gripper jaws");
         assert_eq!(n("right, carry on"), "carry on");
         assert_eq!(n("right 5 cm"), "right 5 cm");
+        assert_eq!(n("right then go home"), "then go home");
+        assert_eq!(n("right lift it"), "right lift it");
         assert_eq!(n("move right 2 inch is"), "move right 2 inch");
         assert_eq!(n("a centimetre closer to the ground"), "a centimeter down");
         assert_eq!(n("up four centimetres or so"), "up four centimeter");
