@@ -571,16 +571,6 @@ const MOVE_TEMPLATES: &[&str] = &[
     "{N} {D} {V} {O}",
     "i want it {N} {D}",
     "i need it {N} {D}",
-    // indirect requests: what the operator needs, not a report of what happened
-    "i need it moved {N} {D}",
-    "i would like it {N} {D}",
-    "i would like it moved {D} {N}",
-    "we need to go {D} {N}",
-    "we need to go {N} {D}",
-    "i think we need to {V} {O} {N} {D}",
-    "we have to {V} {O} {D} {N}",
-    "it needs to go {N} {D}",
-    "it needs to be {N} {D}",
     "{V} {O} {D} for {N}",
     "{V} {O} {D} a distance of {N}",
     "{V} {O} over {N} {D}",
@@ -643,14 +633,6 @@ const ROTATE_TEMPLATES: &[&str] = &[
     "do a {A} rotation {S}",
     "{S} rotation of {A}",
     "rotation {A} {S}",
-    // indirect requests
-    "i need it rotated {A} {S}",
-    "i need it turned {S} {A}",
-    "i would like it rotated {A} {S}",
-    "i want it twisted {A} {S}",
-    "we need to {RV} {RO} {A} {S}",
-    "i think we need to {RV} {RO} {S} {A}",
-    "it needs to be rotated {A} {S}",
 ];
 
 const FOLLOW: &[&str] = &[

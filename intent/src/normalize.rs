@@ -152,18 +152,6 @@ const PHRASES: &[(&[&str], &[&str])] = &[
     (&["in", "front"], &["forward"]),
     (&["towards", "the", "front"], &["forward"]),
     (&["to", "the", "back"], &["back"]),
-    (&["closer", "to", "the", "ground"], &["down"]),
-    (&["closer", "to", "the", "floor"], &["down"]),
-    (&["closer", "to", "the", "table"], &["down"]),
-    (&["nearer", "the", "ground"], &["down"]),
-    (&["nearer", "the", "floor"], &["down"]),
-    (&["toward", "the", "ground"], &["down"]),
-    (&["towards", "the", "ground"], &["down"]),
-    (&["toward", "the", "floor"], &["down"]),
-    (&["towards", "the", "floor"], &["down"]),
-    (&["closer", "to", "the", "ceiling"], &["up"]),
-    (&["toward", "the", "ceiling"], &["up"]),
-    (&["towards", "the", "ceiling"], &["up"]),
     (&["towards", "the", "back"], &["back"]),
 ];
 
@@ -325,8 +313,58 @@ const CONTRACTIONS: &[(&str, &str)] = &[
     ("lemme", "let me"),
 ];
 
+/// Phrases that say down or up by naming the floor or the ceiling (normalised words).
+const VERTICAL_PLACES: &[(&[&[&str]], &str)] = &[
+    (
+        &[
+            &["closer", "to", "the", "ground"],
+            &["closer", "to", "the", "floor"],
+            &["nearer", "the", "ground"],
+            &["nearer", "the", "floor"],
+            &["nearer", "to", "the", "ground"],
+            &["nearer", "to", "the", "floor"],
+            &["toward", "the", "ground"],
+            &["toward", "the", "floor"],
+        ],
+        "down",
+    ),
+    (
+        &[
+            &["closer", "to", "the", "ceiling"],
+            &["nearer", "the", "ceiling"],
+            &["toward", "the", "ceiling"],
+        ],
+        "up",
+    ),
+];
+
+/// Words after such a phrase that leave it a direction ("closer to the ground please").
+const PLACE_ENDS: &[&str] = &[
+    "please", "now", "ok", "okay", "thanks", "thank", "slowly", "gently", "then", "and", "by",
+];
+
 /// Words after which a leading "right" is a discourse marker ("right then, go home").
-const DISCOURSE_RIGHT_BEFORE: &[&str] = &["then", "so", "ok", "okay", "lets", "let", "please"];
+/// Also the ops that take no direction ("right carry on", "right open the gripper").
+const DISCOURSE_RIGHT_BEFORE: &[&str] = &[
+    "then",
+    "so",
+    "ok",
+    "okay",
+    "lets",
+    "let",
+    "please",
+    "carry",
+    "continue",
+    "pause",
+    "wait",
+    "stop",
+    "open",
+    "close",
+    "undo",
+    "calibrate",
+    "resume",
+    "follow",
+];
 
 /// Words after which a leading "right" set off by a comma is a discourse marker ("right,
 /// carry on").
@@ -629,7 +667,23 @@ pub fn normalize(text: &str) -> Vec<String> {
             }
         }
     }
-    // 6. a leading "right" set off by a comma before a command, or before a discourse word,
+    // 6. "closer to the ground", "toward the floor", "toward the ceiling" say down or up
+    //    where nothing follows that makes them a place ("closer to the floor marker")
+    for (pat, dir) in VERTICAL_PLACES
+        .iter()
+        .flat_map(|(pats, d)| pats.iter().map(move |p| (p, *d)))
+    {
+        let n = pat.len();
+        if let Some(at) = (0..words.len().saturating_sub(n - 1))
+            .find(|&at| pat.iter().zip(&words[at..]).all(|(p, w)| p == w))
+        {
+            let after = words.get(at + n).map(String::as_str);
+            if after.is_none_or(|w| PLACE_ENDS.contains(&w)) {
+                words.splice(at..at + n, [dir.to_string()]);
+            }
+        }
+    }
+    // 7. a leading "right" set off by a comma before a command, or before a discourse word,
     //    is "all right", no direction ("right, carry on", "right then, go home"; "right 5
     //    cm" and "right lift it", which is refused for its two directions, keep it)
     let set_off = text
@@ -643,7 +697,7 @@ pub fn normalize(text: &str) -> Vec<String> {
     {
         words.remove(0);
     }
-    // 7. "inch is" ending an utterance is the recogniser's "inches" ("move right 2 inch is")
+    // 8. "inch is" ending an utterance is the recogniser's "inches" ("move right 2 inch is")
     if words.len() >= 2 && words[words.len() - 2] == "inch" && words[words.len() - 1] == "is" {
         words.pop();
     }

@@ -171,8 +171,8 @@ fn idiom(t: &[String], i: usize) -> Option<(f64, usize)> {
         _ => None,
     };
     let three_quarters = w0 == "three" && matches!(w1, "quarters" | "quarter");
-    // "a quarter of a", "an eighth of a", "a tenth of a", "three quarters of an"
-    if art(w0)
+    // "a quarter of a", "an eighth of a", "one tenth of a", "three quarters of an"
+    if (art(w0) || w0 == "one")
         && w1 != "half"
         && let Some(f) = frac(w1)
         && w2 == "of"
@@ -341,6 +341,7 @@ mod tests {
         assert_eq!(p("an eighth of a turn"), Some((0.125, 4)));
         assert_eq!(p("a tenth of a meter"), Some((0.1, 4)));
         assert_eq!(p("three quarter turn"), Some((0.75, 2)));
+        assert_eq!(p("one eighth of an inch"), Some((0.125, 4)));
     }
 
     #[test]

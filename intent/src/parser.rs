@@ -29,8 +29,8 @@ use crate::slots::{Analysis, Limits, analyse, fmt_val};
 /// Words that stop the robot even when the classifier is unsure (see [`IntentParser::parse`]).
 pub const STOP_WORDS: &[&str] = &["stop", "halt", "freeze", "abort", "emergency", "estop"];
 
-/// Words of which a follow instruction needs one ("follow", "track", "copy", "mirror", "come
-/// with me", "do what my hand does").
+/// Words of which a follow instruction needs one ("follow", "track", "copy", "mirror"), or
+/// else one of [`FOLLOW_PHRASES`].
 const FOLLOW_CUES: &[&str] = &[
     "follow",
     "following",
@@ -46,13 +46,83 @@ const FOLLOW_CUES: &[&str] = &[
     "imitating",
     "shadow",
     "shadowing",
-    "trace",
-    "tracing",
-    "stick",
-    "along",
-    "goes",
-    "does",
-    "with",
+];
+
+/// Phrases that ask to follow the hand without a follow word.
+const FOLLOW_PHRASES: &[&[&str]] = &[
+    &["come", "with", "me"],
+    &["keep", "up", "with"],
+    &["move", "with", "my"],
+    &["move", "like", "my"],
+    &["stick", "with", "my"],
+    &["stick", "to", "my"],
+    &["what", "my", "hand", "does"],
+    &["where", "my", "hand", "goes"],
+    &["go", "where", "i", "go"],
+];
+
+/// Whether `words` contain `phrase` as consecutive words.
+fn contains_phrase(words: &[String], phrase: &[&str]) -> bool {
+    words
+        .windows(phrase.len())
+        .any(|w| w.iter().zip(phrase).all(|(a, b)| a == b))
+}
+
+/// Words that say part of the way, which a half open needs one of.
+const PARTIAL_CUES: &[&str] = &[
+    "half",
+    "halfway",
+    "halfways",
+    "partway",
+    "partially",
+    "partly",
+    "part",
+    "bit",
+    "little",
+    "slightly",
+    "tiny",
+    "touch",
+    "crack",
+    "somewhat",
+    "smidge",
+    "tad",
+    "middle",
+    "mid",
+    "semi",
+    "some",
+    "fraction",
+    "quarter",
+    "quarters",
+    "third",
+    "little",
+    "ajar",
+    "somewhere",
+    "between",
+];
+
+/// Clause words that only say how or where to stay ("nice and slowly", "hold it there"): such
+/// a clause is no second instruction.
+const MANNER: &[&str] = &[
+    "slow",
+    "slowly",
+    "gently",
+    "carefully",
+    "smoothly",
+    "steadily",
+    "steady",
+    "easy",
+    "nice",
+    "softly",
+    "go",
+    "hold",
+    "stay",
+    "keep",
+    "it",
+    "there",
+    "please",
+    "now",
+    "still",
+    "firmly",
 ];
 
 /// The reason given when a deictic command gets no pointing gesture.
@@ -298,14 +368,21 @@ impl IntentParser {
     }
 
     /// Two different ops in the clauses of one utterance ("close the gripper and go home",
-    /// "slow down, then follow my hand"): each clause between "and", "then", "also" and
-    /// "plus" is classified on its own, and two that are each surely an op, different ones,
-    /// make two instructions in one. Quantities are single tokens by now, so "two and a half
-    /// centimetres" is one clause.
+    /// "slow down, then follow my hand"): each clause between "and", "then", "also", "plus",
+    /// "or", "before" and "after" is classified on its own, and two that are each surely an
+    /// op, different ones, make two instructions in one. Quantities are single tokens by now,
+    /// so "two and a half centimetres" is one clause; a clause that only says how ("nice and
+    /// slowly") or where to stay ("and hold it there") is none.
     fn clause_ops(&self, features: &[String]) -> Option<(Op, Op)> {
         let mut ops: Vec<Op> = Vec::new();
-        for clause in features.split(|f| matches!(f.as_str(), "and" | "then" | "also" | "plus")) {
-            if clause.is_empty() {
+        let separator = |f: &String| {
+            matches!(
+                f.as_str(),
+                "and" | "then" | "also" | "plus" | "or" | "before" | "after"
+            )
+        };
+        for clause in features.split(separator) {
+            if clause.iter().all(|w| MANNER.contains(&w.as_str())) {
                 continue;
             }
             let c = self.model.classify(clause);
@@ -381,6 +458,26 @@ impl IntentParser {
                 format!("not sure what you mean ({op}? {:.0}%)", p * 100.0),
             ));
         }
+        // half open needs a word that says part of the way ("open it" alone is open: the
+        // classifier reads it as half open for the many "open it a bit" it was trained on)
+        let partial = a.words.iter().any(|w| PARTIAL_CUES.contains(&w.as_str()));
+        let op = match op {
+            Op::HalfOpen if !partial => {
+                if a.words
+                    .iter()
+                    .any(|w| matches!(w.as_str(), "open" | "release"))
+                {
+                    Op::Open
+                } else {
+                    return Ready(IntentResult::rejected(
+                        Some(op),
+                        p,
+                        "how far open? say half open",
+                    ));
+                }
+            }
+            op => op,
+        };
         let safety = matches!(op, Op::Stop | Op::Pause);
         if !safety && a.incomplete {
             return Ready(IntentResult::rejected(
@@ -432,15 +529,14 @@ impl IntentParser {
                 format!("one instruction at a time: I heard {first} and {second}"),
             ));
         }
-        // "keep going left", "go left": a move without a distance, not carrying on ("go
-        // ahead", "back to work" are)
-        let sideways = a.dirs.iter().any(|d| {
-            matches!(
-                d,
-                NamedDir::Left | NamedDir::Right | NamedDir::Up | NamedDir::Down
-            )
-        });
-        if op == Op::Resume && (sideways || !a.rots.is_empty() || !a.quantities.is_empty()) {
+        // "keep going left", "go left", "keep going back": a move without a distance, not
+        // carrying on ("go ahead", normalised to "go forward", and "back to work" are)
+        let directed = a.dirs.iter().any(|d| *d != NamedDir::Forward)
+            && !a
+                .words
+                .windows(2)
+                .any(|w| w[0] == "back" && matches!(w[1].as_str(), "to" | "on" | "at" | "in"));
+        if op == Op::Resume && (directed || !a.rots.is_empty() || !a.quantities.is_empty()) {
             return Ready(IntentResult::rejected(
                 Some(op),
                 p,
@@ -448,7 +544,11 @@ impl IntentParser {
             ));
         }
         // following the hand needs words that say so ("my hand is getting tired" does not)
-        if op == Op::Follow && !a.words.iter().any(|w| FOLLOW_CUES.contains(&w.as_str())) {
+        let follow_words = a.words.iter().any(|w| FOLLOW_CUES.contains(&w.as_str()))
+            || FOLLOW_PHRASES
+                .iter()
+                .any(|ph| contains_phrase(&a.words, ph));
+        if op == Op::Follow && !follow_words {
             return Ready(IntentResult::rejected(
                 Some(op),
                 p,
@@ -476,8 +576,6 @@ impl IntentParser {
             Op::Move => {
                 let q = match a.quantities.as_slice() {
                     [q] => *q,
-                    // a repair that says the same again ("five mil, five millimetres")
-                    [q, rest @ ..] if rest.iter().all(|r| r == q) => *q,
                     [] if !a.bare_numbers.is_empty() => {
                         return no(format!(
                             "{} what? say mm, cm, m or inches",
@@ -530,6 +628,9 @@ impl IntentParser {
                     [] => return no("by how many degrees?".into()),
                     _ => return no("one rotation at a time, please".into()),
                 };
+                if !a.bare_numbers.is_empty() {
+                    return no("which angle? I heard more than one number".into());
+                }
                 if let Err(e) = self.params.limits.check_rotate(&q) {
                     return no(e);
                 }

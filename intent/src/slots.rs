@@ -140,14 +140,144 @@ const VAGUE: &[&str] = &[
 const GRIPPER_NOUNS: &[&str] = &[
     "gripper", "claw", "claws", "hand", "hands", "jaw", "jaws", "finger", "fingers", "grip",
     "pincer", "pincers", "pincher", "pinchers", "tongs", "tool", "end", "effector", "robot",
-    "robots", "robotic", "arm", "arms",
+    "robots", "robotic", "arm", "arms", "clamp", "clamps", "vice", "vise", "ee", "tip", "tips",
 ];
 
 /// Words after "open the" / "close that" that are not an object ("open that up", "close
 /// this gently", "open a little").
 const NOT_AN_OBJECT: &[&str] = &[
-    "up", "please", "now", "all", "fully", "wide", "halfway", "half", "again", "bit", "little",
-    "tad", "way", "more", "quickly", "slowly", "gently", "right", "for",
+    "up",
+    "please",
+    "now",
+    "all",
+    "fully",
+    "wide",
+    "halfway",
+    "half",
+    "again",
+    "bit",
+    "little",
+    "tad",
+    "way",
+    "more",
+    "quickly",
+    "slowly",
+    "gently",
+    "right",
+    "for",
+    "tiny",
+    "teeny",
+    "wee",
+    "touch",
+    "smidge",
+    "fraction",
+    "hair",
+    "rest",
+    "whole",
+    "last",
+    "remaining",
+    "lot",
+];
+
+/// Words that may come straight after "open"/"close" (no determiner): the gripper's
+/// objects, manners and amounts ("close it", "open up", "close on the cup", "open slowly");
+/// any other word there is an object that is not the gripper ("open spotify", "close tab").
+const AFTER_OPEN_CLOSE: &[&str] = &[
+    "it",
+    "them",
+    "up",
+    "please",
+    "now",
+    "fully",
+    "wide",
+    "halfway",
+    "half",
+    "all",
+    "again",
+    "slowly",
+    "gently",
+    "quickly",
+    "completely",
+    "partially",
+    "partway",
+    "slightly",
+    "more",
+    "back",
+    "tight",
+    "tightly",
+    "firmly",
+    "hard",
+    "softly",
+    "carefully",
+    "on",
+    "onto",
+    "around",
+    "over",
+    "in",
+    "to",
+    "for",
+    "and",
+    "then",
+    "ok",
+    "okay",
+    "right",
+    "thanks",
+    "thank",
+    "down",
+    "there",
+    "here",
+    "by",
+    "some",
+    "just",
+    "immediately",
+    "straight",
+    "out",
+    "off",
+    "so",
+    "if",
+    "when",
+    "while",
+    "as",
+    "till",
+    "until",
+    "with",
+    "without",
+    "yourself",
+    "less",
+    "little",
+    "bit",
+    "tad",
+    "way",
+    "shut",
+    "open",
+    "close",
+    "enough",
+    "very",
+    "really",
+    "quick",
+    "fast",
+    "is",
+    "was",
+    "wider",
+    "tighter",
+    "position",
+];
+
+/// Fraction words that, left before a quantity, make its value unclear.
+const FRACTION_WORDS: &[(&str, f64)] = &[
+    ("half", 0.5),
+    ("quarter", 0.25),
+    ("quarters", 0.25),
+    ("third", 1.0 / 3.0),
+    ("thirds", 1.0 / 3.0),
+    ("fifth", 0.2),
+    ("fifths", 0.2),
+    ("sixth", 1.0 / 6.0),
+    ("sixths", 1.0 / 6.0),
+    ("eighth", 0.125),
+    ("eighths", 0.125),
+    ("tenth", 0.1),
+    ("tenths", 0.1),
 ];
 
 /// Determiners that put an object after "open" or "close".
@@ -164,16 +294,23 @@ fn foreign_object(words: &[String], i: usize) -> bool {
     if words.get(j).is_some_and(|w| w == "up") {
         j += 1;
     }
-    if !words
-        .get(j)
-        .is_some_and(|w| DETERMINERS.contains(&w.as_str()))
-    {
+    let Some(next) = words.get(j) else {
         return false;
+    };
+    if !DETERMINERS.contains(&next.as_str()) {
+        // a word straight after: the gripper's own, a manner, an amount, or an object
+        let known = AFTER_OPEN_CLOSE.contains(&next.as_str())
+            || GRIPPER_NOUNS.contains(&next.as_str())
+            || crate::numbers::is_number_word(next)
+            || next.chars().all(|c| c.is_ascii_digit() || c == '.')
+            || dir_of(next).is_some()
+            || unit_of(next).is_some();
+        return !known;
     }
     let Some(head) = words.get(j + 1) else {
         return false;
     };
-    if NOT_AN_OBJECT.contains(&head.as_str()) || !head.chars().all(|c| c.is_ascii_alphabetic()) {
+    if NOT_AN_OBJECT.contains(&head.as_str()) {
         return false;
     }
     !words[j + 1..words.len().min(j + 4)]
@@ -395,6 +532,18 @@ pub fn analyse(text: &str) -> Analysis {
                 if VAGUE.contains(&w.as_str()) {
                     a.vague = true;
                 }
+                // a fraction before a quantity ("half a tenth of a metre", "three eighths of
+                // a turn") is a second number, not one to drop
+                // ("a quarter of a tenth of a metre": "of" and an article may stand between)
+                let before_quantity = toks[k + 1..]
+                    .iter()
+                    .find(|t| !matches!(t, Tok::Word(w) if matches!(w.as_str(), "of" | "a" | "an")))
+                    .is_some_and(|t| matches!(t, Tok::Quantity(_)));
+                if let Some(&(_, f)) = FRACTION_WORDS.iter().find(|(n, _)| n == w)
+                    && before_quantity
+                {
+                    a.bare_numbers.push(f);
+                }
                 let negation = match w.as_str() {
                     "not" | "never" | "nt" => true,
                     "avoid" | "avoiding" | "refrain" => !slot_seen,
@@ -419,10 +568,18 @@ pub fn analyse(text: &str) -> Analysis {
                 }
                 // "keep moving", "keep nudging it": not "keep the gripper closed"
                 let keep_on = w == "keep"
-                    && next.is_some_and(|n| n == "on" || (n.len() > 4 && n.ends_with("ing")));
+                    && next.is_some_and(|n| {
+                        n == "on"
+                            || (n.len() > 4
+                                && n.ends_with("ing")
+                                && !matches!(
+                                    n,
+                                    "something" | "nothing" | "anything" | "everything"
+                                ))
+                    });
                 // "every second", "every 2 seconds", "each time"
                 let every = matches!(w.as_str(), "every" | "each")
-                    && words_after(&toks, k, 2).any(|n| {
+                    && words_after(&toks, k, 4).any(|n| {
                         matches!(
                             n,
                             "second" | "seconds" | "minute" | "minutes" | "time" | "times"
@@ -447,6 +604,7 @@ pub fn analyse(text: &str) -> Analysis {
                             | "endlessly"
                             | "indefinitely"
                             | "until"
+                            | "till"
                     )
                 {
                     a.repeated = true;

@@ -76,7 +76,10 @@ fn third_and_fourth_splits_meet_the_goals() {
     // "over and over", "keep nudging", "go left" read as carrying on, two sentences that say
     // "stop"); the fourth, first evaluated after the fixes the third led to: 95.08 % exact,
     // 95.92 % out-of-domain rejected ("my hand is getting tired" read as follow, "keep
-    // rotating clockwise" as carrying on). What stands of them: two lines that mention
+    // rotating clockwise" as carrying on). What stands of them: three lines of the fourth
+    // refused ("I think we need to go up about 3 cm", "I need it rotated 35 degrees
+    // counterclockwise": indirect requests the model reads as reports, which it is trained to
+    // refuse; "five mil, five millimetres", a repair refused as two distances), two lines that mention
     // stopping ("keep rotating clockwise until I say stop", "we should stop for lunch soon")
     // stop the robot, by design (a false stop is harmless). Three lines of the fourth that
     // rotate "left" / "right" were written as refusals and are labelled as the parser reads

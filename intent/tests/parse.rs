@@ -380,7 +380,21 @@ fn two_instructions_repetitions_and_foreign_objects_are_refused() {
         // not the gripper, not the hand to follow
         "open the fridge",
         "close the window",
+        "open spotify",
+        "close tab",
+        "open the 3d printer",
         "my hand is getting tired",
+        "my hand goes numb after a while",
+        "stay with me",
+        // a place, not the floor or the ceiling
+        "move it 2 cm closer to the table edge",
+        "bring it 3 cm closer to the floor marker",
+        "move 2 cm toward the ceiling light",
+        // more repetitions and two ops
+        "move left 3 cm till it touches",
+        "move 2 cm left every couple of seconds",
+        "keep going back",
+        "close the gripper or go home",
     ] {
         let r = p.parse(text, None);
         assert!(!r.understood, "{text:?} was executed: {r:?}");
@@ -394,6 +408,18 @@ fn two_instructions_repetitions_and_foreign_objects_are_refused() {
         ("do what my hand does", Op::Follow),
         ("cease following my hand", Op::StopFollow),
         ("stop and go home", Op::Stop),
+        ("close the gripper gently and slowly", Op::Close),
+        ("move left 2 cm nice and slowly", Op::Move),
+        ("rotate 30 degrees clockwise and go slow", Op::Rotate),
+        ("keep something in mind, move left 2 cm", Op::Move),
+        ("keep up with my hand", Op::Follow),
+        ("right carry on", Op::Resume),
+        ("back to work", Op::Resume),
+        ("open a tiny bit", Op::HalfOpen),
+        ("close the rest of the way", Op::Close),
+        ("open the clamp", Op::Open),
+        ("close on the cup", Op::Close),
+        ("open up", Op::Open),
     ] {
         let r = p.parse(text, None);
         assert!(r.understood && r.op == Some(op), "{text:?}: {r:?}");
@@ -401,7 +427,7 @@ fn two_instructions_repetitions_and_foreign_objects_are_refused() {
 }
 
 #[test]
-fn fractions_repairs_and_indirect_requests_are_read() {
+fn fractions_and_places_are_read() {
     let p = p();
     for (text, dir, val, unit) in [
         ("up by a tenth of a metre", NamedDir::Up, 0.1, Unit::M),
@@ -410,12 +436,6 @@ fn fractions_repairs_and_indirect_requests_are_read() {
             NamedDir::Cw,
             45.0,
             Unit::Deg,
-        ),
-        (
-            "let's go down like five mil, five millimetres",
-            NamedDir::Down,
-            5.0,
-            Unit::Mm,
         ),
         ("retreat three inches", NamedDir::Back, 3.0, Unit::In),
         (
@@ -426,10 +446,10 @@ fn fractions_repairs_and_indirect_requests_are_read() {
         ),
         ("move right 2 inch is", NamedDir::Right, 2.0, Unit::In),
         (
-            "I need it rotated 35 degrees counterclockwise",
-            NamedDir::Ccw,
-            35.0,
-            Unit::Deg,
+            "move left one eighth of an inch",
+            NamedDir::Left,
+            0.125,
+            Unit::In,
         ),
     ] {
         let r = p.parse(text, None);
@@ -441,4 +461,19 @@ fn fractions_repairs_and_indirect_requests_are_read() {
     // three quarters of a turn is beyond the limit, not a quarter turn
     let r = p.parse("three quarter turn clockwise", None);
     assert!(!r.understood && r.op == Some(Op::Rotate), "{r:?}");
+    // a count or a fraction before a fraction is a second number, not one to drop
+    for text in [
+        "rotate three eighth of a turn clockwise",
+        "move left half a tenth of a metre",
+        "move up a quarter of a tenth of a metre",
+        // the same distance twice is two moves, not a repair
+        "move left 2 cm then another 2 cm",
+        "move up 1 cm, 1 cm, 1 cm",
+    ] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?}: {r:?}");
+    }
+    // "open it" alone opens all the way; half open needs a word that says so
+    assert_eq!(p.parse("open it", None).op, Some(Op::Open));
+    assert_eq!(p.parse("open it a bit", None).op, Some(Op::HalfOpen));
 }
