@@ -123,6 +123,7 @@ const MANNER: &[&str] = &[
     "now",
     "still",
     "firmly",
+    "<deictic>",
 ];
 
 /// The reason given when a deictic command gets no pointing gesture.

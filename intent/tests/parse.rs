@@ -410,6 +410,7 @@ fn two_instructions_repetitions_and_foreign_objects_are_refused() {
         ("stop and go home", Op::Stop),
         ("close the gripper gently and slowly", Op::Close),
         ("move left 2 cm nice and slowly", Op::Move),
+        ("lift it 2 cm and hold it there", Op::Move),
         ("rotate 30 degrees clockwise and go slow", Op::Rotate),
         ("keep something in mind, move left 2 cm", Op::Move),
         ("keep up with my hand", Op::Follow),
