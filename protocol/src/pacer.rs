@@ -27,8 +27,11 @@
 //!                                     probe, wait x 2
 //!     queue < budget / 3  -> after the probe wait: stride - 1
 //!  a window spent queued at the largest stride keeps the older window's minimum
-//!  with_overload(k): at the largest stride, queue still growing over 2 s -> stride x 2
-//!                    (up to k x the largest); probes back halve that first
+//!  with_overload(k): at the largest stride (from one RTT after reaching it), the queue
+//!                    up by 2 budgets since then and still rising over the last 2 s ->
+//!                    stride x 2 (up to k x the largest); RTT not a budget below its peak
+//!                    since, the peak + 10 s after the step ->
+//!                    undone, none again for 30 s; probes back halve it first
 //!  send the target when count % stride == 0
 //! ```
 //!
@@ -63,6 +66,10 @@ const CHECK: u64 = 200_000;
 const WINDOW: u64 = 15_000_000;
 /// Span over which a queue that grows at the largest stride is measured (microseconds).
 const GROWTH_SPAN: u64 = 2_000_000;
+/// Time an overload step gets to shrink the queue before it is undone (microseconds).
+const OVERLOAD_TRIAL: u64 = 10_000_000;
+/// Wait after an overload step that did not shrink the queue (microseconds).
+const OVERLOAD_BACKOFF: u64 = 30_000_000;
 /// Shortest and longest wait on an empty queue before sending more again (microseconds).
 const PROBE_MIN: u64 = 2_000_000;
 const PROBE_MAX: u64 = 30_000_000;
@@ -75,8 +82,15 @@ pub struct Pacer {
     /// Beyond the largest stride, a factor for a path that cannot carry even that (1: none).
     overload: u32,
     max_overload: u32,
-    /// When and at what RTT the stream reached its largest stride (or last judged growth).
-    growth_from: Option<(u64, u64)>,
+    /// From when growth at the largest stride is judged, and the RTT then (taken at the
+    /// first check from that time on).
+    growth_from: Option<(u64, Option<u64>)>,
+    /// The RTT at the last growth check.
+    growth_last: Option<u64>,
+    /// When the last overload step was taken and the highest RTT since, until it is judged.
+    overload_trial: Option<(u64, u64)>,
+    /// No overload step before this time (after one that did not help).
+    overload_hold: Option<u64>,
     /// Queueing delay tolerated before the pacer slows the stream (microseconds).
     budget: u64,
     count: u64,
@@ -109,6 +123,9 @@ impl Default for Pacer {
             overload: 1,
             max_overload: 1,
             growth_from: None,
+            growth_last: None,
+            overload_trial: None,
+            overload_hold: None,
             budget: QUEUE_BUDGET_US,
             count: 0,
             skipped: 0,
@@ -137,13 +154,18 @@ impl Pacer {
         }
     }
 
-    /// The same pacer going on past its largest stride, up to `limit` times it, on a path
-    /// that cannot carry even that: while at the largest stride the queue still grows (its
-    /// lowest RTT rises by more than twice the budget over two seconds), the stride doubles
-    /// again; once the queue has gone, the probes back halve it first.
+    /// The same pacer going on past its largest stride, up to `limit` (rounded down to a
+    /// power of two, at most 64) times it, on a path that cannot carry even that: while at
+    /// the largest stride the queue still grows (its lowest RTT more than twice the budget
+    /// above what it was one RTT after the stream got there, and still rising over the last
+    /// two seconds), the stride doubles again. A step after which the RTT has not fallen a
+    /// budget below its highest since, that RTT and ten seconds later (a path whose delay
+    /// rose, not a queue), is undone, and no other is
+    /// taken for thirty; once the queue has gone, the probes back halve it first.
     pub fn with_overload(self, limit: u32) -> Self {
+        let limit = limit.clamp(1, 64);
         Pacer {
-            max_overload: limit.max(1),
+            max_overload: 1 << (31 - limit.leading_zeros()),
             ..self
         }
     }
@@ -159,7 +181,7 @@ impl Pacer {
 
     /// Sends every `stride`-th sample (1: all of them).
     pub fn stride(&self) -> u32 {
-        self.stride * self.overload
+        self.stride.saturating_mul(self.overload)
     }
 
     /// Samples not sent so far.
@@ -255,6 +277,7 @@ impl Pacer {
                 self.calm_since = None;
                 self.probing = true;
                 self.growth_from = None;
+                self.overload_trial = None;
             } else if self.stride > 1 && calm >= self.probe_after {
                 self.stride -= 1;
                 self.count = 0;
@@ -272,27 +295,64 @@ impl Pacer {
 }
 
 impl Pacer {
-    /// At the largest stride, a queue that keeps growing doubles the overload factor.
+    /// At the largest stride, a queue that keeps growing doubles the overload factor; a
+    /// step that did not shrink the queue is undone.
     fn judge_overload(&mut self, now: u64, rtt: u64, queue: u64, budget: u64) {
         if self.max_overload <= 1 || self.stride < self.max_stride {
             self.growth_from = None;
+            self.growth_last = None;
             return;
         }
-        let (since, from) = *self.growth_from.get_or_insert((now, rtt));
+        // The RTT goes on rising after a step until the samples sent after it are acked (the
+        // queue they met, at its largest); then it falls if the step helped. A step after
+        // which the RTT has not fallen a budget below its peak, the peak's time and ten
+        // seconds on, did not help.
+        if let Some((at, peak)) = self.overload_trial {
+            let peak = peak.max(rtt);
+            if rtt + budget < peak {
+                self.overload_trial = None;
+            } else if now >= at + peak + OVERLOAD_TRIAL {
+                self.overload_trial = None;
+                if self.overload > 1 {
+                    // fewer samples did not shorten the queue: the path's delay rose
+                    self.overload /= 2;
+                    self.count = 0;
+                    self.overload_hold = Some(now + OVERLOAD_BACKOFF);
+                    self.growth_from = None;
+                }
+            } else {
+                self.overload_trial = Some((at, peak));
+            }
+        }
+        // judged from one RTT after the largest stride (or the last step) took effect
+        let (since, base) = *self.growth_from.get_or_insert((now + rtt, None));
+        if now < since {
+            return;
+        }
+        let base = match base {
+            Some(b) => b,
+            None => {
+                self.growth_from = Some((since, Some(rtt)));
+                self.growth_last = Some(rtt);
+                return;
+            }
+        };
         if now.saturating_sub(since) < GROWTH_SPAN {
             return;
         }
-        let growing = queue > budget && rtt > from + 2 * budget;
-        if growing && self.overload < self.max_overload {
-            self.overload *= 2;
+        let last = self.growth_last.replace(rtt).unwrap_or(rtt);
+        self.growth_from = Some((now, Some(base)));
+        let growing = queue > budget && rtt > base + 2 * budget && rtt > last + budget / 10;
+        let held = self.overload_hold.is_some_and(|t| now < t);
+        if growing && !held && self.overload < self.max_overload {
+            self.overload = (self.overload * 2).min(self.max_overload);
             self.count = 0;
             if std::mem::take(&mut self.probing) {
                 self.probe_after = (self.probe_after * 2).min(PROBE_MAX);
             }
-            // the change reaches the queue after one RTT; growth is judged again from then
-            self.growth_from = Some((now + rtt, rtt));
-        } else {
-            self.growth_from = Some((now, rtt));
+            self.overload_trial = Some((now, rtt));
+            self.growth_from = None;
+            self.growth_last = None;
         }
     }
 }
@@ -340,28 +400,81 @@ mod tests {
         assert_eq!(p.stride(), 1);
     }
 
+    /// Feeds `secs` of 60 Hz samples into a queue served at `capacity` samples a second
+    /// behind a path of `base_us`, the RTT (the path plus the queue's delay) taken from the
+    /// queue; returns the queue's delay at the end (microseconds), its largest and the
+    /// largest stride.
+    fn run_queue(p: &mut Pacer, q: &mut f64, t0: u64, secs: f64, capacity: f64) -> (u64, u64, u32) {
+        let base_us = 20_000.0;
+        let mut worst = 0u64;
+        let mut stride = 0;
+        for i in 0..(secs * 60.0) as usize {
+            let t = t0 + (i as f64 / 60.0 * 1e6) as u64;
+            let delay = (*q / capacity * 1e6) as u64;
+            worst = worst.max(delay);
+            stride = stride.max(p.stride());
+            if p.admit(t, Some(base_us as u64 + delay)) {
+                *q += 1.0;
+            }
+            *q = (*q - capacity / 60.0).max(0.0);
+        }
+        ((*q / capacity * 1e6) as u64, worst, stride)
+    }
+
     #[test]
     fn a_queue_that_grows_at_the_largest_stride_is_met_with_fewer_samples_only_with_overload() {
         let t0 = 1_000_000_000;
-        // 5 s calm, then a queue that grows by 200 ms every second, whatever the stride
-        let growing = |t: f64| 20_000 + ((t - 5.0).max(0.0) * 200_000.0) as u64;
-        let mut plain = Pacer::with_max_stride(8);
-        let mut over = Pacer::with_max_stride(8).with_overload(4);
-        run(&mut plain, t0, 30.0, growing);
-        run(&mut over, t0, 30.0, growing);
-        assert_eq!(plain.stride(), 8);
-        assert_eq!(over.stride(), 32);
-        // a queue that stands (or drains) at the largest stride is no reason for more
-        let mut standing = Pacer::with_max_stride(8).with_overload(4);
-        run(&mut standing, t0, 30.0, |t| {
-            if t < 5.0 { 20_000 } else { 420_000 }
-        });
-        assert_eq!(standing.stride(), 8);
-        // once the queue is gone, the probes back undo the overload first, then the stride
-        run(&mut over, t0 + 30_000_000, 3.0, |_| 20_000);
-        assert_eq!(over.stride(), 16);
-        run(&mut over, t0 + 33_000_000, 120.0, |_| 20_000);
-        assert_eq!(over.stride(), 1);
+        // every 8th of 60 samples a second is 7.5 a second; the path carries 6, then 7.2 (a
+        // queue growing by 18 ms a second there, too slowly for two seconds to show it)
+        // (both start paced to their largest stride, the queue empty)
+        for capacity in [6.0, 7.2] {
+            let (mut q_plain, mut q_over) = (0.0, 0.0);
+            let mut plain = Pacer::with_max_stride(8);
+            let mut over = Pacer::with_max_stride(8).with_overload(2);
+            plain.stride = 8;
+            over.stride = 8;
+            let (end_plain, _, _) = run_queue(&mut plain, &mut q_plain, t0, 240.0, capacity);
+            let (end_over, _, _) = run_queue(&mut over, &mut q_over, t0, 240.0, capacity);
+            assert_eq!(plain.stride(), 8);
+            assert!(end_plain > 5_000_000, "{capacity}: {end_plain} us");
+            assert!(
+                end_over < 1_000_000,
+                "{capacity}: {end_over} us, stride {}",
+                over.stride()
+            );
+        }
+        // a path that carries every 8th sample (and a sixth more) gets no overload
+        let mut q = 0.0;
+        let mut fits = Pacer::with_max_stride(8).with_overload(2);
+        fits.stride = 8;
+        let (end, worst, stride) = run_queue(&mut fits, &mut q, t0, 240.0, 8.75);
+        assert!(end < 200_000 && worst < 400_000, "{end} {worst} us");
+        assert!(stride <= 8, "stride {stride}");
+    }
+
+    #[test]
+    fn an_overload_that_does_not_shorten_the_queue_is_undone() {
+        // the path's delay rises by 400 ms and stays (no queue the stream could shorten)
+        let t0 = 1_000_000_000;
+        let mut p = Pacer::with_max_stride(8).with_overload(4);
+        let step = |t: f64| 20_000 + ((t - 5.0).clamp(0.0, 4.0) * 100_000.0) as u64;
+        run(&mut p, t0, 12.0, step);
+        let during = p.stride();
+        run(&mut p, t0 + 12_000_000, 30.0, step);
+        assert!(during <= 16, "stride {during}");
+        assert_eq!(p.stride(), 8);
+        // the limit is a power of two, and the stride never overflows
+        assert_eq!(Pacer::with_max_stride(8).with_overload(3).max_overload, 2);
+        assert_eq!(
+            Pacer::with_max_stride(u32::MAX)
+                .with_overload(64)
+                .max_overload,
+            64
+        );
+        let mut big = Pacer::with_max_stride(u32::MAX).with_overload(64);
+        big.stride = u32::MAX;
+        big.overload = 64;
+        assert_eq!(big.stride(), u32::MAX);
     }
 
     #[test]
