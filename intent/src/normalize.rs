@@ -697,7 +697,19 @@ pub fn normalize(text: &str) -> Vec<String> {
     {
         words.remove(0);
     }
-    // 8. "inch is" ending an utterance is the recogniser's "inches" ("move right 2 inch is")
+    // 8. a hedge ending the utterance ("to the right like 8 mm I think")
+    if words.len() > 2 {
+        let n = words.len();
+        if words[n - 2] == "i"
+            && matches!(
+                words[n - 1].as_str(),
+                "think" | "guess" | "suppose" | "reckon" | "believe"
+            )
+        {
+            words.truncate(n - 2);
+        }
+    }
+    // 9. "inch is" ending an utterance is the recogniser's "inches" ("move right 2 inch is")
     if words.len() >= 2 && words[words.len() - 2] == "inch" && words[words.len() - 1] == "is" {
         words.pop();
     }
@@ -774,6 +786,7 @@ mod tests {
         assert_eq!(n("right then go home"), "then go home");
         assert_eq!(n("right lift it"), "right lift it");
         assert_eq!(n("move right 2 inch is"), "move right 2 inch");
+        assert_eq!(n("to the right 8 mm I think"), "to the right 8 mm");
         assert_eq!(n("a centimetre closer to the ground"), "a centimeter down");
         assert_eq!(n("up four centimetres or so"), "up four centimeter");
     }

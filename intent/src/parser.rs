@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::IntentError;
 use crate::model::Model;
-use crate::slots::{Analysis, Limits, analyse, fmt_val};
+use crate::slots::{Analysis, Limits, Quantity, analyse, fmt_val};
 
 /// Words that stop the robot even when the classifier is unsure (see [`IntentParser::parse`]).
 pub const STOP_WORDS: &[&str] = &["stop", "halt", "freeze", "abort", "emergency", "estop"];
@@ -577,6 +577,16 @@ impl IntentParser {
             Op::Move => {
                 let q = match a.quantities.as_slice() {
                     [q] => *q,
+                    // the unit said apart from its number ("in millimetres, move down 18")
+                    [] if a.bare_numbers.len() == 1
+                        && a.bare_units.len() == 1
+                        && a.bare_units[0].is_length() =>
+                    {
+                        Quantity {
+                            val: a.bare_numbers[0] * a.bare_unit_scales[0],
+                            unit: a.bare_units[0],
+                        }
+                    }
                     [] if !a.bare_numbers.is_empty() => {
                         return no(format!(
                             "{} what? say mm, cm, m or inches",
@@ -587,7 +597,7 @@ impl IntentParser {
                     [] => return no("how far?".into()),
                     _ => return no("one move at a time, please".into()),
                 };
-                if !a.bare_numbers.is_empty() {
+                if !a.bare_numbers.is_empty() && !a.quantities.is_empty() {
                     return no("which distance? I heard more than one number".into());
                 }
                 if let Err(e) = self.params.limits.check_move(&q) {

@@ -318,13 +318,55 @@ fn foreign_object(words: &[String], i: usize) -> bool {
         .any(|w| GRIPPER_NOUNS.contains(&w.as_str()))
 }
 
+/// Whether "close" between the words `prev` and `next` means near ("that's close", "too
+/// close", "close to the cup", "close enough"), not the gripper's action.
+fn close_is_near(prev: Option<&str>, next: Option<&str>) -> bool {
+    // "so close the gripper", "that is, close it": an object follows the action
+    let object_follows = matches!(
+        next,
+        Some(
+            "the"
+                | "it"
+                | "them"
+                | "your"
+                | "my"
+                | "its"
+                | "this"
+                | "a"
+                | "an"
+                | "on"
+                | "around"
+                | "onto"
+                | "up"
+                | "gripper"
+                | "claw"
+                | "hand"
+        )
+    );
+    let near = matches!(
+        prev,
+        Some(
+            "is" | "that"
+                | "so"
+                | "too"
+                | "very"
+                | "pretty"
+                | "really"
+                | "quite"
+                | "getting"
+                | "are"
+        )
+    ) || matches!(next, Some("to" | "enough" | "by"));
+    near && !object_follows
+}
+
 /// One token after slot tagging.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) enum Tok {
     Word(String),
     Quantity(Quantity),
     Number(f64),
-    UnitOnly(Unit),
+    UnitOnly(Unit, f64),
     Dir(NamedDir, Option<String>),
     Rot(NamedDir),
     Deictic,
@@ -343,6 +385,8 @@ pub struct Analysis {
     pub bare_numbers: Vec<f64>,
     /// Units without a number.
     pub bare_units: Vec<Unit>,
+    /// What one of each bare unit is in its protocol unit (a foot: 12 inches).
+    pub bare_unit_scales: Vec<f64>,
     /// Linear directions, in order.
     pub dirs: Vec<NamedDir>,
     /// Rotation senses (`cw`/`ccw`), in order.
@@ -471,10 +515,10 @@ fn tag(words: &[String]) -> (Vec<Tok>, Option<usize>) {
             }
         }
         let w = words[i].as_str();
-        if let Some((unit, _)) = unit_of(w) {
+        if let Some((unit, f)) = unit_of(w) {
             // "in" and "m" alone are too ambiguous to be units
             if w != "in" && w != "m" {
-                toks.push(Tok::UnitOnly(unit));
+                toks.push(Tok::UnitOnly(unit, f));
                 i += 1;
                 continue;
             }
@@ -527,6 +571,13 @@ pub fn analyse(text: &str) -> Analysis {
             Tok::Word(w) => Some(w.as_str()),
             _ => None,
         });
+        let prev = k
+            .checked_sub(1)
+            .and_then(|p| toks.get(p))
+            .and_then(|t| match t {
+                Tok::Word(w) => Some(w.as_str()),
+                _ => None,
+            });
         match t {
             Tok::Word(w) => {
                 if VAGUE.contains(&w.as_str()) {
@@ -615,6 +666,7 @@ pub fn analyse(text: &str) -> Analysis {
                 }
                 if !keep_state
                     && matches!(w.as_str(), "open" | "close" | "grab" | "release" | "grip")
+                    && !(w == "close" && close_is_near(prev, next))
                 {
                     a.gripper_words = true;
                 }
@@ -630,8 +682,9 @@ pub fn analyse(text: &str) -> Analysis {
                 a.bare_numbers.push(*v);
                 a.features.push("<num>".into());
             }
-            Tok::UnitOnly(u) => {
+            Tok::UnitOnly(u, f) => {
                 a.bare_units.push(*u);
+                a.bare_unit_scales.push(*f);
                 a.features
                     .push(if u.is_length() { "<len>" } else { "<ang>" }.into());
             }
@@ -654,10 +707,14 @@ pub fn analyse(text: &str) -> Analysis {
             first,
             "do" | "can" | "could" | "would" | "will" | "shall" | "should" | "may" | "might"
         ) && matches!(second, "i" | "we" | "you" | "they" | "it" | "he" | "she"));
-    a.foreign_object = words
-        .iter()
-        .enumerate()
-        .any(|(i, w)| matches!(w.as_str(), "open" | "close" | "shut") && foreign_object(&words, i));
+    a.foreign_object = words.iter().enumerate().any(|(i, w)| {
+        let near = w == "close"
+            && close_is_near(
+                i.checked_sub(1).map(|p| words[p].as_str()),
+                words.get(i + 1).map(String::as_str),
+            );
+        matches!(w.as_str(), "open" | "close" | "shut") && !near && foreign_object(&words, i)
+    });
     a.incomplete = words.last().is_some_and(|w| DANGLING.contains(&w.as_str()))
         && !matches!(toks.last(), Some(Tok::Deictic));
     a.words = words;
@@ -869,6 +926,15 @@ mod tests {
         ] {
             assert!(!analyse(s).foreign_object, "{s}");
         }
+    }
+
+    #[test]
+    fn close_meaning_near_is_no_gripper_action() {
+        let a = analyse("okay that's close, nudge it right two millimetres");
+        assert!(!a.gripper_words, "{:?}", a.words);
+        assert!(!analyse("it is getting close to the cup").gripper_words);
+        assert!(analyse("close the gripper").gripper_words);
+        assert!(analyse("okay so close the gripper and move up 2 cm").gripper_words);
     }
 
     #[test]

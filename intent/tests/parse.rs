@@ -452,6 +452,26 @@ fn fractions_and_places_are_read() {
             0.125,
             Unit::In,
         ),
+        // the unit said apart from its number, a closing hedge, "close" meaning near
+        (
+            "in millimetres, move down eighteen",
+            NamedDir::Down,
+            18.0,
+            Unit::Mm,
+        ),
+        ("in feet, raise it one", NamedDir::Up, 12.0, Unit::In),
+        (
+            "ok um to the right like 8 mm I think",
+            NamedDir::Right,
+            8.0,
+            Unit::Mm,
+        ),
+        (
+            "okay that's close, nudge it right two millimetres",
+            NamedDir::Right,
+            2.0,
+            Unit::Mm,
+        ),
     ] {
         let r = p.parse(text, None);
         assert!(r.understood, "{text:?}: {r:?}");
