@@ -343,16 +343,10 @@ const PLACE_ENDS: &[&str] = &[
     "please", "now", "ok", "okay", "thanks", "thank", "slowly", "gently", "then", "and", "by",
 ];
 
-/// Words after which a leading "right" is a discourse marker ("right then, go home").
-/// Also the ops that take no direction ("right carry on", "right open the gripper").
+/// Words after which a leading "right" is a discourse marker: the ops that take no direction
+/// ("right carry on", "right open the gripper"); "right then down 2 cm" keeps its "right" (and
+/// is refused for two directions).
 const DISCOURSE_RIGHT_BEFORE: &[&str] = &[
-    "then",
-    "so",
-    "ok",
-    "okay",
-    "lets",
-    "let",
-    "please",
     "carry",
     "continue",
     "pause",
@@ -662,15 +656,25 @@ pub fn normalize(text: &str) -> Vec<String> {
                         | "here"
                 )
             );
-            if !phrase_follows {
+            if next.is_some_and(is_unit_word) && next != Some("in") {
+                // "eighteen in millimetres": the unit is the next word, "in" a preposition
+                words[k] = String::new();
+            } else if !phrase_follows {
                 words[k] = "inch".into();
             }
         }
     }
+    words.retain(|w| !w.is_empty());
     // 6. "closer to the ground", "toward the floor", "toward the ceiling" say down or up
     //    where nothing follows that makes them a place ("closer to the floor marker")
+    // (only beside a distance: without one the move is refused anyway, and "drop it closer
+    // to the floor" is not to become "drop it down", the gripper's release)
+    let has_number = words
+        .iter()
+        .any(|w| crate::numbers::is_number_word(w) || (is_unit_word(w) && w != "in"));
     for (pat, dir) in VERTICAL_PLACES
         .iter()
+        .filter(|_| has_number)
         .flat_map(|(pats, d)| pats.iter().map(move |p| (p, *d)))
     {
         let n = pat.len();
@@ -783,7 +787,11 @@ mod tests {
         assert_eq!(n("the gripper's jaws"), "the gripper jaws");
         assert_eq!(n("right, carry on"), "carry on");
         assert_eq!(n("right 5 cm"), "right 5 cm");
-        assert_eq!(n("right then go home"), "then go home");
+        assert_eq!(n("right then down 2 cm"), "right then down 2 cm");
+        assert_eq!(
+            n("move down eighteen in millimetres"),
+            "move down eighteen millimeter"
+        );
         assert_eq!(n("right lift it"), "right lift it");
         assert_eq!(n("move right 2 inch is"), "move right 2 inch");
         assert_eq!(n("to the right 8 mm I think"), "to the right 8 mm");

@@ -54,8 +54,8 @@ const FOLLOW_PHRASES: &[&[&str]] = &[
     &["keep", "up", "with"],
     &["move", "with", "my"],
     &["move", "like", "my"],
-    &["stick", "with", "my"],
-    &["stick", "to", "my"],
+    &["stick", "with", "my", "hand"],
+    &["stick", "to", "my", "hand"],
     &["what", "my", "hand", "does"],
     &["where", "my", "hand", "goes"],
     &["go", "where", "i", "go"],
@@ -63,10 +63,35 @@ const FOLLOW_PHRASES: &[&[&str]] = &[
 
 /// Whether `words` contain `phrase` as consecutive words.
 fn contains_phrase(words: &[String], phrase: &[&str]) -> bool {
-    words
-        .windows(phrase.len())
-        .any(|w| w.iter().zip(phrase).all(|(a, b)| a == b))
+    words.windows(phrase.len()).enumerate().any(|(at, w)| {
+        w.iter().zip(phrase).all(|(a, b)| a == b)
+            // "come with me" ends the request ("come with me to lunch" is another)
+            && (phrase != ["come", "with", "me"]
+                || words.get(at + 3).is_none_or(|n| {
+                    matches!(n.as_str(), "please" | "now" | "ok" | "okay" | "robot" | "then")
+                }))
+    })
 }
+
+/// Whether the utterance opens by naming its unit: "in millimetres, ...", "using
+/// centimetres, ..." (not "inch it forward 2", not the filler "mm, move left 5").
+fn unit_said_first(words: &[String]) -> bool {
+    matches!(words.first().map(String::as_str), Some("in" | "using"))
+        && words.get(1).is_some_and(|w| {
+            matches!(
+                w.as_str(),
+                "millimeter" | "centimeter" | "meter" | "inch" | "foot" | "feet"
+            )
+        })
+}
+
+/// Words a plain "open" may have beside it ("open it", "could you open the gripper
+/// please"): with no other word, a half open the classifier reads is an open.
+const PLAIN_OPEN: &[&str] = &[
+    "open", "it", "the", "gripper", "claw", "hand", "jaws", "fingers", "robot", "your", "please",
+    "now", "up", "ok", "okay", "can", "could", "would", "you", "release", "go", "ahead", "and",
+    "just",
+];
 
 /// Words that say part of the way, which a half open needs one of.
 const PARTIAL_CUES: &[&str] = &[
@@ -124,6 +149,12 @@ const MANNER: &[&str] = &[
     "still",
     "firmly",
     "<deictic>",
+    "on",
+    "tight",
+    "tightly",
+    "wait",
+    "try",
+    "again",
 ];
 
 /// The reason given when a deictic command gets no pointing gesture.
@@ -464,11 +495,15 @@ impl IntentParser {
         let partial = a.words.iter().any(|w| PARTIAL_CUES.contains(&w.as_str()));
         let op = match op {
             Op::HalfOpen if !partial => {
-                if a.words
+                if a.words.iter().all(|w| PLAIN_OPEN.contains(&w.as_str())) {
+                    Op::Open
+                } else if a
+                    .words
                     .iter()
                     .any(|w| matches!(w.as_str(), "open" | "release"))
                 {
-                    Op::Open
+                    // "open it a notch", "open it 10 percent": the classifier's reading stands
+                    Op::HalfOpen
                 } else {
                     return Ready(IntentResult::rejected(
                         Some(op),
@@ -479,6 +514,13 @@ impl IntentParser {
             }
             op => op,
         };
+        if op == Op::Close && a.close_means_near {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "\"close\" as in near? say \"close the gripper\"",
+            ));
+        }
         let safety = matches!(op, Op::Stop | Op::Pause);
         if !safety && a.incomplete {
             return Ready(IntentResult::rejected(
@@ -532,11 +574,13 @@ impl IntentParser {
         }
         // "keep going left", "go left", "keep going back": a move without a distance, not
         // carrying on ("go ahead", normalised to "go forward", and "back to work" are)
-        let directed = a.dirs.iter().any(|d| *d != NamedDir::Forward)
-            && !a
-                .words
-                .windows(2)
-                .any(|w| w[0] == "back" && matches!(w[1].as_str(), "to" | "on" | "at" | "in"));
+        let idioms = a
+            .words
+            .windows(2)
+            .filter(|w| w[0] == "back" && matches!(w[1].as_str(), "to" | "on" | "at" | "in"))
+            .count();
+        let directed = a.dirs.iter().filter(|d| **d != NamedDir::Forward).count() > idioms
+            || a.deictic.is_some();
         if op == Op::Resume && (directed || !a.rots.is_empty() || !a.quantities.is_empty()) {
             return Ready(IntentResult::rejected(
                 Some(op),
@@ -577,10 +621,13 @@ impl IntentParser {
             Op::Move => {
                 let q = match a.quantities.as_slice() {
                     [q] => *q,
-                    // the unit said apart from its number ("in millimetres, move down 18")
+                    // the unit said first, apart from its number ("in millimetres, move down
+                    // 18"), and nothing vague
                     [] if a.bare_numbers.len() == 1
                         && a.bare_units.len() == 1
-                        && a.bare_units[0].is_length() =>
+                        && a.bare_units[0].is_length()
+                        && unit_said_first(&a.words)
+                        && !a.vague =>
                     {
                         Quantity {
                             val: a.bare_numbers[0] * a.bare_unit_scales[0],

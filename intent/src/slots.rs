@@ -138,9 +138,39 @@ const VAGUE: &[&str] = &[
 /// What a gripper's "open"/"close" may have for its object after "the", "my", ...: the
 /// gripper's own names, and the words that qualify it ("the robot hand").
 const GRIPPER_NOUNS: &[&str] = &[
-    "gripper", "claw", "claws", "hand", "hands", "jaw", "jaws", "finger", "fingers", "grip",
-    "pincer", "pincers", "pincher", "pinchers", "tongs", "tool", "end", "effector", "robot",
-    "robots", "robotic", "arm", "arms", "clamp", "clamps", "vice", "vise", "ee", "tip", "tips",
+    "gripper",
+    "claw",
+    "claws",
+    "hand",
+    "hands",
+    "jaw",
+    "jaws",
+    "finger",
+    "fingers",
+    "grip",
+    "pincer",
+    "pincers",
+    "pincher",
+    "pinchers",
+    "tongs",
+    "tool",
+    "end",
+    "effector",
+    "robot",
+    "robots",
+    "robotic",
+    "arm",
+    "arms",
+    "clamp",
+    "clamps",
+    "vice",
+    "vise",
+    "ee",
+    "tip",
+    "tips",
+    "em",
+    "manipulator",
+    "grasp",
 ];
 
 /// Words after "open the" / "close that" that are not an object ("open that up", "close
@@ -177,6 +207,10 @@ const NOT_AN_OBJECT: &[&str] = &[
     "last",
     "remaining",
     "lot",
+    "crack",
+    "notch",
+    "sliver",
+    "smidgen",
 ];
 
 /// Words that may come straight after "open"/"close" (no determiner): the gripper's
@@ -261,6 +295,13 @@ const AFTER_OPEN_CLOSE: &[&str] = &[
     "wider",
     "tighter",
     "position",
+    "together",
+    "crack",
+    "notch",
+    "hair",
+    "sliver",
+    "em",
+    "tiny",
 ];
 
 /// Fraction words that, left before a quantity, make its value unclear.
@@ -280,6 +321,65 @@ const FRACTION_WORDS: &[(&str, f64)] = &[
     ("tenths", 0.1),
 ];
 
+/// Things that open and close and are not the gripper: named within four words after
+/// "open"/"close" they make its object foreign ("close the hand tracking window", "open all
+/// the doors", "close the right tab").
+const FOREIGN_NOUNS: &[&str] = &[
+    "window",
+    "windows",
+    "tab",
+    "tabs",
+    "app",
+    "apps",
+    "application",
+    "file",
+    "files",
+    "door",
+    "doors",
+    "settings",
+    "dashboard",
+    "menu",
+    "page",
+    "browser",
+    "program",
+    "drawer",
+    "fridge",
+    "box",
+    "lid",
+    "bottle",
+    "jar",
+    "account",
+    "email",
+    "mail",
+    "document",
+    "folder",
+    "panel",
+    "dialog",
+    "popup",
+    "session",
+    "connection",
+    "video",
+    "stream",
+    "gate",
+    "valve",
+    "curtains",
+    "blinds",
+    "eyes",
+    "mouth",
+    "book",
+    "laptop",
+    "terminal",
+    "console",
+    "chat",
+    "meeting",
+    "camera",
+    "gap",
+    "distance",
+    "deal",
+    "store",
+    "shop",
+];
+
 /// Determiners that put an object after "open" or "close".
 const DETERMINERS: &[&str] = &[
     "the", "a", "an", "that", "this", "those", "these", "my", "your", "its", "his", "her", "our",
@@ -290,6 +390,12 @@ const DETERMINERS: &[&str] = &[
 /// door", "close the window", "open a new tab"): within three words of the determiner no
 /// gripper noun.
 fn foreign_object(words: &[String], i: usize) -> bool {
+    if words[i + 1..words.len().min(i + 5)]
+        .iter()
+        .any(|w| FOREIGN_NOUNS.contains(&w.as_str()))
+    {
+        return true;
+    }
     let mut j = i + 1;
     if words.get(j).is_some_and(|w| w == "up") {
         j += 1;
@@ -411,6 +517,8 @@ pub struct Analysis {
     /// The sentence names a gripper action ("open", "close", "grab", "release", "grip"):
     /// with a move or a rotation, two instructions in one ("move the gripper left" is one).
     pub gripper_words: bool,
+    /// Every "close" said means near ("close enough", "pretty close", "getting close").
+    pub close_means_near: bool,
     /// "Open" or "close" has an object that is not the gripper ("open the door", "close the
     /// window"): nothing for the robot.
     pub foreign_object: bool,
@@ -612,7 +720,13 @@ pub fn analyse(text: &str) -> Analysis {
                 if !polite
                     && matches!(
                         w.as_str(),
-                        "no" | "nope" | "cancel" | "scratch" | "kidding" | "nevermind" | "forget"
+                        "no" | "nope"
+                            | "cancel"
+                            | "scratch"
+                            | "kidding"
+                            | "nevermind"
+                            | "forget"
+                            | "ignore"
                     )
                 {
                     a.withdrawn = true;
@@ -715,6 +829,18 @@ pub fn analyse(text: &str) -> Analysis {
             );
         matches!(w.as_str(), "open" | "close" | "shut") && !near && foreign_object(&words, i)
     });
+    let closes: Vec<bool> = words
+        .iter()
+        .enumerate()
+        .filter(|(_, w)| *w == "close")
+        .map(|(i, _)| {
+            close_is_near(
+                i.checked_sub(1).map(|p| words[p].as_str()),
+                words.get(i + 1).map(String::as_str),
+            )
+        })
+        .collect();
+    a.close_means_near = !closes.is_empty() && closes.iter().all(|n| *n);
     a.incomplete = words.last().is_some_and(|w| DANGLING.contains(&w.as_str()))
         && !matches!(toks.last(), Some(Tok::Deictic));
     a.words = words;

@@ -498,3 +498,58 @@ fn fractions_and_places_are_read() {
     assert_eq!(p.parse("open it", None).op, Some(Op::Open));
     assert_eq!(p.parse("open it a bit", None).op, Some(Op::HalfOpen));
 }
+
+#[test]
+fn a_second_review_of_the_new_rules() {
+    let p = p();
+    // never a move, an open or a close these do not say
+    for text in [
+        "in 5 seconds, move up a few millimetres",
+        "set speed to 2, move left a few centimetres",
+        "move up 2, wait, centimetres?",
+        "inch it forward 2",
+        "mm, move left 5",
+        "drop it closer to the floor",
+        "right then down 2 cm",
+        "right please, then up 2 cm",
+        "close the hand tracking window",
+        "close the right tab",
+        "close all tabs",
+        "open all the doors",
+        "close enough",
+        "pretty close",
+        "carry on back to the left",
+        "keep going, in the direction I am pointing",
+        "ignore what my hand does",
+        "come with me to lunch",
+        "stick with my plan",
+    ] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?} was executed: {r:?}");
+    }
+    // "N in <unit>" is that unit, not inches
+    for (text, val, unit) in [
+        ("move down eighteen in millimetres", 18.0, Unit::Mm),
+        ("move left 5 in centimetres", 5.0, Unit::Cm),
+    ] {
+        let r = p.parse(text, None);
+        assert!(
+            r.understood && r.val == Some(val) && r.unit == Some(unit),
+            "{text:?}: {r:?}"
+        );
+    }
+    // a partial open stays partial; a plain one opens
+    for (text, op) in [
+        ("open it a hair", Op::HalfOpen),
+        ("open it 10 percent", Op::HalfOpen),
+        ("open it most of the way", Op::HalfOpen),
+        ("could you open the gripper please", Op::Open),
+        ("grab it and hold on", Op::Close),
+        ("undo that and try again", Op::Undo),
+        ("close the manipulator", Op::Close),
+        ("move left 2 cm and then wait", Op::Move),
+    ] {
+        let r = p.parse(text, None);
+        assert!(r.understood && r.op == Some(op), "{text:?}: {r:?}");
+    }
+}
