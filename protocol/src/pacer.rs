@@ -29,9 +29,9 @@
 //!  a window spent queued at the largest stride keeps the older window's minimum
 //!  with_overload(k): at the largest stride (from one RTT after reaching it), the queue
 //!                    up by 2 budgets since then and still rising over the last 2 s ->
-//!                    stride x 2 (up to k x the largest); RTT not a budget below its peak
-//!                    since, the peak + 10 s after the step ->
-//!                    undone, none again for 30 s; probes back halve it first
+//!                    stride x 2 (up to k x the largest); overloaded, an RTT standing
+//!                    within a budget for 10 s with a queue -> undone, none again for
+//!                    30 s; probes back (with their own waits) halve it first
 //!  send the target when count % stride == 0
 //! ```
 //!
@@ -66,7 +66,7 @@ const CHECK: u64 = 200_000;
 const WINDOW: u64 = 15_000_000;
 /// Span over which a queue that grows at the largest stride is measured (microseconds).
 const GROWTH_SPAN: u64 = 2_000_000;
-/// Time an overload step gets to shrink the queue before it is undone (microseconds).
+/// How long an RTT standing still with a queue undoes an overload step (microseconds).
 const OVERLOAD_TRIAL: u64 = 10_000_000;
 /// Wait after an overload step that did not shrink the queue (microseconds).
 const OVERLOAD_BACKOFF: u64 = 30_000_000;
@@ -87,8 +87,13 @@ pub struct Pacer {
     growth_from: Option<(u64, Option<u64>)>,
     /// The RTT at the last growth check.
     growth_last: Option<u64>,
-    /// When the last overload step was taken and the highest RTT since, until it is judged.
-    overload_trial: Option<(u64, u64)>,
+    /// Since when, and around what RTT, the RTT has stood still while overloaded.
+    overload_flat: Option<(u64, u64)>,
+    /// Wait on an empty queue before undoing an overload step, and whether the last change
+    /// was such an undoing (kept apart from the stride's own probes, so that probing
+    /// between the overload strides does not slow the way back to the full rate).
+    overload_probe_after: u64,
+    overload_probing: bool,
     /// No overload step before this time (after one that did not help).
     overload_hold: Option<u64>,
     /// Queueing delay tolerated before the pacer slows the stream (microseconds).
@@ -124,7 +129,9 @@ impl Default for Pacer {
             max_overload: 1,
             growth_from: None,
             growth_last: None,
-            overload_trial: None,
+            overload_flat: None,
+            overload_probe_after: PROBE_MIN,
+            overload_probing: false,
             overload_hold: None,
             budget: QUEUE_BUDGET_US,
             count: 0,
@@ -158,10 +165,10 @@ impl Pacer {
     /// power of two, at most 64) times it, on a path that cannot carry even that: while at
     /// the largest stride the queue still grows (its lowest RTT more than twice the budget
     /// above what it was one RTT after the stream got there, and still rising over the last
-    /// two seconds), the stride doubles again. A step after which the RTT has not fallen a
-    /// budget below its highest since, that RTT and ten seconds later (a path whose delay
-    /// rose, not a queue), is undone, and no other is
-    /// taken for thirty; once the queue has gone, the probes back halve it first.
+    /// two seconds), the stride doubles again. Overloaded, an RTT that stands within a
+    /// budget for ten seconds with a queue (a path whose delay rose, not a queue the stream
+    /// could shorten) undoes the step, and no other is taken for thirty; once the queue has
+    /// gone, the probes back halve it first, with waits of their own.
     pub fn with_overload(self, limit: u32) -> Self {
         let limit = limit.clamp(1, 64);
         Pacer {
@@ -271,14 +278,14 @@ impl Pacer {
         } else if queue < budget / 3 {
             let since = *self.calm_since.get_or_insert(now);
             let calm = now.saturating_sub(since);
-            if self.overload > 1 && calm >= self.probe_after {
+            if self.overload > 1 && calm >= self.overload_probe_after {
                 self.overload /= 2;
                 self.count = 0;
                 self.calm_since = None;
-                self.probing = true;
+                self.overload_probing = true;
                 self.growth_from = None;
-                self.overload_trial = None;
-            } else if self.stride > 1 && calm >= self.probe_after {
+                self.overload_flat = None;
+            } else if self.overload == 1 && self.stride > 1 && calm >= self.probe_after {
                 self.stride -= 1;
                 self.count = 0;
                 self.calm_since = None;
@@ -287,6 +294,8 @@ impl Pacer {
                 // a long calm at the full rate: the path is fast again
                 self.probe_after = PROBE_MIN;
                 self.probing = false;
+                self.overload_probe_after = PROBE_MIN;
+                self.overload_probing = false;
             }
         } else {
             self.calm_since = None;
@@ -303,26 +312,25 @@ impl Pacer {
             self.growth_last = None;
             return;
         }
-        // The RTT goes on rising after a step until the samples sent after it are acked (the
-        // queue they met, at its largest); then it falls if the step helped. A step after
-        // which the RTT has not fallen a budget below its peak, the peak's time and ten
-        // seconds on, did not help.
-        if let Some((at, peak)) = self.overload_trial {
-            let peak = peak.max(rtt);
-            if rtt + budget < peak {
-                self.overload_trial = None;
-            } else if now >= at + peak + OVERLOAD_TRIAL {
-                self.overload_trial = None;
-                if self.overload > 1 {
-                    // fewer samples did not shorten the queue: the path's delay rose
-                    self.overload /= 2;
-                    self.count = 0;
-                    self.overload_hold = Some(now + OVERLOAD_BACKOFF);
-                    self.growth_from = None;
+        // Overloaded, an RTT that rises says the stream still does not fit, one that falls
+        // that the queue drains; one that stands still for ten seconds with a queue says the
+        // path's delay rose (no queue the stream could shorten): the step is undone, and
+        // none is taken for thirty seconds.
+        if self.overload > 1 {
+            match self.overload_flat {
+                Some((since, level)) if rtt.abs_diff(level) <= budget => {
+                    if queue > budget && now.saturating_sub(since) >= OVERLOAD_TRIAL {
+                        self.overload /= 2;
+                        self.count = 0;
+                        self.overload_hold = Some(now.saturating_add(OVERLOAD_BACKOFF));
+                        self.overload_flat = None;
+                        self.growth_from = None;
+                    }
                 }
-            } else {
-                self.overload_trial = Some((at, peak));
+                _ => self.overload_flat = Some((now, rtt)),
             }
+        } else {
+            self.overload_flat = None;
         }
         // judged from one RTT after the largest stride (or the last step) took effect
         let (since, base) = *self.growth_from.get_or_insert((now + rtt, None));
@@ -347,10 +355,10 @@ impl Pacer {
         if growing && !held && self.overload < self.max_overload {
             self.overload = (self.overload * 2).min(self.max_overload);
             self.count = 0;
-            if std::mem::take(&mut self.probing) {
-                self.probe_after = (self.probe_after * 2).min(PROBE_MAX);
+            if std::mem::take(&mut self.overload_probing) {
+                self.overload_probe_after = (self.overload_probe_after * 2).min(PROBE_MAX);
             }
-            self.overload_trial = Some((now, rtt));
+            self.overload_flat = None;
             self.growth_from = None;
             self.growth_last = None;
         }
@@ -450,6 +458,60 @@ mod tests {
         let (end, worst, stride) = run_queue(&mut fits, &mut q, t0, 240.0, 8.75);
         assert!(end < 200_000 && worst < 400_000, "{end} {worst} us");
         assert!(stride <= 8, "stride {stride}");
+    }
+
+    #[test]
+    fn an_overload_is_kept_while_the_queue_still_grows_and_undone_once_it_stands() {
+        let t0 = 1_000_000_000;
+        // a path carrying 3 samples a second: even every 16th (3.75) queues, more slowly
+        // than every 8th; the overload stays while the queue grows
+        let mut p = Pacer::with_max_stride(8).with_overload(2);
+        p.stride = 8;
+        let mut q = 0.0;
+        let mut at_16 = 0;
+        for k in 0..30 {
+            run_queue(&mut p, &mut q, t0 + k * 10_000_000, 10.0, 3.0);
+            at_16 += usize::from(p.stride() == 16);
+        }
+        assert!(at_16 >= 28, "at every 16th {at_16} of 30 ten-second spans");
+        // after the queue drained at a rate that fits, the path's delay steps up by 300 ms
+        // for good: the overload is undone
+        let mut p = Pacer::with_max_stride(8).with_overload(2);
+        p.stride = 8;
+        let mut q = 0.0;
+        run_queue(&mut p, &mut q, t0, 120.0, 6.0);
+        assert_eq!(p.stride(), 16);
+        run(&mut p, t0 + 120_000_000, 60.0, |_| 320_000);
+        assert_eq!(p.stride(), 8);
+    }
+
+    #[test]
+    fn probing_between_the_overload_strides_does_not_slow_the_way_back() {
+        // two minutes on a path that carries 6 samples a second (probes between every 8th
+        // and 16th), then a fast path: back to every sample within a minute
+        let t0 = 1_000_000_000;
+        let mut p = Pacer::with_max_stride(8).with_overload(2);
+        p.stride = 8;
+        let mut q = 0.0;
+        run_queue(&mut p, &mut q, t0, 120.0, 6.0);
+        let mut back = None;
+        for k in 0..120 {
+            run_queue(
+                &mut p,
+                &mut q,
+                t0 + 120_000_000 + k * 1_000_000,
+                1.0,
+                1000.0,
+            );
+            if p.stride() == 1 {
+                back = Some(k + 1);
+                break;
+            }
+        }
+        assert!(
+            back.is_some_and(|s| s <= 60),
+            "back to every sample after {back:?} s"
+        );
     }
 
     #[test]
