@@ -93,6 +93,9 @@ const PLAIN_OPEN: &[&str] = &[
     "just",
 ];
 
+/// Words that make an open a half open whatever the classifier read.
+const STRONG_PARTIAL: &[&str] = &["half", "halfway", "partway", "partially", "partly", "ajar"];
+
 /// Words that say part of the way, which a half open needs one of.
 const PARTIAL_CUES: &[&str] = &[
     "half",
@@ -512,8 +515,19 @@ impl IntentParser {
                     ));
                 }
             }
+            // "open the jaws partway": the classifier read open, the words say part of it
+            Op::Open if a.words.iter().any(|w| STRONG_PARTIAL.contains(&w.as_str())) => {
+                Op::HalfOpen
+            }
             op => op,
         };
+        if a.reported && !matches!(op, Op::Stop | Op::Pause | Op::StopFollow) {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "that sounds like what happened, not a command",
+            ));
+        }
         if op == Op::Close && a.close_means_near {
             return Ready(IntentResult::rejected(
                 Some(op),

@@ -380,6 +380,43 @@ const FOREIGN_NOUNS: &[&str] = &[
     "shop",
 ];
 
+/// Subjects that, before a past-tense motion verb, make a report of what happened.
+const REPORT_SUBJECTS: &[&str] = &[
+    "it",
+    "that",
+    "this",
+    "he",
+    "she",
+    "they",
+    "you",
+    "we",
+    "i",
+    "arm",
+    "robot",
+    "gripper",
+    "hand",
+    "claw",
+    "one",
+    "thing",
+    "everything",
+    "just",
+    "has",
+    "have",
+    "had",
+];
+
+/// Words that open a clause in which a past verb is no report ("where you stopped").
+const CLAUSE_OPENERS: &[&str] = &[
+    "where", "when", "after", "since", "before", "until", "till", "what", "as", "like", "how",
+];
+
+/// Past-tense motion verbs ("moved", "went", "rotated").
+const PAST_MOTIONS: &[&str] = &[
+    "moved", "went", "rotated", "turned", "shifted", "slid", "dropped", "lifted", "drifted",
+    "jumped", "spun", "twisted", "opened", "stopped", "paused", "followed", "raised", "lowered",
+    "pushed", "pulled", "nudged", "swung", "rolled", "tilted", "gone", "slipped",
+];
+
 /// Determiners that put an object after "open" or "close".
 const DETERMINERS: &[&str] = &[
     "the", "a", "an", "that", "this", "those", "these", "my", "your", "its", "his", "her", "our",
@@ -517,6 +554,9 @@ pub struct Analysis {
     /// The sentence names a gripper action ("open", "close", "grab", "release", "grip"):
     /// with a move or a rotation, two instructions in one ("move the gripper left" is one).
     pub gripper_words: bool,
+    /// The sentence reports what happened ("it moved left about two centimetres", "the arm
+    /// rotated 30 degrees"): a subject before a past-tense motion verb.
+    pub reported: bool,
     /// Every "close" said means near ("close enough", "pretty close", "getting close").
     pub close_means_near: bool,
     /// "Open" or "close" has an object that is not the gripper ("open the door", "close the
@@ -841,7 +881,19 @@ pub fn analyse(text: &str) -> Analysis {
         })
         .collect();
     a.close_means_near = !closes.is_empty() && closes.iter().all(|n| *n);
+    // ("continue where you stopped" is a clause of the command, not a report)
+    a.reported = words.windows(2).enumerate().any(|(k, w)| {
+        let clause = k
+            .checked_sub(1)
+            .is_some_and(|p| CLAUSE_OPENERS.contains(&words[p].as_str()));
+        REPORT_SUBJECTS.contains(&w[0].as_str()) && PAST_MOTIONS.contains(&w[1].as_str()) && !clause
+    });
+    let n = words.len();
+    // "go on then", "ok then" end a sentence; "move left and then" does not
+    let closing_then =
+        n >= 2 && words[n - 1] == "then" && !matches!(words[n - 2].as_str(), "and" | "but" | "or");
     a.incomplete = words.last().is_some_and(|w| DANGLING.contains(&w.as_str()))
+        && !closing_then
         && !matches!(toks.last(), Some(Tok::Deictic));
     a.words = words;
     a

@@ -130,3 +130,22 @@ fn fifth_split_first_evaluated_after_the_others_fixes() {
     );
     assert!(r.refusal_rate >= 0.95, "refusals {:.4}", r.refusal_rate);
 }
+
+#[test]
+fn sixth_split_first_evaluated_after_the_others_fixes() {
+    // data/heldout_blind5.jsonl (231 lines of a pick-and-place session), written like the
+    // others, first evaluated after all their fixes: 97.48 % exact, 100 % refusals, 98.0 %
+    // out-of-domain rejected (its one false accept a report, "it moved left about two
+    // centimetres", which moved the arm). Fixed after: reports of what happened are refused,
+    // "go on then" is no cut-off, "open the jaws partway" is a half open: 98.74 % / 100 %.
+    let p = IntentParser::default();
+    let r = eval_jsonl(&p, include_str!("../data/heldout_blind5.jsonl")).unwrap();
+    assert!(r.lines >= 220, "{} lines", r.lines);
+    assert!(r.exact_match >= 0.97, "exact match {:.4}", r.exact_match);
+    assert!(
+        r.ood_rejection >= 0.95,
+        "OOD rejection {:.4}",
+        r.ood_rejection
+    );
+    assert!(r.refusal_rate >= 0.95, "refusals {:.4}", r.refusal_rate);
+}

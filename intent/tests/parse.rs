@@ -553,3 +553,27 @@ fn a_second_review_of_the_new_rules() {
         assert!(r.understood && r.op == Some(op), "{text:?}: {r:?}");
     }
 }
+
+#[test]
+fn reports_of_what_happened_are_not_commands() {
+    let p = p();
+    for text in [
+        "it moved left about two centimetres",
+        "the arm rotated 30 degrees clockwise",
+        "you moved it 5 cm too far",
+        "it has gone up 2 cm",
+    ] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?} was executed: {r:?}");
+    }
+    for (text, op) in [
+        ("continue where you stopped", Op::Resume),
+        ("go on then", Op::Resume),
+        ("open the jaws partway", Op::HalfOpen),
+    ] {
+        let r = p.parse(text, None);
+        assert!(r.understood && r.op == Some(op), "{text:?}: {r:?}");
+    }
+    // "and then" at the end is still cut off
+    assert!(!p.parse("move left 2 cm and then", None).understood);
+}
