@@ -210,7 +210,33 @@ impl Fuser {
                 _ => {}
             }
         }
+        // An instruction understood while a move waits for its pointing gesture goes first,
+        // so the waiting move is cancelled, never run after it ("move it 5 cm this way",
+        // "stop", then a point: the move must not follow the stop).
+        let superseding = o.result.understood && o.result.op.is_some() && o.source != Source::Fused;
+        let cancelled: Vec<Waiting> = if superseding {
+            self.waiting.drain(..).collect()
+        } else {
+            Vec::new()
+        };
+        let op = o.result.op;
         self.out.push_back(o);
+        for w in cancelled {
+            let mut result = w.pending.bind(None);
+            result.understood = false;
+            result.dir = None;
+            result.reason = Some(match op {
+                Some(op) => format!("cancelled: {op} came before the pointing gesture"),
+                None => "cancelled".into(),
+            });
+            self.out.push_back(FusedOutput {
+                time_us: w.time_us,
+                heard: Some(w.heard),
+                gesture: None,
+                source: Source::Speech,
+                result,
+            });
+        }
     }
 
     /// Feeds a transcript. Interim (non-final) transcripts are ignored.

@@ -184,3 +184,34 @@ fn bad_params_are_rejected() {
     };
     assert!(Fuser::new(p, bad).is_err());
 }
+
+#[test]
+fn a_stop_cancels_a_move_waiting_for_its_gesture() {
+    // "move it 5 cm this way" at 0 s, "stop" at 1.2 s, then a point at 1.4-1.6 s: the move
+    // must not run after the stop
+    let mut f = fuser();
+    f.push_speech(&speech(0, "move it 5 cm this way"));
+    f.push_speech(&speech(1_200_000, "stop"));
+    f.push_gesture(&gesture(
+        "point",
+        1_400_000,
+        1_600_000,
+        Some([0.0, 0.6, 0.8]),
+    ));
+    let out = drain(&mut f, 4 * S);
+    let understood: Vec<_> = out
+        .iter()
+        .filter(|o| o.result.understood)
+        .map(|o| o.result.op)
+        .collect();
+    assert_eq!(understood, vec![Some(Op::Stop)], "{out:?}");
+    assert!(
+        out.iter().any(|o| !o.result.understood
+            && o.result.op == Some(Op::Move)
+            && o.result
+                .reason
+                .as_deref()
+                .is_some_and(|r| r.starts_with("cancelled"))),
+        "{out:?}"
+    );
+}
