@@ -152,6 +152,12 @@ const PHRASES: &[(&[&str], &[&str])] = &[
     (&["in", "front"], &["forward"]),
     (&["towards", "the", "front"], &["forward"]),
     (&["to", "the", "back"], &["back"]),
+    (&["keep", "following"], &["follow"]),
+    (&["continue", "following"], &["follow"]),
+    (&["resume", "following"], &["follow"]),
+    (&["keep", "tracking"], &["track"]),
+    (&["continue", "tracking"], &["track"]),
+    (&["go", "back", "to", "following"], &["follow"]),
     (&["towards", "the", "back"], &["back"]),
 ];
 

@@ -61,6 +61,116 @@ const FOLLOW_PHRASES: &[&[&str]] = &[
     &["go", "where", "i", "go"],
 ];
 
+/// Words after a follow word that name what to follow: the operator or their hand.
+const FOLLOW_OBJECTS: &[&str] = &[
+    "me",
+    "my",
+    "hand",
+    "hands",
+    "finger",
+    "fingers",
+    "palm",
+    "movements",
+    "movement",
+    "motion",
+    "motions",
+    "lead",
+    "along",
+    "it",
+    "mode",
+    "please",
+    "now",
+    "again",
+    "ok",
+    "okay",
+    "then",
+    "right",
+    "left",
+    "you",
+    "closely",
+    "carefully",
+    "what",
+    "where",
+    "how",
+    "whatever",
+    "everything",
+    "exactly",
+];
+
+/// A follow word followed by something other than the operator ("follow the recipe",
+/// "track my package") asks for nothing the robot does.
+fn follow_object_is_the_hand(words: &[String]) -> bool {
+    let Some(k) = words.iter().position(|w| FOLLOW_CUES.contains(&w.as_str())) else {
+        return true;
+    };
+    let after = &words[k + 1..words.len().min(k + 4)];
+    match after.first().map(String::as_str) {
+        None => true,
+        Some("my" | "the" | "your") => after[1..].iter().any(|w| {
+            matches!(
+                w.as_str(),
+                "hand"
+                    | "hands"
+                    | "finger"
+                    | "fingers"
+                    | "palm"
+                    | "movements"
+                    | "movement"
+                    | "motion"
+                    | "motions"
+                    | "lead"
+                    | "right"
+                    | "left"
+            )
+        }),
+        Some(w) => FOLLOW_OBJECTS.contains(&w),
+    }
+}
+
+/// Words one of which a carry-on needs ("play the video" is none).
+const RESUME_WORDS: &[&str] = &[
+    "carry",
+    "continue",
+    "resume",
+    "go",
+    "keep",
+    "proceed",
+    "unpause",
+    "restart",
+    "ahead",
+    "on",
+    "back",
+    "again",
+    "resuming",
+    "continuing",
+];
+
+/// What a carry-on may not have for its object ("continue the presentation").
+const NOT_MOTION: &[&str] = &[
+    "video",
+    "presentation",
+    "slides",
+    "slide",
+    "talking",
+    "talk",
+    "story",
+    "music",
+    "song",
+    "movie",
+    "meeting",
+    "email",
+    "reading",
+    "work",
+    "typing",
+    "writing",
+    "tell",
+    "explaining",
+    "lecture",
+    "show",
+    "game",
+    "recipe",
+];
+
 /// Whether `words` contain `phrase` as consecutive words.
 fn contains_phrase(words: &[String], phrase: &[&str]) -> bool {
     words.windows(phrase.len()).enumerate().any(|(at, w)| {
@@ -94,7 +204,19 @@ const PLAIN_OPEN: &[&str] = &[
 ];
 
 /// Words that make an open a half open whatever the classifier read.
-const STRONG_PARTIAL: &[&str] = &["half", "halfway", "partway", "partially", "partly", "ajar"];
+const STRONG_PARTIAL: &[&str] = &[
+    "half",
+    "halfway",
+    "partway",
+    "partially",
+    "partly",
+    "ajar",
+    "semi",
+    "crack",
+];
+
+/// Words that make a half open an open ("open it wide").
+const FULL_OPEN: &[&str] = &["wide", "fully", "completely", "entirely", "all"];
 
 /// Words that say part of the way, which a half open needs one of.
 const PARTIAL_CUES: &[&str] = &[
@@ -470,8 +592,20 @@ impl IntentParser {
         // as pausing or ending follow mode ("stop following"). A false stop is harmless; a
         // missed one is not.
         let unsure = c.op.is_none() || p < self.params.min_confidence;
-        let stopping = matches!(c.op, Some(Op::Stop | Op::Pause | Op::StopFollow)) && !unsure;
-        if !stopping && a.words.iter().any(|w| STOP_WORDS.contains(&w.as_str())) {
+        // ("stop following" itself is no stop word; "stop following, stop!" has one)
+        let free_stop = a.words.iter().enumerate().any(|(k, w)| {
+            STOP_WORDS.contains(&w.as_str())
+                && !a
+                    .words
+                    .get(k + 1)
+                    .is_some_and(|n| FOLLOW_CUES.contains(&n.as_str()))
+        });
+        let stopping = match c.op {
+            Some(Op::Stop | Op::Pause) => !unsure,
+            Some(Op::StopFollow) => !unsure && !free_stop,
+            _ => false,
+        };
+        if !stopping && free_stop {
             let p_stop = self.model.probabilities(&a.features)[Op::Stop as usize - 1];
             return Ready(IntentResult {
                 understood: true,
@@ -486,6 +620,18 @@ impl IntentParser {
         let Some(op) = c.op else {
             return Ready(IntentResult::rejected(None, p, "not a robot command"));
         };
+        // Open and half open split the classifier's belief on "open it gently": together
+        // they are sure it opens, and the words say how far (below).
+        let mut jointly = false;
+        let (op, p) = match op {
+            Op::Open | Op::HalfOpen if p < self.params.min_confidence => {
+                let probs = self.model.probabilities(&a.features);
+                let both = probs[Op::Open as usize - 1] + probs[Op::HalfOpen as usize - 1];
+                jointly = both >= self.params.min_confidence;
+                (op, if jointly { both } else { p })
+            }
+            _ => (op, p),
+        };
         if p < self.params.min_confidence {
             return Ready(IntentResult::rejected(
                 None,
@@ -498,7 +644,11 @@ impl IntentParser {
         let partial = a.words.iter().any(|w| PARTIAL_CUES.contains(&w.as_str()));
         let op = match op {
             Op::HalfOpen if !partial => {
-                if a.words.iter().all(|w| PLAIN_OPEN.contains(&w.as_str())) {
+                // a plain open, a wide one, or one only sure jointly ("open it gently")
+                if a.words.iter().all(|w| PLAIN_OPEN.contains(&w.as_str()))
+                    || a.words.iter().any(|w| FULL_OPEN.contains(&w.as_str()))
+                    || jointly
+                {
                     Op::Open
                 } else if a
                     .words
@@ -521,6 +671,13 @@ impl IntentParser {
             }
             op => op,
         };
+        if a.not_now && !matches!(op, Op::Stop | Op::Pause | Op::StopFollow) {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "that sounds like later, not now: say it when it is to happen",
+            ));
+        }
         if a.reported && !matches!(op, Op::Stop | Op::Pause | Op::StopFollow) {
             return Ready(IntentResult::rejected(
                 Some(op),
@@ -594,7 +751,25 @@ impl IntentParser {
             .filter(|w| w[0] == "back" && matches!(w[1].as_str(), "to" | "on" | "at" | "in"))
             .count();
         let directed = a.dirs.iter().filter(|d| **d != NamedDir::Forward).count() > idioms
-            || a.deictic.is_some();
+            || a.deictic.is_some_and(|k| {
+                !matches!(
+                    a.words.get(k).map(String::as_str),
+                    Some("there" | "here" | "over")
+                )
+            });
+        let not_a_resume = !a.words.iter().any(|w| RESUME_WORDS.contains(&w.as_str()))
+            || (a.words.iter().any(|w| NOT_MOTION.contains(&w.as_str()))
+                && !a
+                    .words
+                    .windows(3)
+                    .any(|w| w[0] == "back" && w[1] == "to" && w[2] == "work"));
+        if op == Op::Resume && not_a_resume {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "carry on with what? say \"carry on\"",
+            ));
+        }
         if op == Op::Resume && (directed || !a.rots.is_empty() || !a.quantities.is_empty()) {
             return Ready(IntentResult::rejected(
                 Some(op),
@@ -607,7 +782,7 @@ impl IntentParser {
             || FOLLOW_PHRASES
                 .iter()
                 .any(|ph| contains_phrase(&a.words, ph));
-        if op == Op::Follow && !follow_words {
+        if op == Op::Follow && !(follow_words && follow_object_is_the_hand(&a.words)) {
             return Ready(IntentResult::rejected(
                 Some(op),
                 p,

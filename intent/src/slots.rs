@@ -344,10 +344,6 @@ const FOREIGN_NOUNS: &[&str] = &[
     "program",
     "drawer",
     "fridge",
-    "box",
-    "lid",
-    "bottle",
-    "jar",
     "account",
     "email",
     "mail",
@@ -405,6 +401,42 @@ const REPORT_SUBJECTS: &[&str] = &[
     "had",
 ];
 
+/// Command verbs that, after a report, start the command ("it moved too far, move back").
+const IMPERATIVES: &[&str] = &[
+    "move",
+    "go",
+    "rotate",
+    "turn",
+    "undo",
+    "carry",
+    "continue",
+    "resume",
+    "close",
+    "open",
+    "grab",
+    "release",
+    "lift",
+    "raise",
+    "lower",
+    "bring",
+    "shift",
+    "slide",
+    "push",
+    "pull",
+    "stop",
+    "pause",
+    "wait",
+    "follow",
+    "home",
+    "calibrate",
+    "nudge",
+    "twist",
+    "spin",
+    "put",
+    "take",
+    "now",
+];
+
 /// Words that open a clause in which a past verb is no report ("where you stopped").
 const CLAUSE_OPENERS: &[&str] = &[
     "where", "when", "after", "since", "before", "until", "till", "what", "as", "like", "how",
@@ -427,8 +459,15 @@ const DETERMINERS: &[&str] = &[
 /// door", "close the window", "open a new tab"): within three words of the determiner no
 /// gripper noun.
 fn foreign_object(words: &[String], i: usize) -> bool {
+    // (up to a preposition: "close it around the jar" names what it grasps)
     if words[i + 1..words.len().min(i + 5)]
         .iter()
+        .take_while(|w| {
+            !matches!(
+                w.as_str(),
+                "on" | "around" | "over" | "onto" | "at" | "in" | "above" | "into" | "round"
+            )
+        })
         .any(|w| FOREIGN_NOUNS.contains(&w.as_str()))
     {
         return true;
@@ -554,6 +593,8 @@ pub struct Analysis {
     /// The sentence names a gripper action ("open", "close", "grab", "release", "grip"):
     /// with a move or a rotation, two instructions in one ("move the gripper left" is one).
     pub gripper_words: bool,
+    /// The sentence puts the action off ("later", "tomorrow", "eventually").
+    pub not_now: bool,
     /// The sentence reports what happened ("it moved left about two centimetres", "the arm
     /// rotated 30 degrees"): a subject before a past-tense motion verb.
     pub reported: bool,
@@ -882,11 +923,24 @@ pub fn analyse(text: &str) -> Analysis {
         .collect();
     a.close_means_near = !closes.is_empty() && closes.iter().all(|n| *n);
     // ("continue where you stopped" is a clause of the command, not a report)
-    a.reported = words.windows(2).enumerate().any(|(k, w)| {
+    // ("continue where you stopped" is a clause of the command, not a report; "it moved too
+    // far, move back 2 cm" reports, then commands)
+    let report_at = words.windows(2).enumerate().position(|(k, w)| {
         let clause = k
             .checked_sub(1)
             .is_some_and(|p| CLAUSE_OPENERS.contains(&words[p].as_str()));
         REPORT_SUBJECTS.contains(&w[0].as_str()) && PAST_MOTIONS.contains(&w[1].as_str()) && !clause
+    });
+    a.reported = report_at.is_some_and(|k| {
+        !words[k + 2..]
+            .iter()
+            .any(|w| IMPERATIVES.contains(&w.as_str()))
+    });
+    a.not_now = words.iter().any(|w| {
+        matches!(
+            w.as_str(),
+            "later" | "tomorrow" | "tonight" | "eventually" | "someday" | "yesterday"
+        )
     });
     let n = words.len();
     // "go on then", "ok then" end a sentence; "move left and then" does not

@@ -114,15 +114,16 @@ fn fifth_split_first_evaluated_after_the_others_fixes() {
     // data/heldout_blind4.jsonl (261 lines), written like the third and fourth, first evaluated
     // after their fixes: 94.22 % exact, 100 % refusals, 98.28 % out-of-domain rejected. Three
     // general fixes followed (the unit said apart from its number: "in millimetres, move down
-    // eighteen"; a closing "I think"; "that's close" is no gripper action): 96.53 %. Below the
-    // 97 % of the other splits: narration ("now I'm going to have it go up two centimetres"),
+    // eighteen"; a closing "I think"; "that's close" is no gripper action): 96.53 %; after a
+    // later review's fixes (open and half open judged together: "open the gripper partway"),
+    // 97.11 %. Still refused: narration ("now I'm going to have it go up two centimetres"),
     // a clause of context ("the cup's on the left so move right two centimetres"), chatter
     // after the command ("faster please, this is taking ages") are refused, and "scratch
     // that" is read as undo.
     let p = IntentParser::default();
     let r = eval_jsonl(&p, include_str!("../data/heldout_blind4.jsonl")).unwrap();
     assert!(r.lines >= 250, "{} lines", r.lines);
-    assert!(r.exact_match >= 0.96, "exact match {:.4}", r.exact_match);
+    assert!(r.exact_match >= 0.97, "exact match {:.4}", r.exact_match);
     assert!(
         r.ood_rejection >= 0.95,
         "OOD rejection {:.4}",
@@ -137,7 +138,8 @@ fn sixth_split_first_evaluated_after_the_others_fixes() {
     // others, first evaluated after all their fixes: 97.48 % exact, 100 % refusals, 98.0 %
     // out-of-domain rejected (its one false accept a report, "it moved left about two
     // centimetres", which moved the arm). Fixed after: reports of what happened are refused,
-    // "go on then" is no cut-off, "open the jaws partway" is a half open: 98.74 % / 100 %.
+    // "go on then" is no cut-off, "open the jaws partway" is a half open: 98.74 % / 100 %;
+    // after a later review's fixes 99.37 %.
     let p = IntentParser::default();
     let r = eval_jsonl(&p, include_str!("../data/heldout_blind5.jsonl")).unwrap();
     assert!(r.lines >= 220, "{} lines", r.lines);

@@ -577,3 +577,44 @@ fn reports_of_what_happened_are_not_commands() {
     // "and then" at the end is still cut off
     assert!(!p.parse("move left 2 cm and then", None).understood);
 }
+
+#[test]
+fn a_third_review_of_the_new_rules() {
+    let p = p();
+    for text in [
+        "play the video",
+        "continue the presentation",
+        "carry on talking",
+        "follow the recipe",
+        "track my package",
+        "we should move it 2 cm left later",
+        "it moved left about two centimetres",
+        "open the box",
+    ] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?} was executed: {r:?}");
+    }
+    for (text, op) in [
+        // a stop word beyond "stop following" stops
+        ("stop following, stop!", Op::Stop),
+        ("stop following my hand", Op::StopFollow),
+        // a report, then the command
+        ("it moved too far, move back 2 cm", Op::Move),
+        ("it stopped, carry on", Op::Resume),
+        ("that went too far undo it", Op::Undo),
+        ("keep following me", Op::Follow),
+        ("continue following my hand", Op::Follow),
+        ("now copy what my hand does", Op::Follow),
+        ("open it wide", Op::Open),
+        ("open it gently", Op::Open),
+        ("semi open the gripper", Op::HalfOpen),
+        ("open it a notch", Op::HalfOpen),
+        ("close it around the jar", Op::Close),
+        ("close on the box", Op::Close),
+        ("carry on from there", Op::Resume),
+        ("no worries carry on", Op::Resume),
+    ] {
+        let r = p.parse(text, None);
+        assert!(r.understood && r.op == Some(op), "{text:?}: {r:?}");
+    }
+}
