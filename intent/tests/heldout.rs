@@ -3,6 +3,28 @@
 
 use farhand_intent::{IntentParser, eval_jsonl};
 
+/// A blind split (`name`, its text, at least `lines` lines) meets the project's goals: 97 %
+/// exact match in domain, 95 % of out-of-domain lines and of refusals refused.
+fn meets_the_goals(name: &str, data: &str, lines: usize) {
+    let r = eval_jsonl(&IntentParser::default(), data).unwrap();
+    assert!(r.lines >= lines, "{name}: {} lines", r.lines);
+    assert!(
+        r.exact_match >= 0.97,
+        "{name}: exact match {:.4}",
+        r.exact_match
+    );
+    assert!(
+        r.ood_rejection >= 0.95,
+        "{name}: OOD rejection {:.4}",
+        r.ood_rejection
+    );
+    assert!(
+        r.refusal_rate >= 0.95,
+        "{name}: refusals {:.4}",
+        r.refusal_rate
+    );
+}
+
 #[test]
 fn heldout_meets_the_goals() {
     let p = IntentParser::default();
@@ -56,16 +78,7 @@ fn second_split_meets_the_goals() {
     // (98.65 % exact, 94.74 % OOD rejected); two general fixes followed ("X's closed" read as
     // "X is closed", the hedge "or so"), then a third: "open"/"close" with an object that is
     // not the gripper ("open the fridge") is refused.
-    let p = IntentParser::default();
-    let r = eval_jsonl(&p, include_str!("../data/heldout_blind.jsonl")).unwrap();
-    assert!(r.lines >= 120);
-    assert!(r.exact_match >= 0.97, "exact match {:.4}", r.exact_match);
-    assert!(
-        r.ood_rejection >= 0.95,
-        "OOD rejection {:.4}",
-        r.ood_rejection
-    );
-    assert!(r.refusal_rate >= 0.95, "refusals {:.4}", r.refusal_rate);
+    meets_the_goals("blind", include_str!("../data/heldout_blind.jsonl"), 120);
 }
 
 #[test]
@@ -84,29 +97,8 @@ fn third_and_fourth_splits_meet_the_goals() {
     // stop the robot, by design (a false stop is harmless). Three lines of the fourth that
     // rotate "left" / "right" were written as refusals and are labelled as the parser reads
     // them (left = counterclockwise, right = clockwise).
-    let p = IntentParser::default();
-    for (name, data) in [
-        ("blind2", include_str!("../data/heldout_blind2.jsonl")),
-        ("blind3", include_str!("../data/heldout_blind3.jsonl")),
-    ] {
-        let r = eval_jsonl(&p, data).unwrap();
-        assert!(r.lines >= 250, "{name}: {} lines", r.lines);
-        assert!(
-            r.exact_match >= 0.97,
-            "{name}: exact match {:.4}",
-            r.exact_match
-        );
-        assert!(
-            r.ood_rejection >= 0.95,
-            "{name}: OOD rejection {:.4}",
-            r.ood_rejection
-        );
-        assert!(
-            r.refusal_rate >= 0.95,
-            "{name}: refusals {:.4}",
-            r.refusal_rate
-        );
-    }
+    meets_the_goals("blind2", include_str!("../data/heldout_blind2.jsonl"), 250);
+    meets_the_goals("blind3", include_str!("../data/heldout_blind3.jsonl"), 250);
 }
 
 #[test]
@@ -120,16 +112,7 @@ fn fifth_split_first_evaluated_after_the_others_fixes() {
     // a clause of context ("the cup's on the left so move right two centimetres"), chatter
     // after the command ("faster please, this is taking ages") are refused, and "scratch
     // that" is read as undo.
-    let p = IntentParser::default();
-    let r = eval_jsonl(&p, include_str!("../data/heldout_blind4.jsonl")).unwrap();
-    assert!(r.lines >= 250, "{} lines", r.lines);
-    assert!(r.exact_match >= 0.97, "exact match {:.4}", r.exact_match);
-    assert!(
-        r.ood_rejection >= 0.95,
-        "OOD rejection {:.4}",
-        r.ood_rejection
-    );
-    assert!(r.refusal_rate >= 0.95, "refusals {:.4}", r.refusal_rate);
+    meets_the_goals("blind4", include_str!("../data/heldout_blind4.jsonl"), 250);
 }
 
 #[test]
@@ -140,14 +123,5 @@ fn sixth_split_first_evaluated_after_the_others_fixes() {
     // centimetres", which moved the arm). Fixed after: reports of what happened are refused,
     // "go on then" is no cut-off, "open the jaws partway" is a half open: 98.74 % / 100 %;
     // after a later review's fixes 99.37 %.
-    let p = IntentParser::default();
-    let r = eval_jsonl(&p, include_str!("../data/heldout_blind5.jsonl")).unwrap();
-    assert!(r.lines >= 220, "{} lines", r.lines);
-    assert!(r.exact_match >= 0.97, "exact match {:.4}", r.exact_match);
-    assert!(
-        r.ood_rejection >= 0.95,
-        "OOD rejection {:.4}",
-        r.ood_rejection
-    );
-    assert!(r.refusal_rate >= 0.95, "refusals {:.4}", r.refusal_rate);
+    meets_the_goals("blind5", include_str!("../data/heldout_blind5.jsonl"), 220);
 }
