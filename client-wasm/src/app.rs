@@ -1346,6 +1346,20 @@ mod tests {
         a[((a.len() - 1) as f64 * q) as usize]
     }
 
+    /// An immersive session ([`Run::new`], paced) behind `rate_bps` for `secs`: the hand
+    /// frames' ages in the second half (sorted), their count and the link's figures, printed.
+    fn immersive(rate_bps: f64, secs: u64) -> (Vec<f64>, usize, LinkView) {
+        let (ages, n, app) = through_a_link(&Run::new(true, rate_bps, secs));
+        let st = app.status().link;
+        eprintln!(
+            "XR {:.0} kb/s, {secs} s: {n} frames in the second half, p50 {:.0} ms, p95 {:.0} ms; {st:?}",
+            rate_bps / 1e3,
+            pct(&ages, 0.5),
+            pct(&ages, 0.95)
+        );
+        (ages, n, st)
+    }
+
     /// [`through_a_slow_uplink`] as `run` says; also returns the client.
     fn through_a_link(run: &Run) -> (Vec<f64>, usize, App) {
         let &Run {
@@ -1537,13 +1551,7 @@ mod tests {
         // largest stride with the joints thinned, the headset pose on every frame sent still
         // kept the queue growing (measured: p50 5.2 s, p95 7.5 s in the last 30 s); sent only
         // with the frames that keep their joints, it drains.
-        let (ages, n, app) = through_a_link(&Run::new(true, 24e3, 60));
-        let st = app.status().link;
-        eprintln!(
-            "XR 24 kb/s: {n} frames in the last 30 s, p50 {:.0} ms, p95 {:.0} ms; {st:?}",
-            pct(&ages, 0.5),
-            pct(&ages, 0.95)
-        );
+        let (ages, n, st) = immersive(24e3, 60);
         // measured: 242 frames, p50 49 ms, p95 136-170 ms; 299 headset poses not sent
         assert!(pct(&ages, 0.95) < 500.0, "p95 {} ms", pct(&ages, 0.95));
         assert!(n >= 150, "{n} frames");
@@ -1561,13 +1569,7 @@ mod tests {
         // minimum RTT windows (15-30 s) once took that queue for the path's delay and probed
         // back to every frame into it (measured: p50 38 s in the last minute, stride 1 at 60
         // s); now it stays at the largest stride until the queue is gone.
-        let (ages, n, app) = through_a_link(&Run::new(true, 16e3, 120));
-        let st = app.status().link;
-        eprintln!(
-            "XR 16 kb/s: {n} frames in the last minute, p50 {:.0} ms, p95 {:.0} ms; {st:?}",
-            pct(&ages, 0.5),
-            pct(&ages, 0.95)
-        );
+        let (ages, _, st) = immersive(16e3, 120);
         // measured: 480 frames, p50 84 ms, p95 199 ms (546, 616 ms and 7.4 s, the queue's
         // last seconds, before the overload stride drained the first seconds' backlog)
         assert!(pct(&ages, 0.5) < 2_000.0, "p50 {} ms", pct(&ages, 0.5));
@@ -1580,13 +1582,7 @@ mod tests {
         // joints and headset pose thinned is still more than the link carries, and the queue
         // grew for as long as the session ran (measured: p50 27.8 s, p95 28.9 s in the last
         // minute); past that stride the pacer halves the rate again while the queue grows.
-        let (ages, n, app) = through_a_link(&Run::new(true, 12e3, 120));
-        let st = app.status().link;
-        eprintln!(
-            "XR 12 kb/s: {n} frames in the last minute, p50 {:.0} ms, p95 {:.0} ms; {st:?}",
-            pct(&ages, 0.5),
-            pct(&ages, 0.95)
-        );
+        let (ages, n, _) = immersive(12e3, 120);
         // measured: 301 frames, p50 177 ms, p95 2.5 s (the pacer's probes back to every 8th
         // frame, each of which queues a few seconds before it is undone)
         assert!(pct(&ages, 0.5) < 1_000.0, "p50 {} ms", pct(&ages, 0.5));

@@ -244,7 +244,6 @@ const PARTIAL_CUES: &[&str] = &[
     "quarter",
     "quarters",
     "third",
-    "little",
     "ajar",
     "somewhere",
     "between",

@@ -83,7 +83,7 @@ fn rot_of(w: &str) -> Option<NamedDir> {
 /// Words after which "up"/"down" is part of a phrasal verb, not a direction.
 const PHRASAL: &[&str] = &[
     "speed", "slow", "hurry", "hold", "hang", "calm", "shut", "wake", "set", "pick", "give",
-    "open", "close", "power", "wind", "back", "turn", "sit", "let", "shut", "cool", "step",
+    "open", "close", "power", "wind", "back", "turn", "sit", "let", "cool", "step",
 ];
 
 /// Deictic phrases: the direction comes from a pointing gesture.
@@ -902,27 +902,21 @@ pub fn analyse(text: &str) -> Analysis {
             first,
             "do" | "can" | "could" | "would" | "will" | "shall" | "should" | "may" | "might"
         ) && matches!(second, "i" | "we" | "you" | "they" | "it" | "he" | "she"));
-    a.foreign_object = words.iter().enumerate().any(|(i, w)| {
-        let near = w == "close"
-            && close_is_near(
-                i.checked_sub(1).map(|p| words[p].as_str()),
-                words.get(i + 1).map(String::as_str),
-            );
-        matches!(w.as_str(), "open" | "close" | "shut") && !near && foreign_object(&words, i)
-    });
-    let closes: Vec<bool> = words
-        .iter()
-        .enumerate()
-        .filter(|(_, w)| *w == "close")
-        .map(|(i, _)| {
-            close_is_near(
-                i.checked_sub(1).map(|p| words[p].as_str()),
-                words.get(i + 1).map(String::as_str),
-            )
+    // each "close" that means near ("close enough"), by word
+    let near: Vec<bool> = (0..words.len())
+        .map(|i| {
+            words[i] == "close"
+                && close_is_near(
+                    i.checked_sub(1).map(|p| words[p].as_str()),
+                    words.get(i + 1).map(String::as_str),
+                )
         })
         .collect();
-    a.close_means_near = !closes.is_empty() && closes.iter().all(|n| *n);
-    // ("continue where you stopped" is a clause of the command, not a report)
+    a.foreign_object = words.iter().enumerate().any(|(i, w)| {
+        matches!(w.as_str(), "open" | "close" | "shut") && !near[i] && foreign_object(&words, i)
+    });
+    let mut closes = words.iter().zip(&near).filter(|(w, _)| *w == "close");
+    a.close_means_near = closes.next().is_some_and(|(_, n)| *n) && closes.all(|(_, n)| *n);
     // ("continue where you stopped" is a clause of the command, not a report; "it moved too
     // far, move back 2 cm" reports, then commands)
     let report_at = words.windows(2).enumerate().position(|(k, w)| {

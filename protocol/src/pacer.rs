@@ -429,6 +429,14 @@ mod tests {
         ((*q / capacity * 1e6) as u64, worst, stride)
     }
 
+    /// A pacer of every 8th sample at most, overloadable to every 16th, already paced to
+    /// every 8th (its queue empty).
+    fn overloadable_at_every_8th() -> Pacer {
+        let mut p = Pacer::with_max_stride(8).with_overload(2);
+        p.stride = 8;
+        p
+    }
+
     #[test]
     fn a_queue_that_grows_at_the_largest_stride_is_met_with_fewer_samples_only_with_overload() {
         let t0 = 1_000_000_000;
@@ -438,9 +446,8 @@ mod tests {
         for capacity in [6.0, 7.2] {
             let (mut q_plain, mut q_over) = (0.0, 0.0);
             let mut plain = Pacer::with_max_stride(8);
-            let mut over = Pacer::with_max_stride(8).with_overload(2);
+            let mut over = overloadable_at_every_8th();
             plain.stride = 8;
-            over.stride = 8;
             let (end_plain, _, _) = run_queue(&mut plain, &mut q_plain, t0, 240.0, capacity);
             let (end_over, _, _) = run_queue(&mut over, &mut q_over, t0, 240.0, capacity);
             assert_eq!(plain.stride(), 8);
@@ -453,8 +460,7 @@ mod tests {
         }
         // a path that carries every 8th sample (and a sixth more) gets no overload
         let mut q = 0.0;
-        let mut fits = Pacer::with_max_stride(8).with_overload(2);
-        fits.stride = 8;
+        let mut fits = overloadable_at_every_8th();
         let (end, worst, stride) = run_queue(&mut fits, &mut q, t0, 240.0, 8.75);
         assert!(end < 200_000 && worst < 400_000, "{end} {worst} us");
         assert!(stride <= 8, "stride {stride}");
@@ -465,8 +471,7 @@ mod tests {
         let t0 = 1_000_000_000;
         // a path carrying 3 samples a second: even every 16th (3.75) queues, more slowly
         // than every 8th; the overload stays while the queue grows
-        let mut p = Pacer::with_max_stride(8).with_overload(2);
-        p.stride = 8;
+        let mut p = overloadable_at_every_8th();
         let mut q = 0.0;
         let mut at_16 = 0;
         for k in 0..30 {
@@ -476,8 +481,7 @@ mod tests {
         assert!(at_16 >= 28, "at every 16th {at_16} of 30 ten-second spans");
         // after the queue drained at a rate that fits, the path's delay steps up by 300 ms
         // for good: the overload is undone
-        let mut p = Pacer::with_max_stride(8).with_overload(2);
-        p.stride = 8;
+        let mut p = overloadable_at_every_8th();
         let mut q = 0.0;
         run_queue(&mut p, &mut q, t0, 120.0, 6.0);
         assert_eq!(p.stride(), 16);
@@ -490,8 +494,7 @@ mod tests {
         // two minutes on a path that carries 6 samples a second (probes between every 8th
         // and 16th), then a fast path: back to every sample within a minute
         let t0 = 1_000_000_000;
-        let mut p = Pacer::with_max_stride(8).with_overload(2);
-        p.stride = 8;
+        let mut p = overloadable_at_every_8th();
         let mut q = 0.0;
         run_queue(&mut p, &mut q, t0, 120.0, 6.0);
         let mut back = None;
