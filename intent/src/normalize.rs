@@ -591,6 +591,23 @@ pub fn normalize(text: &str) -> Vec<String> {
             }
         }
     }
+    // 1b. "go ahead" is carrying on ("go ahead", "ok go ahead now"), not the direction
+    //     "ahead" (forward), unless a distance says it is one ("go ahead 5 cm"); "go ahead
+    //     and ..." is a polite frame (a phrase below)
+    let distance = toks.iter().any(|t| {
+        let w = lookup(WORDS, t).unwrap_or(t);
+        crate::numbers::is_number_word(w) || (is_unit_word(w) && w != "in")
+    });
+    if !distance {
+        for k in 1..toks.len() {
+            if toks[k] == "ahead"
+                && toks[k - 1] == "go"
+                && toks.get(k + 1).is_none_or(|n| n != "and")
+            {
+                toks[k] = "on".into();
+            }
+        }
+    }
     // 2. phrase rewrites (applied left to right, first match wins, longest first)
     let mut out: Vec<String> = Vec::with_capacity(toks.len());
     let mut i = 0;
@@ -742,6 +759,18 @@ mod tests {
             "move it 10 cm to the left"
         );
         assert_eq!(n("um   erm... PAUSE!!"), "pause");
+    }
+
+    #[test]
+    fn go_ahead_carries_on_unless_a_distance_says_it_is_forward() {
+        assert_eq!(n("go ahead"), "go on");
+        assert_eq!(n("ok go ahead now"), "go on");
+        assert_eq!(n("go ahead and open the gripper"), "open the gripper");
+        assert_eq!(n("go ahead 5 cm"), "go forward 5 cm");
+        assert_eq!(
+            n("move ahead five centimetres"),
+            "move forward five centimeter"
+        );
     }
 
     #[test]

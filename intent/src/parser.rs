@@ -742,14 +742,15 @@ impl IntentParser {
                 format!("one instruction at a time: I heard {first} and {second}"),
             ));
         }
-        // "keep going left", "go left", "keep going back": a move without a distance, not
-        // carrying on ("go ahead", normalised to "go forward", and "back to work" are)
+        // "keep going left", "go forward", "keep going back": a move without a distance, not
+        // carrying on, which could go some other way ("go ahead", normalised to "go on", and
+        // "back to work" are carrying on)
         let idioms = a
             .words
             .windows(2)
             .filter(|w| w[0] == "back" && matches!(w[1].as_str(), "to" | "on" | "at" | "in"))
             .count();
-        let directed = a.dirs.iter().filter(|d| **d != NamedDir::Forward).count() > idioms
+        let directed = a.dirs.len() > idioms
             || a.deictic.is_some_and(|k| {
                 !matches!(
                     a.words.get(k).map(String::as_str),

@@ -395,6 +395,11 @@ fn two_instructions_repetitions_and_foreign_objects_are_refused() {
         "move 2 cm left every couple of seconds",
         "keep going back",
         "close the gripper or go home",
+        // forward is a direction too: carrying on might go another way
+        "go forward",
+        "keep going forward",
+        "continue forward",
+        "proceed forward",
     ] {
         let r = p.parse(text, None);
         assert!(!r.understood, "{text:?} was executed: {r:?}");
@@ -416,6 +421,9 @@ fn two_instructions_repetitions_and_foreign_objects_are_refused() {
         ("keep up with my hand", Op::Follow),
         ("right carry on", Op::Resume),
         ("back to work", Op::Resume),
+        ("go ahead", Op::Resume),
+        ("ok go ahead now", Op::Resume),
+        ("go ahead and continue", Op::Resume),
         ("open a tiny bit", Op::HalfOpen),
         ("close the rest of the way", Op::Close),
         ("open the clamp", Op::Open),
