@@ -313,8 +313,14 @@ pub fn position(p: &Isometry3<f64>) -> Point3<f64> {
 
 /// Unit vector along `v`, or `None` when it is (near) zero or not finite.
 pub fn unit(v: Vector3<f64>) -> Option<Vector3<f64>> {
-    let n = v.norm();
-    (n.is_finite() && n > 1e-12).then(|| v / n)
+    // scaled first, so a huge finite vector ([1e300, 1e300, 0]) has a direction too
+    let m = v.amax();
+    if !(v.iter().all(|x| x.is_finite()) && m > 0.0) {
+        return None;
+    }
+    let w = v / m;
+    let n = w.norm();
+    (m * n > 1e-12).then(|| w / n)
 }
 
 #[cfg(test)]

@@ -33,6 +33,20 @@
 //! dead-man, protective stop) forgets the targets not yet passed: after it the arm goes straight to
 //! the current target rather than replaying the path.
 //!
+//! The setpoint never asks more of the tool than its limits: it speeds up and slows down at the
+//! linear (and, turning, the angular) acceleration limit, keeps enough room to stop at the newest
+//! target, and slows down before each sharp corner of the received path to the corner's speed
+//! (zero where the hand turned back; see `CORNER_DEVIATION_M`), so the tool stops where the hand
+//! turned instead of running past it. The joints' own catch-up never moves the tool faster than
+//! the speed limits either (the joint limiter's step is scaled down). Where the path leaves the
+//! arm's reach (a pose it cannot take), the setpoint waits at the last pose the arm could take
+//! and forgets the path not passed, the error stays in the status until it is in reach again,
+//! and the arm then goes straight for the newest target.
+//!
+//! Turns: a relative rotation turns the way it was asked, however far ("270 degrees
+//! counterclockwise" is not 90 clockwise), and one given while another is still turning adds to
+//! it (two quick 170 degree turns make 340, not 20 back); at most one full turn per command.
+//!
 //! Rejections: a move whose goal (or any target) lies outside the workspace box, or that the arm
 //! cannot reach along the way, is refused with an error before anything moves; it is never clipped.
 
@@ -253,6 +267,9 @@ impl SimParams {
 struct Linear {
     start: Isometry3<f64>,
     goal: Isometry3<f64>,
+    /// The turn from `start` to `goal` (rotation vector, base frame), possibly the long way
+    /// round or more than half a turn: the way the operator asked for.
+    turn: Vector3<f64>,
     s: f64,
     s_dot: f64,
     restart: bool,
@@ -270,6 +287,53 @@ struct Follow {
     resync: bool,
     /// The setpoint's speed along the received path, m/s.
     speed: f64,
+    /// The setpoint's turning rate toward the target orientation, rad/s.
+    turn_rate: f64,
+}
+
+/// How far past the workspace box's faces the guard lets the stopping point of the joints lie
+/// (m). Goals and targets must be inside the box itself; this is for the joints' way there.
+const GUARD_BOX_SLACK_M: f64 = 0.0005;
+
+/// How far from a sharp corner of the received path the setpoint may cut it in principle
+/// (m): it sets the speed at which the setpoint passes a corner, `v^2 = a d s / (1 - s)` with
+/// `s = sin(theta / 2)` for the angle theta between the incoming and outgoing legs (the
+/// junction-deviation rule of CNC motion planners), so the speed comes down to zero at a
+/// reversal and stays at the limit on a gently curving path. The setpoint itself goes through
+/// the corner; the rule bounds the sudden change of velocity there (about 0.09 m/s at most with
+/// 1 mm), which the joints absorb within about a millimetre.
+const CORNER_DEVIATION_M: f64 = 0.001;
+
+/// How far the setpoint at `pos` may go along `path` before it must stand still, when it must
+/// also slow down to each corner's speed ([`CORNER_DEVIATION_M`]) by the time it gets there:
+/// the least, over the corners and the path's end, of the distance to it plus the distance
+/// needed to stop from its corner speed (`v^2 / 2a`, which does not depend on `a`).
+fn stopping_room(pos: Vector3<f64>, path: impl Iterator<Item = Vector3<f64>>) -> f64 {
+    let mut room = f64::INFINITY;
+    let mut dist = 0.0;
+    let mut at = pos;
+    let mut incoming: Option<Vector3<f64>> = None;
+    for w in path {
+        if dist >= room {
+            break;
+        }
+        let leg = w - at;
+        let n = leg.norm();
+        if n < 1e-9 {
+            continue;
+        }
+        let u = leg / n;
+        if let Some(u_in) = incoming {
+            let s = ((1.0 + u_in.dot(&u).clamp(-1.0, 1.0)) / 2.0).sqrt();
+            if s < 1.0 - 1e-12 {
+                room = room.min(dist + CORNER_DEVIATION_M * s / (2.0 * (1.0 - s)));
+            }
+        }
+        dist += n;
+        at = w;
+        incoming = Some(u);
+    }
+    room.min(dist)
 }
 
 /// Most streamed targets kept for the setpoint to pass through on its way to the newest
@@ -325,6 +389,44 @@ fn brake_speed(d: f64, a: f64, dt: f64) -> f64 {
     let n = ((-1.0 + (1.0 + 8.0 * big_d).sqrt()) / 2.0).floor().max(0.0);
     let f = ((big_d - n * (n + 1.0) / 2.0) / (n + 1.0)).clamp(0.0, 1.0);
     (n + f) * a * dt
+}
+
+/// The rotation vector (base frame) that turns `from` into `to` and lies nearest to `intended`:
+/// of the turns `axis * (angle + 2 pi k)` that end at `to`, the one the operator meant ("rotate
+/// 270 degrees counterclockwise" turns 270 degrees that way, not 90 the other; two quick 170
+/// degree turns make 340, not 20 back).
+fn turn_toward(
+    from: &UnitQuaternion<f64>,
+    to: &UnitQuaternion<f64>,
+    intended: &Vector3<f64>,
+) -> Vector3<f64> {
+    let short = (to * from.inverse()).scaled_axis();
+    let angle = short.norm();
+    let axis = if angle > 1e-9 {
+        short / angle
+    } else if intended.norm() > 1e-9 {
+        intended.normalize()
+    } else {
+        return short;
+    };
+    let k = ((intended.dot(&axis) - angle) / core::f64::consts::TAU).round();
+    axis * (angle + k * core::f64::consts::TAU)
+}
+
+/// The pose a fraction `s` of the way along a straight move that turns by `turn`.
+fn along_line(
+    start: &Isometry3<f64>,
+    goal: &Isometry3<f64>,
+    turn: &Vector3<f64>,
+    s: f64,
+) -> Isometry3<f64> {
+    let t = start.translation.vector.lerp(&goal.translation.vector, s);
+    let r = if s >= 1.0 {
+        goal.rotation
+    } else {
+        UnitQuaternion::from_scaled_axis(turn * s) * start.rotation
+    };
+    Isometry3::from_parts(Translation3::from(t), r)
 }
 
 fn lerp_pose(a: &Isometry3<f64>, b: &Isometry3<f64>, s: f64) -> Isometry3<f64> {
@@ -498,6 +600,15 @@ impl SimArm {
         }
     }
 
+    /// The turn still ahead of the straight move that relative commands start from (zero if
+    /// none is running).
+    fn turn_ahead(&self) -> Vector3<f64> {
+        match &self.plan {
+            Plan::Linear(l) if l.then_joints.is_none() => l.turn * (1.0 - l.s).max(0.0),
+            _ => Vector3::zeros(),
+        }
+    }
+
     fn check_motion_allowed(&mut self) -> Result<(), SimError> {
         if self.estop {
             return self.reject(SimError::EStopLatched);
@@ -513,6 +624,7 @@ impl SimArm {
         &mut self,
         start: &Isometry3<f64>,
         goal: &Isometry3<f64>,
+        turn: &Vector3<f64>,
     ) -> Result<(), SimError> {
         let g = goal.translation.vector;
         if !self.p.workspace.contains(&g, 0.0) {
@@ -521,11 +633,11 @@ impl SimArm {
             });
         }
         let len = (g - start.translation.vector).norm();
-        let ang = start.rotation.angle_to(&goal.rotation);
+        let ang = turn.norm();
         let n = ((len / 0.02).max(ang / 0.1).ceil() as usize).clamp(1, 200);
         let mut seed = self.q_goal;
         for i in 1..=n {
-            let pose = lerp_pose(start, goal, i as f64 / n as f64);
+            let pose = along_line(start, goal, turn, i as f64 / n as f64);
             let pt = pose.translation.vector;
             match self.ik.solve(&self.model, &pose, &seed) {
                 Ok(s) if max_abs_diff(&s.joints, &seed) <= self.p.max_ik_jump => seed = s.joints,
@@ -546,15 +658,25 @@ impl SimArm {
         Ok(())
     }
 
+    /// Starts a straight move from the TCP to `goal`; `turn` is the rotation the command asks
+    /// for on top of what the running move has still to turn (zero for a move or an absolute
+    /// goal, which turn the shortest way).
     fn start_line(
         &mut self,
         goal: Isometry3<f64>,
         then_joints: Option<Joints>,
         remember: bool,
+        turn: Vector3<f64>,
     ) -> Result<(), SimError> {
         let start = self.reference_pose();
         let from = self.tcp;
-        self.validate_line(&from, &goal)?;
+        let intended = if then_joints.is_some() || !remember {
+            Vector3::zeros()
+        } else {
+            self.turn_ahead() + turn
+        };
+        let turn = turn_toward(&from.rotation, &goal.rotation, &intended);
+        self.validate_line(&from, &goal, &turn)?;
         if remember && self.p.undo_depth > 0 {
             if self.undo.len() >= self.p.undo_depth {
                 self.undo.remove(0);
@@ -564,6 +686,7 @@ impl SimArm {
         self.plan = Plan::Linear(Box::new(Linear {
             start: self.tcp,
             goal,
+            turn,
             s: 0.0,
             s_dot: 0.0,
             restart: true,
@@ -631,6 +754,7 @@ impl SimArm {
                         latest: None,
                         pending: VecDeque::new(),
                         speed: 0.0,
+                        turn_rate: 0.0,
                         resync: true,
                     }));
                 }
@@ -651,6 +775,7 @@ impl SimArm {
                     Isometry3::from_parts(Translation3::from(r.translation.vector + d), r.rotation),
                     None,
                     true,
+                    Vector3::zeros(),
                 )
             }
             Command::MoveAlong {
@@ -674,6 +799,7 @@ impl SimArm {
                     ),
                     None,
                     true,
+                    Vector3::zeros(),
                 )
             }
             Command::MoveTo { pose } => {
@@ -681,7 +807,7 @@ impl SimArm {
                 let Some(goal) = pose.to_isometry() else {
                     return self.reject(SimError::InvalidCommand("pose is not finite".into()));
                 };
-                self.start_line(goal, None, true)
+                self.start_line(goal, None, true, Vector3::zeros())
             }
             Command::Rotate { axis, angle } => {
                 self.check_motion_allowed()?;
@@ -692,23 +818,33 @@ impl SimArm {
                 if !angle.is_finite() {
                     return self.reject(SimError::InvalidCommand("angle is not finite".into()));
                 }
+                if angle.abs() > core::f64::consts::TAU + 1e-9 {
+                    return self.reject(SimError::InvalidCommand(
+                        "a rotation turns at most one full turn".into(),
+                    ));
+                }
                 let r = self.reference_pose();
                 let rot =
                     UnitQuaternion::from_axis_angle(&Unit::new_unchecked(u), angle) * r.rotation;
-                self.start_line(Isometry3::from_parts(r.translation, rot), None, true)
+                self.start_line(
+                    Isometry3::from_parts(r.translation, rot),
+                    None,
+                    true,
+                    u * angle,
+                )
             }
             Command::Home => {
                 self.check_motion_allowed()?;
                 let goal = self.model.fk(&self.p.home);
                 let home = self.p.home;
-                self.start_line(goal, Some(home), true)
+                self.start_line(goal, Some(home), true, Vector3::zeros())
             }
             Command::Undo => {
                 self.check_motion_allowed()?;
                 let Some(goal) = self.undo.last().copied() else {
                     return self.reject(SimError::NothingToUndo);
                 };
-                self.start_line(goal, None, false)?;
+                self.start_line(goal, None, false, Vector3::zeros())?;
                 self.undo.pop();
                 Ok(())
             }
@@ -755,7 +891,7 @@ impl SimArm {
             let goal = self.plan_goal(dt);
             self.q_goal_prev = self.q_goal;
             self.q_goal = goal;
-            let (qn, vn) = self.limit(dt);
+            let (qn, vn) = self.cap_tool_speed(self.limit(dt), dt);
             if let Some(e) = self.guard(&qn, &vn) {
                 self.protective = true;
                 self.plan = Plan::Idle;
@@ -803,18 +939,21 @@ impl SimArm {
         let tcp = self.tcp;
         let now = self.time;
         let max_interval = self.p.max_target_interval;
+        let mut follow_before = None;
         let setpoint = match &mut self.plan {
             Plan::Idle => return self.q_goal,
             Plan::Joint(g) => return *g,
             Plan::Linear(l) => {
                 if l.restart {
+                    // the turn still ahead, the same way round, from where the arm stands
+                    l.turn = turn_toward(&tcp.rotation, &l.goal.rotation, &(l.turn * (1.0 - l.s)));
                     l.start = tcp;
                     l.s = 0.0;
                     l.s_dot = 0.0;
                     l.restart = false;
                 }
                 let len = (l.goal.translation.vector - l.start.translation.vector).norm();
-                let ang = l.start.rotation.angle_to(&l.goal.rotation);
+                let ang = l.turn.norm();
                 let (mut vmax, mut amax) = (f64::INFINITY, f64::INFINITY);
                 if len > 1e-9 {
                     vmax = vmax.min(vl / len);
@@ -839,14 +978,16 @@ impl SimArm {
                     l.s_dot = sd;
                     l.s = if r <= sd * dt { 1.0 } else { l.s + sd * dt };
                 }
-                lerp_pose(&l.start, &l.goal, l.s)
+                along_line(&l.start, &l.goal, &l.turn, l.s)
             }
             Plan::Follow(f) => {
+                follow_before = Some(f.setpoint);
                 if f.resync {
                     f.setpoint = tcp;
                     f.pending.clear();
                     f.resync = false;
                     f.speed = 0.0;
+                    f.turn_rate = 0.0;
                 }
                 let desired = match (f.prev, f.latest) {
                     (Some((tp, pp)), Some((tl, pl))) => {
@@ -857,16 +998,18 @@ impl SimArm {
                 };
                 // Walk along the received path (through the targets not yet passed, then
                 // toward the interpolated one) at a speed that can still stop at the newest
-                // target with the linear acceleration limit: when the hand stops, the tool
-                // stops where it stopped instead of running past it.
+                // target with the linear acceleration limit, and slow down to each corner's
+                // speed before it: when the hand stops or turns back, the tool stops where it
+                // did instead of running past it.
                 let mut pos = f.setpoint.translation.vector;
-                let mut to_end = 0.0;
-                let mut at = pos;
-                for w in f.pending.iter().chain(f.latest.as_ref().map(|l| &l.1)) {
-                    to_end += (w.translation.vector - at).norm();
-                    at = w.translation.vector;
-                }
-                let speed = (f.speed + al * dt).min(vl).min(brake_speed(to_end, al, dt));
+                let room = stopping_room(
+                    pos,
+                    f.pending
+                        .iter()
+                        .chain(f.latest.as_ref().map(|l| &l.1))
+                        .map(|w| w.translation.vector),
+                );
+                let speed = (f.speed + al * dt).min(vl).min(brake_speed(room, al, dt));
                 let mut budget = speed * dt;
                 let before = pos;
                 let heading = loop {
@@ -887,8 +1030,18 @@ impl SimArm {
                     }
                 };
                 f.speed = (pos - before).norm() / dt;
+                // the orientation the same way: at up to the angular speed, speeding up and
+                // slowing down at the angular acceleration limit
                 let ang = f.setpoint.rotation.angle_to(&heading);
-                let frac = if ang > vw * dt { vw * dt / ang } else { 1.0 };
+                let rate = (f.turn_rate + aw * dt)
+                    .min(vw)
+                    .min(brake_speed(ang, aw, dt));
+                let frac = if ang > rate * dt {
+                    rate * dt / ang
+                } else {
+                    1.0
+                };
+                f.turn_rate = ang * frac / dt;
                 let rot = f
                     .setpoint
                     .rotation
@@ -901,7 +1054,15 @@ impl SimArm {
         let seed = self.q_goal;
         let t = setpoint.translation.vector;
         match self.ik.solve(&self.model, &setpoint, &seed) {
-            Ok(s) if max_abs_diff(&s.joints, &seed) <= self.p.max_ik_jump => s.joints,
+            Ok(s) if max_abs_diff(&s.joints, &seed) <= self.p.max_ik_jump => {
+                // following again after the path left the arm's reach: that error is over
+                if follow_before.is_some()
+                    && matches!(self.last_error, Some(SimError::Unreachable { .. }))
+                {
+                    self.last_error = None;
+                }
+                s.joints
+            }
             other => {
                 let reason = match other {
                     Err(e) => e.to_string(),
@@ -911,8 +1072,20 @@ impl SimArm {
                     target_m: [t.x, t.y, t.z],
                     reason,
                 });
-                if !self.following() {
-                    self.plan = Plan::Idle;
+                match (&mut self.plan, follow_before) {
+                    // the setpoint waits where the arm could still go (the last pose it
+                    // reached) instead of walking on without it, and, as after a hold, forgets
+                    // the path it has not passed: it goes straight for the newest target once
+                    // that is in reach (before, it walked on along the path while the joints
+                    // stood, then cut across in joint space to catch up)
+                    (Plan::Follow(f), Some(b)) => {
+                        f.setpoint = b;
+                        f.speed = 0.0;
+                        f.turn_rate = 0.0;
+                        f.pending.clear();
+                    }
+                    (Plan::Follow(_), None) => {}
+                    _ => self.plan = Plan::Idle,
                 }
                 seed
             }
@@ -971,6 +1144,30 @@ impl SimArm {
         (qn, vn)
     }
 
+    /// The tool's own speed limits (linear and angular, x speed scale) on the joint limiter's
+    /// step: catching up with a goal it lags behind, the joints could move the tool faster than
+    /// the plan does; then the whole step is scaled down (every joint by one factor, so the
+    /// path is kept).
+    fn cap_tool_speed(&self, (qn, vn): (Joints, Joints), dt: f64) -> (Joints, Joints) {
+        let vl = self.p.max_linear_speed * self.limit_scale;
+        let vw = self.p.max_angular_speed * self.limit_scale;
+        let next = self.model.fk(&qn);
+        let lin = (next.translation.vector - self.tcp.translation.vector).norm() / dt;
+        let ang = self.tcp.rotation.angle_to(&next.rotation) / dt;
+        let k = (vl / lin).min(vw / ang);
+        if k.is_nan() || k >= 1.0 {
+            return (qn, vn);
+        }
+        let joints = self.model.joints();
+        let mut q = self.q;
+        let mut v = vn;
+        for i in 0..DOF {
+            v[i] *= k;
+            q[i] = joints[i].clamp(self.q[i] + (qn[i] - self.q[i]) * k);
+        }
+        (q, v)
+    }
+
     /// The stopping point of a candidate state must keep the TCP in the box and out of the plates.
     fn guard(&self, qn: &Joints, vn: &Joints) -> Option<SimError> {
         let mut qs = *qn;
@@ -978,7 +1175,9 @@ impl SimArm {
             let d = vn[i] * vn[i].abs() / (2.0 * self.p.stop_deceleration);
             qs[i] = self.model.joints()[i].clamp(qs[i] + d);
         }
-        let tol = self.p.ik.position_tolerance * 10.0;
+        // the box's own edge is a valid place to go ("follow me into the corner"): the joints'
+        // approach to it may bulge out by micrometres, which is no reason to stop
+        let tol = GUARD_BOX_SLACK_M.max(self.p.ik.position_tolerance * 10.0);
         for q in [qn, &qs] {
             let pose = self.model.fk(q);
             let p = pose.translation.vector;

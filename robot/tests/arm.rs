@@ -915,3 +915,210 @@ fn slowing_down_while_following_keeps_to_the_acceleration_limit() {
         "{worst} m/s^2 against a limit of {limit}"
     );
 }
+
+fn quat_of(arm: &SimArm) -> [f64; 4] {
+    let c = arm.tcp_pose().rotation.coords;
+    [c.x, c.y, c.z, c.w]
+}
+
+/// Steps the arm once and returns the tool's speed over the step (m/s).
+fn step_speed(arm: &mut SimArm) -> f64 {
+    let before = pos(arm);
+    arm.step(DT).unwrap();
+    (pos(arm) - before).norm() / DT
+}
+
+#[test]
+fn follow_turns_back_where_the_hand_did_and_keeps_to_the_speed_limit() {
+    let limit = SimParams::default().max_linear_speed;
+    // the hand at the speed limit along +y for 0.4 s (200 mm), then straight back
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::SetSpeed(1.0)).unwrap();
+    let (s, q) = (pos(&arm), quat_of(&arm));
+    arm.command(Command::Follow).unwrap();
+    let (mut y, mut furthest, mut top) = (0.0f64, 0.0f64, 0.0f64);
+    for k in 0..120 {
+        y += if k < 40 { 0.005 } else { -0.005 };
+        arm.push_target(&Pose::new([s.x, s.y + y, s.z], q)).unwrap();
+        top = top.max(step_speed(&mut arm));
+        furthest = furthest.max(pos(&arm).y - s.y);
+    }
+    // (before: 227 mm, 0.76 m/s)
+    assert!(furthest < 0.2 + 1e-3, "ran to {:.1} mm", furthest * 1e3);
+    assert!(top <= limit * 1.01, "{top:.3} m/s");
+
+    // a burst of 30 targets (150 mm) at once, later a burst straight back
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::SetSpeed(1.0)).unwrap();
+    arm.command(Command::Follow).unwrap();
+    for k in 1..=30 {
+        let p = [s.x, s.y + 0.005 * k as f64, s.z];
+        arm.push_target(&Pose::new(p, q)).unwrap();
+    }
+    run(&mut arm, 0.25);
+    for k in (0..30).rev() {
+        let p = [s.x, s.y + 0.005 * k as f64, s.z];
+        arm.push_target(&Pose::new(p, q)).unwrap();
+    }
+    let (mut furthest, mut top) = (0.0f64, 0.0f64);
+    for _ in 0..300 {
+        top = top.max(step_speed(&mut arm));
+        furthest = furthest.max(pos(&arm).y - s.y);
+    }
+    // (before: 180 mm)
+    assert!(furthest < 0.15 + 1e-3, "ran to {:.1} mm", furthest * 1e3);
+    assert!(top <= limit * 1.01, "{top:.3} m/s");
+    assert!((pos(&arm) - s).norm() < 1e-3, "did not come back");
+
+    // a right-angled corner at the speed limit
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::SetSpeed(1.0)).unwrap();
+    arm.command(Command::Follow).unwrap();
+    let mut past = 0.0f64;
+    for k in 0..180 {
+        let p = if k < 40 {
+            [s.x, s.y + 0.005 * k as f64, s.z]
+        } else {
+            [s.x + 0.004 * (k.min(80) - 40) as f64, s.y + 0.2, s.z]
+        };
+        arm.push_target(&Pose::new(p, q)).unwrap();
+        arm.step(DT).unwrap();
+        past = past.max(pos(&arm).y - (s.y + 0.2));
+    }
+    // (before: 34 mm)
+    assert!(past < 1e-3, "{:.2} mm past the corner", past * 1e3);
+}
+
+#[test]
+fn a_hand_that_turns_back_just_above_the_plate_does_not_take_the_tool_into_it() {
+    let down = tool_down(0.0, 0.0).coords;
+    let q = [down.x, down.y, down.z, down.w];
+    for speed in [0.2, 0.35, 0.5] {
+        let mut arm = SimArm::farhand_default();
+        arm.command(Command::SetSpeed(1.0)).unwrap();
+        arm.command(Command::MoveTo {
+            pose: Pose::new([0.5, -0.1, 0.3], q),
+        })
+        .unwrap();
+        run_until_settled(&mut arm, 10.0);
+        arm.command(Command::Follow).unwrap();
+        // down to 15 mm above the plate's top (z 50 mm) and straight back up
+        let turn = 0.065;
+        let (mut z, mut dir, mut lowest) = (0.3f64, -1.0, f64::INFINITY);
+        for _ in 0..200 {
+            z = (z + dir * speed * DT).min(0.3);
+            if z <= turn {
+                z = turn;
+                dir = 1.0;
+            }
+            arm.push_target(&Pose::new([0.5, -0.1, z], q)).unwrap();
+            arm.step(DT).unwrap();
+            lowest = lowest.min(pos(&arm).z);
+        }
+        let st = arm.status();
+        // (before: 13 mm below the hand at 0.35 m/s; at 0.5 m/s a protective stop)
+        assert!(
+            st.flags.following && st.last_error.is_none(),
+            "{speed} m/s: {st:?}"
+        );
+        assert!(
+            lowest > turn - 1e-3,
+            "{speed} m/s: {:.1} mm below the hand",
+            (turn - lowest) * 1e3
+        );
+    }
+}
+
+#[test]
+fn relative_rotations_turn_the_way_asked_and_add_up() {
+    for (angle, gap, total) in [
+        (120.0f64, 0.05, 240.0f64),
+        (170.0, 0.05, 340.0),
+        (100.0, 0.3, 200.0),
+    ] {
+        let mut arm = SimArm::farhand_default();
+        let z = arm.tcp_pose().rotation * Vector3::z();
+        let j6 = arm.joints()[5];
+        let rotate = Command::Rotate {
+            axis: [z.x, z.y, z.z],
+            angle: angle.to_radians(),
+        };
+        arm.command(rotate.clone()).unwrap();
+        run(&mut arm, gap);
+        arm.command(rotate).unwrap();
+        let mut back = 0.0f64;
+        let mut last = arm.joints()[5];
+        for _ in 0..1000 {
+            arm.step(DT).unwrap();
+            back = back.max(last - arm.joints()[5]);
+            last = arm.joints()[5];
+        }
+        let turned = (arm.joints()[5] - j6).to_degrees();
+        // (before: 2 x 170 ended at -20 degrees, 2 x 120 at -120)
+        assert!((turned - total).abs() < 0.5, "{angle} twice: {turned:.1}");
+        assert!(back < 1e-6, "{angle} twice: turned back {back}");
+    }
+    // one turn of more than half a turn goes the way asked
+    let mut arm = SimArm::farhand_default();
+    let z = arm.tcp_pose().rotation * Vector3::z();
+    let j6 = arm.joints()[5];
+    arm.command(Command::Rotate {
+        axis: [z.x, z.y, z.z],
+        angle: -250f64.to_radians(),
+    })
+    .unwrap();
+    run(&mut arm, 12.0);
+    let turned = (arm.joints()[5] - j6).to_degrees();
+    assert!((turned + 250.0).abs() < 0.5, "{turned:.1}");
+    // more than one full turn is refused
+    let err = arm
+        .command(Command::Rotate {
+            axis: [0.0, 0.0, 1.0],
+            angle: 1e300,
+        })
+        .unwrap_err();
+    assert!(err.to_string().contains("full turn"), "{err}");
+    // a huge but finite direction still has one
+    let before = pos(&arm);
+    arm.command(Command::MoveAlong {
+        direction: [0.0, 1e300, 0.0],
+        distance: 0.01,
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 10.0);
+    assert!((pos(&arm) - before - Vector3::new(0.0, 0.01, 0.0)).norm() < 1e-4);
+}
+
+#[test]
+fn follow_waits_at_the_edge_of_reach_then_goes_on_and_clears_the_error() {
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::SetSpeed(1.0)).unwrap();
+    let (s, q) = (pos(&arm), quat_of(&arm));
+    arm.command(Command::Follow).unwrap();
+    // the hand along +y with the tool turned horizontal toward the base: out of reach soon
+    let bad =
+        nalgebra::UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -std::f64::consts::FRAC_PI_2)
+            .coords;
+    let mut top = 0.0f64;
+    let mut stuck = false;
+    for k in 0..150 {
+        let p = [s.x, s.y + 0.002 * k as f64, s.z];
+        arm.push_target(&Pose::new(p, [bad.x, bad.y, bad.z, bad.w]))
+            .unwrap();
+        top = top.max(step_speed(&mut arm));
+        stuck |= arm.status().last_error.is_some();
+    }
+    assert!(stuck, "the pose was expected out of reach");
+    // then a pose in reach elsewhere: the arm goes there, within the speed limit
+    let goal = s + Vector3::new(0.1, -0.1, -0.1);
+    for _ in 0..300 {
+        arm.push_target(&Pose::new([goal.x, goal.y, goal.z], q))
+            .unwrap();
+        top = top.max(step_speed(&mut arm));
+    }
+    let st = arm.status();
+    // (before: still 70 mm away after 3 s, at up to 0.85 m/s, the error never cleared)
+    assert!((pos(&arm) - goal).norm() < 1e-3, "{st:?}");
+    assert!(st.last_error.is_none() && st.flags.following, "{st:?}");
+    assert!(top <= SimParams::default().max_linear_speed * 1.01, "{top}");
+}

@@ -315,7 +315,9 @@ impl ArmDriver {
             t.pose.orientation.map(f64::from),
         );
         self.last_target = Some(now);
-        // An unreachable or out-of-box target is refused by the arm and reported.
+        // An out-of-box target is refused by the arm; one it cannot reach (that pose, or the
+        // way to it) leaves the tool where it could still go, with the error reported in the
+        // state until the targets are in reach again.
         let _ = self.arm.push_target(&pose);
         let g = gripper_command(t.gripper);
         // Recorded only once the arm took it (it refuses the gripper while paused), so the
