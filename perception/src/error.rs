@@ -22,6 +22,14 @@ pub enum PerceptionError {
         /// Which input was not finite.
         what: &'static str,
     },
+    /// An input value beyond the explicit range its computation stays exact in.
+    #[error("{what} beyond {limit:e} in magnitude")]
+    TooLarge {
+        /// Which input.
+        what: &'static str,
+        /// The largest magnitude accepted.
+        limit: f64,
+    },
     /// A sample's time is earlier than the previous sample's.
     #[error("time went backwards: {t} s after {last} s")]
     TimeWentBackwards {

@@ -96,9 +96,7 @@ impl FingertipKf {
         if !t.is_finite() {
             return Err(PerceptionError::NonFinite { what: "time" });
         }
-        if !crate::quat::vec_finite(z) {
-            return Err(PerceptionError::NonFinite { what: "position" });
-        }
+        crate::quat::check_position(z, "position")?;
         let r = self.params.measurement_std_m.powi(2);
         let Some(t0) = self.last_t else {
             let v0 = self.params.initial_velocity_std.powi(2);

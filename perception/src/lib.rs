@@ -71,3 +71,8 @@ pub use registration::{
     run_registration_eval,
 };
 pub use ukf::{Ukf, UkfParams, UkfUpdate};
+
+/// Largest position coordinate (m) the position filters take: far beyond any tracker's
+/// range, and where their covariances and sums stay finite (larger ones are refused with
+/// [`PerceptionError::TooLarge`]; 1e170 m made the UKF's covariance overflow to NaN).
+pub const MAX_POSITION_M: f64 = 1e6;

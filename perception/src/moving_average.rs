@@ -70,9 +70,7 @@ pub struct MovingAverageVec3 {
 impl MovingAverageVec3 {
     /// Adds a sample (time is accepted for a uniform interface; the window counts samples).
     pub fn filter(&mut self, _t: f64, x: &Vector3<f64>) -> Result<Vector3<f64>> {
-        if !quat::vec_finite(x) {
-            return Err(PerceptionError::NonFinite { what: "position" });
-        }
+        quat::check_position(x, "position")?;
         if self.buf.len() == self.window {
             self.buf.pop_front();
         }

@@ -96,12 +96,16 @@ fn check_time(t: f64, last: Option<f64>) -> Result<()> {
     Ok(())
 }
 
+/// Shortest time step the filters divide by (s).
+const MIN_STEP_S: f64 = 1e-9;
+
 /// Time step for this sample: from the time stamps, or the initial rate on the second
 /// sample... and whenever two samples share a time stamp.
 fn step(p: &OneEuroParams, t: f64, last_t: f64) -> f64 {
     let dt = t - last_t;
     if dt > 0.0 {
-        dt
+        // (a subnormal step made the derivative infinite and the filter NaN for good)
+        dt.max(MIN_STEP_S)
     } else {
         1.0 / p.initial_rate_hz
     }
@@ -165,9 +169,7 @@ impl OneEuroVec3 {
     /// Filters position `x` (m) at `t` (s).
     pub fn filter(&mut self, t: f64, x: &Vector3<f64>) -> Result<Vector3<f64>> {
         check_time(t, self.state.map(|s| s.t))?;
-        if !quat::vec_finite(x) {
-            return Err(PerceptionError::NonFinite { what: "position" });
-        }
+        quat::check_position(x, "position")?;
         let Some(s) = self.state else {
             self.state = Some(Vec3State {
                 x: *x,

@@ -71,6 +71,11 @@ pub fn propagate_quaternion(
     quat::normalize_or_identity(Quaternion::new(n0, n1, n2, n3))
 }
 
+/// The frame the rate gain is stated for (s): 90 Hz.
+const NOMINAL_FRAME_S: f64 = 1.0 / 90.0;
+/// Fastest turning rate the filter estimates (rad/s): well over a hand's (about 20).
+const MAX_OMEGA_RAD_S: f64 = 30.0;
+
 /// Parameters of [`ParticleFilter`].
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ParticleParams {
@@ -88,8 +93,9 @@ pub struct ParticleParams {
     pub period_s: f64,
     /// Spread of the initial cloud around the factored-quaternion estimate (rad).
     pub init_spread_rad: f64,
-    /// Gain (1/s) of the angular-velocity estimate from the innovation, used when no rate
-    /// is supplied: `omega += log(predicted^-1 z) * min(omega_gain, 1/dt)`.
+    /// Gain (per 1/90 s frame) of the angular-velocity estimate from the innovation, used when no rate
+    /// is supplied: `omega += log(predicted^-1 z) * min(omega_gain * min(dt / frame, 1), 1/dt)`
+    /// with a nominal frame of 1/90 s, the rate kept within 30 rad/s.
     pub omega_gain: f64,
     /// Below this angular speed (rad/s) the hand counts as slow (FQA re-initialisation).
     pub slow_speed_rad_s: f64,
@@ -446,8 +452,16 @@ impl ParticleFilter {
         if let (None, Some(z)) = (input.angular_velocity, &input.measured)
             && dt > 0.0
         {
+            // The gain is per nominal frame: samples much closer together than a frame
+            // (a burst 1 us apart) each add as much less, or a residual that persists over
+            // many of them would wind the rate up without bound (hundreds of rad/s).
             let r = quat::rotvec_between(&predicted, z);
-            self.omega += r * self.params.omega_gain.min(1.0 / dt);
+            let per_sample = self.params.omega_gain * (dt / NOMINAL_FRAME_S).min(1.0);
+            self.omega += r * per_sample.min(1.0 / dt);
+            let w = self.omega.norm();
+            if w > MAX_OMEGA_RAD_S {
+                self.omega *= MAX_OMEGA_RAD_S / w;
+            }
         }
         self.estimate = est;
 

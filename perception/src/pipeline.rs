@@ -177,6 +177,10 @@ pub struct PipelineOutput {
     pub head_r2: Option<f64>,
 }
 
+/// Beyond a hand's reach from the held pose (`manoeuvre_max_speed_m_s` times the time since
+/// it), this much more (m) makes a young track's restart a relocation that is faded in.
+const YOUNG_RESTART_SLACK_M: f64 = 0.02;
+
 /// Parameters of [`OperatorPipeline`].
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct PipelineParams {
@@ -573,6 +577,10 @@ impl OperatorPipeline {
                 what: "palm sample",
             });
         }
+        quat::check_position(&s.position, "palm position")?;
+        if let Some(h) = &s.head_position {
+            quat::check_position(h, "head position")?;
+        }
         let t = s.t;
         let mut flags = PoseFlags::default();
         if s.confidence < self.params.min_confidence {
@@ -674,6 +682,28 @@ impl OperatorPipeline {
             } else {
                 let z = s.position - self.head_offset;
                 let up = self.ukf.update(t, &z)?;
+                // The filter started over by itself on a young track found to have started
+                // on a glitch (after a gap it starts over too, but that is faded in above):
+                // where the new start lies further than the hand could have gone since the
+                // held pose (a tracker swapping the hands), it is faded in from there, never
+                // a jump; a hand that simply moved on is followed at once.
+                if up.reinitialized
+                    && !was_coasting
+                    && self.blend.is_none()
+                    && self.params.reacquire_blend_s > 0.0
+                    && let (Some((from_p, from_q)), Some(held_t)) = (self.held, self.held_t)
+                {
+                    flags.reinitialized = true;
+                    let reach = self.params.manoeuvre_max_speed_m_s * (t - held_t).max(0.0)
+                        + YOUNG_RESTART_SLACK_M;
+                    if (z - from_p).norm() > reach {
+                        self.blend = Some(Blend {
+                            start_t: t,
+                            from_p,
+                            from_q,
+                        });
+                    }
+                }
                 if up.accepted {
                     self.run.clear();
                     let mut speed = self.ukf.velocity().norm();

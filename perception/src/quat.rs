@@ -70,3 +70,17 @@ pub(crate) fn is_finite(q: &UnitQuaternion<f64>) -> bool {
 pub(crate) fn vec_finite(v: &Vector3<f64>) -> bool {
     v.iter().all(|c| c.is_finite())
 }
+
+/// A position the filters take: finite and within [`crate::MAX_POSITION_M`].
+pub(crate) fn check_position(v: &Vector3<f64>, what: &'static str) -> crate::Result<()> {
+    if !vec_finite(v) {
+        return Err(crate::PerceptionError::NonFinite { what });
+    }
+    if v.amax() > crate::MAX_POSITION_M {
+        return Err(crate::PerceptionError::TooLarge {
+            what,
+            limit: crate::MAX_POSITION_M,
+        });
+    }
+    Ok(())
+}

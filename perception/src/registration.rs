@@ -26,6 +26,10 @@ pub const REGISTRATION_MAX_POINTS: usize = 100_000;
 /// Below this ratio of second to first singular value the points count as collinear.
 pub const COLLINEAR_RATIO: f64 = 1e-6;
 
+/// Largest coordinate magnitude (m) [`register_rigid`] accepts: far beyond any room, and
+/// where the sums of squares stay finite.
+pub const REGISTRATION_MAX_COORD_M: f64 = 1e6;
+
 /// A fitted rigid transform with its residuals.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Registration {
@@ -37,9 +41,16 @@ pub struct Registration {
     pub max_residual_m: f64,
     /// Number of point pairs used.
     pub points: usize,
+    /// How far the points spread across their main line (m): the RMS distance along the
+    /// second principal axis, the smaller of the source's and the target's. The rotation
+    /// about that line is only as good as noise / spread (about 1 degree for 1 mm of noise
+    /// over 6 cm), so a caller with nearly collinear points should require a spread: the
+    /// collinearity check here only refuses what is degenerate numerically.
+    pub spread_m: f64,
 }
 
-fn spread_ratio(pts: &[Vector3<f64>], c: &Vector3<f64>) -> Result<f64> {
+/// The ratio of the second to the first principal spread, and the second spread (RMS, m).
+fn spread_ratio(pts: &[Vector3<f64>], c: &Vector3<f64>) -> Result<(f64, f64)> {
     let mut m = Matrix3::zeros();
     for p in pts {
         let d = p - c;
@@ -50,11 +61,12 @@ fn spread_ratio(pts: &[Vector3<f64>], c: &Vector3<f64>) -> Result<f64> {
         .ok_or(PerceptionError::SvdFailed)?;
     let mut s: Vec<f64> = svd.singular_values.iter().cloned().collect();
     s.sort_by(|a, b| b.total_cmp(a));
+    let second = (s[1].max(0.0) / pts.len() as f64).sqrt();
     if s[0] <= 0.0 {
-        return Ok(0.0);
+        return Ok((0.0, second));
     }
     // singular values of the scatter are squared spreads
-    Ok((s[1] / s[0]).sqrt())
+    Ok(((s[1] / s[0]).sqrt(), second))
 }
 
 /// Least-squares rigid transform with `dst_i ≈ T * src_i` (Kabsch/Umeyama, no scale).
@@ -80,14 +92,26 @@ pub fn register_rigid(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> Result<Regi
             what: "registration point",
         });
     }
+    if src
+        .iter()
+        .chain(dst)
+        .any(|p| p.amax() > REGISTRATION_MAX_COORD_M)
+    {
+        return Err(PerceptionError::TooLarge {
+            what: "registration point",
+            limit: REGISTRATION_MAX_COORD_M,
+        });
+    }
     let nf = n as f64;
     let cs = src.iter().sum::<Vector3<f64>>() / nf;
     let cd = dst.iter().sum::<Vector3<f64>>() / nf;
+    let mut spread_m = f64::INFINITY;
     for (which, pts, c) in [("source", src, &cs), ("target", dst, &cd)] {
-        let ratio = spread_ratio(pts, c)?;
+        let (ratio, second) = spread_ratio(pts, c)?;
         if ratio.is_nan() || ratio <= COLLINEAR_RATIO {
             return Err(PerceptionError::Degenerate { which, ratio });
         }
+        spread_m = spread_m.min(second);
     }
     let mut h = Matrix3::zeros();
     for (s, d) in src.iter().zip(dst) {
@@ -130,6 +154,7 @@ pub fn register_rigid(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> Result<Regi
         rms_residual_m: (sum2 / nf).sqrt(),
         max_residual_m: max,
         points: n,
+        spread_m,
     })
 }
 

@@ -348,6 +348,8 @@ impl UkfParams {
             maneuver: 0.0,
             zupt_active: false,
             updates_since_init: 0,
+            young_candidate: None,
+            young_restarted: false,
             bank_x: vec![State::zeros(); m],
             bank_p: vec![Cov::identity(); m],
             mix_x: vec![State::zeros(); m],
@@ -405,6 +407,11 @@ pub struct Ukf {
     maneuver: f64,
     zupt_active: bool,
     updates_since_init: u32,
+    /// A young track's gated sample (time, position) that the next one may confirm.
+    young_candidate: Option<(f64, Vector3<f64>)>,
+    /// The track was restarted by a young track's gated sample since it was last initialised
+    /// from outside (the first sample, a gap, a caller).
+    young_restarted: bool,
     bank_x: Vec<State>,
     bank_p: Vec<Cov>,
     /// Scratch for the mixed initial conditions (kept to avoid work per step).
@@ -413,8 +420,14 @@ pub struct Ukf {
     mu: Vec<f64>,
 }
 
-/// Updates after (re-)initialisation during which a gated sample restarts the track.
+/// Updates after (re-)initialisation during which gated samples can restart the track.
 const YOUNG_TRACK_UPDATES: u32 = 3;
+
+/// Two gated samples of a young track confirm each other (and restart it there) when they lie
+/// within this distance (m) plus [`YOUNG_CONFIRM_SPEED_M_S`] times their time apart.
+const YOUNG_CONFIRM_M: f64 = 0.02;
+/// See [`YOUNG_CONFIRM_M`] (m/s).
+const YOUNG_CONFIRM_SPEED_M_S: f64 = 3.0;
 
 /// Symmetrises in place.
 fn symmetrize(p: &mut Cov) {
@@ -884,9 +897,7 @@ impl Ukf {
         if !t.is_finite() {
             return Err(PerceptionError::NonFinite { what: "time" });
         }
-        if !crate::quat::vec_finite(z) {
-            return Err(PerceptionError::NonFinite { what: "position" });
-        }
+        crate::quat::check_position(z, "position")?;
         self.x = State::zeros();
         let r = self.params.measurement_std_m.powi(2);
         let v = self.params.initial_velocity_std.powi(2);
@@ -908,6 +919,8 @@ impl Ukf {
         self.last_t = Some(t);
         self.maneuver = 0.0;
         self.updates_since_init = 0;
+        self.young_candidate = None;
+        self.young_restarted = false;
         Ok(())
     }
 
@@ -1281,9 +1294,7 @@ impl Ukf {
     /// Predicts to `t` and fuses a position measurement `z` (m). The first call initialises.
     /// A measurement rejected by the gate leaves the predicted state in place.
     pub fn update(&mut self, t: f64, z: &Vector3<f64>) -> Result<UkfUpdate> {
-        if !crate::quat::vec_finite(z) {
-            return Err(PerceptionError::NonFinite { what: "position" });
-        }
+        crate::quat::check_position(z, "position")?;
         let gap = self.last_t.map(|l| t - l);
         if gap.is_some_and(|g| g < 0.0) {
             return Err(PerceptionError::TimeWentBackwards {
@@ -1313,14 +1324,28 @@ impl Ukf {
             self.bank_measure(&c, z, false, self.params.gate_chi2)
         };
         if !out.accepted && self.updates_since_init < YOUNG_TRACK_UPDATES {
-            // A young track disagreeing with the next samples was most likely started on a
-            // glitch: restart on the newer sample rather than rejecting the real hand.
-            self.initialize(t, z)?;
-            return Ok(UkfUpdate {
-                accepted: true,
-                mahalanobis2: out.mahalanobis2,
-                reinitialized: true,
+            // A young track disagreeing with the next sample was most likely started on a
+            // glitch: restart on the newer sample rather than reject the real hand. Once;
+            // after that only two gated samples agreeing with each other restart it, so
+            // samples from two places in turn (a tracker swapping the hands) do not restart
+            // it on every one.
+            let confirmed = self.young_candidate.is_some_and(|(tc, zc)| {
+                (z - zc).norm() <= YOUNG_CONFIRM_M + YOUNG_CONFIRM_SPEED_M_S * (t - tc)
             });
+            if confirmed || !self.young_restarted {
+                self.initialize(t, z)?;
+                self.young_restarted = true;
+                return Ok(UkfUpdate {
+                    accepted: true,
+                    mahalanobis2: out.mahalanobis2,
+                    reinitialized: true,
+                });
+            }
+            self.young_candidate = Some((t, *z));
+            return Ok(out);
+        }
+        if out.accepted {
+            self.young_candidate = None;
         }
         self.updates_since_init = self.updates_since_init.saturating_add(1);
         if !self.params.modes.is_empty() {

@@ -735,3 +735,71 @@ fn without_the_particle_filter_the_measured_orientation_passes_gated() {
     }
     assert!(last.orientation.angle_to(&flipped) < 1e-9);
 }
+
+#[test]
+fn two_hands_in_turn_after_a_dropout_never_swing_the_output() {
+    // A tracker swapping the hands' labels as they come back into view: the right hand's
+    // filter gets the right palm and, on every other frame, the left one, 40 cm away.
+    let params = PipelineParams {
+        particle: None,
+        ..PipelineParams::default()
+    };
+    let q = UnitQuaternion::identity();
+    let right = Vector3::new(0.2, 1.2, -0.4);
+    let left = Vector3::new(-0.2, 1.2, -0.4);
+    for gap in [0.0, 0.15, 0.6] {
+        let mut f = params.check().unwrap();
+        let mut t = 0.0;
+        for _ in 0..90 {
+            t += DT;
+            f.push(&PalmSample::new(t, right, q)).unwrap();
+        }
+        t += gap;
+        let (mut prev, mut worst, mut crossings) = (right, 0.0f64, 0);
+        for i in 0..180 {
+            t += DT;
+            let p = if i < 90 && i % 2 == 1 { left } else { right };
+            let o = f.push(&PalmSample::new(t, p, q)).unwrap();
+            worst = worst.max((o.position - prev).norm());
+            if (o.position.x > 0.0) != (prev.x > 0.0) {
+                crossings += 1;
+            }
+            prev = o.position;
+        }
+        // (before: after a gap of 0.15 s the young track restarted on every frame, and the
+        // output swung 400 mm a frame: 88 crossings). Now it stays with one hand, or goes
+        // over to the other once, faded in, and back once the labels settle.
+        assert!(worst < 0.06, "gap {gap} s: a step of {:.0} mm", worst * 1e3);
+        assert!(crossings <= 2, "gap {gap} s: {crossings} crossings");
+        assert!((prev - right).norm() < 1e-3);
+    }
+}
+
+#[test]
+fn a_burst_of_samples_microseconds_apart_does_not_wind_up_the_turning_rate() {
+    let q0 = UnitQuaternion::identity();
+    let q1 = UnitQuaternion::from_euler_angles(0.0, 0.5, 0.0);
+    let measured = |q| OrientationInput {
+        measured: Some(q),
+        ..OrientationInput::default()
+    };
+    let mut pf = ParticleParams::default().check().unwrap();
+    pf.initialize(0.0, &q0).unwrap();
+    let mut t = 0.0;
+    for _ in 0..2000 {
+        t += 1e-6;
+        pf.update(t, &measured(q1)).unwrap();
+    }
+    // (before: 319 rad/s, and the estimate still circling 2 rad off a second later)
+    assert!(
+        pf.angular_velocity().norm() < 5.0,
+        "{}",
+        pf.angular_velocity().norm()
+    );
+    let mut err = 0.0;
+    for _ in 0..90 {
+        t += DT;
+        err = pf.update(t, &measured(q1)).unwrap().angle_to(&q1);
+    }
+    assert!(err < 0.1, "{err} rad off after a second");
+}

@@ -205,3 +205,41 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn positions_beyond_the_limit_are_refused_not_turned_into_nan() {
+    use farhand_perception::{MAX_POSITION_M, OneEuroParams, PerceptionError};
+    let q = nalgebra::UnitQuaternion::identity();
+    for x in [1e170, 1e300, -1e7] {
+        let p = nalgebra::Vector3::new(x, 0.0, 0.0);
+        let mut f = farhand_perception::PipelineParams::default()
+            .check()
+            .unwrap();
+        assert!(matches!(
+            f.push(&farhand_perception::PalmSample::new(0.1, p, q)),
+            Err(PerceptionError::TooLarge { .. })
+        ));
+        let mut u = farhand_perception::UkfParams::default().check().unwrap();
+        assert!(u.update(0.1, &p).is_err());
+        let mut m = farhand_perception::MovingAverageParams::default()
+            .check()
+            .unwrap();
+        assert!(m.filter(0.1, &p).is_err());
+    }
+    // at the limit: finite output
+    let p = nalgebra::Vector3::new(MAX_POSITION_M, -MAX_POSITION_M, 0.5);
+    let mut f = farhand_perception::PipelineParams::default()
+        .check()
+        .unwrap();
+    for k in 0..30 {
+        let o = f
+            .push(&farhand_perception::PalmSample::new(0.011 * k as f64, p, q))
+            .unwrap();
+        assert!(o.position.iter().all(|v| v.is_finite()));
+    }
+    // a subnormal time step: finite, and the filter goes on (before: NaN for good)
+    let mut e = OneEuroParams::default().check().unwrap();
+    assert!(e.filter(0.0, 1.0).unwrap().is_finite());
+    assert!(e.filter(5e-324, 2.0).unwrap().is_finite());
+    assert!(e.filter(0.01, 2.0).unwrap().is_finite());
+}
