@@ -19,7 +19,10 @@
 //! UKF, track-lost hold and blend, head-motion compensation); the measured palm goes to the
 //! dashboards beside it. The hand filter runs on the client's capture
 //! times (`HandFrame::time_us`), so network jitter does not enter the filter's time steps;
-//! when those times go backwards (a client restart) the filter starts over.
+//! when those times go backwards (a client restart) the filter goes on one frame later, so
+//! the hand, if elsewhere now, is gated and faded in rather than jumped to; a frame with the
+//! time of the one before is a repeat and is not filtered. Without a filtered pose (no track
+//! yet, low confidence before one) a hand frame makes no motion target.
 //!
 //! The client sends its headset pose (`ViewerPose`) with its hand frames in an XR session;
 //! the most recent one (at most [`VIEWER_MATCH_US`] apart) gives the head-motion test its
@@ -88,8 +91,10 @@ pub fn shape_label(s: Shape) -> &'static str {
 pub struct Perceived {
     /// One filter per hand (left, right): a streamed left hand never enters the right's.
     filter: [Filter; 2],
-    params: PipelineParams,
+    /// The filter's time of each hand's last frame (s).
     last_t: [Option<f64>; 2],
+    /// Added to each hand's capture times since its client's clock went back (s).
+    clock_offset: [f64; 2],
     /// Calibration and the pinch-driven gripper are the pass-through stage's.
     base: PassThrough,
     streams: [HandStream; 2],
@@ -139,8 +144,8 @@ impl Perceived {
         let filter = params.check()?;
         Ok(Perceived {
             filter: [filter.clone(), filter],
-            params,
             last_t: [None, None],
+            clock_offset: [0.0, 0.0],
             base: PassThrough::default(),
             streams: [
                 HandStream::new(Handedness::Left),
@@ -209,11 +214,21 @@ fn v3(p: [f32; 3]) -> Vector3<f64> {
 
 impl Perceived {
     fn filter_palm(&mut self, frame: &HandFrame) -> Option<FilteredPalm> {
-        let t = frame.time_us as f64 * 1e-6;
         let h = usize::from(frame.hand == Hand::Right);
-        if self.last_t[h].is_some_and(|last| t <= last) {
-            // A restarted client clock: start the filter over rather than refuse the hand.
-            self.filter[h] = self.params.check().ok()?;
+        let mut t = frame.time_us as f64 * 1e-6 + self.clock_offset[h];
+        if let Some(last) = self.last_t[h] {
+            if t == last {
+                // the same capture again: nothing new to filter
+                return None;
+            }
+            if t < last {
+                // The client's clock went back (a restarted client): the filter goes on as
+                // if this frame came one frame after the last, so a hand that is elsewhere
+                // now is gated and faded in like any relocation (starting the filter over
+                // threw the held pose away: the target jumped to the raw palm).
+                self.clock_offset[h] += last + CLOCK_STEP_S - t;
+                t = last + CLOCK_STEP_S;
+            }
         }
         self.last_t[h] = Some(t);
         let q = frame.palm.orientation;
@@ -311,6 +326,10 @@ impl Perceived {
     }
 }
 
+/// The time step the hand filter takes over a client's clock going back (s): one frame at
+/// 90 Hz.
+const CLOCK_STEP_S: f64 = 1.0 / 90.0;
+
 /// Longest time between a hand frame and the headset pose used with it, microseconds.
 pub const VIEWER_MATCH_US: u64 = 50_000;
 
@@ -330,6 +349,9 @@ impl OperatorPipeline for Perceived {
             flags,
         }) = self.filter_palm(frame)
         else {
+            // nothing filtered to follow (no track yet, a sample below the confidence
+            // floor before one, a repeated capture): no target, never the raw palm
+            out.target = None;
             return out;
         };
         out.filtered = Some(filtered);
@@ -630,5 +652,58 @@ mod tests {
             (end[0] - 0.42).abs() < 0.002 && (end[2] - 0.25).abs() < 0.002,
             "{end:?}"
         );
+    }
+
+    fn palm_at(time_us: u64, x: f32, confidence: f32) -> HandFrame {
+        HandFrame {
+            hand: Hand::Right,
+            time_us,
+            confidence,
+            palm: Pose {
+                position: [x, 1.2, -0.4],
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            },
+            joints: None,
+        }
+    }
+
+    fn target_x(p: &mut Perceived, f: &HandFrame) -> Option<f32> {
+        p.on_hand(f, f.time_us).target.map(|t| t.pose.position[0])
+    }
+
+    #[test]
+    fn repeated_or_earlier_capture_times_never_make_the_target_jump() {
+        let step = 11_111u64;
+        for back in [0u64, 2_000_000] {
+            let mut p = Perceived::default();
+            let mut last = None;
+            for k in 0..100u64 {
+                last = target_x(&mut p, &palm_at(1_000_000 + k * step, 0.0, 1.0)).or(last);
+            }
+            let still = last.unwrap();
+            // a 10 cm glitch for four frames, the last one stamped like the one before
+            // (back = 0) or a client whose clock went back 2 s (then the glitch goes on)
+            let mut worst = 0.0f32;
+            for k in 100..104u64 {
+                let t = if k == 103 {
+                    1_000_000 + 102 * step - back
+                } else {
+                    1_000_000 + k * step
+                };
+                if let Some(x) = target_x(&mut p, &palm_at(t, 0.1, 1.0)) {
+                    worst = worst.max((x - still).abs());
+                }
+            }
+            // (before: the filter started over and the target jumped 100 mm)
+            assert!(worst < 0.005, "clock back {back} us: {worst} m");
+        }
+    }
+
+    #[test]
+    fn a_frame_below_the_confidence_floor_before_any_track_makes_no_target() {
+        let mut p = Perceived::default();
+        // (before: the raw palm went to the robot)
+        assert_eq!(target_x(&mut p, &palm_at(1_000_000, 0.5, 0.0)), None);
+        assert!(target_x(&mut p, &palm_at(1_011_111, 0.0, 1.0)).is_some());
     }
 }

@@ -44,6 +44,24 @@ pub const MAX_CALIBRATION_POINTS: usize = 32;
 /// target's shape this badly are mistakes (a wrong corner, a moved target), and applying
 /// them would send the arm somewhere the operator does not expect.
 pub const MAX_CALIBRATION_RESIDUAL_M: f64 = 0.02;
+/// Least spread (metres) of the touched points across their main line for a calibration to
+/// be applied: the turn about that line is only as good as the touches' noise over it (the
+/// client's target is 30 x 20 cm; nearly collinear touches fit with a tiny residual and a
+/// rotation tens of degrees off).
+pub const MIN_CALIBRATION_SPREAD_M: f64 = 0.03;
+/// Largest angle (degrees) between the robot's up and the image of the client's up (WebXR's
+/// +y, gravity-aligned like the robot base's +z) in an applied calibration. Touches of the
+/// four corners of a flat target in mirrored order fit it as well as the right order (a
+/// reflection of points in one plane is a rotation), with up turned to down: the hand lifted
+/// would send the arm down.
+pub const MAX_CALIBRATION_TILT_DEG: f64 = 30.0;
+
+/// The angle between the robot's up and where `reg` sends the client's up, degrees.
+fn up_tilt_deg(reg: &Registration) -> f64 {
+    let up = reg.rotation * Vector3::y();
+    up.z.clamp(-1.0, 1.0).acos().to_degrees()
+}
+
 /// Pinch distance (thumb tip to index tip) at or below which the gripper is closed, m.
 pub const PINCH_CLOSED_M: f32 = 0.02;
 /// Pinch distance at or above which the gripper is fully open, m.
@@ -95,8 +113,10 @@ impl Registration {
 
     /// Solves the rigid transform from correspondences (client point, robot point) by
     /// least squares (Kabsch/Umeyama, `farhand_perception::registration`). Needs three
-    /// non-collinear points. Returns the transform and the RMS residual in metres.
-    pub fn solve(pairs: &[([f64; 3], [f64; 3])]) -> Result<(Registration, f64), String> {
+    /// non-collinear points. Returns the transform, the RMS residual and the points' spread
+    /// across their main line (`farhand_perception::registration::Registration::spread_m`),
+    /// in metres.
+    pub fn solve(pairs: &[([f64; 3], [f64; 3])]) -> Result<(Registration, f64, f64), String> {
         let src: Vec<Vector3<f64>> = pairs.iter().map(|(a, _)| Vector3::from(*a)).collect();
         let dst: Vec<Vector3<f64>> = pairs.iter().map(|(_, b)| Vector3::from(*b)).collect();
         let r = farhand_perception::registration::register_rigid(&src, &dst)
@@ -107,6 +127,7 @@ impl Registration {
                 translation: r.transform.translation.vector,
             },
             r.rms_residual_m,
+            r.spread_m,
         ))
     }
 }
@@ -268,7 +289,7 @@ impl OperatorPipeline for PassThrough {
             .collect();
         self.samples.clear();
         match Registration::solve(&pairs) {
-            Ok((_, rms)) if rms.is_nan() || rms > MAX_CALIBRATION_RESIDUAL_M => {
+            Ok((_, rms, _)) if rms.is_nan() || rms > MAX_CALIBRATION_RESIDUAL_M => {
                 Some(CalibrationResult {
                     residual_mm: (rms * 1e3) as f32,
                     ..fail(
@@ -282,7 +303,35 @@ impl OperatorPipeline for PassThrough {
                     )
                 })
             }
-            Ok((reg, rms)) => {
+            Ok((_, rms, spread)) if spread < MIN_CALIBRATION_SPREAD_M => Some(CalibrationResult {
+                residual_mm: (rms * 1e3) as f32,
+                ..fail(
+                    pairs.len(),
+                    format!(
+                        "the touched points lie nearly on one line ({:.0} mm across it, at least \
+                         {:.0} mm needed): the turn about that line is not known; registration \
+                         unchanged, touch corners that span the target",
+                        spread * 1e3,
+                        MIN_CALIBRATION_SPREAD_M * 1e3
+                    ),
+                )
+            }),
+            Ok((reg, rms, _)) if up_tilt_deg(&reg) > MAX_CALIBRATION_TILT_DEG => {
+                Some(CalibrationResult {
+                    residual_mm: (rms * 1e3) as f32,
+                    ..fail(
+                        pairs.len(),
+                        format!(
+                            "the touches would turn up {:.0} degrees away from the robot's up \
+                             (at most {MAX_CALIBRATION_TILT_DEG:.0}): corners touched in another \
+                             order, or mirrored? registration unchanged, touch them in the \
+                             order shown",
+                            up_tilt_deg(&reg)
+                        ),
+                    )
+                })
+            }
+            Ok((reg, rms, _)) => {
                 self.registration = reg;
                 let q = reg.rotation;
                 let t = reg.translation;
@@ -385,7 +434,11 @@ pub fn validate_instruction(i: &Instruction) -> Result<(), String> {
         Op::Move => {
             let dir_ok = match i.dir {
                 Some(Direction::Named(d)) => d.vector().is_some(),
-                Some(Direction::Vector(v)) => v.iter().any(|c| *c != 0.0),
+                // (the robot normalises it: a vector too short to have a direction, like
+                // [1e-30, 0, 0], was accepted here and refused there)
+                Some(Direction::Vector(v)) => {
+                    v.iter().map(|c| f64::from(*c).powi(2)).sum::<f64>().sqrt() >= 1e-6
+                }
                 None => false,
             };
             if !dir_ok {
@@ -427,6 +480,11 @@ mod tests {
         assert_eq!(validate_instruction(&rot), Ok(()));
         rot.val = Some(181.0);
         assert!(validate_instruction(&rot).is_err());
+        // a vector too short to have a direction is refused here, not by the robot
+        let tiny = Instruction::move_by(Direction::Vector([1e-30, 0.0, 0.0]), 1.0, Unit::Cm);
+        assert!(validate_instruction(&tiny).is_err());
+        let some = Instruction::move_by(Direction::Vector([0.0, 0.3, 0.0]), 1.0, Unit::Cm);
+        assert_eq!(validate_instruction(&some), Ok(()));
         let mut low = mv(1.0, Unit::Cm);
         low.confidence = -0.1;
         assert!(
@@ -477,7 +535,7 @@ mod tests {
             .iter()
             .map(|p| (*p, truth.map_point(p.map(|v| v as f32))))
             .collect();
-        let (reg, rms) = Registration::solve(&pairs).unwrap();
+        let (reg, rms, _) = Registration::solve(&pairs).unwrap();
         assert!(rms < 1e-6, "rms {rms}");
         assert!(reg.rotation.angle_to(&truth.rotation) < 1e-6);
         let line = [
@@ -509,28 +567,70 @@ mod tests {
             [0.6, 0.2, 0.2],
             [0.3, 0.2, 0.2],
         ];
-        // Touches 1 mm off, shifted by 5 cm: applied, the shift recovered.
+        // Where the client (y up) sees a robot-frame point with the default registration.
+        let d = Registration::default();
+        let client = |t: [f32; 3]| -> [f32; 3] {
+            let v = d.rotation.inverse() * (Vector3::from(t.map(f64::from)) - d.translation);
+            [v.x as f32, v.y as f32, v.z as f32]
+        };
+        // Touches 1 mm off, the robot 5 cm further along its x than the default: applied,
+        // the shift recovered.
         let mut p = PassThrough::default();
         let mut last = None;
         for (i, t) in targets.iter().enumerate() {
-            let m = [t[0] - 0.05 + 0.001 * (i % 2) as f32, t[1], t[2]];
+            let m = client([t[0] - 0.05 + 0.001 * (i % 2) as f32, t[1], t[2]]);
             last = p.on_calibration(&sample(i as u8, m, *t));
         }
         let r = last.take().expect("an answer after four samples");
         assert!(r.ok, "{r:?}");
         assert!(r.residual_mm < 2.0, "{r:?}");
-        let mapped = p.registration().map_point([0.25, 0.0, 0.2]);
+        let mapped = p.registration().map_point(client([0.25, 0.0, 0.2]));
         assert!((mapped[0] - 0.3).abs() < 2e-3, "{mapped:?}");
-        // One corner touched 10 cm off: refused, the registration kept.
+        let calibrate = |p: &mut PassThrough, touched: &dyn Fn(usize) -> [f32; 3]| {
+            let mut last = None;
+            for (i, t) in targets.iter().enumerate() {
+                last = p.on_calibration(&sample(i as u8, touched(i), *t));
+            }
+            last.expect("an answer")
+        };
         let before = p.registration();
-        for (i, t) in targets.iter().enumerate() {
-            let m = if i == 2 { [t[0], t[1] + 0.1, t[2]] } else { *t };
-            last = p.on_calibration(&sample(i as u8, m, *t));
-        }
-        let r = last.expect("an answer");
+        // One corner touched 10 cm off: refused, the registration kept.
+        let r = calibrate(&mut p, &|i| {
+            let t = targets[i];
+            client(if i == 2 { [t[0], t[1] + 0.1, t[2]] } else { t })
+        });
         assert!(!r.ok && r.residual_mm > 20.0, "{r:?}");
         assert!(r.reason.contains("residual"), "{}", r.reason);
-        assert_eq!(p.registration().translation, before.translation);
+        // The corners touched in mirrored order: a perfect fit, with up turned to down
+        // (before: applied, the hand lifted sent the arm down)
+        let r = calibrate(&mut p, &|i| client(targets[[1, 0, 3, 2][i]]));
+        assert!(!r.ok && r.residual_mm < 1.0, "{r:?}");
+        assert!(r.reason.contains("up"), "{}", r.reason);
+        assert_eq!(p.registration(), before);
+    }
+
+    #[test]
+    fn calibration_refuses_touches_nearly_on_one_line() {
+        // three targets on a 30 cm line with the middle one 1 mm off it, touched with a
+        // little noise: a tiny residual, a rotation about the line far off (before: applied)
+        let targets = [[0.3, 0.0, 0.2], [0.45, 0.001, 0.2], [0.6, 0.0, 0.2]];
+        let d = Registration::default();
+        let mut p = PassThrough::default();
+        let mut last = None;
+        for (i, t) in targets.iter().enumerate() {
+            let noisy = [t[0], t[1], t[2] + 0.0003 * (i as f32 - 1.0)];
+            let v = d.rotation.inverse() * (Vector3::from(noisy.map(f64::from)) - d.translation);
+            last = p.on_calibration(&CalibrationSample {
+                index: i as u8,
+                total: 3,
+                measured: [v.x as f32, v.y as f32, v.z as f32],
+                target: *t,
+            });
+        }
+        let r = last.expect("an answer");
+        assert!(!r.ok, "{r:?}");
+        assert!(r.reason.contains("line"), "{}", r.reason);
+        assert_eq!(p.registration(), d);
     }
 
     #[test]

@@ -18,10 +18,11 @@
 //! without an answer: a source address on UDP can be forged, so an answer to garbage would
 //! make the server a reflector, and a task per forged address would hold connection
 //! slots, which WebSocket operators share, for the hello timeout. Two answers go without a
-//! session, both at most about twice the size of what drew them: a plain (unsealed) hello
-//! gets a bye saying that UDP peers seal their datagrams, and a hello with a good
-//! challenge nonce but a bad tag (a wrong token: the nonce shows the sender reads that
-//! address) gets a bad-token bye. Neither is sealed, so a robot takes them as a reason to
+//! session: a plain (unsealed) hello gets a bye saying that UDP peers seal their
+//! datagrams, no larger than the hello (its text cut short; none if it cannot be), since
+//! nothing has shown that its sender reads that address; and a hello with a good challenge
+//! nonce but a bad tag (a wrong token: the nonce shows the sender reads that address) gets
+//! a bad-token bye, at most about twice its size. Neither is sealed, so a robot takes them as a reason to
 //! report, not as proof. Datagrams for a peer whose queue is full are dropped (UDP
 //! semantics). Datagrams larger than a frame are read into a bounded buffer and reported
 //! as oversized.
@@ -302,6 +303,24 @@ enum NewPeer {
     Drop,
 }
 
+/// [`unsealed_bye`] no larger than `limit` bytes (its text cut short), or none: the answer
+/// to a datagram whose source address nothing has verified must not be larger than it (a
+/// forged address would otherwise draw more traffic than it sent).
+fn unsealed_bye_within(reason: ByeReason, text: &str, limit: usize) -> Option<Vec<u8>> {
+    let overhead = unsealed_bye(reason, "").len();
+    let mut end = limit.checked_sub(overhead)?.min(text.len());
+    loop {
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        let b = unsealed_bye(reason, &text[..end]);
+        if b.len() <= limit {
+            return Some(b);
+        }
+        end = end.checked_sub(1)?;
+    }
+}
+
 fn unsealed_bye(reason: ByeReason, text: &str) -> Vec<u8> {
     Frame::new(
         channel::CONTROL,
@@ -327,7 +346,9 @@ fn judge_new_peer(
     let bytes = match msg {
         Inbound::Binary(b) => b,
         Inbound::Oversized(_) => return dropped(hub, "oversized"),
-        Inbound::Text(_) | Inbound::Closed => return dropped(hub, "unsolicited"),
+        Inbound::Text(_) | Inbound::Control | Inbound::Closed => {
+            return dropped(hub, "unsolicited");
+        }
     };
     if let Some(p) = seal::hello_parts(bytes) {
         let Some(window) =
@@ -382,10 +403,14 @@ fn judge_new_peer(
     match Frame::decode(bytes) {
         Ok(f) if conn::opens_a_session(&f) => {
             hub.metrics.frame_error("unsealed");
-            NewPeer::Answer(unsealed_bye(
+            match unsealed_bye_within(
                 ByeReason::ProtocolError,
-                "UDP datagrams must be sealed (docs/PROTOCOL.md)",
-            ))
+                "sealed datagrams only (docs/PROTOCOL.md)",
+                bytes.len(),
+            ) {
+                Some(b) => NewPeer::Answer(b),
+                None => NewPeer::Drop,
+            }
         }
         Ok(_) => dropped(hub, "unsolicited"),
         Err(e) => dropped(hub, e.name()),
