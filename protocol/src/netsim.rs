@@ -201,9 +201,35 @@ impl LinkParams {
         range("reorder", self.reorder, 0.0, 1.0, "0..=1")?;
         range("duplicate", self.duplicate, 0.0, 1.0, "0..=1")?;
         range("rate_bps", self.rate_bps, 0.0, 1e12, "0..=1e12")?;
+        if self.rate_bps > 0.0 && self.rate_bps < MIN_RATE_BPS {
+            // (1e-300 stopped the link for good while loss stays below 1)
+            return Err(NetsimError::OutOfRange {
+                name: "rate_bps",
+                value: self.rate_bps,
+                range: "0 (unlimited) or 100..=1e12",
+            });
+        }
+        // sizes summed per packet: bounded so the sums cannot wrap
+        for (name, value, hi, r) in [
+            ("bucket_bytes", self.bucket_bytes, 1 << 30, "0..=2^30"),
+            ("queue_packets", self.queue_packets, 1 << 20, "0..=2^20"),
+            ("queue_bytes", self.queue_bytes, 1 << 30, "0..=2^30"),
+            ("header_bytes", self.header_bytes, 1 << 16, "0..=65536"),
+        ] {
+            if value > hi {
+                return Err(NetsimError::OutOfRange {
+                    name,
+                    value: value as f64,
+                    range: r,
+                });
+            }
+        }
         Ok(self)
     }
 }
+
+/// Slowest rate limit a link may have (b/s); 0 means none.
+pub const MIN_RATE_BPS: f64 = 100.0;
 
 /// A link given either as a preset name or as explicit parameters, e.g. the REST body
 /// `{"preset":"paper"}` or `{"loss":0.1,"delay_ms":50}` (missing fields take the perfect

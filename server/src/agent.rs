@@ -402,6 +402,10 @@ pub async fn run(cfg: AgentConfig, mut shutdown: watch::Receiver<bool>) -> Resul
         };
         driver.disconnected();
         match r {
+            Err(e) if e.downcast_ref::<Replaced>().is_some() => {
+                tracing::error!(robot = %cfg.robot_id, error = %e, "stopping");
+                return Err(e);
+            }
             Ok(()) if !cfg.reconnect => return Ok(()),
             Err(e) if !cfg.reconnect => return Err(e),
             Ok(()) => tracing::info!(robot = %cfg.robot_id, "connection closed; reconnecting"),
@@ -577,8 +581,7 @@ async fn session(
                 // Acks for what arrived.
                 sched.sent_bytes += out.queue(&mut wire)?;
                 if let Some((reason, text)) = bye {
-                    tracing::info!(%reason, %text, "server said bye");
-                    return Ok(());
+                    return said_bye(&cfg.robot_id, reason, &text);
                 }
             }
             _ = sleep_until_opt(due), if due.is_some() => {
@@ -753,6 +756,40 @@ fn take_events(wire: &mut Wire) -> (Vec<Message>, Option<(ByeReason, String)>) {
     (batch, bye)
 }
 
+/// Another robot took this robot's id on the server (the newer connection keeps it).
+#[derive(Debug)]
+struct Replaced {
+    robot_id: String,
+    text: String,
+}
+
+impl std::fmt::Display for Replaced {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "another robot connected as {:?} and replaced this one ({}); not reconnecting, \
+             or the two would take the id from each other for ever",
+            self.robot_id, self.text
+        )
+    }
+}
+
+impl std::error::Error for Replaced {}
+
+/// The end of a session the server closed: an error that stops the agent when another robot
+/// replaced it, else a reason to reconnect.
+fn said_bye(robot_id: &str, reason: ByeReason, text: &str) -> Result<()> {
+    tracing::info!(%reason, %text, "server said bye");
+    if reason == ByeReason::Replaced {
+        return Err(Replaced {
+            robot_id: robot_id.to_owned(),
+            text: text.to_owned(),
+        }
+        .into());
+    }
+    Ok(())
+}
+
 fn send_bye(wire: &mut Wire) {
     let bye = Message::Bye {
         reason: ByeReason::Normal,
@@ -821,8 +858,7 @@ async fn udp_session(
                 driver.apply(batch, now);
                 sched.sent_bytes += link.flush().await;
                 if let Some((reason, text)) = bye {
-                    tracing::info!(%reason, %text, "server said bye");
-                    return Ok(());
+                    return said_bye(&cfg.robot_id, reason, &text);
                 }
             }
             _ = sleep_until_opt(due), if due.is_some() => {

@@ -73,11 +73,40 @@ pub async fn count_errors(
     req: axum::extract::Request,
     next: axum::middleware::Next,
 ) -> Response {
+    let path = req.uri().path();
+    let api = path.starts_with("/api/") || path.starts_with("/ws/");
     let resp = next.run(req).await;
-    if resp.status().is_client_error() {
+    let status = resp.status();
+    if status.is_client_error() {
         hub.metrics.http_client_errors.fetch_add(1, Relaxed);
     }
-    resp
+    let json = resp
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
+    if !api || json || !(status.is_client_error() || status.is_server_error()) {
+        return resp;
+    }
+    // An error from the framework itself (a path that is not UTF-8, a repeated query
+    // parameter, a WebSocket route asked without an upgrade) comes as plain text: the API's
+    // errors are JSON, so it is wrapped, its text kept, its other headers too.
+    let (mut parts, body) = resp.into_parts();
+    let text = axum::body::to_bytes(body, 4096)
+        .await
+        .map(|b| String::from_utf8_lossy(&b).trim().to_string())
+        .unwrap_or_default();
+    let message = if text.is_empty() {
+        status.canonical_reason().unwrap_or("error").to_string()
+    } else {
+        text
+    };
+    let body = serde_json::json!({ "error": message }).to_string();
+    parts.headers.remove(header::CONTENT_LENGTH);
+    parts.headers.insert(
+        header::CONTENT_TYPE,
+        header::HeaderValue::from_static("application/json"),
+    );
+    Response::from_parts(parts, axum::body::Body::from(body))
 }
 
 fn authorize(hub: &Hub, headers: &HeaderMap, query: &TokenQuery) -> Result<(), ApiError> {
@@ -317,6 +346,12 @@ pub async fn put_link(
         )
     })?;
     let value: serde_json::Value = parse_json(&body)?;
+    if !value.is_object() {
+        // (an array was taken as the fields in order: `[]` reset the leg to perfect)
+        return Err(ApiError::bad(
+            "the body must be a JSON object: {\"preset\": ...} or named fields",
+        ));
+    }
     let params = if value.get("preset").is_some() {
         let p: PresetBody = serde_json::from_value(value)
             .map_err(|e| ApiError::bad(format!("invalid preset body: {e}")))?;

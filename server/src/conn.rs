@@ -29,9 +29,17 @@ use farhand_protocol::message::{
     ByeReason, Feedback, GestureText, Instruction, Op, Role, SpeechText, Welcome,
 };
 use farhand_protocol::pacer::Pacer;
-use farhand_protocol::session::{Event, FitConfig, SendError};
+use farhand_protocol::session::{Event, FitConfig, ReliableConfig, SendError};
 use farhand_protocol::{Frame, FrameError, Message, VERSION, channel, frame::MAX_FRAME};
 use tokio::time::{Instant, sleep_until};
+
+/// Longest one write to a peer may wait (for a WebSocket peer that does not read, its
+/// socket's buffer full); the connection is then closed.
+pub const PEER_SEND_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Room kept free in each reliable channel's buffer for the server's own messages (link
+/// stats, claims, feedback, a bye): the hub's queue is not drained into the session beyond it.
+const RELIABLE_HEADROOM: usize = 64;
 
 /// Longest wait, after the bye to a well-behaved peer, for the peer to acknowledge what is
 /// still unacknowledged (a robot's last pause among it) and for frames the simulated link
@@ -53,6 +61,9 @@ pub enum Inbound {
     Text(usize),
     /// A message larger than the transport's limit, with its length if known.
     Oversized(usize),
+    /// A transport-level control message (a WebSocket ping or pong): no frame, but it
+    /// counts against the peer's frame rate like one.
+    Control,
     /// The peer closed or the transport failed.
     Closed,
 }
@@ -134,7 +145,7 @@ impl Drop for ConnSlot {
 
 /// A token bucket over frames.
 #[derive(Debug)]
-struct RateLimit {
+pub(crate) struct RateLimit {
     tokens: f64,
     rate: f64,
     burst: f64,
@@ -142,7 +153,7 @@ struct RateLimit {
 }
 
 impl RateLimit {
-    fn new(rate: f64, burst: f64, now: Instant) -> Self {
+    pub(crate) fn new(rate: f64, burst: f64, now: Instant) -> Self {
         RateLimit {
             tokens: burst,
             rate,
@@ -151,7 +162,7 @@ impl RateLimit {
         }
     }
 
-    fn take(&mut self, now: Instant) -> bool {
+    pub(crate) fn take(&mut self, now: Instant) -> bool {
         let dt = now.duration_since(self.at).as_secs_f64();
         self.at = now;
         self.tokens = (self.tokens + dt * self.rate).min(self.burst);
@@ -218,6 +229,14 @@ async fn handshake<I: PeerIo>(
             ));
         }
         Inbound::Closed => return Err((ByeReason::Normal, String::new())),
+        // (nothing before the hello: a peer pinging before it says who it is is refused)
+        Inbound::Control => {
+            hub.metrics.frame_error("unsolicited");
+            return Err((
+                ByeReason::ProtocolError,
+                "a ping before the hello: send the hello first".into(),
+            ));
+        }
     };
     hub.metrics
         .frame_in(bytes.get(4).copied().unwrap_or(255), bytes.len());
@@ -490,6 +509,18 @@ impl Conn {
         }
     }
 
+    /// Whether the reliable channels can take the hub's next messages. While one is within
+    /// [`RELIABLE_HEADROOM`] of its buffer (a peer acknowledging more slowly than instructions
+    /// come), the hub's queue for this peer is left to fill instead, so that new instructions
+    /// are refused at once (503, the robot is not keeping up) rather than accepted and then
+    /// lost with a session closed for a full buffer.
+    fn reliable_room(&self) -> bool {
+        let max = ReliableConfig::default().max_buffered;
+        [channel::CONTROL, channel::COMMAND]
+            .iter()
+            .all(|&c| self.wire.session().buffered(c) + RELIABLE_HEADROOM < max)
+    }
+
     /// Takes one message from the hub's queues: a close, or a message to queue.
     fn outgoing(&mut self, o: Outgoing) -> Result<(), (ByeReason, String)> {
         match o {
@@ -527,7 +558,13 @@ impl Conn {
             .then(|| bytes.get(6..10).and_then(|b| b.try_into().ok()))
             .flatten()
             .map(u32::from_le_bytes);
-        io.send(bytes).await?;
+        // A peer that stops reading (its socket's buffer full) must not hold the session,
+        // and the robot it may control, beyond the send timeout.
+        tokio::time::timeout(PEER_SEND_TIMEOUT, io.send(bytes))
+            .await
+            .map_err(|_| {
+                tracing::info!(session = self.session, "the peer stopped reading; closing");
+            })??;
         hub.metrics.frame_out(ch, len);
         self.tally.bytes += len as u64;
         if let Some(newest) = newest {
@@ -602,6 +639,12 @@ pub async fn run<I: PeerIo>(
             return;
         }
     };
+    if hub.shutting_down() {
+        // no new sessions while the server drains: a robot that reconnects at once is told
+        // before a welcome, so it backs off instead of being welcomed and sent away again
+        bye(&hub, &mut io, ByeReason::Shutdown, "server shutting down").await;
+        return;
+    }
     let (tx, mut rx) = peer_queues();
     let reg = match hub.register(
         endpoint,
@@ -658,7 +701,7 @@ pub async fn run<I: PeerIo>(
     if conn.queue(channel::CONTROL, welcome, None).is_err()
         || conn.pump(&hub, &mut io).await.is_err()
     {
-        hub.unregister(session);
+        hub.unregister(session, reg.attach);
         return;
     }
     let reason = drive(&hub, &mut io, &mut rx, &mut conn).await;
@@ -701,7 +744,7 @@ pub async fn run<I: PeerIo>(
         conn.report(&hub);
         tracing::info!(session, "peer closed");
     }
-    hub.unregister(session);
+    hub.unregister(session, reg.attach);
 }
 
 /// After the bye: keeps the session running until the peer has acknowledged every
@@ -813,7 +856,7 @@ async fn drive<I: PeerIo>(
             inbound = io.recv() => {
                 let now = Instant::now();
                 let bytes = match inbound {
-                    Inbound::Binary(b) => b,
+                    Inbound::Binary(b) => Some(b),
                     Inbound::Text(_) => {
                         hub.metrics.frame_error("text_message");
                         return Some((ByeReason::ProtocolError, "text message: send binary protocol frames".into()));
@@ -823,13 +866,16 @@ async fn drive<I: PeerIo>(
                         return Some((ByeReason::ProtocolError, format!("message of {n} bytes exceeds the frame limit of {MAX_FRAME}")));
                     }
                     Inbound::Closed => return None,
+                    Inbound::Control => None,
                 };
                 if !limit.take(now) {
                     return Some((ByeReason::Flood, format!(
-                        "more than {} frames/s (burst {})",
+                        "more than {} frames/s (burst {}), pings included",
                         hub.config.max_msgs_per_sec, hub.config.max_msgs_burst
                     )));
                 }
+                // a ping or pong: counted, nothing to deliver
+                let Some(bytes) = bytes else { continue };
                 conn.refresh();
                 if let Some(b) = conn.legs.inbound.submit(now, bytes)
                     && let Flow::Bye(r, t) = on_datagram(hub, conn, &mut op, b, now)
@@ -851,7 +897,7 @@ async fn drive<I: PeerIo>(
                 }
                 pump!();
             }
-            Some(o) = rx.normal.recv() => {
+            Some(o) = rx.normal.recv(), if conn.reliable_room() => {
                 if let Err(r) = conn.outgoing(o) {
                     return Some(r);
                 }
@@ -864,6 +910,7 @@ async fn drive<I: PeerIo>(
                     delivered = st.delivered + st.fitted;
                     last_heard = Instant::now();
                 }
+                hub.set_heard(session, last_heard);
                 if last_heard.elapsed() >= idle {
                     return Some((ByeReason::Timeout, format!("no new data for {} ms", idle.as_millis())));
                 }
@@ -1306,8 +1353,18 @@ fn play(
     let event = match game.update(p.t, &p.probs) {
         Ok(e) => e,
         Err(e) => {
-            tracing::debug!(error = %e, "game update refused");
-            return true;
+            // The predictions' times went back (a client's clock restarted, or one frame
+            // stamped far ahead): the game starts over on the new times, as the hand filter
+            // does, instead of refusing every prediction from then on.
+            tracing::debug!(error = %e, "game update refused; the game starts over");
+            let Ok(fresh) = Game::new(GameParams::default()) else {
+                return true;
+            };
+            *game = fresh;
+            match game.update(p.t, &p.probs) {
+                Ok(e) => e,
+                Err(_) => return true,
+            }
         }
     };
     if let Some(GameEvent::Committed { robot: answer, .. }) = &event {

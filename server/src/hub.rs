@@ -31,6 +31,9 @@ use crate::metrics::{ConnGauge, Metrics};
 
 /// Capacity of a peer's normal outbound queue, frames.
 pub const QUEUE_NORMAL: usize = 256;
+/// A resume takes a session over from a connection still open that has delivered nothing
+/// for this long (a peer sends at least its link stats every second).
+pub const RESUME_TAKEOVER_SILENCE: Duration = Duration::from_secs(3);
 /// Capacity of a peer's urgent outbound queue, frames.
 pub const QUEUE_URGENT: usize = 32;
 /// Capacity of the dashboard broadcast, events.
@@ -186,6 +189,12 @@ struct SessionEntry {
     stride: u32,
     /// An operator's hand lateness and whether it is over the limit.
     hand_late: Option<(Duration, bool)>,
+    /// Which connection has the session: counts up with every resume, so the connection a
+    /// resume took it from does not detach it when it ends.
+    attach: u64,
+    /// When the connection last delivered new data (its connection task reports it once a
+    /// second).
+    heard: Instant,
 }
 
 #[derive(Debug, Default)]
@@ -266,6 +275,8 @@ pub struct Registered {
     pub session: u64,
     /// The robot still claimed after a resume.
     pub robot: Option<String>,
+    /// Which connection of the session this is (pass it to [`Hub::unregister`]).
+    pub attach: u64,
 }
 
 /// Why an instruction could not be delivered.
@@ -648,6 +659,8 @@ impl Hub {
                     rtt: None,
                     stride: 1,
                     hand_late: None,
+                    attach: 0,
+                    heard: now,
                 },
             );
             drop(inner);
@@ -655,12 +668,16 @@ impl Hub {
             return Ok(Registered {
                 session,
                 robot: Some(name.to_string()),
+                attach: 0,
             });
         }
+        // A session is resumed when its connection dropped, or when that connection has
+        // delivered nothing for RESUME_TAKEOVER_SILENCE (it died without a close: a page
+        // that changed networks comes back before the idle timeout would notice).
         if let Some(id) = resume
             && let Some(s) = inner.sessions.get_mut(&id)
             && s.role == role
-            && s.detached_at.is_some()
+            && (s.detached_at.is_some() || s.heard.elapsed() >= RESUME_TAKEOVER_SILENCE)
         {
             if let Some(old) = s.tx.take() {
                 old.close(ByeReason::Replaced, "session resumed elsewhere");
@@ -668,10 +685,16 @@ impl Hub {
             s.tx = Some(tx);
             s.detached_at = None;
             s.remote = remote;
-            let robot = s.robot.clone();
+            s.attach += 1;
+            s.heard = Instant::now();
+            let (robot, attach) = (s.robot.clone(), s.attach);
             drop(inner);
             self.event(serde_json::json!({"type": "session_resume", "session": id}));
-            return Ok(Registered { session: id, robot });
+            return Ok(Registered {
+                session: id,
+                robot,
+                attach,
+            });
         }
         let session = self.next_session.fetch_add(1, Relaxed);
         inner.sessions.insert(
@@ -689,6 +712,8 @@ impl Hub {
                 rtt: None,
                 stride: 1,
                 hand_late: None,
+                attach: 0,
+                heard: Instant::now(),
             },
         );
         drop(inner);
@@ -696,6 +721,7 @@ impl Hub {
         Ok(Registered {
             session,
             robot: None,
+            attach: 0,
         })
     }
 
@@ -722,11 +748,15 @@ impl Hub {
 
     /// The connection of `session` ended. Operators stay resumable for the grace period
     /// (their claim is kept; the robot's dead-man holds it meanwhile); robots are removed.
-    pub fn unregister(&self, session: u64) {
+    pub fn unregister(&self, session: u64, attach: u64) {
         let mut inner = self.lock();
         let Some(s) = inner.sessions.get_mut(&session) else {
             return;
         };
+        if s.attach != attach {
+            // a resume moved the session to a newer connection: that one has it now
+            return;
+        }
         match s.role {
             Role::Robot => {
                 let name = s.name.clone();
@@ -973,6 +1003,14 @@ impl Hub {
     }
 
     /// Records a connection's round-trip time.
+    /// Records when a session's connection last delivered new data.
+    pub fn set_heard(&self, session: u64, at: Instant) {
+        if let Some(s) = self.lock().sessions.get_mut(&session) {
+            s.heard = at;
+        }
+    }
+
+    /// Records a session's smoothed round-trip time.
     pub fn set_rtt(&self, session: u64, rtt: Duration) {
         if let Some(s) = self.lock().sessions.get_mut(&session) {
             s.rtt = Some(rtt);
@@ -1099,6 +1137,8 @@ impl Hub {
                 rtt: None,
                 stride: 1,
                 hand_late: None,
+                attach: 0,
+                heard: Instant::now(),
             },
         );
         session

@@ -37,6 +37,12 @@ pub const DASHBOARD_MESSAGE_LIMIT: usize = 4 * 1024;
 /// closed, so that it does not keep its place in the dashboards' pool.
 pub const DASHBOARD_SEND_TIMEOUT: Duration = Duration::from_secs(10);
 
+/// Messages a second a dashboard may send (it needs none; a browser's pongs, a page's
+/// keepalives): beyond [`DASHBOARD_INPUT_BURST`] more than this rate, it is closed.
+pub const DASHBOARD_INPUT_PER_S: f64 = 10.0;
+/// See [`DASHBOARD_INPUT_PER_S`].
+pub const DASHBOARD_INPUT_BURST: f64 = 50.0;
+
 /// The query of an upgrade request.
 #[derive(Debug, Deserialize, Default)]
 pub struct TokenQuery {
@@ -99,23 +105,22 @@ pub struct WsIo(pub WebSocket);
 
 impl PeerIo for WsIo {
     async fn recv(&mut self) -> Inbound {
-        loop {
-            match self.0.recv().await {
-                None => return Inbound::Closed,
-                Some(Ok(WsMessage::Binary(b))) => return Inbound::Binary(b.to_vec()),
-                Some(Ok(WsMessage::Text(t))) => return Inbound::Text(t.len()),
-                Some(Ok(WsMessage::Close(_))) => return Inbound::Closed,
-                Some(Ok(_)) => continue,
-                Some(Err(e)) => {
-                    use tokio_tungstenite::tungstenite::Error as TE;
-                    use tokio_tungstenite::tungstenite::error::CapacityError;
-                    let inner = e.into_inner();
-                    return match inner.downcast_ref::<TE>() {
-                        Some(TE::Capacity(CapacityError::MessageTooLong { size, .. })) => {
-                            Inbound::Oversized(*size)
-                        }
-                        _ => Inbound::Closed,
-                    };
+        match self.0.recv().await {
+            None => Inbound::Closed,
+            Some(Ok(WsMessage::Binary(b))) => Inbound::Binary(b.to_vec()),
+            Some(Ok(WsMessage::Text(t))) => Inbound::Text(t.len()),
+            Some(Ok(WsMessage::Close(_))) => Inbound::Closed,
+            // pings and pongs (answered by the socket itself)
+            Some(Ok(_)) => Inbound::Control,
+            Some(Err(e)) => {
+                use tokio_tungstenite::tungstenite::Error as TE;
+                use tokio_tungstenite::tungstenite::error::CapacityError;
+                let inner = e.into_inner();
+                match inner.downcast_ref::<TE>() {
+                    Some(TE::Capacity(CapacityError::MessageTooLong { size, .. })) => {
+                        Inbound::Oversized(*size)
+                    }
+                    _ => Inbound::Closed,
                 }
             }
         }
@@ -257,6 +262,12 @@ async fn run_dashboard(hub: Arc<Hub>, mut socket: WebSocket, remote: String) {
         "recent_events": recent,
     });
     let mut tick = tokio::time::interval(Duration::from_secs(1));
+    // A dashboard only listens: what it sends (pings included) is limited, and more closes it.
+    let mut input = crate::conn::RateLimit::new(
+        DASHBOARD_INPUT_PER_S,
+        DASHBOARD_INPUT_BURST,
+        tokio::time::Instant::now(),
+    );
     if send_dashboard(&mut socket, snapshot.to_string()).await {
         loop {
             let msg = tokio::select! {
@@ -274,7 +285,11 @@ async fn run_dashboard(hub: Arc<Hub>, mut socket: WebSocket, remote: String) {
                 _ = tick.tick() => crate::api::metrics_summary(&hub).to_string(),
                 m = socket.recv() => match m {
                     Some(Ok(WsMessage::Close(_))) | None | Some(Err(_)) => break,
-                    Some(Ok(_)) => continue,
+                    Some(Ok(_)) if input.take(tokio::time::Instant::now()) => continue,
+                    Some(Ok(_)) => {
+                        hub.metrics.frame_error("unsolicited");
+                        break;
+                    }
                 },
             };
             if !send_dashboard(&mut socket, msg).await {
@@ -283,7 +298,7 @@ async fn run_dashboard(hub: Arc<Hub>, mut socket: WebSocket, remote: String) {
         }
     }
     let _ = tokio::time::timeout(Duration::from_secs(1), socket.send(WsMessage::Close(None))).await;
-    hub.unregister(session);
+    hub.unregister(session, 0);
 }
 
 /// Sends one event to a dashboard within [`DASHBOARD_SEND_TIMEOUT`]; false when it failed

@@ -175,6 +175,35 @@ async fn link_get_and_put() {
             StatusCode::BAD_REQUEST,
             "invalid JSON",
         ),
+        // a rate that stops the link, sizes whose sums would wrap, an array for an object
+        (
+            "/api/link/robot",
+            Some(common::TOKEN),
+            r#"{"rate_bps":1e-300}"#,
+            StatusCode::BAD_REQUEST,
+            "rate_bps",
+        ),
+        (
+            "/api/link/robot",
+            Some(common::TOKEN),
+            r#"{"queue_bytes":18446744073709551615}"#,
+            StatusCode::BAD_REQUEST,
+            "queue_bytes",
+        ),
+        (
+            "/api/link/robot",
+            Some(common::TOKEN),
+            r#"{"header_bytes":18446744073709551615}"#,
+            StatusCode::BAD_REQUEST,
+            "header_bytes",
+        ),
+        (
+            "/api/link/robot",
+            Some(common::TOKEN),
+            "[]",
+            StatusCode::BAD_REQUEST,
+            "JSON object",
+        ),
     ] {
         let (s, v, _) = call(&h, "PUT", uri, token, body).await;
         assert_eq!(s, status, "{uri} {body}: {v}");
@@ -417,4 +446,25 @@ async fn dashboard_events_keep_the_notable_and_stream_the_rest() {
     );
     let (kept, _) = h.dashboard_events();
     assert!(kept.last().unwrap().contains("\"preset\":\"wifi\""));
+}
+
+/// Errors the framework raises before a handler runs are JSON too, like the API's own.
+#[tokio::test]
+async fn framework_errors_are_json() {
+    let h = hub();
+    for (method, uri, status) in [
+        ("GET", "/api/robots/%FF", StatusCode::BAD_REQUEST),
+        ("GET", "/api/robots/%FF/game", StatusCode::BAD_REQUEST),
+        (
+            "GET",
+            "/ws/operator?token=a&token=b",
+            StatusCode::BAD_REQUEST,
+        ),
+        ("GET", "/ws/robot", StatusCode::BAD_REQUEST),
+    ] {
+        let (s, v, text) = call(&h, method, uri, None, "").await;
+        assert_eq!(s, status, "{uri}: {text}");
+        // (before: text/plain "Invalid URL: ...", "Failed to deserialize query string ...")
+        assert!(!error_of(&v).is_empty(), "{uri}: {text}");
+    }
 }

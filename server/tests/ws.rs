@@ -570,14 +570,18 @@ async fn udp_robot_transport() {
             .sum()
     };
     assert_eq!(all(), 3, "the 1500 bytes of 0x46 are the third");
-    // A plain hello, token and all: UDP datagrams are sealed; the answer says so.
-    sock.send(&hello_bytes(Role::Robot, TOKEN, "udp-1"))
-        .await
-        .unwrap();
-    match Frame::decode(&datagram(&sock, &mut buf).await)
-        .unwrap()
-        .message
-    {
+    // A plain hello, token and all: UDP datagrams are sealed; the answer says so, in no
+    // more bytes than the hello (its source address is not verified).
+    let plain = hello_bytes(Role::Robot, TOKEN, "udp-1");
+    sock.send(&plain).await.unwrap();
+    let answer = datagram(&sock, &mut buf).await;
+    assert!(
+        answer.len() <= plain.len(),
+        "{} > {}",
+        answer.len(),
+        plain.len()
+    );
+    match Frame::decode(&answer).unwrap().message {
         Message::Bye { reason, text } => {
             assert_eq!(reason, ByeReason::ProtocolError);
             assert!(text.contains("sealed"), "{text}");
@@ -1342,4 +1346,199 @@ async fn a_robot_whose_websocket_goes_silent_gives_it_up() {
         "gave up after {after:?}"
     );
     s.shutdown().await;
+}
+
+/// Two robots configured with the same id: the newer connection keeps it and the replaced
+/// agent stops with a clear error instead of reconnecting (the two took the id from each
+/// other every fraction of a second, for ever, before).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_replaced_by_another_with_its_id_stops_instead_of_taking_it_back() {
+    let s = common::start(common::config(false)).await;
+    let (_stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let first = tokio::spawn(farhand_server::agent::run(
+        udp_agent(s.url("/ws/robot"), TOKEN, "twin", true),
+        stop_rx.clone(),
+    ));
+    s.wait_robot("twin").await;
+    let session_of = || {
+        s.hub
+            .robots()
+            .into_iter()
+            .find(|r| r.id == "twin")
+            .map(|r| r.session)
+    };
+    let one = session_of().unwrap();
+    let second = tokio::spawn(farhand_server::agent::run(
+        udp_agent(s.url("/ws/robot"), TOKEN, "twin", true),
+        stop_rx,
+    ));
+    common::poll_until("the second robot's session", 10, || {
+        session_of().is_some_and(|id| id != one)
+    })
+    .await;
+    let err = tokio::time::timeout(Duration::from_secs(10), first)
+        .await
+        .expect("the replaced agent stops")
+        .unwrap()
+        .unwrap_err();
+    assert!(err.to_string().contains("replaced"), "{err}");
+    let two = session_of().unwrap();
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert_eq!(session_of(), Some(two), "the id changed hands again");
+    assert!(!second.is_finished());
+    second.abort();
+}
+
+/// A page whose connection died without a close (it changed networks) comes back with a
+/// resume: the server takes the session over from the silent connection once that has
+/// delivered nothing for a few seconds, claim and all; before, the page was only watching
+/// until the idle timeout and the resume grace had passed (about 30 s).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_resume_takes_the_session_over_from_a_connection_gone_silent() {
+    let s = common::start(common::config(false)).await;
+    let mut robot = Peer::connect(&s.url("/ws/robot")).await;
+    assert!(matches!(
+        robot.hello(Role::Robot, TOKEN, "arm-9").await,
+        Message::Welcome(_)
+    ));
+    let mut a = Peer::connect(&s.url("/ws/operator")).await;
+    let Message::Welcome(w) = a.hello(Role::Operator, TOKEN, "a").await else {
+        panic!()
+    };
+    a.send(
+        channel::CONTROL,
+        Message::Claim(Claim {
+            robot_id: "arm-9".into(),
+            watch: false,
+        }),
+    )
+    .await;
+    assert!(
+        a.wait_for(
+            2.0,
+            |m| matches!(m, Message::ClaimResult(r) if r.controller)
+        )
+        .await
+        .is_some()
+    );
+    // `a` now sends nothing, its socket left open; a resume right away is a new session
+    let hello = Message::Hello(Hello {
+        version: 1,
+        role: Role::Operator,
+        token: TOKEN.into(),
+        name: "a".into(),
+        resume: Some(w.session_id),
+    });
+    let mut early = Peer::connect(&s.url("/ws/operator")).await;
+    early.send(channel::CONTROL, hello.clone()).await;
+    match early.recv(5.0).await.unwrap().message {
+        Message::Welcome(w2) => assert_ne!(w2.session_id, w.session_id),
+        m => panic!("{m:?}"),
+    }
+    drop(early);
+    tokio::time::sleep(farhand_server::hub::RESUME_TAKEOVER_SILENCE + Duration::from_millis(1500))
+        .await;
+    let mut b = Peer::connect(&s.url("/ws/operator")).await;
+    b.send(channel::CONTROL, hello).await;
+    match b.recv(5.0).await.unwrap().message {
+        Message::Welcome(w2) => {
+            assert_eq!(w2.session_id, w.session_id);
+            assert_eq!(w2.robot.as_deref(), Some("arm-9"));
+        }
+        m => panic!("{m:?}"),
+    }
+    let (reason, _) = a.expect_bye().await;
+    assert_eq!(reason, ByeReason::Replaced);
+    // the old connection's end leaves the session with the new one
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let view = s
+        .hub
+        .sessions()
+        .into_iter()
+        .find(|v| v.id == w.session_id)
+        .expect("the session");
+    assert!(!view.detached && view.controller, "{view:?}");
+    assert_eq!(
+        s.hub
+            .robots()
+            .into_iter()
+            .find(|r| r.id == "arm-9")
+            .and_then(|r| r.controller),
+        Some(w.session_id)
+    );
+}
+
+/// WebSocket pings count against a peer's frame rate like frames (a peer could make the
+/// server answer millions of pongs without ever being over the limit before), and a ping
+/// before the hello is refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn pings_count_against_the_frame_rate() {
+    use futures_util::SinkExt;
+    use tokio_tungstenite::tungstenite::Message as WsMessage;
+    let s = common::start(common::config(false)).await;
+    let mut early = Peer::connect(&s.url("/ws/operator")).await;
+    let _ = early.ws.send(WsMessage::Ping(vec![0u8; 8].into())).await;
+    let (reason, _) = early.expect_bye().await;
+    assert_eq!(reason, ByeReason::ProtocolError);
+    let mut p = Peer::connect(&s.url("/ws/operator")).await;
+    assert!(matches!(
+        p.hello(Role::Operator, TOKEN, "pinger").await,
+        Message::Welcome(_)
+    ));
+    // well over the burst of frames, in well under a second
+    for _ in 0..3000 {
+        if p.ws
+            .send(WsMessage::Ping(vec![0u8; 8].into()))
+            .await
+            .is_err()
+        {
+            break;
+        }
+    }
+    let (reason, text) = p.expect_bye().await;
+    assert_eq!(reason, ByeReason::Flood, "{text}");
+}
+
+/// More instructions than a robot acknowledges: once its reliable buffer is nearly full the
+/// server stops taking more (busy, HTTP 503) and keeps the robot connected; before, the
+/// buffer overflowed, the robot's session was closed and the instructions already accepted
+/// were lost.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robot_that_acknowledges_too_slowly_makes_instructions_busy_not_lost() {
+    let s = common::start(common::config(false)).await;
+    let mut robot = Peer::connect(&s.url("/ws/robot")).await;
+    assert!(matches!(
+        robot.hello(Role::Robot, TOKEN, "slow-arm").await,
+        Message::Welcome(_)
+    ));
+    // the robot reads nothing from here on, so nothing is acknowledged
+    let (mut sent, mut busy) = (0, 0);
+    for _ in 0..1500 {
+        match s
+            .hub
+            .send_instruction("slow-arm", Instruction::simple(Op::Home), None)
+        {
+            Ok(_) => sent += 1,
+            Err(farhand_server::hub::RouteError::Busy(_)) => busy += 1,
+            Err(e) => panic!("after {sent} sent: {e:?}"),
+        }
+        if sent % 100 == 0 {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    }
+    assert!(busy > 0, "{sent} sent, none refused");
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    assert!(
+        s.hub.robots().iter().any(|r| r.id == "slow-arm"),
+        "the robot was disconnected"
+    );
+    // what was accepted arrives, in order, once the robot reads
+    let mut got = 0;
+    while got < sent {
+        match robot.recv(10.0).await.map(|f| f.message) {
+            Some(Message::Instruction(_)) => got += 1,
+            Some(_) => {}
+            None => panic!("{got} of {sent} arrived"),
+        }
+    }
 }
