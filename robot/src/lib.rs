@@ -42,6 +42,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod body;
 pub mod error;
 pub mod eval;
 pub mod kinematics;

@@ -299,7 +299,7 @@ impl ToolGeometry {
     }
 
     /// Pose of each part's shape given the TCP pose (parry's cylinder axis is y).
-    fn parts(&self, tcp: &Isometry3<f64>) -> [(ToolPart, Pose, &SharedShape); 2] {
+    pub(crate) fn parts(&self, tcp: &Isometry3<f64>) -> [(ToolPart, Pose, &SharedShape); 2] {
         let body_local = Isometry3::translation(0.0, 0.0, self.gripper_centre_z);
         let tip = match self.held {
             Some(_) => (ToolPart::Object, to_pose(tcp), &self.tip),
@@ -321,7 +321,7 @@ impl ToolGeometry {
     }
 }
 
-fn to_pose(iso: &Isometry3<f64>) -> Pose {
+pub(crate) fn to_pose(iso: &Isometry3<f64>) -> Pose {
     let t = iso.translation.vector;
     let q = iso.rotation.coords; // (x, y, z, w)
     Pose::from_parts(
@@ -500,6 +500,11 @@ impl Plate {
     /// Pose of the plate frame (centre of the top surface) in the base frame.
     pub fn pose(&self) -> &Isometry3<f64> {
         &self.pose
+    }
+
+    /// The plate's collision shape (plate frame: holes and cut-outs open).
+    pub(crate) fn shape(&self) -> &SharedShape {
+        &self.shape
     }
 
     /// Outer size `[x, y, thickness]` (m).

@@ -11,7 +11,8 @@
 //!          -> joint limiter: velocity (x speed scale) and acceleration by one factor common to
 //!             all joints, braking envelope before position limits per joint -> candidate joints
 //!          -> guard: the joints' stopping point must keep the TCP in the workspace box and out of
-//!             the plates (else a protective stop brakes instead)
+//!             the plates, and the arm's links out of the table and the plates (`body`), no
+//!             deeper than they already are (else a protective stop brakes instead)
 //!    contacts of the tool with the scene at the new pose -> status
 //! ```
 //!
@@ -55,6 +56,7 @@ use std::collections::VecDeque;
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
+use crate::body::ArmBody;
 use crate::error::SimError;
 use crate::kinematics::{IkParams, IkSolver, unit};
 use crate::model::{ArmModel, DOF, Joints};
@@ -375,6 +377,10 @@ pub struct SimArm {
     gripper: GripperState,
     undo: Vec<Isometry3<f64>>,
     contacts: Vec<Contact>,
+    /// The arm's links (and the tool's parts against the table) as collision shapes.
+    body: ArmBody,
+    /// How deep the arm's body is in a collision at the current pose (m, 0: none).
+    body_depth: f64,
     last_error: Option<SimError>,
 }
 
@@ -452,6 +458,7 @@ impl SimArm {
         let ik = params.check(&model)?;
         let q = params.home;
         let tcp = model.fk(&q);
+        let body = ArmBody::of(&model);
         let mut arm = Self {
             gripper: GripperState::open(&params.gripper),
             speed_scale: params.default_speed_scale,
@@ -473,10 +480,12 @@ impl SimArm {
             protective: false,
             undo: Vec::new(),
             contacts: Vec::new(),
+            body,
+            body_depth: 0.0,
             last_error: None,
             p: params,
         };
-        arm.contacts = arm.scene.contacts(&arm.p.tool, &arm.tcp);
+        arm.refresh_contacts();
         Ok(arm)
     }
 
@@ -531,13 +540,22 @@ impl SimArm {
     /// Replace the tool geometry (e.g. [`ToolGeometry::holding`] an experiment-3 object).
     pub fn set_tool(&mut self, tool: ToolGeometry) {
         self.p.tool = tool;
+        self.refresh_contacts();
+    }
+
+    /// The tool's contacts and the body's collision depth at the current pose.
+    fn refresh_contacts(&mut self) {
         self.contacts = self.scene.contacts(&self.p.tool, &self.tcp);
+        self.body_depth = self
+            .body
+            .deepest(&self.model, &self.q, &self.tcp, &self.p.tool, &self.scene)
+            .map_or(0.0, |c| c.depth);
     }
 
     /// Replace the task scene (e.g. [`Scene::shapes_plate`]).
     pub fn set_scene(&mut self, scene: Scene) {
         self.scene = scene;
-        self.contacts = self.scene.contacts(&self.p.tool, &self.tcp);
+        self.refresh_contacts();
     }
 
     /// Tell the arm whether the operator's stream is fresh (dead-man input). While not fresh the
@@ -875,6 +893,7 @@ impl SimArm {
             self.gripper.step(&self.p.gripper, dt);
         }
         let before = self.tcp.translation.vector;
+        let mut body_depth = None;
         if self.held() {
             self.brake(dt);
             match &mut self.plan {
@@ -892,22 +911,33 @@ impl SimArm {
             self.q_goal_prev = self.q_goal;
             self.q_goal = goal;
             let (qn, vn) = self.cap_tool_speed(self.limit(dt), dt);
-            if let Some(e) = self.guard(&qn, &vn) {
-                self.protective = true;
-                self.plan = Plan::Idle;
-                self.last_error = Some(e);
-                self.brake(dt);
-                self.q_goal = self.q;
-                self.q_goal_prev = self.q;
-            } else {
-                self.q = qn;
-                self.v = vn;
-                self.tcp = self.model.fk(&self.q);
-                self.finish_plan();
+            match self.guard(&qn, &vn) {
+                Err(e) => {
+                    self.protective = true;
+                    self.plan = Plan::Idle;
+                    self.last_error = Some(e);
+                    self.brake(dt);
+                    self.q_goal = self.q;
+                    self.q_goal_prev = self.q;
+                }
+                Ok(depth) => {
+                    self.q = qn;
+                    self.v = vn;
+                    self.tcp = self.model.fk(&self.q);
+                    self.finish_plan();
+                    body_depth = Some(depth);
+                }
             }
         }
         self.ee_speed = (self.tcp.translation.vector - before).norm() / dt;
-        self.contacts = self.scene.contacts(&self.p.tool, &self.tcp);
+        match body_depth {
+            // the guard looked at this pose already
+            Some(d) => {
+                self.contacts = self.scene.contacts(&self.p.tool, &self.tcp);
+                self.body_depth = d;
+            }
+            None => self.refresh_contacts(),
+        }
         Ok(())
     }
 
@@ -1168,8 +1198,10 @@ impl SimArm {
         (q, v)
     }
 
-    /// The stopping point of a candidate state must keep the TCP in the box and out of the plates.
-    fn guard(&self, qn: &Joints, vn: &Joints) -> Option<SimError> {
+    /// The stopping point of a candidate state must keep the TCP in the box and out of the
+    /// plates, and the arm's body out of the table and the plates.
+    /// `Ok` with how deep the body is in a collision at `qn` (0: none).
+    fn guard(&self, qn: &Joints, vn: &Joints) -> Result<f64, SimError> {
         let mut qs = *qn;
         for i in 0..DOF {
             let d = vn[i] * vn[i].abs() / (2.0 * self.p.stop_deceleration);
@@ -1178,11 +1210,12 @@ impl SimArm {
         // the box's own edge is a valid place to go ("follow me into the corner"): the joints'
         // approach to it may bulge out by micrometres, which is no reason to stop
         let tol = GUARD_BOX_SLACK_M.max(self.p.ik.position_tolerance * 10.0);
-        for q in [qn, &qs] {
+        let mut at_qn = 0.0;
+        for (k, q) in [qn, &qs].into_iter().enumerate() {
             let pose = self.model.fk(q);
             let p = pose.translation.vector;
             if !self.p.workspace.contains(&p, tol) {
-                return Some(SimError::OutsideWorkspace {
+                return Err(SimError::OutsideWorkspace {
                     target_m: [p.x, p.y, p.z],
                 });
             }
@@ -1194,15 +1227,34 @@ impl SimArm {
             if let Some(c) = deepest {
                 let now = self.contacts.iter().map(|c| c.depth).fold(0.0, f64::max);
                 if c.depth > self.p.contact_tolerance && c.depth > now + 1e-9 {
-                    return Some(SimError::Collision {
+                    return Err(SimError::Collision {
                         part: c.part.to_string(),
                         object: c.object.clone(),
                         depth_mm: c.depth * 1e3,
                     });
                 }
             }
+            // the arm's links against the table and the plates, the tool against the table
+            // (an arm already in one may move out of it, not further in)
+            let body = self
+                .body
+                .deepest(&self.model, q, &pose, &self.p.tool, &self.scene);
+            let depth = body.as_ref().map_or(0.0, |c| c.depth);
+            if let Some(c) = body
+                && c.depth > self.p.contact_tolerance
+                && c.depth > self.body_depth + 1e-9
+            {
+                return Err(SimError::Collision {
+                    part: c.part,
+                    object: c.object,
+                    depth_mm: c.depth * 1e3,
+                });
+            }
+            if k == 0 {
+                at_qn = depth;
+            }
         }
-        None
+        Ok(at_qn)
     }
 
     fn finish_plan(&mut self) {

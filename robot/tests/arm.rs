@@ -1122,3 +1122,109 @@ fn follow_waits_at_the_edge_of_reach_then_goes_on_and_clears_the_error() {
     assert!(st.last_error.is_none() && st.flags.following, "{st:?}");
     assert!(top <= SimParams::default().max_linear_speed * 1.01, "{top}");
 }
+
+#[test]
+fn a_tool_tilted_down_into_the_table_is_stopped_before_it() {
+    // following from above the table beside the plate, the hand tilts the tool 80 degrees and
+    // lowers it to 2 mm: the gripper body would go 14.6 mm into the table (before: accepted)
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::SetSpeed(1.0)).unwrap();
+    let down = tool_down(0.0, 0.0).coords;
+    arm.command(Command::MoveTo {
+        pose: Pose::new([0.25, 0.27, 0.05], [down.x, down.y, down.z, down.w]),
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 10.0);
+    arm.command(Command::Follow).unwrap();
+    let start = arm.tcp_pose();
+    let mut lowest = f64::INFINITY;
+    let mut stopped = None;
+    for k in 0..=400 {
+        let u = (k as f64 / 300.0).min(1.0);
+        let rot = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -1.4 * u)
+            * start.rotation;
+        let p = start.translation.vector + Vector3::new(0.0, 0.0, -0.048 * u);
+        let c = rot.coords;
+        let _ = arm.push_target(&Pose::new([p.x, p.y, p.z], [c.x, c.y, c.z, c.w]));
+        arm.step(DT).unwrap();
+        if stopped.is_none() && arm.status().flags.protective_stop {
+            stopped = arm.status().last_error.map(|e| e.to_string());
+        }
+        let tcp = arm.tcp_pose();
+        for sx in [-0.04, 0.04] {
+            for sy in [-0.025, 0.025] {
+                for sz in [-0.11, -0.05] {
+                    lowest = lowest.min((tcp * nalgebra::Point3::new(sx, sy, sz)).z);
+                }
+            }
+        }
+    }
+    assert!(
+        lowest > -1e-3,
+        "the gripper went {:.1} mm into the table",
+        -lowest * 1e3
+    );
+    let err = stopped.expect("a protective stop");
+    assert!(err.contains("table"), "{err}");
+}
+
+#[test]
+fn the_arm_links_are_kept_out_of_the_table_and_the_plate() {
+    // random configurations that put the tool in the box clear of the plate: the body finds
+    // those with a link in the table or the plate (before: nothing looked at the links)
+    let model = ArmModel::farhand_arm();
+    let body = farhand_robot::body::ArmBody::of(&model);
+    let scene = Scene::trajectory_plate();
+    let tool = farhand_robot::ToolGeometry::default();
+    let ws = SimParams::default().workspace;
+    let mut seed = 7u64;
+    let mut rnd = || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (mut checked, mut found) = (0, 0);
+    for _ in 0..50_000 {
+        let mut q = [0.0; 6];
+        for (i, j) in model.joints().iter().enumerate() {
+            q[i] = j.lower + (j.upper - j.lower) * rnd();
+        }
+        let tcp = model.fk(&q);
+        if !ws.contains(&tcp.translation.vector, 0.0) || !scene.contacts(&tool, &tcp).is_empty() {
+            continue;
+        }
+        checked += 1;
+        // the lowest point of every link's visual, sampled on its axis (radius 4 cm or more)
+        let poses = model.link_poses(&q);
+        let low = poses
+            .iter()
+            .skip(2)
+            .map(|p| p.translation.z)
+            .fold(f64::INFINITY, f64::min);
+        let hit = body.deepest(&model, &q, &tcp, &tool, &scene);
+        if low < 0.0 {
+            assert!(
+                hit.is_some(),
+                "a link frame at z {low:.3} m and no collision: {q:?}"
+            );
+        }
+        found += usize::from(hit.is_some());
+    }
+    assert!(checked > 500 && found > 0, "{found} of {checked}");
+    // and the robot's own working poses touch nothing: home, and the tool down over the
+    // plate's corners and centre at its top
+    let arm = SimArm::farhand_default();
+    let solver = IkSolver::default();
+    for (x, y) in [(0.3, -0.1), (0.5, -0.1), (0.3, 0.1), (0.5, 0.1), (0.4, 0.0)] {
+        let goal = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(x, y, 0.06),
+            tool_down(0.0, 0.0),
+        );
+        let s = solver
+            .solve(&model, &goal, &SimParams::default().home)
+            .unwrap();
+        let c = body.deepest(&model, &s.joints, &goal, &tool, arm.scene());
+        assert_eq!(c, None, "over ({x}, {y})");
+    }
+}
