@@ -46,7 +46,9 @@
 //!
 //! Turns: a relative rotation turns the way it was asked, however far ("270 degrees
 //! counterclockwise" is not 90 clockwise), and one given while another is still turning adds to
-//! it (two quick 170 degree turns make 340, not 20 back); at most one full turn per command.
+//! it (two quick 170 degree turns make 340, not 20 back); less than a full turn per command.
+//! Undo turns a move back the way it went; an absolute goal (`MoveTo`, home) turns the shortest
+//! way.
 //!
 //! Rejections: a move whose goal (or any target) lies outside the workspace box, or that the arm
 //! cannot reach along the way, is refused with an error before anything moves; it is never clipped.
@@ -291,6 +293,9 @@ struct Follow {
     speed: f64,
     /// The setpoint's turning rate toward the target orientation, rad/s.
     turn_rate: f64,
+    /// A point on the setpoint's own way, [`CORNER_SPAN_M`] behind it once it has gone that
+    /// far (the path behind it, for judging the corners just ahead).
+    trail: Option<Vector3<f64>>,
 }
 
 /// How far past the workspace box's faces the guard lets the stopping point of the joints lie
@@ -304,38 +309,70 @@ const GUARD_BOX_SLACK_M: f64 = 0.0005;
 /// reversal and stays at the limit on a gently curving path. The setpoint itself goes through
 /// the corner; the rule bounds the sudden change of velocity there (about 0.09 m/s at most with
 /// 1 mm), which the joints absorb within about a millimetre.
-const CORNER_DEVIATION_M: f64 = 0.001;
+const CORNER_DEVIATION_M: f64 = 0.002;
+
+/// How far (m) along the received path, at least, the directions a corner is judged between
+/// reach on either side of it: a tracker's noise (0.4 mm on the 1 mm steps of a 90 Hz stream)
+/// then makes no corner of every target (it slowed the tool to a crawl behind a noisy hand),
+/// while a real corner or reversal is still found at its own target.
+const CORNER_SPAN_M: f64 = 0.01;
 
 /// How far the setpoint at `pos` may go along `path` before it must stand still, when it must
 /// also slow down to each corner's speed ([`CORNER_DEVIATION_M`]) by the time it gets there:
 /// the least, over the corners and the path's end, of the distance to it plus the distance
-/// needed to stop from its corner speed (`v^2 / 2a`, which does not depend on `a`).
-fn stopping_room(pos: Vector3<f64>, path: impl Iterator<Item = Vector3<f64>>) -> f64 {
+/// needed to stop from its corner speed (`v^2 / 2a`, which does not depend on `a`). A target's
+/// corner is the angle between the directions from the last point at least
+/// [`CORNER_SPAN_M`] before it and to the first point that far after it.
+/// `behind`: a point on the setpoint's own way, about [`CORNER_SPAN_M`] back, which stands for
+/// the path behind it.
+fn stopping_room(
+    pos: Vector3<f64>,
+    behind: Option<Vector3<f64>>,
+    path: impl Iterator<Item = Vector3<f64>>,
+) -> f64 {
+    let pts: Vec<Vector3<f64>> = behind
+        .into_iter()
+        .chain(std::iter::once(pos))
+        .chain(path)
+        .collect();
+    let mut along = Vec::with_capacity(pts.len());
+    let mut d = behind.map_or(0.0, |b| -(pos - b).norm());
+    along.push(d);
+    for w in pts.windows(2) {
+        d += (w[1] - w[0]).norm();
+        along.push(d);
+    }
+    let total = d;
     let mut room = f64::INFINITY;
-    let mut dist = 0.0;
-    let mut at = pos;
-    let mut incoming: Option<Vector3<f64>> = None;
-    for w in path {
-        if dist >= room {
+    for k in 1..pts.len().saturating_sub(1) {
+        if along[k] >= room {
             break;
         }
-        let leg = w - at;
-        let n = leg.norm();
-        if n < 1e-9 {
+        // (where the setpoint stands is no corner ahead of it)
+        if along[k] <= 0.0 {
             continue;
         }
-        let u = leg / n;
-        if let Some(u_in) = incoming {
-            let s = ((1.0 + u_in.dot(&u).clamp(-1.0, 1.0)) / 2.0).sqrt();
-            if s < 1.0 - 1e-12 {
-                room = room.min(dist + CORNER_DEVIATION_M * s / (2.0 * (1.0 - s)));
-            }
+        let p = pts[k];
+        // (too near the setpoint for a span behind it: no corner judged, the setpoint keeps
+        // its room to stop anyway; the short way to it would make noise a corner)
+        let Some(back) = (0..k).rev().find(|&j| (p - pts[j]).norm() >= CORNER_SPAN_M) else {
+            continue;
+        };
+        let Some(ahead) = (k + 1..pts.len()).find(|&j| (pts[j] - p).norm() >= CORNER_SPAN_M) else {
+            break;
+        };
+        let (u_in, u_out) = (p - pts[back], pts[ahead] - p);
+        let (n_in, n_out) = (u_in.norm(), u_out.norm());
+        if n_in < 1e-9 || n_out < 1e-9 {
+            continue;
         }
-        dist += n;
-        at = w;
-        incoming = Some(u);
+        let c = (u_in.dot(&u_out) / (n_in * n_out)).clamp(-1.0, 1.0);
+        let s = ((1.0 + c) / 2.0).sqrt();
+        if s < 1.0 - 1e-12 {
+            room = room.min(along[k] + CORNER_DEVIATION_M * s / (2.0 * (1.0 - s)));
+        }
     }
-    room.min(dist)
+    room.min(total)
 }
 
 /// Most streamed targets kept for the setpoint to pass through on its way to the newest
@@ -375,7 +412,8 @@ pub struct SimArm {
     /// in mid-move brakes the arm at that limit rather than in one control period.
     limit_scale: f64,
     gripper: GripperState,
-    undo: Vec<Isometry3<f64>>,
+    /// Poses before the remembered moves, with what each move turned from there.
+    undo: Vec<(Isometry3<f64>, Vector3<f64>)>,
     contacts: Vec<Contact>,
     /// The arm's links (and the tool's parts against the table) as collision shapes.
     body: ArmBody,
@@ -676,31 +714,40 @@ impl SimArm {
         Ok(())
     }
 
-    /// Starts a straight move from the TCP to `goal`; `turn` is the rotation the command asks
-    /// for on top of what the running move has still to turn (zero for a move or an absolute
-    /// goal, which turn the shortest way).
+    /// Starts a straight move from the TCP to `goal`, turning by (the nearest turn to)
+    /// `turn`: for a `relative` command (a move or rotation by some amount, which starts from
+    /// the goal of a move still running) on top of what that move has still to turn; for an
+    /// absolute goal by `turn` alone (zero: the shortest way).
     fn start_line(
         &mut self,
         goal: Isometry3<f64>,
         then_joints: Option<Joints>,
         remember: bool,
         turn: Vector3<f64>,
+        relative: bool,
     ) -> Result<(), SimError> {
         let start = self.reference_pose();
         let from = self.tcp;
-        let intended = if then_joints.is_some() || !remember {
-            Vector3::zeros()
-        } else {
+        let intended = if relative {
             self.turn_ahead() + turn
+        } else {
+            turn
         };
-        let turn = turn_toward(&from.rotation, &goal.rotation, &intended);
-        self.validate_line(&from, &goal, &turn)?;
+        let path_turn = turn_toward(&from.rotation, &goal.rotation, &intended);
+        self.validate_line(&from, &goal, &path_turn)?;
         if remember && self.p.undo_depth > 0 {
             if self.undo.len() >= self.p.undo_depth {
                 self.undo.remove(0);
             }
-            self.undo.push(start);
+            // what this command turns from where it starts, so that undo turns it back
+            let own = if relative {
+                turn
+            } else {
+                turn_toward(&start.rotation, &goal.rotation, &turn)
+            };
+            self.undo.push((start, own));
         }
+        let turn = path_turn;
         self.plan = Plan::Linear(Box::new(Linear {
             start: self.tcp,
             goal,
@@ -773,6 +820,7 @@ impl SimArm {
                         pending: VecDeque::new(),
                         speed: 0.0,
                         turn_rate: 0.0,
+                        trail: None,
                         resync: true,
                     }));
                 }
@@ -794,6 +842,7 @@ impl SimArm {
                     None,
                     true,
                     Vector3::zeros(),
+                    true,
                 )
             }
             Command::MoveAlong {
@@ -818,6 +867,7 @@ impl SimArm {
                     None,
                     true,
                     Vector3::zeros(),
+                    true,
                 )
             }
             Command::MoveTo { pose } => {
@@ -825,7 +875,7 @@ impl SimArm {
                 let Some(goal) = pose.to_isometry() else {
                     return self.reject(SimError::InvalidCommand("pose is not finite".into()));
                 };
-                self.start_line(goal, None, true, Vector3::zeros())
+                self.start_line(goal, None, true, Vector3::zeros(), false)
             }
             Command::Rotate { axis, angle } => {
                 self.check_motion_allowed()?;
@@ -836,9 +886,11 @@ impl SimArm {
                 if !angle.is_finite() {
                     return self.reject(SimError::InvalidCommand("angle is not finite".into()));
                 }
-                if angle.abs() > core::f64::consts::TAU + 1e-9 {
+                if angle.abs() >= core::f64::consts::TAU - 1e-9 {
+                    // (a full turn leaves the tool as it was, and the wrist's range is one
+                    // full turn either way from its middle)
                     return self.reject(SimError::InvalidCommand(
-                        "a rotation turns at most one full turn".into(),
+                        "a rotation turns less than a full turn".into(),
                     ));
                 }
                 let r = self.reference_pose();
@@ -849,20 +901,22 @@ impl SimArm {
                     None,
                     true,
                     u * angle,
+                    true,
                 )
             }
             Command::Home => {
                 self.check_motion_allowed()?;
                 let goal = self.model.fk(&self.p.home);
                 let home = self.p.home;
-                self.start_line(goal, Some(home), true, Vector3::zeros())
+                self.start_line(goal, Some(home), true, Vector3::zeros(), false)
             }
             Command::Undo => {
                 self.check_motion_allowed()?;
-                let Some(goal) = self.undo.last().copied() else {
+                let Some((goal, turned)) = self.undo.last().copied() else {
                     return self.reject(SimError::NothingToUndo);
                 };
-                self.start_line(goal, None, false, Vector3::zeros())?;
+                // back the way it went ("rotate 270 degrees" is undone by 270 the other way)
+                self.start_line(goal, None, false, -turned, false)?;
                 self.undo.pop();
                 Ok(())
             }
@@ -1018,6 +1072,7 @@ impl SimArm {
                     f.resync = false;
                     f.speed = 0.0;
                     f.turn_rate = 0.0;
+                    f.trail = None;
                 }
                 let desired = match (f.prev, f.latest) {
                     (Some((tp, pp)), Some((tl, pl))) => {
@@ -1034,6 +1089,7 @@ impl SimArm {
                 let mut pos = f.setpoint.translation.vector;
                 let room = stopping_room(
                     pos,
+                    f.trail,
                     f.pending
                         .iter()
                         .chain(f.latest.as_ref().map(|l| &l.1))
@@ -1060,6 +1116,14 @@ impl SimArm {
                     }
                 };
                 f.speed = (pos - before).norm() / dt;
+                // the trail: a point dragged behind the setpoint on a string of CORNER_SPAN_M
+                let tail = f.trail.unwrap_or(before);
+                let gap = (pos - tail).norm();
+                f.trail = Some(if gap > CORNER_SPAN_M {
+                    pos - (pos - tail) * (CORNER_SPAN_M / gap)
+                } else {
+                    tail
+                });
                 // the orientation the same way: at up to the angular speed, speeding up and
                 // slowing down at the angular acceleration limit
                 let ang = f.setpoint.rotation.angle_to(&heading);
@@ -1112,6 +1176,7 @@ impl SimArm {
                         f.setpoint = b;
                         f.speed = 0.0;
                         f.turn_rate = 0.0;
+                        f.trail = None;
                         f.pending.clear();
                     }
                     (Plan::Follow(_), None) => {}
@@ -1184,11 +1249,27 @@ impl SimArm {
         let next = self.model.fk(&qn);
         let lin = (next.translation.vector - self.tcp.translation.vector).norm() / dt;
         let ang = self.tcp.rotation.angle_to(&next.rotation) / dt;
-        let k = (vl / lin).min(vw / ang);
+        let mut k = (vl / lin).min(vw / ang);
         if k.is_nan() || k >= 1.0 {
             return (qn, vn);
         }
         let joints = self.model.joints();
+        // no joint may change its velocity by more than its acceleration allows: scaling a
+        // braking joint's velocity down further would (the limiter's step respects it, and
+        // every factor between it and 1 that each joint's bound leaves is as good)
+        for i in 0..DOF {
+            let (v0, v1) = (self.v[i], vn[i]);
+            let a = joints[i].max_acceleration * dt;
+            let least = if v1 > 0.0 {
+                (v0 - a) / v1
+            } else if v1 < 0.0 {
+                (v0 + a) / v1
+            } else {
+                0.0
+            };
+            k = k.max(least);
+        }
+        let k = k.min(1.0);
         let mut q = self.q;
         let mut v = vn;
         for i in 0..DOF {

@@ -1228,3 +1228,198 @@ fn the_arm_links_are_kept_out_of_the_table_and_the_plate() {
         assert_eq!(c, None, "over ({x}, {y})");
     }
 }
+
+/// A small xorshift for the tests below (deterministic).
+struct Xs(u64);
+impl Xs {
+    fn u(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn g(&mut self) -> f64 {
+        let (a, b) = (self.u().max(1e-12), self.u());
+        (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+    }
+}
+
+/// A hand's path: where it is at a time (s).
+type Hand = dyn Fn(f64) -> Vector3<f64>;
+
+/// Follows `hand` (90 Hz targets with `sigma` of noise per axis) until it stops at `t_move`;
+/// how far behind the tool is then, and how long after it arrives within 2 mm.
+fn follow_noisy(hand: &Hand, t_move: f64, sigma: f64) -> (f64, f64) {
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::SetSpeed(1.0)).unwrap();
+    let d = tool_down(0.0, 0.0).coords;
+    let q = [d.x, d.y, d.z, d.w];
+    let c = hand(0.0);
+    arm.command(Command::MoveTo {
+        pose: Pose::new([c.x, c.y, c.z], q),
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 20.0);
+    arm.command(Command::Follow).unwrap();
+    let mut rng = Xs(5);
+    let (mut next, mut arrive, mut at_stop) = (0.0, f64::INFINITY, None);
+    for k in 0..((t_move + 3.0) / DT) as usize {
+        let t = k as f64 * DT;
+        while next <= t {
+            let p = hand(next) + Vector3::new(rng.g(), rng.g(), rng.g()) * sigma;
+            arm.push_target(&Pose::new([p.x, p.y, p.z], q)).unwrap();
+            next += 1.0 / 90.0;
+        }
+        arm.step(DT).unwrap();
+        let e = (pos(&arm) - hand(t_move)).norm();
+        if t >= t_move && at_stop.is_none() {
+            at_stop = Some(e);
+        }
+        if t >= t_move && arrive.is_infinite() && e < 2e-3 {
+            arrive = t - t_move;
+        }
+    }
+    (at_stop.unwrap(), arrive)
+}
+
+#[test]
+fn a_noisy_hand_is_followed_about_as_closely_as_a_clean_one() {
+    // 90 Hz targets with the tracker's 0.4 mm of noise: noise is no corner (the first corner
+    // rule made one of every target: 10 cm/s along a semicircle, 151 mm behind when the hand
+    // stopped and there 2.9 s later, against 36 mm and 0.9 s before the rule)
+    let c = Vector3::new(0.42, 0.0, 0.2);
+    let line = move |t: f64| c + Vector3::new(0.0, 0.1 * t.min(1.5), 0.0);
+    let arc = |v: f64| {
+        let t_move = std::f64::consts::PI * 0.1 / v;
+        let f = move |t: f64| {
+            let a = v * t.min(t_move) / 0.1;
+            c + Vector3::new(0.1 * a.sin(), -0.1 * a.cos(), 0.0)
+        };
+        (f, t_move)
+    };
+    let (slow, t_slow) = arc(0.1);
+    let (fast, t_fast) = arc(0.3);
+    let cases: [(&str, &Hand, f64); 3] = [
+        ("line 0.1 m/s", &line, 1.5),
+        ("semicircle 0.1 m/s", &slow, t_slow),
+        ("semicircle 0.3 m/s", &fast, t_fast),
+    ];
+    for (name, hand, t_move) in cases {
+        let (clean_lag, clean_arrive) = follow_noisy(hand, t_move, 0.0);
+        let (lag, arrive) = follow_noisy(hand, t_move, 0.0004);
+        assert!(
+            lag < clean_lag + 0.06 && arrive < clean_arrive + 0.6,
+            "{name}: with noise {:.0} mm behind, there after {arrive:.2} s; clean {:.0} mm, {clean_arrive:.2} s",
+            lag * 1e3,
+            clean_lag * 1e3
+        );
+    }
+}
+
+#[test]
+fn the_tool_speed_cap_never_takes_a_joint_past_its_acceleration_limit() {
+    // random targets while following, some with the speed lowered on the way (the cap had
+    // scaled braking joints down by up to 2x their acceleration limit)
+    let ws = SimParams::default().workspace;
+    let mut rng = Xs(99);
+    let mut worst = 0.0f64;
+    for ep in 0..30 {
+        let mut arm = SimArm::farhand_default();
+        arm.command(Command::SetSpeed(if ep % 2 == 0 { 1.0 } else { 0.5 }))
+            .unwrap();
+        arm.command(Command::Follow).unwrap();
+        let joints = arm.model().joints().to_vec();
+        let mut vp = arm.joint_velocities();
+        let mut next = 0.0;
+        for k in 0..600 {
+            let t = k as f64 * DT;
+            if t >= next {
+                let p = [
+                    ws.min[0] + 0.05 + rng.u() * (ws.max[0] - ws.min[0] - 0.1),
+                    ws.min[1] + 0.05 + rng.u() * (ws.max[1] - ws.min[1] - 0.1),
+                    0.1 + rng.u() * 0.25,
+                ];
+                let r = tool_down((rng.u() - 0.5) * 6.0, (rng.u() - 0.5) * 1.2).coords;
+                let _ = arm.push_target(&Pose::new(p, [r.x, r.y, r.z, r.w]));
+                next = t + 0.05 + rng.u() * 0.4;
+            }
+            if k % 97 == 50 && ep % 3 == 0 {
+                arm.command(Command::Slower).unwrap();
+            }
+            arm.step(DT).unwrap();
+            let st = arm.status();
+            let v = arm.joint_velocities();
+            if !st.flags.holding {
+                for i in 0..6 {
+                    worst = worst.max(((v[i] - vp[i]) / DT).abs() / joints[i].max_acceleration);
+                }
+            }
+            vp = v;
+            if st.flags.protective_stop {
+                break;
+            }
+        }
+    }
+    assert!(
+        worst <= 1.0 + 1e-6,
+        "a joint at {worst:.2}x its acceleration limit"
+    );
+}
+
+#[test]
+fn undo_turns_a_rotation_back_the_way_it_went_and_absolute_goals_turn_the_short_way() {
+    let z_of = |arm: &SimArm| {
+        let z = arm.tcp_pose().rotation * Vector3::z();
+        [z.x, z.y, z.z]
+    };
+    // 270 degrees, then undo: back to where joint 6 was (before: refused as a change of
+    // arm configuration)
+    let mut arm = SimArm::farhand_default();
+    let j6 = arm.joints()[5];
+    let axis = z_of(&arm);
+    arm.command(Command::Rotate {
+        axis,
+        angle: 270f64.to_radians(),
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 20.0);
+    arm.command(Command::Undo).unwrap();
+    run_until_settled(&mut arm, 20.0);
+    assert!((arm.joints()[5] - j6).abs() < 1e-3, "{}", arm.joints()[5]);
+    // a MoveTo the start pose 10 degrees into a 200 degree turn goes back those 10 degrees,
+    // not on round (before: it inherited the turn and went 350 degrees)
+    let mut arm = SimArm::farhand_default();
+    let start = arm.tcp_pose();
+    let c = start.rotation.coords;
+    let start_pose = Pose::new(
+        [
+            start.translation.x,
+            start.translation.y,
+            start.translation.z,
+        ],
+        [c.x, c.y, c.z, c.w],
+    );
+    arm.command(Command::Rotate {
+        axis: z_of(&arm),
+        angle: 200f64.to_radians(),
+    })
+    .unwrap();
+    run(&mut arm, 0.3);
+    let mid = arm.joints()[5];
+    arm.command(Command::MoveTo { pose: start_pose }).unwrap();
+    let mut far = 0.0f64;
+    for _ in 0..2000 {
+        arm.step(DT).unwrap();
+        far = far.max((arm.joints()[5] - j6).abs());
+    }
+    assert!(far <= (mid - j6).abs() + 0.05, "went {far} rad round");
+    assert!((arm.joints()[5] - j6).abs() < 1e-3);
+    // a full turn is refused with that reason (the wrist cannot make one from its middle)
+    let err = arm
+        .command(Command::Rotate {
+            axis: [0.0, 0.0, 1.0],
+            angle: std::f64::consts::TAU,
+        })
+        .unwrap_err();
+    assert!(err.to_string().contains("full turn"), "{err}");
+}

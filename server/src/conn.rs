@@ -515,6 +515,7 @@ impl Conn {
     /// are refused at once (503, the robot is not keeping up) rather than accepted and then
     /// lost with a session closed for a full buffer.
     fn reliable_room(&self) -> bool {
+        // (every live session's reliable channels have the default buffer: SessionConfig::live)
         let max = ReliableConfig::default().max_buffered;
         [channel::CONTROL, channel::COMMAND]
             .iter()

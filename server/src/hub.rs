@@ -33,7 +33,7 @@ use crate::metrics::{ConnGauge, Metrics};
 pub const QUEUE_NORMAL: usize = 256;
 /// A resume takes a session over from a connection still open that has delivered nothing
 /// for this long (a peer sends at least its link stats every second).
-pub const RESUME_TAKEOVER_SILENCE: Duration = Duration::from_secs(3);
+pub const RESUME_TAKEOVER_SILENCE: Duration = Duration::from_secs(5);
 /// Capacity of a peer's urgent outbound queue, frames.
 pub const QUEUE_URGENT: usize = 32;
 /// Capacity of the dashboard broadcast, events.
