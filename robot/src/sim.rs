@@ -307,8 +307,9 @@ const GUARD_BOX_SLACK_M: f64 = 0.0005;
 /// `s = sin(theta / 2)` for the angle theta between the incoming and outgoing legs (the
 /// junction-deviation rule of CNC motion planners), so the speed comes down to zero at a
 /// reversal and stays at the limit on a gently curving path. The setpoint itself goes through
-/// the corner; the rule bounds the sudden change of velocity there (about 0.09 m/s at most with
-/// 1 mm), which the joints absorb within about a millimetre.
+/// the corner; the rule bounds the sudden change of velocity there (`sqrt(8 a d)`: 0.13 m/s at
+/// most with 2 mm), which the joints absorb within a millimetre or so (the tests: none past a
+/// right-angled corner or a reversal at the speed limit).
 const CORNER_DEVIATION_M: f64 = 0.002;
 
 /// How far (m) along the received path, at least, the directions a corner is judged between

@@ -395,22 +395,7 @@ async fn connection_limit_and_resume() {
         robot.hello(Role::Robot, TOKEN, "arm-7").await,
         Message::Welcome(_)
     ));
-    a.send(
-        channel::CONTROL,
-        Message::Claim(Claim {
-            robot_id: "arm-7".into(),
-            watch: false,
-        }),
-    )
-    .await;
-    assert!(
-        a.wait_for(
-            2.0,
-            |m| matches!(m, Message::ClaimResult(r) if r.controller)
-        )
-        .await
-        .is_some()
-    );
+    claim_control(&mut a, "arm-7").await;
     drop(a);
     s.wait_connections_at_most(1).await;
     let mut a2 = Peer::connect(&s.url("/ws/operator")).await;
@@ -1100,7 +1085,7 @@ impl Drop for Relay {
     }
 }
 
-fn udp_agent(
+fn agent_config(
     url: String,
     token: &str,
     id: &str,
@@ -1131,7 +1116,7 @@ async fn the_robot_agent_runs_over_sealed_udp_and_starts_over_after_silence() {
     let relay = Relay::start(s.udp.unwrap()).await;
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let agent = tokio::spawn(farhand_server::agent::run(
-        udp_agent(format!("udp://{}", relay.addr), TOKEN, "udp-agent", true),
+        agent_config(format!("udp://{}", relay.addr), TOKEN, "udp-agent", true),
         stop_rx,
     ));
     s.wait_robot("udp-agent").await;
@@ -1196,9 +1181,12 @@ async fn the_robot_agent_with_a_wrong_token_over_udp_says_why() {
     let s = common::start(cfg).await;
     let (_stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let url = format!("udp://{}", s.udp.unwrap());
-    let e = farhand_server::agent::run(udp_agent(url, "not-the-token", "udp-bad", false), stop_rx)
-        .await
-        .expect_err("refused");
+    let e = farhand_server::agent::run(
+        agent_config(url, "not-the-token", "udp-bad", false),
+        stop_rx,
+    )
+    .await
+    .expect_err("refused");
     let text = format!("{e:#}");
     assert!(text.contains("bad_token"), "{text}");
     assert!(s.hub.robots().is_empty());
@@ -1206,7 +1194,7 @@ async fn the_robot_agent_with_a_wrong_token_over_udp_says_why() {
     let silent = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
     let url = format!("udp://{}", silent.local_addr().unwrap());
     let (_stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let e = farhand_server::agent::run(udp_agent(url, TOKEN, "udp-none", false), stop_rx)
+    let e = farhand_server::agent::run(agent_config(url, TOKEN, "udp-none", false), stop_rx)
         .await
         .expect_err("no server");
     let text = format!("{e:#}");
@@ -1356,7 +1344,7 @@ async fn a_robot_replaced_by_another_with_its_id_stops_instead_of_taking_it_back
     let s = common::start(common::config(false)).await;
     let (_stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let first = tokio::spawn(farhand_server::agent::run(
-        udp_agent(s.url("/ws/robot"), TOKEN, "twin", true),
+        agent_config(s.url("/ws/robot"), TOKEN, "twin", true),
         stop_rx.clone(),
     ));
     s.wait_robot("twin").await;
@@ -1369,7 +1357,7 @@ async fn a_robot_replaced_by_another_with_its_id_stops_instead_of_taking_it_back
     };
     let one = session_of().unwrap();
     let second = tokio::spawn(farhand_server::agent::run(
-        udp_agent(s.url("/ws/robot"), TOKEN, "twin", true),
+        agent_config(s.url("/ws/robot"), TOKEN, "twin", true),
         stop_rx,
     ));
     common::poll_until("the second robot's session", 10, || {
@@ -1405,22 +1393,7 @@ async fn a_resume_takes_the_session_over_from_a_connection_gone_silent() {
     let Message::Welcome(w) = a.hello(Role::Operator, TOKEN, "a").await else {
         panic!()
     };
-    a.send(
-        channel::CONTROL,
-        Message::Claim(Claim {
-            robot_id: "arm-9".into(),
-            watch: false,
-        }),
-    )
-    .await;
-    assert!(
-        a.wait_for(
-            2.0,
-            |m| matches!(m, Message::ClaimResult(r) if r.controller)
-        )
-        .await
-        .is_some()
-    );
+    claim_control(&mut a, "arm-9").await;
     // `a` now sends nothing, its socket left open; a resume right away is a new session
     let hello = Message::Hello(Hello {
         version: 1,
@@ -1541,4 +1514,25 @@ async fn a_robot_that_acknowledges_too_slowly_makes_instructions_busy_not_lost()
             None => panic!("{got} of {sent} arrived"),
         }
     }
+}
+
+/// Claims control of `robot` for `p` and waits (2 s at most) for the grant.
+async fn claim_control(p: &mut Peer, robot: &str) {
+    p.send(
+        channel::CONTROL,
+        Message::Claim(Claim {
+            robot_id: robot.into(),
+            watch: false,
+        }),
+    )
+    .await;
+    assert!(
+        p.wait_for(
+            2.0,
+            |m| matches!(m, Message::ClaimResult(r) if r.controller)
+        )
+        .await
+        .is_some(),
+        "no control of {robot}"
+    );
 }
