@@ -309,6 +309,13 @@ impl ArmModel {
             .collect()
     }
 
+    /// For each link of the chain, in [`Self::link_names`] order: the movable joint it moves
+    /// with (the last one before it along the chain), `None` for the base and the links fixed
+    /// to it.
+    pub fn link_joints(&self) -> impl Iterator<Item = Option<usize>> + '_ {
+        self.chain_links.iter().map(|l| l.after_joint)
+    }
+
     /// The parsed URDF (links with visual geometry, for renderers).
     pub fn urdf(&self) -> &urdf_rs::Robot {
         &self.urdf

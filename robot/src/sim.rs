@@ -7,12 +7,18 @@
 //!    held? (e-stop | pause | dead-man | protective stop) -> brake every joint at stop_deceleration
 //!    else  plan -> Cartesian setpoint (trapezoid on the path, or speed-limited pursuit of the
 //!          interpolated target through the streamed targets not yet passed) -> IK seeded from
-//!          the last goal -> joint goal
+//!          the last goal -> joint goal (refused if it brings two parts of the arm within
+//!          SELF_CLEARANCE_M of each other, or a part more than TOUCH_SLACK_M into the table
+//!          (a link into a plate), closer or deeper than they are: the setpoint waits, as where
+//!          the arm cannot reach)
 //!          -> joint limiter: velocity (x speed scale) and acceleration by one factor common to
 //!             all joints, braking envelope before position limits per joint -> candidate joints
+//!          -> the candidate, the poses its braking would pass and its stopping point refused
+//!             by the same test? brake instead (the joints lag their goal and may cut across:
+//!             a follow setpoint starts again from the tool, a move ends)
 //!          -> guard: the joints' stopping point must keep the TCP in the workspace box and out of
-//!             the plates, and the arm's links out of the table and the plates (`body`), no
-//!             deeper than they already are (else a protective stop brakes instead)
+//!             the plates, the arm's links out of the table, the plates and each other
+//!             (`body`), no deeper than they already are (else a protective stop brakes instead)
 //!    contacts of the tool with the scene at the new pose -> status
 //! ```
 //!
@@ -51,17 +57,20 @@
 //! way.
 //!
 //! Rejections: a move whose goal (or any target) lies outside the workspace box, or that the arm
-//! cannot reach along the way, is refused with an error before anything moves; it is never clipped.
+//! cannot reach along the way (out of reach, or only by bringing two of its parts within
+//! `SELF_CLEARANCE_M` or a part into the table: "the forearm would hit the upper arm", "the
+//! gripper would hit the table"), is refused with an error before
+//! anything moves; it is never clipped.
 
 use std::collections::VecDeque;
 
 use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::body::ArmBody;
+use crate::body::{self, ArmBody};
 use crate::error::SimError;
 use crate::kinematics::{IkParams, IkSolver, unit};
-use crate::model::{ArmModel, DOF, Joints};
+use crate::model::{ArmModel, DOF, JointSpec, Joints};
 use crate::scene::{Contact, Scene, ToolGeometry};
 use crate::state::{
     Activity, GripperCommand, GripperParams, GripperState, Pose, RobotStatus, StatusFlags,
@@ -298,6 +307,19 @@ struct Follow {
     trail: Option<Vector3<f64>>,
 }
 
+/// How close the plans let two parts of the arm come (m), pair by pair: a move or followed
+/// pose that would bring a pair closer than this and closer than it is now is refused (the
+/// setpoint waits), and a step that would, or whose braking would, is braked instead, so the
+/// arm stops short of itself; the guard, which protective-stops at contact, is the last
+/// resort.
+pub const SELF_CLEARANCE_M: f64 = 0.005;
+
+/// How far the plans let a part of the arm or tool into the table, or a link into a plate (m),
+/// before they refuse the pose (the guard's protective stop comes at `contact_tolerance`,
+/// 0.5 mm by default): a tool set down on the table, its tip at the box's floor, is not refused
+/// for the solver's micrometres.
+pub const TOUCH_SLACK_M: f64 = 0.0002;
+
 /// How far past the workspace box's faces the guard lets the stopping point of the joints lie
 /// (m). Goals and targets must be inside the box itself; this is for the joints' way there.
 const GUARD_BOX_SLACK_M: f64 = 0.0005;
@@ -434,6 +456,15 @@ fn brake_speed(d: f64, a: f64, dt: f64) -> f64 {
     let n = ((-1.0 + (1.0 + 8.0 * big_d).sqrt()) / 2.0).floor().max(0.0);
     let f = ((big_d - n * (n + 1.0) / 2.0) / (n + 1.0)).clamp(0.0, 1.0);
     (n + f) * a * dt
+}
+
+/// One control step of braking: every joint's speed comes down by `m` (to zero at most) and
+/// it moves on at the new speed for `dt`, within its limits.
+fn brake_step(joints: &[JointSpec], q: &mut Joints, v: &mut Joints, m: f64, dt: f64) {
+    for i in 0..DOF {
+        v[i] -= v[i].signum() * v[i].abs().min(m);
+        q[i] = joints[i].clamp(q[i] + v[i] * dt);
+    }
 }
 
 /// The rotation vector (base frame) that turns `from` into `to` and lies nearest to `intended`:
@@ -697,7 +728,15 @@ impl SimArm {
             let pose = along_line(start, goal, turn, i as f64 / n as f64);
             let pt = pose.translation.vector;
             match self.ik.solve(&self.model, &pose, &seed) {
-                Ok(s) if max_abs_diff(&s.joints, &seed) <= self.p.max_ik_jump => seed = s.joints,
+                Ok(s) if max_abs_diff(&s.joints, &seed) <= self.p.max_ik_jump => {
+                    if let Some(reason) = self.would_hit(&s.joints, &pose) {
+                        return self.reject(SimError::Unreachable {
+                            target_m: [pt.x, pt.y, pt.z],
+                            reason,
+                        });
+                    }
+                    seed = s.joints;
+                }
                 Ok(_) => {
                     return self.reject(SimError::Unreachable {
                         target_m: [pt.x, pt.y, pt.z],
@@ -713,6 +752,161 @@ impl SimArm {
             }
         }
         Ok(())
+    }
+
+    /// The contacts the plans keep the arm out of at `q` (with the tool at `tcp`): pairs of
+    /// its parts closer than [`SELF_CLEARANCE_M`], parts more than [`TOUCH_SLACK_M`] into the
+    /// table, links more than that into a plate; `depth` how far past those limits.
+    fn plan_contacts(&self, q: &Joints, tcp: &Isometry3<f64>) -> Vec<body::BodyContact> {
+        let mut c = self.body.contacts(
+            &self.model,
+            q,
+            tcp,
+            &self.p.tool,
+            &self.scene,
+            SELF_CLEARANCE_M,
+        );
+        for c in &mut c {
+            if c.object == body::TABLE || self.scene.plate(&c.object).is_some() {
+                c.depth -= TOUCH_SLACK_M;
+            }
+        }
+        c.retain(|c| c.depth > 0.0);
+        c
+    }
+
+    /// The deepest of `then` that goes further past its limit than the same pair does in
+    /// `now` (an arm past a limit may move along it or back, not further), as a reason.
+    fn closer_than(then: Vec<body::BodyContact>, now: &[body::BodyContact]) -> Option<String> {
+        let closer = then
+            .into_iter()
+            .filter(|c| {
+                let was = now
+                    .iter()
+                    .filter(|n| n.part == c.part && n.object == c.object)
+                    .map(|n| n.depth)
+                    .fold(0.0, f64::max);
+                c.depth > was + 1e-9
+            })
+            .max_by(|a, b| a.depth.total_cmp(&b.depth))?;
+        Some(format!(
+            "the {} would hit the {}",
+            body::part_label(&closer.part),
+            body::part_label(&closer.object)
+        ))
+    }
+
+    /// Why the arm cannot take `q` (with the tool at `tcp`): two of its parts would come
+    /// closer than [`SELF_CLEARANCE_M`], or a part would go more than [`TOUCH_SLACK_M`] into
+    /// the table (a link into a plate), and that pair closer or deeper than it is now.
+    /// `None` when it can.
+    fn would_hit(&self, q: &Joints, tcp: &Isometry3<f64>) -> Option<String> {
+        let then = self.plan_contacts(q, tcp);
+        if then.is_empty() {
+            return None;
+        }
+        Self::closer_than(then, &self.plan_contacts(&self.q, &self.tcp))
+    }
+
+    /// [`Self::would_hit`] for a step to `qn` moving at `vn`: at `qn`, at every pose the
+    /// brake would pass through from there (what `brake` does, step by step: a slow joint
+    /// stops within one step while a fast one goes on, so the way is not a straight line)
+    /// and at the guard's stopping point, so that neither a stop nor the guard's own test
+    /// takes the arm where the plans do not let it go.
+    fn step_would_hit(&self, qn: &Joints, vn: &Joints, dt: f64) -> Option<String> {
+        let mut poses = vec![*qn];
+        let (mut q, mut v) = (*qn, *vn);
+        let m = self.p.stop_deceleration * dt;
+        // (a few steps: joint speeds are bounded and the stop deceleration is high)
+        for _ in 0..64 {
+            if v.iter().all(|v| *v == 0.0) {
+                break;
+            }
+            brake_step(self.model.joints(), &mut q, &mut v, m, dt);
+            poses.push(q);
+        }
+        poses.push(self.stopping_point(qn, vn));
+        let mut now = None;
+        for (k, q) in poses.iter().enumerate() {
+            if k > 0 && max_abs_diff(q, &poses[k - 1]) < 1e-12 {
+                continue;
+            }
+            let then = self.plan_contacts(q, &self.model.fk(q));
+            if then.is_empty() {
+                continue;
+            }
+            let now = now.get_or_insert_with(|| self.plan_contacts(&self.q, &self.tcp));
+            if let Some(reason) = Self::closer_than(then, now) {
+                return Some(reason);
+            }
+        }
+        None
+    }
+
+    /// Starts a move to `goal` in joint space (every joint in proportion, as the limiter
+    /// moves them), checked as [`Self::would_hit`] along the way.
+    fn start_joint_move(&mut self, goal: Joints) -> Result<(), SimError> {
+        let n = ((max_abs_diff(&self.q, &goal) / 0.02).ceil() as usize).clamp(1, 500);
+        for k in 1..=n {
+            let u = k as f64 / n as f64;
+            let mut q = self.q;
+            for i in 0..DOF {
+                q[i] += (goal[i] - self.q[i]) * u;
+            }
+            let tcp = self.model.fk(&q);
+            if let Some(reason) = self.would_hit(&q, &tcp) {
+                let t = tcp.translation.vector;
+                return self.reject(SimError::Unreachable {
+                    target_m: [t.x, t.y, t.z],
+                    reason,
+                });
+            }
+        }
+        if self.p.undo_depth > 0 {
+            if self.undo.len() >= self.p.undo_depth {
+                self.undo.remove(0);
+            }
+            let start = self.reference_pose();
+            let end = self.model.fk(&goal);
+            self.undo.push((
+                start,
+                turn_toward(&start.rotation, &end.rotation, &Vector3::zeros()),
+            ));
+        }
+        self.plan = Plan::Joint(goal);
+        self.protective = false;
+        self.last_error = None;
+        Ok(())
+    }
+
+    /// The joints' own way toward their goal would take the arm where [`Self::would_hit`]
+    /// refuses to go (the goal is clear, but the joints lag behind it and cut across, as near
+    /// the wrist's singularity): every joint brakes, the follow setpoint starts again from
+    /// where the tool is (the path not passed forgotten) and a move ends; the reason stays in
+    /// the status.
+    fn short_of_a_collision(&mut self, reason: String, dt: f64) {
+        self.brake(dt);
+        let t = self.tcp.translation.vector;
+        self.last_error = Some(SimError::Unreachable {
+            target_m: [t.x, t.y, t.z],
+            reason,
+        });
+        match &mut self.plan {
+            Plan::Follow(f) => f.resync = true,
+            _ => self.plan = Plan::Idle,
+        }
+        self.q_goal = self.q;
+        self.q_goal_prev = self.q;
+    }
+
+    /// Where the joints would stand if they braked from `qn` moving at `vn`.
+    fn stopping_point(&self, qn: &Joints, vn: &Joints) -> Joints {
+        let mut qs = *qn;
+        for i in 0..DOF {
+            let d = vn[i] * vn[i].abs() / (2.0 * self.p.stop_deceleration);
+            qs[i] = self.model.joints()[i].clamp(qs[i] + d);
+        }
+        qs
     }
 
     /// Starts a straight move from the TCP to `goal`, turning by (the nearest turn to)
@@ -909,7 +1103,14 @@ impl SimArm {
                 self.check_motion_allowed()?;
                 let goal = self.model.fk(&self.p.home);
                 let home = self.p.home;
-                self.start_line(goal, Some(home), true, Vector3::zeros(), false)
+                match self.start_line(goal, Some(home), true, Vector3::zeros(), false) {
+                    // the straight way would hit (the arm may stand by itself where every
+                    // straight line out goes closer): the joints' own way, if that is clear
+                    Err(SimError::Unreachable { reason, .. }) if reason.contains("would hit") => {
+                        self.start_joint_move(home)
+                    }
+                    other => other,
+                }
             }
             Command::Undo => {
                 self.check_motion_allowed()?;
@@ -966,21 +1167,25 @@ impl SimArm {
             self.q_goal_prev = self.q_goal;
             self.q_goal = goal;
             let (qn, vn) = self.cap_tool_speed(self.limit(dt), dt);
-            match self.guard(&qn, &vn) {
-                Err(e) => {
-                    self.protective = true;
-                    self.plan = Plan::Idle;
-                    self.last_error = Some(e);
-                    self.brake(dt);
-                    self.q_goal = self.q;
-                    self.q_goal_prev = self.q;
-                }
-                Ok(depth) => {
-                    self.q = qn;
-                    self.v = vn;
-                    self.tcp = self.model.fk(&self.q);
-                    self.finish_plan();
-                    body_depth = Some(depth);
+            if let Some(reason) = self.step_would_hit(&qn, &vn, dt) {
+                self.short_of_a_collision(reason, dt);
+            } else {
+                match self.guard(&qn, &vn) {
+                    Err(e) => {
+                        self.protective = true;
+                        self.plan = Plan::Idle;
+                        self.last_error = Some(e);
+                        self.brake(dt);
+                        self.q_goal = self.q;
+                        self.q_goal_prev = self.q;
+                    }
+                    Ok(depth) => {
+                        self.q = qn;
+                        self.v = vn;
+                        self.tcp = self.model.fk(&self.q);
+                        self.finish_plan();
+                        body_depth = Some(depth);
+                    }
                 }
             }
         }
@@ -999,12 +1204,7 @@ impl SimArm {
     /// Brake every joint at the stop deceleration.
     fn brake(&mut self, dt: f64) {
         let m = self.p.stop_deceleration * dt;
-        for i in 0..DOF {
-            let v = self.v[i];
-            self.v[i] = v - v.signum() * v.abs().min(m);
-            let j = &self.model.joints()[i];
-            self.q[i] = j.clamp(self.q[i] + self.v[i] * dt);
-        }
+        brake_step(self.model.joints(), &mut self.q, &mut self.v, m, dt);
         self.tcp = self.model.fk(&self.q);
     }
 
@@ -1148,21 +1348,27 @@ impl SimArm {
         };
         let seed = self.q_goal;
         let t = setpoint.translation.vector;
-        match self.ik.solve(&self.model, &setpoint, &seed) {
+        let solved = match self.ik.solve(&self.model, &setpoint, &seed) {
             Ok(s) if max_abs_diff(&s.joints, &seed) <= self.p.max_ik_jump => {
+                match self.would_hit(&s.joints, &setpoint) {
+                    Some(reason) => Err(reason),
+                    None => Ok(s.joints),
+                }
+            }
+            Ok(_) => Err("the path needs a change of arm configuration".into()),
+            Err(e) => Err(e.to_string()),
+        };
+        match solved {
+            Ok(joints) => {
                 // following again after the path left the arm's reach: that error is over
                 if follow_before.is_some()
                     && matches!(self.last_error, Some(SimError::Unreachable { .. }))
                 {
                     self.last_error = None;
                 }
-                s.joints
+                joints
             }
-            other => {
-                let reason = match other {
-                    Err(e) => e.to_string(),
-                    Ok(_) => "the path needs a change of arm configuration".into(),
-                };
+            Err(reason) => {
                 self.last_error = Some(SimError::Unreachable {
                     target_m: [t.x, t.y, t.z],
                     reason,
@@ -1281,14 +1487,10 @@ impl SimArm {
     }
 
     /// The stopping point of a candidate state must keep the TCP in the box and out of the
-    /// plates, and the arm's body out of the table and the plates.
+    /// plates, and the arm's body out of the table, the plates and itself.
     /// `Ok` with how deep the body is in a collision at `qn` (0: none).
     fn guard(&self, qn: &Joints, vn: &Joints) -> Result<f64, SimError> {
-        let mut qs = *qn;
-        for i in 0..DOF {
-            let d = vn[i] * vn[i].abs() / (2.0 * self.p.stop_deceleration);
-            qs[i] = self.model.joints()[i].clamp(qs[i] + d);
-        }
+        let qs = self.stopping_point(qn, vn);
         // the box's own edge is a valid place to go ("follow me into the corner"): the joints'
         // approach to it may bulge out by micrometres, which is no reason to stop
         let tol = GUARD_BOX_SLACK_M.max(self.p.ik.position_tolerance * 10.0);
@@ -1316,8 +1518,9 @@ impl SimArm {
                     });
                 }
             }
-            // the arm's links against the table and the plates, the tool against the table
-            // (an arm already in one may move out of it, not further in)
+            // the arm's links against the table, the plates and each other, the tool against
+            // the table and the links (an arm already in one may move out of it, not further
+            // in)
             let body = self
                 .body
                 .deepest(&self.model, q, &pose, &self.p.tool, &self.scene);
@@ -1462,5 +1665,46 @@ mod tests {
         assert!(a.step(0.0).is_err());
         assert!(a.step(f64::NAN).is_err());
         assert!(a.step(1.0).is_err());
+    }
+
+    #[test]
+    fn home_from_beside_itself_takes_the_joints_way_when_the_straight_one_would_hit() {
+        // where a review's follow left the arm, the forearm 5.0 mm from the upper arm: every
+        // straight line home brings them closer (before: home refused, no way out but guessing
+        // a direction to move in)
+        let mut arm = SimArm::farhand_default();
+        arm.q = [-0.8852, 0.4738, 1.1545, 2.1064, 1.4140, -2.9190];
+        arm.q_goal = arm.q;
+        arm.q_goal_prev = arm.q;
+        arm.tcp = arm.model.fk(&arm.q);
+        let gap = |arm: &SimArm| {
+            let c = arm
+                .body
+                .self_contact(&arm.model, &arm.q, &arm.tcp, &arm.p.tool, 0.05);
+            c.map_or(0.05, |c| 0.05 - c.depth)
+        };
+        let start_gap = gap(&arm);
+        assert!(start_gap < SELF_CLEARANCE_M + 1e-3, "{start_gap}");
+        let (home, goal) = (arm.p.home, arm.model.fk(&arm.p.home));
+        let line = arm.start_line(goal, Some(home), false, Vector3::zeros(), false);
+        assert!(
+            matches!(&line, Err(SimError::Unreachable { reason, .. }) if reason.contains("would hit")),
+            "{line:?}"
+        );
+        arm.command(Command::Home).unwrap();
+        let mut closest = start_gap;
+        for _ in 0..1000 {
+            arm.step(0.01).unwrap();
+            closest = closest.min(gap(&arm));
+            if arm.is_settled() {
+                break;
+            }
+        }
+        assert!(max_abs_diff(&arm.q, &home) < 1e-6, "{:?}", arm.status());
+        assert!(arm.last_error.is_none() && !arm.protective);
+        assert!(
+            closest >= start_gap.min(SELF_CLEARANCE_M) - 1e-9,
+            "{closest}"
+        );
     }
 }

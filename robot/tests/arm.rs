@@ -1126,7 +1126,9 @@ fn follow_waits_at_the_edge_of_reach_then_goes_on_and_clears_the_error() {
 #[test]
 fn a_tool_tilted_down_into_the_table_is_stopped_before_it() {
     // following from above the table beside the plate, the hand tilts the tool 80 degrees and
-    // lowers it to 2 mm: the gripper body would go 14.6 mm into the table (before: accepted)
+    // lowers it to 2 mm: the gripper body would go 14.6 mm into the table (before the body
+    // checks: accepted; then a protective stop that ended follow mode); the arm waits short of
+    // the table, still following, and goes on when the hand lifts
     let mut arm = SimArm::farhand_default();
     arm.command(Command::SetSpeed(1.0)).unwrap();
     let down = tool_down(0.0, 0.0).coords;
@@ -1138,17 +1140,27 @@ fn a_tool_tilted_down_into_the_table_is_stopped_before_it() {
     arm.command(Command::Follow).unwrap();
     let start = arm.tcp_pose();
     let mut lowest = f64::INFINITY;
-    let mut stopped = None;
-    for k in 0..=400 {
-        let u = (k as f64 / 300.0).min(1.0);
+    let mut refused = None;
+    let hand = |u: f64| {
         let rot = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -1.4 * u)
             * start.rotation;
         let p = start.translation.vector + Vector3::new(0.0, 0.0, -0.048 * u);
         let c = rot.coords;
-        let _ = arm.push_target(&Pose::new([p.x, p.y, p.z], [c.x, c.y, c.z, c.w]));
+        Pose::new([p.x, p.y, p.z], [c.x, c.y, c.z, c.w])
+    };
+    for k in 0..=700 {
+        // down and tilted over 3 s, held 1 s, then back up over 3 s
+        let u = if k <= 400 {
+            (k as f64 / 300.0).min(1.0)
+        } else {
+            1.0 - (k - 400) as f64 / 300.0
+        };
+        arm.push_target(&hand(u)).unwrap();
         arm.step(DT).unwrap();
-        if stopped.is_none() && arm.status().flags.protective_stop {
-            stopped = arm.status().last_error.map(|e| e.to_string());
+        let st = arm.status();
+        assert!(!st.flags.protective_stop, "{st:?}");
+        if let Some(SimError::Unreachable { reason, .. }) = st.last_error {
+            refused.get_or_insert(reason);
         }
         let tcp = arm.tcp_pose();
         for sx in [-0.04, 0.04] {
@@ -1164,8 +1176,15 @@ fn a_tool_tilted_down_into_the_table_is_stopped_before_it() {
         "the gripper went {:.1} mm into the table",
         -lowest * 1e3
     );
-    let err = stopped.expect("a protective stop");
-    assert!(err.contains("table"), "{err}");
+    let reason = refused.expect("the tilt refused");
+    assert!(reason.contains("would hit the table"), "{reason}");
+    // back where it started, following, the error gone
+    let st = arm.status();
+    assert!(st.flags.following && st.last_error.is_none(), "{st:?}");
+    assert!(
+        (pos(&arm) - start.translation.vector).norm() < 1e-3,
+        "{st:?}"
+    );
 }
 
 #[test]
@@ -1422,4 +1441,440 @@ fn undo_turns_a_rotation_back_the_way_it_went_and_absolute_goals_turn_the_short_
         })
         .unwrap_err();
     assert!(err.to_string().contains("full turn"), "{err}");
+}
+
+/// How deep the arm is in itself (m, 0: clear).
+fn self_depth(arm: &SimArm) -> f64 {
+    let body = farhand_robot::body::ArmBody::of(arm.model());
+    body.self_contact(
+        arm.model(),
+        &arm.joints(),
+        &arm.tcp_pose(),
+        &arm.params().tool,
+        0.0,
+    )
+    .map_or(0.0, |c| c.depth)
+}
+
+/// Near the box's face by the base (x 200 mm, z 200 mm) with the tool pointing away from the
+/// base: the wrist would sit in the column.
+fn wrist_in_the_column() -> Pose {
+    let r = nalgebra::UnitQuaternion::rotation_between(&Vector3::z(), &Vector3::x())
+        .unwrap()
+        .coords;
+    Pose::new([0.2, 0.0, 0.2], [r.x, r.y, r.z, r.w])
+}
+
+#[test]
+fn following_a_pose_that_puts_the_wrist_in_the_column_stops_short_of_it() {
+    // (before: the arm went there, link_5 33 mm into link_1; on the way the forearm comes
+    // down onto the upper arm first)
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::SetSpeed(1.0)).unwrap();
+    let start = arm.tcp_pose();
+    let goal = wrist_in_the_column().to_isometry().unwrap();
+    arm.command(Command::Follow).unwrap();
+    let mut deepest = 0.0f64;
+    let mut reason = None;
+    for k in 0..=400 {
+        // the hand there over 2 s, then held
+        let u = (k as f64 / 200.0).min(1.0);
+        let p = start.translation.vector.lerp(&goal.translation.vector, u);
+        let r = start.rotation.slerp(&goal.rotation, u).coords;
+        if let Err(e) = arm.push_target(&Pose::new([p.x, p.y, p.z], [r.x, r.y, r.z, r.w])) {
+            panic!("{k} {e}: {:?}", arm.status());
+        }
+        arm.step(DT).unwrap();
+        deepest = deepest.max(self_depth(&arm));
+        if let Some(SimError::Unreachable { reason: r, .. }) = arm.status().last_error {
+            reason.get_or_insert(r);
+        }
+    }
+    let st = arm.status();
+    assert!(
+        deepest <= st_tolerance(),
+        "{:.1} mm into itself",
+        deepest * 1e3
+    );
+    let reason = reason.expect("the pose refused");
+    // in the operator's words, not the URDF's
+    assert!(
+        reason.contains("the forearm would hit the upper arm"),
+        "{reason}"
+    );
+    assert!(st.flags.following && !st.flags.protective_stop, "{st:?}");
+    // the tool waited on the way, well short of the pose asked for
+    assert!(
+        (pos(&arm) - goal.translation.vector).norm() > 0.02,
+        "{st:?}"
+    );
+    // a pose clear of the column is followed again and the error clears
+    for _ in 0..300 {
+        let p = start.translation.vector;
+        let r = start.rotation.coords;
+        arm.push_target(&Pose::new([p.x, p.y, p.z], [r.x, r.y, r.z, r.w]))
+            .unwrap();
+        arm.step(DT).unwrap();
+        deepest = deepest.max(self_depth(&arm));
+    }
+    let st = arm.status();
+    assert!(
+        (pos(&arm) - start.translation.vector).norm() < 1e-3,
+        "{st:?}"
+    );
+    assert!(st.last_error.is_none(), "{st:?}");
+    assert!(deepest <= st_tolerance());
+}
+
+fn st_tolerance() -> f64 {
+    SimParams::default().contact_tolerance
+}
+
+#[test]
+fn a_move_that_would_put_the_wrist_in_the_column_is_refused_before_it_starts() {
+    let mut arm = SimArm::farhand_default();
+    let before = arm.joints();
+    let err = arm
+        .command(Command::MoveTo {
+            pose: wrist_in_the_column(),
+        })
+        .unwrap_err();
+    assert!(
+        matches!(&err, SimError::Unreachable { reason, .. } if reason.contains("would hit")),
+        "{err}"
+    );
+    run(&mut arm, 0.5);
+    assert_eq!(arm.joints(), before);
+    // random moves and turns about the box never take the arm into itself: refused up front,
+    // or (between the checked points of a line) stopped by the guard
+    let mut rng = Xs(11);
+    let (mut refused, mut hits) = (0, 0);
+    for _ in 0..60 {
+        let p = [
+            0.2 + 0.42 * rng.u(),
+            -0.3 + 0.6 * rng.u(),
+            0.05 + 0.35 * rng.u(),
+        ];
+        let axis = Vector3::new(rng.g(), rng.g(), rng.g()).normalize();
+        let r = nalgebra::UnitQuaternion::from_axis_angle(
+            &nalgebra::Unit::new_normalize(axis),
+            3.0 * rng.u(),
+        )
+        .coords;
+        arm.command(Command::Reset).unwrap();
+        match arm.command(Command::MoveTo {
+            pose: Pose::new(p, [r.x, r.y, r.z, r.w]),
+        }) {
+            Ok(()) => {
+                for _ in 0..600 {
+                    arm.step(DT).unwrap();
+                    assert!(self_depth(&arm) <= st_tolerance(), "{:?}", arm.status());
+                    if arm.is_settled() {
+                        break;
+                    }
+                }
+            }
+            Err(e) => {
+                refused += 1;
+                hits += usize::from(e.to_string().contains("would hit"));
+            }
+        }
+    }
+    // (this seed: 45 refused, 2 of them for hitting itself; the others out of reach)
+    assert!(
+        refused < 60 && hits > 0,
+        "{refused} refused, {hits} for hitting itself"
+    );
+}
+
+#[test]
+fn parts_are_paired_by_the_joints_between_them_in_other_urdfs_too() {
+    use farhand_robot::body::ArmBody;
+    use farhand_robot::{FARHAND_ARM_URDF, FARHAND_TCP_LINK, SELF_CLEARANCE_M, ToolGeometry};
+    // a cover fixed to the upper arm, in the chain before the elbow joint; a flange fixed
+    // after link_6; the elbow's visual a sphere (no shape here)
+    let urdf = FARHAND_ARM_URDF
+        .replace(r#"<parent link="link_2"/>"#, r#"<parent link="cover_2"/>"#)
+        .replace(
+            r#"<joint name="joint_3" type="revolute">"#,
+            r#"<joint name="cover_joint" type="fixed">
+    <parent link="link_2"/>
+    <child link="cover_2"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
+  <link name="cover_2">
+    <visual>
+      <origin xyz="0 0 0.30" rpy="0 0 0"/>
+      <geometry><box size="0.10 0.12 0.24"/></geometry>
+    </visual>
+  </link>
+  <joint name="joint_3" type="revolute">"#,
+        )
+        .replace(
+            r#"<geometry><cylinder radius="0.055" length="0.16"/></geometry>"#,
+            r#"<geometry><sphere radius="0.06"/></geometry>"#,
+        )
+        .replace(
+            r#"<joint name="tool0_joint" type="fixed">
+    <parent link="link_6"/>"#,
+            r#"<joint name="flange_joint" type="fixed">
+    <parent link="link_6"/>
+    <child link="flange"/>
+    <origin xyz="0 0 0" rpy="0 0 0"/>
+  </joint>
+  <link name="flange">
+    <visual>
+      <origin xyz="0.01 0 0" rpy="0 1.5708 0"/>
+      <geometry><cylinder radius="0.04" length="0.02"/></geometry>
+    </visual>
+  </link>
+  <joint name="tool0_joint" type="fixed">
+    <parent link="flange"/>"#,
+        );
+    assert!(urdf.contains("cover_2") && urdf.contains("flange") && urdf.contains("sphere"));
+    let model = ArmModel::from_urdf_str(&urdf, FARHAND_TCP_LINK).unwrap();
+    assert!(model.link_names().any(|n| n == "cover_2"));
+    let body = ArmBody::of(&model);
+    let tool = ToolGeometry::default();
+    // home is clear of itself: the cover moves with the upper arm (one body with it), so it
+    // is not checked against the upper arm or the elbow; the flange is the tool's
+    // (before, with parts ranked by their place in the chain: the cover 77 mm into the elbow)
+    let home = SimParams::default().home;
+    let tcp = model.fk(&home);
+    assert_eq!(
+        body.self_contact(&model, &home, &tcp, &tool, SELF_CLEARANCE_M),
+        None
+    );
+    // the forearm folded onto the upper arm is found though the elbow has no shape
+    let mut q = home;
+    q[1] = 0.0;
+    q[2] = 2.5;
+    let tcp = model.fk(&q);
+    let c = body
+        .self_contact(&model, &q, &tcp, &tool, 0.0)
+        .expect("a collision");
+    assert_eq!(c.part, "link_4", "{c:?}");
+    assert!(c.object == "link_2" || c.object == "cover_2", "{c:?}");
+    // and the arm on that model works: a move down from home is not refused
+    let mut arm = SimArm::new(model, Scene::empty(), SimParams::default()).unwrap();
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.0, -0.1],
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 10.0);
+}
+
+#[test]
+fn following_with_the_hand_swinging_about_a_pose_near_the_arm_keeps_it_clear_of_itself() {
+    // follows random poses with each of the tools, and where one takes the arm near itself,
+    // targets jumping 3 cm and turning about where it waits: near the wrist's singularity the
+    // joints lag their goals and cut across (before: the gap closed to -0.43 mm in the sixth
+    // run, a protective stop that ended follow mode)
+    use farhand_robot::{CutoutShape, SELF_CLEARANCE_M, ToolGeometry};
+    use nalgebra::UnitQuaternion;
+    let gap = |arm: &SimArm, within: f64| {
+        let body = farhand_robot::body::ArmBody::of(arm.model());
+        let c = body.self_contact(
+            arm.model(),
+            &arm.joints(),
+            &arm.tcp_pose(),
+            &arm.params().tool,
+            within,
+        );
+        c.map_or(within, |c| within - c.depth)
+    };
+    let tools = [
+        ToolGeometry::default(),
+        ToolGeometry::holding(
+            CutoutShape::Star {
+                outer_radius: 0.07,
+                inner_radius: 0.0267,
+            },
+            0.01,
+        )
+        .unwrap(),
+        ToolGeometry::holding(CutoutShape::Round { diameter: 0.08 }, 0.01).unwrap(),
+        ToolGeometry::holding(CutoutShape::Triangle { circumradius: 0.05 }, 0.01).unwrap(),
+    ];
+    let mut rng = Xs(31337);
+    let r = |rng: &mut Xs, a: f64, b: f64| a + (b - a) * rng.u();
+    let rot = |rng: &mut Xs| {
+        let axis = Vector3::new(rng.g(), rng.g(), rng.g()).normalize();
+        // (up to 3.14 rad, not pi: the draws of the review run that found the defect)
+        #[allow(clippy::approx_constant)]
+        let angle = r(rng, 0.0, 3.14);
+        UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(axis), angle)
+    };
+    // pushes a target and steps: false if the target was refused (out of the box: the hand
+    // goes on to the next); a protective stop for hitting itself is kept, and any is resumed
+    let push = |arm: &mut SimArm, p: Vector3<f64>, q: UnitQuaternion<f64>, stops: &mut Vec<_>| {
+        let c = q.coords;
+        if arm
+            .push_target(&Pose::new([p.x, p.y, p.z], [c.x, c.y, c.z, c.w]))
+            .is_err()
+        {
+            return false;
+        }
+        arm.step(DT).unwrap();
+        let st = arm.status();
+        if st.flags.protective_stop {
+            if let Some(SimError::Collision { part, object, .. }) = st.last_error
+                && object != "table"
+            {
+                stops.push((part, object));
+            }
+            arm.command(Command::Resume).unwrap();
+            arm.command(Command::Follow).unwrap();
+        }
+        true
+    };
+    let (mut near, mut smallest, mut stops) = (0, f64::INFINITY, Vec::new());
+    for trial in 0..6 {
+        let mut arm = SimArm::new(
+            ArmModel::farhand_arm(),
+            Scene::empty(),
+            SimParams::default(),
+        )
+        .unwrap();
+        arm.set_tool(tools[trial % 4].clone());
+        arm.command(Command::SetSpeed(1.0)).unwrap();
+        let start = arm.tcp_pose();
+        let goal = Vector3::new(
+            r(&mut rng, 0.2, 0.62),
+            r(&mut rng, -0.3, 0.3),
+            r(&mut rng, 0.02, 0.4),
+        );
+        let turn = rot(&mut rng);
+        arm.command(Command::Follow).unwrap();
+        let mut closest = f64::INFINITY;
+        for i in 0..300 {
+            let u = (i as f64 / 100.0).min(1.0);
+            let p = start.translation.vector.lerp(&goal, u);
+            if !push(&mut arm, p, start.rotation.slerp(&turn, u), &mut stops) {
+                arm.step(DT).unwrap();
+            }
+            closest = closest.min(gap(&arm, 0.05));
+        }
+        if closest >= 0.008 {
+            continue;
+        }
+        near += 1;
+        let here = arm.tcp_pose();
+        for j in 0..40 {
+            let p = here.translation.vector + Vector3::new(rng.g(), rng.g(), rng.g()) * 0.03;
+            let q = if j % 2 == 0 {
+                rot(&mut rng)
+            } else {
+                UnitQuaternion::from_axis_angle(
+                    &(here.rotation * Vector3::z_axis()),
+                    r(&mut rng, -3.0, 3.0),
+                ) * here.rotation
+            };
+            for _ in 0..30 {
+                if !push(&mut arm, p, q, &mut stops) {
+                    break;
+                }
+                closest = closest.min(gap(&arm, 0.05));
+            }
+        }
+        smallest = smallest.min(closest);
+    }
+    assert!(near >= 1, "no run came near the arm itself");
+    assert!(
+        smallest >= SELF_CLEARANCE_M - 1e-6 && stops.is_empty(),
+        "closest {:.2} mm; stops {stops:?}",
+        smallest * 1e3
+    );
+}
+
+#[test]
+fn a_tool_swung_down_at_the_table_stops_short_of_it_still_following() {
+    // two of a review's cases (empty scene, the arm resting low, the hand turning the tool as
+    // it lowers it): before, the step was judged by its stopping point alone, so a part went
+    // on into the table between clear stopping points (0.45 mm, then the guard's protective
+    // stop that ended follow mode), and the brake that refused a step took the held star from
+    // 0.44 to 0.565 mm, past the guard's limit, unchecked
+    use farhand_robot::body::{ArmBody, TABLE};
+    use farhand_robot::{CutoutShape, TOUCH_SLACK_M, ToolGeometry};
+    use nalgebra::{Quaternion, UnitQuaternion};
+    let q = |x: f64, y: f64, z: f64, w: f64| {
+        UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z))
+    };
+    let star = ToolGeometry::holding(
+        CutoutShape::Star {
+            outer_radius: 0.07,
+            inner_radius: 0.0267,
+        },
+        0.01,
+    )
+    .unwrap();
+    let cases = [
+        (
+            ToolGeometry::default(),
+            [0.394298, 0.207916, 0.039410],
+            q(0.986238, 0.165317, 0.000361, -0.002154),
+            [0.356678, 0.221944, 0.009193],
+            q(0.405401, -0.419359, 0.038753, 0.811348),
+            9.0,
+        ),
+        (
+            star,
+            [0.598248, -0.114455, 0.033645],
+            q(0.976251, 0.215543, -0.004696, 0.021267),
+            [0.639811, -0.158940, 0.011456],
+            q(0.469792, 0.646705, -0.279996, -0.531669),
+            42.0,
+        ),
+    ];
+    for (tool, p0, r0, p1, r1, steps) in cases {
+        let mut arm = SimArm::new(
+            ArmModel::farhand_arm(),
+            Scene::empty(),
+            SimParams::default(),
+        )
+        .unwrap();
+        arm.set_tool(tool);
+        arm.command(Command::SetSpeed(1.0)).unwrap();
+        let c = r0.coords;
+        arm.command(Command::MoveTo {
+            pose: Pose::new(p0, [c.x, c.y, c.z, c.w]),
+        })
+        .unwrap();
+        run_until_settled(&mut arm, 10.0);
+        arm.command(Command::Follow).unwrap();
+        let start = arm.tcp_pose();
+        let body = ArmBody::of(arm.model());
+        let (mut deepest, mut refused) = (0.0f64, false);
+        for i in 0..300 {
+            let u = ((i + 1) as f64 / steps).min(1.0);
+            let p = start.translation.vector.lerp(&Vector3::from(p1), u);
+            let r = start.rotation.slerp(&r1, u).coords;
+            // (a target past the box's face is refused: the last one in it stands)
+            let _ = arm.push_target(&Pose::new([p.x, p.y, p.z], [r.x, r.y, r.z, r.w]));
+            arm.step(DT).unwrap();
+            let st = arm.status();
+            assert!(!st.flags.protective_stop, "step {i}: {st:?}");
+            refused |= matches!(st.last_error, Some(SimError::Unreachable { .. }));
+            let depth = body
+                .contacts(
+                    arm.model(),
+                    &arm.joints(),
+                    &arm.tcp_pose(),
+                    &arm.params().tool,
+                    arm.scene(),
+                    0.0,
+                )
+                .into_iter()
+                .filter(|c| c.object == TABLE)
+                .map(|c| c.depth)
+                .fold(0.0, f64::max);
+            deepest = deepest.max(depth);
+        }
+        assert!(refused && arm.status().flags.following);
+        assert!(
+            deepest <= TOUCH_SLACK_M + 1e-6,
+            "{:.3} mm into the table",
+            deepest * 1e3
+        );
+    }
 }
