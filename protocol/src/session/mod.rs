@@ -629,6 +629,16 @@ struct FitRx {
     recent: BTreeMap<u32, Vec<u8>>,
 }
 
+impl FitRx {
+    /// Keeps a bundle payload for parity recovery; only the newest few are kept.
+    fn remember(&mut self, first: u32, payload: Vec<u8>) {
+        self.recent.insert(first, payload);
+        while self.recent.len() > 4 * MAX_PARITY_GROUP {
+            self.recent.pop_first();
+        }
+    }
+}
+
 #[derive(Debug, Default)]
 struct LatestTx {
     next_seq: u32,
@@ -1080,10 +1090,7 @@ impl Session {
                         if let Chan::Fit { cfg, rx, .. } = &mut self.chans[i]
                             && cfg.parity > 0
                         {
-                            rx.recent.insert(first, view.payload().to_vec());
-                            while rx.recent.len() > 4 * MAX_PARITY_GROUP {
-                                rx.recent.pop_first();
-                            }
+                            rx.remember(first, view.payload().to_vec());
                         }
                         for (k, m) in samples.into_iter().enumerate() {
                             self.on_sample(i, first + k as u32, m);
@@ -1144,10 +1151,16 @@ impl Session {
             self.stats.unknown_channel += 1;
             return;
         };
-        let Chan::Fit { rx, .. } = &mut self.chans[i] else {
+        let Chan::Fit { cfg, rx, .. } = &mut self.chans[i] else {
             self.stats.unknown_channel += 1;
             return;
         };
+        // A channel without parity keeps no bundles to rebuild from: its sender never
+        // sends parity, and one that does gets nothing from it.
+        if cfg.parity == 0 {
+            self.stats.unknown_channel += 1;
+            return;
+        }
         // Nothing to do when every member arrived.
         if p.members.iter().all(|(s, _)| rx.recent.contains_key(s)) {
             return;
@@ -1167,7 +1180,7 @@ impl Session {
             // Too late: that part of the stream was already delivered or fitted.
             return;
         }
-        rx.recent.insert(first, bytes);
+        rx.remember(first, bytes);
         self.stats.fec_recovered += 1;
         for (k, m) in samples.into_iter().enumerate() {
             self.on_sample(i, first + k as u32, m);
@@ -1930,5 +1943,66 @@ impl Session {
             }
         }
         Some(bytes)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::message::Hand;
+
+    fn hand(seq: u32) -> Message {
+        Message::HandFrame(HandFrame {
+            hand: Hand::Right,
+            time_us: u64::from(seq) * 11_111,
+            confidence: 1.0,
+            palm: Pose::default(),
+            joints: Some(Box::new([[0.1; 3]; crate::message::HAND_JOINTS])),
+        })
+    }
+
+    /// A parity frame naming one bundle, the bundle itself as the XOR: a receiver that
+    /// lacks it "recovers" it.
+    fn parity_of_one(first: u32) -> Vec<u8> {
+        let msgs: Vec<Message> = (first..first + 6).map(hand).collect();
+        let refs: Vec<&Message> = msgs.iter().collect();
+        let mut b = Vec::new();
+        assert_eq!(bundle::encode(first, &refs, MAX_PAYLOAD, &mut b), 6);
+        let p = parity::encode(&[b]).unwrap();
+        emit_raw(PARITY_KIND, channel::HAND, 0, Time::ZERO, None, &p)
+    }
+
+    fn recent(s: &Session, ch: u8) -> usize {
+        match &s.chans[s.chan_index(ch).unwrap()] {
+            Chan::Fit { rx, .. } => rx.recent.len(),
+            _ => unreachable!(),
+        }
+    }
+
+    #[test]
+    fn parity_frames_alone_keep_only_a_few_bundles() {
+        // Before: every parity frame that "recovered" a bundle kept it, on a channel
+        // without parity too (20 000 frames held 22 MB).
+        let mut live = Session::new(SessionConfig::live()).unwrap();
+        let mut xor = Session::new(SessionConfig::live().with_channel(
+            channel::HAND,
+            Policy::Fit(FitConfig {
+                parity: 3,
+                ..FitConfig::recommended(3)
+            }),
+        ))
+        .unwrap();
+        for k in 0..2_000u32 {
+            let f = parity_of_one(6 * k);
+            for s in [&mut live, &mut xor] {
+                s.handle_input(Time::from_us(u64::from(k) * 66_666), &f);
+                while s.poll_event().is_some() {}
+            }
+        }
+        assert_eq!(recent(&live, channel::HAND), 0);
+        assert_eq!(live.stats().fec_recovered, 0, "no parity on a live channel");
+        assert_eq!(live.stats().unknown_channel, 2_000);
+        assert!(recent(&xor, channel::HAND) <= 4 * MAX_PARITY_GROUP);
+        assert_eq!(xor.stats().fec_recovered, 2_000);
     }
 }
