@@ -9,7 +9,8 @@
 //! Every method implements [`GapFitter`]; a channel picks one with [`FitMethod`]:
 //! - [`HoldLast`]: repeat the last sample (the baseline every teleoperation stack has);
 //! - [`Linear`]: straight line between the neighbours, slerp for the orientation;
-//! - [`CubicHermite`]: Catmull-Rom tangents from two samples on each side, squad for the
+//! - [`CubicHermite`]: Catmull-Rom tangents from two samples on each side (an outer one out
+//!   of time order is left out: its tangent is unbounded), squad for the
 //!   orientation;
 //! - [`Ar2`]: the state-space AR(2) transition `x_k = c + A1 x_{k-1} + A2 x_{k-2}` of the
 //!   Gesture Operational Model, run forward from the samples before the gap and backward
@@ -224,12 +225,16 @@ impl GapFitter for CubicHermite {
             return Linear.fill(before, after, times, out);
         }
         let chord = [0, 1, 2].map(|i| (p2.p[i] - p1.p[i]) / h);
+        // An outer neighbour counts only in time order (p0 no later than p1, p3 no earlier
+        // than p2): then its tangent times h is at most the span of the neighbours. Out of
+        // order (a sender's clock stepped back) it could divide by microseconds and throw
+        // the fitted sample kilometres away.
         let m1 = match p0 {
-            Some(p0) if p2.t > p0.t => [0, 1, 2].map(|i| (p2.p[i] - p0.p[i]) / (p2.t - p0.t)),
+            Some(p0) if p0.t <= p1.t => [0, 1, 2].map(|i| (p2.p[i] - p0.p[i]) / (p2.t - p0.t)),
             _ => chord,
         };
         let m2 = match p3 {
-            Some(p3) if p3.t > p1.t => [0, 1, 2].map(|i| (p3.p[i] - p1.p[i]) / (p3.t - p1.t)),
+            Some(p3) if p3.t >= p2.t => [0, 1, 2].map(|i| (p3.p[i] - p1.p[i]) / (p3.t - p1.t)),
             _ => chord,
         };
         let q0 = p0.map_or(p1.q, |s| s.q);
@@ -457,6 +462,23 @@ mod tests {
         Linear.fill(&before, &after, &[2.5], &mut l);
         CubicHermite.fill(&before, &after, &[2.5], &mut h);
         assert!((h[0].p[0] - 6.25).abs() < (l[0].p[0] - 6.25).abs());
+    }
+
+    #[test]
+    fn hermite_stays_near_its_neighbours_when_their_times_are_out_of_order() {
+        // Before: p0 10 s after p1 and 1 us before p2 made a tangent of 1e5 m/s and a
+        // fitted sample 125 km away.
+        let before = [s(10.0, 0.0), s(0.0, 0.0)];
+        let after = [s(10.000_001, 0.1)];
+        let mut out = Vec::new();
+        CubicHermite.fill(&before, &after, &[5.0], &mut out);
+        assert!((0.0..=0.1).contains(&out[0].p[0]), "{:?}", out[0]);
+        // The same on the far side: p3 before p2.
+        let before = [s(0.0, 0.0)];
+        let after = [s(10.0, 0.1), s(0.000_001, 0.2)];
+        out.clear();
+        CubicHermite.fill(&before, &after, &[5.0], &mut out);
+        assert!((0.0..=0.1).contains(&out[0].p[0]), "{:?}", out[0]);
     }
 
     #[test]
