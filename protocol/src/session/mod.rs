@@ -1531,6 +1531,11 @@ impl Session {
         let mut sample = None;
         match &mut self.chans[i] {
             Chan::Reliable { tx, .. } => {
+                // An ack of a frame never sent is no ack: believed, it would drop frames
+                // the peer may never have received (TCP drops such acks too).
+                if ack.cumulative > tx.next_seq {
+                    return;
+                }
                 // RTT sample (Karn): only from the newest frame this ack covers, and only
                 // if it was sent once, so a frame stuck behind a gap never inflates it.
                 let newest = (0..32u32)
@@ -1553,8 +1558,8 @@ impl Session {
                 }
                 let mut highest = None;
                 for b in 0..32u32 {
-                    if ack.bits >> b & 1 == 1 {
-                        let s = ack.cumulative.saturating_add(1 + b);
+                    let s = ack.cumulative.saturating_add(1 + b);
+                    if ack.bits >> b & 1 == 1 && s < tx.next_seq {
                         highest = Some(s);
                         tx.inflight.remove(&s);
                     }
@@ -1977,6 +1982,48 @@ mod tests {
             Chan::Fit { rx, .. } => rx.recent.len(),
             _ => unreachable!(),
         }
+    }
+
+    #[test]
+    fn acks_of_reliable_frames_never_sent_are_ignored() {
+        // Before: an ack of 1 000 000 with five frames sent dropped all five from the
+        // send buffer; a lost one was never sent again.
+        let mut a = Session::new(SessionConfig::live()).unwrap();
+        a.handle_timeout(Time::from_ms(1));
+        for i in 0..5u32 {
+            let m = Message::Bye {
+                reason: crate::message::ByeReason::Normal,
+                text: i.to_string(),
+            };
+            a.send(channel::COMMAND, m).unwrap();
+        }
+        while a.poll_transmit(Time::from_ms(1)).is_some() {}
+        let ack = |cumulative, bits| {
+            let ack = Some(AckFields {
+                channel: channel::COMMAND,
+                cumulative,
+                bits,
+            });
+            emit_raw(
+                Kind::Heartbeat as u8,
+                channel::STATS,
+                0,
+                Time::ZERO,
+                ack,
+                &[],
+            )
+        };
+        a.handle_input(Time::from_ms(2), &ack(1_000_000, 0));
+        assert_eq!(a.buffered(channel::COMMAND), 5);
+        // Within what was sent, acks count (a selective bit beyond it is ignored).
+        a.handle_input(Time::from_ms(3), &ack(2, 0b1000_0011));
+        assert_eq!(
+            a.buffered(channel::COMMAND),
+            1,
+            "0, 1, 3 and 4 acknowledged"
+        );
+        a.handle_input(Time::from_ms(4), &ack(5, 0));
+        assert_eq!(a.buffered(channel::COMMAND), 0);
     }
 
     #[test]
