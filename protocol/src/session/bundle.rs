@@ -209,6 +209,10 @@ pub(crate) fn decode(payload: &[u8]) -> Result<(u32, Vec<Message>), Malformed> {
         return Err(Malformed::TooLong);
     }
     let kind = Kind::from_u8(r.u8()?).ok_or(Malformed::BadEnum)?;
+    // Acks, heartbeats and NACKs belong to the session and are never delivered.
+    if matches!(kind, Kind::Ack | Kind::Heartbeat | Kind::Nack) {
+        return Err(Malformed::BadEnum);
+    }
     let enc = r.u8()?;
     let mut out = Vec::with_capacity(count);
     match enc {
@@ -327,5 +331,27 @@ mod tests {
         let mut bad = out.clone();
         bad[4] = 0;
         assert!(decode(&bad).is_err());
+    }
+
+    #[test]
+    fn session_kinds_are_no_samples() {
+        // Before: a bundle of acks, heartbeats or NACKs decoded, and the session handed
+        // them to the application as messages of the fit channel.
+        let nack = Message::Nack(crate::message::Nack {
+            channel: 1,
+            seqs: vec![1],
+        });
+        for m in [Message::Ack, Message::Heartbeat, nack] {
+            let msgs = vec![m; 3];
+            let refs: Vec<&Message> = msgs.iter().collect();
+            let mut out = Vec::new();
+            assert_eq!(encode(0, &refs, 1200, &mut out), 3);
+            assert_eq!(
+                decode(&out),
+                Err(Malformed::BadEnum),
+                "{:?}",
+                msgs[0].kind()
+            );
+        }
     }
 }
