@@ -2,7 +2,9 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use farhand_robot::eval::tool_down;
-use farhand_robot::{ArmModel, Command, IkSolver, Pose, SimArm, SimParams, ToolGeometry};
+use farhand_robot::{
+    ArmModel, Command, FOLLOW_STANDOFF_M, IkSolver, Pose, SimArm, SimParams, ToolGeometry,
+};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use std::hint::black_box;
 
@@ -73,6 +75,42 @@ fn sim(c: &mut Criterion) {
         b.iter(|| {
             let a = k as f64 * 0.02;
             let target = [p0.x + 0.05 * a.cos(), p0.y + 0.05 * a.sin(), p0.z];
+            arm.push_target(&Pose::new(target, [q.x, q.y, q.z, q.w]))
+                .unwrap();
+            k += 1;
+            arm.step(black_box(dt)).unwrap()
+        })
+    });
+    // the hand circling 1 mm below the trajectory plate's surface: every target set down on it
+    let plate = base.scene().plate("trajectory_plate").unwrap();
+    let on = plate.to_base([0.05, -0.2], 0.0);
+    let low = Isometry3::from_parts(Translation3::new(on[0], on[1], on[2] - 0.001), tcp.rotation);
+    c.bench_function("scene_rest_on_plates", |b| {
+        b.iter(|| {
+            base.scene()
+                .rest_on_plates(&tool, black_box(&low), FOLLOW_STANDOFF_M)
+        })
+    });
+    c.bench_function("sim_step_following_on_the_plate", |b| {
+        let mut arm = base.clone();
+        let p = arm.tcp_pose().translation.vector;
+        arm.command(Command::MoveBy {
+            delta: [on[0] - p.x, on[1] - p.y, on[2] + 0.001 - p.z],
+        })
+        .unwrap();
+        while !arm.is_settled() {
+            arm.step(dt).unwrap();
+        }
+        arm.command(Command::Follow).unwrap();
+        let q = tcp.rotation.coords;
+        let mut k = 0u64;
+        b.iter(|| {
+            let a = k as f64 * 0.02;
+            let target = [
+                on[0] + 0.02 * a.cos(),
+                on[1] + 0.02 * a.sin(),
+                on[2] - 0.001,
+            ];
             arm.push_target(&Pose::new(target, [q.x, q.y, q.z, q.w]))
                 .unwrap();
             k += 1;

@@ -56,7 +56,7 @@ pub use eval::{IkAccuracyReport, ik_accuracy, ik_accuracy_default};
 pub use kinematics::{ChainFrames, IkParams, IkSolution, IkSolver};
 pub use model::{ArmModel, DOF, FARHAND_ARM_URDF, FARHAND_TCP_LINK, JointSpec, Joints};
 pub use scene::{Contact, CutoutShape, Plate, PlateDrawing, Scene, ToolGeometry, ToolPart};
-pub use sim::{Command, SELF_CLEARANCE_M, SimArm, SimParams, TOUCH_SLACK_M};
+pub use sim::{Command, FOLLOW_STANDOFF_M, SELF_CLEARANCE_M, SimArm, SimParams, TOUCH_SLACK_M};
 pub use state::{
     Activity, GripperCommand, GripperParams, GripperState, Pose, RobotStatus, StatusFlags,
     Workspace,

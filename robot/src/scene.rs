@@ -30,7 +30,7 @@
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use parry3d_f64::math::{Pose, Vector};
-use parry3d_f64::query;
+use parry3d_f64::query::{self, ShapeCastOptions};
 use parry3d_f64::shape::SharedShape;
 use serde::Serialize;
 
@@ -596,6 +596,53 @@ impl Plate {
         }
     }
 
+    /// How far the tool at `tcp` (base frame) must rise along the plate's normal for none of
+    /// its parts to come within `standoff` of the plate: the tool, held as at `tcp`, let down
+    /// from above the plate's top along the normal until it first comes that close (into a
+    /// hole it fits, onto the surface or a hole's rim where it does not); 0 when it gets down
+    /// to `tcp` first, as beside the plate or above it.
+    pub fn lift_clear(&self, tool: &ToolGeometry, tcp: &Isometry3<f64>, standoff: f64) -> f64 {
+        let up = self.pose.rotation * Vector3::z();
+        let top = self.pose.translation.vector.dot(&up);
+        // how far below the top's plane the lowest part reaches (bounding spheres: the plate
+        // lies wholly below that plane, so a part above it cannot touch the plate)
+        let below = tool
+            .parts(tcp)
+            .iter()
+            .map(|(_, pose, shape)| {
+                let s = shape.compute_bounding_sphere(pose);
+                top - (Vector3::new(s.center.x, s.center.y, s.center.z).dot(&up) - s.radius)
+            })
+            .fold(f64::NEG_INFINITY, f64::max);
+        if below < -standoff {
+            return 0.0;
+        }
+        let rise = below + standoff + 1e-3;
+        let start = Translation3::from(up * rise) * tcp;
+        let plate_pose = to_pose(&self.pose);
+        let options = ShapeCastOptions {
+            max_time_of_impact: rise,
+            target_distance: standoff,
+            stop_at_penetration: true,
+            compute_impact_geometry_on_penetration: false,
+        };
+        let mut lift = 0.0f64;
+        for (_, pose, shape) in tool.parts(&start) {
+            if let Ok(Some(hit)) = query::cast_shapes(
+                &plate_pose,
+                Vector::ZERO,
+                &*self.shape.0,
+                &pose,
+                Vector::new(-up.x, -up.y, -up.z),
+                &*shape.0,
+                options,
+            ) {
+                lift = lift.max(rise - hit.time_of_impact);
+            }
+        }
+        lift
+    }
+
     /// Contacts of the tool (TCP pose, base frame) with this plate.
     pub fn contacts(&self, tool: &ToolGeometry, tcp: &Isometry3<f64>, out: &mut Vec<Contact>) {
         let plate_pose = to_pose(&self.pose);
@@ -818,6 +865,27 @@ impl Scene {
     /// Renderer geometry of every plate.
     pub fn drawings(&self) -> Vec<PlateDrawing> {
         self.plates.iter().map(Plate::drawing).collect()
+    }
+
+    /// `tcp` raised off every plate it would bring the tool within `standoff` of, along
+    /// that plate's normal ([`Plate::lift_clear`]); `tcp` itself where it brings it near none.
+    pub fn rest_on_plates(
+        &self,
+        tool: &ToolGeometry,
+        tcp: &Isometry3<f64>,
+        standoff: f64,
+    ) -> Isometry3<f64> {
+        let mut pose = *tcp;
+        // (twice: lifted off one plate, the tool could come down on another above it)
+        for _ in 0..2 {
+            for p in &self.plates {
+                let lift = p.lift_clear(tool, &pose, standoff);
+                if lift > 0.0 {
+                    pose = Translation3::from(p.pose.rotation * Vector3::z() * lift) * pose;
+                }
+            }
+        }
+        pose
     }
 
     /// All contacts of the tool at `tcp` (base frame) with the scene.

@@ -50,6 +50,14 @@
 //! and forgets the path not passed, the error stays in the status until it is in reach again,
 //! and the arm then goes straight for the newest target.
 //!
+//! The plates have no feel: a hand tracing one dips below its surface. A streamed target that
+//! would bring the tool within [`FOLLOW_STANDOFF_M`] of a plate, or into it, is set down on it
+//! instead (raised along the plate's normal to where the tool, held as asked and let down
+//! from above, first comes that close: onto the surface, onto a hole's rim, or into a hole it
+//! fits), so the tool slides along the plate and the arm keeps following; before, the guard's
+//! protective stop ended follow mode at the first millimetre. Commanded moves into a plate
+//! are still stopped by the guard.
+//!
 //! Turns: a relative rotation turns the way it was asked, however far ("270 degrees
 //! counterclockwise" is not 90 clockwise), and one given while another is still turning adds to
 //! it (two quick 170 degree turns make 340, not 20 back); less than a full turn per command.
@@ -319,6 +327,13 @@ pub const SELF_CLEARANCE_M: f64 = 0.005;
 /// 0.5 mm by default): a tool set down on the table, its tip at the box's floor, is not refused
 /// for the solver's micrometres.
 pub const TOUCH_SLACK_M: f64 = 0.0002;
+
+/// How far above a plate a followed target sets the tool down (m): a streamed target that
+/// would bring the tool closer to a plate, or into it, is raised along the plate's normal to
+/// where the tool, let down from above, would stand this far off it (a hand tracing the
+/// plate dips below a surface it cannot feel; the arm slides along it and keeps following
+/// instead of a protective stop). Commanded moves into a plate are still the guard's.
+pub const FOLLOW_STANDOFF_M: f64 = 0.0001;
 
 /// How far past the workspace box's faces the guard lets the stopping point of the joints lie
 /// (m). Goals and targets must be inside the box itself; this is for the joints' way there.
@@ -656,6 +671,18 @@ impl SimArm {
         let Some(iso) = pose.to_isometry() else {
             return self.reject(SimError::InvalidCommand("target pose is not finite".into()));
         };
+        let p = iso.translation.vector;
+        if !self.p.workspace.contains(&p, 0.0) {
+            return self.reject(SimError::OutsideWorkspace {
+                target_m: [p.x, p.y, p.z],
+            });
+        }
+        if !self.following() {
+            return self.reject(SimError::NotFollowing);
+        }
+        let iso = self
+            .scene
+            .rest_on_plates(&self.p.tool, &iso, FOLLOW_STANDOFF_M);
         let p = iso.translation.vector;
         if !self.p.workspace.contains(&p, 0.0) {
             return self.reject(SimError::OutsideWorkspace {

@@ -380,6 +380,116 @@ fn peg_goes_into_a_hole_without_contact() {
     assert!(arm.status().last_error.is_none());
 }
 
+/// Follows a hand that comes down from 20 mm above `at` (base frame) to `depth` below the
+/// plate's top over 1 s, then moves 50 mm along +y in 2 s (90 Hz, `noise` m of tracker noise
+/// per axis, uniform), then holds for 3 s: the lowest the peg's tip came relative to `top` (m),
+/// whether the arm kept following without a protective stop, how far it moved and where it
+/// ended.
+fn follow_a_hand_down_and_along(
+    at: [f64; 3],
+    top: f64,
+    depth: f64,
+    noise: f64,
+) -> (f64, bool, Vector3<f64>, Vector3<f64>) {
+    let mut arm = SimArm::farhand_default();
+    over(&mut arm, [at[0], at[1], top + 0.02]);
+    arm.command(Command::Follow).unwrap();
+    let q = arm.tcp_pose().rotation.coords;
+    let quat = [q.x, q.y, q.z, q.w];
+    let start = pos(&arm);
+    let mut state = 12345u64;
+    let mut jitter = || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * noise * 12f64.sqrt()
+    };
+    let (mut lowest, mut kept) = (f64::INFINITY, true);
+    let mut t = 0.0f64;
+    let mut next_target = 0.0;
+    while t < 6.0 {
+        if t >= next_target {
+            let z = start.z + (top - depth - start.z) * (t / 1.0).min(1.0);
+            let y = start.y + 0.05 * ((t - 1.0) / 2.0).clamp(0.0, 1.0);
+            let target = [start.x + jitter(), y + jitter(), z + jitter()];
+            arm.push_target(&Pose::new(target, quat)).unwrap();
+            next_target += 1.0 / 90.0;
+        }
+        arm.step(DT).unwrap();
+        t += DT;
+        let st = arm.status();
+        lowest = lowest.min(pos(&arm).z - top);
+        kept &= st.flags.following && !st.flags.protective_stop && st.last_error.is_none();
+    }
+    (lowest, kept, pos(&arm) - start, pos(&arm))
+}
+
+#[test]
+fn a_followed_hand_below_the_plate_slides_the_tool_along_its_surface() {
+    // The plate has no feel: a hand tracing it dips below its surface, by the tracker's noise
+    // alone or by pressing on. Before, the target took the peg into the plate and the guard's
+    // protective stop ended follow mode (at 1, 3, 10 and 30 mm below: stopped 0.4-0.7 mm
+    // in, the hand's 50 mm along never followed); the target is now set down on the surface
+    // and the tool slides along it, clear of it. With the tracker's 0.4 mm of noise (what a
+    // robot sent raw hand poses would get; the server sends filtered ones) the joints, which
+    // cannot follow the noise, dip below the lowest target by up to 0.4 mm: a touch, short of
+    // the guard's 0.5 mm.
+    let arm = SimArm::farhand_default();
+    let plate = arm.scene().plate("trajectory_plate").unwrap();
+    let at = plate.to_base([0.05, -0.2], 0.0); // solid area
+    let top = at[2];
+    let tolerance = arm.params().contact_tolerance;
+    for (noise, floor) in [(0.0, 0.0), (0.0001, 0.0), (0.0004, -tolerance)] {
+        for depth in [0.0, 0.001, 0.003, 0.01, 0.03, 0.045] {
+            let (lowest, kept, moved, end) = follow_a_hand_down_and_along(at, top, depth, noise);
+            assert!(kept, "{depth} m below: follow ended or an error");
+            assert!(
+                lowest > floor,
+                "{depth} m below, noise {noise}: the tip went {lowest} m into the plate"
+            );
+            assert!(
+                (moved.y - 0.05).abs() < 2e-3 && moved.x.abs() < 2e-3,
+                "{depth} m below: moved {moved:?}"
+            );
+            // on the surface, not held above it (the noise lifts the last target by up to 0.7 mm)
+            assert!(
+                end.z - top < 1e-3,
+                "{depth} m below: ended {} m above",
+                end.z - top
+            );
+        }
+    }
+}
+
+#[test]
+fn a_followed_peg_still_goes_into_a_hole_it_fits() {
+    // Targets are set down only where the tool would touch: the 15 mm peg over a 17 mm hole
+    // follows the hand 15 mm down into it, clear of its walls.
+    let mut arm = SimArm::farhand_default();
+    let plate = arm.scene().plate("trajectory_plate").unwrap().clone();
+    let hole = plate.cutout_centre("hole_17mm_2").unwrap();
+    over(&mut arm, [hole[0], hole[1], hole[2] + 0.03]);
+    arm.command(Command::Follow).unwrap();
+    let q = arm.tcp_pose().rotation.coords;
+    let quat = [q.x, q.y, q.z, q.w];
+    let mut touched = false;
+    for i in 0..300 {
+        let u = (f64::from(i) / 150.0).min(1.0);
+        let z = hole[2] + 0.03 - 0.045 * u;
+        arm.push_target(&Pose::new([hole[0], hole[1], z], quat))
+            .unwrap();
+        arm.step(DT).unwrap();
+        touched |= arm.status().flags.collision;
+    }
+    assert!(!touched);
+    assert!(
+        (pos(&arm).z - (hole[2] - 0.015)).abs() < 1e-3,
+        "{}",
+        pos(&arm).z
+    );
+    assert!(arm.status().flags.following && arm.status().last_error.is_none());
+}
+
 #[test]
 fn follow_tracks_a_streamed_semicircle() {
     let mut arm = SimArm::farhand_default();
