@@ -26,6 +26,11 @@ pub const MAX_URDF_BYTES: usize = 1 << 20;
 /// Largest number of joints (movable or fixed) accepted in a URDF.
 pub const MAX_URDF_JOINTS: usize = 256;
 
+/// Deepest element nesting accepted in a URDF. A URDF needs five levels (robot, link, visual,
+/// geometry, mesh); the XML reader under urdf-rs recurses once per level, and a few hundred
+/// thousand levels (a megabyte of `<a>`) overflowed the stack and aborted the process.
+pub const MAX_URDF_DEPTH: usize = 64;
+
 /// Acceleration limit (rad/s²) used for a joint whose URDF gives none.
 pub const DEFAULT_ACCELERATION: f64 = 10.0;
 
@@ -86,6 +91,59 @@ struct ChainLink {
     offset: Isometry3<f64>,
 }
 
+/// Whether the elements of the XML text `text` nest deeper than `max` (comments, CDATA,
+/// processing instructions and declarations skipped; quoted attribute values may hold `>`).
+fn xml_depth_exceeds(text: &str, max: usize) -> bool {
+    fn after(hay: &[u8], needle: &[u8]) -> usize {
+        hay.windows(needle.len())
+            .position(|w| w == needle)
+            .map_or(hay.len(), |p| p + needle.len())
+    }
+    let b = text.as_bytes();
+    let mut i = 0;
+    let mut depth = 0usize;
+    while let Some(off) = b[i..].iter().position(|&c| c == b'<') {
+        let rest = &b[i + off..];
+        let skip = if rest.starts_with(b"<!--") {
+            after(rest, b"-->")
+        } else if rest.starts_with(b"<![CDATA[") {
+            after(rest, b"]]>")
+        } else if rest.starts_with(b"<?") {
+            after(rest, b"?>")
+        } else if rest.starts_with(b"<!") {
+            after(rest, b">")
+        } else if rest.starts_with(b"</") {
+            depth = depth.saturating_sub(1);
+            after(rest, b">")
+        } else {
+            // a start tag: its end is the first `>` outside quotes
+            let mut quote = None;
+            let mut end = rest.len();
+            for (j, &c) in rest.iter().enumerate().skip(1) {
+                match quote {
+                    Some(q) if c == q => quote = None,
+                    Some(_) => {}
+                    None if c == b'"' || c == b'\'' => quote = Some(c),
+                    None if c == b'>' => {
+                        end = j;
+                        break;
+                    }
+                    None => {}
+                }
+            }
+            if end < rest.len() && rest[end - 1] != b'/' {
+                depth += 1;
+                if depth > max {
+                    return true;
+                }
+            }
+            end + 1
+        };
+        i += off + skip.min(rest.len());
+    }
+    false
+}
+
 fn pose_of(p: &urdf_rs::Pose) -> Result<Isometry3<f64>, ModelError> {
     let [x, y, z] = p.xyz.0;
     let [r, pi, ya] = p.rpy.0;
@@ -118,6 +176,11 @@ impl ArmModel {
                 bytes: urdf.len(),
                 max: MAX_URDF_BYTES,
             });
+        }
+        if xml_depth_exceeds(urdf, MAX_URDF_DEPTH) {
+            return Err(ModelError::Parse(format!(
+                "elements nested more than {MAX_URDF_DEPTH} deep"
+            )));
         }
         let robot =
             urdf_rs::read_from_string(urdf).map_err(|e| ModelError::Parse(e.to_string()))?;
@@ -381,6 +444,30 @@ mod tests {
             ArmModel::from_urdf_str(FARHAND_ARM_URDF, "link_3"),
             Err(ModelError::Dof { found: 3, .. })
         ));
+        // nesting under the size limit: the XML reader overflowed the stack and aborted
+        let mut deep = String::from("<robot name=\"x\"><link name=\"tcp\">");
+        deep.push_str(&"<a>".repeat(100_000));
+        deep.push_str(&"</a>".repeat(100_000));
+        deep.push_str("</link></robot>");
+        assert!(deep.len() < MAX_URDF_BYTES);
+        assert_eq!(
+            ArmModel::from_urdf_str(&deep, "tcp").unwrap_err(),
+            ModelError::Parse(format!("elements nested more than {MAX_URDF_DEPTH} deep"))
+        );
+        // the depth is counted by elements, not by brackets in comments or attributes
+        let nested = |n: usize| {
+            format!(
+                "<?xml version=\"1.0\"?><!-- <<<< --><robot name=\"x{}\">{}{}</robot>",
+                ">".repeat(3),
+                "<a b='<c>'><![CDATA[<d>]]><e/>".repeat(n),
+                "</a>".repeat(n)
+            )
+        };
+        assert!(!xml_depth_exceeds(
+            &nested(MAX_URDF_DEPTH - 1),
+            MAX_URDF_DEPTH
+        ));
+        assert!(xml_depth_exceeds(&nested(MAX_URDF_DEPTH), MAX_URDF_DEPTH));
         let huge = "x".repeat(MAX_URDF_BYTES + 1);
         assert!(matches!(
             ArmModel::from_urdf_str(&huge, "tcp"),
