@@ -251,6 +251,8 @@ impl ArmModel {
                             j.name
                         )));
                     }
+                    // scaled first: the length of an axis of huge components overflows
+                    let axis = axis / axis.amax();
                     let (lower, upper) = if j.joint_type == urdf_rs::JointType::Continuous {
                         (-2.0 * std::f64::consts::TAU, 2.0 * std::f64::consts::TAU)
                     } else {

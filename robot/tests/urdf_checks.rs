@@ -1,0 +1,34 @@
+//! Another user's URDF: what `ArmModel::from_urdf_str` refuses, and what it reads right.
+use farhand_robot::{ArmModel, FARHAND_ARM_URDF, FARHAND_TCP_LINK, ModelError};
+
+fn model(urdf: &str) -> Result<ArmModel, ModelError> {
+    ArmModel::from_urdf_str(urdf, FARHAND_TCP_LINK)
+}
+
+#[test]
+fn an_axis_of_huge_components_keeps_its_direction() {
+    // its length overflows to infinity: normalised, it became the zero vector and the joint
+    // moved nothing
+    let m = model(&FARHAND_ARM_URDF.replacen(
+        "<axis xyz=\"0 0 1\"/>",
+        "<axis xyz=\"1e200 1e200 0\"/>",
+        1,
+    ))
+    .unwrap();
+    let a = m.joints()[0].axis;
+    let s = std::f64::consts::FRAC_1_SQRT_2;
+    assert!(
+        (a.into_inner() - nalgebra::Vector3::new(s, s, 0.0)).norm() < 1e-12,
+        "{a:?}"
+    );
+    let q0 = [0.0, 0.2, 0.6, 0.0, 0.77, 0.0];
+    let mut q1 = q0;
+    q1[0] = 1.0;
+    let moved = (m.fk(&q1).translation.vector - m.fk(&q0).translation.vector).norm();
+    assert!(moved > 0.1, "joint 1 moved the tool {moved} m");
+    // a zero axis is still refused
+    assert!(matches!(
+        model(&FARHAND_ARM_URDF.replacen("<axis xyz=\"0 0 1\"/>", "<axis xyz=\"0 0 0\"/>", 1)),
+        Err(ModelError::Invalid(m)) if m.contains("zero axis")
+    ));
+}
