@@ -448,9 +448,11 @@ pub fn tls_config(ca_file: Option<&std::path::Path>) -> Result<Arc<rustls::Clien
     };
     if let Some(path) = ca_file {
         let mut added = 0;
-        for cert in CertificateDer::pem_file_iter(path)
-            .with_context(|| format!("cannot read the CA file {}", path.display()))?
-        {
+        // read to a limit: a device or FIFO (`--ca /dev/zero`) was read as one endless line
+        // (a 4 GiB allocation failed and aborted the agent)
+        let pem = crate::config::read_limited(path, crate::tls::MAX_PEM_BYTES)
+            .with_context(|| format!("cannot read the CA file {}", path.display()))?;
+        for cert in CertificateDer::pem_slice_iter(&pem) {
             let cert = cert.with_context(|| format!("CA file {}", path.display()))?;
             roots.add(cert).with_context(|| {
                 format!("CA file {}: a certificate is not usable", path.display())

@@ -12,6 +12,31 @@ use std::time::Duration;
 /// Largest configuration file read, bytes.
 pub const MAX_CONFIG_BYTES: u64 = 256 * 1024;
 
+/// Reads the file at `path`, at most `max` bytes of it: a longer one is refused with
+/// [`std::io::ErrorKind::FileTooLarge`]. The bytes read are counted, not the length the file
+/// system reports, which is 0 for `/dev/zero`, a FIFO or a `/proc` file (read whole, such a
+/// file took memory until the allocator failed).
+pub fn read_limited(path: &std::path::Path, max: u64) -> std::io::Result<Vec<u8>> {
+    use std::io::Read;
+    let file = std::fs::File::open(path)?;
+    if file.metadata()?.len() > max {
+        return Err(too_large(max));
+    }
+    let mut bytes = Vec::new();
+    file.take(max.saturating_add(1)).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max {
+        return Err(too_large(max));
+    }
+    Ok(bytes)
+}
+
+fn too_large(max: u64) -> std::io::Error {
+    std::io::Error::new(
+        std::io::ErrorKind::FileTooLarge,
+        format!("over the {max}-byte limit"),
+    )
+}
+
 /// Everything `farhand serve` can be told.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -195,16 +220,22 @@ pub enum ConfigError {
 impl ServerConfig {
     /// Reads a TOML file over the defaults.
     pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
-        let meta = std::fs::metadata(path).map_err(|source| ConfigError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        if meta.len() > MAX_CONFIG_BYTES {
-            return Err(ConfigError::TooLarge(path.to_owned()));
-        }
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_owned(),
-            source,
+        let read_error = |source: std::io::Error| {
+            if source.kind() == std::io::ErrorKind::FileTooLarge {
+                ConfigError::TooLarge(path.to_owned())
+            } else {
+                ConfigError::Read {
+                    path: path.to_owned(),
+                    source,
+                }
+            }
+        };
+        let bytes = read_limited(path, MAX_CONFIG_BYTES).map_err(read_error)?;
+        let text = String::from_utf8(bytes).map_err(|_| {
+            read_error(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                "not UTF-8 text",
+            ))
         })?;
         Self::from_toml(&text).map_err(|message| ConfigError::Parse {
             path: path.to_owned(),
@@ -332,6 +363,35 @@ pub fn generate_token() -> Result<String, getrandom::Error> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn files_are_read_to_their_limit_whatever_size_they_report() {
+        let dir = std::env::temp_dir().join(format!("farhand-read-limited-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let small = dir.join("small.toml");
+        std::fs::write(&small, "deadman_ms = 250\n").unwrap();
+        assert_eq!(read_limited(&small, 17).unwrap().len(), 17);
+        assert_eq!(
+            read_limited(&small, 16).unwrap_err().kind(),
+            std::io::ErrorKind::FileTooLarge
+        );
+        assert_eq!(ServerConfig::from_file(&small).unwrap().deadman_ms, 250);
+        std::fs::remove_dir_all(&dir).unwrap();
+        // a device reports a length of 0: it was read whole (2.1 GB, then "out of memory")
+        #[cfg(unix)]
+        {
+            let zero = std::path::Path::new("/dev/zero");
+            assert_eq!(zero.metadata().unwrap().len(), 0);
+            assert_eq!(
+                read_limited(zero, 1024).unwrap_err().kind(),
+                std::io::ErrorKind::FileTooLarge
+            );
+            assert!(matches!(
+                ServerConfig::from_file(zero),
+                Err(ConfigError::TooLarge(_))
+            ));
+        }
+    }
 
     #[test]
     fn toml_overrides_defaults_and_rejects_unknown_keys() {

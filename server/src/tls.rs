@@ -24,7 +24,7 @@ use rustls_pki_types::pem::PemObject;
 use rustls_pki_types::{CertificateDer, PrivateKeyDer, ServerName, UnixTime};
 
 /// Largest certificate or key file read, bytes.
-const MAX_PEM_BYTES: u64 = 256 * 1024;
+pub(crate) const MAX_PEM_BYTES: u64 = 256 * 1024;
 
 /// What the listener needs to speak TLS.
 #[derive(Clone)]
@@ -52,16 +52,16 @@ pub fn provider() -> Arc<rustls::crypto::CryptoProvider> {
 }
 
 fn read_pem(path: &Path, what: &str) -> Result<Vec<u8>> {
-    let len = std::fs::metadata(path)
-        .with_context(|| format!("cannot read the TLS {what} {}", path.display()))?
-        .len();
-    if len > MAX_PEM_BYTES {
-        bail!(
-            "the TLS {what} {} is {len} bytes, over the {MAX_PEM_BYTES}-byte limit",
-            path.display()
-        );
-    }
-    std::fs::read(path).with_context(|| format!("cannot read the TLS {what} {}", path.display()))
+    crate::config::read_limited(path, MAX_PEM_BYTES).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::FileTooLarge {
+            anyhow::anyhow!(
+                "the TLS {what} {} is over the {MAX_PEM_BYTES}-byte limit",
+                path.display()
+            )
+        } else {
+            anyhow::Error::new(e).context(format!("cannot read the TLS {what} {}", path.display()))
+        }
+    })
 }
 
 /// Loads a PEM certificate chain (the server's certificate first) and its PEM private key

@@ -85,19 +85,17 @@ pub fn run(cmd: EvalCommand) -> Result<ExitCode> {
     }
 }
 
-/// Reads a bounded text file with a clear error.
+/// Reads a bounded text file with a clear error (the bytes read are counted: `/dev/zero` or a
+/// FIFO reports a length of 0).
 pub(crate) fn read_text(path: &Path) -> Result<String> {
-    let meta =
-        std::fs::metadata(path).with_context(|| format!("cannot read {}", path.display()))?;
-    if meta.len() > MAX_DATA_FILE {
-        bail!(
-            "{} is {} bytes, over the {} byte limit",
-            path.display(),
-            meta.len(),
-            MAX_DATA_FILE
-        );
-    }
-    std::fs::read_to_string(path)
+    let bytes = crate::config::read_limited(path, MAX_DATA_FILE).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::FileTooLarge {
+            anyhow::anyhow!("{} is over the {MAX_DATA_FILE} byte limit", path.display())
+        } else {
+            anyhow::Error::new(e).context(format!("cannot read {}", path.display()))
+        }
+    })?;
+    String::from_utf8(bytes)
         .with_context(|| format!("cannot read {} as UTF-8 text", path.display()))
 }
 
@@ -283,4 +281,18 @@ fn intent(a: IntentArgs) -> Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    #[cfg(unix)]
+    #[test]
+    fn a_device_is_read_to_the_limit_only() {
+        // /dev/zero reports 0 bytes: read whole, it took 2.1 GB before "out of memory"
+        let e = super::read_text(std::path::Path::new("/dev/zero")).unwrap_err();
+        assert!(
+            e.to_string().contains("over the 268435456 byte limit"),
+            "{e:#}"
+        );
+    }
 }
