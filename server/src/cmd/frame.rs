@@ -71,24 +71,28 @@ pub fn run(cmd: FrameCommand) -> Result<ExitCode> {
 }
 
 fn read_input(file: Option<&std::path::Path>) -> Result<String> {
-    let mut text = String::new();
     match file {
         Some(p) => {
             let f =
                 std::fs::File::open(p).with_context(|| format!("cannot open {}", p.display()))?;
-            f.take(MAX_INPUT)
-                .read_to_string(&mut text)
-                .with_context(|| format!("cannot read {} as text", p.display()))?;
+            read_bounded(f, MAX_INPUT, &p.display().to_string())
         }
-        None => {
-            std::io::stdin()
-                .lock()
-                .take(MAX_INPUT)
-                .read_to_string(&mut text)
-                .context("cannot read standard input as text")?;
-        }
+        None => read_bounded(std::io::stdin().lock(), MAX_INPUT, "standard input"),
     }
-    Ok(text)
+}
+
+/// Reads all of `input` as text, refusing more than `max` bytes (cut at the limit, the frames
+/// beyond it went unread and the run still reported every frame decoded).
+pub(crate) fn read_bounded(input: impl Read, max: u64, what: &str) -> Result<String> {
+    let mut bytes = Vec::new();
+    input
+        .take(max.saturating_add(1))
+        .read_to_end(&mut bytes)
+        .with_context(|| format!("cannot read {what}"))?;
+    if bytes.len() as u64 > max {
+        anyhow::bail!("{what} is over the {max}-byte limit: give it in parts");
+    }
+    String::from_utf8(bytes).with_context(|| format!("cannot read {what} as UTF-8 text"))
 }
 
 /// Parses one line of hex into bytes.
@@ -266,6 +270,29 @@ mod tests {
         let out = String::from_utf8(out).unwrap();
         assert!(out.contains("channel 2 (motion), bundle of"), "{out}");
         assert!(out.contains("\"seq\":2"), "{out}");
+    }
+
+    #[test]
+    fn input_over_the_limit_is_refused_not_cut() {
+        // a file of one frame, padding to the 16 MiB limit, and a corrupt frame after it: the
+        // corrupt frame went unread and the run exited 0
+        let good = "464801120201f00300000800adde4d0000000b0000000f0001010101000020410201ec51783f00f4954b9c\n";
+        let mut text = String::from(good);
+        let pad = MAX_INPUT as usize - text.len();
+        text.push('#');
+        text.push_str(&"x".repeat(pad - 2));
+        text.push('\n');
+        assert_eq!(text.len() as u64, MAX_INPUT);
+        assert_eq!(
+            read_bounded(text.as_bytes(), MAX_INPUT, "input").unwrap(),
+            text
+        );
+        text.push_str(&good.replace("9c\n", "9d\n"));
+        let e = read_bounded(text.as_bytes(), MAX_INPUT, "input").unwrap_err();
+        assert!(
+            e.to_string().contains("over the 16777216-byte limit"),
+            "{e}"
+        );
     }
 
     #[test]

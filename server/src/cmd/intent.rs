@@ -6,9 +6,9 @@
 //!   "dir": [x, y, z]} | null}` on standard input and writes one result line per input:
 //!   `{"understood", "op", "dir", "val", "unit", "confidence", "reason"}`.
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use clap::Args;
-use std::io::{Read, Write};
+use std::io::Write;
 use std::process::ExitCode;
 
 /// Largest standard input read by `--jsonl`.
@@ -27,17 +27,25 @@ pub struct IntentArgs {
     pub jsonl: bool,
 }
 
+/// One result line per non-blank input line, or an error when there are more lines than
+/// [`farhand_intent::eval::MAX_LINES`] (the parser's `intent_jsonl` answers only that many:
+/// 100 005 lines got 100 000 results and exit 0).
+fn jsonl(parser: &farhand_intent::IntentParser, input: &str) -> Result<String> {
+    let max = farhand_intent::eval::MAX_LINES;
+    let lines = input.lines().filter(|l| !l.trim().is_empty()).count();
+    if lines > max {
+        bail!("{lines} input lines, at most {max} accepted: give them in parts");
+    }
+    Ok(farhand_intent::intent_jsonl(parser, input))
+}
+
 /// Runs `farhand intent`.
 pub fn run(a: IntentArgs) -> Result<ExitCode> {
     let parser = farhand_intent::IntentParser::default();
     if a.jsonl {
-        let mut input = String::new();
-        std::io::stdin()
-            .lock()
-            .take(MAX_INPUT)
-            .read_to_string(&mut input)
-            .context("cannot read standard input as text")?;
-        let out = farhand_intent::intent_jsonl(&parser, &input);
+        let input =
+            super::frame::read_bounded(std::io::stdin().lock(), MAX_INPUT, "standard input")?;
+        let out = jsonl(&parser, &input)?;
         let mut stdout = std::io::stdout().lock();
         stdout.write_all(out.as_bytes())?;
         stdout.flush()?;
@@ -54,4 +62,18 @@ pub fn run(a: IntentArgs) -> Result<ExitCode> {
     } else {
         ExitCode::from(2)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_line_is_answered_or_the_input_refused() {
+        let parser = farhand_intent::IntentParser::default();
+        let max = farhand_intent::eval::MAX_LINES;
+        let line = "{\"speech\":\"stop\"}\n";
+        let out = super::jsonl(&parser, &line.repeat(3)).unwrap();
+        assert_eq!(out.lines().count(), 3);
+        let e = super::jsonl(&parser, &line.repeat(max + 5)).unwrap_err();
+        assert!(e.to_string().contains("at most 100000"), "{e}");
+    }
 }
