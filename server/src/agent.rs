@@ -702,11 +702,17 @@ pub struct Schedule {
 }
 
 impl Schedule {
-    /// States at `state_hz` (clamped to 1..=200), the first at once.
+    /// States at `state_hz` (clamped to 1..=200; NaN is 1), the first at once.
     pub fn new(state_hz: f64) -> Schedule {
         let now = Instant::now();
+        // NaN passes `clamp` and made `from_secs_f64` panic
+        let hz = if state_hz.is_nan() {
+            1.0
+        } else {
+            state_hz.clamp(1.0, 200.0)
+        };
         Schedule {
-            state_period: Duration::from_secs_f64(1.0 / state_hz.clamp(1.0, 200.0)),
+            state_period: Duration::from_secs_f64(1.0 / hz),
             next_state: now,
             next_stats: now + Duration::from_secs(1),
             sent_bytes: 0,
@@ -903,6 +909,15 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_schedule_takes_any_state_rate() {
+        // `farhand robot --state-hz NaN` panicked once welcomed
+        for hz in [f64::NAN, f64::INFINITY, -1.0, 0.0, 1e300] {
+            let s = Schedule::new(hz);
+            assert!(s.state_period >= Duration::from_millis(5), "{hz}: {s:?}");
+        }
+    }
 
     fn instr(op: Op) -> Message {
         Message::Instruction(Instruction::simple(op))

@@ -26,10 +26,10 @@ pub struct RobotArgs {
     /// Robot id.
     #[arg(long, env = "FARHAND_ROBOT_ID", default_value = "sim-2")]
     pub id: String,
-    /// Dead-man timeout in ms while following.
+    /// Dead-man timeout in ms while following (10..=60000).
     #[arg(long, env = "FARHAND_DEADMAN_MS", default_value_t = 500)]
     pub deadman_ms: u64,
-    /// Robot state rate, Hz.
+    /// Robot state rate, Hz (1..=200).
     #[arg(long, default_value_t = 30.0)]
     pub state_hz: f64,
     /// Exit when the connection ends instead of reconnecting.
@@ -65,26 +65,42 @@ pub fn robot_url(connect: &str) -> Result<String> {
     })
 }
 
-/// Runs `farhand robot`.
-pub fn run(args: RobotArgs) -> Result<std::process::ExitCode> {
-    crate::cmd::serve::init_logging();
+/// The agent's configuration from the command line, its values checked (`--state-hz NaN`
+/// panicked once the server welcomed the robot; `--deadman-ms 0` and `--state-hz 0` were
+/// quietly made 10 ms and 1 Hz, where `farhand serve` refuses a dead-man time out of range).
+pub fn agent_config(args: RobotArgs) -> Result<AgentConfig> {
     if !crate::hub::valid_robot_id(&args.id) {
         bail!(
             "robot id {:?} must be 1-64 characters of [A-Za-z0-9_.-]",
             args.id
         );
     }
-    let cfg = AgentConfig {
+    if !(10..=60_000).contains(&args.deadman_ms) {
+        bail!(
+            "--deadman-ms must be in 10..=60000, got {}",
+            args.deadman_ms
+        );
+    }
+    if !(1.0..=200.0).contains(&args.state_hz) {
+        bail!("--state-hz must be in 1..=200, got {}", args.state_hz);
+    }
+    Ok(AgentConfig {
         url: robot_url(&args.connect)?,
         ca_file: args.ca,
         pinned_cert: None,
         token: args.token,
         robot_id: args.id,
-        deadman: Duration::from_millis(args.deadman_ms.clamp(10, 60_000)),
+        deadman: Duration::from_millis(args.deadman_ms),
         state_hz: args.state_hz,
         reconnect: !args.once,
         udp_seal: args.seal,
-    };
+    })
+}
+
+/// Runs `farhand robot`.
+pub fn run(args: RobotArgs) -> Result<std::process::ExitCode> {
+    crate::cmd::serve::init_logging();
+    let cfg = agent_config(args)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
@@ -109,6 +125,40 @@ pub fn run(args: RobotArgs) -> Result<std::process::ExitCode> {
 #[cfg(test)]
 mod tests {
     use super::robot_url;
+
+    #[test]
+    fn rates_and_timeouts_out_of_range_are_refused() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            robot: super::RobotArgs,
+        }
+        let config = |extra: &[&str]| {
+            let mut argv = vec!["farhand", "--connect", "ws://127.0.0.1:1", "--token", "t"];
+            argv.extend_from_slice(extra);
+            super::agent_config(Cli::try_parse_from(argv).unwrap().robot)
+        };
+        assert!(config(&[]).is_ok());
+        for (flags, message) in [
+            (
+                ["--state-hz", "NaN"],
+                "--state-hz must be in 1..=200, got NaN",
+            ),
+            (["--state-hz", "0"], "--state-hz must be in 1..=200, got 0"),
+            (
+                ["--state-hz", "1000"],
+                "--state-hz must be in 1..=200, got 1000",
+            ),
+            (
+                ["--deadman-ms", "0"],
+                "--deadman-ms must be in 10..=60000, got 0",
+            ),
+        ] {
+            let e = config(&flags).unwrap_err();
+            assert_eq!(e.to_string(), message);
+        }
+    }
 
     #[test]
     fn urls_are_normalised() {
