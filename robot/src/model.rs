@@ -200,6 +200,18 @@ impl ArmModel {
                 )));
             }
         }
+        // the links' shapes are placed by their visuals' origins (`body`): a NaN one never
+        // collided with anything
+        for l in &robot.links {
+            for v in &l.visual {
+                pose_of(&v.origin).map_err(|_| {
+                    ModelError::Invalid(format!(
+                        "link `{}`: a visual's origin is not finite",
+                        l.name
+                    ))
+                })?;
+            }
+        }
         if !robot.links.iter().any(|l| l.name == tip_link) {
             return Err(ModelError::UnknownLink(tip_link.to_owned()));
         }

@@ -32,3 +32,28 @@ fn an_axis_of_huge_components_keeps_its_direction() {
         Err(ModelError::Invalid(m)) if m.contains("zero axis")
     ));
 }
+
+#[test]
+fn a_visual_origin_that_is_not_finite_is_refused() {
+    use farhand_robot::body::ArmBody;
+    use farhand_robot::{SimParams, ToolGeometry};
+    // the forearm folded onto the upper arm: a collision on the committed model
+    let mut q = SimParams::default().home;
+    q[1] = 0.0;
+    q[2] = 2.5;
+    let folded =
+        |m: &ArmModel| ArmBody::of(m).self_contact(m, &q, &m.fk(&q), &ToolGeometry::default(), 0.0);
+    assert!(folded(&model(FARHAND_ARM_URDF).unwrap()).is_some());
+    // with the upper arm's shape at NaN it was accepted and never found in a collision
+    let urdf = FARHAND_ARM_URDF.replacen(
+        "<origin xyz=\"0 0 0.20\" rpy=\"0 0 0\"/>",
+        "<origin xyz=\"0 0 NaN\" rpy=\"0 0 0\"/>",
+        1,
+    );
+    assert_ne!(urdf, FARHAND_ARM_URDF);
+    let e = model(&urdf).map(|m| folded(&m)).unwrap_err();
+    assert_eq!(
+        e,
+        ModelError::Invalid("link `link_2`: a visual's origin is not finite".into())
+    );
+}
