@@ -4,8 +4,8 @@
 //! the path from the URDF root link to a named tip link (the tool centre point). Fixed joints before
 //! the first revolute joint fold into [`ArmModel::base_offset`]; fixed joints after the last one
 //! fold into [`ArmModel::tool_offset`]. Joint limits (position, velocity, and — URDF 1.2 —
-//! acceleration) come from each joint's `<limit>` tag; a joint without a finite acceleration limit
-//! gets [`DEFAULT_ACCELERATION`].
+//! acceleration) come from each joint's `<limit>` tag; a joint without an acceleration limit
+//! gets [`DEFAULT_ACCELERATION`] (one of 0 is refused, like a velocity limit of 0).
 //!
 //! Frames follow ROS REP 103: x forward, y left, z up, metres and radians.
 
@@ -283,11 +283,17 @@ impl ArmModel {
                             j.name
                         )));
                     }
+                    // urdf-rs reads a missing acceleration as infinity
                     let a = j.limit.acceleration;
-                    let max_acceleration = if a.is_finite() && a > 0.0 {
+                    let max_acceleration = if a == f64::INFINITY {
+                        DEFAULT_ACCELERATION
+                    } else if a.is_finite() && a > 0.0 {
                         a
                     } else {
-                        DEFAULT_ACCELERATION
+                        return Err(ModelError::Invalid(format!(
+                            "joint `{}`: acceleration limit must be finite and positive (or left out)",
+                            j.name
+                        )));
                     };
                     let joint_origin = if joints.is_empty() {
                         origin

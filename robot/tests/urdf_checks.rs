@@ -57,3 +57,20 @@ fn a_visual_origin_that_is_not_finite_is_refused() {
         ModelError::Invalid("link `link_2`: a visual's origin is not finite".into())
     );
 }
+
+#[test]
+fn an_acceleration_limit_of_zero_is_refused_and_none_is_the_default() {
+    // acceleration="0" became the 10 rad/s^2 meant for a joint that gives none
+    let urdf = FARHAND_ARM_URDF.replacen("acceleration=\"8.0\"", "acceleration=\"0\"", 1);
+    assert_eq!(
+        model(&urdf).map(|m| m.joints()[0].max_acceleration),
+        Err(ModelError::Invalid(
+            "joint `joint_1`: acceleration limit must be finite and positive (or left out)".into()
+        ))
+    );
+    let urdf = FARHAND_ARM_URDF.replacen(" acceleration=\"8.0\"", "", 1);
+    assert_eq!(
+        model(&urdf).unwrap().joints()[0].max_acceleration,
+        farhand_robot::model::DEFAULT_ACCELERATION
+    );
+}
