@@ -227,6 +227,19 @@ impl ArmModel {
         }
         let base_link = link.to_owned();
         path.reverse();
+        // urdf-rs does not check that a joint's links exist: a missing base was taken for the
+        // root, and the real base's shape left the chain
+        for &ji in &path {
+            let j = &robot.joints[ji];
+            for (which, name) in [("parent", &j.parent.link), ("child", &j.child.link)] {
+                if !robot.links.iter().any(|l| &l.name == name) {
+                    return Err(ModelError::Invalid(format!(
+                        "joint `{}`: its {which} link `{name}` is not in the URDF",
+                        j.name
+                    )));
+                }
+            }
+        }
 
         let mut base_offset = Isometry3::identity();
         let mut pending = Isometry3::identity();

@@ -74,3 +74,27 @@ fn an_acceleration_limit_of_zero_is_refused_and_none_is_the_default() {
         farhand_robot::model::DEFAULT_ACCELERATION
     );
 }
+
+#[test]
+fn a_joint_between_links_the_urdf_does_not_have_is_refused() {
+    // accepted with the base called `nowhere`: the real base's shape left the chain, and the
+    // arm was no longer checked against it
+    let urdf = FARHAND_ARM_URDF.replacen(
+        "<parent link=\"base_link\"/>",
+        "<parent link=\"nowhere\"/>",
+        1,
+    );
+    assert_eq!(
+        model(&urdf).map(|m| m.base_link().to_owned()),
+        Err(ModelError::Invalid(
+            "joint `joint_1`: its parent link `nowhere` is not in the URDF".into()
+        ))
+    );
+    let urdf = FARHAND_ARM_URDF.replacen("<link name=\"link_3\">", "<link name=\"link_3b\">", 1);
+    assert_eq!(
+        model(&urdf).map(|m| m.base_link().to_owned()),
+        Err(ModelError::Invalid(
+            "joint `joint_3`: its child link `link_3` is not in the URDF".into()
+        ))
+    );
+}
