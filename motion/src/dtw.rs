@@ -104,6 +104,12 @@ impl DtwParams {
                 label = l;
             }
         }
+        if !best.is_finite() {
+            // every distance overflowed: the first label would be no nearest neighbour
+            return Err(MotionError::Numerical(
+                "1-NN DTW: every distance overflows (values too large)".into(),
+            ));
+        }
         Ok(label)
     }
 }
@@ -139,5 +145,19 @@ mod tests {
         );
         assert!(p.nearest(&[up], &[1], &DMatrix::zeros(4, 3)).is_err());
         assert!(DtwParams { window: 2.0 }.check().is_err());
+    }
+
+    #[test]
+    fn nearest_neighbour_of_overflowing_distances_is_an_error() {
+        // both distances are infinite: label 0 came back though label 1's sequence is nearer
+        let a = DMatrix::from_element(4, 1, 1e200);
+        let b = DMatrix::from_element(4, 1, 2e200);
+        let x = DMatrix::from_element(4, 1, 1.9e200);
+        let p = DtwParams::default();
+        assert_eq!(p.distance(&b, &x).unwrap(), f64::INFINITY);
+        assert!(matches!(
+            p.nearest(&[a, b], &[0, 1], &x),
+            Err(MotionError::Numerical(_))
+        ));
     }
 }
