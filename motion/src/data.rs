@@ -21,6 +21,11 @@ pub const MAX_LENGTH: usize = 100_000;
 pub const MAX_DIMENSIONS: usize = 1_000;
 /// Most classes a reader accepts.
 pub const MAX_CLASSES: usize = 10_000;
+/// Largest magnitude of a value the readers and [`Dataset::check`] accept: the models sum
+/// squares of values and of their steps over a whole data set, which must stay finite (from
+/// about 1e153 the HMMs' variances overflowed and training failed with a message about
+/// parameters or missing values).
+pub const MAX_ABS_VALUE: f64 = 1e100;
 
 /// Labelled multivariate sequences: `series[i]` has rows = frames and columns = dimensions.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -64,6 +69,11 @@ impl Dataset {
             if s.iter().any(|v| !v.is_finite()) {
                 return Err(MotionError::InvalidData(format!(
                     "sequence {i} holds a missing or non-finite value"
+                )));
+            }
+            if s.iter().any(|v| v.abs() > MAX_ABS_VALUE) {
+                return Err(MotionError::Limit(format!(
+                    "sequence {i} holds a value beyond ±{MAX_ABS_VALUE:e}"
                 )));
             }
             if l >= self.class_names.len() {
@@ -194,6 +204,9 @@ fn parse_value(tok: &str, line: usize) -> Result<f64> {
         .map_err(|_| perr(line, format!("'{tok}' is not a number")))?;
     if !v.is_finite() {
         return Err(perr(line, format!("'{tok}' is not finite")));
+    }
+    if v.abs() > MAX_ABS_VALUE {
+        return Err(perr(line, format!("{v:e} is beyond ±{MAX_ABS_VALUE:e}")));
     }
     Ok(v)
 }
@@ -507,6 +520,33 @@ mod tests {
             parse_point_history(&text, &[]).unwrap().class_names.len(),
             3
         );
+    }
+
+    #[test]
+    fn values_too_large_to_train_on_are_refused_at_their_line() {
+        // 1e160 overflowed the HMMs' features: "holds a non-finite value (impute missing
+        // values first)", though no value was missing
+        let mut row = String::from("1");
+        for k in 0..32 {
+            row.push_str(&format!(",{}", k as f64 * 0.01));
+        }
+        let text = format!("{row}\n{}\n", row.replacen(",0.01,", ",1e160,", 1));
+        assert_eq!(
+            parse_point_history(&text, &[]).unwrap_err(),
+            MotionError::Parse {
+                line: 2,
+                msg: "1e160 is beyond ±1e100".into()
+            }
+        );
+        assert!(parse_point_history(&text.replace("1e160", "-1e100"), &[]).is_ok());
+        let e = parse_ts("@classLabel true a\n@data\n1,2:a\n1,-2e153:a\n").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "parse error at line 4: -2e153 is beyond ±1e100"
+        );
+        let mut ds = parse_ts("@classLabel true a\n@data\n1,2:a\n").unwrap();
+        ds.series[0][(1, 0)] = 1e153;
+        assert!(matches!(ds.check(), Err(MotionError::Limit(_))));
     }
 
     #[test]
