@@ -284,7 +284,17 @@ pub fn parse_ts(text: &str) -> Result<Dataset> {
                                 "more than {MAX_CLASSES} classes"
                             )));
                         }
-                        declared = Some(rest[1..].iter().map(|s| s.to_string()).collect());
+                        let names: Vec<String> = rest[1..].iter().map(|s| s.to_string()).collect();
+                        // a repeat left a class no case could have: training then said
+                        // "class 'a' has no training sequence"
+                        if let Some((_, n)) = names
+                            .iter()
+                            .enumerate()
+                            .find(|(i, n)| names[..*i].contains(n))
+                        {
+                            return Err(perr(ln, format!("class label '{n}' is declared twice")));
+                        }
+                        declared = Some(names);
                     }
                 }
                 "@data" => {
@@ -499,6 +509,13 @@ mod tests {
         assert!(parse_ts("@classLabel true a\n").is_err());
         assert!(parse_ts("").is_err());
         assert!(parse_ts("@classLabel true a\n@data\n1,2:3,4,5:a\n").is_err());
+        assert_eq!(
+            parse_ts("@classLabel true a b a\n@data\n1,2:a\n").unwrap_err(),
+            MotionError::Parse {
+                line: 1,
+                msg: "class label 'a' is declared twice".into()
+            }
+        );
     }
 
     #[test]
