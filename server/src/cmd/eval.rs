@@ -136,15 +136,32 @@ pub struct GestureRow {
 }
 
 fn find_ts_pair(dir: &Path) -> Result<(PathBuf, PathBuf)> {
-    let mut train = None;
+    let mut stems = Vec::new();
     for entry in std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))? {
         let p = entry?.path();
         let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
         if let Some(stem) = name.strip_suffix("_TRAIN.ts") {
-            train = Some((p.clone(), dir.join(format!("{stem}_TEST.ts"))));
+            stems.push(stem.to_owned());
         }
     }
-    let (train, test) = train.with_context(|| format!("no NAME_TRAIN.ts in {}", dir.display()))?;
+    // one data set a folder: of several, whichever the listing gave last was evaluated, and
+    // the output does not name it
+    stems.sort();
+    if stems.len() > 1 {
+        bail!(
+            "{} holds {} data sets ({}): give the folder of one",
+            dir.display(),
+            stems.len(),
+            stems.join(", ")
+        );
+    }
+    let stem = stems
+        .pop()
+        .with_context(|| format!("no NAME_TRAIN.ts in {}", dir.display()))?;
+    let (train, test) = (
+        dir.join(format!("{stem}_TRAIN.ts")),
+        dir.join(format!("{stem}_TEST.ts")),
+    );
     if !test.exists() {
         bail!("{} has no matching {}", train.display(), test.display());
     }
@@ -285,6 +302,26 @@ fn intent(a: IntentArgs) -> Result<ExitCode> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_folder_of_two_data_sets_is_refused() {
+        let dir = std::env::temp_dir().join(format!("farhand-ts-pair-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for f in ["A_TRAIN.ts", "A_TEST.ts"] {
+            std::fs::write(dir.join(f), "").unwrap();
+        }
+        assert_eq!(super::find_ts_pair(&dir).unwrap().0, dir.join("A_TRAIN.ts"));
+        for f in ["B_TRAIN.ts", "B_TEST.ts"] {
+            std::fs::write(dir.join(f), "").unwrap();
+        }
+        let e = super::find_ts_pair(&dir).map_err(|e| e.to_string());
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(
+            e.as_ref()
+                .is_err_and(|e| e.ends_with("holds 2 data sets (A, B): give the folder of one")),
+            "{e:?}"
+        );
+    }
+
     #[cfg(unix)]
     #[test]
     fn a_device_is_read_to_the_limit_only() {
