@@ -129,6 +129,11 @@ fn impairments(a: &LinkArgs) -> Result<Vec<Impairment>> {
         params.corrupt = c;
         label.push_str(&format!(" corrupt {}%", c * 100.0));
     }
+    // the link simulator takes less than the fractions above (loss at most 0.99): a link it
+    // refused ran as a row of NaN figures, and the command exited 0
+    let params = params
+        .check()
+        .map_err(|e| anyhow::anyhow!("{} cannot be simulated: {e}", label.trim()))?;
     Ok(vec![Impairment {
         label: label.trim().to_owned(),
         params,
@@ -381,6 +386,27 @@ fn filter_tables(r: &FilterBenchReport) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_impairment_the_link_simulator_refuses_is_an_error() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Cli {
+            #[command(flatten)]
+            link: LinkArgs,
+        }
+        let args = |argv: &[&str]| {
+            let mut v = vec!["farhand"];
+            v.extend_from_slice(argv);
+            Cli::try_parse_from(v).unwrap().link
+        };
+        assert_eq!(impairments(&args(&["--loss", "0.99"])).unwrap().len(), 1);
+        let e = impairments(&args(&["--loss", "0.995"])).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "loss 99.5% cannot be simulated: link parameter loss = 0.995 is out of range (0..=0.99)"
+        );
+    }
 
     #[test]
     fn filter_tables_show_every_section_and_the_ratios_beside_the_rms_goal() {
