@@ -804,11 +804,16 @@ pub fn check_goals(report: &LinkBenchReport) -> Vec<GoalCheck> {
             ));
         }
     }
-    out.push(GoalCheck {
-        name: "recommended: p99 below retransmit-all and RMS below hold at every loss rate".into(),
-        pass: p99_ok && rms_ok && !detail.is_empty(),
-        detail: detail.join("; "),
-    });
+    // (a table without a lossy row, `--corrupt 0.5` alone, has nothing to judge this goal
+    // by: it is left out, as the paper goal is without a paper row)
+    if !detail.is_empty() {
+        out.push(GoalCheck {
+            name: "recommended: p99 below retransmit-all and RMS below hold at every loss rate"
+                .into(),
+            pass: p99_ok && rms_ok,
+            detail: detail.join("; "),
+        });
+    }
     if let Some((r, e)) = report
         .rows
         .iter()

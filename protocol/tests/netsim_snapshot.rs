@@ -168,3 +168,38 @@ fn bench_flags_select_one_row() {
         .is_err()
     );
 }
+
+#[test]
+fn a_table_without_loss_judges_no_loss_goal() {
+    // `bench link --corrupt 0.5` alone has no lossy row: the goal "at every loss rate" was
+    // printed as a failure with nothing after it; now it is left out, and the corruption
+    // row's own figure (nothing corrupted delivered) stands
+    use farhand_protocol::linkbench::{LinkBenchFlags, check_goals, format_table};
+    let cfg = LinkBenchConfig::from_flags(&LinkBenchFlags {
+        corrupt: Some(0.5),
+        duration_s: Some(2.0),
+        ..LinkBenchFlags::default()
+    })
+    .unwrap();
+    let r = run_link_bench(&cfg);
+    let goals = check_goals(&r);
+    assert!(
+        goals.iter().all(|g| !g.name.contains("every loss rate")),
+        "{goals:?}"
+    );
+    assert!(goals.iter().all(|g| g.pass), "{goals:?}");
+    assert!(!format_table(&r).contains("FAIL"), "{}", format_table(&r));
+    assert!(r.rows.iter().all(|row| row.corrupt_delivered == 0));
+    // with loss, it is judged
+    let lossy = LinkBenchConfig::from_flags(&LinkBenchFlags {
+        loss: Some(0.05),
+        duration_s: Some(2.0),
+        ..LinkBenchFlags::default()
+    })
+    .unwrap();
+    let goals = check_goals(&run_link_bench(&lossy));
+    assert!(
+        goals.iter().any(|g| g.name.contains("every loss rate")),
+        "{goals:?}"
+    );
+}
