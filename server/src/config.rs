@@ -37,6 +37,24 @@ fn too_large(max: u64) -> std::io::Error {
     )
 }
 
+/// `*`, or an origin as a browser's `Origin` header gives it: `http://` or `https://`, a
+/// host, an optional port, nothing after.
+fn valid_origin(o: &str) -> bool {
+    if o == "*" {
+        return true;
+    }
+    let Some((scheme, rest)) = o.split_once("://") else {
+        return false;
+    };
+    let scheme_ok = scheme.eq_ignore_ascii_case("http") || scheme.eq_ignore_ascii_case("https");
+    scheme_ok
+        && !rest.is_empty()
+        && !rest.starts_with(':')
+        && rest
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | ':' | '[' | ']'))
+}
+
 /// Everything `farhand serve` can be told.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -92,11 +110,12 @@ pub struct ServerConfig {
     /// frames queued for several seconds, `tests/tests/late_hand_frames.rs`): a burst of
     /// 200 ended such a session as a flood.
     pub max_msgs_burst: f64,
-    /// Time a new connection has to send its Hello, milliseconds.
+    /// Time a new connection has to send its Hello, milliseconds (1..=60000).
     pub hello_timeout_ms: u64,
-    /// A session that sends nothing for this long is closed, milliseconds.
+    /// A session that sends nothing for this long is closed, milliseconds (1..=3600000).
     pub idle_timeout_ms: u64,
-    /// How long a disconnected operator keeps its claim for a resume, milliseconds.
+    /// How long a disconnected operator keeps its claim for a resume, milliseconds
+    /// (0..=600000).
     pub resume_grace_ms: u64,
     /// The head-motion test on XR operators' hands.
     pub head_motion: HeadMotionMode,
@@ -324,8 +343,29 @@ impl ServerConfig {
                 self.sim_robot_id
             ));
         }
-        if self.hello_timeout_ms == 0 || self.idle_timeout_ms == 0 {
-            return bad("timeouts must be positive".into());
+        for (name, v, max) in [
+            ("hello_timeout_ms", self.hello_timeout_ms, 60_000),
+            ("idle_timeout_ms", self.idle_timeout_ms, 3_600_000),
+        ] {
+            if !(1..=max).contains(&v) {
+                return bad(format!("{name} must be in 1..={max}, got {v}"));
+            }
+        }
+        // an origin is matched as the browser sends it: "host:8443" or a trailing slash
+        // never matched, without a word
+        if let Some(o) = self.allowed_origins.iter().find(|o| !valid_origin(o)) {
+            return bad(format!(
+                "allowed origin {o:?} is not an origin: give scheme://host[:port] as a browser \
+                 sends it (http or https, no path, no trailing slash), or *"
+            ));
+        }
+        // a claim kept longer than this for a page that is gone holds the robot from everyone
+        // else for as long (there was no bound)
+        if self.resume_grace_ms > 600_000 {
+            return bad(format!(
+                "resume_grace_ms must be in 0..=600000, got {}",
+                self.resume_grace_ms
+            ));
         }
         if self.tls_cert.is_some() != self.tls_key.is_some() {
             return bad("tls_cert and tls_key go together: give both or neither".into());
@@ -460,6 +500,59 @@ mod tests {
         for bad in ["max_hand_lateness_ms = 10", "max_hand_lateness_ms = 600000"] {
             let e = ServerConfig::from_toml(bad).unwrap().check().unwrap_err();
             assert!(e.to_string().contains("max_hand_lateness_ms"), "{e}");
+        }
+    }
+
+    #[test]
+    fn allowed_origins_must_be_origins() {
+        for good in [
+            "*",
+            "https://host:8443",
+            "http://192.168.1.20:8080",
+            "https://[::1]:8443",
+        ] {
+            let c = ServerConfig {
+                allowed_origins: vec![good.into()],
+                ..ServerConfig::default()
+            };
+            c.check().unwrap();
+        }
+        for bad in [
+            "notaurl",
+            "host:8443",
+            "https://host:8443/",
+            "https://",
+            "ftp://host",
+            "https://a b",
+        ] {
+            let c = ServerConfig {
+                allowed_origins: vec![bad.into()],
+                ..ServerConfig::default()
+            };
+            let e = c.check().unwrap_err().to_string();
+            assert!(e.contains("is not an origin"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn timeouts_and_the_resume_grace_are_bounded() {
+        for good in [
+            "hello_timeout_ms = 60000",
+            "idle_timeout_ms = 3600000",
+            "resume_grace_ms = 0",
+            "resume_grace_ms = 600000",
+        ] {
+            ServerConfig::from_toml(good).unwrap().check().unwrap();
+        }
+        for (bad, name) in [
+            ("hello_timeout_ms = 0", "hello_timeout_ms"),
+            ("hello_timeout_ms = 60001", "hello_timeout_ms"),
+            ("idle_timeout_ms = 0", "idle_timeout_ms"),
+            ("idle_timeout_ms = 18446744073709551615", "idle_timeout_ms"),
+            ("resume_grace_ms = 600001", "resume_grace_ms"),
+        ] {
+            let e = ServerConfig::from_toml(bad).unwrap().check().unwrap_err();
+            assert!(e.to_string().contains(name), "{bad}: {e}");
         }
     }
 

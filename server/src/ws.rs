@@ -71,7 +71,7 @@ pub fn origin_ok(hub: &Hub, headers: &HeaderMap) -> bool {
         .config
         .allowed_origins
         .iter()
-        .any(|o| o == origin || o == "*")
+        .any(|o| o.eq_ignore_ascii_case(origin) || o == "*")
     {
         return true;
     }
