@@ -711,6 +711,57 @@ fn shaped_object_goes_in_only_when_turned_to_match() {
 /// Moves given while the arm is still moving compose with the planned goal, whatever the
 /// timing: the arm ends at the start plus the sum of the moves.
 #[test]
+fn a_followed_shape_goes_in_turned_to_match_and_rests_on_the_plate_otherwise() {
+    // The follow counterpart of the test above: the hand takes the held triangle 10 mm below
+    // the plate's top; turned to match its cut-out it goes in, turned 0.5 rad off it is set
+    // down on the surface beside it (before: a protective stop that ended follow mode)
+    use farhand_robot::scene::CutoutShape;
+    for (turn, end_below) in [
+        (std::f64::consts::PI, 0.010),
+        (
+            std::f64::consts::PI + 0.5,
+            -farhand_robot::FOLLOW_STANDOFF_M,
+        ),
+    ] {
+        let mut arm = SimArm::farhand_default();
+        arm.set_scene(Scene::shapes_plate());
+        let tri = CutoutShape::Triangle { circumradius: 0.05 };
+        arm.set_tool(farhand_robot::ToolGeometry::holding(tri, 0.008).unwrap());
+        let hole = arm.scene().plates()[0].cutout_centre("triangle").unwrap();
+        over(&mut arm, [hole[0], hole[1], hole[2] + 0.02]);
+        arm.command(Command::Rotate {
+            axis: [0.0, 0.0, 1.0],
+            angle: turn,
+        })
+        .unwrap();
+        run_until_settled(&mut arm, 10.0);
+        arm.command(Command::Follow).unwrap();
+        let q = arm.tcp_pose().rotation.coords;
+        let quat = [q.x, q.y, q.z, q.w];
+        let mut touched = false;
+        for i in 0..300 {
+            let u = (f64::from(i) / 150.0).min(1.0);
+            let z = hole[2] + 0.02 - 0.03 * u;
+            arm.push_target(&Pose::new([hole[0], hole[1], z], quat))
+                .unwrap();
+            arm.step(DT).unwrap();
+            let st = arm.status();
+            touched |= st.flags.collision;
+            assert!(
+                st.flags.following && !st.flags.protective_stop && st.last_error.is_none(),
+                "turn {turn}: {st:?}"
+            );
+        }
+        assert!(!touched, "turn {turn}");
+        let below = hole[2] - pos(&arm).z;
+        assert!(
+            (below - end_below).abs() < 1e-4,
+            "turn {turn}: {below} m below the top"
+        );
+    }
+}
+
+#[test]
 fn back_to_back_moves_end_at_their_sum() {
     use farhand_robot::{Command, SimArm};
     let moves: [[f64; 3]; 12] = [
