@@ -1335,6 +1335,7 @@ impl SimArm {
                     let n = d.norm();
                     if n > budget {
                         pos += d * (budget / n);
+                        budget = 0.0;
                         break rot;
                     }
                     pos = goal;
@@ -1343,7 +1344,11 @@ impl SimArm {
                         break rot;
                     }
                 };
-                f.speed = (pos - before).norm() / dt;
+                // the speed along the path (what was walked), not the step's displacement: where
+                // a tracker's noise zigzags the path, the displacement is a fraction of the walk,
+                // and taken for the speed it held the setpoint back (behind a 25 mm/s hand with
+                // 0.4 mm of noise it fell 30 mm behind and stayed there)
+                f.speed = (speed * dt - budget) / dt;
                 // the trail: a point dragged behind the setpoint on a string of CORNER_SPAN_M
                 let tail = f.trail.unwrap_or(before);
                 let gap = (pos - tail).norm();

@@ -1497,6 +1497,27 @@ fn a_noisy_hand_is_followed_about_as_closely_as_a_clean_one() {
 }
 
 #[test]
+fn a_slow_noisy_hand_is_followed_without_falling_behind() {
+    // A hand slow enough that the tracker's noise (0.4 mm) is larger than its step from one
+    // 90 Hz sample to the next (0.28 mm at 25 mm/s): the received path zigzags, three times as
+    // long as the hand's. The setpoint took the step's displacement for its speed along that
+    // path and fell behind: at 25 mm/s 18.6 mm behind when the hand stopped, there 0.88 s
+    // later (now 0.9 mm, at once; clean 0.3 mm).
+    let c = Vector3::new(0.42, 0.0, 0.2);
+    for v in [0.025, 0.05] {
+        let line = move |t: f64| c + Vector3::new(0.0, v * t.min(2.0), 0.0);
+        let (clean_lag, clean_arrive) = follow_noisy(&line, 2.0, 0.0);
+        let (lag, arrive) = follow_noisy(&line, 2.0, 0.0004);
+        assert!(
+            lag < clean_lag + 0.005 && arrive < clean_arrive + 0.2,
+            "{v} m/s: with noise {:.1} mm behind, there after {arrive:.2} s; clean {:.1} mm, {clean_arrive:.2} s",
+            lag * 1e3,
+            clean_lag * 1e3
+        );
+    }
+}
+
+#[test]
 fn the_tool_speed_cap_never_takes_a_joint_past_its_acceleration_limit() {
     // random targets while following, some with the speed lowered on the way (the cap had
     // scaled braking joints down by up to 2x their acceleration limit)
