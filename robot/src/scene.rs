@@ -643,6 +643,53 @@ impl Plate {
         lift
     }
 
+    /// Whether the tool, held as at `from`, moved in a straight line to `to`'s position stays
+    /// out of the plate (a shape cast along the way; both ends are taken to be clear of it).
+    pub fn path_clear(
+        &self,
+        tool: &ToolGeometry,
+        from: &Isometry3<f64>,
+        to: &Isometry3<f64>,
+    ) -> bool {
+        let up = self.pose.rotation * Vector3::z();
+        let top = self.pose.translation.vector.dot(&up);
+        // the way lies above the top's plane where both ends do (bounding spheres)
+        let lowest = |tcp: &Isometry3<f64>| {
+            tool.parts(tcp)
+                .iter()
+                .map(|(_, pose, shape)| {
+                    let s = shape.compute_bounding_sphere(pose);
+                    Vector3::new(s.center.x, s.center.y, s.center.z).dot(&up) - s.radius
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        if lowest(from) > top && lowest(to) > top {
+            return true;
+        }
+        let d = to.translation.vector - from.translation.vector;
+        let plate_pose = to_pose(&self.pose);
+        let options = ShapeCastOptions {
+            max_time_of_impact: 1.0,
+            target_distance: 0.0,
+            stop_at_penetration: true,
+            compute_impact_geometry_on_penetration: false,
+        };
+        tool.parts(from).iter().all(|(_, pose, shape)| {
+            !matches!(
+                query::cast_shapes(
+                    &plate_pose,
+                    Vector::ZERO,
+                    &*self.shape.0,
+                    pose,
+                    Vector::new(d.x, d.y, d.z),
+                    &*shape.0,
+                    options,
+                ),
+                Ok(Some(_))
+            )
+        })
+    }
+
     /// Contacts of the tool (TCP pose, base frame) with this plate.
     pub fn contacts(&self, tool: &ToolGeometry, tcp: &Isometry3<f64>, out: &mut Vec<Contact>) {
         let plate_pose = to_pose(&self.pose);
@@ -886,6 +933,27 @@ impl Scene {
             }
         }
         pose
+    }
+
+    /// Where the tool must pass on its way from `from` to `to` (both clear of the plates) when
+    /// the straight line between them cuts into a plate (out of a hole onto its rim, off the
+    /// surface into a hole, across a hole's wall): straight up along that plate's normal first
+    /// when `to` lies higher, else across first at `from`'s height and then down; `None` where
+    /// the straight line is clear.
+    pub fn detour(
+        &self,
+        tool: &ToolGeometry,
+        from: &Isometry3<f64>,
+        to: &Isometry3<f64>,
+    ) -> Option<Isometry3<f64>> {
+        let p = self.plates.iter().find(|p| !p.path_clear(tool, from, to))?;
+        let up = p.pose.rotation * Vector3::z();
+        let rise = (to.translation.vector - from.translation.vector).dot(&up);
+        Some(if rise > 0.0 {
+            Translation3::from(up * rise) * from
+        } else {
+            Translation3::from(-up * rise) * to
+        })
     }
 
     /// All contacts of the tool at `tcp` (base frame) with the scene.

@@ -690,18 +690,39 @@ impl SimArm {
             });
         }
         let now = self.time;
+        // where the straight way from the last target cuts into a plate (a target set down
+        // in a hole, the next one on its rim), the tool goes round by a point that keeps it out
+        let from = match &self.plan {
+            Plan::Follow(f) => f.latest.map_or(f.setpoint, |l| l.1),
+            _ => return self.reject(SimError::NotFollowing),
+        };
+        let via = self.scene.detour(&self.p.tool, &from, &iso);
         let Plan::Follow(f) = &mut self.plan else {
             return self.reject(SimError::NotFollowing);
         };
+        let pass = |f: &mut Follow, w: Isometry3<f64>| {
+            if f.pending.len() == MAX_PENDING_TARGETS {
+                f.pending.pop_front();
+            }
+            f.pending.push_back(w);
+        };
         f.prev = match f.latest {
             Some(l) => {
-                if f.pending.len() == MAX_PENDING_TARGETS {
-                    f.pending.pop_front();
-                }
-                f.pending.push_back(l.1);
-                Some(l)
+                pass(f, l.1);
+                Some((
+                    l.0,
+                    via.map_or(l.1, |v| {
+                        pass(f, v);
+                        v
+                    }),
+                ))
             }
-            None => Some((now, f.setpoint)),
+            None => {
+                if let Some(v) = via {
+                    pass(f, v);
+                }
+                Some((now, via.unwrap_or(f.setpoint)))
+            }
         };
         f.latest = Some((now, iso));
         Ok(())

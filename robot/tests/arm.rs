@@ -2060,3 +2060,64 @@ fn a_tool_swung_down_at_the_table_stops_short_of_it_still_following() {
         );
     }
 }
+
+#[test]
+fn a_followed_tool_set_down_in_a_cutout_climbs_out_of_it_rather_than_through_its_rim() {
+    // A target set down in a hole and the next one on its rim: the straight way between them
+    // cut through the rim (the peg 10 mm below the top crossing the row of holes at 0.2 m/s:
+    // 0.69 mm into the plate, a protective stop; the held triangle and star slid 10 mm down
+    // out of their cut-outs: 0.56 and 0.51 mm). The tool now climbs out first.
+    use farhand_robot::scene::CutoutShape;
+    let follow = |mut arm: SimArm, secs: f64, hand: &dyn Fn(f64) -> [f64; 3]| {
+        arm.command(Command::Follow).unwrap();
+        let q = arm.tcp_pose().rotation.coords;
+        let quat = [q.x, q.y, q.z, q.w];
+        let (mut t, mut next) = (0.0f64, 0.0);
+        while t < secs {
+            if t >= next {
+                arm.push_target(&Pose::new(hand(t), quat)).unwrap();
+                next += 1.0 / 90.0;
+            }
+            arm.step(DT).unwrap();
+            t += DT;
+            let st = arm.status();
+            assert!(
+                st.flags.following && !st.flags.protective_stop,
+                "at {t:.2} s: {:?}",
+                st.last_error
+            );
+        }
+    };
+    let mut arm = SimArm::farhand_default();
+    over(&mut arm, [0.335, 0.19, 0.07]);
+    follow(arm, 3.5, &|t| {
+        let y = 0.19 - 0.2 * (t - 1.0).max(0.0);
+        [0.335, y.max(-0.2), 0.07 - 0.03 * t.min(1.0)]
+    });
+    for (name, shape) in [
+        ("triangle", CutoutShape::Triangle { circumradius: 0.05 }),
+        (
+            "star",
+            CutoutShape::Star {
+                outer_radius: 0.07,
+                inner_radius: 0.07 * 0.382,
+            },
+        ),
+    ] {
+        let mut arm = SimArm::farhand_default();
+        arm.set_scene(Scene::shapes_plate());
+        arm.set_tool(farhand_robot::ToolGeometry::holding(shape, 0.008).unwrap());
+        let c = arm.scene().plates()[0].cutout_centre(name).unwrap();
+        over(&mut arm, [c[0], c[1], c[2] + 0.02]);
+        arm.command(Command::Rotate {
+            axis: [0.0, 0.0, 1.0],
+            angle: std::f64::consts::PI,
+        })
+        .unwrap();
+        run_until_settled(&mut arm, 10.0);
+        follow(arm, 4.0, &|t| {
+            let y = c[1] + 0.08 * (t - 1.5).clamp(0.0, 1.0);
+            [c[0], y, c[2] + 0.02 - 0.03 * t.min(1.0)]
+        });
+    }
+}
