@@ -397,6 +397,17 @@ fn stopping_room(
             continue;
         };
         let Some(ahead) = (k + 1..pts.len()).find(|&j| (pts[j] - p).norm() >= CORNER_SPAN_M) else {
+            // the rest of the path never gets a span away from here: the hand stopped here
+            // (or is only now getting going again), and what it still adds is its tracker's
+            // noise, whose length is no way on; the setpoint keeps its room to stop within
+            // how far the rest gets from here (taken for the room, the noise's length let it
+            // come down onto a plate at speed: 0.55-0.58 mm into it behind a hand landing at
+            // 0.2-0.25 m/s with 0.2 mm of sideways noise, a protective stop)
+            let spread = pts[k + 1..]
+                .iter()
+                .map(|q| (q - p).norm())
+                .fold(0.0, f64::max);
+            room = room.min(along[k] + spread);
             break;
         };
         let (u_in, u_out) = (p - pts[back], pts[ahead] - p);

@@ -2121,3 +2121,43 @@ fn a_followed_tool_set_down_in_a_cutout_climbs_out_of_it_rather_than_through_its
         });
     }
 }
+
+#[test]
+fn a_followed_noisy_hand_landing_on_the_plate_at_speed_is_set_down_on_it() {
+    // A hand that lands on the plate and stays there adds only its tracker's noise to the
+    // path; taken for room to go on, the noise's length let the setpoint come down onto the
+    // surface at the hand's speed, and the joints went past it (0.25 m/s, 0.2 mm of sideways
+    // noise, the hand 2 mm below the top: 0.58 mm into the plate, a protective stop)
+    for (speed, noise) in [(0.1, 0.0004), (0.2, 0.0002), (0.25, 0.0002)] {
+        let mut arm = SimArm::farhand_default();
+        over(&mut arm, [0.4, -0.1, 0.07]);
+        arm.command(Command::Follow).unwrap();
+        let q = arm.tcp_pose().rotation.coords;
+        let quat = [q.x, q.y, q.z, q.w];
+        let mut state = 12345u64;
+        let mut jitter = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * noise * 12f64.sqrt()
+        };
+        let (mut t, mut next) = (0.0f64, 0.0);
+        while t < 2.0 {
+            if t >= next {
+                let z = 0.07 - (speed * t).min(0.022);
+                arm.push_target(&Pose::new([0.4 + jitter(), -0.1 + jitter(), z], quat))
+                    .unwrap();
+                next += 1.0 / 90.0;
+            }
+            arm.step(DT).unwrap();
+            t += DT;
+            let st = arm.status();
+            assert!(
+                st.flags.following && !st.flags.protective_stop,
+                "{speed} m/s, noise {noise}, at {t:.2} s: {:?}",
+                st.last_error
+            );
+        }
+        assert!((pos(&arm).z - 0.0501).abs() < 1e-3, "{}", pos(&arm).z);
+    }
+}
