@@ -55,8 +55,10 @@
 //! instead (raised along the plate's normal to where the tool, held as asked and let down
 //! from above, first comes that close: onto the surface, onto a hole's rim, or into a hole it
 //! fits), so the tool slides along the plate and the arm keeps following; before, the guard's
-//! protective stop ended follow mode at the first millimetre. Commanded moves into a plate
-//! are still stopped by the guard.
+//! protective stop ended follow mode at the first millimetre. Where the straight way from one
+//! such target to the next would cut into the plate (from a hole onto its rim), the tool
+//! passes by a point raised along the plate's normal ([`Scene::detour`]). Commanded moves into
+//! a plate are still stopped by the guard.
 //!
 //! Turns: a relative rotation turns the way it was asked, however far ("270 degrees
 //! counterclockwise" is not 90 clockwise), and one given while another is still turning adds to
