@@ -602,45 +602,18 @@ impl Plate {
     /// hole it fits, onto the surface or a hole's rim where it does not); 0 when it gets down
     /// to `tcp` first, as beside the plate or above it.
     pub fn lift_clear(&self, tool: &ToolGeometry, tcp: &Isometry3<f64>, standoff: f64) -> f64 {
-        let up = self.pose.rotation * Vector3::z();
-        let top = self.pose.translation.vector.dot(&up);
-        // how far below the top's plane the lowest part reaches (bounding spheres: the plate
-        // lies wholly below that plane, so a part above it cannot touch the plate)
-        let below = tool
-            .parts(tcp)
-            .iter()
-            .map(|(_, pose, shape)| {
-                let s = shape.compute_bounding_sphere(pose);
-                top - (Vector3::new(s.center.x, s.center.y, s.center.z).dot(&up) - s.radius)
-            })
-            .fold(f64::NEG_INFINITY, f64::max);
+        let below = self.reach_below_top(tool, tcp);
         if below < -standoff {
             return 0.0;
         }
+        let up = self.up();
         let rise = below + standoff + 1e-3;
         let start = Translation3::from(up * rise) * tcp;
-        let plate_pose = to_pose(&self.pose);
-        let options = ShapeCastOptions {
-            max_time_of_impact: rise,
-            target_distance: standoff,
-            stop_at_penetration: true,
-            compute_impact_geometry_on_penetration: false,
-        };
-        let mut lift = 0.0f64;
-        for (_, pose, shape) in tool.parts(&start) {
-            if let Ok(Some(hit)) = query::cast_shapes(
-                &plate_pose,
-                Vector::ZERO,
-                &*self.shape.0,
-                &pose,
-                Vector::new(-up.x, -up.y, -up.z),
-                &*shape.0,
-                options,
-            ) {
-                lift = lift.max(rise - hit.time_of_impact);
-            }
-        }
-        lift
+        tool.parts(&start)
+            .iter()
+            .filter_map(|(_, pose, shape)| self.cast(pose, shape, -up, rise, standoff))
+            .map(|toi| rise - toi)
+            .fold(0.0, f64::max)
     }
 
     /// Whether the tool, held as at `from`, moved in a straight line to `to`'s position stays
@@ -651,43 +624,64 @@ impl Plate {
         from: &Isometry3<f64>,
         to: &Isometry3<f64>,
     ) -> bool {
-        let up = self.pose.rotation * Vector3::z();
-        let top = self.pose.translation.vector.dot(&up);
-        // the way lies above the top's plane where both ends do (bounding spheres)
-        let lowest = |tcp: &Isometry3<f64>| {
-            tool.parts(tcp)
-                .iter()
-                .map(|(_, pose, shape)| {
-                    let s = shape.compute_bounding_sphere(pose);
-                    Vector3::new(s.center.x, s.center.y, s.center.z).dot(&up) - s.radius
-                })
-                .fold(f64::INFINITY, f64::min)
-        };
-        if lowest(from) > top && lowest(to) > top {
+        // the way lies above the top's plane where both ends do
+        if self.reach_below_top(tool, from) < 0.0 && self.reach_below_top(tool, to) < 0.0 {
             return true;
         }
         let d = to.translation.vector - from.translation.vector;
-        let plate_pose = to_pose(&self.pose);
+        tool.parts(from)
+            .iter()
+            .all(|(_, pose, shape)| self.cast(pose, shape, d, 1.0, 0.0).is_none())
+    }
+
+    /// The plate's normal (base frame), out of its top.
+    fn up(&self) -> Vector3<f64> {
+        self.pose.rotation * Vector3::z()
+    }
+
+    /// How far below the plane of the plate's top the tool at `tcp` reaches, by its parts'
+    /// bounding spheres (negative when it stays above it; the plate lies wholly below that
+    /// plane, so a tool above it cannot touch the plate).
+    fn reach_below_top(&self, tool: &ToolGeometry, tcp: &Isometry3<f64>) -> f64 {
+        let up = self.up();
+        let top = self.pose.translation.vector.dot(&up);
+        tool.parts(tcp)
+            .iter()
+            .map(|(_, pose, shape)| {
+                let s = shape.compute_bounding_sphere(pose);
+                top - (Vector3::new(s.center.x, s.center.y, s.center.z).dot(&up) - s.radius)
+            })
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    /// The time (in units of `velocity`) at which a tool part at `pose` moving at `velocity`
+    /// first comes within `distance` of the plate, up to `max_time`; `None` if it does not.
+    fn cast(
+        &self,
+        pose: &Pose,
+        shape: &SharedShape,
+        velocity: Vector3<f64>,
+        max_time: f64,
+        distance: f64,
+    ) -> Option<f64> {
         let options = ShapeCastOptions {
-            max_time_of_impact: 1.0,
-            target_distance: 0.0,
+            max_time_of_impact: max_time,
+            target_distance: distance,
             stop_at_penetration: true,
             compute_impact_geometry_on_penetration: false,
         };
-        tool.parts(from).iter().all(|(_, pose, shape)| {
-            !matches!(
-                query::cast_shapes(
-                    &plate_pose,
-                    Vector::ZERO,
-                    &*self.shape.0,
-                    pose,
-                    Vector::new(d.x, d.y, d.z),
-                    &*shape.0,
-                    options,
-                ),
-                Ok(Some(_))
-            )
-        })
+        query::cast_shapes(
+            &to_pose(&self.pose),
+            Vector::ZERO,
+            &*self.shape.0,
+            pose,
+            Vector::new(velocity.x, velocity.y, velocity.z),
+            &*shape.0,
+            options,
+        )
+        .ok()
+        .flatten()
+        .map(|hit| hit.time_of_impact)
     }
 
     /// Contacts of the tool (TCP pose, base frame) with this plate.
@@ -928,7 +922,7 @@ impl Scene {
             for p in &self.plates {
                 let lift = p.lift_clear(tool, &pose, standoff);
                 if lift > 0.0 {
-                    pose = Translation3::from(p.pose.rotation * Vector3::z() * lift) * pose;
+                    pose = Translation3::from(p.up() * lift) * pose;
                 }
             }
         }
@@ -947,7 +941,7 @@ impl Scene {
         to: &Isometry3<f64>,
     ) -> Option<Isometry3<f64>> {
         let p = self.plates.iter().find(|p| !p.path_clear(tool, from, to))?;
-        let up = p.pose.rotation * Vector3::z();
+        let up = p.up();
         let rise = (to.translation.vector - from.translation.vector).dot(&up);
         Some(if rise > 0.0 {
             Translation3::from(up * rise) * from

@@ -667,26 +667,33 @@ proptest! {
     }
 }
 
+/// The arm on the shapes plate holding the paper's triangle 20 mm above its cut-out, turned
+/// `turn` about the vertical (the home orientation has TCP x along base -x: half a turn lines
+/// the triangle up); and the cut-out's centre on the plate's top.
+fn triangle_over_its_cutout(turn: f64) -> (SimArm, [f64; 3]) {
+    use farhand_robot::scene::CutoutShape;
+    let mut arm = SimArm::farhand_default();
+    arm.set_scene(Scene::shapes_plate());
+    let tri = CutoutShape::Triangle { circumradius: 0.05 };
+    arm.set_tool(farhand_robot::ToolGeometry::holding(tri, 0.008).unwrap());
+    let hole = arm.scene().plates()[0].cutout_centre("triangle").unwrap();
+    over(&mut arm, [hole[0], hole[1], hole[2] + 0.02]);
+    arm.command(Command::Rotate {
+        axis: [0.0, 0.0, 1.0],
+        angle: turn,
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 10.0);
+    (arm, hole)
+}
+
 #[test]
 fn shaped_object_goes_in_only_when_turned_to_match() {
-    use farhand_robot::scene::CutoutShape;
     for (turn, expect_stop) in [
         (std::f64::consts::PI, false),
         (std::f64::consts::PI + 0.5, true),
     ] {
-        let mut arm = SimArm::farhand_default();
-        arm.set_scene(Scene::shapes_plate());
-        let tri = CutoutShape::Triangle { circumradius: 0.05 };
-        arm.set_tool(farhand_robot::ToolGeometry::holding(tri, 0.008).unwrap());
-        let hole = arm.scene().plates()[0].cutout_centre("triangle").unwrap();
-        over(&mut arm, [hole[0], hole[1], hole[2] + 0.02]);
-        // the home orientation has TCP x along base -x: half a turn lines the triangle up
-        arm.command(Command::Rotate {
-            axis: [0.0, 0.0, 1.0],
-            angle: turn,
-        })
-        .unwrap();
-        run_until_settled(&mut arm, 10.0);
+        let (mut arm, hole) = triangle_over_its_cutout(turn);
         arm.command(Command::MoveBy {
             delta: [0.0, 0.0, -0.025],
         })
@@ -708,14 +715,11 @@ fn shaped_object_goes_in_only_when_turned_to_match() {
     }
 }
 
-/// Moves given while the arm is still moving compose with the planned goal, whatever the
-/// timing: the arm ends at the start plus the sum of the moves.
 #[test]
 fn a_followed_shape_goes_in_turned_to_match_and_rests_on_the_plate_otherwise() {
     // The follow counterpart of the test above: the hand takes the held triangle 10 mm below
     // the plate's top; turned to match its cut-out it goes in, turned 0.5 rad off it is set
     // down on the surface beside it (before: a protective stop that ended follow mode)
-    use farhand_robot::scene::CutoutShape;
     for (turn, end_below) in [
         (std::f64::consts::PI, 0.010),
         (
@@ -723,18 +727,7 @@ fn a_followed_shape_goes_in_turned_to_match_and_rests_on_the_plate_otherwise() {
             -farhand_robot::FOLLOW_STANDOFF_M,
         ),
     ] {
-        let mut arm = SimArm::farhand_default();
-        arm.set_scene(Scene::shapes_plate());
-        let tri = CutoutShape::Triangle { circumradius: 0.05 };
-        arm.set_tool(farhand_robot::ToolGeometry::holding(tri, 0.008).unwrap());
-        let hole = arm.scene().plates()[0].cutout_centre("triangle").unwrap();
-        over(&mut arm, [hole[0], hole[1], hole[2] + 0.02]);
-        arm.command(Command::Rotate {
-            axis: [0.0, 0.0, 1.0],
-            angle: turn,
-        })
-        .unwrap();
-        run_until_settled(&mut arm, 10.0);
+        let (mut arm, hole) = triangle_over_its_cutout(turn);
         arm.command(Command::Follow).unwrap();
         let q = arm.tcp_pose().rotation.coords;
         let quat = [q.x, q.y, q.z, q.w];
@@ -761,6 +754,8 @@ fn a_followed_shape_goes_in_turned_to_match_and_rests_on_the_plate_otherwise() {
     }
 }
 
+/// Moves given while the arm is still moving compose with the planned goal, whatever the
+/// timing: the arm ends at the start plus the sum of the moves.
 #[test]
 fn back_to_back_moves_end_at_their_sum() {
     use farhand_robot::{Command, SimArm};
