@@ -690,9 +690,10 @@ impl SimArm {
                 target_m: [p.x, p.y, p.z],
             });
         }
-        if !self.following() {
-            return self.reject(SimError::NotFollowing);
-        }
+        let from = match &self.plan {
+            Plan::Follow(f) => f.latest.map_or(f.setpoint, |l| l.1),
+            _ => return self.reject(SimError::NotFollowing),
+        };
         let iso = self
             .scene
             .rest_on_plates(&self.p.tool, &iso, FOLLOW_STANDOFF_M);
@@ -705,10 +706,6 @@ impl SimArm {
         let now = self.time;
         // where the straight way from the last target cuts into a plate (a target set down
         // in a hole, the next one on its rim), the tool goes round by a point that keeps it out
-        let from = match &self.plan {
-            Plan::Follow(f) => f.latest.map_or(f.setpoint, |l| l.1),
-            _ => return self.reject(SimError::NotFollowing),
-        };
         let via = self.scene.detour(&self.p.tool, &from, &iso);
         let Plan::Follow(f) = &mut self.plan else {
             return self.reject(SimError::NotFollowing);
