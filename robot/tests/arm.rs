@@ -2,8 +2,8 @@
 
 use farhand_robot::eval::tool_down;
 use farhand_robot::{
-    Activity, ArmModel, Command, GripperCommand, IkSolver, Pose, Scene, SimArm, SimError,
-    SimParams, ik_accuracy,
+    Activity, ArmModel, Command, GripperCommand, IkSolver, Pose, RobotStatus, Scene, SimArm,
+    SimError, SimParams, ik_accuracy,
 };
 use nalgebra::{Isometry3, Translation3, Vector3};
 use proptest::prelude::*;
@@ -461,6 +461,23 @@ fn a_followed_hand_below_the_plate_slides_the_tool_along_its_surface() {
     }
 }
 
+/// Follows a hand that goes `drop` m straight down from where the tool stands over 1.5 s and
+/// holds there 1.5 s (a target every 10 ms step), calling `each` with the status after every
+/// step.
+fn follow_straight_down(arm: &mut SimArm, drop: f64, mut each: impl FnMut(&RobotStatus)) {
+    arm.command(Command::Follow).unwrap();
+    let start = pos(arm);
+    let q = arm.tcp_pose().rotation.coords;
+    let quat = [q.x, q.y, q.z, q.w];
+    for i in 0..300 {
+        let u = (f64::from(i) / 150.0).min(1.0);
+        arm.push_target(&Pose::new([start.x, start.y, start.z - drop * u], quat))
+            .unwrap();
+        arm.step(DT).unwrap();
+        each(&arm.status());
+    }
+}
+
 #[test]
 fn a_followed_peg_still_goes_into_a_hole_it_fits() {
     // Targets are set down only where the tool would touch: the 15 mm peg over a 17 mm hole
@@ -469,18 +486,8 @@ fn a_followed_peg_still_goes_into_a_hole_it_fits() {
     let plate = arm.scene().plate("trajectory_plate").unwrap().clone();
     let hole = plate.cutout_centre("hole_17mm_2").unwrap();
     over(&mut arm, [hole[0], hole[1], hole[2] + 0.03]);
-    arm.command(Command::Follow).unwrap();
-    let q = arm.tcp_pose().rotation.coords;
-    let quat = [q.x, q.y, q.z, q.w];
     let mut touched = false;
-    for i in 0..300 {
-        let u = (f64::from(i) / 150.0).min(1.0);
-        let z = hole[2] + 0.03 - 0.045 * u;
-        arm.push_target(&Pose::new([hole[0], hole[1], z], quat))
-            .unwrap();
-        arm.step(DT).unwrap();
-        touched |= arm.status().flags.collision;
-    }
+    follow_straight_down(&mut arm, 0.045, |st| touched |= st.flags.collision);
     assert!(!touched);
     assert!(
         (pos(&arm).z - (hole[2] - 0.015)).abs() < 1e-3,
@@ -728,23 +735,14 @@ fn a_followed_shape_goes_in_turned_to_match_and_rests_on_the_plate_otherwise() {
         ),
     ] {
         let (mut arm, hole) = triangle_over_its_cutout(turn);
-        arm.command(Command::Follow).unwrap();
-        let q = arm.tcp_pose().rotation.coords;
-        let quat = [q.x, q.y, q.z, q.w];
         let mut touched = false;
-        for i in 0..300 {
-            let u = (f64::from(i) / 150.0).min(1.0);
-            let z = hole[2] + 0.02 - 0.03 * u;
-            arm.push_target(&Pose::new([hole[0], hole[1], z], quat))
-                .unwrap();
-            arm.step(DT).unwrap();
-            let st = arm.status();
+        follow_straight_down(&mut arm, 0.03, |st| {
             touched |= st.flags.collision;
             assert!(
                 st.flags.following && !st.flags.protective_stop && st.last_error.is_none(),
                 "turn {turn}: {st:?}"
             );
-        }
+        });
         assert!(!touched, "turn {turn}");
         let below = hole[2] - pos(&arm).z;
         assert!(
