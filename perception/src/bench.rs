@@ -2239,6 +2239,19 @@ mod breakdown {
                 n[b] += 1;
             }
             println!("overall ratio {:.3}", (total[0] / total[1]).sqrt());
+            // what the moving samples would have to reach for 0.5 overall, with the rest as it is
+            let sum = |w: usize, moving: bool| -> f64 {
+                (0..12)
+                    .filter(|b| (*b >= 2) == moving)
+                    .map(|b| e[b][w] + e[b][w + 1])
+                    .sum()
+            };
+            let (ukf_rest, raw_move) = (sum(0, false), sum(2, true));
+            println!(
+                "moving ratio {:.3}; for 0.5 overall the moving samples need {:.3}",
+                (sum(0, true) / raw_move).sqrt(),
+                ((0.25 * total[1] - ukf_rest) / raw_move).sqrt()
+            );
             for b in 0..12 {
                 if n[b] == 0 {
                     continue;
