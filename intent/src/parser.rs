@@ -706,7 +706,14 @@ impl IntentParser {
                 "a negated command is not executed",
             ));
         }
-        if a.withdrawn && !matches!(op, Op::Stop | Op::Pause | Op::StopFollow | Op::Undo) {
+        // ("cancel the last move" undoes; "move left, no wait, cancel that" takes back the
+        // move, which never ran: undoing the instruction before it would move the arm)
+        let takes_back = match op {
+            Op::Stop | Op::Pause | Op::StopFollow => false,
+            Op::Undo => a.withdraws_command,
+            _ => true,
+        };
+        if a.withdrawn && takes_back {
             return Ready(IntentResult::rejected(
                 Some(op),
                 p,

@@ -586,6 +586,9 @@ pub struct Analysis {
     /// or take back (stop, pause, stop following, undo: "no more following", "cancel the
     /// last move") survive it.
     pub withdrawn: bool,
+    /// The take-back follows a command it takes back ("move left no wait cancel that", "go
+    /// home, no, forget it"): not an undo of the instruction before.
+    pub withdraws_command: bool,
     /// The sentence asks for a repetition or a condition the instruction cannot carry
     /// ("twice", "repeatedly", "forever", "keep moving", "keep nudging it", "over and over",
     /// "every second", "until it touches").
@@ -751,11 +754,19 @@ pub fn analyse(text: &str) -> Analysis {
     // command negates it ("avoid moving left"), after it states a purpose ("move up to
     // avoid the table").
     let mut slot_seen = false;
+    // Whether a command came before token `k` (a slot or a command verb): a "no" or "cancel
+    // that" after it takes that command back ("move left no wait cancel that", "undo, no,
+    // cancel that"), it asks for no undo of the one before.
+    let mut command_seen = false;
     let mut keep_state = false;
     for (k, t) in toks.iter().enumerate() {
         if matches!(t, Tok::Quantity(_) | Tok::Dir(..)) {
             slot_seen = true;
         }
+        command_seen |= match t {
+            Tok::Word(w) => IMPERATIVES.contains(&w.as_str()),
+            _ => true,
+        };
         let next = toks.get(k + 1).and_then(|t| match t {
             Tok::Word(w) => Some(w.as_str()),
             _ => None,
@@ -811,6 +822,9 @@ pub fn analyse(text: &str) -> Analysis {
                     )
                 {
                     a.withdrawn = true;
+                    if command_seen {
+                        a.withdraws_command = true;
+                    }
                 }
                 // "keep moving", "keep nudging it": not "keep the gripper closed"
                 let keep_on = w == "keep"

@@ -626,3 +626,29 @@ fn a_third_review_of_the_new_rules() {
         assert!(r.understood && r.op == Some(op), "{text:?}: {r:?}");
     }
 }
+
+#[test]
+fn a_take_back_after_a_command_is_no_undo() {
+    // "cancel that" after a command takes that command back (it never ran): undoing the
+    // instruction before it would move the arm
+    let p = p();
+    for text in [
+        "move left no wait cancel that",
+        "move left sorry cancel that",
+        "go home, no, cancel that",
+        "rotate clockwise 20 degrees, scratch that",
+        "undo, no wait, cancel that",
+    ] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?} was executed: {r:?}");
+    }
+    for text in [
+        "cancel the last move",
+        "cancel that",
+        "no undo that",
+        "no no undo the last move please",
+    ] {
+        let r = p.parse(text, None);
+        assert!(r.understood && r.op == Some(Op::Undo), "{text:?}: {r:?}");
+    }
+}
