@@ -279,6 +279,34 @@ const NUMBER_HOMOPHONES: &[(&str, &str)] = &[
     ("nein", "nine"),
 ];
 
+/// Words that, before the thing to move and a participle, ask for the motion ("I want it
+/// moved", "I need the arm lifted", "I'd like it rotated": "like" is a filler, so "i would").
+const WISHES: &[&str] = &[
+    "want", "wants", "need", "needs", "would", "prefer", "prefers", "love",
+];
+
+/// Participles of command verbs and the verb they ask for after a wish ("I want it lowered
+/// 5 mm" is "lower it 5 mm"); elsewhere they report what happened ("it lowered 5 mm").
+const PARTICIPLES: &[(&str, &str)] = &[
+    ("moved", "move"),
+    ("shifted", "shift"),
+    ("pushed", "push"),
+    ("pulled", "pull"),
+    ("nudged", "nudge"),
+    ("slid", "slide"),
+    ("brought", "bring"),
+    ("lifted", "lift"),
+    ("raised", "raise"),
+    ("lowered", "lower"),
+    ("dropped", "drop"),
+    ("rotated", "rotate"),
+    ("turned", "turn"),
+    ("twisted", "twist"),
+    ("spun", "spin"),
+    ("opened", "open"),
+    ("calibrated", "calibrate"),
+];
+
 /// Contractions expanded into their words.
 const CONTRACTIONS: &[(&str, &str)] = &[
     ("don't", "do not"),
@@ -639,6 +667,33 @@ pub fn normalize(text: &str) -> Vec<String> {
             words.push(w);
         }
     }
+    // 3b. a wish, the thing to move, a participle: the command ("i want it moved left 6 mm"
+    //     is "i want it move left 6 mm", "i need the arm lifted 2 cm" lifts it); the thing
+    //     is a pronoun or a determiner and at most two words ("the robot arm")
+    for k in 0..words.len() {
+        if !WISHES.contains(&words[k].as_str()) {
+            continue;
+        }
+        let at = match words.get(k + 1).map(String::as_str) {
+            Some("it" | "them" | "this" | "that") => Some(k + 2),
+            Some("the" | "my" | "your" | "its") => (k + 3..=k + 4)
+                .take_while(|&j| j < words.len())
+                .find(|&j| lookup(PARTICIPLES, &words[j]).is_some())
+                .filter(|&j| {
+                    words[k + 2..j].iter().all(|w| {
+                        !crate::numbers::is_number_word(w)
+                            && !is_unit_word(w)
+                            && lookup(PARTICIPLES, w).is_none()
+                    })
+                }),
+            _ => None,
+        };
+        if let Some(j) = at
+            && let Some(verb) = words.get(j).and_then(|w| lookup(PARTICIPLES, w))
+        {
+            words[j] = verb.to_string();
+        }
+    }
     // 4. number-context fixes: a homophone of a number word directly before a unit, unless the
     //    word before it is already a number ("5 to 10 cm" stays a range).
     for k in 0..words.len() {
@@ -832,6 +887,29 @@ mod tests {
         assert_eq!(n("to the right 8 mm I think"), "to the right 8 mm");
         assert_eq!(n("a centimetre closer to the ground"), "a centimeter down");
         assert_eq!(n("up four centimetres or so"), "up four centimeter");
+    }
+
+    #[test]
+    fn a_participle_after_a_wish_is_the_command() {
+        assert_eq!(n("i want it moved left 6 mm"), "i want it move left 6 mm");
+        assert_eq!(
+            n("I'd like it rotated clockwise 15 degrees"),
+            "i would it rotate clockwise 15 degree"
+        );
+        assert_eq!(
+            n("we need the robot arm lifted 2 cm"),
+            "we need the robot arm lift 2 cm"
+        );
+        // a report keeps its past tense
+        assert_eq!(n("it moved left 2 cm"), "it moved left 2 cm");
+        assert_eq!(
+            n("i think it rotated 30 degrees"),
+            "i think it rotated 30 degree"
+        );
+        assert_eq!(
+            n("i would have moved it left"),
+            "i would have moved it left"
+        );
     }
 
     #[test]

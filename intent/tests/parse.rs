@@ -652,3 +652,67 @@ fn a_take_back_after_a_command_is_no_undo() {
         assert!(r.understood && r.op == Some(Op::Undo), "{text:?}: {r:?}");
     }
 }
+
+#[test]
+fn a_wish_with_a_participle_is_a_request_not_a_report() {
+    let p = p();
+    for (text, op, dir, val, unit) in [
+        (
+            "i want it moved left 6 mm",
+            Op::Move,
+            NamedDir::Left,
+            6.0,
+            Unit::Mm,
+        ),
+        (
+            "I need the arm lifted 2 cm",
+            Op::Move,
+            NamedDir::Up,
+            2.0,
+            Unit::Cm,
+        ),
+        (
+            "i'd like the gripper lowered 5 millimetres",
+            Op::Move,
+            NamedDir::Down,
+            5.0,
+            Unit::Mm,
+        ),
+        (
+            "i'd like it rotated clockwise 15 degrees",
+            Op::Rotate,
+            NamedDir::Cw,
+            15.0,
+            Unit::Deg,
+        ),
+        (
+            "we need it turned anticlockwise 30 degrees",
+            Op::Rotate,
+            NamedDir::Ccw,
+            30.0,
+            Unit::Deg,
+        ),
+    ] {
+        let r = p.parse(text, None);
+        assert!(
+            r.understood
+                && r.op == Some(op)
+                && r.dir == Some(Direction::Named(dir))
+                && r.val == Some(val)
+                && r.unit == Some(unit),
+            "{text:?}: {r:?}"
+        );
+    }
+    for text in [
+        "it moved left 2 cm",
+        "i think it rotated 30 degrees clockwise",
+        "i would have moved it left 2 cm",
+        "i wanted it moved left but it went right",
+        "i want the door opened",
+        "i want it moved 2 metres left",
+        "i don't want it moved left",
+    ] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?} was executed: {r:?}");
+    }
+}
