@@ -36,8 +36,8 @@
 //! plus `data/handwritten.tsv`); `models/intent.json` is [`train`] on it with default parameters
 //! (`cargo run --release -p farhand-intent --example train` rewrites both, bit for bit);
 //! [`IntentParser::default`] embeds that model at compile time. `data/heldout.jsonl`,
-//! `data/heldout_blind.jsonl` and `data/heldout_blind2.jsonl` to `data/heldout_blind5.jsonl`
-//! are evaluation splits written separately from the templates (the last four by sessions that
+//! `data/heldout_blind.jsonl` and `data/heldout_blind2.jsonl` to `data/heldout_blind6.jsonl`
+//! are evaluation splits written separately from the templates (the last five by sessions that
 //! saw neither the parser nor its data; `tests/heldout.rs` records their first scores).
 
 #![warn(missing_docs)]

@@ -89,14 +89,15 @@ fn third_and_fourth_splits_meet_the_goals() {
     // "over and over", "keep nudging", "go left" read as carrying on, two sentences that say
     // "stop"); the fourth, first evaluated after the fixes the third led to: 95.08 % exact,
     // 95.92 % out-of-domain rejected ("my hand is getting tired" read as follow, "keep
-    // rotating clockwise" as carrying on). What stands of them: three lines of the fourth
-    // refused ("I think we need to go up about 3 cm", "I need it rotated 35 degrees
-    // counterclockwise": indirect requests the model reads as reports, which it is trained to
-    // refuse; "five mil, five millimetres", a repair refused as two distances), two lines that mention
-    // stopping ("keep rotating clockwise until I say stop", "we should stop for lunch soon")
-    // stop the robot, by design (a false stop is harmless). Three lines of the fourth that
-    // rotate "left" / "right" were written as refusals and are labelled as the parser reads
-    // them (left = counterclockwise, right = clockwise).
+    // rotating clockwise" as carrying on). What stands of them: two lines of the fourth
+    // refused ("I think we need to go up about 3 cm", an indirect request the model reads as a
+    // report, which it is trained to refuse; "five mil, five millimetres", a repair refused as
+    // two distances; a third, "I need it rotated 35 degrees counterclockwise", is understood
+    // since the seventh split's fixes read a participle after a wish as the command: 98.92 %),
+    // two lines that mention stopping ("keep rotating clockwise until I say stop", "we should
+    // stop for lunch soon") stop the robot, by design (a false stop is harmless). Three lines
+    // of the fourth that rotate "left" / "right" were written as refusals and are labelled as
+    // the parser reads them (left = counterclockwise, right = clockwise).
     meets_the_goals("blind2", include_str!("../data/heldout_blind2.jsonl"), 250);
     meets_the_goals("blind3", include_str!("../data/heldout_blind3.jsonl"), 250);
 }
@@ -124,4 +125,31 @@ fn sixth_split_first_evaluated_after_the_others_fixes() {
     // "go on then" is no cut-off, "open the jaws partway" is a half open: 98.74 % / 100 %;
     // after a later review's fixes 99.37 %.
     meets_the_goals("blind5", include_str!("../data/heldout_blind5.jsonl"), 220);
+}
+
+#[test]
+fn seventh_split_first_evaluated_after_the_others_fixes() {
+    // data/heldout_blind6.jsonl (284 lines: sorting parts into trays and unscrewing a lid),
+    // written blind like the others, first evaluated untouched: 97.87 % exact (184 of 188),
+    // 100 % refusals, 97.40 % out-of-domain rejected, 2 false accepts. Three labels were the
+    // writer's misjudgements and were fixed: two self-corrections ("move left no sorry right
+    // two centimetres") are refused like the same repairs in the third and fourth splits,
+    // and "hold on a sec i need a coffee" is a pause. On the fixed labels the untouched parser
+    // scored 98.93 % exact, 100 % refusals, 98.72 % out of domain, 1 false accept: "move left
+    // no wait cancel that" became an undo (of the instruction before, which would move the
+    // arm), and "i want it moved left 6 mm", "i'd like it rotated clockwise 15 degrees" were
+    // refused as reports. Fixed: a take-back after a command is no undo; a participle after a
+    // wish is the command. After: 100 % / 100 % / 100 %, no false accept.
+    meets_the_goals("blind6", include_str!("../data/heldout_blind6.jsonl"), 280);
+    let r = eval_jsonl(
+        &IntentParser::default(),
+        include_str!("../data/heldout_blind6.jsonl"),
+    )
+    .unwrap();
+    assert!(
+        r.exact_match >= 0.99,
+        "blind6: exact match {:.4}",
+        r.exact_match
+    );
+    assert_eq!(r.false_accepts, 0, "blind6: false accepts");
 }
