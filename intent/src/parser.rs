@@ -684,6 +684,24 @@ impl IntentParser {
                 "that sounds like what happened, not a command",
             ));
         }
+        if !matches!(op, Op::Stop | Op::Pause | Op::StopFollow) {
+            let why = if a.relayed {
+                Some("that sounds like someone else's words, not a command to the robot")
+            } else if a.by_hand {
+                Some("that sounds like you will do it yourself")
+            } else if a.conditional {
+                Some(
+                    "that sounds like a condition the robot cannot wait for: say it when it is to happen",
+                )
+            } else if a.foreign_undo && op == Op::Undo {
+                Some("undo undoes the robot's last move, not that")
+            } else {
+                None
+            };
+            if let Some(why) = why {
+                return Ready(IntentResult::rejected(Some(op), p, why));
+            }
+        }
         if op == Op::Close && a.close_means_near {
             return Ready(IntentResult::rejected(
                 Some(op),

@@ -598,6 +598,21 @@ pub struct Analysis {
     pub gripper_words: bool,
     /// The sentence puts the action off ("later", "tomorrow", "eventually").
     pub not_now: bool,
+    /// The sentence makes the action wait for something ("if it slips, move it up 2 cm",
+    /// "once the gripper closes", "unless it is stuck", "as soon as it stops", "move left
+    /// when it is free"): an instruction cannot carry a condition. Polite forms are none ("if
+    /// you could", "if possible", "if that is ok", "when you are ready", "as soon as possible").
+    pub conditional: bool,
+    /// The words are someone else's, or meant for someone else ("he said move left 2 cm",
+    /// "the manual says rotate it 90 degrees", "she told me to open it", "tell him to move
+    /// left"): nothing for the robot to do now.
+    pub relayed: bool,
+    /// The speaker will do it with their own hands ("I'll move it left 2 cm myself", "by
+    /// hand").
+    pub by_hand: bool,
+    /// "Undo" names something that is not the robot's ("undo my last email", "undo the
+    /// typo").
+    pub foreign_undo: bool,
     /// The sentence reports what happened ("it moved left about two centimetres", "the arm
     /// rotated 30 degrees"): a subject before a past-tense motion verb.
     pub reported: bool,
@@ -608,6 +623,210 @@ pub struct Analysis {
     pub foreign_object: bool,
     /// The sentence ends where a sentence cannot end ("move it to the").
     pub incomplete: bool,
+}
+
+/// Subjects that open a clause ("once it is done", "when the gripper closes").
+const CLAUSE_SUBJECTS: &[&str] = &[
+    "it",
+    "the",
+    "that",
+    "this",
+    "these",
+    "those",
+    "its",
+    "we",
+    "i",
+    "he",
+    "she",
+    "they",
+    "everything",
+    "all",
+    "my",
+    "your",
+    "our",
+    "their",
+    "his",
+    "her",
+];
+
+/// What follows "if" in a polite form, not a condition ("if you could", "if possible").
+const POLITE_AFTER_IF: &[&str] = &[
+    "you",
+    "possible",
+    "necessary",
+    "needed",
+    "required",
+    "convenient",
+    "ok",
+    "okay",
+    "alright",
+    "please",
+];
+
+/// What "if that is" / "if it is" ends in when it asks leave ("if that is fine"; fillers such
+/// as "ok" are gone by now, so "if that is" may also end the sentence).
+const LEAVE_WORDS: &[&str] = &[
+    "ok", "okay", "alright", "fine", "possible", "good", "cool", "allowed", "safe",
+];
+
+/// Whether word `k` opens a condition the instruction would have to wait for ("if it slips",
+/// "unless it is stuck", "once the gripper closes", "as soon as it stops", "when it is
+/// free", "after the gripper closes", "whenever", "in case"); polite forms open none ("if
+/// you could", "if we could", "if possible", "if that is ok", "when you are ready", "as soon
+/// as possible"; "move left once" is a count).
+fn condition_at(words: &[String], k: usize) -> bool {
+    let w = |i: usize| words.get(i).map(String::as_str);
+    let next = w(k + 1);
+    let subject = next.is_some_and(|n| CLAUSE_SUBJECTS.contains(&n));
+    match words[k].as_str() {
+        "if" => {
+            let polite = next.is_some_and(|n| POLITE_AFTER_IF.contains(&n))
+                || (matches!(next, Some("we" | "i"))
+                    && matches!(w(k + 2), Some("could" | "can" | "may" | "might" | "just")))
+                || (matches!(next, Some("that" | "it" | "this"))
+                    && w(k + 2) == Some("is")
+                    && w(k + 3).is_none_or(|n| LEAVE_WORDS.contains(&n)));
+            // ("what if it falls" is a question, refused as one)
+            next.is_some() && !polite
+        }
+        "unless" | "whenever" => next.is_some(),
+        // ("after that, move up" is what comes next; "once that is done" waits)
+        "once" | "when" => subject,
+        "after" => subject && !matches!(next, Some("that" | "this")),
+        "soon" => {
+            k > 0
+                && w(k - 1) == Some("as")
+                && w(k + 1) == Some("as")
+                && w(k + 2).is_some_and(|n| n != "possible" && n != "you")
+        }
+        "case" => k > 0 && w(k - 1) == Some("in") && next.is_some(),
+        _ => false,
+    }
+}
+
+/// Verbs that pass on words ("he said", "the manual says", "she told me to").
+const RELAY_VERBS: &[&str] = &[
+    "said", "says", "told", "tells", "wrote", "writes", "asked", "asks", "wants", "wanted",
+];
+
+/// Speakers other than the operator and the robot ("he said", "the manual says").
+const OTHER_SPEAKERS: &[&str] = &[
+    "he",
+    "she",
+    "they",
+    "someone",
+    "somebody",
+    "everyone",
+    "everybody",
+    "people",
+    "manual",
+    "instructions",
+    "instruction",
+    "guide",
+    "sheet",
+    "procedure",
+    "documentation",
+    "docs",
+    "spec",
+    "boss",
+    "supervisor",
+    "manager",
+    "customer",
+    "teacher",
+    "colleague",
+    "instructor",
+    "sign",
+    "label",
+    "note",
+    "book",
+    "video",
+    "tutorial",
+];
+
+/// People an instruction can be meant for who are not the robot ("tell him to").
+const OTHER_LISTENERS: &[&str] = &[
+    "him",
+    "her",
+    "them",
+    "someone",
+    "somebody",
+    "everyone",
+    "everybody",
+];
+
+/// Whether the words are someone else's or meant for someone else ("he said move left",
+/// "the manual says rotate it", "tell him to move left"); "I said move left" and "tell it to
+/// move left" are the operator's to the robot.
+fn relayed(words: &[String]) -> bool {
+    words.iter().enumerate().any(|(k, w)| {
+        let quoted = RELAY_VERBS.contains(&w.as_str())
+            && words[k.saturating_sub(3)..k]
+                .iter()
+                .any(|s| OTHER_SPEAKERS.contains(&s.as_str()));
+        let addressed = matches!(w.as_str(), "tell" | "ask" | "get")
+            && words
+                .get(k + 1)
+                .is_some_and(|l| OTHER_LISTENERS.contains(&l.as_str()));
+        quoted || addressed
+    })
+}
+
+/// What "undo" may name: the robot's own steps ("undo that", "undo the last move").
+const UNDO_OBJECTS: &[&str] = &[
+    "that",
+    "this",
+    "it",
+    "move",
+    "moves",
+    "motion",
+    "movement",
+    "step",
+    "steps",
+    "command",
+    "instruction",
+    "rotation",
+    "turn",
+    "one",
+    "change",
+    "action",
+    "thing",
+    "last",
+    "previous",
+    "everything",
+    "all",
+    "gripper",
+    "arm",
+    "robot",
+    "lift",
+    "shift",
+    "nudge",
+    "please",
+    "now",
+];
+
+/// Whether "undo" at `k` names something that is not the robot's ("undo my last email"):
+/// after a determiner (and "last", "previous"), a word that is none of the robot's steps.
+fn foreign_undo_object(words: &[String], k: usize) -> bool {
+    let mut j = k + 1;
+    if !words.get(j).is_some_and(|w| {
+        DETERMINERS.contains(&w.as_str()) && !matches!(w.as_str(), "that" | "this")
+    }) {
+        return false;
+    }
+    j += 1;
+    while words.get(j).is_some_and(|w| {
+        matches!(
+            w.as_str(),
+            "last" | "previous" | "latest" | "recent" | "final"
+        )
+    }) {
+        j += 1;
+    }
+    words.get(j).is_some_and(|w| {
+        !UNDO_OBJECTS.contains(&w.as_str())
+            && dir_of(w).is_none()
+            && !crate::numbers::is_number_word(w)
+    })
 }
 
 /// "and a half" / "and a quarter" after a quantity's unit ("a foot and a half", "40 cm and
@@ -911,7 +1130,10 @@ pub fn analyse(text: &str) -> Analysis {
     }
     let first = words.first().map(String::as_str).unwrap_or("");
     let second = words.get(1).map(String::as_str).unwrap_or("");
-    a.question = QUESTION_START.contains(&first)
+    // ("when you are ready, move left" is a polite command)
+    let when_ready =
+        first == "when" && second == "you" && words.get(3).is_some_and(|w| w == "ready");
+    a.question = (QUESTION_START.contains(&first) && !when_ready)
         || (matches!(
             first,
             "do" | "can" | "could" | "would" | "will" | "shall" | "should" | "may" | "might"
@@ -944,6 +1166,15 @@ pub fn analyse(text: &str) -> Analysis {
             .iter()
             .any(|w| IMPERATIVES.contains(&w.as_str()))
     });
+    a.conditional = (0..words.len()).any(|k| condition_at(&words, k));
+    a.relayed = relayed(&words);
+    a.by_hand = words
+        .iter()
+        .any(|w| matches!(w.as_str(), "myself" | "ourselves"))
+        || words.windows(2).any(|w| w[0] == "by" && w[1] == "hand");
+    a.foreign_undo = words.iter().enumerate().any(|(k, w)| {
+        matches!(w.as_str(), "undo" | "revert" | "reverse") && foreign_undo_object(&words, k)
+    });
     a.not_now = words.iter().any(|w| {
         matches!(
             w.as_str(),
@@ -954,8 +1185,14 @@ pub fn analyse(text: &str) -> Analysis {
     // "go on then", "ok then" end a sentence; "move left and then" does not
     let closing_then =
         n >= 2 && words[n - 1] == "then" && !matches!(words[n - 2].as_str(), "and" | "but" | "or");
+    // "..., if that is ok" ends there once its filler is gone
+    let leave_asked = n >= 3
+        && words[n - 3] == "if"
+        && matches!(words[n - 2].as_str(), "that" | "it" | "this")
+        && words[n - 1] == "is";
     a.incomplete = words.last().is_some_and(|w| DANGLING.contains(&w.as_str()))
         && !closing_then
+        && !leave_asked
         && !matches!(toks.last(), Some(Tok::Deictic));
     a.words = words;
     a

@@ -716,3 +716,61 @@ fn a_wish_with_a_participle_is_a_request_not_a_report() {
         assert!(!r.understood, "{text:?} was executed: {r:?}");
     }
 }
+
+#[test]
+fn conditions_relayed_words_and_other_peoples_undos_are_not_commands() {
+    // each of these moved the arm (or undid its last move) before
+    let p = p();
+    for text in [
+        // a condition the instruction cannot carry: it would run at once
+        "if it slips move it up 2 cm",
+        "move it up 2 cm if it slips",
+        "unless it's stuck move left 2 cm",
+        "as soon as the gripper closes move up 2 cm",
+        "once the gripper is closed lift it 2 cm",
+        "move left 2 cm in case it's blocked",
+        "open the gripper when it is over the tray",
+        "whenever it drifts move it back 5 mm",
+        // someone else's words, or words for someone else
+        "he said move left 2 cm",
+        "the manual says rotate it 90 degrees clockwise",
+        "she told me to move it left 2 cm",
+        "tell him to move left 2 cm",
+        "he wants it moved up 2 cm",
+        // the speaker's own hands
+        "i'll move it left 2 cm myself",
+        "i'll open it by hand",
+        // an undo of something else
+        "undo my last email",
+        "undo the typo",
+    ] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?} was executed: {r:?}");
+        assert!(r.reason.is_some(), "{text:?}: no reason");
+    }
+    for (text, op) in [
+        // polite forms are no condition
+        ("if you could move it left 2 cm", Op::Move),
+        ("if possible move up 2 cm", Op::Move),
+        ("move up 2 cm if that's ok", Op::Move),
+        ("if we could move it up a centimetre", Op::Move),
+        ("when you're ready move left 2 cm", Op::Move),
+        ("as soon as possible move up 2 cm", Op::Move),
+        ("move left 2 cm once", Op::Move),
+        ("after that move up 2 cm", Op::Move),
+        // the operator's own words, and words for the robot
+        ("i said move left 2 cm", Op::Move),
+        ("tell it to move left 2 cm", Op::Move),
+        ("ask the robot to move left 2 cm", Op::Move),
+        // the robot's own steps
+        ("undo the last move", Op::Undo),
+        ("undo the rotation", Op::Undo),
+        ("undo that", Op::Undo),
+        // a stop leans safe whatever else is said
+        ("if it slips stop", Op::Stop),
+        ("he said stop", Op::Stop),
+    ] {
+        let r = p.parse(text, None);
+        assert!(r.understood && r.op == Some(op), "{text:?}: {r:?}");
+    }
+}
