@@ -27,8 +27,9 @@
 //!
 //! The crate is pure: no files, no clock (times are arguments), no printing. A command it is
 //! unsure of is never understood: out-of-domain text, low calibrated confidence, questions,
-//! negations, cut-off sentences, missing or conflicting slots and values beyond the safety limits
-//! all come back as `understood: false` with a short reason. The one deliberate exception leans
+//! negations, cut-off sentences, reports of what happened, conditions ("if it slips, ..."),
+//! someone else's words ("he said ..."), missing or conflicting slots and values beyond the
+//! safety limits all come back as `understood: false` with a short reason. The one deliberate exception leans
 //! the safe way: an unsure utterance that says "stop" (or "halt", "freeze", "abort", "emergency")
 //! as a word of its own becomes `stop`.
 //!
