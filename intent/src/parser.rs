@@ -687,6 +687,8 @@ impl IntentParser {
         if !matches!(op, Op::Stop | Op::Pause | Op::StopFollow) {
             let why = if a.relayed {
                 Some("that sounds like someone else's words, not a command to the robot")
+            } else if a.hypothetical {
+                Some("that sounds like an example or a what-if, not a command")
             } else if a.by_hand {
                 Some("that sounds like you will do it yourself")
             } else if a.conditional {

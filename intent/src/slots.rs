@@ -392,6 +392,12 @@ const REPORT_SUBJECTS: &[&str] = &[
     "gripper",
     "hand",
     "claw",
+    "guy",
+    "person",
+    "operator",
+    "someone",
+    "somebody",
+    "colleague",
     "one",
     "thing",
     "everything",
@@ -607,6 +613,9 @@ pub struct Analysis {
     /// "the manual says rotate it 90 degrees", "she told me to open it", "tell him to move
     /// left"): nothing for the robot to do now.
     pub relayed: bool,
+    /// The sentence gives an example or a what-if ("imagine moving it left 2 cm", "for
+    /// example move left 2 cm", "say move left 2 cm").
+    pub hypothetical: bool,
     /// The speaker will do it with their own hands ("I'll move it left 2 cm myself", "by
     /// hand").
     pub by_hand: bool,
@@ -754,21 +763,53 @@ const OTHER_LISTENERS: &[&str] = &[
     "everybody",
 ];
 
+/// Motion verbs in the third person ("he moves it left"): someone else's doing, told.
+const PRESENT_MOTIONS: &[&str] = &[
+    "moves", "rotates", "turns", "lifts", "raises", "lowers", "pushes", "pulls", "shifts",
+    "slides", "drops", "opens", "closes", "spins", "twists", "nudges",
+];
+
 /// Whether the words are someone else's or meant for someone else ("he said move left",
-/// "the manual says rotate it", "tell him to move left"); "I said move left" and "tell it to
-/// move left" are the operator's to the robot.
+/// "the manual says rotate it", "the test case says", "I was told to", "tell him to move
+/// left", "in the video he moves it left"); "I said move left" and "tell it to move left"
+/// are the operator's to the robot.
 fn relayed(words: &[String]) -> bool {
     words.iter().enumerate().any(|(k, w)| {
+        let before = &words[k.saturating_sub(3)..k];
         let quoted = RELAY_VERBS.contains(&w.as_str())
-            && words[k.saturating_sub(3)..k]
-                .iter()
-                .any(|s| OTHER_SPEAKERS.contains(&s.as_str()));
+            && (before.iter().any(|s| OTHER_SPEAKERS.contains(&s.as_str()))
+                // "the test case says": a thing that says, not the robot
+                || (before.iter().any(|s| matches!(s.as_str(), "the" | "a" | "this" | "my" | "his" | "her" | "their" | "our"))
+                    && !before.iter().any(|s| GRIPPER_NOUNS.contains(&s.as_str()) || matches!(s.as_str(), "robot" | "arm")))
+                // "I was told to"
+                || (w == "told" && k > 0 && matches!(words[k - 1].as_str(), "was" | "were" | "been" | "am" | "are" | "is" | "get" | "got")));
         let addressed = matches!(w.as_str(), "tell" | "ask" | "get")
             && words
                 .get(k + 1)
                 .is_some_and(|l| OTHER_LISTENERS.contains(&l.as_str()));
-        quoted || addressed
+        let narrated = PRESENT_MOTIONS.contains(&w.as_str())
+            && before
+                .iter()
+                .rev()
+                .take(2)
+                .any(|s| OTHER_SPEAKERS.contains(&s.as_str()));
+        quoted || addressed || narrated
     })
+}
+
+/// Whether the sentence gives an example or a what-if ("imagine moving it left", "pretend to
+/// move left", "for example move left 2 cm", "say move left", "repeat after me").
+fn hypothetical(words: &[String]) -> bool {
+    words.iter().any(|w| {
+        matches!(
+            w.as_str(),
+            "imagine" | "pretend" | "suppose" | "supposing" | "hypothetically" | "theoretically"
+        )
+    }) || words
+        .windows(2)
+        .any(|w| w[0] == "for" && matches!(w[1].as_str(), "example" | "instance"))
+        || words.first().is_some_and(|w| w == "say")
+        || words.windows(3).any(|w| w == ["repeat", "after", "me"])
 }
 
 /// What "undo" may name: the robot's own steps ("undo that", "undo the last move").
@@ -1168,6 +1209,7 @@ pub fn analyse(text: &str) -> Analysis {
     });
     a.conditional = (0..words.len()).any(|k| condition_at(&words, k));
     a.relayed = relayed(&words);
+    a.hypothetical = hypothetical(&words);
     a.by_hand = words
         .iter()
         .any(|w| matches!(w.as_str(), "myself" | "ourselves"))

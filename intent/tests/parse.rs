@@ -718,7 +718,7 @@ fn a_wish_with_a_participle_is_a_request_not_a_report() {
 }
 
 #[test]
-fn conditions_relayed_words_and_other_peoples_undos_are_not_commands() {
+fn conditions_relayed_words_examples_and_other_peoples_undos_are_not_commands() {
     // each of these moved the arm (or undid its last move) before
     let p = p();
     for text in [
@@ -737,6 +737,15 @@ fn conditions_relayed_words_and_other_peoples_undos_are_not_commands() {
         "she told me to move it left 2 cm",
         "tell him to move left 2 cm",
         "he wants it moved up 2 cm",
+        "the test case says move left 2 cm",
+        "i was told to move it left 2 cm",
+        "in the video he moves it left 2 cm",
+        "the last guy moved it left 2 cm",
+        // an example or a what-if
+        "imagine moving it left 2 cm",
+        "pretend to move left 2 cm",
+        "for example move left 2 cm",
+        "say move left 2 cm",
         // the speaker's own hands
         "i'll move it left 2 cm myself",
         "i'll open it by hand",
@@ -762,6 +771,9 @@ fn conditions_relayed_words_and_other_peoples_undos_are_not_commands() {
         ("i said move left 2 cm", Op::Move),
         ("tell it to move left 2 cm", Op::Move),
         ("ask the robot to move left 2 cm", Op::Move),
+        ("the robot should move left 2 cm", Op::Move),
+        ("let's move it left 2 cm", Op::Move),
+        ("try moving left 2 cm", Op::Move),
         // the robot's own steps
         ("undo the last move", Op::Undo),
         ("undo the rotation", Op::Undo),
