@@ -715,7 +715,7 @@ fn condition_at(words: &[String], k: usize) -> bool {
 
 /// Verbs that pass on words ("he said", "the manual says", "she told me to").
 const RELAY_VERBS: &[&str] = &[
-    "said", "says", "told", "tells", "wrote", "writes", "asked", "asks", "wants", "wanted",
+    "said", "says", "say", "told", "tells", "wrote", "writes", "asked", "asks", "wants", "wanted",
 ];
 
 /// Speakers other than the operator and the robot ("he said", "the manual says").
@@ -776,13 +776,23 @@ const PRESENT_MOTIONS: &[&str] = &[
 fn relayed(words: &[String]) -> bool {
     words.iter().enumerate().any(|(k, w)| {
         let before = &words[k.saturating_sub(3)..k];
-        let quoted = RELAY_VERBS.contains(&w.as_str())
-            && (before.iter().any(|s| OTHER_SPEAKERS.contains(&s.as_str()))
-                // "the test case says": a thing that says, not the robot
-                || (before.iter().any(|s| matches!(s.as_str(), "the" | "a" | "this" | "my" | "his" | "her" | "their" | "our"))
-                    && !before.iter().any(|s| GRIPPER_NOUNS.contains(&s.as_str()) || matches!(s.as_str(), "robot" | "arm")))
-                // "I was told to"
-                || (w == "told" && k > 0 && matches!(words[k - 1].as_str(), "was" | "were" | "been" | "am" | "are" | "is" | "get" | "got")));
+        let relay = RELAY_VERBS.contains(&w.as_str());
+        let other_speaker = before.iter().any(|s| OTHER_SPEAKERS.contains(&s.as_str()));
+        // "the test case says": a thing that says, not the robot ("a bit lower, say 1 cm"
+        // gives an amount)
+        let a_thing = w != "say"
+            && before.iter().any(|s| DETERMINERS.contains(&s.as_str()))
+            && !before.iter().any(|s| {
+                GRIPPER_NOUNS.contains(&s.as_str()) || matches!(s.as_str(), "robot" | "arm")
+            });
+        // "I was told to"
+        let passive = w == "told"
+            && k > 0
+            && matches!(
+                words[k - 1].as_str(),
+                "was" | "were" | "been" | "am" | "are" | "is" | "get" | "got"
+            );
+        let quoted = relay && (other_speaker || a_thing || passive);
         let addressed = matches!(w.as_str(), "tell" | "ask" | "get")
             && words
                 .get(k + 1)

@@ -738,6 +738,8 @@ fn conditions_relayed_words_examples_and_other_peoples_undos_are_not_commands() 
         "tell him to move left 2 cm",
         "he wants it moved up 2 cm",
         "the test case says move left 2 cm",
+        "the instructions say close the gripper",
+        "they say rotate it 90 degrees clockwise",
         "i was told to move it left 2 cm",
         "in the video he moves it left 2 cm",
         "the last guy moved it left 2 cm",
@@ -774,6 +776,7 @@ fn conditions_relayed_words_examples_and_other_peoples_undos_are_not_commands() 
         ("the robot should move left 2 cm", Op::Move),
         ("let's move it left 2 cm", Op::Move),
         ("try moving left 2 cm", Op::Move),
+        ("a bit lower, say 1 cm", Op::Move),
         // the robot's own steps
         ("undo the last move", Op::Undo),
         ("undo the rotation", Op::Undo),
