@@ -353,7 +353,8 @@ pub struct Link {
     queued_bytes: usize,
     last_arrival: Time,
     order: u64,
-    flight: BinaryHeap<Reverse<(Time, u64, Vec<u8>)>>,
+    /// (arrival, order sent, bits flipped, bytes)
+    flight: BinaryHeap<Reverse<(Time, u64, bool, Vec<u8>)>>,
     counters: LinkCounters,
 }
 
@@ -499,7 +500,8 @@ impl Link {
         if !reorder {
             self.last_arrival = arrival;
         }
-        if corrupt && !packet.is_empty() {
+        let flipped = corrupt && !packet.is_empty();
+        if flipped {
             self.counters.corrupted += 1;
             // 1 to 3 distinct bits, so a corrupted packet always differs.
             let flips = 1 + self.rng.below(3) as usize;
@@ -517,33 +519,39 @@ impl Link {
         if dup {
             self.counters.duplicated += 1;
             let at = arrival.plus((dup_gap * 1000.0).round() as u64);
-            self.push(at, packet.clone());
+            self.push(at, flipped, packet.clone());
         }
         if reorder {
             self.counters.reordered += 1;
         }
-        self.push(arrival, packet);
+        self.push(arrival, flipped, packet);
         fate
     }
 
-    fn push(&mut self, at: Time, packet: Vec<u8>) {
+    fn push(&mut self, at: Time, flipped: bool, packet: Vec<u8>) {
         self.order += 1;
-        self.flight.push(Reverse((at, self.order, packet)));
+        self.flight.push(Reverse((at, self.order, flipped, packet)));
     }
 
     /// When the next packet arrives, if any is in flight.
     pub fn next_delivery(&self) -> Option<Time> {
-        self.flight.peek().map(|Reverse((t, _, _))| *t)
+        self.flight.peek().map(|Reverse((t, ..))| *t)
     }
 
     /// The next packet arriving at or before `now`.
     pub fn poll_deliver(&mut self, now: Time) -> Option<Vec<u8>> {
+        self.poll_deliver_marked(now).map(|(p, _)| p)
+    }
+
+    /// [`Self::poll_deliver`], with whether this link flipped bits of the packet: a
+    /// receiver that simulates the link can tell its own noise from a peer's bad frame.
+    pub fn poll_deliver_marked(&mut self, now: Time) -> Option<(Vec<u8>, bool)> {
         if self.next_delivery()? > now {
             return None;
         }
-        let Reverse((_, _, p)) = self.flight.pop()?;
+        let Reverse((_, _, flipped, p)) = self.flight.pop()?;
         self.counters.delivered += 1;
-        Some(p)
+        Some((p, flipped))
     }
 
     /// Packets in flight.
@@ -571,6 +579,39 @@ mod tests {
             out.push((t.0, b));
         }
         out
+    }
+
+    #[test]
+    fn a_delivery_is_marked_when_its_bits_were_flipped() {
+        let mut l = Link::new(
+            LinkParams {
+                corrupt: 0.3,
+                duplicate: 0.1,
+                reorder: 0.1,
+                jitter_ms: 5.0,
+                ..LinkParams::default()
+            },
+            3,
+        )
+        .unwrap();
+        let (mut marked, mut clean) = (0, 0);
+        // each packet carries its CRC32, which every flip of 1-3 bits breaks
+        for i in 0..2000u64 {
+            let mut p = i.to_le_bytes().to_vec();
+            p.extend(crc32fast::hash(&p).to_le_bytes());
+            l.send(Time(i * 1000), p);
+        }
+        while let Some(t) = l.next_delivery() {
+            let (p, flipped) = l.poll_deliver_marked(t).unwrap();
+            let intact = crc32fast::hash(&p[..8]).to_le_bytes() == p[8..];
+            assert_eq!(flipped, !intact);
+            if flipped {
+                marked += 1;
+            } else {
+                clean += 1;
+            }
+        }
+        assert!(marked > 400 && clean > 1000, "{marked} {clean}");
     }
 
     #[test]

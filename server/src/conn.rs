@@ -433,6 +433,10 @@ struct Conn {
     /// When the peer was first seen to have acknowledged every control message, the
     /// welcome among them (see [`restarted_peer`]).
     welcome_acked_at: Option<Instant>,
+    /// The frame given to the session last had its bits flipped by the simulated inbound
+    /// leg: a frame error it causes is that leg's noise, counted and dropped, not the
+    /// peer's (whatever field the flips hit: magic, version, length or CRC).
+    flipped_input: bool,
 }
 
 impl Conn {
@@ -681,6 +685,7 @@ pub async fn run<I: PeerIo>(
         },
         paced_reported: 0,
         peer_host_delay_us: 0,
+        flipped_input: false,
     };
     // The hello opens the session's control channel (so a retransmitted copy is a
     // duplicate); it was handled above.
@@ -879,7 +884,7 @@ async fn drive<I: PeerIo>(
                 let Some(bytes) = bytes else { continue };
                 conn.refresh();
                 if let Some(b) = conn.legs.inbound.submit(now, bytes)
-                    && let Flow::Bye(r, t) = on_datagram(hub, conn, &mut op, b, now)
+                    && let Flow::Bye(r, t) = on_datagram(hub, conn, &mut op, b, false, now)
                 {
                     return Some((r, t));
                 }
@@ -887,8 +892,8 @@ async fn drive<I: PeerIo>(
             }
             _ = sleep_until_opt(due), if due.is_some() => {
                 let now = Instant::now();
-                while let Some(b) = conn.legs.inbound.pop_ready(now) {
-                    if let Flow::Bye(r, t) = on_datagram(hub, conn, &mut op, b, now) {
+                while let Some((b, flipped)) = conn.legs.inbound.pop_ready_marked(now) {
+                    if let Flow::Bye(r, t) = on_datagram(hub, conn, &mut op, b, flipped, now) {
                         return Some((r, t));
                     }
                 }
@@ -939,6 +944,7 @@ fn on_datagram(
     conn: &mut Conn,
     op: &mut Option<OperatorState>,
     bytes: Vec<u8>,
+    flipped: bool,
     now: Instant,
 ) -> Flow {
     hub.metrics
@@ -961,6 +967,7 @@ fn on_datagram(
         Some(false) => return Flow::Continue,
         None => {}
     }
+    conn.flipped_input = flipped;
     conn.wire.input(&bytes);
     on_events(hub, conn, op, now)
 }
@@ -1019,6 +1026,7 @@ fn on_events(
     op: &mut Option<OperatorState>,
     now: Instant,
 ) -> Flow {
+    let flipped = std::mem::take(&mut conn.flipped_input);
     for ev in conn.wire.events() {
         let flow = match ev {
             Event::Message {
@@ -1050,11 +1058,8 @@ fn on_events(
             Event::Skipped { .. } => Flow::Continue,
             Event::Corrupt { error } => {
                 hub.metrics.frame_error(error.name());
-                // Datagrams meet real line noise; a simulated corrupting leg makes noise too.
-                let noisy = conn.lossy
-                    || (conn.legs.inbound.params().corrupt > 0.0
-                        && matches!(error, FrameError::CrcMismatch { .. }));
-                if noisy {
+                // Datagrams meet real line noise; the simulated leg makes its own.
+                if conn.lossy || flipped {
                     Flow::Continue
                 } else {
                     Flow::Bye(

@@ -3,7 +3,8 @@
 //! ```text
 //!   bytes --submit(now)--> farhand_protocol::netsim::Link (loss, bursts, corruption,
 //!                          delay + jitter, reordering, duplication, rate limit + queue)
-//!                          --pop_ready(now)--> bytes (maybe flipped, maybe twice)
+//!                          --pop_ready(now)--> bytes (maybe flipped, maybe twice;
+//!                          pop_ready_marked says which were flipped)
 //! ```
 //!
 //! The parameters are the protocol crate's [`LinkParams`] and presets (`lan`, `wifi`,
@@ -194,16 +195,23 @@ impl Impairment {
 
     /// Takes the next frame due at or before `now`.
     pub fn pop_ready(&mut self, now: Instant) -> Option<Vec<u8>> {
+        self.pop_ready_marked(now).map(|(b, _)| b)
+    }
+
+    /// [`Self::pop_ready`], with whether this impairment flipped bits of the frame (its own
+    /// noise, to be counted and dropped, unlike a peer's bad frame; also for frames
+    /// corrupted before a parameter change that arrive after it).
+    pub fn pop_ready_marked(&mut self, now: Instant) -> Option<(Vec<u8>, bool)> {
         let t = self.time(now);
         if let Some(d) = &mut self.draining {
-            if let Some(b) = d.poll_deliver(t) {
+            if let Some(b) = d.poll_deliver_marked(t) {
                 return Some(b);
             }
             if d.in_flight() == 0 {
                 self.draining = None;
             }
         }
-        self.link.poll_deliver(t)
+        self.link.poll_deliver_marked(t)
     }
 
     /// Frames held now.
