@@ -339,6 +339,9 @@ pub struct LinkCounters {
     pub delivered: u64,
 }
 
+/// A packet in flight: arrival, order sent, whether its bits were flipped, its bytes.
+type InFlight = (Time, u64, bool, Vec<u8>);
+
 /// One direction of a simulated link.
 #[derive(Debug, Clone)]
 pub struct Link {
@@ -353,8 +356,7 @@ pub struct Link {
     queued_bytes: usize,
     last_arrival: Time,
     order: u64,
-    /// (arrival, order sent, bits flipped, bytes)
-    flight: BinaryHeap<Reverse<(Time, u64, bool, Vec<u8>)>>,
+    flight: BinaryHeap<Reverse<InFlight>>,
     counters: LinkCounters,
 }
 
