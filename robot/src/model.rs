@@ -210,6 +210,20 @@ impl ArmModel {
                         l.name
                     ))
                 })?;
+                // and shaped by their sizes: urdf-rs checks them only in a URDF 1.2 file, and
+                // a cylinder of negative radius or length panicked in parry's `Cylinder::new`
+                // when the arm's body was built (`SimArm::new`)
+                let sizes = match &v.geometry {
+                    urdf_rs::Geometry::Cylinder { radius, length } => vec![*radius, *length],
+                    urdf_rs::Geometry::Box { size } => size.0.to_vec(),
+                    _ => Vec::new(),
+                };
+                if !sizes.iter().all(|s| s.is_finite() && *s > 0.0) {
+                    return Err(ModelError::Invalid(format!(
+                        "link `{}`: a visual's size must be finite and positive",
+                        l.name
+                    )));
+                }
             }
         }
         if !robot.links.iter().any(|l| l.name == tip_link) {

@@ -98,3 +98,43 @@ fn a_joint_between_links_the_urdf_does_not_have_is_refused() {
         ))
     );
 }
+
+#[test]
+fn a_visual_size_that_is_not_finite_and_positive_is_refused_in_a_urdf_1_0_too() {
+    use farhand_robot::{Scene, SimArm, SimParams};
+    // urdf-rs checks the sizes of a URDF 1.2 file only: one without the version attribute
+    // (URDF 1.0) was accepted with a cylinder of negative radius, and `SimArm::new` panicked
+    // in parry's `Cylinder::new` (`half_height.is_sign_positive() && radius.is_sign_positive()`)
+    let v1_0 = FARHAND_ARM_URDF.replacen(" version=\"1.2\"", "", 1);
+    assert_ne!(v1_0, FARHAND_ARM_URDF);
+    assert!(model(&v1_0).is_ok());
+    for (from, to) in [
+        ("radius=\"0.09\"", "radius=\"-0.09\""),
+        ("length=\"0.10\"", "length=\"-0.10\""),
+        ("radius=\"0.09\"", "radius=\"NaN\""),
+        ("length=\"0.10\"", "length=\"0\""),
+    ] {
+        let urdf = v1_0.replacen(from, to, 1);
+        assert_ne!(urdf, v1_0);
+        match model(&urdf) {
+            Ok(m) => {
+                let arm = SimArm::new(m, Scene::empty(), SimParams::default());
+                panic!("{to} accepted (the arm built: {})", arm.is_ok());
+            }
+            Err(e) => assert_eq!(
+                e,
+                ModelError::Invalid(
+                    "link `base_link`: a visual's size must be finite and positive".into()
+                ),
+                "{to}"
+            ),
+        }
+    }
+    let boxed = v1_0.replacen(
+        "<cylinder radius=\"0.09\" length=\"0.10\"/>",
+        "<box size=\"0.1 -0.1 0.1\"/>",
+        1,
+    );
+    assert_ne!(boxed, v1_0);
+    assert!(matches!(model(&boxed), Err(ModelError::Invalid(m)) if m.contains("size")));
+}
