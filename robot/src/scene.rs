@@ -480,6 +480,14 @@ impl Plate {
                 ));
             }
         }
+        // parry's `Compound::new` panics on no shapes: a plate narrower than the 1 nm the grid
+        // merges its edges at (size [1e-10, 0.5, 0.01]), or one its cut-outs' cells cover whole
+        // with no wedge of area left, had none
+        if pieces.is_empty() {
+            return bad(
+                "no solid piece: the plate is too small, or its cut-outs take all of it".into(),
+            );
+        }
         let count = pieces.len();
         Ok(Self {
             name: name.to_owned(),
@@ -1124,5 +1132,45 @@ mod tests {
             vec![],
         );
         assert!(r.is_err());
+    }
+
+    #[test]
+    fn a_plate_with_nothing_solid_left_is_refused() {
+        // each panicked in parry's `Compound::new` ("A compound shape must contain at least one
+        // shape"): the grid merged the edges of a plate narrower than 1 nm, and the cut-out's
+        // cell covers the 2 um plate with every wedge around the hole under the area floor
+        let hole = Cutout {
+            name: "h".into(),
+            group: "g".into(),
+            shape: CutoutShape::Round { diameter: 1.9e-6 },
+            centre: [0.0, 0.0],
+            cell_half: 1e-6,
+        };
+        for (size, cutouts) in [
+            ([1e-10, 0.5, 0.01], vec![]),
+            ([0.5, 1e-10, 0.01], vec![]),
+            ([2e-6, 2e-6, 0.01], vec![hole]),
+        ] {
+            let r = Plate::new("p", Isometry3::identity(), size, cutouts, vec![]);
+            assert_eq!(
+                r.map(|p| p.collision_pieces()).unwrap_err(),
+                SceneError::Invalid {
+                    plate: "p".into(),
+                    reason:
+                        "no solid piece: the plate is too small, or its cut-outs take all of it"
+                            .into()
+                },
+                "{size:?}"
+            );
+        }
+        // small but solid is still a plate
+        let p = Plate::new(
+            "p",
+            Isometry3::identity(),
+            [1e-6, 1e-6, 1e-6],
+            vec![],
+            vec![],
+        );
+        assert_eq!(p.map(|p| p.collision_pieces()), Ok(1));
     }
 }
