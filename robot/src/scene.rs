@@ -212,7 +212,7 @@ pub struct ToolGeometry {
 impl Default for ToolGeometry {
     /// The committed tool: 15 mm peg, 70 mm long; 80 x 50 x 60 mm gripper body from the flange.
     fn default() -> Self {
-        Self::new(0.0075, 0.07, [0.04, 0.025, 0.03], -0.08)
+        Self::build(0.0075, 0.07, [0.04, 0.025, 0.03], -0.08)
     }
 }
 
@@ -225,8 +225,35 @@ fn prism(poly: &[[f64; 2]], z0: f64, z1: f64) -> Option<SharedShape> {
 }
 
 impl ToolGeometry {
-    /// A tool with the given peg and gripper body (metres, TCP frame).
+    /// A tool with the given peg and gripper body (metres, TCP frame); the sizes must be
+    /// finite and positive, the body's centre finite.
     pub fn new(
+        peg_radius: f64,
+        peg_length: f64,
+        gripper_half_extents: [f64; 3],
+        gripper_centre_z: f64,
+    ) -> Result<Self, SceneError> {
+        // a negative peg radius or length panicked in parry's `Cylinder::new`
+        let sizes = [peg_radius, peg_length]
+            .into_iter()
+            .chain(gripper_half_extents);
+        if !(sizes.into_iter().all(|v| v.is_finite() && v > 0.0) && gripper_centre_z.is_finite()) {
+            return Err(SceneError::Invalid {
+                plate: "tool".into(),
+                reason: "peg and gripper sizes must be finite and positive, the gripper's centre \
+                         finite"
+                    .into(),
+            });
+        }
+        Ok(Self::build(
+            peg_radius,
+            peg_length,
+            gripper_half_extents,
+            gripper_centre_z,
+        ))
+    }
+
+    fn build(
         peg_radius: f64,
         peg_length: f64,
         gripper_half_extents: [f64; 3],
@@ -1172,5 +1199,25 @@ mod tests {
             vec![],
         );
         assert_eq!(p.map(|p| p.collision_pieces()), Ok(1));
+    }
+
+    #[test]
+    fn a_tool_of_sizes_that_are_not_finite_and_positive_is_refused() {
+        // a negative peg radius or length panicked in parry's `Cylinder::new`
+        // (`half_height.is_sign_positive() && radius.is_sign_positive()`)
+        let ok = ToolGeometry::new(0.0075, 0.07, [0.04, 0.025, 0.03], -0.08);
+        assert_eq!(ok.map(|t| t.peg_radius), Ok(0.0075));
+        for (r, l, h, z) in [
+            (-0.0075, 0.07, [0.04, 0.025, 0.03], -0.08),
+            (0.0075, -0.07, [0.04, 0.025, 0.03], -0.08),
+            (f64::NAN, 0.07, [0.04, 0.025, 0.03], -0.08),
+            (0.0075, 0.07, [0.04, -0.025, 0.03], -0.08),
+            (0.0075, 0.07, [0.04, 0.025, 0.03], f64::INFINITY),
+        ] {
+            assert!(
+                matches!(ToolGeometry::new(r, l, h, z), Err(SceneError::Invalid { plate, .. }) if plate == "tool"),
+                "{r} {l} {h:?} {z}"
+            );
+        }
     }
 }
