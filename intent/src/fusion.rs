@@ -270,7 +270,10 @@ impl Fuser {
             Outcome::NeedsPoint(pending) => {
                 let words = s.text.split_whitespace().count().max(1);
                 let k = pending.deictic_at * (words - 1) as f64;
-                let at_us = s.time_us + (k * self.params.word_us as f64) as u64;
+                // (saturating: a transcript stamped near the end of the clock overflowed)
+                let at_us = s
+                    .time_us
+                    .saturating_add((k * self.params.word_us as f64) as u64);
                 if self.waiting.len() >= self.params.max_pending
                     && let Some(old) = self.waiting.pop_front()
                 {

@@ -215,3 +215,14 @@ fn a_stop_cancels_a_move_waiting_for_its_gesture() {
         "{out:?}"
     );
 }
+
+#[test]
+fn a_deictic_utterance_stamped_at_the_end_of_the_clock_waits_without_overflow() {
+    let mut f = fuser();
+    // the deictic word's time, t + k * word_us, overflowed (a panic in debug builds)
+    f.push_speech(&speech(u64::MAX - 1, "move 5 cm in this direction"));
+    let out = drain(&mut f, u64::MAX);
+    assert_eq!(out.len(), 1);
+    assert!(!out[0].result.understood);
+    assert_eq!(out[0].result.reason.as_deref(), Some(WHICH_DIRECTION));
+}
