@@ -31,6 +31,11 @@ pub const MAX_URDF_JOINTS: usize = 256;
 /// thousand levels (a megabyte of `<a>`) overflowed the stack and aborted the process.
 pub const MAX_URDF_DEPTH: usize = 64;
 
+/// Largest size (m) of a link's visual (a cylinder's radius or length, a box's side): far
+/// beyond any arm, and where the collision queries' squares stay finite (a radius of 1e200
+/// panicked in parry's EPA when the arm's body was first checked).
+pub const MAX_VISUAL_SIZE_M: f64 = 1e6;
+
 /// Acceleration limit (rad/s²) used for a joint whose URDF gives none.
 pub const DEFAULT_ACCELERATION: f64 = 10.0;
 
@@ -218,9 +223,12 @@ impl ArmModel {
                     urdf_rs::Geometry::Box { size } => size.0.to_vec(),
                     _ => Vec::new(),
                 };
-                if !sizes.iter().all(|s| s.is_finite() && *s > 0.0) {
+                if !sizes
+                    .iter()
+                    .all(|s| s.is_finite() && *s > 0.0 && *s <= MAX_VISUAL_SIZE_M)
+                {
                     return Err(ModelError::Invalid(format!(
-                        "link `{}`: a visual's size must be finite and positive",
+                        "link `{}`: a visual's size must be positive and at most {MAX_VISUAL_SIZE_M} m",
                         l.name
                     )));
                 }

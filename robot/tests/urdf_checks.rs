@@ -124,7 +124,8 @@ fn a_visual_size_that_is_not_finite_and_positive_is_refused_in_a_urdf_1_0_too() 
             Err(e) => assert_eq!(
                 e,
                 ModelError::Invalid(
-                    "link `base_link`: a visual's size must be finite and positive".into()
+                    "link `base_link`: a visual's size must be positive and at most 1000000 m"
+                        .into()
                 ),
                 "{to}"
             ),
@@ -137,4 +138,33 @@ fn a_visual_size_that_is_not_finite_and_positive_is_refused_in_a_urdf_1_0_too() 
     );
     assert_ne!(boxed, v1_0);
     assert!(matches!(model(&boxed), Err(ModelError::Invalid(m)) if m.contains("size")));
+}
+
+#[test]
+fn a_visual_too_large_for_the_collision_queries_is_refused() {
+    use farhand_robot::{Scene, SimArm, SimParams};
+    // finite and positive, as URDF 1.2 asks, but its squares overflow: SimArm::new panicked
+    // in parry's EPA ("called `Option::unwrap()` on a `None` value", epa3.rs) when it first
+    // checked the arm's body, for a cylinder's radius or a box's side of 1e155 and more
+    for (from, to) in [
+        ("radius=\"0.07\"", "radius=\"1e200\""),
+        ("size=\"0.08 0.10", "size=\"1e155 0.10"),
+        ("radius=\"0.07\"", "radius=\"1000001\""),
+    ] {
+        let urdf = FARHAND_ARM_URDF.replacen(from, to, 1);
+        assert_ne!(urdf, FARHAND_ARM_URDF);
+        match model(&urdf) {
+            Ok(m) => {
+                let arm = SimArm::new(m, Scene::empty(), SimParams::default());
+                panic!("{to} accepted (the arm built: {})", arm.is_ok());
+            }
+            Err(e) => assert!(
+                matches!(&e, ModelError::Invalid(m) if m.ends_with("a visual's size must be positive and at most 1000000 m")),
+                "{to}: {e}"
+            ),
+        }
+    }
+    // a large one within the bound is still an arm
+    let urdf = FARHAND_ARM_URDF.replacen("radius=\"0.07\"", "radius=\"1000\"", 1);
+    assert!(model(&urdf).is_ok());
 }
