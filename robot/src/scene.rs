@@ -233,16 +233,23 @@ impl ToolGeometry {
         gripper_half_extents: [f64; 3],
         gripper_centre_z: f64,
     ) -> Result<Self, SceneError> {
-        // a negative peg radius or length panicked in parry's `Cylinder::new`
+        // a negative peg radius or length panicked in parry's `Cylinder::new`, a peg radius or
+        // gripper side of 1e155 (its squares overflowing) in parry's EPA
+        let max = crate::model::MAX_VISUAL_SIZE_M;
         let sizes = [peg_radius, peg_length]
             .into_iter()
             .chain(gripper_half_extents);
-        if !(sizes.into_iter().all(|v| v.is_finite() && v > 0.0) && gripper_centre_z.is_finite()) {
+        if !(sizes
+            .into_iter()
+            .all(|v| v.is_finite() && v > 0.0 && v <= max)
+            && gripper_centre_z.is_finite())
+        {
             return Err(SceneError::Invalid {
                 plate: "tool".into(),
-                reason: "peg and gripper sizes must be finite and positive, the gripper's centre \
-                         finite"
-                    .into(),
+                reason: format!(
+                    "peg and gripper sizes must be positive and at most {max} m, the gripper's \
+                     centre finite"
+                ),
             });
         }
         Ok(Self::build(
@@ -1202,7 +1209,7 @@ mod tests {
     }
 
     #[test]
-    fn a_tool_of_sizes_that_are_not_finite_and_positive_is_refused() {
+    fn a_tool_of_sizes_that_are_not_positive_and_bounded_is_refused() {
         // a negative peg radius or length panicked in parry's `Cylinder::new`
         // (`half_height.is_sign_positive() && radius.is_sign_positive()`)
         let ok = ToolGeometry::new(0.0075, 0.07, [0.04, 0.025, 0.03], -0.08);
@@ -1213,11 +1220,28 @@ mod tests {
             (f64::NAN, 0.07, [0.04, 0.025, 0.03], -0.08),
             (0.0075, 0.07, [0.04, -0.025, 0.03], -0.08),
             (0.0075, 0.07, [0.04, 0.025, 0.03], f64::INFINITY),
+            (1e155, 0.07, [0.04, 0.025, 0.03], -0.08),
+            (0.0075, 0.07, [1e200, 0.025, 0.03], -0.08),
         ] {
-            assert!(
-                matches!(ToolGeometry::new(r, l, h, z), Err(SceneError::Invalid { plate, .. }) if plate == "tool"),
-                "{r} {l} {h:?} {z}"
-            );
+            match ToolGeometry::new(r, l, h, z) {
+                // a peg radius or gripper side of 1e155 was taken, and SimArm::new panicked in
+                // parry's EPA when it first checked the tool
+                Ok(tool) => {
+                    let p = crate::SimParams {
+                        tool,
+                        ..crate::SimParams::default()
+                    };
+                    let arm = crate::SimArm::new(crate::ArmModel::farhand_arm(), Scene::empty(), p);
+                    panic!(
+                        "{r} {l} {h:?} {z} accepted (the arm built: {})",
+                        arm.is_ok()
+                    );
+                }
+                Err(e) => assert!(
+                    matches!(&e, SceneError::Invalid { plate, .. } if plate == "tool"),
+                    "{r} {l} {h:?} {z}: {e}"
+                ),
+            }
         }
     }
 }
