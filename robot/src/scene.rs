@@ -427,8 +427,11 @@ impl Plate {
                 reason: r,
             })
         };
-        if !size.iter().all(|v| v.is_finite() && *v > 0.0) {
-            return bad("size must be finite and positive".into());
+        // bounded as a link's visual is: a plate of 3e155 m, its squares overflowing, panicked
+        // in parry's EPA once a followed tool came down on it
+        let max = crate::model::MAX_VISUAL_SIZE_M;
+        if !size.iter().all(|v| v.is_finite() && *v > 0.0 && *v <= max) {
+            return bad(format!("size must be positive and at most {max} m"));
         }
         if cutouts.len() > MAX_CUTOUTS {
             return bad(format!("{} cut-outs, at most {MAX_CUTOUTS}", cutouts.len()));
@@ -1206,6 +1209,50 @@ mod tests {
             vec![],
         );
         assert_eq!(p.map(|p| p.collision_pieces()), Ok(1));
+    }
+
+    #[test]
+    fn a_plate_too_large_for_the_collision_queries_is_refused() {
+        use crate::{ArmModel, Command, Pose, SimArm, SimParams};
+        for (size, accepted) in [
+            ([3e155, 3e155, 0.01], false),
+            ([0.3, 0.5, 1e200], false),
+            ([1e6, 1e6, 0.01], true),
+        ] {
+            let plate = Plate::new(
+                "p",
+                Isometry3::translation(0.45, 0.0, 0.05),
+                size,
+                vec![],
+                vec![],
+            );
+            let Ok(plate) = plate else {
+                assert!(!accepted, "{size:?}: {plate:?}");
+                assert_eq!(
+                    plate.unwrap_err(),
+                    SceneError::Invalid {
+                        plate: "p".into(),
+                        reason: "size must be positive and at most 1000000 m".into()
+                    }
+                );
+                continue;
+            };
+            // was accepted: 3e155 m across, the tool followed down onto it panicked in parry's
+            // EPA (an unwrap on None in epa3.rs)
+            let mut arm = SimArm::new(
+                ArmModel::farhand_arm(),
+                Scene::new(vec![plate]),
+                SimParams::default(),
+            )
+            .unwrap();
+            arm.command(Command::Follow).unwrap();
+            for k in 0..100 {
+                let z = 0.08 - f64::from(k) * 0.001;
+                let _ = arm.push_target(&Pose::new([0.45, 0.0, z], [1.0, 0.0, 0.0, 0.0]));
+                arm.step(0.01).unwrap();
+            }
+            assert!(accepted, "{size:?} accepted");
+        }
     }
 
     #[test]
