@@ -387,7 +387,18 @@ pub const MAX_TRIALS: usize = 200_000;
 impl SynthParams {
     /// Validates the parameters.
     pub fn check(&self) -> Result<(), GestureError> {
-        let n = self.players as usize * self.repeats as usize * self.targets.len() * 3;
+        // (checked: huge counts overflowed here, and a first player near u32::MAX overflowed
+        // the range of players in `generate`, both panics in debug builds)
+        let n = (self.players as usize)
+            .checked_mul(self.repeats as usize)
+            .and_then(|n| n.checked_mul(self.targets.len()))
+            .and_then(|n| n.checked_mul(3))
+            .unwrap_or(usize::MAX);
+        if self.first_player.checked_add(self.players).is_none() {
+            return Err(GestureError::InvalidParam(
+                "first_player + players must fit in 32 bits".into(),
+            ));
+        }
         if n == 0 {
             return Err(GestureError::InvalidParam(
                 "synthetic set has no trials".into(),
@@ -603,6 +614,40 @@ impl Trial {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn counts_that_overflow_are_refused() {
+        // `players * repeats * targets * 3`, and `first_player + players`, overflowed: panics
+        // in debug builds (in release the first wrapped, the second gave no trials at all)
+        for p in [
+            SynthParams {
+                players: u32::MAX,
+                repeats: u32::MAX,
+                targets: vec![Shape::Rock; 3],
+                ..SynthParams::default()
+            },
+            SynthParams {
+                first_player: u32::MAX,
+                players: 1,
+                repeats: 1,
+                ..SynthParams::default()
+            },
+        ] {
+            assert!(
+                matches!(p.generate(), Err(GestureError::InvalidParam(_))),
+                "{p:?}"
+            );
+        }
+        // the last players there are are still there
+        let p = SynthParams {
+            first_player: u32::MAX - 1,
+            players: 1,
+            repeats: 1,
+            targets: vec![Shape::Rock],
+            ..SynthParams::default()
+        };
+        assert_eq!(p.generate().map(|t| t.len()).ok(), Some(3));
+    }
 
     #[test]
     fn same_seed_same_trials_and_players_differ() {
