@@ -187,8 +187,10 @@ pub struct MaxEnt {
 impl MaxEnt {
     /// Checks a deserialised model.
     pub fn check(&self) -> Result<(), IntentError> {
+        // (checked: a model file's n_features of 2^60 overflowed the product, a panic in
+        // debug builds, and in release wrapped to 0, the length of no weights)
         if !(2..=MAX_CLASSES).contains(&self.n_classes)
-            || self.weights.len() != self.n_classes * self.n_features
+            || self.n_classes.checked_mul(self.n_features) != Some(self.weights.len())
             || self.bias.len() != self.n_classes
         {
             return Err(IntentError::Model(
@@ -307,6 +309,18 @@ impl MaxEnt {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_model_whose_dimensions_overflow_is_refused() {
+        // 16 classes x 2^60 features is 2^64: the check's product overflowed
+        let json = format!(
+            r#"{{"n_classes":16,"n_features":{},"weights":[],"bias":[{}],"temperature":1.0}}"#,
+            1u64 << 60,
+            vec!["0.0"; 16].join(",")
+        );
+        let m: MaxEnt = serde_json::from_str(&json).unwrap();
+        assert!(matches!(m.check(), Err(IntentError::Model(_))));
+    }
 
     fn toy() -> (Vec<SparseRow>, Vec<usize>) {
         // class 0 has feature 0, class 1 feature 1, class 2 feature 2; feature 3 is noise
