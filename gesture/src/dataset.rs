@@ -51,6 +51,32 @@ impl SequenceSet {
         self.labels.is_empty()
     }
 
+    /// Checks that the fields agree (a set is plain data, and may have been read from a
+    /// file): `len() * seq_len * dim` input floats, and a label, a progress and a group per
+    /// window. Training and evaluation take only such a set.
+    pub fn check(&self) -> Result<(), GestureError> {
+        let floats = self
+            .seq_len
+            .checked_mul(self.dim)
+            .and_then(|w| w.checked_mul(self.len()));
+        if floats != Some(self.inputs.len())
+            || self.progress.len() != self.len()
+            || self.group.len() != self.len()
+        {
+            return Err(GestureError::Data(format!(
+                "the set's fields disagree: {} input floats for {} windows of {} x {}, {} \
+                 progress values, {} groups",
+                self.inputs.len(),
+                self.len(),
+                self.seq_len,
+                self.dim,
+                self.progress.len(),
+                self.group.len()
+            )));
+        }
+        Ok(())
+    }
+
     /// Adds a window of `seq_len * dim` floats.
     pub fn push(
         &mut self,
@@ -59,7 +85,7 @@ impl SequenceSet {
         progress: f32,
         group: u32,
     ) -> Result<(), GestureError> {
-        if window.len() != self.seq_len * self.dim {
+        if Some(window.len()) != self.seq_len.checked_mul(self.dim) {
             return Err(GestureError::Data(format!(
                 "window has {} floats, expected {} x {}",
                 window.len(),

@@ -383,6 +383,7 @@ impl LstmModel {
 
     /// Confusion matrix on a labelled set.
     pub fn evaluate(&self, data: &SequenceSet) -> Result<crate::metrics::Confusion, GestureError> {
+        data.check()?;
         let mut conf = crate::metrics::Confusion::new(self.classes());
         for i in 0..data.len() {
             let (p, _) = self.predict(data.window(i))?;
@@ -526,6 +527,7 @@ pub fn fit(
 }
 
 fn check_set(data: &SequenceSet, c: usize) -> Result<(), GestureError> {
+    data.check()?;
     if data.is_empty() {
         return Err(GestureError::Data("no training windows".into()));
     }
@@ -912,5 +914,25 @@ mod tests {
         data.labels[0] = 5;
         assert!(fit(&tiny(0), &data, &spec()).is_err());
         assert!(fit(&tiny(0), &SequenceSet::new(4, 2), &spec()).is_err());
+    }
+
+    #[test]
+    fn a_set_whose_fields_disagree_is_refused() {
+        // a set is plain data (and serde): one more label than windows of inputs made `fit`
+        // and `evaluate` slice past the inputs' end, a panic
+        let mut data = toy(8, 0);
+        data.labels.push(0);
+        data.progress.push(1.0);
+        data.group.push(8);
+        assert!(matches!(
+            fit(&tiny(0), &data, &spec()),
+            Err(GestureError::Data(m)) if m.contains("disagree")
+        ));
+        let (model, _) = fit(&tiny(0), &toy(8, 0), &spec()).unwrap();
+        assert!(matches!(model.evaluate(&data), Err(GestureError::Data(_))));
+        // sizes whose product overflows (`push` multiplied them)
+        let mut huge = SequenceSet::new(usize::MAX, 2);
+        assert!(huge.push(&[0.0; 4], 0, 1.0, 0).is_err());
+        assert!(huge.check().is_err());
     }
 }
