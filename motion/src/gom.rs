@@ -511,13 +511,15 @@ impl Ar2Predictor {
 
     /// Checks the shapes and that every coefficient is finite.
     pub fn check(&self) -> Result<()> {
+        // (the square only once the dimension is in range: a `dim` of 2^32, read from a file,
+        // overflowed it, a panic in debug builds)
+        if self.dim == 0 || self.dim > MAX_DIMS {
+            return Err(MotionError::InvalidParam(
+                "AR(2) predictor shapes are inconsistent".into(),
+            ));
+        }
         let d2 = self.dim * self.dim;
-        if self.dim == 0
-            || self.dim > MAX_DIMS
-            || self.a1.len() != d2
-            || self.a2.len() != d2
-            || self.c.len() != self.dim
-        {
+        if self.a1.len() != d2 || self.a2.len() != d2 || self.c.len() != self.dim {
             return Err(MotionError::InvalidParam(
                 "AR(2) predictor shapes are inconsistent".into(),
             ));
@@ -671,6 +673,13 @@ fn nelder_mead(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_predictor_of_a_huge_dimension_is_refused() {
+        let json = format!(r#"{{"dim":{},"a1":[],"a2":[],"c":[]}}"#, 1u64 << 32);
+        let p: Ar2Predictor = serde_json::from_str(&json).unwrap();
+        assert!(matches!(p.check(), Err(MotionError::InvalidParam(_))));
+    }
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
