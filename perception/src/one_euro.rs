@@ -312,6 +312,14 @@ pub fn one_euro_reference_check(csv_text: &str) -> Result<OneEuroCheck> {
                 })
         };
         let (t, noisy, reference) = (get(it)?, get(inoisy)?, get(ifilt)?);
+        // a NaN reference has a NaN error, which the maximum skips: a file of NaN references
+        // passed with no error at all
+        if !reference.is_finite() {
+            return Err(PerceptionError::Csv {
+                line: i + 1,
+                reason: format!("the reference output {reference} is not finite"),
+            });
+        }
         let y = f.filter(t, noisy).map_err(|e| PerceptionError::Csv {
             line: i + 1,
             reason: e.to_string(),

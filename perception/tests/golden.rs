@@ -116,6 +116,12 @@ fn one_euro_check_rejects_bad_csv() {
     assert!(
         one_euro_reference_check("timestamp,signal,noisy,filtered\n1,0,0,0\n0.5,0,0,0\n").is_err()
     );
+    // a reference that is not a number: its error was NaN, which the maximum skipped, and the
+    // check passed (`farhand eval filter` exited 0) on references that were all NaN
+    assert!(matches!(
+        one_euro_reference_check("timestamp,signal,noisy,filtered\n0,0,0.5,nan\n0.01,0,0.6,NaN\n"),
+        Err(farhand_perception::PerceptionError::Csv { line: 2, .. })
+    ));
     // a tiny well-formed file: first output equals the input
     let ok =
         one_euro_reference_check("timestamp,signal,noisy,filtered\n0,0,0.5,0.5\n").expect("ok");
