@@ -15,8 +15,8 @@ const fmt = (v, d = 1) => (typeof v === "number" ? v.toFixed(d) : "-");
 function statusOf(f) {
   if (!f) return "connecting";
   if (f.estop) return "estop";
-  if (f.deadman) return "deadman";
   if (f.paused) return "paused";
+  if (f.deadman) return "deadman";
   if (f.error) return "error";
   if (f.collision) return "collision";
   if (f.following) return "following";
@@ -42,7 +42,9 @@ function renderRobots() {
     const ee = r.ee_mm || (r.ee ? r.ee.position.map((v) => v * 1000) : null);
     const cmds = ["follow", "pause", "resume", "stop", "home", "open", "close"]
       .map((c) => `<button data-robot="${esc(id)}" data-cmd="${c}">${c}</button>`).join("");
-    rows.push(`<tr><td>${esc(id)}</td><td><span class="pill ${cls}">${esc(st)}</span></td><td>${joints}</td>` +
+    // why, as the robot said it, while its state says error
+    const why = r.flags && r.flags.error && r.reason ? ` <span class="why">${esc(r.reason)}</span>` : "";
+    rows.push(`<tr><td>${esc(id)}</td><td><span class="pill ${cls}">${esc(st)}</span>${why}</td><td>${joints}</td>` +
       `<td>${ee ? ee.map((v) => fmt(v, 1)).join(", ") : "-"}</td><td>${fmt(r.gripper, 2)}</td>` +
       `<td>${r.controller ?? "-"}</td><td>${cmds}</td></tr>`);
   }
@@ -156,7 +158,7 @@ function onEvent(e) {
     case "snapshot":
       robots.clear();
       hands.clear();
-      for (const r of e.robots) robots.set(r.id, r);
+      for (const r of e.robots) robots.set(r.id, { ...r, reason: r.error_reason });
       sessions = e.sessions;
       link = e.link;
       $("#events").textContent = "";
@@ -167,6 +169,12 @@ function onEvent(e) {
       const prev = robots.get(e.robot) || {};
       robots.set(e.robot, { ...prev, ...e, ee_mm: e.ee.position.map((v) => v * 1000) });
       renderRobots();
+      break;
+    }
+    case "robot_refused": {
+      const r = robots.get(e.robot);
+      if (r) { r.reason = e.reason; renderRobots(); }
+      logEvent(e);
       break;
     }
     case "metrics":

@@ -965,6 +965,8 @@ impl App {
                 understood: f.understood,
                 text: match (&f.instruction, f.understood) {
                     (Some(i), true) => describe(i),
+                    // the robot's own word (a refusal, a protective stop) hears nothing
+                    _ if f.heard.is_empty() && !f.reason.is_empty() => f.reason.clone(),
                     _ if f.reason.is_empty() => "not understood".to_owned(),
                     _ => format!("not understood: {}", f.reason),
                 },
@@ -1786,6 +1788,36 @@ mod tests {
         app.tick(21);
         assert_eq!(app.status().feedback.unwrap().text, "not understood");
         assert_eq!(describe(&Instruction::simple(Op::Stop)), "[stop, -, -, -]");
+    }
+
+    #[test]
+    fn the_robots_refusal_is_shown_as_it_said_it() {
+        let (mut app, mut srv) = ready();
+        let reason = "the robot refused move up 40 cm: target [394.0, 0.0, 689.9] mm is outside the workspace box";
+        let fb = Feedback {
+            time_us: 0,
+            heard: String::new(),
+            gesture: None,
+            understood: false,
+            instruction: Some(Instruction::move_by(
+                Direction::Named(NamedDir::Up),
+                40.0,
+                Unit::Cm,
+            )),
+            reason: reason.into(),
+            confidence: 1.0,
+        };
+        serve(
+            &mut app,
+            &mut srv,
+            20,
+            channel::COMMAND,
+            Message::Feedback(fb),
+        );
+        app.tick(21);
+        let fv = app.status().feedback.unwrap();
+        assert!(!fv.understood);
+        assert_eq!(fv.text, reason);
     }
 
     #[test]

@@ -38,8 +38,8 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use farhand_protocol::message::{
-    ByeReason, Direction, Hello, Instruction, NamedDir, Op, Pose as WirePose, RobotState, Role,
-    StatusFlags,
+    ByeReason, Direction, Feedback, Hello, Instruction, NamedDir, Op, Pose as WirePose, RobotState,
+    Role, StatusFlags,
 };
 use farhand_protocol::session::Event;
 use farhand_protocol::{Message, channel};
@@ -230,7 +230,15 @@ pub struct ArmDriver {
     epoch: Instant,
     /// Targets not followed for being later than [`MAX_TARGET_LATENESS`].
     pub late_targets: u64,
+    /// Why instructions were refused or the arm stopped, to tell the server (at most
+    /// [`MAX_FEEDBACK`]; the oldest goes first).
+    feedback: std::collections::VecDeque<Feedback>,
+    /// The arm was in a protective stop at the last step.
+    was_protective: bool,
 }
+
+/// Most refusals held for the server: a link down for long keeps the newest.
+pub const MAX_FEEDBACK: usize = 16;
 
 /// A motion target arriving later than this beyond the stream's quickest is not followed
 /// (the server already holds hand frames late past its `max_hand_lateness_ms`, 2 s by
@@ -250,7 +258,30 @@ impl ArmDriver {
             lateness: farhand_protocol::lateness::Lateness::new(),
             epoch: Instant::now(),
             late_targets: 0,
+            feedback: Default::default(),
+            was_protective: false,
         }
+    }
+
+    /// Keeps a refusal (or a stop) to tell the server: what, why.
+    fn tell(&mut self, instruction: Option<&Instruction>, reason: String) {
+        if self.feedback.len() >= MAX_FEEDBACK {
+            self.feedback.pop_front();
+        }
+        self.feedback.push_back(Feedback {
+            time_us: (self.arm.time() * 1e6) as u64,
+            heard: String::new(),
+            gesture: None,
+            understood: false,
+            instruction: instruction.cloned(),
+            reason: reason.chars().take(crate::hub::MAX_ROBOT_REASON).collect(),
+            confidence: 1.0,
+        });
+    }
+
+    /// The refusals not yet told, oldest first.
+    pub fn take_feedback(&mut self) -> Vec<Feedback> {
+        self.feedback.drain(..).collect()
     }
 
     /// Applies a batch of messages from the server in the order they were sent. The whole
@@ -289,10 +320,27 @@ impl ArmDriver {
                     }
                     if let Err(e) = self.arm.command(c) {
                         tracing::debug!(error = %e, "command refused");
+                        let why = match e {
+                            farhand_robot::SimError::EStopLatched => {
+                                "the emergency stop is latched: resume first".to_string()
+                            }
+                            farhand_robot::SimError::Paused => {
+                                "the arm is paused: resume first".to_string()
+                            }
+                            e => e.to_string(),
+                        };
+                        let what = crate::pipeline::describe(i);
+                        self.tell(Some(i), format!("the robot refused {what}: {why}"));
+                        // (the rest of a refused instruction's commands would run half of it)
+                        break;
                     }
                 }
             }
-            Err(e) => tracing::debug!(error = %e, "instruction not converted"),
+            Err(e) => {
+                tracing::debug!(error = %e, "instruction not converted");
+                let what = crate::pipeline::describe(i);
+                self.tell(Some(i), format!("the robot refused {what}: {e}"));
+            }
         }
     }
 
@@ -343,6 +391,16 @@ impl ArmDriver {
         if let Err(e) = self.arm.step(dt) {
             tracing::warn!(error = %e, "arm step failed");
         }
+        let st = self.arm.status();
+        let protective = st.flags.protective_stop;
+        if protective && !self.was_protective {
+            let why = st
+                .last_error
+                .as_ref()
+                .map_or_else(|| "protective stop".to_string(), ToString::to_string);
+            self.tell(None, why);
+        }
+        self.was_protective = protective;
     }
 
     /// The connection is gone: leave follow mode, and pause a move under way (nobody could
@@ -731,6 +789,9 @@ impl Schedule {
             }
             let st = Message::RobotState(robot_state(&driver.arm));
             let _ = wire.send(channel::STATE, st);
+        }
+        for f in driver.take_feedback() {
+            let _ = wire.send(channel::COMMAND, Message::Feedback(f));
         }
         if now >= self.next_stats {
             self.next_stats = now + Duration::from_secs(1);

@@ -1101,6 +1101,10 @@ fn on_message(
             hub.robot_state(session, s);
             Flow::Continue
         }
+        (Role::Robot, Message::Feedback(f)) => {
+            hub.robot_feedback(session, f);
+            Flow::Continue
+        }
         (Role::Operator, m) => match op {
             Some(o) => operator_message(hub, session, o, m, ch, seq, now),
             None => Flow::Continue,

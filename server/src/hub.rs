@@ -19,7 +19,7 @@ use std::time::Duration;
 use farhand_protocol::Message;
 use farhand_protocol::channel;
 use farhand_protocol::message::{
-    ByeReason, ClaimResult, Instruction, MotionTarget, Op, RobotState, Role,
+    ByeReason, ClaimResult, Feedback, Instruction, MotionTarget, Op, RobotState, Role,
 };
 use serde::Serialize;
 use tokio::sync::{broadcast, mpsc, watch};
@@ -168,6 +168,9 @@ struct RobotEntry {
     state_at: Option<Instant>,
     controller: Option<u64>,
     watchers: HashSet<u64>,
+    /// Why the robot last refused an instruction or stopped, as it said (a feedback
+    /// message); shown while its state says `error`.
+    refusal: Option<String>,
 }
 
 /// A session (operator, robot or dashboard).
@@ -229,6 +232,18 @@ pub struct RobotView {
     pub watchers: Vec<u64>,
     /// Age of the last state, milliseconds.
     pub state_age_ms: Option<u64>,
+    /// While the state says `error`: why, as the robot said it ("the robot refused move up
+    /// 12 cm: target ... is outside the workspace box", "protective stop: ..."); `null`
+    /// otherwise, or when the robot gave no reason.
+    pub error_reason: Option<String>,
+}
+
+/// Longest reason a robot's feedback is kept and passed on with (characters).
+pub const MAX_ROBOT_REASON: usize = 200;
+
+/// The first `n` characters of `s`.
+fn truncate_chars(s: &str, n: usize) -> String {
+    s.chars().take(n).collect()
 }
 
 /// A session as the API shows it.
@@ -295,12 +310,13 @@ pub enum RouteError {
 
 /// A robot status name from its flags.
 pub fn status_name(f: &farhand_protocol::message::StatusFlags) -> &'static str {
+    // (paused before deadman: the operator's pause holds the arm whatever the stream does)
     if f.estop {
         "estop"
-    } else if f.deadman {
-        "deadman"
     } else if f.paused {
         "paused"
+    } else if f.deadman {
+        "deadman"
     } else if f.error {
         "error"
     } else if f.collision {
@@ -642,6 +658,7 @@ impl Hub {
                     state_at: None,
                     controller,
                     watchers,
+                    refusal: None,
                 },
             );
             inner.sessions.insert(
@@ -929,6 +946,41 @@ impl Hub {
         }
     }
 
+    /// A robot said why it refused an instruction or stopped: kept for the API while its
+    /// state says `error`, passed on to its controller and watchers (a feedback message on
+    /// their command channel, as the operator's own) and to dashboards.
+    pub fn robot_feedback(&self, session: u64, mut f: Feedback) {
+        let mut inner = self.lock();
+        let Some(name) = inner.sessions.get(&session).map(|s| s.name.clone()) else {
+            return;
+        };
+        let Some(robot) = inner.robots.get_mut(&name) else {
+            return;
+        };
+        if robot.session != session || f.understood {
+            return;
+        }
+        f.reason = truncate_chars(&f.reason, MAX_ROBOT_REASON);
+        robot.refusal = Some(f.reason.clone());
+        let targets: Vec<u64> = robot
+            .controller
+            .into_iter()
+            .chain(robot.watchers.iter().copied())
+            .collect();
+        for t in targets {
+            if let Some(tx) = inner.sessions.get(&t).and_then(|s| s.tx.as_ref()) {
+                tx.send(
+                    &self.metrics,
+                    channel::COMMAND,
+                    Message::Feedback(f.clone()),
+                    None,
+                );
+            }
+        }
+        drop(inner);
+        self.event(serde_json::json!({"type": "robot_refused", "robot": name, "reason": f.reason, "instruction": f.instruction}));
+    }
+
     /// Sends a motion target from `session` to the robot it controls, when that robot
     /// is following. Returns whether it was sent.
     pub fn send_motion(&self, session: u64, target: MotionTarget, ingress: Instant) -> bool {
@@ -1060,6 +1112,10 @@ impl Hub {
                     state_age_ms: r.state_at.map(|t| {
                         u64::try_from(now.duration_since(t).as_millis()).unwrap_or(u64::MAX)
                     }),
+                    error_reason: r
+                        .refusal
+                        .clone()
+                        .filter(|_| st.is_some_and(|s| s.flags.error)),
                 }
             })
             .collect()
