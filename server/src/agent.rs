@@ -134,7 +134,8 @@ pub fn to_commands(i: &Instruction, estop: bool, tool_z: [f64; 3]) -> Result<Vec
             };
             let (axis, sign) = match i.dir {
                 Some(Direction::Named(NamedDir::Cw)) => (tool_z, -1.0),
-                Some(Direction::Named(NamedDir::Ccw)) | None => (tool_z, 1.0),
+                Some(Direction::Named(NamedDir::Ccw)) => (tool_z, 1.0),
+                None => return Err("rotate needs a direction: cw, ccw or an axis".into()),
                 Some(Direction::Named(d)) => {
                     (d.vector().unwrap_or([0.0, 0.0, 1.0]).map(f64::from), 1.0)
                 }

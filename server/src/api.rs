@@ -255,12 +255,34 @@ pub async fn put_game(
     Ok(Json(slot).into_response())
 }
 
-/// The body of `POST /api/robots/{id}/instruction`.
-#[derive(Debug, Deserialize)]
-#[serde(untagged)]
+/// The body of `POST /api/robots/{id}/instruction` ([`instruction_body`]).
+#[derive(Debug)]
 enum InstructionBody {
     Text { text: String },
     Instruction(Instruction),
+}
+
+/// The body of an instruction request: `{"text": ...}` alone, or an instruction's fields,
+/// with the error naming what is wrong (the field, the value), not only that neither form
+/// matched; text beside an instruction's fields is refused rather than one of them ignored.
+fn instruction_body(body: &[u8]) -> Result<InstructionBody, String> {
+    let v: serde_json::Value =
+        serde_json::from_slice(body).map_err(|e| format!("invalid JSON: {e}"))?;
+    let Some(o) = v.as_object() else {
+        return Err("the body is not a JSON object".into());
+    };
+    if o.contains_key("text") {
+        if o.len() > 1 {
+            return Err("give the text or an instruction's fields, not both".into());
+        }
+        return match o.get("text") {
+            Some(serde_json::Value::String(t)) => Ok(InstructionBody::Text { text: t.clone() }),
+            _ => Err("text must be a string".into()),
+        };
+    }
+    serde_json::from_value(v)
+        .map(InstructionBody::Instruction)
+        .map_err(|e| format!("invalid instruction: {e}"))
 }
 
 /// `POST /api/robots/{id}/instruction` with an Instruction as JSON or `{"text": "..."}`
@@ -272,15 +294,10 @@ pub async fn instruction(
     _: Authorized,
     Body(body): Body,
 ) -> Result<Response, ApiError> {
-    let parsed: InstructionBody = parse_json(&body).map_err(|e| {
-        if e.status == StatusCode::BAD_REQUEST {
-            ApiError::bad(format!(
-                "{}; expected an instruction {{\"op\":\"move\",\"dir\":\"left\",\"val\":10,\"unit\":\"cm\",\"source\":\"api\",\"confidence\":1}} or {{\"text\":\"move 10 cm left\"}}",
-                e.message
-            ))
-        } else {
-            e
-        }
+    let parsed = instruction_body(&body).map_err(|e| {
+        ApiError::bad(format!(
+            "{e}; expected an instruction {{\"op\":\"move\",\"dir\":\"left\",\"val\":10,\"unit\":\"cm\",\"source\":\"api\",\"confidence\":1}} or {{\"text\":\"move 10 cm left\"}}"
+        ))
     })?;
     let instr = match parsed {
         InstructionBody::Text { text } => crate::perceive::Understood::default()

@@ -449,10 +449,26 @@ pub fn validate_instruction(i: &Instruction) -> Result<(), String> {
                 _ => Err("move needs a value with a length unit (mm, cm, m, in)".into()),
             }
         }
-        Op::Rotate => match quantity() {
-            Some(q) if q.unit == Unit::Deg => limits.check_rotate(&q),
-            _ => Err("rotate needs a value in deg".into()),
-        },
+        Op::Rotate => {
+            // (the spoken form is refused without a sense, "which way?"; so is this)
+            let axis_ok = match i.dir {
+                Some(Direction::Named(_)) => true,
+                Some(Direction::Vector(v)) => {
+                    v.iter().map(|c| f64::from(*c).powi(2)).sum::<f64>().sqrt() >= 1e-6
+                }
+                None => false,
+            };
+            if !axis_ok {
+                return Err(
+                    "rotate needs a direction: cw, ccw (about the tool axis) or an axis vector"
+                        .into(),
+                );
+            }
+            match quantity() {
+                Some(q) if q.unit == Unit::Deg => limits.check_rotate(&q),
+                _ => Err("rotate needs a value in deg".into()),
+            }
+        }
         _ => Ok(()),
     }
 }
@@ -478,6 +494,10 @@ mod tests {
         rot.val = Some(180.0);
         rot.unit = Some(Unit::Deg);
         assert_eq!(validate_instruction(&rot), Ok(()));
+        let mut no_sense = rot.clone();
+        no_sense.dir = None;
+        let e = validate_instruction(&no_sense).unwrap_err();
+        assert!(e.starts_with("rotate needs a direction"), "{e}");
         rot.val = Some(181.0);
         assert!(validate_instruction(&rot).is_err());
         // a vector too short to have a direction is refused here, not by the robot

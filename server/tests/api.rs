@@ -254,7 +254,47 @@ async fn instruction_errors() {
             r#"{"op":"teleport","source":"api","confidence":1}"#,
             t,
             StatusCode::BAD_REQUEST,
-            "invalid JSON",
+            "unknown variant `teleport`",
+        ),
+        // the error names the field or value that is wrong
+        (
+            r#"{"op":"move","dir":"leftt","val":1,"unit":"cm","source":"api","confidence":1}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "invalid instruction: unknown direction \"leftt\": a direction is left, right",
+        ),
+        (
+            r#"{"op":"move","dir":"left","val":1,"unit":"cm","confidence":1}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "missing field `source`",
+        ),
+        (
+            r#"{"op":"move","dir":"left","val":"10","unit":"cm","source":"api","confidence":1}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "invalid type: string \"10\", expected f32",
+        ),
+        // text beside an instruction's fields: one of them would be ignored
+        (
+            r#"{"text":"move 10 cm right","op":"move","dir":"left","val":10,"unit":"cm","source":"api","confidence":1}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "not both",
+        ),
+        (
+            r#"{"text":5}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "text must be a string",
+        ),
+        ("[1]", t, StatusCode::BAD_REQUEST, "not a JSON object"),
+        // a rotation without a sense (the spoken one asks "which way?")
+        (
+            r#"{"op":"rotate","val":90,"unit":"deg","source":"api","confidence":1}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "rotate needs a direction",
         ),
         ("not json", t, StatusCode::BAD_REQUEST, "invalid JSON"),
         ("", t, StatusCode::BAD_REQUEST, "invalid JSON"),

@@ -182,13 +182,35 @@ impl Unit {
 }
 
 /// A direction: a name, or a vector taken from a gesture (base frame).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 #[serde(untagged)]
 pub enum Direction {
     /// A named direction.
     Named(NamedDir),
     /// A 3-D vector (need not be unit length).
     Vector([f32; 3]),
+}
+
+impl<'de> serde::Deserialize<'de> for Direction {
+    /// A name or `[x, y, z]`; anything else is an error that says what a direction is
+    /// (an untagged enum's own says only that no variant matched).
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(serde::Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Name(String),
+            Vector([f32; 3]),
+        }
+        const WHAT: &str =
+            "a direction is left, right, up, down, forward, back, cw, ccw or a vector [x, y, z]";
+        match Raw::deserialize(d).map_err(|_| serde::de::Error::custom(WHAT))? {
+            Raw::Name(n) => n.parse().map(Direction::Named).map_err(|_| {
+                let shown: String = n.chars().take(32).collect();
+                serde::de::Error::custom(format!("unknown direction {shown:?}: {WHAT}"))
+            }),
+            Raw::Vector(v) => Ok(Direction::Vector(v)),
+        }
+    }
 }
 
 /// Most displacement vectors a `follow` instruction carries.
