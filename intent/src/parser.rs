@@ -684,6 +684,23 @@ impl IntentParser {
                 "that sounds like what happened, not a command",
             ));
         }
+        // "reset" alone, after a stop, means clear it to many operators, not drive home:
+        // only a reset of the arm or its position is a home
+        if op == Op::Home
+            && a.words.iter().any(|w| w == "reset")
+            && !a.words.iter().any(|w| {
+                matches!(
+                    w.as_str(),
+                    "arm" | "robot" | "position" | "pose" | "home" | "start" | "origin" | "it"
+                )
+            })
+        {
+            return Ready(IntentResult::rejected(
+                Some(op),
+                p,
+                "reset what? say resume to clear a stop, or go home",
+            ));
+        }
         if !matches!(op, Op::Stop | Op::Pause | Op::StopFollow) {
             let why = if a.relayed {
                 Some("that sounds like someone else's words, not a command to the robot")

@@ -789,3 +789,17 @@ fn conditions_relayed_words_examples_and_other_peoples_undos_are_not_commands() 
         assert!(r.understood && r.op == Some(op), "{text:?}: {r:?}");
     }
 }
+
+#[test]
+fn a_bare_reset_is_not_a_drive_home() {
+    // after a stop, "reset" means clear it to many operators: it drove the arm home
+    let p = p();
+    for text in ["reset", "reset please", "ok reset", "reset the error"] {
+        let r = p.parse(text, None);
+        assert!(!r.understood, "{text:?} was executed: {r:?}");
+    }
+    for text in ["reset the arm", "reset position", "please reset the robot"] {
+        let r = p.parse(text, None);
+        assert!(r.understood && r.op == Some(Op::Home), "{text:?}: {r:?}");
+    }
+}
