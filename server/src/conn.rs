@@ -534,6 +534,7 @@ impl Conn {
                 channel,
                 message,
                 ingress,
+                ..
             } => self.queue(channel, message, ingress),
         }
     }
@@ -844,7 +845,7 @@ async fn drive<I: PeerIo>(
                 // Safety commands queued by the shutdown (robots: hold) go out before the
                 // bye; the linger after it retransmits them until acknowledged.
                 while let Ok(o) = rx.urgent.try_recv() {
-                    if let Outgoing::Msg { channel, message, ingress } = o
+                    if let Outgoing::Msg { channel, message, ingress, .. } = o
                         && let Err(r) = conn.queue(channel, message, ingress)
                     {
                         return Some(r);
@@ -904,6 +905,10 @@ async fn drive<I: PeerIo>(
                 pump!();
             }
             Some(o) = rx.normal.recv(), if conn.reliable_room() => {
+                if rx.stale(&o) {
+                    hub.metrics.stale_instructions.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    continue;
+                }
                 if let Err(r) = conn.outgoing(o) {
                     return Some(r);
                 }

@@ -54,6 +54,8 @@ pub enum Outgoing {
         message: Message,
         /// Arrival time of the operator input this relays.
         ingress: Option<Instant>,
+        /// The queues' stop count when it was queued ([`PeerRx::stale`]).
+        epoch: u64,
     },
     /// Close the session with a bye.
     Close {
@@ -69,6 +71,8 @@ pub enum Outgoing {
 pub struct PeerTx {
     normal: mpsc::Sender<Outgoing>,
     urgent: mpsc::Sender<Outgoing>,
+    /// Stops and pauses queued so far (shared with the [`PeerRx`]).
+    stops: Arc<AtomicU64>,
 }
 
 /// The receiving halves, owned by the connection task.
@@ -78,20 +82,35 @@ pub struct PeerRx {
     pub normal: mpsc::Receiver<Outgoing>,
     /// Urgent queue (drained first).
     pub urgent: mpsc::Receiver<Outgoing>,
+    stops: Arc<AtomicU64>,
+}
+
+impl PeerRx {
+    /// Whether `o` is an instruction queued on the normal lane before a stop or a pause
+    /// that has gone out ahead of it on the urgent lane: it must not run after that stop
+    /// (nor after a resume queued behind the stop, which would otherwise find it already
+    /// waiting), so the connection drops it. A stop stops what was asked before it.
+    pub fn stale(&self, o: &Outgoing) -> bool {
+        matches!(o, Outgoing::Msg { message: Message::Instruction(_), epoch, .. }
+            if *epoch < self.stops.load(Relaxed))
+    }
 }
 
 /// A new pair of queues.
 pub fn peer_queues() -> (PeerTx, PeerRx) {
     let (n_tx, n_rx) = mpsc::channel(QUEUE_NORMAL);
     let (u_tx, u_rx) = mpsc::channel(QUEUE_URGENT);
+    let stops = Arc::new(AtomicU64::new(0));
     (
         PeerTx {
             normal: n_tx,
             urgent: u_tx,
+            stops: stops.clone(),
         },
         PeerRx {
             normal: n_rx,
             urgent: u_rx,
+            stops,
         },
     )
 }
@@ -111,6 +130,7 @@ impl PeerTx {
                 channel,
                 message,
                 ingress,
+                epoch: self.stops.load(Relaxed),
             })
             .is_ok();
         if !ok {
@@ -119,14 +139,23 @@ impl PeerTx {
         ok
     }
 
-    /// Queues on the urgent lane.
+    /// Queues on the urgent lane. A stop or a pause there makes the instructions still
+    /// waiting on the normal lane stale ([`PeerRx::stale`]).
     pub fn send_urgent(&self, metrics: &Metrics, channel: u8, message: Message) -> bool {
+        let stop =
+            matches!(&message, Message::Instruction(i) if matches!(i.op, Op::Stop | Op::Pause));
+        let epoch = if stop {
+            self.stops.fetch_add(1, Relaxed) + 1
+        } else {
+            self.stops.load(Relaxed)
+        };
         let ok = self
             .urgent
             .try_send(Outgoing::Msg {
                 channel,
                 message,
                 ingress: None,
+                epoch,
             })
             .is_ok();
         if !ok {
@@ -1009,7 +1038,9 @@ impl Hub {
 
     /// Sends an instruction to a robot. `from` is the operator session (it must be the
     /// controller, except for `stop` and `pause` which anyone connected may send); `None`
-    /// is the API. `stop`, `pause` and `resume` use the urgent lane.
+    /// is the API. `stop` and `pause` use the urgent lane (ahead of what waits; what waits of
+    /// the instructions is dropped, [`PeerRx::stale`]); `resume` goes in turn, so it never
+    /// overtakes an instruction given before it.
     pub fn send_instruction(
         &self,
         robot_id: &str,
@@ -1028,7 +1059,7 @@ impl Hub {
         {
             return Err(RouteError::NotController(robot_id.to_string()));
         }
-        let urgent = matches!(instr.op, Op::Stop | Op::Pause | Op::Resume);
+        let urgent = matches!(instr.op, Op::Stop | Op::Pause);
         let msg = Message::Instruction(instr.clone());
         let ok = if urgent {
             robot.tx.send_urgent(&self.metrics, channel::COMMAND, msg)
@@ -1198,5 +1229,51 @@ impl Hub {
             },
         );
         session
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use farhand_protocol::message::{Direction, NamedDir, Unit};
+
+    fn instr(op: Op) -> Message {
+        Message::Instruction(Instruction::simple(op))
+    }
+
+    #[test]
+    fn a_stop_makes_the_instructions_waiting_before_it_stale() {
+        let m = Metrics::default();
+        let (tx, mut rx) = peer_queues();
+        let mv = Message::Instruction(Instruction::move_by(
+            Direction::Named(NamedDir::Left),
+            5.0,
+            Unit::Cm,
+        ));
+        // a backlog: a move waits on the normal lane when the stop goes out ahead of it,
+        // and the resume is given after the stop
+        assert!(tx.send(&m, channel::COMMAND, mv, None));
+        assert!(tx.send(&m, channel::STATE, Message::Heartbeat, None));
+        assert!(tx.send_urgent(&m, channel::COMMAND, instr(Op::Stop)));
+        assert!(tx.send(&m, channel::COMMAND, instr(Op::Resume), None));
+        let stop = rx.urgent.try_recv().unwrap();
+        assert!(!rx.stale(&stop));
+        let mut order = Vec::new();
+        while let Ok(o) = rx.normal.try_recv() {
+            let resume = matches!(&o, Outgoing::Msg { message: Message::Instruction(i), .. } if i.op == Op::Resume);
+            order.push((resume, rx.stale(&o)));
+        }
+        // the move is dropped (it ran after the stop and the resume before), other messages
+        // and the resume given after the stop go
+        assert_eq!(order, vec![(false, true), (false, false), (true, false)]);
+        // a pause too; a resume on the urgent lane would not count
+        assert!(tx.send(&m, channel::COMMAND, instr(Op::Home), None));
+        assert!(tx.send_urgent(&m, channel::COMMAND, instr(Op::Pause)));
+        let home = rx.normal.try_recv().unwrap();
+        assert!(rx.stale(&home));
+        assert!(tx.send_urgent(&m, channel::COMMAND, instr(Op::Resume)));
+        assert!(tx.send(&m, channel::COMMAND, instr(Op::Home), None));
+        let home = rx.normal.try_recv().unwrap();
+        assert!(!rx.stale(&home));
     }
 }

@@ -165,6 +165,8 @@ pub struct Metrics {
     pub motion_targets: AtomicU64,
     /// Instructions sent to robots.
     pub instructions: AtomicU64,
+    /// Instructions dropped unsent because a stop or a pause went out ahead of them.
+    pub stale_instructions: AtomicU64,
     /// HTTP API requests answered with a 4xx.
     pub http_client_errors: AtomicU64,
     /// WebSocket upgrades refused (token, origin, connection limit).
@@ -422,6 +424,12 @@ impl Metrics {
             "farhand_instructions_total",
             "Instructions sent to robots.",
             self.instructions.load(Relaxed),
+        );
+        counter(
+            &mut o,
+            "farhand_stale_instructions_total",
+            "Instructions dropped unsent: a stop or a pause given after them went out first.",
+            self.stale_instructions.load(Relaxed),
         );
         counter(
             &mut o,

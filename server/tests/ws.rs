@@ -436,7 +436,8 @@ async fn connection_limit_and_resume() {
         m => panic!("{m:?}"),
     }
     // Instructions from the API reach the robot; a stop queued behind motion commands
-    // overtakes them (urgent lane).
+    // overtakes them (urgent lane), and those still waiting behind it are dropped: given
+    // before the stop, none may run after it.
     for _ in 0..40 {
         s.hub
             .send_instruction("arm-7", Instruction::simple(Op::Home), None)
@@ -446,15 +447,24 @@ async fn connection_limit_and_resume() {
         .send_instruction("arm-7", Instruction::simple(Op::Stop), None)
         .unwrap();
     let mut ops = Vec::new();
-    while ops.len() < 41 {
-        match robot.recv(10.0).await.map(|f| f.message) {
+    loop {
+        match robot.recv(2.0).await.map(|f| f.message) {
             Some(Message::Instruction(i)) => ops.push(i.op),
             Some(_) => {}
-            None => panic!("robot got {ops:?}"),
+            None => break,
         }
     }
-    let stop_at = ops.iter().position(|o| *o == Op::Stop).unwrap();
-    assert!(stop_at < 40, "stop arrived last, behind every queued home");
+    let stop_at = ops.iter().position(|o| *o == Op::Stop);
+    assert!(
+        stop_at.is_some_and(|k| k < 40 && k == ops.len() - 1),
+        "robot got {ops:?}"
+    );
+    let dropped = s
+        .hub
+        .metrics
+        .stale_instructions
+        .load(std::sync::atomic::Ordering::Relaxed);
+    assert_eq!(dropped as usize + ops.len(), 41, "{ops:?}");
     s.shutdown().await;
 }
 
