@@ -5,7 +5,8 @@
 //!                       Joint  (home phase 2) | Follow (push_target stream) | Idle
 //!  step(dt):
 //!    held? (e-stop | pause | dead-man | protective stop) -> brake every joint at stop_deceleration
-//!    else  plan -> Cartesian setpoint (trapezoid on the path, or speed-limited pursuit of the
+//!    else  plan -> Cartesian setpoint (trapezoid on the path, its speed and acceleration kept
+//!          to what every joint can follow along it, or speed-limited pursuit of the
 //!          interpolated target through the streamed targets not yet passed) -> IK seeded from
 //!          the last goal -> joint goal (refused if it brings two parts of the arm within
 //!          SELF_CLEARANCE_M of each other, or a part more than TOUCH_SLACK_M into the table
@@ -59,6 +60,15 @@
 //! such target to the next would cut into the plate (from a hole onto its rim), the tool
 //! passes by a point raised along the plate's normal ([`Scene::detour`]). Commanded moves into
 //! a plate are still stopped by the guard.
+//!
+//! Straight moves and rotations keep the TCP on their line (a rotation: on its spot) however
+//! the joints must move for it: the move is solved along its whole length when it is commanded
+//! (in steps of 2 mm or 0.01 rad), and its setpoint goes no faster, and speeds up and slows down
+//! no harder, than every joint can follow at the worst point of the way ([`PathRates`]; 80 % of
+//! each joint's limits). Near the wrist's singularity a slow turn of the tool needs fast wrist
+//! joints: the move takes longer there instead of leaving the joints behind their goals, which
+//! then cut across in joint space (a 30 degree tilt beside the plate swung the TCP 20 mm off
+//! its spot and into the plate).
 //!
 //! Turns: a relative rotation turns the way it was asked, however far ("270 degrees
 //! counterclockwise" is not 90 clockwise), and one given while another is still turning adds to
@@ -297,7 +307,43 @@ struct Linear {
     s_dot: f64,
     restart: bool,
     then_joints: Option<Joints>,
+    /// What the joints' limits allow along the path (of `s` from 0 to 1).
+    rates: PathRates,
 }
+
+/// How fast the joints must move along a straight move per unit of its parameter `s` (0 at the
+/// start, 1 at the goal), relative to their limits, at the worst point of the path: the
+/// setpoint's speed and acceleration along the path are kept to what every joint can follow
+/// (near the wrist's singularity a slow turn of the tool needs fast wrist joints; a setpoint
+/// going faster left them behind their goals, cutting across in joint space, and the TCP swung
+/// off the spot a rotation holds: 20 mm). Zero: no bound.
+#[derive(Debug, Clone, Copy, Default)]
+struct PathRates {
+    /// max over the path and joints of `|dq/ds| / max_velocity` (s).
+    velocity: f64,
+    /// max of `|dq/ds| / max_acceleration` (s²).
+    acceleration: f64,
+    /// max of `|d²q/ds²| / max_acceleration` (s²).
+    curvature: f64,
+}
+
+impl PathRates {
+    /// The bounds for what is left of the path after a fraction `s` of it, taken as a path of
+    /// its own (`s` from 0 to 1 again).
+    fn rest(self, s: f64) -> Self {
+        let r = (1.0 - s).clamp(0.0, 1.0);
+        Self {
+            velocity: self.velocity * r,
+            acceleration: self.acceleration * r,
+            curvature: self.curvature * r * r,
+        }
+    }
+}
+
+/// The share of each joint's velocity limit, and of its acceleration limit, that a straight
+/// move's setpoint may ask of it ([`PathRates`]): the rest is room for what the samples of the
+/// path do not see between them.
+const JOINT_RATE_SHARE: f64 = 0.8;
 
 #[derive(Debug, Clone)]
 struct Follow {
@@ -670,7 +716,7 @@ impl SimArm {
         matches!(self.plan, Plan::Follow(_))
     }
 
-    fn reject(&mut self, e: SimError) -> Result<(), SimError> {
+    fn reject<T>(&mut self, e: SimError) -> Result<T, SimError> {
         self.last_error = Some(e.clone());
         Err(e)
     }
@@ -765,51 +811,100 @@ impl SimArm {
         Ok(())
     }
 
-    /// Check that the straight path to `goal` stays in the box and is reachable.
+    /// Check that the straight path to `goal` stays in the box and is reachable; what the
+    /// joints must do along it ([`PathRates`]).
+    ///
+    /// The path is solved step by step from the joints' goal (each step seeded from the one
+    /// before, so the solution keeps to one configuration as the run-time setpoint does), in
+    /// steps of at most 2 mm or 0.01 rad; the collision checks and the test for a change of
+    /// configuration are made every 20 mm or 0.1 rad.
     fn validate_line(
         &mut self,
         start: &Isometry3<f64>,
         goal: &Isometry3<f64>,
         turn: &Vector3<f64>,
-    ) -> Result<(), SimError> {
+    ) -> Result<PathRates, SimError> {
         let g = goal.translation.vector;
         if !self.p.workspace.contains(&g, 0.0) {
             return self.reject(SimError::OutsideWorkspace {
                 target_m: [g.x, g.y, g.z],
             });
         }
-        let len = (g - start.translation.vector).norm();
-        let ang = turn.norm();
+        let d = g - start.translation.vector;
+        let (len, ang) = (d.norm(), turn.norm());
         let n = ((len / 0.02).max(ang / 0.1).ceil() as usize).clamp(1, 200);
-        let mut seed = self.q_goal;
-        for i in 1..=n {
-            let pose = along_line(start, goal, turn, i as f64 / n as f64);
-            let pt = pose.translation.vector;
-            match self.ik.solve(&self.model, &pose, &seed) {
-                Ok(s) if max_abs_diff(&s.joints, &seed) <= self.p.max_ik_jump => {
-                    if let Some(reason) = self.would_hit(&s.joints, &pose) {
-                        return self.reject(SimError::Unreachable {
-                            target_m: [pt.x, pt.y, pt.z],
-                            reason,
-                        });
-                    }
-                    seed = s.joints;
-                }
-                Ok(_) => {
-                    return self.reject(SimError::Unreachable {
-                        target_m: [pt.x, pt.y, pt.z],
-                        reason: "the path needs a change of arm configuration".into(),
-                    });
-                }
-                Err(e) => {
-                    return self.reject(SimError::Unreachable {
-                        target_m: [pt.x, pt.y, pt.z],
-                        reason: e.to_string(),
-                    });
+        let sub = (((len / 0.002).max(ang / 0.01) / n as f64).ceil() as usize).clamp(1, 10);
+        let total = (n * sub) as f64;
+        // the tool's velocity along the path per unit of s: constant (the translation is
+        // interpolated linearly, the turn about a fixed axis at a constant rate)
+        let twist = nalgebra::Vector6::new(d.x, d.y, d.z, turn.x, turn.y, turn.z);
+        let joints = self.model.joints();
+        let mut rates = PathRates::default();
+        let mut dq_prev: Option<nalgebra::Vector6<f64>> = None;
+        let mut rate_at = |q: &Joints, rates: &mut PathRates| -> bool {
+            let (jac, _) = self.model.jacobian(q);
+            let Some(dq) = jac.lu().solve(&twist) else {
+                return false;
+            };
+            for i in 0..DOF {
+                let (v, a) = (joints[i].max_velocity, joints[i].max_acceleration);
+                rates.velocity = rates.velocity.max(dq[i].abs() / v);
+                rates.acceleration = rates.acceleration.max(dq[i].abs() / a);
+                if let Some(p) = dq_prev {
+                    rates.curvature = rates.curvature.max((dq[i] - p[i]).abs() * total / a);
                 }
             }
+            dq_prev = Some(dq);
+            true
+        };
+        let singular = |pt: Vector3<f64>| SimError::Unreachable {
+            target_m: [pt.x, pt.y, pt.z],
+            reason: "the path passes through a singularity of the arm".into(),
+        };
+        if !rate_at(&self.q, &mut rates) {
+            let pt = start.translation.vector;
+            return self.reject(singular(pt));
         }
-        Ok(())
+        let mut seed = self.q_goal;
+        let mut fine = seed;
+        for i in 1..=n {
+            let mut pose = *start;
+            for k in 1..=sub {
+                pose = along_line(start, goal, turn, ((i - 1) * sub + k) as f64 / total);
+                let pt = pose.translation.vector;
+                let flip = || SimError::Unreachable {
+                    target_m: [pt.x, pt.y, pt.z],
+                    reason: "the path needs a change of arm configuration".into(),
+                };
+                match self.ik.solve(&self.model, &pose, &fine) {
+                    Ok(s) if max_abs_diff(&s.joints, &fine) <= self.p.max_ik_jump => {
+                        fine = s.joints;
+                        if !rate_at(&fine, &mut rates) {
+                            return self.reject(singular(pt));
+                        }
+                    }
+                    Ok(_) => return self.reject(flip()),
+                    Err(e) => {
+                        return self.reject(SimError::Unreachable {
+                            target_m: [pt.x, pt.y, pt.z],
+                            reason: e.to_string(),
+                        });
+                    }
+                }
+                if k == sub && max_abs_diff(&fine, &seed) > self.p.max_ik_jump {
+                    return self.reject(flip());
+                }
+            }
+            let pt = pose.translation.vector;
+            if let Some(reason) = self.would_hit(&fine, &pose) {
+                return self.reject(SimError::Unreachable {
+                    target_m: [pt.x, pt.y, pt.z],
+                    reason,
+                });
+            }
+            seed = fine;
+        }
+        Ok(rates)
     }
 
     /// The contacts the plans keep the arm out of at `q` (with the tool at `tcp`): pairs of
@@ -987,7 +1082,7 @@ impl SimArm {
             turn
         };
         let path_turn = turn_toward(&from.rotation, &goal.rotation, &intended);
-        self.validate_line(&from, &goal, &path_turn)?;
+        let rates = self.validate_line(&from, &goal, &path_turn)?;
         if remember && self.p.undo_depth > 0 {
             if self.undo.len() >= self.p.undo_depth {
                 self.undo.remove(0);
@@ -1009,6 +1104,7 @@ impl SimArm {
             s_dot: 0.0,
             restart: true,
             then_joints,
+            rates,
         }));
         self.protective = false;
         self.last_error = None;
@@ -1290,6 +1386,7 @@ impl SimArm {
                 if l.restart {
                     // the turn still ahead, the same way round, from where the arm stands
                     l.turn = turn_toward(&tcp.rotation, &l.goal.rotation, &(l.turn * (1.0 - l.s)));
+                    l.rates = l.rates.rest(l.s);
                     l.start = tcp;
                     l.s = 0.0;
                     l.s_dot = 0.0;
@@ -1305,6 +1402,18 @@ impl SimArm {
                 if ang > 1e-9 {
                     vmax = vmax.min(vw / ang);
                     amax = amax.min(aw / ang);
+                }
+                // what the joints can follow: their speed (x speed scale) and acceleration,
+                // the latter shared between speeding up along the path and its bends
+                let r = l.rates;
+                if r.velocity > 0.0 {
+                    vmax = vmax.min(JOINT_RATE_SHARE * scale / r.velocity);
+                }
+                if r.curvature > 0.0 {
+                    vmax = vmax.min((JOINT_RATE_SHARE / 2.0 / r.curvature).sqrt());
+                }
+                if r.acceleration > 0.0 {
+                    amax = amax.min(JOINT_RATE_SHARE / 2.0 / r.acceleration);
                 }
                 if !vmax.is_finite() {
                     l.s = 1.0;

@@ -2154,3 +2154,87 @@ fn a_followed_noisy_hand_landing_on_the_plate_at_speed_is_set_down_on_it() {
         assert!((pos(&arm).z - 0.0501).abs() < 1e-3, "{}", pos(&arm).z);
     }
 }
+
+/// Moves the arm from home by `dy` sideways then `dz` down, then rotates the tool by `angle`
+/// about `axis` at speed scale `speed`: `None` if the rotation is refused (nothing moved),
+/// else the largest distance of the TCP from where it stood during the rotation (m), with the
+/// arm's status once it settled and how far the tool turned (rad).
+fn rotation_excursion(
+    dy: f64,
+    dz: f64,
+    axis: [f64; 3],
+    angle: f64,
+    speed: f64,
+) -> Option<(f64, RobotStatus, f64)> {
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::MoveBy {
+        delta: [0.0, dy, 0.0],
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 10.0);
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.0, -dz],
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 10.0);
+    arm.command(Command::SetSpeed(speed)).unwrap();
+    let (p0, r0) = (pos(&arm), arm.tcp_pose().rotation);
+    if arm.command(Command::Rotate { axis, angle }).is_err() {
+        assert!(pos(&arm) == p0 && arm.is_settled());
+        return None;
+    }
+    let mut worst = 0.0f64;
+    for _ in 0..3000 {
+        arm.step(DT).unwrap();
+        worst = worst.max((pos(&arm) - p0).norm());
+        if arm.is_settled() {
+            break;
+        }
+    }
+    let turned = arm.tcp_pose().rotation.angle_to(&r0);
+    Some((worst, arm.status(), turned))
+}
+
+#[test]
+fn a_rotation_about_a_horizontal_axis_holds_the_tcp_on_its_spot() {
+    // the review's map: beside the plate at y = 0.28, tilting the tool 30 degrees about base x
+    // swung the TCP 19.7 mm off (into the plate: a protective stop after 12 degrees) at
+    // z = 0.02, 18.4 mm at 0.11, 10.6 mm at 0.19; the mirror case 0.2 mm. The wrist near its
+    // singularity needed the hand's joints faster than their limits: they lagged behind their
+    // goals and cut across in joint space.
+    let x = [1.0, 0.0, 0.0];
+    let y = [0.0, 1.0, 0.0];
+    let a = 30f64.to_radians();
+    let (mut report, mut failed) = (Vec::new(), Vec::new());
+    for (dy, dz, axis, angle, speed) in [
+        (0.28, 0.27, x, a, 0.5),
+        (0.28, 0.18, x, a, 0.5),
+        (0.28, 0.10, x, a, 0.5),
+        (0.28, 0.18, x, -a, 0.5),
+        (0.15, 0.18, x, a, 0.5),
+        (-0.28, 0.27, x, a, 0.5),
+        (-0.28, 0.18, x, -a, 0.5),
+        (0.28, 0.27, y, a, 0.5),
+        (0.28, 0.18, x, a, 1.0),
+        (0.0, 0.15, x, 2.0 * a, 1.0),
+    ] {
+        let Some((worst, st, turned)) = rotation_excursion(dy, dz, axis, angle, speed) else {
+            report.push(format!("{dy} {dz} {axis:?} {angle:.2}: refused"));
+            continue;
+        };
+        report.push(format!(
+            "{dy} {dz} {axis:?} {angle:.2} x{speed}: {:.3} mm",
+            worst * 1e3
+        ));
+        if !(worst < 3e-4 && st.last_error.is_none() && (turned - angle.abs()).abs() < 1e-3) {
+            failed.push(format!(
+                "{dy} {dz} {axis:?} {angle:.2} x{speed}: off by {:.2} mm, turned {:.1} deg, {:?}",
+                worst * 1e3,
+                turned.to_degrees(),
+                st.last_error
+            ));
+        }
+    }
+    assert!(failed.is_empty(), "{failed:#?}\n{report:#?}");
+    println!("{report:#?}");
+}
