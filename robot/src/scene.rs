@@ -332,6 +332,19 @@ impl ToolGeometry {
         })
     }
 
+    /// How far from the TCP the tool reaches (m): the radius of a sphere about the TCP that
+    /// holds every part (a turn of the tool by `a` rad about an axis through the TCP moves
+    /// none of its points further than `a` times this).
+    pub fn reach(&self) -> f64 {
+        self.parts(&Isometry3::identity())
+            .iter()
+            .map(|(_, pose, shape)| {
+                let s = shape.compute_bounding_sphere(pose);
+                Vector3::new(s.center.x, s.center.y, s.center.z).norm() + s.radius
+            })
+            .fold(0.0, f64::max)
+    }
+
     /// Pose of each part's shape given the TCP pose (parry's cylinder axis is y).
     pub(crate) fn parts(&self, tcp: &Isometry3<f64>) -> [(ToolPart, Pose, &SharedShape); 2] {
         let body_local = Isometry3::translation(0.0, 0.0, self.gripper_centre_z);
@@ -729,6 +742,30 @@ impl Plate {
         .map(|hit| hit.time_of_impact)
     }
 
+    /// The tool's part nearest to this plate at `tcp` (base frame) if one comes within
+    /// `within` (m) of it: its signed distance (negative: how deep it is in) and the part.
+    pub fn gap(
+        &self,
+        tool: &ToolGeometry,
+        tcp: &Isometry3<f64>,
+        within: f64,
+    ) -> Option<(f64, ToolPart)> {
+        // (above the plane of the top by more than `within`, the tool is that far from it)
+        if self.reach_below_top(tool, tcp) < -within {
+            return None;
+        }
+        let plate_pose = to_pose(&self.pose);
+        tool.parts(tcp)
+            .into_iter()
+            .filter_map(|(part, pose, shape)| {
+                query::contact(&plate_pose, &*self.shape.0, &pose, &*shape.0, within)
+                    .ok()
+                    .flatten()
+                    .map(|c| (c.dist, part))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+    }
+
     /// Contacts of the tool (TCP pose, base frame) with this plate.
     pub fn contacts(&self, tool: &ToolGeometry, tcp: &Isometry3<f64>, out: &mut Vec<Contact>) {
         let plate_pose = to_pose(&self.pose);
@@ -995,6 +1032,24 @@ impl Scene {
         })
     }
 
+    /// The tool's part nearest to a plate at `tcp` (base frame) if one comes within `within`
+    /// (m) of one ([`Plate::gap`]): its signed distance (negative: how deep it is in), the
+    /// part and the plate's name.
+    pub fn gap(
+        &self,
+        tool: &ToolGeometry,
+        tcp: &Isometry3<f64>,
+        within: f64,
+    ) -> Option<(f64, ToolPart, &str)> {
+        self.plates
+            .iter()
+            .filter_map(|p| {
+                p.gap(tool, tcp, within)
+                    .map(|(d, part)| (d, part, p.name()))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+    }
+
     /// All contacts of the tool at `tcp` (base frame) with the scene.
     pub fn contacts(&self, tool: &ToolGeometry, tcp: &Isometry3<f64>) -> Vec<Contact> {
         let mut out = Vec::new();
@@ -1027,6 +1082,23 @@ mod tests {
         let d = a.drawings();
         assert_eq!(d[0].tracks.len(), 2);
         assert_eq!(d[0].cutouts[0].outline.len(), CIRCLE_SEGMENTS);
+    }
+
+    #[test]
+    fn gap_is_the_signed_distance_of_the_nearest_part() {
+        let s = Scene::trajectory_plate();
+        let tool = ToolGeometry::default();
+        let top = PLATE_ORIGIN[2];
+        let at = |z: f64| s.gap(&tool, &down_at([0.5, -0.2, top + z]), 0.02);
+        let (d, part, plate) = at(0.002).unwrap();
+        assert!(
+            (d - 0.002).abs() < 1e-6 && part == ToolPart::Peg,
+            "{d} {part}"
+        );
+        assert_eq!(plate, "trajectory_plate");
+        assert!((at(-0.003).unwrap().0 + 0.003).abs() < 1e-6);
+        assert!(at(0.03).is_none());
+        assert!(tool.reach() > 0.1 && tool.reach() < 0.2, "{}", tool.reach());
     }
 
     #[test]

@@ -58,8 +58,15 @@
 //! fits), so the tool slides along the plate and the arm keeps following; before, the guard's
 //! protective stop ended follow mode at the first millimetre. Where the straight way from one
 //! such target to the next would cut into the plate (from a hole onto its rim), the tool
-//! passes by a point raised along the plate's normal ([`Scene::detour`]). Commanded moves into
-//! a plate are still stopped by the guard.
+//! passes by a point raised along the plate's normal ([`Scene::detour`]).
+//!
+//! A commanded move (move by/along/to, rotate, undo, home) whose tool (the gripper, the peg or
+//! the object it holds) would go into a plate on the way is refused before anything moves, with
+//! the reason ("the peg would hit the trajectory plate"), as one into the table: the tool is
+//! carried along the whole way against the plates when the move is commanded, and a part may
+//! go no more than [`TOUCH_SLACK_M`] into a plate, nor deeper than it is (a tool touching a
+//! plate may slide along it or back out); a peg or shape that fits its hole goes in. The
+//! guard's protective stop stays the last resort (a plate the plan did not know of).
 //!
 //! Straight moves and rotations keep the TCP on their line (a rotation: on its spot) however
 //! the joints must move for it: the move is solved along its whole length when it is commanded
@@ -78,9 +85,9 @@
 //!
 //! Rejections: a move whose goal (or any target) lies outside the workspace box, or that the arm
 //! cannot reach along the way (out of reach, or only by bringing two of its parts within
-//! `SELF_CLEARANCE_M` or a part into the table: "the forearm would hit the upper arm", "the
-//! gripper would hit the table"), is refused with an error before
-//! anything moves; it is never clipped.
+//! `SELF_CLEARANCE_M`, a part into the table or the tool into a plate: "the forearm would hit
+//! the upper arm", "the gripper would hit the table", "the held object would hit the shapes
+//! plate"), is refused with an error before anything moves; it is never clipped.
 
 use std::collections::VecDeque;
 
@@ -370,17 +377,22 @@ struct Follow {
 /// resort.
 pub const SELF_CLEARANCE_M: f64 = 0.005;
 
-/// How far the plans let a part of the arm or tool into the table, or a link into a plate (m),
+/// How far the plans let a part of the arm or tool into the table or a plate (m),
 /// before they refuse the pose (the guard's protective stop comes at `contact_tolerance`,
 /// 0.5 mm by default): a tool set down on the table, its tip at the box's floor, is not refused
 /// for the solver's micrometres.
 pub const TOUCH_SLACK_M: f64 = 0.0002;
 
+/// The shortest step (m) by which a straight move's way is checked for the tool against the
+/// plates (where the tool is already deeper in one than the guard's `contact_tolerance`, it
+/// may go that much deeper between two checks).
+const TOOL_WAY_STEP_M: f64 = 0.00005;
+
 /// How far above a plate a followed target sets the tool down (m): a streamed target that
 /// would bring the tool closer to a plate, or into it, is raised along the plate's normal to
 /// where the tool, let down from above, would stand this far off it (a hand tracing the
 /// plate dips below a surface it cannot feel; the arm slides along it and keeps following
-/// instead of a protective stop). Commanded moves into a plate are still the guard's.
+/// instead of a protective stop). A commanded move into a plate is refused instead.
 pub const FOLLOW_STANDOFF_M: f64 = 0.0001;
 
 /// How far past the workspace box's faces the guard lets the stopping point of the joints lie
@@ -904,7 +916,61 @@ impl SimArm {
             }
             seed = fine;
         }
+        if let Some((reason, pt)) = self.tool_way_blocked(start, goal, turn) {
+            return self.reject(SimError::Unreachable {
+                target_m: [pt.x, pt.y, pt.z],
+                reason,
+            });
+        }
         Ok(rates)
+    }
+
+    /// Why the tool (the gripper and what it holds), carried along the straight move from
+    /// `start` to `goal` turning by `turn`, cannot go that way: somewhere along it a part
+    /// would go more than [`TOUCH_SLACK_M`] into a plate and deeper than the tool is now
+    /// (a tool touching a plate may slide along it or back out, not go further in). `None`
+    /// when it can; else the reason and where the TCP would be.
+    ///
+    /// Checked at poses along the way (conservative advancement): from each the way goes on
+    /// by as much as no point of the tool can take it deeper than the guard lets by (its
+    /// `contact_tolerance`, or the depth now where deeper) in between: the gap to the plates
+    /// plus that depth (no point moves further than the TCP plus the tool's reach times the
+    /// turn), at least [`TOOL_WAY_STEP_M`]; far from the plates (20 mm or more) in steps of
+    /// 20 mm.
+    fn tool_way_blocked(
+        &self,
+        start: &Isometry3<f64>,
+        goal: &Isometry3<f64>,
+        turn: &Vector3<f64>,
+    ) -> Option<(String, Vector3<f64>)> {
+        const FAR_M: f64 = 0.02;
+        if self.scene.plates().is_empty() {
+            return None;
+        }
+        let tool = &self.p.tool;
+        let len = (goal.translation.vector - start.translation.vector).norm();
+        // how far a point of the tool can move over the whole way
+        let travel = len + tool.reach() * turn.norm();
+        let now = self.contacts.iter().map(|c| c.depth).fold(0.0, f64::max);
+        let limit = now.max(TOUCH_SLACK_M) + 1e-9;
+        // between two checks the depth stays within what the guard lets by
+        let room = now.max(self.p.contact_tolerance).max(limit);
+        let mut s = 0.0;
+        loop {
+            let pose = along_line(start, goal, turn, s);
+            let gap = match self.scene.gap(tool, &pose, FAR_M) {
+                Some((d, part, plate)) if -d > limit => {
+                    let reason = format!("the {part} would hit the {}", body::part_label(plate));
+                    return Some((reason, pose.translation.vector));
+                }
+                Some((d, ..)) => d,
+                None => FAR_M,
+            };
+            if s >= 1.0 || travel < 1e-12 {
+                return None;
+            }
+            s = (s + (gap + room).max(TOOL_WAY_STEP_M) / travel).min(1.0);
+        }
     }
 
     /// The contacts the plans keep the arm out of at `q` (with the tool at `tcp`): pairs of

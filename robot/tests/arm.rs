@@ -319,7 +319,10 @@ fn over(arm: &mut SimArm, target: [f64; 3]) {
 }
 
 #[test]
-fn tool_pushed_into_plate_is_stopped_and_reported() {
+fn tool_pushed_into_plate_is_refused_and_the_guard_still_stops_it() {
+    // a commanded move into a plate is refused before anything moves, like one into the
+    // table (before: accepted, then protective-stopped by the guard part-way); the guard stays
+    // the last resort where the plan did not know (here, a plate put under the moving tool)
     let mut arm = SimArm::farhand_default();
     let plate = arm.scene().plate("trajectory_plate").unwrap().clone();
     let top = plate.to_base([0.05, -0.2], 0.0); // solid area
@@ -330,10 +333,48 @@ fn tool_pushed_into_plate_is_stopped_and_reported() {
         "30 mm above: {:?}",
         s.contacts
     );
+    let before = pos(&arm);
+    let err = arm
+        .command(Command::MoveBy {
+            delta: [0.0, 0.0, -0.06],
+        })
+        .unwrap_err();
+    assert!(
+        matches!(&err, SimError::Unreachable { reason, target_m }
+            if reason == "the peg would hit the trajectory plate"
+            && (target_m[2] - top[2]).abs() < 1e-3),
+        "{err:?}"
+    );
+    run(&mut arm, 1.0);
+    let s = arm.status();
+    assert!(pos(&arm) == before && !s.flags.protective_stop && s.last_error.is_some());
+    // down onto it is fine
     arm.command(Command::MoveBy {
-        delta: [0.0, 0.0, -0.06],
+        delta: [0.0, 0.0, -0.029],
     })
     .unwrap();
+    run_until_settled(&mut arm, 5.0);
+    assert!(arm.status().contacts.is_empty() && arm.status().last_error.is_none());
+    // a plate 5 mm higher put under the tool on its way down: the guard stops it
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.0, 0.029],
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 5.0);
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.0, -0.029],
+    })
+    .unwrap();
+    run(&mut arm, 0.1);
+    let raised = farhand_robot::scene::Plate::new(
+        "raised_plate",
+        Isometry3::translation(0.45, 0.0, top[2] + 0.005),
+        [0.30, 0.50, 0.01],
+        Vec::new(),
+        Vec::new(),
+    )
+    .unwrap();
+    arm.set_scene(Scene::new(vec![raised]));
     run(&mut arm, 2.0);
     let s = arm.status();
     assert!(s.flags.protective_stop && s.flags.holding, "{:?}", s.flags);
@@ -343,13 +384,12 @@ fn tool_pushed_into_plate_is_stopped_and_reported() {
         s.last_error
     );
     let z = pos(&arm).z;
+    let raised_top = top[2] + 0.005;
     assert!(
-        z > top[2] - 0.002,
-        "tip {:.4} went deep into the plate (top {:.4})",
-        z,
-        top[2]
+        z > raised_top - 0.002,
+        "tip {z:.4} went deep into the plate (top {raised_top:.4})"
     );
-    assert!(z < top[2] + 0.005, "stopped early at {z}");
+    assert!(z < raised_top + 0.005, "stopped early at {z}");
     // backing off is allowed and clears the contact
     arm.command(Command::MoveBy {
         delta: [0.0, 0.0, 0.02],
@@ -696,28 +736,30 @@ fn triangle_over_its_cutout(turn: f64) -> (SimArm, [f64; 3]) {
 
 #[test]
 fn shaped_object_goes_in_only_when_turned_to_match() {
-    for (turn, expect_stop) in [
-        (std::f64::consts::PI, false),
-        (std::f64::consts::PI + 0.5, true),
+    // (before: the mismatched one was accepted and protective-stopped on the plate; now it is
+    // refused before it moves)
+    for (turn, fits) in [
+        (std::f64::consts::PI, true),
+        (std::f64::consts::PI + 0.5, false),
     ] {
         let (mut arm, hole) = triangle_over_its_cutout(turn);
-        arm.command(Command::MoveBy {
+        let before = pos(&arm);
+        let r = arm.command(Command::MoveBy {
             delta: [0.0, 0.0, -0.025],
-        })
-        .unwrap();
+        });
         run(&mut arm, 2.0);
         let s = arm.status();
-        assert_eq!(
-            s.flags.protective_stop, expect_stop,
-            "turn {turn}: {:?}",
-            s.last_error
-        );
-        if expect_stop {
-            assert!(
-                matches!(s.last_error, Some(SimError::Collision { ref part, .. }) if part == "held object")
-            );
-        } else {
+        assert!(!s.flags.protective_stop, "turn {turn}: {:?}", s.last_error);
+        if fits {
+            assert!(r.is_ok(), "{r:?}");
             assert!((pos(&arm).z - (hole[2] - 0.005)).abs() < 1e-3);
+        } else {
+            assert!(
+                matches!(&r, Err(SimError::Unreachable { reason, .. })
+                    if reason == "the held object would hit the shapes plate"),
+                "{r:?}"
+            );
+            assert_eq!(pos(&arm), before);
         }
     }
 }
@@ -2237,4 +2279,97 @@ fn a_rotation_about_a_horizontal_axis_holds_the_tcp_on_its_spot() {
     }
     assert!(failed.is_empty(), "{failed:#?}\n{report:#?}");
     println!("{report:#?}");
+}
+
+#[test]
+fn a_commanded_move_whose_tool_would_go_into_a_plate_is_refused_before_it_starts() {
+    // before: each was accepted and protective-stopped part-way by the guard
+    let refused = |r: Result<(), SimError>, what: &str| {
+        assert!(
+            matches!(&r, Err(SimError::Unreachable { reason, .. }) if reason.contains("would hit the")
+                && reason.ends_with("plate")),
+            "{what}: {r:?}"
+        );
+    };
+    let mut arm = SimArm::farhand_default();
+    let plate = arm.scene().plate("trajectory_plate").unwrap().clone();
+    let top = plate.to_base([0.05, -0.2], 0.0); // solid area
+    // beside the plate, low: sideways through its edge (both ends clear of it)
+    over(&mut arm, [0.394, 0.28, 0.29]);
+    over(&mut arm, [0.394, 0.28, 0.02]);
+    let p = pos(&arm);
+    refused(
+        arm.command(Command::MoveBy {
+            delta: [0.0, -0.1, 0.0],
+        }),
+        "through the edge",
+    );
+    refused(
+        arm.command(Command::MoveTo {
+            pose: Pose::new([0.394, 0.1, 0.02], quat_of(&arm)),
+        }),
+        "move to through the edge",
+    );
+    run(&mut arm, 0.5);
+    assert_eq!(pos(&arm), p);
+    over(&mut arm, [0.394, 0.28, 0.1]);
+    // a held square flat 1 mm above the plate, tilted: its edge would dip into it
+    arm.set_tool(
+        farhand_robot::ToolGeometry::holding(
+            farhand_robot::scene::CutoutShape::Square { side: 0.04 },
+            0.008,
+        )
+        .unwrap(),
+    );
+    over(&mut arm, [top[0], top[1], top[2] + 0.03]);
+    over(&mut arm, [top[0], top[1], top[2] + 0.001]);
+    refused(
+        arm.command(Command::Rotate {
+            axis: [1.0, 0.0, 0.0],
+            angle: 0.3,
+        }),
+        "tilt",
+    );
+    // touching (0.15 mm in): it may slide along and back out, not go deeper
+    arm.set_tool(farhand_robot::ToolGeometry::default());
+    over(&mut arm, [top[0], top[1], top[2] - 0.00015]);
+    assert!(arm.status().flags.collision && arm.status().last_error.is_none());
+    arm.command(Command::MoveBy {
+        delta: [-0.02, 0.0, 0.0],
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 5.0);
+    assert!(!arm.status().flags.protective_stop);
+    refused(
+        arm.command(Command::MoveBy {
+            delta: [0.0, 0.0, -0.0002],
+        }),
+        "deeper",
+    );
+    // undo takes it back the way it came: along the plate
+    arm.command(Command::Undo).unwrap();
+    run_until_settled(&mut arm, 5.0);
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.0, 0.01],
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 5.0);
+    let s = arm.status();
+    assert!(!s.flags.protective_stop && !s.flags.collision && s.last_error.is_none());
+    // a peg that fits a hole still goes in, and not sideways through its wall
+    let hole = plate.cutout_centre("hole_17mm_2").unwrap();
+    over(&mut arm, [hole[0], hole[1], hole[2] + 0.01]);
+    over(&mut arm, [hole[0], hole[1], hole[2] - 0.015]);
+    refused(
+        arm.command(Command::MoveBy {
+            delta: [0.0, 0.005, 0.0],
+        }),
+        "through the hole's wall",
+    );
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.0, 0.03],
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 5.0);
+    assert!(!arm.status().flags.protective_stop && !arm.status().flags.collision);
 }
