@@ -766,6 +766,16 @@ impl Plate {
             .min_by(|a, b| a.0.total_cmp(&b.0))
     }
 
+    /// How far below the plane of the plate's top the tool at `tcp` (base frame) reaches
+    /// (m, by its parts' bounding boxes in the plate's frame; negative: it stays above it).
+    pub fn depth_below_top(&self, tool: &ToolGeometry, tcp: &Isometry3<f64>) -> f64 {
+        let local = self.pose.inverse() * tcp;
+        tool.parts(&local)
+            .iter()
+            .map(|(_, pose, shape)| -shape.compute_aabb(pose).mins.z)
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
     /// Contacts of the tool (TCP pose, base frame) with this plate.
     pub fn contacts(&self, tool: &ToolGeometry, tcp: &Isometry3<f64>, out: &mut Vec<Contact>) {
         let plate_pose = to_pose(&self.pose);
@@ -1050,6 +1060,31 @@ impl Scene {
             .min_by(|a, b| a.0.total_cmp(&b.0))
     }
 
+    /// `tcp` raised along the normal of every plate whose top the tool there does not stand
+    /// `clearance` (m) above the plane of, to where it does ([`Plate::depth_below_top`]): out
+    /// of a hole, up from beside a plate, clear to move on over it. `None` where the tool
+    /// stands that high above every plate already.
+    pub fn rise_clear(
+        &self,
+        tool: &ToolGeometry,
+        tcp: &Isometry3<f64>,
+        clearance: f64,
+    ) -> Option<Isometry3<f64>> {
+        let mut pose = *tcp;
+        let mut raised = false;
+        // (twice: raised off one plate, the tool could come below another's top)
+        for _ in 0..2 {
+            for p in &self.plates {
+                let lift = p.depth_below_top(tool, &pose) + clearance;
+                if lift > 1e-9 {
+                    pose = Translation3::from(p.up() * lift) * pose;
+                    raised = true;
+                }
+            }
+        }
+        raised.then_some(pose)
+    }
+
     /// All contacts of the tool at `tcp` (base frame) with the scene.
     pub fn contacts(&self, tool: &ToolGeometry, tcp: &Isometry3<f64>) -> Vec<Contact> {
         let mut out = Vec::new();
@@ -1099,6 +1134,23 @@ mod tests {
         assert!((at(-0.003).unwrap().0 + 0.003).abs() < 1e-6);
         assert!(at(0.03).is_none());
         assert!(tool.reach() > 0.1 && tool.reach() < 0.2, "{}", tool.reach());
+    }
+
+    #[test]
+    fn rise_clear_lifts_the_tool_to_above_the_plates_top() {
+        let s = Scene::trajectory_plate();
+        let tool = ToolGeometry::default();
+        let top = PLATE_ORIGIN[2];
+        let hole = s.plates()[0].cutout_centre("hole_20mm_1").unwrap();
+        let r = s
+            .rise_clear(&tool, &down_at([hole[0], hole[1], top - 0.02]), 0.01)
+            .unwrap();
+        assert!((r.translation.z - (top + 0.01)).abs() < 1e-6, "{r}");
+        assert!((r.translation.x - hole[0]).abs() < 1e-12);
+        assert!(
+            s.rise_clear(&tool, &down_at([0.45, 0.0, top + 0.02]), 0.01)
+                .is_none()
+        );
     }
 
     #[test]

@@ -1,8 +1,8 @@
 //! The simulated arm: fixed-step, time as an argument, limits enforced inside.
 //!
 //! ```text
-//!  command() ---> plan: Linear (move by/along/to, rotate, undo, home phase 1)
-//!                       Joint  (home phase 2) | Follow (push_target stream) | Idle
+//!  command() ---> plan: Linear (move by/along/to, rotate, undo; home's straight legs)
+//!                       Joint  (home's legs in joint space) | Follow (push_target stream) | Idle
 //!  step(dt):
 //!    held? (e-stop | pause | dead-man | protective stop) -> brake every joint at stop_deceleration
 //!    else  plan -> Cartesian setpoint (trapezoid on the path, its speed and acceleration kept
@@ -77,6 +77,19 @@
 //! then cut across in joint space (a 30 degree tilt beside the plate swung the TCP 20 mm off
 //! its spot and into the plate).
 //!
+//! Home is the operator's way out, from any pose the arm can be in: it takes the first of these
+//! ways that is clear, each checked as a whole (the arm, the tool against the plates and the
+//! table, the box, a change of configuration) before anything moves: the straight line to the
+//! home pose, then the joints to the home configuration; where the tool is lower than 10 mm
+//! above a plate's top (a peg in a hole, the tool beside a plate), the same after rising along
+//! the plate's normal to 10 mm above it ([`Scene::rise_clear`]); a straight line to the home
+//! position without turning the tool, then the joints (a wrist turned more than half a turn,
+//! or over, turns back at home); the same after the rise; the joints' own way; the rise, then
+//! the joints' way; the wrist's joints first, then the rest; the arm's first. A move in joint
+//! space goes along the straight line between the joint vectors (every joint in proportion,
+//! within its limits), the way that was checked. Refused with the straight way's reason when
+//! none is clear.
+//!
 //! Turns: a relative rotation turns the way it was asked, however far ("270 degrees
 //! counterclockwise" is not 90 clockwise), and one given while another is still turning adds to
 //! it (two quick 170 degree turns make 340, not 20 back); less than a full turn per command.
@@ -147,7 +160,9 @@ pub enum Command {
     Stop,
     /// Clear the emergency stop, pause and protective stop.
     Reset,
-    /// Go to the home configuration (straight line to the home pose, then joint space).
+    /// Go to the home configuration: the first clear one of a few ways, each checked as a
+    /// whole before it starts (straight to the home pose, then joint space; first rising clear
+    /// of the plates; the joints' own way...): see the module docs.
     Home,
     /// Move the gripper.
     Gripper(GripperCommand),
@@ -313,10 +328,38 @@ struct Linear {
     s: f64,
     s_dot: f64,
     restart: bool,
-    then_joints: Option<Joints>,
+    /// What comes after this move (home's next legs).
+    then: Option<Box<Plan>>,
     /// What the joints' limits allow along the path (of `s` from 0 to 1).
     rates: PathRates,
 }
+
+/// A move in joint space: every joint in proportion along the straight line from `start` to
+/// `goal` (`s` from 0 to 1, a trapezoid in time within every joint's limits), so that the way
+/// checked before it starts is the way the joints go.
+#[derive(Debug, Clone)]
+struct JointMove {
+    start: Joints,
+    goal: Joints,
+    s: f64,
+    s_dot: f64,
+    restart: bool,
+    /// What comes after this move (home's next legs).
+    then: Option<Box<Plan>>,
+}
+
+/// A leg of a way planned as a whole before it starts (home's).
+#[derive(Debug, Clone, Copy)]
+enum Leg {
+    /// A straight move to this pose, turning the shortest way.
+    Line(Isometry3<f64>),
+    /// A move in joint space to these joints.
+    Joints(Joints),
+}
+
+/// How far above the plane of a plate's top `Home`'s first leg lifts the tool (m) where the
+/// straight way home is not clear.
+const HOME_RISE_CLEARANCE_M: f64 = 0.01;
 
 /// How fast the joints must move along a straight move per unit of its parameter `s` (0 at the
 /// start, 1 at the goal), relative to their limits, at the worst point of the path: the
@@ -398,6 +441,11 @@ pub const FOLLOW_STANDOFF_M: f64 = 0.0001;
 /// How far past the workspace box's faces the guard lets the stopping point of the joints lie
 /// (m). Goals and targets must be inside the box itself; this is for the joints' way there.
 const GUARD_BOX_SLACK_M: f64 = 0.0005;
+
+/// How far outside the workspace box the TCP may go on a move in joint space (m; `Home`'s
+/// joint way): the way is not a straight line, and one between two poses near a face bulges
+/// out by micrometres; half the guard's slack.
+const JOINT_PATH_BOX_SLACK_M: f64 = GUARD_BOX_SLACK_M / 2.0;
 
 /// How far from a sharp corner of the received path the setpoint may cut it in principle
 /// (m): it sets the speed at which the setpoint passes a corner, `v^2 = a d s / (1 - s)` with
@@ -492,7 +540,7 @@ const MAX_PENDING_TARGETS: usize = 256;
 enum Plan {
     Idle,
     Linear(Box<Linear>),
-    Joint(Joints),
+    Joint(Box<JointMove>),
     Follow(Box<Follow>),
 }
 
@@ -542,6 +590,26 @@ fn brake_speed(d: f64, a: f64, dt: f64) -> f64 {
     let n = ((-1.0 + (1.0 + 8.0 * big_d).sqrt()) / 2.0).floor().max(0.0);
     let f = ((big_d - n * (n + 1.0) / 2.0) / (n + 1.0)).clamp(0.0, 1.0);
     (n + f) * a * dt
+}
+
+/// One control step along a path's parameter `s` (0 to 1) at up to `vmax` and `amax` (per
+/// second, per second squared): a trapezoid that can still stop at the end. Over a lowered
+/// speed limit (`Slower`, `SetSpeed` in mid-move) it slows down at the acceleration limit, not
+/// in one step; an infinite `vmax` (nothing to move) ends at once.
+fn advance(s: &mut f64, s_dot: &mut f64, vmax: f64, amax: f64, dt: f64) {
+    if !vmax.is_finite() {
+        *s = 1.0;
+        return;
+    }
+    let r = 1.0 - *s;
+    let cruise = if *s_dot > vmax {
+        (*s_dot - amax * dt).max(vmax)
+    } else {
+        (*s_dot + amax * dt).min(vmax)
+    };
+    let sd = cruise.min(brake_speed(r, amax, dt));
+    *s_dot = sd;
+    *s = if r <= sd * dt { 1.0 } else { *s + sd * dt };
 }
 
 /// One control step of braking: every joint's speed comes down by `m` (to zero at most) and
@@ -799,7 +867,7 @@ impl SimArm {
     /// Base pose for relative moves: the goal of the running straight move, else the TCP.
     fn reference_pose(&self) -> Isometry3<f64> {
         match &self.plan {
-            Plan::Linear(l) if l.then_joints.is_none() => l.goal,
+            Plan::Linear(l) if l.then.is_none() => l.goal,
             _ => self.tcp,
         }
     }
@@ -808,7 +876,7 @@ impl SimArm {
     /// none is running).
     fn turn_ahead(&self) -> Vector3<f64> {
         match &self.plan {
-            Plan::Linear(l) if l.then_joints.is_none() => l.turn * (1.0 - l.s).max(0.0),
+            Plan::Linear(l) if l.then.is_none() => l.turn * (1.0 - l.s).max(0.0),
             _ => Vector3::zeros(),
         }
     }
@@ -823,22 +891,24 @@ impl SimArm {
         Ok(())
     }
 
-    /// Check that the straight path to `goal` stays in the box and is reachable; what the
-    /// joints must do along it ([`PathRates`]).
+    /// Check that the straight path from `start` (the arm at joints `q0`) to `goal` stays in
+    /// the box and is reachable, by the arm and its tool; what the joints must do along it
+    /// ([`PathRates`]) and where they end.
     ///
-    /// The path is solved step by step from the joints' goal (each step seeded from the one
+    /// The path is solved step by step from `q0` (each step seeded from the one
     /// before, so the solution keeps to one configuration as the run-time setpoint does), in
     /// steps of at most 2 mm or 0.01 rad; the collision checks and the test for a change of
     /// configuration are made every 20 mm or 0.1 rad.
-    fn validate_line(
-        &mut self,
+    fn check_line(
+        &self,
+        q0: &Joints,
         start: &Isometry3<f64>,
         goal: &Isometry3<f64>,
         turn: &Vector3<f64>,
-    ) -> Result<PathRates, SimError> {
+    ) -> Result<(PathRates, Joints), SimError> {
         let g = goal.translation.vector;
         if !self.p.workspace.contains(&g, 0.0) {
-            return self.reject(SimError::OutsideWorkspace {
+            return Err(SimError::OutsideWorkspace {
                 target_m: [g.x, g.y, g.z],
             });
         }
@@ -873,11 +943,11 @@ impl SimArm {
             target_m: [pt.x, pt.y, pt.z],
             reason: "the path passes through a singularity of the arm".into(),
         };
-        if !rate_at(&self.q, &mut rates) {
+        if !rate_at(q0, &mut rates) {
             let pt = start.translation.vector;
-            return self.reject(singular(pt));
+            return Err(singular(pt));
         }
-        let mut seed = self.q_goal;
+        let mut seed = *q0;
         let mut fine = seed;
         for i in 1..=n {
             let mut pose = *start;
@@ -892,24 +962,24 @@ impl SimArm {
                     Ok(s) if max_abs_diff(&s.joints, &fine) <= self.p.max_ik_jump => {
                         fine = s.joints;
                         if !rate_at(&fine, &mut rates) {
-                            return self.reject(singular(pt));
+                            return Err(singular(pt));
                         }
                     }
-                    Ok(_) => return self.reject(flip()),
+                    Ok(_) => return Err(flip()),
                     Err(e) => {
-                        return self.reject(SimError::Unreachable {
+                        return Err(SimError::Unreachable {
                             target_m: [pt.x, pt.y, pt.z],
                             reason: e.to_string(),
                         });
                     }
                 }
                 if k == sub && max_abs_diff(&fine, &seed) > self.p.max_ik_jump {
-                    return self.reject(flip());
+                    return Err(flip());
                 }
             }
             let pt = pose.translation.vector;
             if let Some(reason) = self.would_hit(&fine, &pose) {
-                return self.reject(SimError::Unreachable {
+                return Err(SimError::Unreachable {
                     target_m: [pt.x, pt.y, pt.z],
                     reason,
                 });
@@ -917,18 +987,18 @@ impl SimArm {
             seed = fine;
         }
         if let Some((reason, pt)) = self.tool_way_blocked(start, goal, turn) {
-            return self.reject(SimError::Unreachable {
+            return Err(SimError::Unreachable {
                 target_m: [pt.x, pt.y, pt.z],
                 reason,
             });
         }
-        Ok(rates)
+        Ok((rates, seed))
     }
 
     /// Why the tool (the gripper and what it holds), carried along the straight move from
     /// `start` to `goal` turning by `turn`, cannot go that way: somewhere along it a part
-    /// would go more than [`TOUCH_SLACK_M`] into a plate and deeper than the tool is now
-    /// (a tool touching a plate may slide along it or back out, not go further in). `None`
+    /// would go more than [`TOUCH_SLACK_M`] into a plate and deeper than the tool is at
+    /// `start` (a tool touching a plate may slide along it or back out, not go further in). `None`
     /// when it can; else the reason and where the TCP would be.
     ///
     /// Checked at poses along the way (conservative advancement): from each the way goes on
@@ -951,7 +1021,12 @@ impl SimArm {
         let len = (goal.translation.vector - start.translation.vector).norm();
         // how far a point of the tool can move over the whole way
         let travel = len + tool.reach() * turn.norm();
-        let now = self.contacts.iter().map(|c| c.depth).fold(0.0, f64::max);
+        let now = self
+            .scene
+            .contacts(tool, start)
+            .iter()
+            .map(|c| c.depth)
+            .fold(0.0, f64::max);
         let limit = now.max(TOUCH_SLACK_M) + 1e-9;
         // between two checks the depth stays within what the guard lets by
         let room = now.max(self.p.contact_tolerance).max(limit);
@@ -1062,40 +1137,199 @@ impl SimArm {
         None
     }
 
-    /// Starts a move to `goal` in joint space (every joint in proportion, as the limiter
-    /// moves them), checked as [`Self::would_hit`] along the way.
-    fn start_joint_move(&mut self, goal: Joints) -> Result<(), SimError> {
-        let n = ((max_abs_diff(&self.q, &goal) / 0.02).ceil() as usize).clamp(1, 500);
-        for k in 1..=n {
-            let u = k as f64 / n as f64;
-            let mut q = self.q;
+    /// Check the move in joint space from `from` to `to` (every joint in proportion): the arm
+    /// as [`Self::would_hit`] every 0.02 rad, the tool against the plates as
+    /// [`Self::tool_way_blocked`] and the TCP in the workspace box (by conservative
+    /// advancement: no point of the tool moves further between two checks than keeps it
+    /// within the guard's depth, nor the TCP further than its room to the box's faces).
+    fn check_joint_path(&self, from: &Joints, to: &Joints) -> Result<(), SimError> {
+        let lerp = |u: f64| {
+            let mut q = *from;
             for i in 0..DOF {
-                q[i] += (goal[i] - self.q[i]) * u;
+                q[i] += (to[i] - from[i]) * u;
             }
+            q
+        };
+        let n = ((max_abs_diff(from, to) / 0.02).ceil() as usize).clamp(1, 500);
+        for k in 1..=n {
+            let q = lerp(k as f64 / n as f64);
             let tcp = self.model.fk(&q);
             if let Some(reason) = self.would_hit(&q, &tcp) {
                 let t = tcp.translation.vector;
-                return self.reject(SimError::Unreachable {
+                return Err(SimError::Unreachable {
                     target_m: [t.x, t.y, t.z],
                     reason,
                 });
             }
         }
-        if self.p.undo_depth > 0 {
-            if self.undo.len() >= self.p.undo_depth {
-                self.undo.remove(0);
+        const FAR_M: f64 = 0.02;
+        let tool = &self.p.tool;
+        let reach = tool.reach();
+        let now = self
+            .scene
+            .contacts(tool, &self.model.fk(from))
+            .iter()
+            .map(|c| c.depth)
+            .fold(0.0, f64::max);
+        let limit = now.max(TOUCH_SLACK_M) + 1e-9;
+        let room = now.max(self.p.contact_tolerance).max(limit);
+        let ws = &self.p.workspace;
+        let mut u = 0.0;
+        loop {
+            let f = self.model.frames(&lerp(u));
+            let p = f.tcp.translation.vector;
+            if !ws.contains(&p, JOINT_PATH_BOX_SLACK_M) {
+                return Err(SimError::OutsideWorkspace {
+                    target_m: [p.x, p.y, p.z],
+                });
             }
-            let start = self.reference_pose();
-            let end = self.model.fk(&goal);
-            self.undo.push((
-                start,
-                turn_toward(&start.rotation, &end.rotation, &Vector3::zeros()),
-            ));
+            let gap = match self.scene.gap(tool, &f.tcp, FAR_M) {
+                Some((d, part, plate)) if -d > limit => {
+                    return Err(SimError::Unreachable {
+                        target_m: [p.x, p.y, p.z],
+                        reason: format!("the {part} would hit the {}", body::part_label(plate)),
+                    });
+                }
+                Some((d, ..)) => d,
+                None => FAR_M,
+            };
+            if u >= 1.0 {
+                return Ok(());
+            }
+            // how fast the TCP and the tool's farthest points move per unit of u, here
+            let (mut tcp_rate, mut tool_rate) = (0.0, 0.0);
+            for (i, j) in self.model.joints().iter().enumerate() {
+                let axis = f.links[i].rotation * j.axis.into_inner();
+                let r = (p - f.links[i].translation.vector).cross(&axis).norm();
+                let d = (to[i] - from[i]).abs();
+                tcp_rate += d * r;
+                tool_rate += d * (r + reach);
+            }
+            let to_faces = (0..3)
+                .map(|k| (p[k] - ws.min[k]).min(ws.max[k] - p[k]))
+                .fold(f64::INFINITY, f64::min)
+                + JOINT_PATH_BOX_SLACK_M;
+            // (positive: the numerators are; infinite where nothing moves)
+            let du = ((gap + room).max(TOOL_WAY_STEP_M) / tool_rate)
+                .min(to_faces.max(TOOL_WAY_STEP_M) / tcp_rate);
+            u = (u + du).min(1.0);
         }
-        self.plan = Plan::Joint(goal);
-        self.protective = false;
-        self.last_error = None;
-        Ok(())
+    }
+
+    /// The plan that goes along `legs` from where the arm stands, each leg checked from where
+    /// the one before ends (a straight leg as [`Self::check_line`], one in joint space as
+    /// [`Self::check_joint_path`]).
+    fn plan_legs(&self, legs: &[Leg]) -> Result<Plan, SimError> {
+        let (mut q, mut pose) = (self.q, self.tcp);
+        let mut plans = Vec::new();
+        for leg in legs {
+            match *leg {
+                Leg::Line(goal) => {
+                    let turn = turn_toward(&pose.rotation, &goal.rotation, &Vector3::zeros());
+                    let (rates, end) = self.check_line(&q, &pose, &goal, &turn)?;
+                    plans.push(Plan::Linear(Box::new(Linear {
+                        start: pose,
+                        goal,
+                        turn,
+                        s: 0.0,
+                        s_dot: 0.0,
+                        restart: true,
+                        then: None,
+                        rates,
+                    })));
+                    (q, pose) = (end, goal);
+                }
+                Leg::Joints(goal) => {
+                    self.check_joint_path(&q, &goal)?;
+                    plans.push(Plan::Joint(Box::new(JointMove {
+                        start: q,
+                        goal,
+                        s: 0.0,
+                        s_dot: 0.0,
+                        restart: true,
+                        then: None,
+                    })));
+                    (q, pose) = (goal, self.model.fk(&goal));
+                }
+            }
+        }
+        let mut plan = Plan::Idle;
+        for mut p in plans.into_iter().rev() {
+            let then = (!matches!(plan, Plan::Idle)).then(|| Box::new(plan));
+            match &mut p {
+                Plan::Linear(l) => l.then = then,
+                Plan::Joint(j) => j.then = then,
+                _ => {}
+            }
+            plan = p;
+        }
+        Ok(plan)
+    }
+
+    /// Starts `Home`: the first of these ways that is clear, each checked as a whole before it
+    /// starts: the straight line to the home pose, then the joints to the home configuration;
+    /// where the tool is below 10 mm above a plate's top, the same after rising clear of the
+    /// plates ([`Scene::rise_clear`]: along the plate's normal to 10 mm above its top); a
+    /// straight line to the home position without turning the tool, then the joints (the
+    /// wrist turns the tool at home, high above everything; the line to the home pose may
+    /// need a change of configuration on the way, a wrist turned over); the same after the
+    /// rise; the joints' own way home; the rise, then the joints' way; the wrist's joints
+    /// first, then the rest; the arm's first, then the wrist's. Refused with the straight way's reason
+    /// when none is clear.
+    fn start_home(&mut self) -> Result<(), SimError> {
+        let home = self.p.home;
+        let goal = self.model.fk(&home);
+        let rise = self
+            .scene
+            .rise_clear(&self.p.tool, &self.tcp, HOME_RISE_CLEARANCE_M);
+        // the home position, the tool held as it is
+        let above = |from: &Isometry3<f64>| Isometry3::from_parts(goal.translation, from.rotation);
+        let mut ways = vec![vec![Leg::Line(goal), Leg::Joints(home)]];
+        if let Some(r) = rise {
+            ways.push(vec![Leg::Line(r), Leg::Line(goal), Leg::Joints(home)]);
+        }
+        ways.push(vec![Leg::Line(above(&self.tcp)), Leg::Joints(home)]);
+        if let Some(r) = rise {
+            ways.push(vec![Leg::Line(r), Leg::Line(above(&r)), Leg::Joints(home)]);
+        }
+        ways.push(vec![Leg::Joints(home)]);
+        if let Some(r) = rise {
+            ways.push(vec![Leg::Line(r), Leg::Joints(home)]);
+        }
+        // the joints in two steps: the wrist first, or the arm first
+        let (mut wrist, mut arm) = (self.q, home);
+        wrist[3..].copy_from_slice(&home[3..]);
+        arm[3..].copy_from_slice(&self.q[3..]);
+        ways.push(vec![Leg::Joints(wrist), Leg::Joints(home)]);
+        ways.push(vec![Leg::Joints(arm), Leg::Joints(home)]);
+        let mut first = None;
+        for way in &ways {
+            match self.plan_legs(way) {
+                Ok(plan) => {
+                    if self.p.undo_depth > 0 {
+                        if self.undo.len() >= self.p.undo_depth {
+                            self.undo.remove(0);
+                        }
+                        let start = self.reference_pose();
+                        self.undo.push((
+                            start,
+                            turn_toward(&start.rotation, &goal.rotation, &Vector3::zeros()),
+                        ));
+                    }
+                    self.plan = plan;
+                    self.protective = false;
+                    self.last_error = None;
+                    return Ok(());
+                }
+                Err(e) => {
+                    first.get_or_insert(e);
+                }
+            }
+        }
+        match first {
+            Some(e) => self.reject(e),
+            None => Ok(()),
+        }
     }
 
     /// The joints' own way toward their goal would take the arm where [`Self::would_hit`]
@@ -1135,7 +1369,6 @@ impl SimArm {
     fn start_line(
         &mut self,
         goal: Isometry3<f64>,
-        then_joints: Option<Joints>,
         remember: bool,
         turn: Vector3<f64>,
         relative: bool,
@@ -1148,7 +1381,10 @@ impl SimArm {
             turn
         };
         let path_turn = turn_toward(&from.rotation, &goal.rotation, &intended);
-        let rates = self.validate_line(&from, &goal, &path_turn)?;
+        let rates = match self.check_line(&self.q, &from, &goal, &path_turn) {
+            Ok((rates, _)) => rates,
+            Err(e) => return self.reject(e),
+        };
         if remember && self.p.undo_depth > 0 {
             if self.undo.len() >= self.p.undo_depth {
                 self.undo.remove(0);
@@ -1169,7 +1405,7 @@ impl SimArm {
             s: 0.0,
             s_dot: 0.0,
             restart: true,
-            then_joints,
+            then: None,
             rates,
         }));
         self.protective = false;
@@ -1254,7 +1490,6 @@ impl SimArm {
                 let r = self.reference_pose();
                 self.start_line(
                     Isometry3::from_parts(Translation3::from(r.translation.vector + d), r.rotation),
-                    None,
                     true,
                     Vector3::zeros(),
                     true,
@@ -1279,7 +1514,6 @@ impl SimArm {
                         Translation3::from(r.translation.vector + u * distance),
                         r.rotation,
                     ),
-                    None,
                     true,
                     Vector3::zeros(),
                     true,
@@ -1290,7 +1524,7 @@ impl SimArm {
                 let Some(goal) = pose.to_isometry() else {
                     return self.reject(SimError::InvalidCommand("pose is not finite".into()));
                 };
-                self.start_line(goal, None, true, Vector3::zeros(), false)
+                self.start_line(goal, true, Vector3::zeros(), false)
             }
             Command::Rotate { axis, angle } => {
                 self.check_motion_allowed()?;
@@ -1313,7 +1547,6 @@ impl SimArm {
                     UnitQuaternion::from_axis_angle(&Unit::new_unchecked(u), angle) * r.rotation;
                 self.start_line(
                     Isometry3::from_parts(r.translation, rot),
-                    None,
                     true,
                     u * angle,
                     true,
@@ -1321,16 +1554,7 @@ impl SimArm {
             }
             Command::Home => {
                 self.check_motion_allowed()?;
-                let goal = self.model.fk(&self.p.home);
-                let home = self.p.home;
-                match self.start_line(goal, Some(home), true, Vector3::zeros(), false) {
-                    // the straight way would hit (the arm may stand by itself where every
-                    // straight line out goes closer): the joints' own way, if that is clear
-                    Err(SimError::Unreachable { reason, .. }) if reason.contains("would hit") => {
-                        self.start_joint_move(home)
-                    }
-                    other => other,
-                }
+                self.start_home()
             }
             Command::Undo => {
                 self.check_motion_allowed()?;
@@ -1338,7 +1562,7 @@ impl SimArm {
                     return self.reject(SimError::NothingToUndo);
                 };
                 // back the way it went ("rotate 270 degrees" is undone by 270 the other way)
-                self.start_line(goal, None, false, -turned, false)?;
+                self.start_line(goal, false, -turned, false)?;
                 self.undo.pop();
                 Ok(())
             }
@@ -1376,6 +1600,10 @@ impl SimArm {
                 Plan::Linear(l) => {
                     l.restart = true;
                     l.s_dot = 0.0;
+                }
+                Plan::Joint(j) => {
+                    j.restart = true;
+                    j.s_dot = 0.0;
                 }
                 Plan::Follow(f) => f.resync = true,
                 _ => {}
@@ -1441,13 +1669,38 @@ impl SimArm {
             self.p.max_linear_acceleration,
             self.p.max_angular_acceleration,
         );
-        let tcp = self.tcp;
+        let (tcp, q_now) = (self.tcp, self.q);
         let now = self.time;
         let max_interval = self.p.max_target_interval;
         let mut follow_before = None;
         let setpoint = match &mut self.plan {
             Plan::Idle => return self.q_goal,
-            Plan::Joint(g) => return *g,
+            Plan::Joint(j) => {
+                if j.restart {
+                    j.start = q_now;
+                    j.s = 0.0;
+                    j.s_dot = 0.0;
+                    j.restart = false;
+                }
+                // every joint within its limits (the same share as along a straight move)
+                let (mut vmax, mut amax) = (f64::INFINITY, f64::INFINITY);
+                for (i, spec) in self.model.joints().iter().enumerate() {
+                    let d = (j.goal[i] - j.start[i]).abs();
+                    if d > 1e-12 {
+                        vmax = vmax.min(JOINT_RATE_SHARE * scale * spec.max_velocity / d);
+                        amax = amax.min(JOINT_RATE_SHARE * spec.max_acceleration / d);
+                    }
+                }
+                advance(&mut j.s, &mut j.s_dot, vmax, amax, dt);
+                if j.s >= 1.0 {
+                    return j.goal;
+                }
+                let mut q = j.start;
+                for (q, g) in q.iter_mut().zip(&j.goal) {
+                    *q += (g - *q) * j.s;
+                }
+                return q;
+            }
             Plan::Linear(l) => {
                 if l.restart {
                     // the turn still ahead, the same way round, from where the arm stands
@@ -1481,21 +1734,7 @@ impl SimArm {
                 if r.acceleration > 0.0 {
                     amax = amax.min(JOINT_RATE_SHARE / 2.0 / r.acceleration);
                 }
-                if !vmax.is_finite() {
-                    l.s = 1.0;
-                } else {
-                    let r = 1.0 - l.s;
-                    // Over a lowered speed limit (`Slower`, `SetSpeed` in mid-move) it slows
-                    // down at the acceleration limit, not in one step.
-                    let cruise = if l.s_dot > vmax {
-                        (l.s_dot - amax * dt).max(vmax)
-                    } else {
-                        (l.s_dot + amax * dt).min(vmax)
-                    };
-                    let sd = cruise.min(brake_speed(r, amax, dt));
-                    l.s_dot = sd;
-                    l.s = if r <= sd * dt { 1.0 } else { l.s + sd * dt };
-                }
+                advance(&mut l.s, &mut l.s_dot, vmax, amax, dt);
                 along_line(&l.start, &l.goal, &l.turn, l.s)
             }
             Plan::Follow(f) => {
@@ -1783,14 +2022,16 @@ impl SimArm {
     fn finish_plan(&mut self) {
         let settled =
             max_abs_diff(&self.q, &self.q_goal) < 1e-9 && self.v.iter().all(|v| v.abs() < 1e-9);
-        match &self.plan {
-            Plan::Linear(l) if l.s >= 1.0 && settled => {
-                self.plan = match l.then_joints {
-                    Some(j) => Plan::Joint(j),
-                    None => Plan::Idle,
-                };
+        if !settled {
+            return;
+        }
+        match &mut self.plan {
+            Plan::Linear(l) if l.s >= 1.0 => {
+                self.plan = l.then.take().map_or(Plan::Idle, |p| *p);
             }
-            Plan::Joint(g) if settled && max_abs_diff(&self.q, g) < 1e-9 => self.plan = Plan::Idle,
+            Plan::Joint(j) if j.s >= 1.0 => {
+                self.plan = j.then.take().map_or(Plan::Idle, |p| *p);
+            }
             _ => {}
         }
     }
@@ -1810,7 +2051,7 @@ impl SimArm {
             gripper: self.gripper,
             activity: match self.plan {
                 Plan::Idle => Activity::Idle,
-                Plan::Linear(ref l) if l.then_joints.is_some() => Activity::Homing,
+                Plan::Linear(ref l) if l.then.is_some() => Activity::Homing,
                 Plan::Linear(_) => Activity::Moving,
                 Plan::Joint(_) => Activity::Homing,
                 Plan::Follow(_) => Activity::Following,
@@ -1924,7 +2165,7 @@ mod tests {
         let start_gap = gap(&arm);
         assert!(start_gap < SELF_CLEARANCE_M + 1e-3, "{start_gap}");
         let (home, goal) = (arm.p.home, arm.model.fk(&arm.p.home));
-        let line = arm.start_line(goal, Some(home), false, Vector3::zeros(), false);
+        let line = arm.plan_legs(&[Leg::Line(goal), Leg::Joints(home)]);
         assert!(
             matches!(&line, Err(SimError::Unreachable { reason, .. }) if reason.contains("would hit")),
             "{line:?}"

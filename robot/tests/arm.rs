@@ -2373,3 +2373,91 @@ fn a_commanded_move_whose_tool_would_go_into_a_plate_is_refused_before_it_starts
     run_until_settled(&mut arm, 5.0);
     assert!(!arm.status().flags.protective_stop && !arm.status().flags.collision);
 }
+
+#[test]
+fn home_gets_out_of_a_hole_from_beside_a_plate_and_after_turns_past_half_a_turn() {
+    // before: from the hole and from low beside the plate home's straight line dragged the tool
+    // through the plate (a protective stop, 0.6-1.7 mm in; home again crept further in); after
+    // 100 + 100 degrees about the tool axis home was refused ("the path needs a change of arm
+    // configuration": the joints' way was tried only where the line "would hit")
+    let z = [0.0, 0.0, -1.0]; // the tool axis at home (pointing down)
+    let by = |x: f64, y: f64, z: f64| Command::MoveBy { delta: [x, y, z] };
+    let turn = |deg: f64| Command::Rotate {
+        axis: z,
+        angle: deg.to_radians(),
+    };
+    let cases: Vec<(&str, Vec<Command>)> = vec![
+        (
+            "peg in a hole",
+            vec![
+                by(-0.059, 0.0, 0.0),
+                by(0.0, 0.21, 0.0),
+                by(0.0, 0.0, -0.26),
+            ],
+        ),
+        (
+            "low left of the plate",
+            vec![by(0.0, 0.28, 0.0), by(0.0, 0.0, -0.28)],
+        ),
+        (
+            "low right of the plate",
+            vec![by(0.0, -0.28, 0.0), by(0.0, 0.0, -0.28)],
+        ),
+        ("turned 100 + 100", vec![turn(100.0), turn(100.0)]),
+        ("turned -100 - 100", vec![turn(-100.0), turn(-100.0)]),
+        (
+            "low left, turned 100 + 100",
+            vec![
+                by(0.0, 0.28, 0.0),
+                by(0.0, 0.0, -0.28),
+                turn(100.0),
+                turn(100.0),
+            ],
+        ),
+        (
+            "in the hole, turned 100 + 100",
+            vec![
+                by(-0.059, 0.0, 0.0),
+                by(0.0, 0.21, 0.0),
+                by(0.0, 0.0, -0.26),
+                turn(100.0),
+                turn(100.0),
+            ],
+        ),
+    ];
+    let home = SimParams::default().home;
+    let mut failed = Vec::new();
+    for (name, cmds) in cases {
+        let mut arm = SimArm::farhand_default();
+        for c in cmds {
+            arm.command(c.clone())
+                .unwrap_or_else(|e| panic!("{name}: {c:?}: {e}"));
+            run_until_settled(&mut arm, 20.0);
+        }
+        let r = arm.command(Command::Home);
+        let mut deepest = 0.0f64;
+        for _ in 0..3000 {
+            arm.step(DT).unwrap();
+            let s = arm.status();
+            deepest = s.contacts.iter().map(|c| c.depth).fold(deepest, f64::max);
+            if arm.is_settled() {
+                break;
+            }
+        }
+        let s = arm.status();
+        let off = arm
+            .joints()
+            .iter()
+            .zip(&home)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        if r.is_err() || off > 1e-6 || s.flags.protective_stop || deepest > 2e-4 {
+            failed.push(format!(
+                "{name}: {r:?}, {off:.3} rad from home, {:?}, {:.2} mm into the plate",
+                s.last_error,
+                deepest * 1e3
+            ));
+        }
+    }
+    assert!(failed.is_empty(), "{failed:#?}");
+}
