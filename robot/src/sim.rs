@@ -4,7 +4,8 @@
 //!  command() ---> plan: Linear (move by/along/to, rotate, undo; home's straight legs)
 //!                       Joint  (home's legs in joint space) | Follow (push_target stream) | Idle
 //!  step(dt):
-//!    held? (e-stop | pause | dead-man | protective stop) -> brake every joint at stop_deceleration
+//!    held? (e-stop | pause | dead-man | protective stop) -> brake the joints together (the
+//!          fastest at stop_deceleration, the others in proportion: the arm stops on its way)
 //!    else  plan -> Cartesian setpoint (trapezoid on the path, its speed and acceleration kept
 //!          to what every joint can follow along it, or speed-limited pursuit of the
 //!          interpolated target through the streamed targets not yet passed) -> IK seeded from
@@ -24,11 +25,15 @@
 //! ```
 //!
 //! Stopping: `Pause`, `Stop` and a stale operator (`set_operator_fresh(false)`) all take effect on
-//! the next `step`: the plan stops advancing and every joint brakes at `stop_deceleration`
-//! (100 rad/s² by default), so a joint moving at up to `stop_deceleration * dt` (1 rad/s at the
-//! default 100 Hz) stands still after one control period. `Stop` is an emergency stop: it cancels
-//! the plan and follow mode and stays latched — every motion command and `Resume` are refused with
-//! [`SimError::EStopLatched`] — until `Reset`; the gripper's fingers stop where they are too.
+//! the next `step`: the plan stops advancing and the joints brake together, the fastest at
+//! `stop_deceleration` (100 rad/s² by default) and every other in proportion, so that all stop
+//! at once and the tool stops along the way it was going (braking each on its own, the slow
+//! joints stopped first and the arm cut across: 0.5 mm off a line along the box's face, out of
+//! the box, a protective stop); an arm whose joints move at up to `stop_deceleration * dt`
+//! (1 rad/s at the default 100 Hz) stands still after one control period. `Stop` is an emergency
+//! stop: it cancels the plan and follow mode and stays latched — every motion command and
+//! `Resume` are refused with [`SimError::EStopLatched`] — until `Reset`; the gripper's fingers
+//! stop where they are too.
 //! `Pause` keeps the plan (and the fingers' target); `Resume` continues it from where the arm
 //! stands. A stale operator holds the arm (flag `deadman_hold`) until it is fresh
 //! again; the timeout that decides freshness belongs to the caller.
@@ -96,11 +101,12 @@
 //! Undo turns a move back the way it went; an absolute goal (`MoveTo`, home) turns the shortest
 //! way.
 //!
-//! Rejections: a move whose goal (or any target) lies outside the workspace box, or that the arm
-//! cannot reach along the way (out of reach, or only by bringing two of its parts within
-//! `SELF_CLEARANCE_M`, a part into the table or the tool into a plate: "the forearm would hit
-//! the upper arm", "the gripper would hit the table", "the held object would hit the shapes
-//! plate"), is refused with an error before anything moves; it is never clipped.
+//! Rejections: a move whose goal (or any target) lies outside the workspace box (a commanded
+//! goal within 0.05 mm of a face counts as on it: the wire gives positions in 0.1 mm), or that
+//! the arm cannot reach along the way (out of reach, or only by bringing two of its parts
+//! within `SELF_CLEARANCE_M`, a part into the table or the tool into a plate: "the forearm
+//! would hit the upper arm", "the gripper would hit the table", "the held object would hit the
+//! shapes plate"), is refused with an error before anything moves; it is never clipped.
 
 use std::collections::VecDeque;
 
@@ -209,7 +215,8 @@ pub struct SimParams {
     pub max_angular_speed: f64,
     /// Tool rotation acceleration (rad/s²).
     pub max_angular_acceleration: f64,
-    /// Deceleration of every joint when held or stopped (rad/s²).
+    /// Deceleration of the fastest joint when held or stopped (rad/s²; the others brake in
+    /// proportion, all stopping together).
     pub stop_deceleration: f64,
     /// Workspace box of the TCP.
     pub workspace: Workspace,
@@ -442,6 +449,12 @@ pub const FOLLOW_STANDOFF_M: f64 = 0.0001;
 /// (m). Goals and targets must be inside the box itself; this is for the joints' way there.
 const GUARD_BOX_SLACK_M: f64 = 0.0005;
 
+/// How far outside a face of the workspace box a commanded goal may lie and still count as on
+/// it (m): half the 0.1 mm in which the wire gives positions (the home TCP is at x = 0.394018,
+/// shown as 394.0 mm: "226 mm forward" to the front face at 0.62 came to 0.620018 and was
+/// refused while 225.9 mm was taken).
+const BOX_FACE_TOLERANCE_M: f64 = 0.00005;
+
 /// How far outside the workspace box the TCP may go on a move in joint space (m; `Home`'s
 /// joint way): the way is not a straight line, and one between two poses near a face bulges
 /// out by micrometres; half the guard's slack.
@@ -612,11 +625,20 @@ fn advance(s: &mut f64, s_dot: &mut f64, vmax: f64, amax: f64, dt: f64) {
     *s = if r <= sd * dt { 1.0 } else { *s + sd * dt };
 }
 
-/// One control step of braking: every joint's speed comes down by `m` (to zero at most) and
-/// it moves on at the new speed for `dt`, within its limits.
+/// One control step of braking: the fastest joint's speed comes down by `m` (to zero at most)
+/// and every other joint's in proportion, so that all stop together and the arm stops along
+/// the way it was going (each joint braking on its own, the slow ones stopped first and the
+/// arm cut across: 0.5 mm off a straight line at the box's face, out of the box); each moves
+/// on at its new speed for `dt`, within its limits.
 fn brake_step(joints: &[JointSpec], q: &mut Joints, v: &mut Joints, m: f64, dt: f64) {
+    let fastest = v.iter().fold(0.0, |a: f64, b| a.max(b.abs()));
+    let keep = if fastest > m {
+        (fastest - m) / fastest
+    } else {
+        0.0
+    };
     for i in 0..DOF {
-        v[i] -= v[i].signum() * v[i].abs().min(m);
+        v[i] *= keep;
         q[i] = joints[i].clamp(q[i] + v[i] * dt);
     }
 }
@@ -907,7 +929,7 @@ impl SimArm {
         turn: &Vector3<f64>,
     ) -> Result<(PathRates, Joints), SimError> {
         let g = goal.translation.vector;
-        if !self.p.workspace.contains(&g, 0.0) {
+        if !self.p.workspace.contains(&g, BOX_FACE_TOLERANCE_M) {
             return Err(SimError::OutsideWorkspace {
                 target_m: [g.x, g.y, g.z],
             });
@@ -1274,8 +1296,8 @@ impl SimArm {
     /// wrist turns the tool at home, high above everything; the line to the home pose may
     /// need a change of configuration on the way, a wrist turned over); the same after the
     /// rise; the joints' own way home; the rise, then the joints' way; the wrist's joints
-    /// first, then the rest; the arm's first, then the wrist's. Refused with the straight way's reason
-    /// when none is clear.
+    /// first, then the rest; the arm's first, then the wrist's. Refused with the straight way's
+    /// reason when none is clear.
     fn start_home(&mut self) -> Result<(), SimError> {
         let home = self.p.home;
         let goal = self.model.fk(&home);
@@ -1352,11 +1374,13 @@ impl SimArm {
         self.q_goal_prev = self.q;
     }
 
-    /// Where the joints would stand if they braked from `qn` moving at `vn`.
+    /// Where the joints would stand if they braked from `qn` moving at `vn` (together, as
+    /// `brake_step`: every joint stops when the fastest does).
     fn stopping_point(&self, qn: &Joints, vn: &Joints) -> Joints {
+        let fastest = vn.iter().fold(0.0, |a: f64, b| a.max(b.abs()));
         let mut qs = *qn;
         for i in 0..DOF {
-            let d = vn[i] * vn[i].abs() / (2.0 * self.p.stop_deceleration);
+            let d = vn[i] * fastest / (2.0 * self.p.stop_deceleration);
             qs[i] = self.model.joints()[i].clamp(qs[i] + d);
         }
         qs
@@ -1649,7 +1673,7 @@ impl SimArm {
         Ok(())
     }
 
-    /// Brake every joint at the stop deceleration.
+    /// Brake the joints together, the fastest at the stop deceleration.
     fn brake(&mut self, dt: f64) {
         let m = self.p.stop_deceleration * dt;
         brake_step(self.model.joints(), &mut self.q, &mut self.v, m, dt);

@@ -2461,3 +2461,87 @@ fn home_gets_out_of_a_hole_from_beside_a_plate_and_after_turns_past_half_a_turn(
     }
     assert!(failed.is_empty(), "{failed:#?}");
 }
+
+#[test]
+fn moves_along_the_box_faces_stay_in_it_and_a_goal_on_a_face_is_taken() {
+    // before: at the back face (move 194 mm back from home: x = 0.2000) every sideways move at
+    // speed 0.75 or more was accepted and then protective-stopped 0.2 mm outside the box (the
+    // guard's stopping point, each joint braking on its own, left the line by 0.5 mm); at
+    // x = 0.204 they were fine. And a move to the front face (226 mm forward: the home TCP is
+    // at x = 0.394018, 0.394 on the wire's 0.1 mm) was refused while 225.9 mm was taken.
+    let ws = SimParams::default().workspace;
+    let mut failed = Vec::new();
+    for speed in [0.5, 0.75, 1.0] {
+        for dy in [0.1, -0.1, 0.2, -0.2, 0.3, -0.3] {
+            let mut arm = SimArm::farhand_default();
+            arm.command(Command::SetSpeed(speed)).unwrap();
+            arm.command(Command::MoveBy {
+                delta: [-0.194, 0.0, 0.0],
+            })
+            .unwrap();
+            run_until_settled(&mut arm, 10.0);
+            let r = arm.command(Command::MoveBy {
+                delta: [0.0, dy, 0.0],
+            });
+            let mut out = 0.0f64;
+            for _ in 0..1000 {
+                arm.step(DT).unwrap();
+                out = out.max(ws.min[0] - pos(&arm).x);
+                if arm.is_settled() {
+                    break;
+                }
+            }
+            let s = arm.status();
+            if r.is_err() || s.flags.protective_stop || out > 1e-6 {
+                failed.push(format!(
+                    "x{speed} {dy}: {r:?} {:.3} mm out, {:?}",
+                    out * 1e3,
+                    s.last_error
+                ));
+            }
+        }
+    }
+    // a pause in mid-move along the face stops on the line, in the box
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::SetSpeed(1.0)).unwrap();
+    arm.command(Command::MoveBy {
+        delta: [-0.194, 0.0, 0.0],
+    })
+    .unwrap();
+    run_until_settled(&mut arm, 10.0);
+    arm.command(Command::MoveBy {
+        delta: [0.0, 0.3, 0.0],
+    })
+    .unwrap();
+    run(&mut arm, 0.4);
+    arm.command(Command::Pause).unwrap();
+    let mut out = 0.0f64;
+    for _ in 0..50 {
+        arm.step(DT).unwrap();
+        out = out.max(ws.min[0] - pos(&arm).x);
+    }
+    if out > 1e-6 || arm.status().flags.protective_stop {
+        failed.push(format!("paused along the face: {:.3} mm out", out * 1e3));
+    }
+    // the front face
+    for (dx, ok) in [(0.226, true), (0.2259, true), (0.2262, false)] {
+        let mut arm = SimArm::farhand_default();
+        let r = arm.command(Command::MoveBy {
+            delta: [dx, 0.0, 0.0],
+        });
+        if r.is_ok() != ok {
+            failed.push(format!("{dx} forward: {r:?}"));
+        }
+        if ok {
+            run_until_settled(&mut arm, 10.0);
+            let s = arm.status();
+            if s.flags.protective_stop || (pos(&arm).x - 0.394018 - dx).abs() > 1e-5 {
+                failed.push(format!(
+                    "{dx} forward: at {:?}, {:?}",
+                    s.ee_mm, s.last_error
+                ));
+            }
+        }
+    }
+    assert!(failed.is_empty(), "{failed:#?}");
+}
