@@ -2063,7 +2063,10 @@ impl SimArm {
     /// A snapshot of the arm.
     pub fn status(&self) -> RobotStatus {
         let held = self.held();
-        let moving = self.v.iter().any(|v| v.abs() > 1e-9);
+        // the fingers too: they travel unless stopped or paused (a client waiting for
+        // `!moving` must not lift before they have closed)
+        let fingers = self.gripper.moving() && !(self.estop || self.paused);
+        let moving = fingers || self.v.iter().any(|v| v.abs() > 1e-9);
         let t = self.tcp.translation.vector;
         RobotStatus {
             time: self.time,
@@ -2096,7 +2099,8 @@ impl SimArm {
         }
     }
 
-    /// Whether the arm has nothing left to do (idle plan, standing still).
+    /// Whether the arm has nothing left to do (idle plan, joints standing still; the gripper's
+    /// fingers may still be travelling: see `status().flags.moving`).
     pub fn is_settled(&self) -> bool {
         matches!(self.plan, Plan::Idle) && self.v.iter().all(|v| v.abs() < 1e-9)
     }

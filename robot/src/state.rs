@@ -202,7 +202,8 @@ pub enum Activity {
 /// Status flags of the arm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct StatusFlags {
-    /// Any joint is moving.
+    /// Any joint is moving, or the gripper's fingers are travelling (not while stopped or
+    /// paused, when they stand).
     pub moving: bool,
     /// Motion is held (paused, dead-man, protective or emergency stop) and the arm stands still
     /// or is braking.

@@ -2545,3 +2545,39 @@ fn moves_along_the_box_faces_stay_in_it_and_a_goal_on_a_face_is_taken() {
     }
     assert!(failed.is_empty(), "{failed:#?}");
 }
+
+#[test]
+fn moving_stays_set_while_the_fingers_travel() {
+    // before: `moving` covered the joints only, false through a close's 0.8 s of finger travel
+    // (a client waiting for `!moving` lifted before the fingers had closed)
+    let mut arm = SimArm::farhand_default();
+    arm.command(Command::Gripper(GripperCommand::Close))
+        .unwrap();
+    let mut t = 0.0;
+    while arm.status().gripper.opening > 0.0 {
+        arm.step(DT).unwrap();
+        t += DT;
+        let s = arm.status();
+        let travelling = s.gripper.opening > 0.0;
+        assert_eq!(
+            s.flags.moving, travelling,
+            "{t:.2} s: opening {} moving {}",
+            s.gripper.opening, s.flags.moving
+        );
+        assert!(t < 2.0);
+    }
+    assert!((t - 0.8).abs() < 0.011, "{t}");
+    assert!(!arm.status().flags.moving);
+    assert_eq!(arm.status().flags.label(), "idle");
+    // paused, the fingers stand, and the flag says so; on resume they travel again
+    arm.command(Command::Gripper(GripperCommand::Open)).unwrap();
+    run(&mut arm, 0.1);
+    assert!(arm.status().flags.moving);
+    assert_eq!(arm.status().flags.label(), "moving");
+    arm.command(Command::Pause).unwrap();
+    run(&mut arm, 0.1);
+    assert!(!arm.status().flags.moving);
+    arm.command(Command::Resume).unwrap();
+    run(&mut arm, 0.1);
+    assert!(arm.status().flags.moving);
+}
