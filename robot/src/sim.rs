@@ -106,7 +106,9 @@
 //! the arm cannot reach along the way (out of reach, or only by bringing two of its parts
 //! within `SELF_CLEARANCE_M`, a part into the table or the tool into a plate: "the forearm
 //! would hit the upper arm", "the gripper would hit the table", "the held object would hit the
-//! shapes plate"), is refused with an error before anything moves; it is never clipped.
+//! shapes plate"), is refused with an error before anything moves; it is never clipped. A
+//! refusal stays in the status (`last_error`) until the next accepted command, whatever that
+//! is (`Resume`, the gripper, `Faster` too).
 
 use std::collections::VecDeque;
 
@@ -1437,8 +1439,17 @@ impl SimArm {
         Ok(())
     }
 
-    /// Execute a command. Rejected commands change nothing and are also kept as `last_error`.
+    /// Execute a command. Rejected commands change nothing and are also kept as `last_error`;
+    /// an accepted one, whatever it is (a move, `Resume`, the gripper, `Faster`...), clears it.
     pub fn command(&mut self, cmd: Command) -> Result<(), SimError> {
+        let r = self.execute(cmd);
+        if r.is_ok() {
+            self.last_error = None;
+        }
+        r
+    }
+
+    fn execute(&mut self, cmd: Command) -> Result<(), SimError> {
         match cmd {
             Command::Stop => {
                 self.estop = true;

@@ -2581,3 +2581,38 @@ fn moving_stays_set_while_the_fingers_travel() {
     run(&mut arm, 0.1);
     assert!(arm.status().flags.moving);
 }
+
+#[test]
+fn an_accepted_command_clears_the_error_of_a_refused_one() {
+    // PROTOCOL.md: `error` is set after refusing a command or failing to reach a target, until
+    // the next accepted command; before, it stayed through accepted commands that are not
+    // moves (resume, gripper, faster...)
+    let accepted = [
+        Command::Resume,
+        Command::Gripper(GripperCommand::Close),
+        Command::Faster,
+        Command::Slower,
+        Command::SetSpeed(0.3),
+        Command::Pause,
+        Command::Follow,
+        Command::StopFollow,
+        Command::Stop,
+    ];
+    let mut kept = Vec::new();
+    for cmd in accepted {
+        let mut arm = SimArm::farhand_default();
+        let refused = arm.command(Command::MoveBy {
+            delta: [0.0, 0.0, 1.0],
+        });
+        assert!(refused.is_err() && arm.status().last_error.is_some());
+        arm.command(cmd.clone()).unwrap();
+        if let Some(e) = arm.status().last_error {
+            kept.push(format!("{cmd:?}: {e}"));
+        }
+    }
+    assert!(kept.is_empty(), "{kept:#?}");
+    // a refused one sets it, whatever it is
+    let mut arm = SimArm::farhand_default();
+    assert!(arm.command(Command::SetSpeed(f64::NAN)).is_err());
+    assert!(arm.status().last_error.is_some());
+}
