@@ -449,12 +449,27 @@ impl Plate {
         if cutouts.len() > MAX_CUTOUTS {
             return bad(format!("{} cut-outs, at most {MAX_CUTOUTS}", cutouts.len()));
         }
+        // a NaN in the pose took the plate out of every collision query without a word
+        let t = pose.translation.vector;
+        let q = pose.rotation.coords;
+        if !(t.iter().chain(q.iter()).all(|v| v.is_finite()) && t.norm() <= max) {
+            return bad(format!("pose must be finite, within {max} m"));
+        }
         let [sx, sy, th] = size;
         let (hx, hy) = (sx / 2.0, sy / 2.0);
         for (i, c) in cutouts.iter().enumerate() {
             let [cx, cy] = c.centre;
             let h = c.cell_half;
-            if !(cx.is_finite() && cy.is_finite() && h.is_finite() && h > 0.0) {
+            // (a NaN size passed the fit test below, which compares with it)
+            let sizes_ok = match c.shape {
+                CutoutShape::Star {
+                    outer_radius,
+                    inner_radius,
+                } => inner_radius > 0.0 && inner_radius < outer_radius,
+                _ => true,
+            } && c.shape.radius().is_finite()
+                && c.shape.radius() > 0.0;
+            if !(cx.is_finite() && cy.is_finite() && h.is_finite() && h > 0.0 && sizes_ok) {
                 return bad(format!("cut-out `{}`: non-finite geometry", c.name));
             }
             if cx - h < -hx || cx + h > hx || cy - h < -hy || cy + h > hy {
@@ -1293,6 +1308,57 @@ mod tests {
             vec![],
         );
         assert!(r.is_err());
+    }
+
+    #[test]
+    fn a_plate_with_a_nan_pose_or_cut_out_size_is_refused() {
+        // each was accepted and the plate dropped out of the collision queries
+        let hole = |shape| Cutout {
+            name: "h".into(),
+            group: "g".into(),
+            shape,
+            centre: [0.0, 0.0],
+            cell_half: 0.02,
+        };
+        let mut nan_pose = Isometry3::identity();
+        nan_pose.translation.vector.x = f64::NAN;
+        let mut nan_turn = Isometry3::identity();
+        nan_turn.rotation = nalgebra::UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(
+            f64::NAN,
+            0.0,
+            0.0,
+            0.0,
+        ));
+        for (pose, cutouts) in [
+            (nan_pose, vec![]),
+            (nan_turn, vec![]),
+            (
+                Isometry3::identity(),
+                vec![hole(CutoutShape::Round { diameter: f64::NAN })],
+            ),
+            (
+                Isometry3::identity(),
+                vec![hole(CutoutShape::Star {
+                    outer_radius: 0.01,
+                    inner_radius: f64::NAN,
+                })],
+            ),
+            (
+                Isometry3::identity(),
+                vec![hole(CutoutShape::Square { side: -0.01 })],
+            ),
+        ] {
+            let r = Plate::new("p", pose, [0.3, 0.2, 0.01], cutouts, vec![]);
+            assert!(r.is_err(), "{pose:?} accepted");
+        }
+        let ok = Plate::new(
+            "p",
+            Isometry3::identity(),
+            [0.3, 0.2, 0.01],
+            vec![hole(CutoutShape::Round { diameter: 0.02 })],
+            vec![],
+        );
+        assert!(ok.is_ok(), "{ok:?}");
     }
 
     #[test]
