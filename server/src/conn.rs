@@ -41,6 +41,14 @@ pub const PEER_SEND_TIMEOUT: Duration = Duration::from_secs(5);
 /// stats, claims, feedback, a bye): the hub's queue is not drained into the session beyond it.
 const RELIABLE_HEADROOM: usize = 64;
 
+/// Most instructions a robot's session holds unacknowledged: the hub's queue for the robot is
+/// not drained further until the robot acknowledges them. A stop or a pause (the urgent lane)
+/// goes into the session at once, so it waits behind at most these on the in-order command
+/// channel, not behind a backlog (200 instructions in the session held a stop 14 s on a
+/// 45 kb/s link with 1-2 s of delay); what waits in the hub's queue behind it is dropped
+/// ([`crate::hub::PeerRx::stale`]).
+pub const ROBOT_INSTRUCTIONS_IN_FLIGHT: usize = 8;
+
 /// Longest wait, after the bye to a well-behaved peer, for the peer to acknowledge what is
 /// still unacknowledged (a robot's last pause among it) and for frames the simulated link
 /// still holds.
@@ -517,13 +525,16 @@ impl Conn {
     /// [`RELIABLE_HEADROOM`] of its buffer (a peer acknowledging more slowly than instructions
     /// come), the hub's queue for this peer is left to fill instead, so that new instructions
     /// are refused at once (503, the robot is not keeping up) rather than accepted and then
-    /// lost with a session closed for a full buffer.
+    /// lost with a session closed for a full buffer. A robot's session holds at most
+    /// [`ROBOT_INSTRUCTIONS_IN_FLIGHT`] instructions unacknowledged.
     fn reliable_room(&self) -> bool {
         // (every live session's reliable channels have the default buffer: SessionConfig::live)
         let max = ReliableConfig::default().max_buffered;
-        [channel::CONTROL, channel::COMMAND]
+        let room = [channel::CONTROL, channel::COMMAND]
             .iter()
-            .all(|&c| self.wire.session().buffered(c) + RELIABLE_HEADROOM < max)
+            .all(|&c| self.wire.session().buffered(c) + RELIABLE_HEADROOM < max);
+        room && (self.role != Role::Robot
+            || self.wire.session().buffered(channel::COMMAND) < ROBOT_INSTRUCTIONS_IN_FLIGHT)
     }
 
     /// Takes one message from the hub's queues: a close, or a message to queue.

@@ -443,6 +443,9 @@ async fn connection_limit_and_resume() {
             .send_instruction("arm-7", Instruction::simple(Op::Home), None)
             .unwrap();
     }
+    // (time for the connection to take what it will of them into the session: the robot
+    // here reads nothing yet, so acknowledges nothing)
+    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
     s.hub
         .send_instruction("arm-7", Instruction::simple(Op::Stop), None)
         .unwrap();
@@ -455,8 +458,12 @@ async fn connection_limit_and_resume() {
         }
     }
     let stop_at = ops.iter().position(|o| *o == Op::Stop);
+    // (at most 8 instructions are in a robot's session unacknowledged: the stop waits behind
+    // those, not behind the whole backlog)
     assert!(
-        stop_at.is_some_and(|k| k < 40 && k == ops.len() - 1),
+        stop_at.is_some_and(
+            |k| k <= farhand_server::conn::ROBOT_INSTRUCTIONS_IN_FLIGHT && k == ops.len() - 1
+        ),
         "robot got {ops:?}"
     );
     let dropped = s
