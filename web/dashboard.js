@@ -167,7 +167,9 @@ function onEvent(e) {
       break;
     case "robot_state": {
       const prev = robots.get(e.robot) || {};
-      robots.set(e.robot, { ...prev, ...e, ee_mm: e.ee.position.map((v) => v * 1000) });
+      // (a reason is the error's: gone with it)
+      const reason = e.flags && e.flags.error ? prev.reason : undefined;
+      robots.set(e.robot, { ...prev, ...e, reason, ee_mm: e.ee.position.map((v) => v * 1000) });
       renderRobots();
       break;
     }

@@ -691,7 +691,7 @@ impl IntentParser {
             && !a.words.iter().any(|w| {
                 matches!(
                     w.as_str(),
-                    "arm" | "robot" | "position" | "pose" | "home" | "start" | "origin" | "it"
+                    "arm" | "robot" | "position" | "pose" | "home" | "start" | "origin"
                 )
             })
         {

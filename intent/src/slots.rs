@@ -634,7 +634,26 @@ pub struct Analysis {
     pub incomplete: bool,
 }
 
-/// Subjects that open a clause ("once it is done", "when the gripper closes").
+/// What follows "if you", "when you", "as soon as you" in a polite form ("if you could",
+/// "if you do not mind", "when you can", "as soon as you can"), not a condition ("if you see
+/// it slip", "once you are above the box").
+const POLITE_AFTER_YOU: &[&str] = &[
+    "could", "can", "would", "will", "please", "like", "want", "wish", "do", "mind", "get", "have",
+];
+
+/// What ends "if you are" / "when you are" politely ("when you are ready").
+const READY_WORDS: &[&str] = &["ready", "able", "free", "set", "done"];
+
+/// Whether the words from `k` ("you ...") make a polite form, not a condition.
+fn polite_you(words: &[String], k: usize) -> bool {
+    let w = |i: usize| words.get(i).map(String::as_str);
+    w(k) == Some("you")
+        && (w(k + 1).is_some_and(|n| POLITE_AFTER_YOU.contains(&n))
+            || (w(k + 1) == Some("are") && w(k + 2).is_some_and(|n| READY_WORDS.contains(&n))))
+}
+
+/// Subjects that open a clause ("once it is done", "when the gripper closes", "once you are
+/// above the box", "when a part falls").
 const CLAUSE_SUBJECTS: &[&str] = &[
     "it",
     "the",
@@ -656,11 +675,14 @@ const CLAUSE_SUBJECTS: &[&str] = &[
     "their",
     "his",
     "her",
+    "you",
+    "a",
+    "an",
+    "there",
 ];
 
 /// What follows "if" in a polite form, not a condition ("if you could", "if possible").
 const POLITE_AFTER_IF: &[&str] = &[
-    "you",
     "possible",
     "necessary",
     "needed",
@@ -675,7 +697,7 @@ const POLITE_AFTER_IF: &[&str] = &[
 /// What "if that is" / "if it is" ends in when it asks leave ("if that is fine"; fillers such
 /// as "ok" are gone by now, so "if that is" may also end the sentence).
 const LEAVE_WORDS: &[&str] = &[
-    "ok", "okay", "alright", "fine", "possible", "good", "cool", "allowed", "safe",
+    "ok", "okay", "alright", "fine", "possible", "good", "cool", "allowed",
 ];
 
 /// Whether word `k` opens a condition the instruction would have to wait for ("if it slips",
@@ -690,6 +712,7 @@ fn condition_at(words: &[String], k: usize) -> bool {
     match words[k].as_str() {
         "if" => {
             let polite = next.is_some_and(|n| POLITE_AFTER_IF.contains(&n))
+                || polite_you(words, k + 1)
                 || (matches!(next, Some("we" | "i"))
                     && matches!(w(k + 2), Some("could" | "can" | "may" | "might" | "just")))
                 || (matches!(next, Some("that" | "it" | "this"))
@@ -700,13 +723,14 @@ fn condition_at(words: &[String], k: usize) -> bool {
         }
         "unless" | "whenever" => next.is_some(),
         // ("after that, move up" is what comes next; "once that is done" waits)
-        "once" | "when" => subject,
+        "once" | "when" => subject && !polite_you(words, k + 1),
         "after" => subject && !matches!(next, Some("that" | "this")),
         "soon" => {
             k > 0
                 && w(k - 1) == Some("as")
                 && w(k + 1) == Some("as")
-                && w(k + 2).is_some_and(|n| n != "possible" && n != "you")
+                && w(k + 2).is_some_and(|n| n != "possible")
+                && !polite_you(words, k + 2)
         }
         "case" => k > 0 && w(k - 1) == Some("in") && next.is_some(),
         _ => false,
@@ -853,11 +877,35 @@ const UNDO_OBJECTS: &[&str] = &[
     "nudge",
     "please",
     "now",
+    "rotate",
+    "close",
+    "open",
+    "grab",
+    "grip",
+    "release",
+    "and",
+    "then",
+    "again",
+    "too",
+    "for",
 ];
 
 /// Whether "undo" at `k` names something that is not the robot's ("undo my last email"):
 /// after a determiner (and "last", "previous"), a word that is none of the robot's steps.
 fn foreign_undo_object(words: &[String], k: usize) -> bool {
+    // "undo that typo": a noun after "that" / "this"
+    if words
+        .get(k + 1)
+        .is_some_and(|w| matches!(w.as_str(), "that" | "this"))
+        && words.get(k + 2).is_some_and(|w| {
+            !UNDO_OBJECTS.contains(&w.as_str())
+                && dir_of(w).is_none()
+                && !crate::numbers::is_number_word(w)
+                && !matches!(w.as_str(), "latest" | "recent")
+        })
+    {
+        return true;
+    }
     let mut j = k + 1;
     if !words.get(j).is_some_and(|w| {
         DETERMINERS.contains(&w.as_str()) && !matches!(w.as_str(), "that" | "this")
@@ -1181,9 +1229,8 @@ pub fn analyse(text: &str) -> Analysis {
     }
     let first = words.first().map(String::as_str).unwrap_or("");
     let second = words.get(1).map(String::as_str).unwrap_or("");
-    // ("when you are ready, move left" is a polite command)
-    let when_ready =
-        first == "when" && second == "you" && words.get(3).is_some_and(|w| w == "ready");
+    // ("when you are ready, move left", "when you can, ..." are polite commands)
+    let when_ready = first == "when" && second == "you" && polite_you(&words, 1);
     a.question = (QUESTION_START.contains(&first) && !when_ready)
         || (matches!(
             first,

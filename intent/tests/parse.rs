@@ -731,6 +731,12 @@ fn conditions_relayed_words_examples_and_other_peoples_undos_are_not_commands() 
         "move left 2 cm in case it's blocked",
         "open the gripper when it is over the tray",
         "whenever it drifts move it back 5 mm",
+        "if you see it slip move it up 2 cm",
+        "if you feel resistance move up 2 cm",
+        "once you are above the box move down 5 cm",
+        "as soon as you touch the part close the gripper",
+        "move left 2 cm when a part falls",
+        "move down 5 cm if that is safe",
         // someone else's words, or words for someone else
         "he said move left 2 cm",
         "the manual says rotate it 90 degrees clockwise",
@@ -754,6 +760,7 @@ fn conditions_relayed_words_examples_and_other_peoples_undos_are_not_commands() 
         // an undo of something else
         "undo my last email",
         "undo the typo",
+        "undo that typo",
     ] {
         let r = p.parse(text, None);
         assert!(!r.understood, "{text:?} was executed: {r:?}");
@@ -780,6 +787,11 @@ fn conditions_relayed_words_examples_and_other_peoples_undos_are_not_commands() 
         // the robot's own steps
         ("undo the last move", Op::Undo),
         ("undo the rotation", Op::Undo),
+        ("undo the last rotate", Op::Undo),
+        ("undo that please", Op::Undo),
+        ("if you would move it left 2 cm", Op::Move),
+        ("as soon as you can move up 2 cm", Op::Move),
+        ("when you can move left 2 cm", Op::Move),
         ("undo that", Op::Undo),
         // a stop leans safe whatever else is said
         ("if it slips stop", Op::Stop),
@@ -794,7 +806,13 @@ fn conditions_relayed_words_examples_and_other_peoples_undos_are_not_commands() 
 fn a_bare_reset_is_not_a_drive_home() {
     // after a stop, "reset" means clear it to many operators: it drove the arm home
     let p = p();
-    for text in ["reset", "reset please", "ok reset", "reset the error"] {
+    for text in [
+        "reset",
+        "reset please",
+        "ok reset",
+        "reset the error",
+        "reset it",
+    ] {
         let r = p.parse(text, None);
         assert!(!r.understood, "{text:?} was executed: {r:?}");
     }

@@ -101,8 +101,8 @@ pub struct AgentConfig {
 /// Converts a wire instruction (with units) into arm commands (SI, base frame).
 ///
 /// `resume` clears a latched emergency stop too (the protocol has no separate reset op:
-/// resuming is the operator's explicit decision). `cw`/`ccw` and rotations without a
-/// direction turn about the tool axis `tool_z`.
+/// resuming is the operator's explicit decision). `cw`/`ccw` turn about the tool axis
+/// `tool_z`; a rotation without a direction is refused.
 pub fn to_commands(i: &Instruction, estop: bool, tool_z: [f64; 3]) -> Result<Vec<Command>, String> {
     let dist = || -> Result<f64, String> {
         match (i.val, i.unit) {
@@ -278,6 +278,13 @@ impl ArmDriver {
             reason: reason.chars().take(crate::hub::MAX_ROBOT_REASON).collect(),
             confidence: 1.0,
         });
+    }
+
+    /// Puts back a refusal that could not be sent (it is told first next time).
+    fn keep_feedback(&mut self, f: Feedback) {
+        if self.feedback.len() < MAX_FEEDBACK {
+            self.feedback.push_front(f);
+        }
     }
 
     /// The refusals not yet told, oldest first.
@@ -792,7 +799,14 @@ impl Schedule {
             let _ = wire.send(channel::STATE, st);
         }
         for f in driver.take_feedback() {
-            let _ = wire.send(channel::COMMAND, Message::Feedback(f));
+            // (a full buffer keeps it for the next tick, the newest MAX_FEEDBACK kept)
+            if wire
+                .send(channel::COMMAND, Message::Feedback(f.clone()))
+                .is_err()
+            {
+                driver.keep_feedback(f);
+                break;
+            }
         }
         if now >= self.next_stats {
             self.next_stats = now + Duration::from_secs(1);

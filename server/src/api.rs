@@ -280,7 +280,8 @@ fn instruction_body(body: &[u8]) -> Result<InstructionBody, String> {
             _ => Err("text must be a string".into()),
         };
     }
-    serde_json::from_value(v)
+    // (from the bytes, not the value: a key given twice is refused, not the last one taken)
+    serde_json::from_slice(body)
         .map(InstructionBody::Instruction)
         .map_err(|e| format!("invalid instruction: {e}"))
 }

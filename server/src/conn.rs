@@ -819,6 +819,8 @@ async fn drive<I: PeerIo>(
     // second), not any datagram: repeated frames and bare heartbeats keep nothing alive.
     let mut last_heard = Instant::now();
     let mut delivered = 0;
+    // the stop count the controller was last told of instructions dropped before (hub.stale_dropped)
+    let mut stale_told = 0u64;
     let mut tick = tokio::time::interval(Duration::from_secs(1));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut shutdown = hub.shutdown_watch();
@@ -918,6 +920,12 @@ async fn drive<I: PeerIo>(
             Some(o) = rx.normal.recv(), if conn.reliable_room() => {
                 if rx.stale(&o) {
                     hub.metrics.stale_instructions.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if stale_told != rx.stale_since()
+                        && let Outgoing::Msg { message: Message::Instruction(i), .. } = &o
+                    {
+                        stale_told = rx.stale_since();
+                        hub.stale_dropped(session, i);
+                    }
                     continue;
                 }
                 if let Err(r) = conn.outgoing(o) {

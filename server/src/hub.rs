@@ -89,7 +89,13 @@ impl PeerRx {
     /// Whether `o` is an instruction queued on the normal lane before a stop or a pause
     /// that has gone out ahead of it on the urgent lane: it must not run after that stop
     /// (nor after a resume queued behind the stop, which would otherwise find it already
-    /// waiting), so the connection drops it. A stop stops what was asked before it.
+    /// waiting), so the connection drops it. A stop stops what was asked before it. This
+    /// is the count of stops and pauses so far, which such an instruction was queued before.
+    pub fn stale_since(&self) -> u64 {
+        self.stops.load(Relaxed)
+    }
+
+    /// Whether `o` is such an instruction ([`Self::stale_since`]).
     pub fn stale(&self, o: &Outgoing) -> bool {
         matches!(o, Outgoing::Msg { message: Message::Instruction(_), epoch, .. }
             if *epoch < self.stops.load(Relaxed))
@@ -158,6 +164,10 @@ impl PeerTx {
                 epoch,
             })
             .is_ok();
+        if stop && !ok {
+            // (refused busy: the stop did not go, so neither does what waits become stale)
+            self.stops.fetch_sub(1, Relaxed);
+        }
         if !ok {
             metrics.queue_drops.fetch_add(1, Relaxed);
         }
@@ -198,9 +208,17 @@ struct RobotEntry {
     controller: Option<u64>,
     watchers: HashSet<u64>,
     /// Why the robot last refused an instruction or stopped, as it said (a feedback
-    /// message); shown while its state says `error`.
+    /// message); shown while its state says `error`, forgotten when it no longer does.
     refusal: Option<String>,
+    /// When a feedback of the robot's was last passed on ([`MIN_ROBOT_FEEDBACK_GAP`]).
+    refusal_at: Option<Instant>,
 }
+
+/// Least time between two feedback messages of one robot passed on to its operators and to
+/// dashboards (a robot flooding them would push every other event out of the dashboards'
+/// history and fill its operators' command channels); the API's `error_reason` keeps the
+/// newest anyway.
+pub const MIN_ROBOT_FEEDBACK_GAP: Duration = Duration::from_millis(100);
 
 /// A session (operator, robot or dashboard).
 #[derive(Debug)]
@@ -688,6 +706,7 @@ impl Hub {
                     controller,
                     watchers,
                     refusal: None,
+                    refusal_at: None,
                 },
             );
             inner.sessions.insert(
@@ -938,6 +957,10 @@ impl Hub {
         }
         let was = robot.state.as_ref().map(|s| status_name(&s.flags));
         let status = status_name(&state.flags);
+        if !state.flags.error {
+            // (a later error the robot gives no reason for must not show this one)
+            robot.refusal = None;
+        }
         robot.state = Some(state.clone());
         robot.state_at = Some(Instant::now());
         let controller = robot.controller;
@@ -989,8 +1012,20 @@ impl Hub {
         if robot.session != session || f.understood {
             return;
         }
+        // the robot's word, as its own: it hears nothing and binds no gesture
         f.reason = truncate_chars(&f.reason, MAX_ROBOT_REASON);
+        f.heard.clear();
+        f.gesture = None;
+        f.confidence = 1.0;
         robot.refusal = Some(f.reason.clone());
+        let now = Instant::now();
+        if robot
+            .refusal_at
+            .is_some_and(|t| now.duration_since(t) < MIN_ROBOT_FEEDBACK_GAP)
+        {
+            return;
+        }
+        robot.refusal_at = Some(now);
         let targets: Vec<u64> = robot
             .controller
             .into_iter()
@@ -1008,6 +1043,43 @@ impl Hub {
         }
         drop(inner);
         self.event(serde_json::json!({"type": "robot_refused", "robot": name, "reason": f.reason, "instruction": f.instruction}));
+    }
+
+    /// The connection of robot session `session` dropped `instruction` (and perhaps more),
+    /// given before a stop or a pause that went out first: its controller is told, once a
+    /// stop, since it was told the instruction was sent.
+    pub fn stale_dropped(&self, session: u64, instruction: &Instruction) {
+        let inner = self.lock();
+        let Some(name) = inner.sessions.get(&session).map(|s| s.name.clone()) else {
+            return;
+        };
+        let Some(robot) = inner.robots.get(&name).filter(|r| r.session == session) else {
+            return;
+        };
+        let Some(tx) = robot
+            .controller
+            .and_then(|c| inner.sessions.get(&c))
+            .and_then(|s| s.tx.as_ref())
+        else {
+            return;
+        };
+        let what = crate::pipeline::describe(instruction);
+        tx.send(
+            &self.metrics,
+            channel::COMMAND,
+            Message::Feedback(Feedback {
+                time_us: self.now_us(),
+                heard: String::new(),
+                gesture: None,
+                understood: false,
+                instruction: Some(instruction.clone()),
+                reason: format!(
+                    "not sent to the robot: {what}, and what waited with it, was given before the stop or pause that went first"
+                ),
+                confidence: 1.0,
+            }),
+            None,
+        );
     }
 
     /// Sends a motion target from `session` to the robot it controls, when that robot

@@ -282,6 +282,13 @@ async fn instruction_errors() {
             StatusCode::BAD_REQUEST,
             "not both",
         ),
+        // a key given twice is refused, not the last one taken
+        (
+            r#"{"op":"move","dir":"left","val":1,"unit":"cm","source":"api","confidence":1,"op":"stop"}"#,
+            t,
+            StatusCode::BAD_REQUEST,
+            "duplicate field `op`",
+        ),
         (
             r#"{"text":5}"#,
             t,

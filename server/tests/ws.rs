@@ -472,6 +472,13 @@ async fn connection_limit_and_resume() {
         .stale_instructions
         .load(std::sync::atomic::Ordering::Relaxed);
     assert_eq!(dropped as usize + ops.len(), 41, "{ops:?}");
+    // the controller, told each home was sent, hears that those were not (once for the stop)
+    if dropped > 0 {
+        let fb = a2
+            .wait_for(5.0, |m| matches!(m, Message::Feedback(f) if f.reason.starts_with("not sent to the robot: home")))
+            .await;
+        assert!(fb.is_some(), "no word of the {dropped} dropped");
+    }
     s.shutdown().await;
 }
 
