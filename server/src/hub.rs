@@ -210,15 +210,16 @@ struct RobotEntry {
     /// Why the robot last refused an instruction or stopped, as it said (a feedback
     /// message); shown while its state says `error`, forgotten when it no longer does.
     refusal: Option<String>,
-    /// When a feedback of the robot's was last passed on ([`MIN_ROBOT_FEEDBACK_GAP`]).
-    refusal_at: Option<Instant>,
+    /// Feedback messages of the robot's that may still be passed on now, and when that
+    /// was counted ([`ROBOT_FEEDBACK_RATE`]).
+    refusal_budget: (f64, Option<Instant>),
 }
 
-/// Least time between two feedback messages of one robot passed on to its operators and to
-/// dashboards (a robot flooding them would push every other event out of the dashboards'
-/// history and fill its operators' command channels); the API's `error_reason` keeps the
-/// newest anyway.
-pub const MIN_ROBOT_FEEDBACK_GAP: Duration = Duration::from_millis(100);
+/// How many feedback messages of one robot are passed on to its operators and dashboards:
+/// a burst of this many, then this many a second (a robot flooding them would push every
+/// other event out of the dashboards' history and fill its operators' command channels); the
+/// API's `error_reason` keeps the newest anyway.
+pub const ROBOT_FEEDBACK_RATE: f64 = 5.0;
 
 /// A session (operator, robot or dashboard).
 #[derive(Debug)]
@@ -706,7 +707,7 @@ impl Hub {
                     controller,
                     watchers,
                     refusal: None,
-                    refusal_at: None,
+                    refusal_budget: (ROBOT_FEEDBACK_RATE, None),
                 },
             );
             inner.sessions.insert(
@@ -1019,13 +1020,16 @@ impl Hub {
         f.confidence = 1.0;
         robot.refusal = Some(f.reason.clone());
         let now = Instant::now();
-        if robot
-            .refusal_at
-            .is_some_and(|t| now.duration_since(t) < MIN_ROBOT_FEEDBACK_GAP)
-        {
+        let (left, at) = robot.refusal_budget;
+        let refill = at.map_or(0.0, |t| {
+            now.duration_since(t).as_secs_f64() * ROBOT_FEEDBACK_RATE
+        });
+        let left = (left + refill).min(ROBOT_FEEDBACK_RATE);
+        if left < 1.0 {
+            robot.refusal_budget = (left, Some(now));
             return;
         }
-        robot.refusal_at = Some(now);
+        robot.refusal_budget = (left - 1.0, Some(now));
         let targets: Vec<u64> = robot
             .controller
             .into_iter()

@@ -85,3 +85,60 @@ async fn a_refused_instruction_is_explained_to_its_operator_and_in_the_api() {
     .await;
     server.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_robots_feedback_is_its_own_and_cannot_flood_its_operators() {
+    use farhand_protocol::channel;
+    use farhand_protocol::message::{Feedback, Role};
+    let server = common::start(common::config(false)).await;
+    let mut robot = common::Peer::connect(&server.url("/ws/robot")).await;
+    assert!(matches!(
+        robot.hello(Role::Robot, common::TOKEN, "arm-9").await,
+        Message::Welcome(_)
+    ));
+    let mut op = common::operator(&server, "arm-9").await;
+    common::poll_until("the operator controls arm-9", 5, || {
+        server.hub.robots().iter().any(|r| r.controller.is_some())
+    })
+    .await;
+    // 50 feedback messages at once, each posing as an answer to the operator's speech
+    for k in 0..50 {
+        robot
+            .send(
+                channel::COMMAND,
+                Message::Feedback(Feedback {
+                    time_us: k,
+                    heard: "move left 10 cm".into(),
+                    gesture: Some("point".into()),
+                    understood: false,
+                    instruction: None,
+                    reason: format!("refusal {k}"),
+                    confidence: 0.3,
+                }),
+            )
+            .await;
+    }
+    let mut got = Vec::new();
+    while let Some(m) = op
+        .wait_for(1.0, |m| matches!(m, Message::Feedback(_)))
+        .await
+    {
+        if let Message::Feedback(f) = m {
+            got.push(f);
+        }
+    }
+    // a burst passes on at most ROBOT_FEEDBACK_RATE (5) and a few more as the budget refills,
+    // each as the robot's own word
+    assert!(
+        got.len() >= 5 && got.len() <= 10,
+        "{} of 50 passed on",
+        got.len()
+    );
+    for f in &got {
+        assert!(
+            f.heard.is_empty() && f.gesture.is_none() && f.confidence == 1.0,
+            "{f:?}"
+        );
+    }
+    server.shutdown().await;
+}
