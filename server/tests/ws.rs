@@ -1492,8 +1492,13 @@ async fn pings_count_against_the_frame_rate() {
             break;
         }
     }
-    let (reason, text) = p.expect_bye().await;
-    assert_eq!(reason, ByeReason::Flood, "{text}");
+    // The bye may not reach the peer: the server closes the socket with this peer's pings
+    // still unread, and the reset that sends can discard the bye on its way (seen on a loaded
+    // machine); the server's count of the byes it sent says what it did.
+    match p.wait_for(5.0, |m| matches!(m, Message::Bye { .. })).await {
+        Some(Message::Bye { reason, text }) => assert_eq!(reason, ByeReason::Flood, "{text}"),
+        _ => assert_eq!(s.hub.metrics.byes(ByeReason::Flood), 1, "no flood bye sent"),
+    }
 }
 
 /// More instructions than a robot acknowledges: once its reliable buffer is nearly full the
