@@ -343,6 +343,27 @@ struct Linear {
     rates: PathRates,
 }
 
+impl Linear {
+    /// A straight move from `start` to `goal` turning by `turn`, not begun, nothing after it.
+    fn new(
+        start: Isometry3<f64>,
+        goal: Isometry3<f64>,
+        turn: Vector3<f64>,
+        rates: PathRates,
+    ) -> Self {
+        Linear {
+            start,
+            goal,
+            turn,
+            s: 0.0,
+            s_dot: 0.0,
+            restart: true,
+            then: None,
+            rates,
+        }
+    }
+}
+
 /// A move in joint space: every joint in proportion along the straight line from `start` to
 /// `goal` (`s` from 0 to 1, a trapezoid in time within every joint's limits), so that the way
 /// checked before it starts is the way the joints go.
@@ -1251,16 +1272,7 @@ impl SimArm {
                 Leg::Line(goal) => {
                     let turn = turn_toward(&pose.rotation, &goal.rotation, &Vector3::zeros());
                     let (rates, end) = self.check_line(&q, &pose, &goal, &turn)?;
-                    plans.push(Plan::Linear(Box::new(Linear {
-                        start: pose,
-                        goal,
-                        turn,
-                        s: 0.0,
-                        s_dot: 0.0,
-                        restart: true,
-                        then: None,
-                        rates,
-                    })));
+                    plans.push(Plan::Linear(Box::new(Linear::new(pose, goal, turn, rates))));
                     (q, pose) = (end, goal);
                 }
                 Leg::Joints(goal) => {
@@ -1424,16 +1436,7 @@ impl SimArm {
             self.undo.push((start, own));
         }
         let turn = path_turn;
-        self.plan = Plan::Linear(Box::new(Linear {
-            start: self.tcp,
-            goal,
-            turn,
-            s: 0.0,
-            s_dot: 0.0,
-            restart: true,
-            then: None,
-            rates,
-        }));
+        self.plan = Plan::Linear(Box::new(Linear::new(self.tcp, goal, turn, rates)));
         self.protective = false;
         self.last_error = None;
         Ok(())

@@ -221,6 +221,31 @@ struct RobotEntry {
 /// API's `error_reason` keeps the newest anyway.
 pub const ROBOT_FEEDBACK_RATE: f64 = 5.0;
 
+impl RobotEntry {
+    /// The sessions that see what the robot says: its controller, then its watchers.
+    fn audience(&self) -> Vec<u64> {
+        self.controller
+            .into_iter()
+            .chain(self.watchers.iter().copied())
+            .collect()
+    }
+}
+
+/// Queues `message` on `channel` for each of `targets` still connected.
+fn fan_out(
+    sessions: &BTreeMap<u64, SessionEntry>,
+    targets: &[u64],
+    metrics: &Metrics,
+    channel: u8,
+    message: &Message,
+) {
+    for t in targets {
+        if let Some(tx) = sessions.get(t).and_then(|s| s.tx.as_ref()) {
+            tx.send(metrics, channel, message.clone(), None);
+        }
+    }
+}
+
 /// A session (operator, robot or dashboard).
 #[derive(Debug)]
 struct SessionEntry {
@@ -965,21 +990,14 @@ impl Hub {
         robot.state = Some(state.clone());
         robot.state_at = Some(Instant::now());
         let controller = robot.controller;
-        let targets: Vec<u64> = robot
-            .controller
-            .into_iter()
-            .chain(robot.watchers.iter().copied())
-            .collect();
-        for t in targets {
-            if let Some(tx) = inner.sessions.get(&t).and_then(|s| s.tx.as_ref()) {
-                tx.send(
-                    &self.metrics,
-                    channel::STATE,
-                    Message::RobotState(state.clone()),
-                    None,
-                );
-            }
-        }
+        let audience = robot.audience();
+        fan_out(
+            &inner.sessions,
+            &audience,
+            &self.metrics,
+            channel::STATE,
+            &Message::RobotState(state.clone()),
+        );
         drop(inner);
         if was != Some(status) {
             self.event(serde_json::json!({"type": "robot_status", "robot": &name, "from": was, "to": status}));
@@ -1030,21 +1048,14 @@ impl Hub {
             return;
         }
         robot.refusal_budget = (left - 1.0, Some(now));
-        let targets: Vec<u64> = robot
-            .controller
-            .into_iter()
-            .chain(robot.watchers.iter().copied())
-            .collect();
-        for t in targets {
-            if let Some(tx) = inner.sessions.get(&t).and_then(|s| s.tx.as_ref()) {
-                tx.send(
-                    &self.metrics,
-                    channel::COMMAND,
-                    Message::Feedback(f.clone()),
-                    None,
-                );
-            }
-        }
+        let audience = robot.audience();
+        fan_out(
+            &inner.sessions,
+            &audience,
+            &self.metrics,
+            channel::COMMAND,
+            &Message::Feedback(f.clone()),
+        );
         drop(inner);
         self.event(serde_json::json!({"type": "robot_refused", "robot": name, "reason": f.reason, "instruction": f.instruction}));
     }
